@@ -1,0 +1,106 @@
+"""The `vascfem` command line: one command, one subcommand per job (see README.md).
+
+Each subcommand is a function `run_X(args) -> (summary dict, human text)`; `main` prints the
+text (or the summary as JSON with --json) and maps vascfem's exceptions to exit codes:
+0 success, 2 bad input or usage, 3 meshing failed, 4 the result failed verification.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+
+from .errors import VascfemError
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Options every subcommand has."""
+    p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
+
+
+def add_surface_options(p: argparse.ArgumentParser) -> None:
+    """Options of every subcommand that reads a vessel surface."""
+    p.add_argument("surface", help="lumen surface (.stl .vtp .ply .obj .off .vtu .vtk)")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="multiply input coordinates by S (e.g. 1000 for a surface in metres)")
+    p.add_argument("--inlet", type=int, default=None,
+                   help="index of the opening that is the inlet (as listed by `vascfem info`); "
+                        "default: the largest opening")
+    p.add_argument("--subdivide", type=int, default=0, metavar="N", help="Loop subdivision levels (default 0)")
+
+
+def run_info(args):
+    from .check import describe_surface, format_description
+
+    summary = describe_surface(args.surface, scale=args.scale, inlet=args.inlet)
+    return summary, format_description(summary)
+
+
+def run_demo(args):
+    from .example import run_demo as demo
+
+    summary = demo(args.output)
+    return summary, summary["text"]
+
+
+COMMANDS = {
+    "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
+    "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vascfem", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (func, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(func=func)
+        add_common(p)
+        if name in ("info",):
+            add_surface_options(p)
+        if name == "demo":
+            p.add_argument("-o", "--output", default="vascfem-demo", help="output folder (default vascfem-demo)")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        summary, text = args.func(args)
+    except VascfemError as err:
+        print(f"vascfem {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print(f"vascfem {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug of ours: say so plainly, keep the traceback for those who ask
+        if os.environ.get("VASCFEM_DEBUG"):
+            traceback.print_exc()
+        print(f"vascfem {args.command}: internal error: {type(err).__name__}: {err}. "
+              "This is a bug in vascfem; rerun with VASCFEM_DEBUG=1 for details and report it.",
+              file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(summary, indent=2, default=_jsonable))
+    else:
+        print(text)
+    return 0
+
+
+def _jsonable(value):
+    """Make numpy scalars and arrays printable as JSON."""
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""The plain data that travels from stage to stage: surfaces, openings, the volume mesh, the stage log.
+
+Like meshio's `Mesh`, these are arrays you can inspect; the stages are functions in their own
+modules, and `MeshModel` only holds their results and the log of what ran.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+WALL_ID = 1
+"""Facet id of the vessel wall; caps get 2, 3, ... (VMTK-compatible)."""
+
+CORE_ID = 1
+"""Cell region id of the core tetrahedra."""
+
+LAYER_ID = 2
+"""Cell region id of the boundary-layer cells."""
+
+CELL_REGION_NAMES = {CORE_ID: "core", LAYER_ID: "boundary_layer"}
+
+
+@dataclass
+class Surface:
+    """A triangle surface: points (n, 3), triangles (m, 3), one entity id per triangle."""
+
+    points: np.ndarray
+    triangles: np.ndarray
+    ids: np.ndarray | None = None
+    point_data: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, dtype=np.float64).reshape(-1, 3)
+        self.triangles = np.ascontiguousarray(self.triangles, dtype=np.int64).reshape(-1, 3)
+        if self.ids is None:
+            self.ids = np.full(len(self.triangles), WALL_ID, dtype=np.int32)
+        self.ids = np.ascontiguousarray(self.ids, dtype=np.int32)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    @property
+    def n_triangles(self) -> int:
+        return len(self.triangles)
+
+    def copy(self) -> "Surface":
+        return Surface(
+            self.points.copy(),
+            self.triangles.copy(),
+            self.ids.copy(),
+            {k: v.copy() for k, v in self.point_data.items()},
+        )
+
+
+@dataclass
+class Opening:
+    """An open end of the vessel: its rim loop on the wall and the flat cap that closes it."""
+
+    rim: np.ndarray
+    """Vertex ids of the boundary loop, in order."""
+    center: np.ndarray
+    normal: np.ndarray
+    """Unit normal pointing out of the vessel."""
+    radius: float
+    """Mean distance of the rim points to the centre."""
+    area: float
+    """Area of the flat disc spanned by the rim."""
+    cap_id: int = 0
+    """Facet id of the cap: 2, 3, ... (0 until capped)."""
+    role: str = "outlet"
+    """"inlet" or "outlet"."""
+
+    @property
+    def name(self) -> str:
+        return "inlet" if self.role == "inlet" else f"outlet_{self.cap_id - 2}"
+
+
+@dataclass
+class CellBlock:
+    """Cells of one type (meshio names: tetra, wedge, tetra10, wedge18, triangle, quad, triangle6,
+    quad9) in the internal node order of `vascfem.elements`, with one tag per cell (region id for
+    volume cells, boundary id for facets)."""
+
+    type: str
+    data: np.ndarray
+    tags: np.ndarray
+
+    def __post_init__(self):
+        self.data = np.ascontiguousarray(self.data, dtype=np.int64)
+        self.tags = np.ascontiguousarray(self.tags, dtype=np.int32)
+
+
+@dataclass
+class VolumeMesh:
+    """A linear or quadratic mixed volume mesh with tagged boundary facets.
+
+    For order 2 the first `n_vertices` points are the corner vertices, so the P1 mesh of a
+    P2-P1 pair is those points with the corner columns of each cell.
+    """
+
+    points: np.ndarray
+    cells: list[CellBlock]
+    facets: list[CellBlock]
+    order: int = 1
+    n_vertices: int | None = None
+    facet_names: dict[int, str] = field(default_factory=dict)
+    cell_names: dict[int, str] = field(default_factory=lambda: dict(CELL_REGION_NAMES))
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, dtype=np.float64)
+        if self.n_vertices is None:
+            self.n_vertices = len(self.points)
+
+    def block(self, cell_type: str) -> CellBlock | None:
+        """Return the cell or facet block of this type, or None."""
+        for b in self.cells + self.facets:
+            if b.type == cell_type:
+                return b
+        return None
+
+
+@dataclass
+class StageRecord:
+    """One entry of the stage log."""
+
+    name: str
+    params: dict[str, Any]
+    seconds: float
+    counts: dict[str, Any]
+
+
+@dataclass
+class MeshModel:
+    """The state of one vessel through the pipeline.
+
+    `reference` is T0 as read (scaled, merged, checked); no stage modifies it. `surface` is the
+    working surface T with entity ids (wall 1, caps 2, ...). Later stages fill `centerlines`,
+    `sizing` and `volume`.
+    """
+
+    reference: Surface
+    surface: Surface
+    openings: list[Opening] = field(default_factory=list)
+    centerlines: Any = None
+    sizing: Any = None
+    volume: VolumeMesh | None = None
+    source: str | None = None
+    scale: float = 1.0
+    warnings: list[str] = field(default_factory=list)
+    log: list[StageRecord] = field(default_factory=list)
+
+    @property
+    def facet_names(self) -> dict[int, str]:
+        """Boundary id -> name: wall, inlet, outlet_1, ..."""
+        names = {WALL_ID: "wall"}
+        names.update({o.cap_id: o.name for o in self.openings if o.cap_id})
+        return names
+
+    @contextmanager
+    def stage(self, name: str, **params):
+        """Time a stage and append it to the log; the body fills the yielded `counts` dict."""
+        counts: dict[str, Any] = {}
+        t0 = time.perf_counter()
+        yield counts
+        self.log.append(StageRecord(name, params, time.perf_counter() - t0, counts))
+
+    def warn(self, message: str) -> None:
+        """Keep a warning for the summary and the report."""
+        self.warnings.append(message)
