@@ -24,19 +24,26 @@ def add_common(p: argparse.ArgumentParser) -> None:
 def add_surface_options(p: argparse.ArgumentParser) -> None:
     """Options of every subcommand that reads a vessel surface."""
     p.add_argument("surface", help="lumen surface (.stl .vtp .ply .obj .off .vtu .vtk)")
-    p.add_argument("--scale", type=float, default=1.0,
+    p.add_argument("--scale", type=float, default=None,
                    help="multiply input coordinates by S (e.g. 1000 for a surface in metres)")
     p.add_argument("--inlet", type=int, default=None,
                    help="index of the opening that is the inlet (as listed by `vascfem info`); "
                         "default: the largest opening")
-    p.add_argument("--subdivide", type=int, default=0, metavar="N", help="Loop subdivision levels (default 0)")
+    p.add_argument("--subdivide", type=int, default=None, metavar="N",
+                   help="Loop subdivision levels (mesh: default automatic when T0 is coarse for the sizing)")
 
 
 def run_info(args):
     from .check import describe_surface, format_description
 
-    summary = describe_surface(args.surface, scale=args.scale, inlet=args.inlet)
+    summary = describe_surface(args.surface, scale=args.scale or 1.0, inlet=args.inlet)
     return summary, format_description(summary)
+
+
+def run_mesh(args):
+    from .mesh_command import run
+
+    return run(args)
 
 
 def run_demo(args):
@@ -48,6 +55,7 @@ def run_demo(args):
 
 COMMANDS = {
     "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
+    "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
@@ -59,8 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(func=func)
         add_common(p)
-        if name in ("info",):
+        if name in ("info", "mesh"):
             add_surface_options(p)
+        if name == "mesh":
+            from .mesh_command import add_options
+
+            add_options(p)
         if name == "demo":
             p.add_argument("-o", "--output", default="vascfem-demo", help="output folder (default vascfem-demo)")
     return parser

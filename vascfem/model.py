@@ -139,14 +139,18 @@ class StageRecord:
 class MeshModel:
     """The state of one vessel through the pipeline.
 
-    `reference` is T0 as read (scaled, merged, checked); no stage modifies it. `surface` is the
-    working surface T with entity ids (wall 1, caps 2, ...). Later stages fill `centerlines`,
-    `sizing` and `volume`.
+    `reference` is T0 as read (scaled, merged, checked, optionally Loop-subdivided); no stage
+    modifies it. `capped` is T0 closed by flat caps; `surface` is the working surface T with entity
+    ids (wall 1, caps 2, ...), remeshed by the remeshing stage. Later stages fill `centerlines`,
+    `sizing` (target edge length per point of `capped`) and `volume`.
     """
 
     reference: Surface
     surface: Surface
     openings: list[Opening] = field(default_factory=list)
+    capped: Surface | None = None
+    """T0 closed with its flat caps (ids 1, 2, ...): what the remesher and the quadratic upgrade
+    project onto, and where the sizing field lives (one value per point)."""
     centerlines: Any = None
     sizing: Any = None
     volume: VolumeMesh | None = None
@@ -173,3 +177,13 @@ class MeshModel:
     def warn(self, message: str) -> None:
         """Keep a warning for the summary and the report."""
         self.warnings.append(message)
+
+    def write(self, path, **options) -> None:
+        """Write the volume mesh (format by suffix: .msh .xdmf .h5 .vtu), ids and names included."""
+        import exporters
+
+        from .errors import BadInputError
+
+        if self.volume is None:
+            raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
+        exporters.write(path, self.volume, log=self.log, **options)

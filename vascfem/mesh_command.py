@@ -1,0 +1,128 @@
+"""`vascfem mesh`: options (one flag per MeshOptions field), progress per stage, verification, export."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .errors import BadInputError, VerificationError
+from .pipeline import MeshOptions, mesh_vessel
+
+OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu")
+
+FLAG_HELP = {
+    "centerlines": "use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them",
+    "sizing": "radius (R_c, default) | distance (D_c) | constant (--edge-length) | vampy",
+    "rel": "R_el: target edge length / vessel size (default 0.3)",
+    "edge_length": "edge length for --sizing constant (mm)",
+    "min_edge": "lower bound of the target edge length",
+    "max_edge": "upper bound of the target edge length",
+    "gradation": "max growth of the target edge length per unit length",
+    "boundary_layer": "number of prism sublayers, 0 for none (default 3)",
+    "bl_thickness": "total layer thickness as a fraction of the local edge length (default 0.25)",
+    "bl_ratio": "thickness ratio of neighbouring sublayers (default 0.75)",
+    "tetrahedralize_bl": "split the prisms into tetrahedra, conformingly",
+    "volume_factor": "TetGen size = factor x local surface edge length (default 0.8)",
+    "order": "element order, 1 or 2 (default 2)",
+    "allow_invalid": "write the mesh even if it fails the validity gate",
+}
+
+
+FLAG_TYPES = {"centerlines": str, "sizing": str, "boundary_layer": int, "order": int,
+              "tetrahedralize_bl": bool, "allow_invalid": bool}
+
+
+def add_options(p: argparse.ArgumentParser) -> None:
+    """Add -o, --config, --report and one flag per MeshOptions field not already present."""
+    p.add_argument("-o", "--output", required=True, help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)})")
+    p.add_argument("--config", help="TOML file with the same options (CLI flags override it)")
+    p.add_argument("--report", help="also write the verification report (.html or .json)")
+    for name, help_text in FLAG_HELP.items():
+        flag = "--" + name.replace("_", "-")
+        kind = FLAG_TYPES.get(name, float)
+        if kind is bool:
+            p.add_argument(flag, action="store_true", default=None, help=help_text)
+        else:
+            p.add_argument(flag, type=kind, default=None, help=help_text)
+
+
+def options_from_args(args) -> MeshOptions:
+    """Return MeshOptions: defaults, then the --config file, then the flags given on the command line."""
+    given = {name: getattr(args, name) for name in list(FLAG_HELP) + ["scale", "inlet", "subdivide"]}
+    given = {k: v for k, v in given.items() if v is not None}
+    if args.config:
+        return MeshOptions.from_toml(args.config, **given)
+    return MeshOptions.from_dict(given)
+
+
+def run(args):
+    """Run the pipeline on args.surface and write args.output; return (summary, text)."""
+    out = Path(args.output)
+    if out.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise BadInputError(f"{out}: cannot write '{out.suffix}' meshes; use one of {', '.join(OUTPUT_SUFFIXES)}")
+    options = options_from_args(args)
+    stages = _Progress(quiet=args.json)
+    model = mesh_vessel(args.surface, options, progress=stages.start)
+    stages.start("verify")
+    from verification.report import build_report, write_report
+
+    report = build_report(model.volume, reference=model.capped, log=model.log)
+    if args.report:
+        write_report(args.report, report)
+    if not report["passed"] and not options.allow_invalid:
+        stages.done()
+        raise VerificationError(
+            f"the mesh failed verification ({', '.join(report['failed'])}); not written to {out}. "
+            "Run with --report F.html to see where, or --allow-invalid to write it anyway")
+    stages.start("write")
+    model.write(out)
+    stages.done()
+    summary = _summary(model, report, out)
+    return summary, _text(summary)
+
+
+def _summary(model, report, out) -> dict:
+    vol = model.volume
+    return {
+        "output": str(out),
+        "order": vol.order,
+        "points": len(vol.points),
+        "cells": {b.type: len(b.data) for b in vol.cells},
+        "facets": {b.type: len(b.data) for b in vol.facets},
+        "boundary_ids": {str(k): v for k, v in model.facet_names.items()},
+        "stages": [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log],
+        "seconds": round(sum(r.seconds for r in model.log), 3),
+        "warnings": model.warnings,
+        "verification": {"passed": report["passed"], "failed": report["failed"]},
+    }
+
+
+def _text(summary: dict) -> str:
+    lines = [f"wrote {summary['output']} (order {summary['order']}, {summary['points']} points)"]
+    lines += [f"  {k}: {v}" for k, v in {**summary["cells"], **summary["facets"]}.items()]
+    lines.append("  boundary ids: " + ", ".join(f"{k} {v}" for k, v in summary["boundary_ids"].items()))
+    lines += [f"  {s['name']:<12} {s['seconds']:8.2f} s" for s in summary["stages"]]
+    lines.append(f"  total        {summary['seconds']:8.2f} s")
+    lines += [f"warning: {w}" for w in summary["warnings"]]
+    return "\n".join(lines)
+
+
+class _Progress:
+    """One line per stage on stderr (rich), with its time when it ends."""
+
+    def __init__(self, quiet: bool):
+        from rich.console import Console
+
+        self.console = Console(stderr=True, quiet=quiet)
+        self.name, self.t0 = None, 0.0
+
+    def start(self, name: str) -> None:
+        self.done()
+        self.name, self.t0 = name, time.perf_counter()
+        self.console.print(f"[bold]{name}[/bold] ...", end="\r")
+
+    def done(self) -> None:
+        if self.name:
+            self.console.print(f"[green]✓[/green] {self.name:<12} {time.perf_counter() - self.t0:6.2f} s")
+            self.name = None
