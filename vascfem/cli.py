@@ -13,7 +13,7 @@ import os
 import sys
 import traceback
 
-from .errors import VascfemError
+from .errors import MeshingError, VascfemError
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -46,6 +46,21 @@ def run_mesh(args):
     return run(args)
 
 
+def run_batch(args):
+    from .batch import run_batch as batch
+
+    statuses = batch(args.cases, args.output, workers=args.workers, scheduler=args.scheduler, timeout=args.timeout)
+    failed = [s for s in statuses if s["status"] != "ok"]
+    lines = [f"{s['name']:<24} {s['status']:<7} {'(done before)' if s['skipped'] else ''} {s.get('message', '')}"
+             for s in statuses]
+    lines.append(f"{len(statuses) - len(failed)} of {len(statuses)} cases ok; summary in {args.output}/summary.csv")
+    summary = {"cases": statuses, "failed": len(failed)}
+    if failed:
+        print("\n".join(lines))
+        raise MeshingError(f"{len(failed)} case(s) failed: {', '.join(s['name'] for s in failed)}")
+    return summary, "\n".join(lines)
+
+
 def run_demo(args):
     from .example import run_demo as demo
 
@@ -56,6 +71,7 @@ def run_demo(args):
 COMMANDS = {
     "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
+    "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
@@ -73,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
             from .mesh_command import add_options
 
             add_options(p)
+        if name == "batch":
+            p.add_argument("cases", help="CASES.toml: [defaults] and [[case]] entries (see vascfem.batch)")
+            p.add_argument("-o", "--output", default="vascfem-batch", help="output folder (default vascfem-batch)")
+            p.add_argument("--workers", type=int, default=2, help="local Dask workers (default 2)")
+            p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, tcp://host:port")
+            p.add_argument("--timeout", type=float, default=1800.0, help="seconds per case attempt (default 1800)")
         if name == "demo":
             p.add_argument("-o", "--output", default="vascfem-demo", help="output folder (default vascfem-demo)")
     return parser
