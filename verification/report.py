@@ -1,0 +1,246 @@
+"""The verification report: every suite that applies to a volume mesh, gates with pass/fail, and
+its JSON and self-contained HTML forms.
+
+`build_report(mesh, reference=None, sizing=None, log=None, thresholds=None)` returns one JSON-able
+dict; `report["passed"]` and `report["failed"]` (gate names) decide. Items are named by their type
+("tetra10", "wall facet", ...), their row in that block (0-based, the order of the file's cells of
+that type) and a location (centroid), so they can be found in a viewer.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from vascfem.atomic import atomic_output
+from vascfem.elements import LINEAR
+from vascfem.errors import BadInputError
+from vascfem.model import WALL_ID, Surface, VolumeMesh
+
+from .boundary import boundary_faces
+from .conformity import conformity_metrics
+from .deviation import deviation_metrics
+from .jacobian import jacobian_bounds
+from .layers import layer_summary
+from .metric import Metric, summarize
+from .quality import quality_metrics
+from .valence import valence_metric, valence_stats
+from .volume import volume_summary
+
+DEFAULT_THRESHOLDS = {
+    "min_jacobian": 0.0,
+    "min_scaled_jacobian": None,
+    "min_radius_ratio": None,
+    "min_dihedral": None,
+    "max_dihedral": None,
+    "min_wedge_shape": None,
+    "max_aspect_ratio": None,
+    "max_deviation": None,
+    "max_deviation_rel": 0.2,
+    "min_layer_coverage": None,
+    "max_volume_error": None,
+}
+"""Gate thresholds; None switches a gate off. Distances in mesh units (mm), angles in degrees."""
+
+GATES = {
+    "valid": ("min_jacobian", "min", ["jacobian_min."], True),
+    "scaled_jacobian": ("min_scaled_jacobian", "min", ["scaled_jacobian."], False),
+    "radius_ratio": ("min_radius_ratio", "min", ["tet_radius_ratio"], False),
+    "min_dihedral": ("min_dihedral", "min", ["tet_min_dihedral"], False),
+    "max_dihedral": ("max_dihedral", "max", ["tet_max_dihedral"], False),
+    "wedge_shape": ("min_wedge_shape", "min", ["wedge_shape"], False),
+    "aspect_ratio": ("max_aspect_ratio", "max", ["wall_aspect_ratio"], False),
+    "deviation": ("max_deviation", "max", ["deviation_wall_to_reference", "deviation_reference_to_wall"], False),
+    "deviation_rel": ("max_deviation_rel", "max",
+                      ["deviation_wall_to_reference_rel", "deviation_reference_to_wall_rel"], False),
+    "layer_coverage": ("min_layer_coverage", "min", ["layer_coverage"], False),
+    "volume_error": ("max_volume_error", "max", ["abs_volume_error"], False),
+}
+"""Gate name -> (threshold key, "min"/"max" bound on the values, metric names (a trailing "." is a
+prefix), strict). "valid" requires every certified lower bound of det J to be > 0."""
+
+N_LISTED = 20
+"""Offending items listed per failed gate."""
+
+
+def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
+    """Return per cell block the certified lower bound of det J and lower / upper (a lower bound of
+    the scaled Jacobian min det J / max det J)."""
+    out = []
+    for block in mesh.cells:
+        lower, upper = jacobian_bounds(mesh.points, block.data, block.type)
+        loc = mesh.points[block.data[:, : _corners(block.type)]].mean(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scaled = np.where(upper > 0, lower / upper, np.where(lower < 0, -1.0, 0.0))
+        out += [Metric(f"jacobian_min.{block.type}", f"{block.type}: certified lower bound of det J",
+                       lower, block.type, loc),
+                Metric(f"scaled_jacobian.{block.type}", f"{block.type}: scaled Jacobian bound min/max det J",
+                       scaled, block.type, loc)]
+    return out
+
+
+def _corners(cell_type: str) -> int:
+    return {"tetra": 4, "wedge": 6}[LINEAR.get(cell_type, cell_type)]
+
+
+def _target_at(points: np.ndarray, wall: np.ndarray, sizing, reference: Surface | None) -> np.ndarray | None:
+    """Return the target edge length at every mesh point used by the wall (NaN elsewhere), or None."""
+    if sizing is None and reference is not None and "TargetEdgeLength" in reference.point_data:
+        from vascfem.locator import Locator
+
+        locator = Locator(reference)
+        used = np.unique(wall)
+        target = np.full(len(points), np.nan)
+        target[used] = locator.interpolate(reference.point_data["TargetEdgeLength"], locator.closest(points[used]))
+        return target
+    if sizing is None:
+        return None
+    if np.ndim(sizing) == 0:
+        return np.full(len(points), float(sizing))
+    sizing = np.asarray(sizing, dtype=np.float64)
+    if len(sizing) != len(points):
+        raise BadInputError(f"sizing has {len(sizing)} values for {len(points)} mesh points; give one per point")
+    return sizing
+
+
+def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None, log=None,
+                 thresholds: dict | None = None, source: str | None = None) -> dict:
+    """Return the verification report of `mesh`: summaries of every metric that applies, the valence,
+    boundary layer and volume summaries, the stage log, and the gates with pass/fail.
+
+    `reference` is T0 (open, or capped with ids: only the wall id 1 is compared); `sizing` is a
+    target edge length (a number, or one per mesh point; by default T0's "TargetEdgeLength" point
+    data if present); `log` a list of StageRecord; `thresholds` overrides DEFAULT_THRESHOLDS.
+    """
+    limits = dict(DEFAULT_THRESHOLDS)
+    unknown = set(thresholds or {}) - set(limits)
+    if unknown:
+        raise BadInputError(f"unknown thresholds {sorted(unknown)}; known: {sorted(limits)}")
+    limits.update(thresholds or {})
+    points = mesh.points
+    boundary = boundary_faces(mesh)
+    face_type = "triangle6" if "triangle6" in boundary.faces else "triangle"
+    wall = boundary.select(face_type, WALL_ID)
+    notes = [] if boundary.tagged else ["the mesh has no facet blocks: every boundary face is taken as wall"]
+    linear = {LINEAR.get(b.type, b.type): b.data for b in mesh.cells}
+    metrics = jacobian_metrics(mesh) + quality_metrics(points, linear, wall[:, :3])
+    valence = None
+    if len(wall):
+        metrics.append(valence_metric(points, wall[:, :3]))
+        valence = valence_stats(wall[:, :3], len(points))
+    target = _target_at(points, wall[:, :3], sizing, reference)
+    if target is not None and len(wall):
+        metrics += conformity_metrics(points, wall[:, :3], target)
+    if reference is not None and len(wall):
+        metrics += deviation_metrics(points, wall, reference)
+    elif reference is not None:
+        notes.append("no triangular wall facets (id 1): surface deviation not measured")
+    layers, layer_metrics = layer_summary(points, wall, linear.get("wedge"))
+    metrics += layer_metrics
+    volume = volume_summary(mesh, boundary, reference)
+    scalars = {"layer_coverage": layers["coverage"]}
+    if volume.get("volume_error") is not None:
+        scalars["abs_volume_error"] = abs(volume["volume_error"])
+    gates = evaluate_gates({m.name: m for m in metrics}, scalars, limits)
+    failed = [g["name"] for g in gates if g["passed"] is False]
+    return _jsonable({
+        "source": source,
+        "passed": not failed,
+        "failed": failed,
+        "gates": gates,
+        "thresholds": limits,
+        "mesh": volume,
+        "metrics": {m.name: summarize(m) for m in metrics},
+        "valence": valence,
+        "boundary_layer": layers,
+        "stages": [{"name": r.name, "seconds": r.seconds, "params": r.params, "counts": r.counts} for r in log or []],
+        "notes": notes,
+    })
+
+
+def evaluate_gates(metrics: dict[str, Metric], scalars: dict[str, float], limits: dict) -> list[dict]:
+    """Return one row per gate: rule, worst value, passed (None when off or nothing to measure), and
+    the offending items, worst first."""
+    rows = []
+    for name, (key, bound, names, strict) in GATES.items():
+        limit = limits.get(key)
+        op = (">" if strict else "≥") if bound == "min" else "≤"
+        rule = f"{bound} {op} {limit}"
+        row = {"name": name, "threshold": key, "limit": limit, "rule": rule, "passed": None, "value": None,
+               "failures": 0, "items": []}
+        chosen = [m for n, m in metrics.items() if any(n == p or (p.endswith(".") and n.startswith(p)) for p in names)]
+        values = [s for n, s in scalars.items() if n in names]
+        if limit is None or not (chosen or values):
+            rows.append(row)
+            continue
+        worst, offending = [], []
+        for m in chosen:
+            v = m.values
+            bad = ~((v > limit) if strict else (v >= limit)) if bound == "min" else ~(v <= limit)
+            if len(v):
+                worst.append(np.nanmin(v) if bound == "min" else np.nanmax(v))
+            order = m.worst(len(v))
+            offending += m.entries(order[bad[order]][:N_LISTED])
+            row["failures"] += int(bad.sum())
+        for s in values:
+            worst.append(s)
+            ok = (s > limit if strict else s >= limit) if bound == "min" else s <= limit
+            row["failures"] += int(not ok)
+        row["value"] = float(min(worst) if bound == "min" else max(worst)) if worst else None
+        row["passed"] = row["failures"] == 0
+        row["items"] = offending[:N_LISTED]
+        rows.append(row)
+    return rows
+
+
+def _jsonable(value):
+    """Return `value` with numpy scalars and arrays turned into Python numbers and lists."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None if np.isnan(value) else (1e300 if value > 0 else -1e300)
+    return value
+
+
+def write_json(path, report: dict) -> None:
+    """Write the report as indented JSON (atomically)."""
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2))
+
+
+def write_html(path, report: dict) -> None:
+    """Write the report as one self-contained HTML page with its plots embedded (atomically)."""
+    from .html import render_html
+
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(render_html(report), encoding="utf-8")
+
+
+def write_report(path, report: dict) -> None:
+    """Write the report as HTML (.html, .htm) or JSON (.json), by suffix."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".html", ".htm"):
+        write_html(path, report)
+    elif suffix == ".json":
+        write_json(path, report)
+    else:
+        raise BadInputError(f"{path}: a report is written as .html or .json, not '{suffix}'")
+
+
+def failure_message(report: dict) -> str:
+    """Return a one-paragraph account of the failed gates and their first offending items."""
+    parts = []
+    for g in report["gates"]:
+        if g["passed"] is False:
+            items = ", ".join(f"{i['items']} {i['index']} at ({', '.join(f'{c:.4g}' for c in i['location'])})"
+                              for i in g["items"][:3])
+            parts.append(f"{g['name']} ({g['rule']}; worst {g['value']:.4g}; {g['failures']} failing: {items})")
+    return "the mesh failed verification: " + "; ".join(parts)
