@@ -9,7 +9,7 @@ differs by up to 0.2 radius on unevenly sampled real rims). The radius is the me
 rim points to the centre.
 
 Order (stable, documented): by decreasing disc area; ties (areas equal to 1e-9 relative) by the
-centre's x, then y, then z. Cap ids follow `assign_caps`: the inlet gets 2 (the largest opening
+centre's x, then y, then z (coordinates equal to 1e-9 of the surface's extent count as ties). Cap ids follow `assign_caps`: the inlet gets 2 (the largest opening
 unless the caller names one), the outlets 3, 4, ... in list order.
 """
 
@@ -56,7 +56,8 @@ def find_openings(surface: Surface) -> list[Opening]:
     areas = np.array([o.area for o in openings])
     centers = np.array([o.center for o in openings])
     area_key = np.round(areas / areas.max(), 9)
-    order = np.lexsort((centers[:, 2], centers[:, 1], centers[:, 0], -area_key))
+    centre_key = np.round(centers / np.ptp(surface.points, axis=0).max(), 9)
+    order = np.lexsort((centre_key[:, 2], centre_key[:, 1], centre_key[:, 0], -area_key))
     return [openings[i] for i in order]
 
 
