@@ -1,0 +1,75 @@
+"""Solver exports: one folder per format, chosen by the output suffix from one registry.
+
+    write("out.msh", mesh)                      Gmsh MSH 4.1 (binary=True for binary)
+    write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
+    write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
+    write("out.vtu", mesh)                      VTU with CellEntityIds
+    read("out.msh" | "out.vtu" | "out.h5")      back to a VolumeMesh (corner vertices first)
+
+Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from vascfem.errors import BadInputError
+from vascfem.model import VolumeMesh
+
+from . import gmsh, hdf5, vtu, xdmf
+
+
+@dataclass(frozen=True)
+class Format:
+    """A file format: its writer, its reader (None if we do not read it back) and a description."""
+
+    write: Callable
+    read: Callable | None
+    description: str
+
+
+FORMATS = {
+    ".msh": Format(gmsh.write, gmsh.read, "Gmsh MSH 4.1, physical groups named (option binary)"),
+    ".xdmf": Format(xdmf.write, None, "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
+    ".h5": Format(hdf5.write, hdf5.read, "native HDF5 layout, P1 subset, units, stage log (option units)"),
+    ".vtu": Format(vtu.write, vtu.read, "VTK unstructured grid with CellEntityIds (option binary)"),
+}
+"""Output suffix -> format: the one registry."""
+
+
+def _format(path, action: str) -> Format:
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS or (action == "read" and FORMATS[suffix].read is None):
+        known = [s for s, f in FORMATS.items() if action == "write" or f.read]
+        raise BadInputError(f"cannot {action} {path}: unknown mesh suffix {suffix or '(none)'!r}; "
+                            f"use one of {', '.join(known)}")
+    return FORMATS[suffix]
+
+
+def _plain_log(log):
+    """Return the stage log as JSON-ready dicts (StageRecord dataclasses are converted)."""
+    return [dataclasses.asdict(r) if dataclasses.is_dataclass(r) else r for r in log]
+
+
+def write(path, mesh: VolumeMesh, log=None, **options) -> None:
+    """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) is stored
+    where the format has room for it (.h5, .xdmf, .vtu; not .msh)."""
+    fmt = _format(path, "write")
+    accepted = inspect.signature(fmt.write).parameters
+    unknown = sorted(set(options) - set(accepted) - {"log"})
+    if unknown:
+        allowed = [p for p in accepted if p not in ("path", "mesh", "log")]
+        raise BadInputError(f"option {', '.join(unknown)} does not apply to {Path(path).suffix} output; "
+                            f"its options are: {', '.join(allowed) or 'none'}")
+    if "log" in accepted and log is not None:
+        options["log"] = _plain_log(log)
+    fmt.write(path, mesh, **options)
+
+
+def read(path) -> VolumeMesh:
+    """Return the VolumeMesh in a .msh (any Gmsh mesh), .vtu or native .h5 file."""
+    return _format(path, "read").read(path)

@@ -26,6 +26,9 @@ def atomic_output(path, *, extra_suffixes: tuple[str, ...] = ()):
         raise BadInputError(f"cannot write {path}: folder {folder} is not writable; choose another path")
     fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=folder)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)
     tmp = Path(name)
     companions = [(tmp.with_suffix(s), path.with_suffix(s)) for s in extra_suffixes]
     try:

@@ -1,0 +1,88 @@
+"""Split every wedge (wedge or wedge18) into 3 tetrahedra (tetra or tetra10), conformingly.
+
+Rule (Dompierre et al. 1999): each quad face is cut by the diagonal through its smallest global
+vertex id, so two wedges sharing a quad face, and a boundary quad facet, cut it the same way.
+Each wedge is first turned by one of its 6 orientation-preserving symmetries so that its smallest
+vertex is local 0; the face (1, 2, 5, 4) is then cut along (1, 5) or (2, 4).
+
+Quadratic split: each tet10 takes the wedge's corner and edge nodes, and for a cut diagonal the
+quad face node. This is *not* the same map as the wedge18's: a wedge18 is P2(triangle) x P2(axis)
+(degree up to 4), a tet10 is P2, and the biquadratic quad face restricted to its diagonal is a
+quartic curve that the tet edge only interpolates at the corners and the face node. But the
+boundary of the domain is kept exactly: wall facets are wedge triangles (tri6, taken node for
+node), and a planar cap quad9 is cut into two planar tri6 with the same outer edges. So the
+domain, its volume and its wall are unchanged; only the interior parametrisation differs, and
+det J of the new tets must be checked again (a strongly curved thin layer can invert them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.elements import EDGES, FACES
+from vascfem.model import CellBlock, VolumeMesh
+
+from .blocks import merge_by_type
+
+_TURNS = np.array([[0, 1, 2, 3, 4, 5], [1, 2, 0, 4, 5, 3], [2, 0, 1, 5, 3, 4],
+                   [3, 5, 4, 0, 2, 1], [4, 3, 5, 1, 0, 2], [5, 4, 3, 2, 1, 0]])
+"""Orientation-preserving wedge symmetries; row k puts local vertex k at position 0."""
+
+_TETS = np.array([[[0, 1, 2, 5], [0, 1, 5, 4], [0, 4, 5, 3]],
+                  [[0, 1, 2, 4], [0, 4, 2, 5], [0, 4, 5, 3]]])
+"""The 3 positive tets of a turned wedge: face (1,2,5,4) cut along (1,5), or along (2,4)."""
+
+
+def _pair_node() -> np.ndarray:
+    """Return the 6x6 table: wedge18 node of the edge or quad-face diagonal between two corners."""
+    table = np.full((6, 6), -1)
+    for k, (a, b) in enumerate(EDGES["wedge"]):
+        table[a, b] = table[b, a] = 6 + k
+    for k, (a, b, c, d) in enumerate(FACES["wedge"]):
+        table[a, c] = table[c, a] = table[b, d] = table[d, b] = 6 + len(EDGES["wedge"]) + k
+    return table
+
+
+_PAIR_NODE = _pair_node()
+
+
+def split_wedge_block(block: CellBlock) -> CellBlock:
+    """Return the tets (tetra or tetra10, 3 per wedge, same tags) of a wedge or wedge18 block."""
+    corners = block.data[:, :6]
+    turn = _TURNS[np.argmin(corners, axis=1)]
+    v = np.take_along_axis(corners, turn, axis=1)
+    along_15 = np.minimum(v[:, 1], v[:, 5]) < np.minimum(v[:, 2], v[:, 4])
+    local = np.take_along_axis(turn, _TETS[np.where(along_15, 0, 1)].reshape(len(v), 12), axis=1)
+    local = local.reshape(-1, 3, 4)
+    rows = np.arange(len(v))[:, None, None]
+    nodes = [block.data[rows, local]]
+    if block.type == "wedge18":
+        a, b = EDGES["tetra"].T
+        nodes.append(block.data[rows, _PAIR_NODE[local[:, :, a], local[:, :, b]]])
+    data = np.concatenate(nodes, axis=2).reshape(-1, 4 + 6 * (block.type == "wedge18"))
+    return CellBlock("tetra10" if block.type == "wedge18" else "tetra", data, np.repeat(block.tags, 3))
+
+
+def split_quad_block(block: CellBlock) -> CellBlock:
+    """Return the 2 triangles (triangle or triangle6) of each quad or quad9, cut through its
+    smallest vertex, orientation kept."""
+    m = np.argmin(block.data[:, :4], axis=1)[:, None]
+    c = lambda k: np.take_along_axis(block.data, (m + k) % 4, axis=1)[:, 0]  # noqa: E731
+    first = [c(0), c(1), c(2)]
+    second = [c(0), c(2), c(3)]
+    if block.type == "quad9":
+        e = lambda k: np.take_along_axis(block.data, 4 + (m + k) % 4, axis=1)[:, 0]  # noqa: E731
+        centre = block.data[:, 8]
+        first += [e(0), e(1), centre]
+        second += [centre, e(2), e(3)]
+    data = np.stack([np.stack(first, 1), np.stack(second, 1)], axis=1).reshape(-1, len(first))
+    return CellBlock("triangle6" if block.type == "quad9" else "triangle", data, np.repeat(block.tags, 2))
+
+
+def split_prisms(mesh: VolumeMesh) -> VolumeMesh:
+    """Return the all-tetrahedral mesh: wedges split into 3 tets, quad facets into 2 triangles,
+    same points (corner vertices still first), same ids and names."""
+    cells = [split_wedge_block(b) if b.type in ("wedge", "wedge18") else b for b in mesh.cells]
+    facets = [split_quad_block(b) if b.type in ("quad", "quad9") else b for b in mesh.facets]
+    return VolumeMesh(mesh.points, merge_by_type(cells), merge_by_type(facets), mesh.order,
+                      mesh.n_vertices, dict(mesh.facet_names), dict(mesh.cell_names))

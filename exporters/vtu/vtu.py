@@ -1,0 +1,137 @@
+"""VTU writer and reader through VTK's own classes (vtkXMLUnstructuredGridWriter/Reader).
+
+One grid holds the volume cells and the boundary facets, VMTK-style: `CellEntityIds` is the
+boundary id on facets and 0 on volume cells; `RegionIds` is the region id on volume cells and 0
+on facets. Field data: `FacetNames` / `RegionNames` ("id=name" strings), `NumberOfVertices`,
+`ElementOrder`, and `StageLog` (JSON) when a log is given. Node order: `node_order` "vtk" row.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import vtk
+from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+
+from vascfem.atomic import atomic_output
+from vascfem.elements import N_NODES, QUADRATIC
+from vascfem.errors import BadInputError
+from vascfem.model import CellBlock, VolumeMesh
+
+from ..names import cell_names, facet_names
+from ..node_order import from_format, to_format
+from ..blocks import vertices_first
+
+VTK_TYPES = {"triangle": 5, "quad": 9, "tetra": 10, "wedge": 13,
+             "triangle6": 22, "quad9": 28, "tetra10": 24, "wedge18": 32}
+"""meshio cell type name -> VTK cell type id."""
+
+MESHIO_TYPES = {v: k for k, v in VTK_TYPES.items()}
+
+
+def _int_array(name, values):
+    arr = numpy_to_vtk(np.ascontiguousarray(values, dtype=np.int32), deep=1)
+    arr.SetName(name)
+    return arr
+
+
+def _string_array(name, strings):
+    arr = vtk.vtkStringArray()
+    arr.SetName(name)
+    for s in strings:
+        arr.InsertNextValue(s)
+    return arr
+
+
+def to_grid(mesh: VolumeMesh, log=None) -> vtk.vtkUnstructuredGrid:
+    """Return a vtkUnstructuredGrid of the cells and facets of `mesh` in VTK node order."""
+    blocks = mesh.cells + mesh.facets
+    grid = vtk.vtkUnstructuredGrid()
+    points = vtk.vtkPoints()
+    points.SetData(numpy_to_vtk(mesh.points, deep=1))
+    grid.SetPoints(points)
+    conn = np.concatenate([to_format(b.data, b.type, "vtk").ravel() for b in blocks])
+    sizes = np.concatenate([np.full(len(b.data), N_NODES[b.type]) for b in blocks])
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    cell_array = vtk.vtkCellArray()
+    cell_array.SetData(numpy_to_vtkIdTypeArray(offsets.astype(np.int64), deep=1),
+                       numpy_to_vtkIdTypeArray(conn.astype(np.int64), deep=1))
+    types = np.concatenate([np.full(len(b.data), VTK_TYPES[b.type], np.uint8) for b in blocks])
+    grid.SetCells(numpy_to_vtk(types, deep=1, array_type=vtk.VTK_UNSIGNED_CHAR), cell_array)
+    n_cells = sum(len(b.data) for b in mesh.cells)
+    tags = np.concatenate([b.tags for b in blocks])
+    is_cell = np.arange(len(tags)) < n_cells
+    grid.GetCellData().AddArray(_int_array("CellEntityIds", np.where(is_cell, 0, tags)))
+    grid.GetCellData().AddArray(_int_array("RegionIds", np.where(is_cell, tags, 0)))
+    fd = grid.GetFieldData()
+    fd.AddArray(_string_array("FacetNames", [f"{k}={v}" for k, v in facet_names(mesh).items()]))
+    fd.AddArray(_string_array("RegionNames", [f"{k}={v}" for k, v in cell_names(mesh).items()]))
+    fd.AddArray(_int_array("NumberOfVertices", [mesh.n_vertices]))
+    fd.AddArray(_int_array("ElementOrder", [mesh.order]))
+    if log is not None:
+        fd.AddArray(_string_array("StageLog", [json.dumps(log, default=str)]))
+    return grid
+
+
+def write(path, mesh: VolumeMesh, *, log=None, binary: bool = True) -> None:
+    """Write `mesh` as a .vtu (appended binary, zlib-compressed unless `binary` is False: ASCII)."""
+    grid = to_grid(mesh, log)
+    with atomic_output(path) as tmp:
+        writer = vtk.vtkXMLUnstructuredGridWriter()
+        writer.SetFileName(str(tmp))
+        writer.SetInputData(grid)
+        if binary:
+            writer.SetDataModeToAppended()
+            writer.SetCompressorTypeToZLib()
+        else:
+            writer.SetDataModeToAscii()
+        if not writer.Write():
+            raise BadInputError(f"VTK could not write {path}; check free space and permissions")
+
+
+def _names(fd, name) -> dict[int, str]:
+    arr = fd.GetAbstractArray(name)
+    if arr is None:
+        return {}
+    pairs = [arr.GetValue(i).split("=", 1) for i in range(arr.GetNumberOfValues())]
+    return {int(k): v for k, v in pairs}
+
+
+def read(path) -> VolumeMesh:
+    """Return the volume mesh in a .vtu file (ours, or VMTK's: volume cells with CellEntityIds 0)."""
+    if not Path(path).is_file():
+        raise BadInputError(f"cannot read {path}: no such file")
+    reader = vtk.vtkXMLUnstructuredGridReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    grid = reader.GetOutput()
+    if grid.GetNumberOfCells() == 0:
+        raise BadInputError(f"{path} holds no cells; is it a VTK XML unstructured grid?")
+    points = vtk_to_numpy(grid.GetPoints().GetData()).astype(np.float64)
+    types = vtk_to_numpy(grid.GetCellTypes() if vtk.vtkVersion.GetVTKMajorVersion() * 100
+                         + vtk.vtkVersion.GetVTKMinorVersion() >= 906 else grid.GetCellTypesArray())
+    offsets = vtk_to_numpy(grid.GetCells().GetOffsetsArray())
+    conn = vtk_to_numpy(grid.GetCells().GetConnectivityArray())
+    cd = grid.GetCellData()
+    entity = vtk_to_numpy(cd.GetArray("CellEntityIds")) if cd.GetArray("CellEntityIds") else np.zeros(len(types))
+    region = vtk_to_numpy(cd.GetArray("RegionIds")) if cd.GetArray("RegionIds") else np.ones(len(types))
+    cells, facets = [], []
+    for code in np.unique(types):
+        if code not in MESHIO_TYPES:
+            continue
+        kind = MESHIO_TYPES[code]
+        sel = np.flatnonzero(types == code)
+        data = conn[offsets[sel][:, None] + np.arange(N_NODES[kind])]
+        volume = kind in ("tetra", "wedge", "tetra10", "wedge18")
+        (cells if volume else facets).append(
+            CellBlock(kind, from_format(data, kind, "vtk"), (region if volume else entity)[sel]))
+    if not cells:
+        raise BadInputError(f"{path} holds no volume cells (tetra/wedge, linear or quadratic)")
+    points, (cells, facets), n_vertices = vertices_first(points, [cells, facets])
+    order = 2 if any(b.type in QUADRATIC.values() for b in cells) else 1
+    fd = grid.GetFieldData()
+    return VolumeMesh(points, cells, facets, order=order, n_vertices=n_vertices,
+                      facet_names=_names(fd, "FacetNames"), cell_names=_names(fd, "RegionNames") or
+                      {1: "core", 2: "boundary_layer"})

@@ -1,0 +1,5 @@
+"""XDMF 3 + HDF5: the FEniCS profile (DOLFINx-ready, all tetrahedra) and the hybrid profile (Mixed)."""
+
+from .xdmf import PROFILES, write
+
+__all__ = ["PROFILES", "write"]
