@@ -61,6 +61,12 @@ def run_batch(args):
     return summary, "\n".join(lines)
 
 
+def run_verify(args):
+    from verification.command import run
+
+    return run(args)
+
+
 def run_demo(args):
     from .example import run_demo as demo
 
@@ -72,6 +78,7 @@ COMMANDS = {
     "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
     "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
+    "verify": (run_verify, "verify a volume mesh: Jacobians, quality, deviation from T0; JSON + HTML report"),
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
@@ -82,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (func, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(func=func)
-        add_common(p)
+        if name != "verify":
+            add_common(p)
         if name in ("info", "mesh"):
             add_surface_options(p)
         if name == "mesh":
@@ -95,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--workers", type=int, default=2, help="local Dask workers (default 2)")
             p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler, tcp://host:port")
             p.add_argument("--timeout", type=float, default=1800.0, help="seconds per case attempt (default 1800)")
+        if name == "verify":
+            from verification.command import add_options as add_verify_options
+
+            add_verify_options(p)
         if name == "demo":
             p.add_argument("-o", "--output", default="vascfem-demo", help="output folder (default vascfem-demo)")
     return parser
@@ -118,7 +130,7 @@ def main(argv=None) -> int:
               "This is a bug in vascfem; rerun with VASCFEM_DEBUG=1 for details and report it.",
               file=sys.stderr)
         return 1
-    if args.json:
+    if args.json in (True, "-"):
         print(json.dumps(summary, indent=2, default=_jsonable))
     else:
         print(text)

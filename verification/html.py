@@ -16,6 +16,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from .gates import GATES  # noqa: E402
+
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; }
 h1 { font-size: 1.4em; } h2 { font-size: 1.15em; margin-top: 1.6em; }
@@ -102,8 +104,6 @@ def render_html(report: dict) -> str:
         if g["passed"] is False:
             out.append(f"<h2>Failing items of gate {e(g['name'])}</h2>" + _items_table(g["items"]))
     limits: dict[str, list[float]] = {}
-    from .report import GATES
-
     for g in report["gates"]:
         if g["limit"] is not None:
             for p in GATES[g["name"]][2]:

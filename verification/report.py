@@ -22,48 +22,13 @@ from vascfem.model import WALL_ID, Surface, VolumeMesh
 from .boundary import boundary_faces
 from .conformity import conformity_metrics
 from .deviation import deviation_metrics
+from .gates import DEFAULT_THRESHOLDS, evaluate_gates
 from .jacobian import jacobian_bounds
 from .layers import layer_summary
 from .metric import Metric, summarize
 from .quality import quality_metrics
 from .valence import valence_metric, valence_stats
 from .volume import volume_summary
-
-DEFAULT_THRESHOLDS = {
-    "min_jacobian": 0.0,
-    "min_scaled_jacobian": None,
-    "min_radius_ratio": None,
-    "min_dihedral": None,
-    "max_dihedral": None,
-    "min_wedge_shape": None,
-    "max_aspect_ratio": None,
-    "max_deviation": None,
-    "max_deviation_rel": 0.2,
-    "min_layer_coverage": None,
-    "max_volume_error": None,
-}
-"""Gate thresholds; None switches a gate off. Distances in mesh units (mm), angles in degrees."""
-
-GATES = {
-    "valid": ("min_jacobian", "min", ["jacobian_min."], True),
-    "scaled_jacobian": ("min_scaled_jacobian", "min", ["scaled_jacobian."], False),
-    "radius_ratio": ("min_radius_ratio", "min", ["tet_radius_ratio"], False),
-    "min_dihedral": ("min_dihedral", "min", ["tet_min_dihedral"], False),
-    "max_dihedral": ("max_dihedral", "max", ["tet_max_dihedral"], False),
-    "wedge_shape": ("min_wedge_shape", "min", ["wedge_shape"], False),
-    "aspect_ratio": ("max_aspect_ratio", "max", ["wall_aspect_ratio"], False),
-    "deviation": ("max_deviation", "max", ["deviation_wall_to_reference", "deviation_reference_to_wall"], False),
-    "deviation_rel": ("max_deviation_rel", "max",
-                      ["deviation_wall_to_reference_rel", "deviation_reference_to_wall_rel"], False),
-    "layer_coverage": ("min_layer_coverage", "min", ["layer_coverage"], False),
-    "volume_error": ("max_volume_error", "max", ["abs_volume_error"], False),
-}
-"""Gate name -> (threshold key, "min"/"max" bound on the values, metric names (a trailing "." is a
-prefix), strict). "valid" requires every certified lower bound of det J to be > 0."""
-
-N_LISTED = 20
-"""Offending items listed per failed gate."""
-
 
 def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
     """Return per cell block the certified lower bound of det J and lower / upper (a lower bound of
@@ -158,41 +123,6 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
         "stages": [{"name": r.name, "seconds": r.seconds, "params": r.params, "counts": r.counts} for r in log or []],
         "notes": notes,
     })
-
-
-def evaluate_gates(metrics: dict[str, Metric], scalars: dict[str, float], limits: dict) -> list[dict]:
-    """Return one row per gate: rule, worst value, passed (None when off or nothing to measure), and
-    the offending items, worst first."""
-    rows = []
-    for name, (key, bound, names, strict) in GATES.items():
-        limit = limits.get(key)
-        op = (">" if strict else "≥") if bound == "min" else "≤"
-        rule = f"{bound} {op} {limit}"
-        row = {"name": name, "threshold": key, "limit": limit, "rule": rule, "passed": None, "value": None,
-               "failures": 0, "items": []}
-        chosen = [m for n, m in metrics.items() if any(n == p or (p.endswith(".") and n.startswith(p)) for p in names)]
-        values = [s for n, s in scalars.items() if n in names]
-        if limit is None or not (chosen or values):
-            rows.append(row)
-            continue
-        worst, offending = [], []
-        for m in chosen:
-            v = m.values
-            bad = ~((v > limit) if strict else (v >= limit)) if bound == "min" else ~(v <= limit)
-            if len(v):
-                worst.append(np.nanmin(v) if bound == "min" else np.nanmax(v))
-            order = m.worst(len(v))
-            offending += m.entries(order[bad[order]][:N_LISTED])
-            row["failures"] += int(bad.sum())
-        for s in values:
-            worst.append(s)
-            ok = (s > limit if strict else s >= limit) if bound == "min" else s <= limit
-            row["failures"] += int(not ok)
-        row["value"] = float(min(worst) if bound == "min" else max(worst)) if worst else None
-        row["passed"] = row["failures"] == 0
-        row["items"] = offending[:N_LISTED]
-        rows.append(row)
-    return rows
 
 
 def _jsonable(value):
