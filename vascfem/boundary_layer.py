@@ -1,0 +1,364 @@
+"""The prismatic boundary layer: N sublayers of wedges grown inward from the wall triangles.
+
+Every wall vertex v gets N copies x_v + s_k·T_v·d_v (k = 1..N) along the smoothed inward normal d_v,
+with total thickness T_v = thickness × (mean incident wall edge length) and cumulative fractions s_k
+of a geometric series thinnest at the wall: t_k ∝ q^(N-1-k), k = 0 at the wall. Rim vertices (wall ∩
+cap) move inside their cap plane, so the sidewall quads of the layer lie in the cap and carry its id;
+the cap's interior vertices follow by the harmonic extension of the rim displacement, so the cap
+triangles meet the inner rim. Where the layer would tangle (non-positive prism Jacobian, inverted
+or intersecting inner surface, too close to the opposite wall) the thickness is reduced locally and
+smoothly; the report says how many vertices were reduced and by how much.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
+
+from .errors import BadInputError, MeshingError
+from .model import WALL_ID, Surface
+from .topology import edge_valence, signed_volume, triangle_normals, unique_edges
+
+OPPOSITE_WALL_FRACTION = 0.4
+"""The layer may fill at most this fraction of the distance to the opposite wall along d_v."""
+
+GRADATION = 0.3
+"""Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u)."""
+
+MIN_INNER_AREA_RATIO = 0.1
+"""An inner-surface triangle smaller than this fraction of its wall triangle counts as tangled."""
+
+
+@dataclass
+class BoundaryLayer:
+    """The grown layer: points (original points first, cap interiors moved in plane, then N·|W|
+    layer points), wedges per sublayer, the inner closed surface the core fills, and the facets."""
+
+    points: np.ndarray
+    wedges: np.ndarray
+    """(N·m_wall, 6) in the internal order: bottom (0, 1, 2) toward top (3, 4, 5), layer by layer."""
+    inner: Surface
+    """The closed surface bounding the core: the top of the layer plus the cap interiors (ids kept)."""
+    wall_triangles: np.ndarray
+    cap_triangles: np.ndarray
+    cap_ids: np.ndarray
+    quads: np.ndarray
+    """(N·rim edges, 4) sidewall quads at the caps, outward."""
+    quad_ids: np.ndarray
+    report: dict
+
+
+def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 0.25, ratio: float = 0.75,
+                        smoothing: int = 5, min_factor: float = 0.1, max_iterations: int = 12) -> BoundaryLayer:
+    """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
+
+    Raises BadInputError for an open or inward surface, MeshingError when the layer cannot fit
+    anywhere with at least `min_factor` of the requested thickness.
+    """
+    if n_layers < 1 or thickness <= 0 or ratio <= 0:
+        raise BadInputError(f"boundary layer needs n_layers >= 1, thickness > 0, ratio > 0 "
+                            f"(got {n_layers}, {thickness}, {ratio})")
+    check_closed(surface)
+    x, tri, ids = surface.points, surface.triangles, surface.ids
+    wall = ids == WALL_ID
+    wall_tri = tri[wall]
+    verts = np.unique(wall_tri)
+    pos = np.full(len(x), -1, dtype=np.int64)
+    pos[verts] = np.arange(len(verts))
+    cap_of = rim_caps(surface)
+    planes = cap_planes(surface)
+    rim = np.where(cap_of[verts] > 0)[0]
+    rim_normal = np.array([planes[c][1] for c in cap_of[verts[rim]]]).reshape(-1, 3)
+
+    edges, _ = unique_edges(wall_tri)
+    pe = pos[edges]
+    d = smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, smoothing)
+    h = mean_edge_length(x, edges, pe, len(verts))
+    nominal = thickness * h
+    reach = ray_distance(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
+    total = np.minimum(nominal, OPPOSITE_WALL_FRACTION * reach)
+    total = graded(total, pe)
+
+    fractions = layer_fractions(n_layers, ratio)
+    caps = ~wall
+    cap_tri_orig = tri[caps]
+    for iteration in range(1, max_iterations + 1):
+        layer = _assemble(x, verts, pos, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of, planes)
+        bad = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, len(verts))
+        if not bad.any():
+            break
+        total[bad] *= 0.5
+        total = graded(total, pe)
+    else:
+        raise MeshingError(f"boundary layer still tangled at {int(bad.sum())} wall vertices after "
+                           f"{max_iterations} reductions, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
+                           "try a smaller --bl-thickness or --boundary-layer 0")
+    factor = total / nominal
+    worst = int(np.argmin(factor))
+    if factor[worst] < min_factor:
+        raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
+                           f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
+                           f"near {np.round(x[verts[worst]], 4).tolist()}); try a smaller --bl-thickness")
+    reduced = factor < 1.0 - 1e-12
+    layer.report = {
+        "bl_layers": int(n_layers),
+        "bl_thickness_fraction": float(thickness),
+        "bl_ratio": float(ratio),
+        "bl_first_layer_fraction": float(fractions[0]),
+        "bl_iterations": iteration,
+        "bl_vertices_reduced": int(reduced.sum()),
+        "bl_triangles_reduced": int(reduced[pos[wall_tri]].any(axis=1).sum()),
+        "bl_min_factor": float(factor[worst]),
+        "bl_min_factor_at": np.round(x[verts[worst]], 6).tolist(),
+        "bl_mean_thickness": float(total.mean()),
+    }
+    return layer
+
+
+def check_closed(surface: Surface) -> None:
+    """Raise BadInputError unless every edge has two triangles, oriented consistently and outward."""
+    edges, _, count = edge_valence(surface.triangles)
+    open_edges = edges[count != 2]
+    if len(open_edges):
+        raise BadInputError(f"surface is not closed: {len(open_edges)} edges without exactly two triangles, "
+                            f"e.g. at {np.round(surface.points[open_edges[0, 0]], 4).tolist()}; cap the openings first")
+    half = np.stack([surface.triangles, np.roll(surface.triangles, -1, axis=1)], axis=2).reshape(-1, 2)
+    _, count = np.unique(half, axis=0, return_counts=True)
+    if (count > 1).any():
+        raise BadInputError(f"surface orientation is inconsistent: {int((count > 1).sum())} edges run the same way "
+                            "in both their triangles; reorient the triangles consistently")
+    if signed_volume(surface.points, surface.triangles) <= 0:
+        raise BadInputError("surface normals point inward (enclosed volume <= 0); reorient the surface")
+
+
+def rim_caps(surface: Surface) -> np.ndarray:
+    """Return per point the cap id of the cap it borders when it is also a wall point, else 0."""
+    n = surface.n_points
+    on_wall = np.zeros(n, dtype=bool)
+    on_wall[surface.triangles[surface.ids == WALL_ID].ravel()] = True
+    cap_of = np.zeros(n, dtype=np.int64)
+    caps = surface.ids != WALL_ID
+    cap_pts = surface.triangles[caps].ravel()
+    cap_id = np.repeat(surface.ids[caps], 3)
+    cap_of[cap_pts] = cap_id
+    conflict = np.zeros(n, dtype=bool)
+    conflict[cap_pts[cap_of[cap_pts] != cap_id]] = True
+    if conflict.any():
+        raise BadInputError(f"two caps share a vertex at {np.round(surface.points[np.argmax(conflict)], 4).tolist()}")
+    cap_of[~on_wall] = 0
+    return cap_of
+
+
+def cap_planes(surface: Surface) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Return cap id -> (centroid, outward unit normal) of the cap triangles (area weighted)."""
+    planes = {}
+    for c in np.unique(surface.ids[surface.ids != WALL_ID]):
+        t = surface.triangles[surface.ids == c]
+        n = triangle_normals(surface.points, t).sum(axis=0)
+        planes[int(c)] = (surface.points[np.unique(t)].mean(axis=0), n / np.linalg.norm(n))
+    return planes
+
+
+def layer_fractions(n_layers: int, ratio: float) -> np.ndarray:
+    """Return the cumulative thickness fractions s_1..s_N: t_k ∝ q^(N-1-k), s_N = 1."""
+    t = ratio ** (n_layers - 1 - np.arange(n_layers, dtype=float))
+    return np.cumsum(t) / t.sum()
+
+
+def smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, iterations) -> np.ndarray:
+    """Return the unit inward directions per wall vertex: area-weighted normals, Laplacian smoothed,
+    rim directions projected into their cap plane."""
+    n = np.zeros((len(verts), 3))
+    tn = triangle_normals(x, wall_tri)
+    for k in range(3):
+        np.add.at(n, pos[wall_tri[:, k]], -tn)
+    d = _in_plane(_unit(n), rim, rim_normal)
+    deg = np.bincount(pe.ravel(), minlength=len(verts))[:, None]
+    for _ in range(iterations):
+        s = np.zeros_like(d)
+        np.add.at(s, pe[:, 0], d[pe[:, 1]])
+        np.add.at(s, pe[:, 1], d[pe[:, 0]])
+        d = _in_plane(_unit(0.5 * d + 0.5 * s / deg), rim, rim_normal)
+    return d
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _in_plane(d, rim, rim_normal) -> np.ndarray:
+    """Return d with the rim rows projected onto their cap plane and renormalised."""
+    d = d.copy()
+    p = d[rim] - np.einsum("ij,ij->i", d[rim], rim_normal)[:, None] * rim_normal
+    d[rim] = _unit(p)
+    return d
+
+
+def mean_edge_length(x, edges, pe, n) -> np.ndarray:
+    """Return per wall vertex the mean length of its incident wall edges."""
+    length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+    total = np.bincount(pe.ravel(), weights=np.repeat(length, 2), minlength=n)
+    return total / np.bincount(pe.ravel(), minlength=n)
+
+
+def graded(total: np.ndarray, pe: np.ndarray, max_sweeps: int = 50) -> np.ndarray:
+    """Return total reduced until no neighbour is more than (1 + GRADATION) times thicker."""
+    total = total.copy()
+    for _ in range(max_sweeps):
+        limit = total.copy()
+        np.minimum.at(limit, pe[:, 0], (1 + GRADATION) * total[pe[:, 1]])
+        np.minimum.at(limit, pe[:, 1], (1 + GRADATION) * total[pe[:, 0]])
+        if np.array_equal(limit, total):
+            break
+        total = limit
+    return total
+
+
+def ray_distance(x, wall_tri, origin, direction, verts, length, chunk: int = 400_000) -> np.ndarray:
+    """Return per ray the distance to the first wall triangle not incident to its vertex hit within
+    `length`, inf when none (Möller–Trumbore over KD-tree candidates)."""
+    p = x[wall_tri]
+    centre = p.mean(axis=1)
+    radius = np.linalg.norm(p - centre[:, None], axis=2).max()
+    near = cKDTree(centre).query_ball_point(origin + 0.5 * length[:, None] * direction, 0.5 * length + radius)
+    counts = np.fromiter((len(a) for a in near), dtype=np.int64, count=len(near))
+    ray = np.repeat(np.arange(len(near)), counts)
+    cand = np.fromiter((i for a in near for i in a), dtype=np.int64, count=counts.sum())
+    hit = np.full(len(origin), np.inf)
+    for s in range(0, len(ray), chunk):
+        r, c = ray[s:s + chunk], cand[s:s + chunk]
+        keep = (wall_tri[c] != verts[r][:, None]).all(axis=1)
+        r, c = r[keep], c[keep]
+        np.minimum.at(hit, r, _ray_triangle(origin[r], direction[r], p[c]))
+    return hit
+
+
+def _ray_triangle(o, d, tri) -> np.ndarray:
+    """Return the ray parameter t > 0 of the hit of o + t·d with each triangle, inf when none."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    pv = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, pv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        tv = o - tri[:, 0]
+        u = np.einsum("ij,ij->i", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        v = np.einsum("ij,ij->i", d, qv) * inv
+        t = np.einsum("ij,ij->i", e2, qv) * inv
+    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+    ok = (np.abs(det) > 1e-9 * scale) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return np.where(ok, t, np.inf)
+
+
+def _assemble(x, verts, pos, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of, planes) -> BoundaryLayer:
+    """Return the layer for given per-vertex thicknesses (no checks)."""
+    n, nw, nl = len(x), len(verts), len(fractions)
+    points = np.concatenate([x] + [x[verts] + (s * total)[:, None] * d for s in fractions])
+    level = np.empty((nl + 1, n), dtype=np.int64)
+    level[0] = np.arange(n)
+    for k in range(1, nl + 1):
+        level[k] = level[0]
+        level[k, verts] = n + (k - 1) * nw + np.arange(nw)
+    a, b, c = wall_tri.T
+    wedges = np.concatenate([np.stack([level[k - 1, a], level[k - 1, c], level[k - 1, b],
+                                       level[k, a], level[k, c], level[k, b]], axis=1) for k in range(1, nl + 1)])
+    points[:n] = move_cap_interiors(x, cap_tri, points[level[nl]], cap_of)
+    top_cap = level[nl][cap_tri]
+    inner = Surface(points, np.concatenate([level[nl][wall_tri], top_cap]),
+                    np.concatenate([np.full(len(wall_tri), WALL_ID), cap_ids]))
+    quads, quad_ids = sidewall_quads(wall_tri, cap_of, level)
+    return BoundaryLayer(points, wedges, inner, wall_tri, top_cap, cap_ids, quads, quad_ids, {})
+
+
+def move_cap_interiors(x, cap_tri, x_top, cap_of) -> np.ndarray:
+    """Return the original points with the cap-interior points moved by the harmonic extension
+    (uniform graph Laplacian over the cap triangles) of the rim displacement x_top - x."""
+    out = x.copy()
+    if len(cap_tri) == 0:
+        return out
+    edges, _ = unique_edges(cap_tri)
+    inner = np.setdiff1d(np.unique(cap_tri), np.where(cap_of > 0)[0])
+    if len(inner) == 0:
+        return out
+    n = len(x)
+    w = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    lap = sp.diags(np.asarray(w.sum(axis=1)).ravel()) - w
+    rim = np.where(cap_of > 0)[0]
+    disp_rim = x_top[rim] - x[rim]
+    rhs = -lap[inner][:, rim] @ disp_rim
+    disp = spsolve(lap[inner][:, inner].tocsc(), rhs)
+    out[inner] += disp.reshape(-1, 3)
+    return out
+
+
+def sidewall_quads(wall_tri, cap_of, level) -> tuple[np.ndarray, np.ndarray]:
+    """Return the outward sidewall quads of the layer on the rim edges and their cap ids.
+
+    A wall triangle (a, b, c) is outward, so along its rim edge (a, b) the outward quad of the
+    wedge stack is (a_{k-1}, a_k, b_k, b_{k-1}).
+    """
+    half = np.stack([wall_tri, np.roll(wall_tri, -1, axis=1)], axis=2).reshape(-1, 2)
+    rim = (cap_of[half[:, 0]] > 0) & (cap_of[half[:, 0]] == cap_of[half[:, 1]])
+    half = half[rim]
+    nl = len(level) - 1
+    quads = np.concatenate([np.stack([level[k - 1, half[:, 0]], level[k, half[:, 0]],
+                                      level[k, half[:, 1]], level[k - 1, half[:, 1]]], axis=1)
+                            for k in range(1, nl + 1)]) if len(half) else np.zeros((0, 4), dtype=np.int64)
+    return quads, np.tile(cap_of[half[:, 0]], nl)
+
+
+def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, n_wall) -> np.ndarray:
+    """Return per wall vertex whether a prism at it is not certified positive or the inner surface
+    is inverted, shrunk below MIN_INNER_AREA_RATIO, or self-intersecting there."""
+    from .intersections import self_intersections
+
+    nt = len(wall_tri)
+    bad_tri = (wedge_jacobian_lower_bound(layer.points, layer.wedges) <= 0).reshape(-1, nt).any(axis=0)
+    n0 = triangle_normals(x, wall_tri)
+    n1 = triangle_normals(layer.points, layer.inner.triangles[:nt])
+    dots = np.einsum("ij,ij->i", n0, n1)
+    bad_tri |= dots <= MIN_INNER_AREA_RATIO * np.einsum("ij,ij->i", n0, n0)
+    bad = np.zeros(n_wall, dtype=bool)
+    bad[pos[wall_tri[bad_tri]].ravel()] = True
+    cap_n = triangle_normals(layer.points, layer.cap_triangles)
+    flipped_cap = np.einsum("ij,ij->i", cap_n, triangle_normals(x, cap_tri)) <= 0
+    if flipped_cap.any():
+        raise MeshingError(f"cap re-triangulation inverted {int(flipped_cap.sum())} cap triangles (cap ids "
+                           f"{np.unique(layer.cap_ids[flipped_cap]).tolist()}); try a smaller --bl-thickness")
+    if not bad.any():
+        hits = np.unique(self_intersections(layer.inner))
+        wall_hits = hits[hits < nt]
+        bad[pos[wall_tri[wall_hits]].ravel()] = True
+        if len(hits) and not bad.any():
+            raise MeshingError(f"inner surface of the boundary layer self-intersects at cap triangles only "
+                               f"({len(hits)}); try a smaller --bl-thickness")
+    return bad
+
+
+def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return a certified lower bound of det J per linear wedge (Gmsh order, ζ from bottom to top).
+
+    det J is linear in the triangle coordinates and quadratic in ζ, so its minimum over the
+    wedge is the minimum over the three vertical edges, bounded by the Bézier coefficients
+    f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic.
+    """
+    f = wedge_edge_jacobians(points, wedges)
+    bezier = np.stack([f[:, 0], 2 * f[:, 1] - 0.5 * (f[:, 0] + f[:, 2]), f[:, 2]], axis=1)
+    return bezier.min(axis=(1, 2))
+
+
+def wedge_edge_jacobians(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return det J (w, 3 ζ ∈ {0, ½, 1}, 3 vertical edges) per linear wedge."""
+    p = points[wedges]
+    a0, b0 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    a1, b1 = p[:, 4] - p[:, 3], p[:, 5] - p[:, 3]
+    vertical = p[:, 3:] - p[:, :3]
+    out = np.empty((len(wedges), 3, 3))
+    for i, z in enumerate((0.0, 0.5, 1.0)):
+        n = np.cross((1 - z) * a0 + z * a1, (1 - z) * b0 + z * b1)
+        out[:, i] = np.einsum("wj,wkj->wk", n, vertical)
+    return out
