@@ -40,6 +40,28 @@ def run_info(args):
     return summary, format_description(summary)
 
 
+def run_centerlines(args):
+    from .centerline_io import write_centerlines
+    from .centerlines import compute_centerlines
+    from .pipeline import load_model
+
+    model = load_model(args.surface, scale=args.scale or 1.0, inlet=args.inlet, subdivide=args.subdivide or 0)
+    with model.stage("centerlines") as counts:
+        cl = compute_centerlines(model.capped, model.openings)
+        counts.update(lines=cl.n_lines, points=len(cl.points))
+    write_centerlines(args.output, cl)
+    lengths = cl.line_lengths()
+    summary = {"output": args.output, "lines": cl.n_lines, "points": len(cl.points),
+               "line_lengths": lengths.tolist(), "radius_min": float(cl.radius.min()),
+               "radius_max": float(cl.radius.max()), "seconds": model.log[-1].seconds, "warnings": model.warnings}
+    text = "\n".join([f"wrote {args.output}: {cl.n_lines} centerline(s), {len(cl.points)} points, "
+                      f"radius {cl.radius.min():.3g}-{cl.radius.max():.3g}, in {model.log[-1].seconds:.1f} s"]
+                     + [f"  line {k}: inlet -> {o.name}, {length:.2f} long" for k, (o, length) in
+                        enumerate(zip(sorted((o for o in model.openings if o.role != "inlet"), key=lambda o: o.cap_id), lengths))]
+                     + [f"warning: {w}" for w in model.warnings])
+    return summary, text
+
+
 def run_mesh(args):
     from .mesh_command import run
 
@@ -76,6 +98,7 @@ def run_demo(args):
 
 COMMANDS = {
     "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
+    "centerlines": (run_centerlines, "compute the centerlines of a vessel surface; write a VMTK-compatible .vtp"),
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
     "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
     "verify": (run_verify, "verify a volume mesh: Jacobians, quality, deviation from T0; JSON + HTML report"),
@@ -91,8 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         if name != "verify":
             add_common(p)
-        if name in ("info", "mesh"):
+        if name in ("info", "mesh", "centerlines"):
             add_surface_options(p)
+        if name == "centerlines":
+            p.add_argument("-o", "--output", required=True, metavar="CL.vtp",
+                           help="output centerlines (.vtp .vtk .npz .csv)")
         if name == "mesh":
             from .mesh_command import add_options
 

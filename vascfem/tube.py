@@ -1,0 +1,135 @@
+"""The tube function of a centerline: for each point, the nearest centerline sphere in power distance.
+
+A centerline is a polyline of spheres (p_k, r_k), i.e. a line (x, y, z, i·r) in 4-D. For one segment
+(p0, r0)–(p1, r1) and a point x (DESIGN.md, the seed's Eq. 7–8 with the square the print lacks):
+
+    τ = [(p1−p0)·(x−p0) + r0·(r1−r0)] / [|p1−p0|² − (r1−r0)²],  clamped to [0, 1],
+    c = p0 + τ·Δp,  r = r0 + τ·Δr,  F = |x − c|² − r².
+
+F(τ) is a quadratic in τ with leading coefficient |Δp|² − Δr². When that is positive, the clamped τ is
+the exact minimiser over the segment. When it is ≤ 0 (one sphere inside the next) F is concave or
+linear and its minimum is at an endpoint: we evaluate both and keep the smaller (VMTK picks one
+silently). The tube function is min F over all segments; D_c = |x − c*| and R_c = r* there.
+
+Pruning: segments are grouped into chunks of CHUNK consecutive segments of one line; a chunk's
+bounding ball (centre C, radius ρ) and largest radius R bound F from below by max(0, |x−C|−ρ)² − R²,
+and a chunk (then a segment, with its own ball) is skipped when that bound is not below the best F
+found so far. The first candidate is the segment whose midpoint is nearest (KD-tree), so the bound
+is tight from the start. The kernel is one numba loop over points (parallel), exact, not approximate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+CHUNK = 16
+"""Consecutive segments per pruning chunk."""
+
+
+@dataclass
+class TubeResult:
+    """Per query point: F, D_c, R_c, the minimising segment, its τ, and the centre c* there."""
+
+    value: np.ndarray
+    distance: np.ndarray
+    radius: np.ndarray
+    segment: np.ndarray
+    tau: np.ndarray
+    closest: np.ndarray
+
+
+@numba.njit(cache=True, inline="always")
+def _segment_power(x, p0, r0, p1, r1):
+    """Return (F, τ): the minimum over τ ∈ [0, 1] of |x − c(τ)|² − r(τ)² on one segment."""
+    d0, d1, d2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    e0, e1, e2 = x[0] - p0[0], x[1] - p0[1], x[2] - p0[2]
+    dr = r1 - r0
+    denom = d0 * d0 + d1 * d1 + d2 * d2 - dr * dr
+    if denom > 0.0:
+        tau = (d0 * e0 + d1 * e1 + d2 * e2 + r0 * dr) / denom
+        tau = min(max(tau, 0.0), 1.0)
+    else:
+        f0 = e0 * e0 + e1 * e1 + e2 * e2 - r0 * r0
+        g0, g1, g2 = x[0] - p1[0], x[1] - p1[1], x[2] - p1[2]
+        f1 = g0 * g0 + g1 * g1 + g2 * g2 - r1 * r1
+        tau = 0.0 if f0 <= f1 else 1.0
+    a0, a1, a2 = e0 - tau * d0, e1 - tau * d1, e2 - tau * d2
+    r = r0 + tau * dr
+    return a0 * a0 + a1 * a1 + a2 * a2 - r * r, tau
+
+
+@numba.njit(cache=True, inline="always")
+def _ball_bound(x, centre, rho, rmax):
+    """Return the lower bound max(0, |x − C| − ρ)² − R² of F over a ball of segments."""
+    d = np.sqrt((x[0] - centre[0]) ** 2 + (x[1] - centre[1]) ** 2 + (x[2] - centre[2]) ** 2) - rho
+    d = max(d, 0.0)
+    return d * d - rmax * rmax
+
+
+@numba.njit(cache=True, parallel=True)
+def _tube_kernel(x, start, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax):
+    """Return (F, segment, τ) per point: the exact minimum over all segments, with ball pruning."""
+    n, n_seg = len(x), len(p0)
+    best_f = np.empty(n)
+    best_s = np.empty(n, dtype=np.int64)
+    best_t = np.empty(n)
+    for i in numba.prange(n):
+        xi = x[i]
+        s = start[i]
+        f, t = _segment_power(xi, p0[s], r0[s], p1[s], r1[s])
+        for c in range(len(chunk_c)):
+            if _ball_bound(xi, chunk_c[c], chunk_rho[c], chunk_rmax[c]) >= f:
+                continue
+            for k in range(c * CHUNK, min((c + 1) * CHUNK, n_seg)):
+                if _ball_bound(xi, mid[k], half[k], seg_rmax[k]) >= f:
+                    continue
+                fk, tk = _segment_power(xi, p0[k], r0[k], p1[k], r1[k])
+                if fk < f:
+                    f, t, s = fk, tk, k
+        best_f[i], best_s[i], best_t[i] = f, s, t
+    return best_f, best_s, best_t
+
+
+def centerline_segments(cl) -> np.ndarray:
+    """Return the segments (s, 2) of all lines of `cl` as pairs of point indices, line by line."""
+    pairs = [np.stack([line[:-1], line[1:]], axis=1) for line in cl.lines if len(line) > 1]
+    return np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 2), dtype=np.int64)
+
+
+def tube_function(points, cl) -> TubeResult:
+    """Return the tube function of centerlines `cl` at `points`: F = min_segments |x−c(τ)|² − r(τ)², with D_c, R_c."""
+    x = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    seg = centerline_segments(cl)
+    if len(seg) == 0:
+        raise ValueError("tube_function needs centerlines with at least one segment")
+    cp = np.ascontiguousarray(cl.points, dtype=np.float64)
+    cr = np.ascontiguousarray(cl.radius, dtype=np.float64)
+    p0, p1, r0, r1 = cp[seg[:, 0]], cp[seg[:, 1]], cr[seg[:, 0]], cr[seg[:, 1]]
+    mid = 0.5 * (p0 + p1)
+    half = 0.5 * np.linalg.norm(p1 - p0, axis=1)
+    seg_rmax = np.maximum(r0, r1)
+    chunk_c, chunk_rho, chunk_rmax = _chunk_balls(p0, p1, seg_rmax)
+    start = cKDTree(mid).query(x, k=1, workers=-1)[1].astype(np.int64) if len(x) else np.zeros(0, np.int64)
+    f, s, t = _tube_kernel(x, start, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax)
+    c = p0[s] + t[:, None] * (p1[s] - p0[s])
+    r = r0[s] + t * (r1[s] - r0[s])
+    return TubeResult(value=f, distance=np.linalg.norm(x - c, axis=1), radius=r, segment=s, tau=t, closest=c)
+
+
+def _chunk_balls(p0, p1, seg_rmax):
+    """Return (centres, radii, largest sphere radius) of the balls holding each chunk of CHUNK segments."""
+    n = len(p0)
+    group = np.arange(n) // CHUNK
+    n_chunk = group[-1] + 1
+    counts = np.bincount(group, minlength=n_chunk)[:, None]
+    centre = (np.add.reduceat(p0, np.arange(0, n, CHUNK)) + np.add.reduceat(p1, np.arange(0, n, CHUNK))) / (2 * counts)
+    reach = np.maximum(np.linalg.norm(p0 - centre[group], axis=1), np.linalg.norm(p1 - centre[group], axis=1))
+    rho = np.zeros(n_chunk)
+    np.maximum.at(rho, group, reach)
+    rmax = np.zeros(n_chunk)
+    np.maximum.at(rmax, group, seg_rmax)
+    return np.ascontiguousarray(centre), rho, rmax
