@@ -15,9 +15,10 @@ def triangle_edges(triangles: np.ndarray) -> np.ndarray:
 
 def unique_edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (edges (e, 2) with e[:,0] < e[:,1], inverse (3m,) mapping half-edge -> edge)."""
-    half = np.sort(triangle_edges(triangles), axis=1)
-    edges, inverse = np.unique(half, axis=0, return_inverse=True)
-    return edges, inverse.ravel()
+    half = np.sort(triangle_edges(triangles), axis=1).astype(np.int64)
+    n = int(half.max()) + 1 if len(half) else 1
+    key, inverse = np.unique(half[:, 0] * n + half[:, 1], return_inverse=True)  # same order as axis=0
+    return np.stack([key // n, key % n], axis=1), inverse.ravel()
 
 
 def edge_valence(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,87 @@
+"""Self-intersections of a triangle surface: candidate pairs from a KD-tree of bounding spheres,
+then an exact-predicate segment/triangle test, all vectorised.
+
+Two non-coplanar triangles intersect exactly when an edge of one crosses the other (the ends of
+their common segment lie on their edges). A crossing is counted only where the orientation
+signs are strict, so triangles that merely touch at a shared vertex or edge do not count;
+triangles sharing an edge are skipped, and coplanar overlaps are not detected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+CHUNK = 200_000
+"""Candidate pairs tested per batch (bounds the memory of the vectorised test)."""
+
+
+def self_intersections(surface) -> np.ndarray:
+    """Return the (k, 2) ids (i < j) of triangle pairs that cross each other."""
+    pairs = candidate_pairs(surface.points, surface.triangles)
+    hits = [pairs[i:i + CHUNK][_pairs_cross(surface.points, surface.triangles, pairs[i:i + CHUNK])]
+            for i in range(0, len(pairs), CHUNK)]
+    return np.concatenate(hits) if hits else np.zeros((0, 2), dtype=np.int64)
+
+
+def candidate_pairs(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the (c, 2) pairs i < j whose bounding boxes overlap and that share no edge.
+
+    Found as pairs of bounding spheres (centre = centroid, radius = largest centroid-to-vertex
+    distance) that overlap, then kept where the axis-aligned boxes overlap too.
+    """
+    if len(triangles) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    p = points[triangles]
+    centre = p.mean(axis=1)
+    radius = np.linalg.norm(p - centre[:, None], axis=2).max(axis=1)
+    tree = cKDTree(centre)
+    typical = np.quantile(radius, 0.99)
+    pairs = [tree.query_pairs(2.0 * typical, output_type="ndarray")]
+    big = np.where(radius > typical)[0]
+    for i in big:  # the few oversized triangles get their own, wider search
+        near = np.asarray(tree.query_ball_point(centre[i], radius[i] + radius.max()), dtype=np.int64)
+        pairs.append(np.stack([np.full(len(near), i), near], axis=1))
+    pairs = np.sort(np.concatenate(pairs), axis=1)
+    dist = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
+    pairs = pairs[(dist <= radius[pairs[:, 0]] + radius[pairs[:, 1]]) & (pairs[:, 0] != pairs[:, 1])]
+    key = np.unique(pairs @ np.array([len(triangles), 1]))
+    pairs = np.stack([key // len(triangles), key % len(triangles)], axis=1)
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    boxes = ((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]])).all(axis=1)
+    pairs = pairs[boxes]
+    shared = (triangles[pairs[:, 0]][:, :, None] == triangles[pairs[:, 1]][:, None, :]).sum(axis=(1, 2))
+    return pairs[shared < 2]
+
+
+def _orient(a, b, c, d) -> np.ndarray:
+    """Return sign of det[b - a, c - a, d - a] (6 × the signed volume of the tetrahedron abcd)."""
+    return np.sign(np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a))
+
+
+def _segments_cross(p, q, a, b, c) -> np.ndarray:
+    """Return whether segment pq crosses triangle abc strictly (ends on opposite sides, inside)."""
+    sides = _orient(a, b, c, p) * _orient(a, b, c, q) < 0
+    s1, s2, s3 = _orient(p, q, a, b), _orient(p, q, b, c), _orient(p, q, c, a)
+    return sides & (s1 != 0) & (s1 == s2) & (s2 == s3)
+
+
+def _pairs_cross(points, triangles, pairs) -> np.ndarray:
+    """Return, per pair, whether an edge of either triangle crosses the other.
+
+    Pairs with one triangle strictly on one side of the other's plane are ruled out first.
+    """
+    ta, tb = points[triangles[pairs[:, 0]]], points[triangles[pairs[:, 1]]]
+    apart = np.zeros(len(pairs), dtype=bool)
+    for u, v in ((ta, tb), (tb, ta)):
+        normal = np.cross(u[:, 1] - u[:, 0], u[:, 2] - u[:, 0])
+        side = np.sign(np.einsum("ijk,ik->ij", v - u[:, :1], normal))
+        apart |= (side[:, 0] != 0) & (side[:, 0] == side[:, 1]) & (side[:, 1] == side[:, 2])
+    ta, tb = ta[~apart], tb[~apart]
+    hit = np.zeros(len(ta), dtype=bool)
+    for u, v in ((ta, tb), (tb, ta)):
+        for k in range(3):
+            hit |= _segments_cross(u[:, k], u[:, (k + 1) % 3], v[:, 0], v[:, 1], v[:, 2])
+    out = np.zeros(len(pairs), dtype=bool)
+    out[~apart] = hit
+    return out
