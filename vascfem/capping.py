@@ -4,9 +4,11 @@ Each opening is closed by a planar disc in the rim's Newell plane (through the o
 normal to its outward normal). The rim vertices of the working surface are moved onto that plane
 (T0 is never touched: the capped surface is a new one); a warning gives the amount when it exceeds
 `PLANAR_WARN` of the radius. The disc is meshed by gmsh (geo kernel, Frontal-Delaunay) in the
-plane's 2-D frame: every rim segment is one mesh edge (a transfinite line of 2 nodes), the mesh
-size at a rim point is the mean length of its two rim edges, so the cap shares exactly the rim
-vertices with the wall and its triangles are near-equilateral rather than a fan of slivers.
+plane's 2-D frame: every rim segment is one mesh edge (a transfinite line of 2 nodes), so the cap
+shares exactly the rim vertices with the wall; the mesh size grows from each rim edge's length
+inward (`SIZE_GROWTH`), so its triangles are near-equilateral rather than a fan of slivers. Rims
+whose consecutive edges differ in length by large factors (raw marching-cubes cuts) still give
+some poor triangles next to the shortest edges.
 Cap triangles get the opening's cap id and face out of the vessel (+normal).
 """
 
@@ -25,6 +27,10 @@ from .topology import triangle_normals
 
 PLANAR_WARN = 0.01
 """Rim points farther than this × radius from the cap plane are moved with a warning."""
+
+SIZE_GROWTH = 0.5
+"""Cap mesh size h(x) = min(mean rim edge, min_i (l_i + SIZE_GROWTH·|x − m_i|)) over rim edges i
+of length l_i and midpoint m_i: equilateral triangles on every rim edge, graded inward."""
 
 
 @contextmanager
@@ -67,10 +73,15 @@ def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     n = len(uv)
     edge = np.linalg.norm(np.roll(uv, -1, axis=0) - uv, axis=1)
-    size = 0.5 * (edge + np.roll(edge, 1))
+    middle = 0.5 * (uv + np.roll(uv, -1, axis=0))
+    largest = float(edge.mean())
+
+    def size(dim, tag, x, y, z, lc):
+        return float(min(largest, np.min(edge + SIZE_GROWTH * np.hypot(middle[:, 0] - x, middle[:, 1] - y))))
+
     with gmsh_session("vascfem_cap") as gmsh:
         geo = gmsh.model.geo
-        pts = [geo.addPoint(u, v, 0.0, s) for (u, v), s in zip(uv.tolist(), size.tolist())]
+        pts = [geo.addPoint(u, v, 0.0) for u, v in uv.tolist()]
         lines = [geo.addLine(pts[i], pts[(i + 1) % n]) for i in range(n)]
         surface = geo.addPlaneSurface([geo.addCurveLoop(lines)])
         geo.synchronize()
@@ -78,9 +89,10 @@ def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             gmsh.model.mesh.setTransfiniteCurve(line, 2)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.option.setNumber("Mesh.Smoothing", 5)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
-        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 1)
+        gmsh.model.mesh.setSizeCallback(size)
         try:
             gmsh.model.mesh.generate(2)
         except Exception as err:  # gmsh raises a bare Exception with its log message
