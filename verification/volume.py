@@ -78,10 +78,11 @@ def flux(x: np.ndarray, face_type: str) -> np.ndarray:
     else:
         basis, grad = quad_basis(QUAD_POINTS, x.shape[1]), quad_basis_grad(QUAD_POINTS, x.shape[1])
         weights = QUAD_WEIGHTS
-    pos = np.einsum("kn,mnj->mkj", basis, x)
-    d = np.einsum("knd,mnj->mkdj", grad, x)
+    k = len(weights)
+    pos = basis @ x
+    d = (np.ascontiguousarray(grad.transpose(0, 2, 1)).reshape(2 * k, -1) @ x).reshape(len(x), k, 2, 3)
     n = np.cross(d[:, :, 0], d[:, :, 1])
-    return np.einsum("mkj,mkj,k->m", pos, n, weights) / 3.0
+    return ((pos * n).sum(axis=2) @ weights) / 3.0
 
 
 def volume_summary(mesh: VolumeMesh, boundary: Boundary, reference=None) -> dict:
