@@ -1,0 +1,277 @@
+"""Surface checking and repair: the real vessels, the raw aneurysm, and hand-made defects."""
+
+import json
+
+import numpy as np
+import pytest
+
+from vascfem.check import (check_surface, closed_volume, describe_surface, format_description, guess_units,
+                           repair_surface)
+from vascfem.errors import BadInputError
+from vascfem.intersections import self_intersections
+from vascfem.model import Surface
+from vascfem.openings import find_openings
+from vascfem.surface_io import read_surface, write_surface
+from vascfem.topology import boundary_loops, edge_valence, signed_volume, triangle_components
+
+INWARD = {"carotid_bifurcation.stl", "abdominal_aorta.stl", "abdominal_aorta_capped.stl"}
+
+
+def icosphere(level=2, radius=1.0, centre=(0.0, 0.0, 0.0)) -> Surface:
+    """Return an outward unit icosphere (20·4^level triangles), scaled and moved."""
+    g = (1 + 5 ** 0.5) / 2
+    p = np.array([[-1, g, 0], [1, g, 0], [-1, -g, 0], [1, -g, 0], [0, -1, g], [0, 1, g], [0, -1, -g], [0, 1, -g],
+                  [g, 0, -1], [g, 0, 1], [-g, 0, -1], [-g, 0, 1]], float)
+    t = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+                  [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5],
+                  [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    for _ in range(level):
+        e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+        edges, inv = np.unique(e, axis=0, return_inverse=True)
+        mid = len(p) + inv.ravel().reshape(3, -1).T
+        p = np.vstack([p, p[edges].mean(axis=1)])
+        a, b, c = t.T
+        ab, bc, ca = mid.T
+        t = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    p = p / np.linalg.norm(p, axis=1, keepdims=True)
+    return Surface(p * radius + np.asarray(centre), t)
+
+
+def tube(radius=1.0, length=6.0, n_around=24, n_along=20) -> Surface:
+    """Return an open, outward cylinder along z with two open ends."""
+    a = 2 * np.pi * np.arange(n_around) / n_around
+    z = np.linspace(0, length, n_along + 1)
+    p = np.stack([np.tile(radius * np.cos(a), len(z)), np.tile(radius * np.sin(a), len(z)),
+                  np.repeat(z, n_around)], axis=1)
+    i, j = np.meshgrid(np.arange(n_around), np.arange(n_along), indexing="ij")
+    v00 = j * n_around + i
+    v10 = j * n_around + (i + 1) % n_around
+    v01, v11 = v00 + n_around, v10 + n_around
+    t = np.concatenate([np.stack([v00, v10, v11], -1).reshape(-1, 3), np.stack([v00, v11, v01], -1).reshape(-1, 3)])
+    return Surface(p, t)
+
+
+def assert_clean_topology(s: Surface):
+    _, _, count = edge_valence(s.triangles)
+    assert count.max() <= 2
+    assert triangle_components(s.triangles)[0] == 1
+    assert closed_volume(s) > 0
+
+
+# ---------------------------------------------------------------- the real vessels
+
+def _real_surfaces():
+    from conftest import MANIFEST
+    return [(m["id"], srf["file"]) for m in MANIFEST["models"] for srf in m["surfaces"]
+            if srf["file"] != "cerebral_aneurysm_raw.stl"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model_id,name", _real_surfaces())
+def test_real_surface_checks_clean(data_dir, manifest, model_id, name):
+    model = manifest[model_id]
+    stats = next(s["stats"] for s in model["surfaces"] if s["file"] == name)
+    raw = read_surface(data_dir / name, scale=model["scale_to_mm"])
+    surface, report = repair_surface(raw, source=name)
+    if name in INWARD:
+        assert len(report.repairs) == 1 and "inward" in report.repairs[0]
+        assert closed_volume(raw) < 0
+        np.testing.assert_array_equal(surface.triangles, raw.triangles[:, ::-1])
+    else:
+        assert report.repairs == []
+        np.testing.assert_array_equal(surface.triangles, raw.triangles)
+    assert closed_volume(surface) > 0
+    assert report.units is None
+    assert triangle_components(surface.triangles)[0] == stats["connected_components"]
+    assert len(boundary_loops(surface.triangles)) == stats["boundary_loops"]
+    if stats["boundary_loops"] == 0:
+        assert signed_volume(surface.points, surface.triangles) == pytest.approx(-stats["signed_volume_mm3"], rel=1e-4)
+    assert report.counts["near_degenerate"] == stats["tris_min_angle_below_1deg"]
+
+
+@pytest.mark.slow
+def test_metres_file_gets_a_scale_hint(data_dir):
+    _, warnings = check_surface(read_surface(data_dir / "carotid_bifurcation.stl"), source="carotid")
+    assert any("--scale 1000" in w for w in warnings)
+
+
+@pytest.mark.slow
+def test_raw_aneurysm_is_repaired_to_the_five_ends(data_dir, manifest):
+    raw = read_surface(data_dir / "cerebral_aneurysm_raw.stl", scale=1000)
+    surface, report = repair_surface(raw, source="raw")
+    assert sum("double-sided fin" in r for r in report.repairs) == 1
+    trims = [r for r in report.repairs if "ragged" in r]
+    assert len(trims) == 5 and all("(" in r for r in trims)
+    assert len(report.repairs) == 6
+    assert_clean_topology(surface)
+    assert len(self_intersections(surface)) == 0
+    stats = manifest["cerebral_aneurysm"]["surfaces"][0]["stats"]
+    found = find_openings(surface)
+    assert len(found) == 5 == stats["boundary_loops"]
+    centres = np.array([o.center for o in found])
+    for loop in stats["loops"]:
+        centre, radius = np.array(loop["center"]) * 1000, loop["mean_radius_mm"]
+        k = np.argmin(np.linalg.norm(centres - centre, axis=1))
+        assert np.linalg.norm(centres[k] - centre) < 0.25 * radius
+        assert found[k].radius == pytest.approx(radius, rel=0.1)
+        assert found[k].normal @ np.array(loop["normal_outward"]) > 0.95
+
+
+@pytest.mark.slow
+def test_describe_real_surface_is_json(data_dir):
+    summary = describe_surface(data_dir / "carotid_bifurcation.stl", scale=1000)
+    json.dumps(summary)
+    assert summary["components"] == 1 and summary["genus"] == 0 and summary["euler_characteristic"] == -1
+    assert [o["role"] for o in summary["openings"]] == ["inlet", "outlet", "outlet"]
+    assert summary["openings"][0]["radius"] == pytest.approx(2.5, rel=0.01)
+    text = format_description(summary)
+    assert "inward" in text and "outward normal" in text and "[2] outlet" in text
+
+
+@pytest.mark.slow
+def test_describe_closed_surface_says_no_openings(data_dir):
+    summary = describe_surface(data_dir / "abdominal_aorta_capped.stl")
+    assert summary["openings"] == [] and summary["closed"] and summary["genus"] == 0
+    assert "no openings" in format_description(summary)
+
+
+# ---------------------------------------------------------------- hand-made defects
+
+def test_clean_sphere_needs_nothing():
+    s = icosphere(2)
+    out, warnings = check_surface(s)
+    assert warnings == []
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_flipped_triangle_is_reoriented():
+    s = icosphere(2)
+    t = s.triangles.copy()
+    t[7] = t[7, ::-1]
+    out, report = repair_surface(Surface(s.points, t))
+    assert report.counts["inconsistent_edges"] == 3
+    assert len(report.repairs) == 1 and "reoriented 1 triangle" in report.repairs[0]
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_inward_sphere_is_turned_outward():
+    s = icosphere(2)
+    out, report = repair_surface(Surface(s.points, s.triangles[:, ::-1]))
+    assert "inward" in report.repairs[0]
+    assert signed_volume(out.points, out.triangles) == pytest.approx(signed_volume(s.points, s.triangles))
+    assert signed_volume(out.points, out.triangles) > 4.0
+
+
+def test_inward_open_tube_is_turned_outward_and_keeps_its_ends():
+    s = tube()
+    out, report = repair_surface(Surface(s.points, s.triangles[:, ::-1]))
+    assert len(report.repairs) == 1 and "closed by fans" in report.repairs[0]
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+    assert report.counts["holes_filled"] == 0 and len(boundary_loops(out.triangles)) == 2
+    assert closed_volume(out) == pytest.approx(np.pi * 6.0, rel=0.02)
+
+
+def test_two_components_keep_the_largest():
+    big, small = icosphere(2), icosphere(1, radius=0.3, centre=(5, 0, 0))
+    both = Surface(np.vstack([big.points, small.points]), np.vstack([big.triangles, small.triangles + big.n_points]))
+    out, report = repair_surface(both)
+    assert report.counts["components_removed"] == 1
+    assert "2 separate pieces" in report.repairs[0] and "(5, " in report.repairs[0]
+    np.testing.assert_allclose(out.points, big.points)
+    assert out.n_triangles == big.n_triangles
+
+
+def test_repeated_vertex_triangle_is_removed():
+    s = icosphere(1)
+    t = np.vstack([s.triangles, [[3, 3, 5]]])
+    out, report = repair_surface(Surface(s.points, t))
+    assert "repeated vertex" in report.repairs[0]
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_zero_area_triangle_is_collapsed():
+    s = icosphere(2)
+    t = s.triangles
+    _, _, count = edge_valence(t)
+    a, b, c = t[0]
+    other = np.where((np.isin(t, [a, b]).sum(axis=1) == 2) & (np.arange(len(t)) != 0))[0][0]
+    m = s.n_points
+    points = np.vstack([s.points, 0.5 * (s.points[a] + s.points[b])])
+    tris = np.vstack([np.delete(t, 0, axis=0), [[a, m, c], [m, b, c], [a, b, m]]])
+    assert other >= 0
+    out, report = repair_surface(Surface(points, tris))
+    assert report.counts["degenerate_triangles"] == 1
+    assert "zero-area" in report.repairs[0]
+    assert_clean_topology(out)
+    assert len(boundary_loops(out.triangles)) == 0 and out.n_triangles == s.n_triangles
+
+
+def test_double_sided_fin_is_removed():
+    s = icosphere(2)
+    a, b, _ = s.triangles[0]
+    apex = len(s.points)
+    points = np.vstack([s.points, s.points[[a, b]].mean(axis=0) * 1.3])
+    tris = np.vstack([s.triangles, [[a, b, apex], [b, a, apex]]])
+    out, report = repair_surface(Surface(points, tris))
+    assert report.counts["nonmanifold_edges"] == 1
+    assert len(report.repairs) == 1 and "double-sided fin" in report.repairs[0]
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_spheres_touching_at_a_vertex_are_split_then_the_smaller_dropped():
+    big = icosphere(2)
+    small = icosphere(1, radius=0.5, centre=(1.5, 0, 0))
+    top = int(np.argmax(big.points[:, 0]))
+    touch = int(np.argmin(small.points[:, 0]))
+    small.points[touch] = big.points[top]
+    t_small = small.triangles + big.n_points
+    t_small[small.triangles == touch] = top
+    s = Surface(np.vstack([big.points, small.points]), np.vstack([big.triangles, t_small]))
+    out, report = repair_surface(s)
+    assert report.counts["nonmanifold_vertices"] == 1
+    assert any("non-manifold vertex" in r for r in report.repairs)
+    assert any("separate pieces" in r for r in report.repairs)
+    assert out.n_triangles == big.n_triangles
+    assert_clean_topology(out)
+
+
+def test_small_hole_in_the_wall_is_filled_but_ends_are_kept():
+    s = tube()
+    centre = s.n_points // 2
+    keep = ~np.isin(s.triangles, [centre]).any(axis=1)
+    out, report = repair_surface(Surface(s.points, s.triangles[keep]))
+    assert report.counts["holes_filled"] == 1 and "filled 1 hole" in report.repairs[0]
+    assert len(boundary_loops(out.triangles)) == 2
+    assert out.n_triangles == s.n_triangles
+
+
+def test_self_intersection_is_refused_with_a_place():
+    s = icosphere(2)
+    top = int(np.argmax(s.points[:, 2]))
+    s.points[top] = [0.0, 0.0, -1.5]
+    with pytest.raises(BadInputError, match=r"intersects itself.*triangles \d+ and \d+ near \("):
+        check_surface(s, source="bent.stl")
+
+
+def test_metres_vessel_gets_a_scale_warning():
+    s = tube(radius=0.002, length=0.03)
+    _, warnings = check_surface(s, source="m.stl")
+    assert warnings == [f"m.stl: {guess_units(s)}"]
+    assert "--scale 1000" in warnings[0]
+    assert guess_units(tube()) is None
+
+
+def test_self_intersections_of_two_crossing_triangles():
+    points = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 1]], float)
+    crossing = Surface(points, [[0, 1, 2], [3, 4, 5]])
+    np.testing.assert_array_equal(self_intersections(crossing), [[0, 1]])
+    touching = Surface(points, [[0, 1, 2], [0, 4, 5]])
+    assert len(self_intersections(touching)) == 0
+    assert len(self_intersections(icosphere(3))) == 0
+
+
+def test_written_and_read_back_sphere_checks_the_same(tmp_path):
+    s = icosphere(2, radius=3.0)
+    write_surface(tmp_path / "s.stl", s)
+    out, warnings = check_surface(read_surface(tmp_path / "s.stl"))
+    assert warnings == [] and out.n_triangles == s.n_triangles
