@@ -146,3 +146,16 @@ def test_real_surfaces_capped(data_dir, manifest):
             if ratio < 8:  # a rim with abrupt edge-length jumps bounds the angles any cap can have
                 assert angles[o.cap_id] > 20, report[-1]
     print("\n".join(report))
+
+
+def test_inside_a_callers_gmsh_session_only_our_model_goes():
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.model.add("callers")
+        s = frustum(n=12)
+        capped = cap_openings(s, assign_caps(find_openings(s)))
+        assert gmsh.isInitialized() and gmsh.model.getCurrent() == "callers"
+        assert "vascfem_cap" not in gmsh.model.list()
+    finally:
+        gmsh.finalize()
+    assert np.all(edge_valence(capped.triangles)[2] == 2)

@@ -37,14 +37,16 @@ of length l_i and midpoint m_i: equilateral triangles on every rim edge, graded 
 def gmsh_session(name: str):
     """Yield the gmsh module with a fresh model `name`, silent; finalize (or drop the model) on exit.
 
-    When gmsh is already initialised by the caller only our model is removed, else gmsh is
-    finalized, also after an exception.
+    When gmsh is already initialised by the caller, only our model is removed and the caller's
+    model made current again (options we set stay set); else gmsh is finalized, also after an
+    exception.
     """
     import gmsh
 
     owner = not gmsh.isInitialized()
     if owner:
         gmsh.initialize(readConfigFiles=False, interruptible=False)
+    callers_model = None if owner else gmsh.model.getCurrent()
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add(name)
@@ -54,6 +56,7 @@ def gmsh_session(name: str):
             gmsh.finalize()
         else:
             gmsh.model.remove()
+            gmsh.model.setCurrent(callers_model)
 
 
 def plane_frame(normal: np.ndarray) -> np.ndarray:
