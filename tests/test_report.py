@@ -262,3 +262,22 @@ def test_html_report_opens_in_chromium_and_shows_plots(meshes, tmp_path):
     image = imread(shot)[..., :3]
     bar_blue = np.all(np.abs(image - np.array([31, 119, 180]) / 255) < 0.03, axis=2)
     assert bar_blue.sum() > 2000
+
+
+def test_boundary_layer_of_a_tube_with_three_prism_layers(tmp_path):
+    """The exact P2 tube (tet10 core + 3 wedge18 rings of total thickness 0.25 · edge): every wall
+    facet stands on 3 layers, coverage 1, thickness ≈ 0.075 (centroids sit slightly inside r)."""
+    from verification.tube_mesh import quadratic_tube
+
+    mesh = quadratic_tube(radius=RADIUS, length=2.0, edge=0.3, n_layers=3, thickness=0.25)
+    t0 = _cylinder_t0(tmp_path / "t0.stl", n_along=20)
+    t0.points[:, 2] *= 2.0 / LENGTH
+    report = build_report(mesh, reference=t0, thresholds={"min_layer_coverage": 1.0})
+    assert report["passed"], report["failed"]
+    n_wall = int((mesh.facets[1].tags == 1).sum())
+    assert report["boundary_layer"]["layers"] == {"3": n_wall}
+    assert report["boundary_layer"]["coverage"] == 1.0
+    thickness = report["metrics"]["layer_thickness"]
+    assert 0.97 * 0.075 < thickness["min"] <= thickness["max"] < 0.075 + 1e-12
+    assert report["metrics"]["layer_count"]["min"] == 3
+    assert report["mesh"]["volume"] == pytest.approx(np.pi * RADIUS**2 * 2.0, rel=2e-3)
