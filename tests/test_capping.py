@@ -159,3 +159,12 @@ def test_inside_a_callers_gmsh_session_only_our_model_goes():
     finally:
         gmsh.finalize()
     assert np.all(edge_valence(capped.triangles)[2] == 2)
+
+
+def test_rim_that_cannot_be_flattened_is_refused():
+    s = frustum(n=20, r0=1.0, r1=1.0, height=3.0, rings=7)
+    top = np.flatnonzero(np.isclose(s.points[:, 2], 3.0))
+    s.points[top, 2] += 1.2 * np.cos(2 * np.pi * np.arange(20) / 20 * 2)
+    caps = assign_caps(find_openings(s))
+    with pytest.raises(BadInputError, match="turns .* wall triangle"):
+        cap_openings(s, caps, warn=lambda message: None)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import BadInputError, MeshingError
-from .model import Opening, Surface
+from .model import WALL_ID, Opening, Surface
 from .topology import triangle_normals
 
 PLANAR_WARN = 0.01
@@ -68,11 +68,12 @@ def plane_frame(normal: np.ndarray) -> np.ndarray:
     return np.stack([e1, np.cross(n, e1), n])
 
 
-def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mesh_disc(uv: np.ndarray, label: str = "a cap") -> tuple[np.ndarray, np.ndarray]:
     """Return (interior points (k, 2), triangles (m, 3)) of a 2-D polygon meshed by gmsh.
 
     Triangle indices < len(uv) are the polygon's own vertices (each polygon edge is one mesh
-    edge), larger ones point to the interior points; triangles are counter-clockwise.
+    edge), larger ones point to the interior points; triangles are counter-clockwise. `label`
+    names the cap in error messages.
     """
     n = len(uv)
     edge = np.linalg.norm(np.roll(uv, -1, axis=0) - uv, axis=1)
@@ -99,7 +100,7 @@ def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         try:
             gmsh.model.mesh.generate(2)
         except Exception as err:  # gmsh raises a bare Exception with its log message
-            raise MeshingError(f"gmsh could not mesh a cap ({err}); the rim may self-intersect "
+            raise MeshingError(f"gmsh could not mesh {label} ({err}); the rim may self-intersect "
                                "in its plane: check the opening with `vascfem info`") from None
         tags, coords, _ = gmsh.model.mesh.getNodes()
         _, elem_nodes = gmsh.model.mesh.getElementsByType(2, surface)
@@ -107,7 +108,7 @@ def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dist, nearest = cKDTree(uv).query(xy)
     on_rim = dist <= 1e-9 * max(edge.max(), 1e-300)
     if np.count_nonzero(on_rim) != n or len(np.unique(nearest[on_rim])) != n:
-        raise MeshingError(f"gmsh changed the rim of a cap ({np.count_nonzero(on_rim)} of {n} rim "
+        raise MeshingError(f"gmsh changed the rim of {label} ({np.count_nonzero(on_rim)} of {n} rim "
                            "nodes kept); the rim polygon may touch itself")
     local = np.where(on_rim, nearest, n + np.cumsum(~on_rim) - 1)
     index = np.zeros(int(tags.max()) + 1, dtype=np.int64)
@@ -122,36 +123,36 @@ def mesh_disc(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def cap_openings(surface: Surface, openings: list[Opening],
                  warn: Callable[[str], None] | None = None) -> Surface:
-    """Return the closed surface: `surface` (wall id 1) plus one flat cap per opening (id opening.cap_id).
+    """Return the closed surface: `surface` (all its triangles id 1) plus one flat cap per opening (id opening.cap_id).
 
     Rim vertices move onto their cap plane {x : (x − c)·n = 0}; moves beyond PLANAR_WARN × radius
     are reported through `warn` (default: warnings.warn). `surface` itself is not modified. Point
-data of cap interior points is the mean over the cap's rim.
+    data of cap interior points is the mean over the cap's rim.
     """
     warn = warn or (lambda message: warnings.warn(message, stacklevel=3))
     if any(o.cap_id < 2 for o in openings):
         raise BadInputError("cap_openings needs cap ids ≥ 2 on every opening: call assign_caps first")
     points = surface.points.copy()
-    new_points, new_triangles, new_ids = [points], [surface.triangles], [surface.ids]
-    n_total = len(points)
-    for k, o in enumerate(openings):
-        frame = plane_frame(o.normal)
+    frames = [plane_frame(o.normal) for o in openings]
+    for k, (o, frame) in enumerate(zip(openings, frames)):
         offset = (points[o.rim] - o.center) @ frame[2]
         moved = float(np.abs(offset).max())
         if moved > PLANAR_WARN * o.radius:
-            warn(f"opening {k} (cap id {o.cap_id}, centre {np.round(o.center, 3).tolist()}): the rim is "
-                 f"not planar; its points were moved by up to {moved:.4g} mm ({100 * moved / o.radius:.1f}% "
-                 "of the radius) onto the cap plane")
+            warn(f"{_label(k, o)}: the rim is not planar; its points were moved by up to {moved:.4g} mm "
+                 f"({100 * moved / o.radius:.1f}% of the radius) onto the cap plane")
         points[o.rim] -= offset[:, None] * frame[2]
-        uv = (points[o.rim] - o.center) @ frame[:2].T
-        interior_uv, local = mesh_disc(uv)
+    _check_wall_not_flipped(surface.points, points, surface.triangles)
+    new_points, new_triangles = [points], [surface.triangles]
+    new_ids = [np.full(surface.n_triangles, WALL_ID, dtype=np.int32)]
+    n_total = len(points)
+    for k, (o, frame) in enumerate(zip(openings, frames)):
+        interior_uv, local = mesh_disc((points[o.rim] - o.center) @ frame[:2].T, label=_label(k, o))
         global_id = np.concatenate([o.rim, n_total + np.arange(len(interior_uv))])
         new_points.append(o.center + interior_uv @ frame[:2])
         new_triangles.append(global_id[local])
         new_ids.append(np.full(len(local), o.cap_id, dtype=np.int32))
         n_total += len(interior_uv)
     points_all = np.concatenate(new_points)
-    _check_wall_not_flipped(surface.points, points, surface.triangles)
     counts = [len(p) for p in new_points[1:]]
     point_data = {name: np.concatenate([values] + [np.repeat(values[o.rim].mean(axis=0, keepdims=True), c, axis=0)
                                                    for o, c in zip(openings, counts)])
@@ -159,9 +160,14 @@ data of cap interior points is the mean over the cap's rim.
     return Surface(points_all, np.concatenate(new_triangles), np.concatenate(new_ids), point_data)
 
 
+def _label(k: int, o: Opening) -> str:
+    """Return how messages name opening k: its index, cap id and centre."""
+    return f"opening {k} (cap id {o.cap_id}, centre {np.round(o.center, 3).tolist()})"
+
+
 def _check_wall_not_flipped(before: np.ndarray, after: np.ndarray, triangles: np.ndarray) -> None:
     """Raise BadInputError when moving the rims onto their planes turned a wall triangle over."""
-    flipped = np.einsum("ij,ij->i", triangle_normals(before, triangles), triangle_normals(after, triangles)) <= 0
+    flipped = np.einsum("ij,ij->i", triangle_normals(before, triangles), triangle_normals(after, triangles)) < 0
     if flipped.any():
         t = int(np.flatnonzero(flipped)[0])
         raise BadInputError(
