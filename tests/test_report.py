@@ -281,3 +281,24 @@ def test_boundary_layer_of_a_tube_with_three_prism_layers(tmp_path):
     assert 0.97 * 0.075 < thickness["min"] <= thickness["max"] < 0.075 + 1e-12
     assert report["metrics"]["layer_count"]["min"] == 3
     assert report["mesh"]["volume"] == pytest.approx(np.pi * RADIUS**2 * 2.0, rel=2e-3)
+
+
+def test_verify_json_on_stdout_and_scale(meshes, capsys):
+    """`--json` without a file prints the report; `--scale 2` scales MESH and T0 alike (volume × 8,
+    relative deviation unchanged)."""
+    path = str(meshes["tet"][0])
+    assert main(["verify", path, "--reference", str(meshes["t0"]), "--json"]) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main(["verify", path, "--reference", str(meshes["t0"]), "--scale", "2", "--json", "-"]) == 0
+    scaled = json.loads(capsys.readouterr().out)
+    assert scaled["mesh"]["volume"] == pytest.approx(8 * plain["mesh"]["volume"])
+    rel = "deviation_wall_to_reference_rel"
+    assert scaled["metrics"][rel]["max"] == pytest.approx(plain["metrics"][rel]["max"], rel=1e-6)
+
+
+def test_verify_refuses_bad_input(tmp_path, capsys):
+    assert main(["verify", str(tmp_path / "missing.msh")]) == 2
+    assert "missing.msh" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(["verify", "x.msh", "--max-deviation-rel", "nonsense"])
+    assert stop.value.code == 2

@@ -40,7 +40,7 @@ class Metric:
         """Return {items, index, value, location} for the items at these positions."""
         return [
             {"items": self.items, "index": int(self.index[i]), "value": _num(self.values[i]),
-             "location": [round(float(c), 6) for c in self.locations[i]]}
+             "location": [float(c) for c in self.locations[i]]}
             for i in positions
         ]
 

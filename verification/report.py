@@ -126,7 +126,8 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
 
 
 def _jsonable(value):
-    """Return `value` with numpy scalars and arrays turned into Python numbers and lists."""
+    """Return `value` with numpy scalars and arrays turned into Python numbers and lists, and any
+    other object (a path, an option object) into its string."""
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -137,7 +138,9 @@ def _jsonable(value):
         value = value.item()
     if isinstance(value, float) and not np.isfinite(value):
         return None if np.isnan(value) else (1e300 if value > 0 else -1e300)
-    return value
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
 
 
 def write_json(path, report: dict) -> None:
