@@ -31,16 +31,15 @@ def loop_beta(valence: np.ndarray) -> np.ndarray:
 def crease_edges(triangles: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return (edges (e, 2), inverse (3m,) half-edge -> edge, crease flag per edge).
 
-    Crease: used by other than two triangles, or by triangles of different ids.
+    Crease: used by other than two triangles, or by triangles of different ids (their ids vary:
+    k·Σ id² ≠ (Σ id)² over the k triangles at the edge).
     """
     edges, inverse = unique_edges(triangles)
-    half_ids = np.repeat(ids, 3)
+    half_ids = np.repeat(ids.astype(np.float64), 3)
     count = np.bincount(inverse, minlength=len(edges))
-    lo = np.full(len(edges), np.iinfo(np.int32).max, dtype=np.int64)
-    hi = np.full(len(edges), np.iinfo(np.int32).min, dtype=np.int64)
-    np.minimum.at(lo, inverse, half_ids)
-    np.maximum.at(hi, inverse, half_ids)
-    return edges, inverse, (count != 2) | (lo != hi)
+    total = np.bincount(inverse, weights=half_ids, minlength=len(edges))
+    squares = np.bincount(inverse, weights=half_ids**2, minlength=len(edges))
+    return edges, inverse, (count != 2) | (count * squares != total**2)
 
 
 def subdivision_matrix(triangles: np.ndarray, ids: np.ndarray, n_points: int) -> tuple[sp.csr_matrix, np.ndarray]:
