@@ -248,7 +248,7 @@ def test_small_hole_in_the_wall_is_filled_but_ends_are_kept():
 def test_self_intersection_is_refused_with_a_place():
     s = icosphere(2)
     top = int(np.argmax(s.points[:, 2]))
-    s.points[top] = [0.0, 0.0, -1.5]
+    s.points[top] = [0.07, 0.04, -1.5]  # generic: through the far side
     with pytest.raises(BadInputError, match=r"intersects itself.*triangles \d+ and \d+ near \("):
         check_surface(s, source="bent.stl")
 

@@ -8,6 +8,7 @@ dropped.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,9 @@ def _read_meshio(path: Path):
     import meshio
 
     try:
-        mesh = meshio.read(path, file_format=MESHIO_SUFFIXES[path.suffix.lower()])
+        with warnings.catch_warnings():  # meshio warns (overflow) while probing garbage bytes
+            warnings.simplefilter("ignore")
+            mesh = meshio.read(path, file_format=MESHIO_SUFFIXES[path.suffix.lower()])
     except Exception as err:  # meshio raises many kinds on corrupt input
         raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({err})") from None
     blocks = [(i, c) for i, c in enumerate(mesh.cells) if c.type == "triangle"]
@@ -84,7 +87,12 @@ def _read_vtk(path: Path):
     else:
         reader = vtk.vtkGenericDataObjectReader()
     reader.SetFileName(str(path))
-    reader.Update()
+    shown = vtk.vtkObject.GetGlobalWarningDisplay()
+    vtk.vtkObject.GlobalWarningDisplayOff()  # a corrupt file is reported by our own one-line error
+    try:
+        reader.Update()
+    finally:
+        vtk.vtkObject.SetGlobalWarningDisplay(shown)
     data = reader.GetOutput() if path.suffix.lower() == ".vtp" else reader.GetOutputDataObject(0)
     if data is None or data.GetNumberOfPoints() == 0:
         raise BadInputError(f"{path}: not a readable {path.suffix} mesh (no points found)")
