@@ -87,8 +87,9 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     caps = ~wall
     cap_tri_orig = tri[caps]
     for iteration in range(1, max_iterations + 1):
+        _check_fit(total / nominal, min_factor, x[verts])
         layer = _assemble(x, verts, pos, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of, planes)
-        bad = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, len(verts))
+        bad = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
         if not bad.any():
             break
         total[bad] *= 0.5
@@ -99,10 +100,6 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
                            "try a smaller --bl-thickness or --boundary-layer 0")
     factor = total / nominal
     worst = int(np.argmin(factor))
-    if factor[worst] < min_factor:
-        raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
-                           f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
-                           f"near {np.round(x[verts[worst]], 4).tolist()}); try a smaller --bl-thickness")
     reduced = factor < 1.0 - 1e-12
     layer.report = {
         "bl_layers": int(n_layers),
@@ -117,6 +114,15 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
         "bl_mean_thickness": float(total.mean()),
     }
     return layer
+
+
+def _check_fit(factor: np.ndarray, min_factor: float, where: np.ndarray) -> None:
+    """Raise MeshingError when some vertex keeps less than min_factor of the requested thickness."""
+    worst = int(np.argmin(factor))
+    if factor[worst] < min_factor:
+        raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
+                           f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
+                           f"near {np.round(where[worst], 4).tolist()}); try a smaller --bl-thickness")
 
 
 def check_closed(surface: Surface) -> None:
@@ -311,31 +317,26 @@ def sidewall_quads(wall_tri, cap_of, level) -> tuple[np.ndarray, np.ndarray]:
     return quads, np.tile(cap_of[half[:, 0]], nl)
 
 
-def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, n_wall) -> np.ndarray:
-    """Return per wall vertex whether a prism at it is not certified positive or the inner surface
-    is inverted, shrunk below MIN_INNER_AREA_RATIO, or self-intersecting there."""
+def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -> np.ndarray:
+    """Return per wall vertex whether a prism at it is not certified positive, the inner surface is
+    inverted, shrunk below MIN_INNER_AREA_RATIO or self-intersecting there, or a cap triangle of its
+    cap turned over (rim_cap: cap id per wall vertex, 0 off the rim)."""
     from .intersections import self_intersections
 
     nt = len(wall_tri)
     bad_tri = (wedge_jacobian_lower_bound(layer.points, layer.wedges) <= 0).reshape(-1, nt).any(axis=0)
     n0 = triangle_normals(x, wall_tri)
     n1 = triangle_normals(layer.points, layer.inner.triangles[:nt])
-    dots = np.einsum("ij,ij->i", n0, n1)
-    bad_tri |= dots <= MIN_INNER_AREA_RATIO * np.einsum("ij,ij->i", n0, n0)
-    bad = np.zeros(n_wall, dtype=bool)
+    bad_tri |= np.einsum("ij,ij->i", n0, n1) <= MIN_INNER_AREA_RATIO * np.einsum("ij,ij->i", n0, n0)
+    bad = np.zeros(len(rim_cap), dtype=bool)
     bad[pos[wall_tri[bad_tri]].ravel()] = True
-    cap_n = triangle_normals(layer.points, layer.cap_triangles)
-    flipped_cap = np.einsum("ij,ij->i", cap_n, triangle_normals(x, cap_tri)) <= 0
-    if flipped_cap.any():
-        raise MeshingError(f"cap re-triangulation inverted {int(flipped_cap.sum())} cap triangles (cap ids "
-                           f"{np.unique(layer.cap_ids[flipped_cap]).tolist()}); try a smaller --bl-thickness")
+    turned = np.einsum("ij,ij->i", triangle_normals(layer.points, layer.cap_triangles),
+                       triangle_normals(x, cap_tri)) <= 0
+    bad |= np.isin(rim_cap, layer.cap_ids[turned]) & (rim_cap > 0)
     if not bad.any():
         hits = np.unique(self_intersections(layer.inner))
-        wall_hits = hits[hits < nt]
-        bad[pos[wall_tri[wall_hits]].ravel()] = True
-        if len(hits) and not bad.any():
-            raise MeshingError(f"inner surface of the boundary layer self-intersects at cap triangles only "
-                               f"({len(hits)}); try a smaller --bl-thickness")
+        bad[pos[wall_tri[hits[hits < nt]]].ravel()] = True
+        bad |= np.isin(rim_cap, layer.cap_ids[hits[hits >= nt] - nt]) & (rim_cap > 0)
     return bad
 
 

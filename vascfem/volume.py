@@ -46,6 +46,7 @@ def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, r
         raise BadInputError(f"volume_factor must be > 0 (got {volume_factor})")
     t0 = time.perf_counter()
     check_closed(surface)
+    check_no_self_intersections(surface)
     report: dict = {}
     if n_layers:
         layer = grow_boundary_layer(surface, n_layers, thickness, ratio)
@@ -59,7 +60,7 @@ def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, r
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
-    nodes, tets = tetrahedralize(inner, volume_factor, timeout=timeout)
+    nodes, tets = tetrahedralize(inner, volume_factor, timeout=timeout, check=False)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]
@@ -100,23 +101,18 @@ def _merge_blocks(cells: list[CellBlock]) -> list[CellBlock]:
 
 
 def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float = TETGEN_TIMEOUT,
-                   switches: str = TETGEN_SWITCHES) -> tuple[np.ndarray, np.ndarray]:
+                   switches: str = TETGEN_SWITCHES, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of TetGen on the closed surface: nodes[:k] are the k used surface points
     in increasing id order, tets positive; the boundary faces are exactly the input triangles.
 
-    Raises BadInputError when the surface self-intersects, MeshingError when TetGen fails,
-    crashes or exceeds `timeout` seconds.
+    Raises BadInputError when the surface self-intersects (tested unless `check` is False because
+    the caller has just tested it), MeshingError when TetGen fails, crashes or exceeds `timeout` s.
     """
-    from .intersections import self_intersections
-
+    if check:
+        check_no_self_intersections(surface)
     used, local = np.unique(surface.triangles, return_inverse=True)
     tri = local.reshape(-1, 3).astype(np.int32)
     pts = np.ascontiguousarray(surface.points[used])
-    crossing = self_intersections(Surface(pts, tri))
-    if len(crossing):
-        where = pts[tri[crossing[0, 0]]].mean(axis=0)
-        raise BadInputError(f"surface self-intersects: {len(crossing)} crossing triangle pairs, e.g. near "
-                            f"{np.round(where, 4).tolist()}; repair or remesh the surface before meshing")
     edges, _ = unique_edges(tri)
     h = np.linalg.norm(pts[edges[:, 0]] - pts[edges[:, 1]], axis=1)
     local_h = np.bincount(edges.ravel(), np.repeat(h, 2), len(pts)) / np.bincount(edges.ravel(), minlength=len(pts))
@@ -134,6 +130,17 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     if (vol <= 0).any():
         raise MeshingError(f"TetGen produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets.astype(np.int64)
+
+
+def check_no_self_intersections(surface: Surface) -> None:
+    """Raise BadInputError when two triangles of the surface cross each other."""
+    from .intersections import self_intersections
+
+    crossing = self_intersections(surface)
+    if len(crossing):
+        where = surface.points[surface.triangles[crossing[0, 0]]].mean(axis=0)
+        raise BadInputError(f"surface self-intersects: {len(crossing)} crossing triangle pairs, e.g. near "
+                            f"{np.round(where, 4).tolist()}; repair or remesh the surface before meshing")
 
 
 def _face_keys(faces: np.ndarray) -> np.ndarray:
@@ -201,12 +208,23 @@ def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
     """Return (faces used by one cell per type, count of faces used by more than two cells)."""
     out, bad = {}, 0
     for face_type, faces in cell_faces(cells).items():
-        key = np.sort(faces, axis=1)
-        _, inverse, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
-        out[face_type] = faces[count[inverse] == 1]
+        count = _face_multiplicity(np.sort(faces, axis=1))
+        out[face_type] = faces[count == 1]
         bad += int((count > 2).sum())
     return out, bad
+
+
+def _face_multiplicity(keys: np.ndarray) -> np.ndarray:
+    """Return per row how many rows of `keys` are equal to it (lexsort, then run lengths)."""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort(keys.T[::-1])
+    ordered = keys[order]
+    start = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
+    group = np.cumsum(start) - 1
+    count = np.empty(len(keys), dtype=np.int64)
+    count[order] = np.bincount(group)[group]
+    return count
 
 
 def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:

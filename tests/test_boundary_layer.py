@@ -1,0 +1,122 @@
+"""The prism boundary layer and the conforming prism split, on exact small cases and gmsh tubes."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from vascfem.boundary_layer import (
+    check_closed,
+    grow_boundary_layer,
+    layer_fractions,
+    wedge_jacobian_lower_bound,
+)
+from vascfem.errors import BadInputError, MeshingError
+from vascfem.model import CellBlock, Surface
+from vascfem.prism_split import split_quads, split_wedges
+from vascfem.volume import boundary_faces, tet_volumes, wedge_volumes
+
+from volume_fixtures import bent_tube, cylinder
+
+PRISM = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return cylinder(radius=1.0, length=3.0, size=0.25)
+
+
+def test_layer_fractions_are_the_geometric_series_thinnest_at_the_wall():
+    assert np.allclose(layer_fractions(2, 0.5), [1 / 3, 1])  # VMTK: T/3 at the wall, then 2T/3
+    t = 0.75 ** np.array([2, 1, 0])
+    assert np.allclose(layer_fractions(3, 0.75), np.cumsum(t) / t.sum())
+
+
+def test_wedge_volume_is_exact_on_a_frustum_and_bound_is_positive():
+    top = PRISM[:3] * 0.5 + [0.1, 0.2, 2.0]
+    points = np.concatenate([PRISM[:3], top])
+    a1, a2 = 0.5, 0.125
+    exact = 2.0 / 3.0 * (a1 + a2 + np.sqrt(a1 * a2))
+    assert wedge_volumes(points, np.arange(6)[None])[0] == pytest.approx(exact, rel=1e-12)
+    assert wedge_jacobian_lower_bound(points, np.arange(6)[None])[0] > 0
+    mirrored = np.array([[0, 2, 1, 3, 5, 4]])
+    assert wedge_jacobian_lower_bound(points, mirrored)[0] < 0
+
+
+def test_prism_split_is_positive_for_every_labelling_and_conforming():
+    # Relabel the unit prism with every assignment of global ids: the three tets stay positive.
+    for ids in itertools.permutations(range(6)):
+        ids = np.array(ids)
+        points = np.empty((6, 3))
+        points[ids] = PRISM
+        tets = split_wedges(ids[None])
+        assert tets.shape == (3, 4)
+        assert (tet_volumes(points, tets) > 0).all()
+        assert np.isclose(tet_volumes(points, tets).sum(), 0.5)
+    # Two prisms sharing the quad (1, 2, 5, 4) in every labelling: their split shares a diagonal.
+    points = np.concatenate([PRISM, [[1, 1, 0], [1, 1, 1]]])
+    wedges = np.array([[0, 1, 2, 3, 4, 5], [1, 6, 2, 4, 7, 5]])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        perm = rng.permutation(8)
+        tets = split_wedges(perm[wedges])
+        p = np.empty_like(points)
+        p[perm] = points
+        assert (tet_volumes(p, tets) > 0).all()
+        bnd, over = boundary_faces([CellBlock("tetra", tets, np.ones(len(tets)))])
+        assert over == 0 and len(bnd["triangle"]) == 4 + 2 * 4  # 4 end triangles + 4 outer quads split
+
+
+def test_quad_split_keeps_winding_and_uses_the_smallest_vertex():
+    tris = split_quads(np.array([[7, 3, 9, 5]]))
+    assert tris.tolist() == [[3, 9, 5], [3, 5, 7]]
+
+
+def test_cylinder_layer_columns_radial_and_caps_in_plane(tube):
+    layer = grow_boundary_layer(tube, n_layers=3, thickness=0.25, ratio=0.75)
+    n_wall = int((tube.ids == 1).sum())
+    assert layer.wedges.shape == (3 * n_wall, 6)
+    assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
+    assert layer.report["bl_vertices_reduced"] == 0 and layer.report["bl_min_factor"] == 1.0
+    # The wall points never move; the layer points stay inside the tube.
+    assert np.array_equal(layer.points[:tube.n_points][np.unique(tube.triangles[tube.ids == 1])],
+                          tube.points[np.unique(tube.triangles[tube.ids == 1])])
+    r = np.hypot(layer.points[:, 0], layer.points[:, 1])
+    assert r.max() <= 1.0 + 1e-12
+    # Sidewall quads lie exactly in the cap planes z = 0 and z = 3 and carry the cap ids.
+    z = layer.points[layer.quads][:, :, 2]
+    assert np.allclose(z, z[:, :1], atol=1e-12)
+    assert set(np.unique(layer.quad_ids)) == {2, 3}
+    assert np.allclose(np.where(layer.quad_ids[:, None] == 2, z, 3.0 - z), 0, atol=1e-12) or \
+        np.allclose(np.where(layer.quad_ids[:, None] == 3, z, 3.0 - z), 0, atol=1e-12)
+    # The first layer of an interior wall vertex is s_1 × total, along the radius.
+    top = layer.wedges[:len(layer.wedges) // 3, 3:]
+    first = np.linalg.norm(layer.points[top] - layer.points[layer.wedges[:len(layer.wedges) // 3, :3]], axis=2)
+    total = layer.report["bl_mean_thickness"]
+    assert np.median(first) == pytest.approx(layer_fractions(3, 0.75)[0] * total, rel=0.1)
+
+
+def test_thin_tube_reduces_the_layer_locally_and_reports_it():
+    thin = bent_tube(radius=0.25, bend=1.0, size=0.2)
+    layer = grow_boundary_layer(thin, n_layers=3, thickness=1.0)
+    assert layer.report["bl_vertices_reduced"] > 0
+    assert 0.1 <= layer.report["bl_min_factor"] < 1.0
+    assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
+
+
+def test_a_thickness_that_cannot_fit_is_refused(tube):
+    with pytest.raises(MeshingError, match="does not fit"):
+        grow_boundary_layer(tube, n_layers=3, thickness=40.0)
+
+
+def test_open_inward_and_inconsistent_surfaces_are_refused(tube):
+    with pytest.raises(BadInputError, match="not closed"):
+        check_closed(Surface(tube.points, tube.triangles[tube.ids != 2], tube.ids[tube.ids != 2]))
+    with pytest.raises(BadInputError, match="inward"):
+        check_closed(Surface(tube.points, tube.triangles[:, ::-1], tube.ids))
+    flipped = tube.triangles.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(BadInputError, match="inconsistent"):
+        check_closed(Surface(tube.points, flipped, tube.ids))
+    with pytest.raises(BadInputError):
+        grow_boundary_layer(tube, n_layers=0)

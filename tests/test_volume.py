@@ -1,0 +1,189 @@
+"""The linear volume mesh (prism layer + TetGen core): validity, conformity, exact boundary, exact
+volume, on gmsh tubes and on real vessels, plus the refusals of bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from vascfem.boundary_layer import wedge_jacobian_lower_bound
+from vascfem.errors import BadInputError, MeshingError
+from vascfem.model import Surface
+from vascfem.topology import signed_volume, triangle_areas, triangle_normals
+from vascfem.volume import boundary_faces, build_volume, run_tetgen, tet_volumes, wedge_volumes
+
+from volume_fixtures import bent_tube, bifurcation, cylinder
+
+
+def sorted_rows(a):
+    s = np.sort(a, axis=1)
+    return s[np.lexsort(s.T[::-1])]
+
+
+def assert_valid_mesh(mesh, surface, n_layers, split=False):
+    """Check everything issue 5 asks of a linear volume mesh of `surface`."""
+    x = mesh.points
+    volume = 0.0
+    for b in mesh.cells:
+        if b.type == "tetra":
+            v = tet_volumes(x, b.data)
+        else:
+            assert (wedge_jacobian_lower_bound(x, b.data) > 0).all()
+            v = wedge_volumes(x, b.data)
+        assert (v > 0).all(), f"non-positive {b.type}"
+        volume += v.sum()
+    # Conforming: no face in more than two cells; the one-cell faces are exactly the facets.
+    bnd, over = boundary_faces(mesh.cells)
+    assert over == 0
+    for face_type, faces in bnd.items():
+        block = mesh.block(face_type)
+        facets = block.data if block is not None else faces[:0]
+        assert np.array_equal(sorted_rows(faces), sorted_rows(facets)), face_type
+        # oriented outward: each facet appears with the winding of its cell's outward face
+        key = {tuple(r) for r in faces.tolist()}
+        rolled = {tuple(np.roll(r, k)) for r in facets.tolist() for k in range(len(r))}
+        assert key <= rolled
+    # Wall facets are the input wall triangles, row for row; caps are covered.
+    tri = mesh.block("triangle")
+    wall_in = surface.triangles[surface.ids == 1]
+    assert np.array_equal(tri.data[tri.tags == 1], wall_in)
+    for cap in np.unique(surface.ids[surface.ids > 1]):
+        area_in = triangle_areas(surface.points, surface.triangles[surface.ids == cap]).sum()
+        area = triangle_areas(x, tri.data[tri.tags == cap]).sum()
+        quads = mesh.block("quad")
+        if quads is not None:
+            q = quads.data[quads.tags == cap]
+            area += triangle_areas(x, q[:, [0, 1, 2]]).sum() + triangle_areas(x, q[:, [0, 2, 3]]).sum()
+        assert area == pytest.approx(area_in, rel=1e-9)
+    assert volume == pytest.approx(signed_volume(surface.points, surface.triangles), rel=1e-9)
+    # Every wall triangle carries a full column of n_layers prisms (3 tets each when split).
+    layer_cells = sum(int((b.tags == 2).sum()) for b in mesh.cells)
+    assert layer_cells == (3 if split else 1) * n_layers * len(wall_in)
+    if n_layers and not split:
+        wedges = mesh.block("wedge").data
+        assert np.array_equal(wedges[:len(wall_in), [0, 2, 1]], wall_in)
+
+
+@pytest.fixture(scope="module", params=["cylinder", "bent_tube", "bifurcation"])
+def fixture_surface(request):
+    make = {"cylinder": lambda: cylinder(size=0.3), "bent_tube": lambda: bent_tube(size=0.15),
+            "bifurcation": lambda: bifurcation(size=0.25)}[request.param]
+    return make()
+
+
+def test_prism_layer_and_core_on_gmsh_tubes(fixture_surface):
+    mesh, report = build_volume(fixture_surface, n_layers=3)
+    assert_valid_mesh(mesh, fixture_surface, 3)
+    assert {"wedge", "tetra"} == {b.type for b in mesh.cells}
+    assert report["n_wedge"] == 3 * int((fixture_surface.ids == 1).sum())
+    assert report["volume_rel_error"] < 1e-9
+    assert report["core_tet_min_dihedral_deg"] > 0 and 0 < report["prism_min_scaled_jacobian"] <= 1
+    json.dumps(report)
+
+
+def test_split_layer_is_all_tets_and_conforming(fixture_surface):
+    mesh, report = build_volume(fixture_surface, n_layers=2, tetrahedralize_bl=True)
+    assert [b.type for b in mesh.cells] == ["tetra"] and [b.type for b in mesh.facets] == ["triangle"]
+    assert_valid_mesh(mesh, fixture_surface, 2, split=True)
+    assert report["layer_tet_min_dihedral_deg"] > 0
+
+
+def test_no_layer_gives_an_all_tet_mesh_on_the_input_surface():
+    surface = cylinder(size=0.35)
+    mesh, report = build_volume(surface, n_layers=0)
+    assert_valid_mesh(mesh, surface, 0)
+    assert np.array_equal(mesh.points[:surface.n_points], surface.points)
+    assert sorted_rows(mesh.block("triangle").data).tolist() == sorted_rows(surface.triangles).tolist()
+
+
+def test_tetgen_crash_and_hang_become_meshing_errors():
+    surface = cylinder(size=0.5)
+    broken = surface.triangles.copy()
+    broken[0, 0] = 10**7  # a vertex id TetGen will read out of bounds
+    with pytest.raises(MeshingError, match="TetGen"):
+        run_tetgen(surface.points, broken, "pYQ", timeout=60)
+    with pytest.raises(MeshingError, match="did not finish"):
+        run_tetgen(surface.points, surface.triangles, "pq1.1/10YQa1e-6", timeout=0.5)
+
+
+def test_bad_input_is_refused_with_a_clear_error():
+    surface = cylinder(size=0.35)
+    with pytest.raises(BadInputError, match="not closed"):
+        build_volume(Surface(surface.points, surface.triangles[surface.ids != 3], surface.ids[surface.ids != 3]))
+    crossing = surface.copy()
+    wall_vertex = surface.triangles[surface.ids == 1][0, 0]
+    crossing.points[wall_vertex, :2] *= -1.5  # pushed through the opposite wall
+    with pytest.raises(BadInputError, match="self-intersects"):
+        build_volume(crossing)
+    with pytest.raises(MeshingError, match="does not fit"):
+        build_volume(surface, thickness=40.0)
+    with pytest.raises(BadInputError):
+        build_volume(surface, n_layers=-1)
+
+
+# --- real vessels: capped by vascfem.capping, remeshed isotropically by pymeshlab -----------------
+
+def prepared_vessel(data_dir, manifest, model, coarsen):
+    """Return the capped, outward, isotropically remeshed surface of a shared model."""
+    import pymeshlab
+
+    from vascfem.capping import cap_openings
+    from vascfem.openings import assign_caps, find_openings
+    from vascfem.surface_io import read_surface
+    from vascfem.topology import unique_edges
+
+    m = manifest[model]
+    s = read_surface(data_dir / m["surfaces"][0]["file"], scale=m["scale_to_mm"])
+    e, _ = unique_edges(s.triangles)
+    length = coarsen * np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
+    r = Surface(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
+    capped = cap_openings(r, assign_caps(find_openings(r)), warn=lambda message: None)
+    if signed_volume(capped.points, capped.triangles) < 0:
+        capped = Surface(capped.points, capped.triangles[:, ::-1], capped.ids)
+    return capped
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model, coarsen", [("carotid_bifurcation", 1.6), ("abdominal_aorta", 2.0)])
+def test_real_vessels_with_three_sublayers(data_dir, manifest, model, coarsen):
+    surface = prepared_vessel(data_dir, manifest, model, coarsen)
+    mesh, report = build_volume(surface, n_layers=3)
+    assert_valid_mesh(mesh, surface, 3)
+    assert report["bl_min_factor"] >= 0.1
+    if model == "carotid_bifurcation":
+        split, _ = build_volume(surface, n_layers=3, tetrahedralize_bl=True)
+        assert_valid_mesh(split, surface, 3, split=True)
+
+
+def test_gmsh_reads_our_msh_and_agrees(tmp_path):
+    gmsh = pytest.importorskip("gmsh")
+    exporters = pytest.importorskip("exporters")
+    surface = cylinder(size=0.4)
+    mesh, _ = build_volume(surface, n_layers=2)
+    mesh.facet_names = {1: "wall", 2: "inlet", 3: "outlet_1"}
+    path = tmp_path / "tube.msh"
+    exporters.write(path, mesh)
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(path))
+        counts = {}
+        for dim in (2, 3):
+            types, tags, _ = gmsh.model.mesh.getElements(dim)
+            for t, tg in zip(types, tags):
+                name = gmsh.model.mesh.getElementProperties(t)[0].split()[0].lower()
+                counts[name] = counts.get(name, 0) + len(tg)
+                if dim == 3:
+                    q = gmsh.model.mesh.getElementQualities(tg, "minDetJac")
+                    assert (np.asarray(q) > 0).all()
+        groups = {gmsh.model.getPhysicalName(d, t) for d, t in gmsh.model.getPhysicalGroups()}
+    finally:
+        gmsh.finalize()
+    assert counts["tetrahedron"] == len(mesh.block("tetra").data)
+    assert counts["prism"] == len(mesh.block("wedge").data)
+    assert counts["triangle"] == len(mesh.block("triangle").data)
+    assert counts["quadrilateral"] == len(mesh.block("quad").data)
+    assert {"wall", "inlet", "outlet_1"} <= groups
