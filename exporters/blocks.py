@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vascfem.elements import LINEAR, N_CORNERS
-from vascfem.model import CellBlock
+from vascfem.model import CellBlock, VolumeMesh
 
 
 def corner_count(cell_type: str) -> int:
@@ -36,3 +36,11 @@ def merge_by_type(blocks: list[CellBlock]) -> list[CellBlock]:
         by_type.setdefault(b.type, []).append(b)
     return [CellBlock(t, np.concatenate([b.data for b in bs]), np.concatenate([b.tags for b in bs]))
             for t, bs in by_type.items()]
+
+
+def corner_mesh(mesh: VolumeMesh) -> VolumeMesh:
+    """Return the linear (P1) mesh of a mesh: points[:n_vertices] and the corner columns of each block."""
+    def linear(b: CellBlock) -> CellBlock:
+        return CellBlock(LINEAR.get(b.type, b.type), b.data[:, :corner_count(b.type)], b.tags)
+    return VolumeMesh(mesh.points[:mesh.n_vertices], [linear(b) for b in mesh.cells], [linear(b) for b in mesh.facets],
+                      order=1, facet_names=dict(mesh.facet_names), cell_names=dict(mesh.cell_names))
