@@ -138,3 +138,10 @@ def test_real_openings_match_manifest(data_dir, manifest):
         assert sorted(o.cap_id for o in caps) == list(range(2, len(ops) + 2))
         if entry["file"] == "ica_tube.stl":  # its manifest inlet is the smaller end: named explicitly
             assert inlet != largest
+
+
+def test_touching_loops_refused():
+    bowtie = Surface(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]]),
+                     np.array([[0, 1, 2], [0, 3, 4]]))
+    with pytest.raises(BadInputError, match="vertex 0"):
+        find_openings(bowtie)

@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import BadInputError
 from .model import Opening, Surface
-from .topology import boundary_loops
+from .topology import boundary_edges, boundary_loops
 
 
 def rim_geometry(points: np.ndarray, rim: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -45,10 +45,19 @@ def find_openings(surface: Surface) -> list[Opening]:
     """Return the openings (boundary loops) of an outward-oriented open surface, in the documented order.
 
     Each has its rim (vertex ids in wall winding order), centre (mean of the rim points), outward unit normal,
-    mean radius and disc area; cap_id 0 and role "outlet" until `assign_caps`. A closed surface has none.
+    mean radius and disc area; cap_id 0 and role "outlet" until `assign_caps`. A closed surface has none;
+    a boundary vertex shared by two loops is refused (BadInputError).
     """
+    loops = boundary_loops(surface.triangles)
+    half = boundary_edges(surface.triangles)
+    if sum(len(l) for l in loops) != len(half):
+        start, count = np.unique(half[:, 0], return_counts=True)
+        v = int(start[np.argmax(count)])
+        raise BadInputError(f"the open boundary is not a set of simple loops: two open ends touch at "
+                            f"vertex {v} {np.round(surface.points[v], 4).tolist()}; repair the surface "
+                            "(`vascfem info` lists its defects)")
     openings = []
-    for rim in boundary_loops(surface.triangles):
+    for rim in loops:
         center, normal, radius, area = rim_geometry(surface.points, rim)
         openings.append(Opening(rim=rim, center=center, normal=normal, radius=radius, area=area))
     if not openings:
