@@ -302,3 +302,21 @@ def test_verify_refuses_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         main(["verify", "x.msh", "--max-deviation-rel", "nonsense"])
     assert stop.value.code == 2
+
+
+def test_deviation_sees_the_curving(tmp_path):
+    """On the exact P2 tube the wall → T0 deviation is far below the straight-sided copy's, whose
+    chords sag by up to h²/(8R) between the nodes that lie on the cylinder."""
+    from verification.deviation import deviation_metrics
+    from verification.boundary import boundary_faces
+    from verification.tube_mesh import quadratic_tube
+
+    t0 = _cylinder_t0(tmp_path / "t0.stl", n_around=720, n_along=10)
+    t0.points[:, 2] *= 2.0 / LENGTH
+    worst = {}
+    for curved in (True, False):
+        mesh = quadratic_tube(radius=RADIUS, length=2.0, edge=0.3, curved=curved)
+        wall = boundary_faces(mesh).select("triangle6", 1)
+        worst[curved] = deviation_metrics(mesh.points, wall, t0)[0].values.max()
+    assert worst[False] < 0.3**2 / (8 * RADIUS) * 1.5
+    assert worst[False] > 10 * worst[True]

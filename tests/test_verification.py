@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
+from scipy.spatial import cKDTree
 
 from vascfem.elements import EDGES
 from vascfem.model import Surface
@@ -186,3 +188,31 @@ def test_layer_columns():
     count, thickness = layer_columns(points, wall, wedges[rng.permutation(len(wedges))])
     assert count.tolist() == [3, 3, 0]
     assert thickness == pytest.approx([0.6, 0.6, 0.0])
+
+
+def test_closest_point_on_a_curved_facet():
+    """A tri6 on the paraboloid z = x² + y² (exact in P2): the distance from points above it
+    matches a constrained minimisation started at the nearest of 20 000 points of the facet."""
+    from verification.deviation import closest_on_tri6
+
+    corners = np.array([[0, 0], [1, 0], [0, 1.0]])
+    xy = np.vstack([corners, (corners[[0, 1, 0]] + corners[[1, 2, 2]]) / 2])
+    nodes = np.column_stack([xy, (xy**2).sum(1)])
+    rng = np.random.default_rng(3)
+    inside = rng.dirichlet([2, 2, 2], size=40)
+    base = np.einsum("mk,kj->mj", inside, corners)
+    query = np.column_stack([base, (base**2).sum(1) + rng.uniform(0.02, 0.1, 40)])
+    bary = lattice(200)
+    dense = map_triangles(nodes, np.array([np.arange(6)]), bary)[0]
+    nearest = cKDTree(dense).query(query)[1]
+
+    def distance(uv, q):
+        lam = np.array([[1 - uv[0] - uv[1], uv[0], uv[1]]])
+        return np.linalg.norm(map_triangles(nodes, np.array([np.arange(6)]), lam)[0, 0] - q)
+
+    brute = np.array([minimize(distance, bary[k, 1:], args=(q,), method="SLSQP", bounds=[(0, 1)] * 2,
+                               constraints={"type": "ineq", "fun": lambda uv: 1 - uv.sum()}, tol=1e-14).fun
+                      for k, q in zip(nearest, query)])
+    start = np.tile([1 / 3, 1 / 3, 1 / 3], (40, 1))
+    found = closest_on_tri6(np.broadcast_to(nodes, (40, 6, 3)), query, start, steps=8)
+    assert found == pytest.approx(brute, abs=1e-7)

@@ -2,9 +2,10 @@
 
 Wall → T0: each wall facet's map (P2 for triangle6) is evaluated at the barycentric lattice of
 level n (interior points, not only the nodes) and the largest distance of those samples to T0 is
-the facet's deviation. T0 → wall: each T0 wall vertex's distance to the wall, whose curved facets
-are replaced by their n² lattice sub-triangles (the chord error of that is ≈ κ·(h/n)²/8). Both are
-also given relative to the local edge length (the mean straight edge of the wall facet).
+the facet's deviation. T0 → wall: each T0 wall vertex's distance to the wall: the closest of the
+facets' n² lattice sub-triangles gives a start, then Gauss–Newton steps on the P2 map of that
+facet find the closest point of the curved facet itself (so no chord error is left). Both are also
+given relative to the local edge length (the mean straight edge of the wall facet).
 """
 
 from __future__ import annotations
@@ -14,11 +15,14 @@ import numpy as np
 from vascfem.locator import Locator
 from vascfem.model import WALL_ID, Surface
 
-from .boundary import lattice, lattice_triangles, map_triangles
+from .boundary import lattice, lattice_triangles, map_triangles, triangle6_basis, triangle6_basis_grad
 from .metric import Metric
 
 SAMPLE_LEVEL = 4
 """Lattice level n: (n+1)(n+2)/2 samples per facet (15), n² sub-triangles (16)."""
+
+NEWTON_STEPS = 4
+"""Gauss–Newton steps of the closest-point search on a curved facet."""
 
 
 def facet_edge_length(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -53,13 +57,47 @@ def refined_wall(points: np.ndarray, faces: np.ndarray, level: int = SAMPLE_LEVE
     return Surface(samples.reshape(-1, 3), triangles)
 
 
+def closest_on_tri6(nodes: np.ndarray, query: np.ndarray, bary: np.ndarray,
+                    steps: int = NEWTON_STEPS) -> np.ndarray:
+    """Return the distance from each query to its curved facet (nodes (m, 6, 3)), from a start
+    (m, 3) in barycentrics: Gauss–Newton on |x(ξ, η) − q|², clamped to the triangle; the best of the
+    start and every step (each a point of the facet, so an upper bound of the distance)."""
+    uv = np.asarray(bary, dtype=np.float64)[:, 1:].copy()
+
+    def at(uv):
+        lam = np.column_stack([1 - uv.sum(axis=1), uv])
+        return (np.einsum("mn,mnj->mj", triangle6_basis(lam), nodes) - query,
+                np.einsum("mnd,mnj->mdj", triangle6_basis_grad(lam), nodes))
+
+    r, jac = at(uv)
+    best = np.linalg.norm(r, axis=1)
+    for _ in range(steps):
+        h = np.einsum("mdj,mej->mde", jac, jac)
+        g = np.einsum("mdj,mj->md", jac, r)
+        det = h[:, 0, 0] * h[:, 1, 1] - h[:, 0, 1] * h[:, 1, 0]
+        det = np.where(np.abs(det) > 0, det, np.inf)
+        step = -np.column_stack([h[:, 1, 1] * g[:, 0] - h[:, 0, 1] * g[:, 1],
+                                 h[:, 0, 0] * g[:, 1] - h[:, 1, 0] * g[:, 0]]) / det[:, None]
+        uv = np.clip(uv + step, 0.0, 1.0)
+        uv /= np.maximum(uv.sum(axis=1), 1.0)[:, None]
+        r, jac = at(uv)
+        best = np.minimum(best, np.linalg.norm(r, axis=1))
+    return best
+
+
 def reference_to_wall(points: np.ndarray, faces: np.ndarray, reference: Surface,
                       level: int = SAMPLE_LEVEL) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return (T0 wall vertex ids, their distance to the wall, the wall facet each is closest to)."""
     ref = reference_wall(reference)
     vertices = np.unique(ref.triangles)
-    closest = Locator(refined_wall(points, faces, level)).closest(ref.points[vertices])
-    return vertices, closest.distance, closest.triangle // level**2
+    query = ref.points[vertices]
+    closest = Locator(refined_wall(points, faces, level)).closest(query)
+    facet = closest.triangle // level**2
+    if faces.shape[1] != 6:
+        return vertices, closest.distance, facet
+    corners = lattice(level)[lattice_triangles(level)[closest.triangle % level**2]]
+    start = np.einsum("mk,mkj->mj", closest.bary, corners)
+    return vertices, closest_on_tri6(points[faces[facet]], query, start), facet
 
 
 def deviation_metrics(points: np.ndarray, faces: np.ndarray, reference: Surface,
