@@ -231,32 +231,18 @@ def _wall_tree(capped: Surface) -> cKDTree:
 
 
 def points_inside(surface: Surface, points: np.ndarray) -> np.ndarray:
-    """Return a bool per point: inside the closed `surface` (VTK's vtkSelectEnclosedPoints, ray casting)."""
-    import vtk
-    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+    """Return a bool per point: on the inner side of the tangent plane of its nearest surface vertex.
 
-    def polydata(pts, tris=None):
-        poly = vtk.vtkPolyData()
-        vp = vtk.vtkPoints()
-        vp.SetData(numpy_to_vtk(np.ascontiguousarray(pts, dtype=np.float64), deep=True))
-        poly.SetPoints(vp)
-        if tris is not None:
-            cells = vtk.vtkCellArray()
-            cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(tris) + 1, 3, dtype=np.int64), deep=True),
-                          numpy_to_vtkIdTypeArray(tris.ravel().astype(np.int64), deep=True))
-            poly.SetPolys(cells)
-        return poly
-
-    select = vtk.vtkSelectEnclosedPoints()
-    select.SetInputData(polydata(points))
-    select.SetSurfaceData(polydata(surface.points, surface.triangles))
-    select.CheckSurfaceOff()
-    select.Update()
-    return vtk_to_numpy(select.GetOutput().GetPointData().GetArray("SelectedPoints")).astype(bool)
+    (x − v)·n_v < 0 with v the nearest vertex and n_v its outward normal: exact away from sharp creases,
+    and cheap (a KD-tree query); enough to tell centerlines that belong to a surface from ones that do not.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    nearest = cKDTree(surface.points).query(points, k=1, workers=-1)[1]
+    return np.einsum("ij,ij->i", points - surface.points[nearest], point_normals(surface)[nearest]) < 0
 
 
 def validate_centerlines(capped: Surface, cl: Centerlines, source: str = "the centerlines") -> None:
-    """Raise BadInputError unless `cl` has lines, positive finite radii, and lies inside the closed surface."""
+    """Raise BadInputError unless `cl` has lines, positive finite radii, the surface's scale, and lies inside it."""
     if cl.n_lines == 0 or all(len(line) < 2 for line in cl.lines):
         raise BadInputError(f"{source}: no polyline with two or more points")
     bad = ~(np.isfinite(cl.radius) & (cl.radius > 0))
@@ -264,10 +250,12 @@ def validate_centerlines(capped: Surface, cl: Centerlines, source: str = "the ce
         k = int(np.flatnonzero(bad)[0])
         raise BadInputError(f"{source}: the radius is {cl.radius[k]} at centerline point {k} "
                             f"{np.round(cl.points[k], 4).tolist()} ({bad.sum()} such points); radii must be > 0")
+    size_ratio = np.linalg.norm(np.ptp(cl.points, axis=0)) / np.linalg.norm(np.ptp(capped.points, axis=0))
+    if not 0.1 < size_ratio < 10:
+        raise BadInputError(f"{source}: their extent is {size_ratio:.3g} times the surface's; they are in other units: "
+                            "scale them like the surface (--scale)")
     inside = points_inside(capped, cl.points)
     if inside.mean() < INSIDE_FRACTION:
-        size_ratio = np.linalg.norm(np.ptp(cl.points, axis=0)) / np.linalg.norm(np.ptp(capped.points, axis=0))
-        hint = (f" Their extent is {size_ratio:.3g} times the surface's: scale them like the surface (--scale)."
-                if not 0.1 < size_ratio < 10 else " Check that they belong to this surface.")
         raise BadInputError(f"{source}: only {100 * inside.mean():.1f}% of the centerline points lie inside the "
-                            f"surface (at least {100 * INSIDE_FRACTION:.0f}% must).{hint}")
+                            f"surface (at least {100 * INSIDE_FRACTION:.0f}% must); check that they belong to this "
+                            "surface and are in its units")

@@ -15,7 +15,8 @@ Pruning: segments are grouped into chunks of CHUNK consecutive segments of one l
 bounding ball (centre C, radius ρ) and largest radius R bound F from below by max(0, |x−C|−ρ)² − R²,
 and a chunk (then a segment, with its own ball) is skipped when that bound is not below the best F
 found so far. The first candidate is the segment whose midpoint is nearest (KD-tree), so the bound
-is tight from the start. The kernel is one numba loop over points (parallel), exact, not approximate.
+is tight from the start. The kernel is one numba loop over points (in parallel for large inputs), exact, not
+approximate.
 """
 
 from __future__ import annotations
@@ -70,28 +71,38 @@ def _ball_bound(x, centre, rho, rmax):
     return d * d - rmax * rmax
 
 
-@numba.njit(cache=True, parallel=True)
-def _tube_kernel(x, start, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax):
-    """Return (F, segment, τ) per point: the exact minimum over all segments, with ball pruning."""
-    n, n_seg = len(x), len(p0)
-    best_f = np.empty(n)
-    best_s = np.empty(n, dtype=np.int64)
-    best_t = np.empty(n)
-    for i in numba.prange(n):
-        xi = x[i]
-        s = start[i]
-        f, t = _segment_power(xi, p0[s], r0[s], p1[s], r1[s])
-        for c in range(len(chunk_c)):
-            if _ball_bound(xi, chunk_c[c], chunk_rho[c], chunk_rmax[c]) >= f:
+@numba.njit(cache=True)
+def _tube_point(xi, s, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax):
+    """Return (F, segment, τ) at one point: the exact minimum over all segments, starting from segment s."""
+    f, t = _segment_power(xi, p0[s], r0[s], p1[s], r1[s])
+    for c in range(len(chunk_c)):
+        if _ball_bound(xi, chunk_c[c], chunk_rho[c], chunk_rmax[c]) >= f:
+            continue
+        for k in range(c * CHUNK, min((c + 1) * CHUNK, len(p0))):
+            if _ball_bound(xi, mid[k], half[k], seg_rmax[k]) >= f:
                 continue
-            for k in range(c * CHUNK, min((c + 1) * CHUNK, n_seg)):
-                if _ball_bound(xi, mid[k], half[k], seg_rmax[k]) >= f:
-                    continue
-                fk, tk = _segment_power(xi, p0[k], r0[k], p1[k], r1[k])
-                if fk < f:
-                    f, t, s = fk, tk, k
-        best_f[i], best_s[i], best_t[i] = f, s, t
-    return best_f, best_s, best_t
+            fk, tk = _segment_power(xi, p0[k], r0[k], p1[k], r1[k])
+            if fk < f:
+                f, t, s = fk, tk, k
+    return f, s, t
+
+
+@numba.njit(cache=True, parallel=True)
+def _tube_parallel(x, start, out_f, out_s, out_t, *segments):
+    """Fill (F, segment, τ) for every point, points in parallel."""
+    for i in numba.prange(len(x)):
+        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *segments)
+
+
+@numba.njit(cache=True)
+def _tube_serial(x, start, out_f, out_s, out_t, *segments):
+    """Fill (F, segment, τ) for every point, one after the other."""
+    for i in range(len(x)):
+        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *segments)
+
+
+PARALLEL_MIN_POINTS = 20000
+"""Fewer query points run the serial kernel (a parallel launch costs more than it saves)."""
 
 
 def centerline_segments(cl) -> np.ndarray:
@@ -114,7 +125,9 @@ def tube_function(points, cl) -> TubeResult:
     seg_rmax = np.maximum(r0, r1)
     chunk_c, chunk_rho, chunk_rmax = _chunk_balls(p0, p1, seg_rmax)
     start = cKDTree(mid).query(x, k=1, workers=-1)[1].astype(np.int64) if len(x) else np.zeros(0, np.int64)
-    f, s, t = _tube_kernel(x, start, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax)
+    f, s, t = np.empty(len(x)), np.empty(len(x), dtype=np.int64), np.empty(len(x))
+    kernel = _tube_parallel if len(x) >= PARALLEL_MIN_POINTS else _tube_serial
+    kernel(x, start, f, s, t, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax)
     c = p0[s] + t[:, None] * (p1[s] - p0[s])
     r = r0[s] + t * (r1[s] - r0[s])
     return TubeResult(value=f, distance=np.linalg.norm(x - c, axis=1), radius=r, segment=s, tau=t, closest=c)
