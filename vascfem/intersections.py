@@ -69,14 +69,14 @@ def _segments_cross(p, q, a, b, c) -> np.ndarray:
 def _pairs_cross(points, triangles, pairs) -> np.ndarray:
     """Return, per pair, whether an edge of either triangle crosses the other.
 
-    Pairs with one triangle strictly on one side of the other's plane are ruled out first.
+    Pairs with one triangle on one side of the other's plane (touching it at most) are ruled out first.
     """
     ta, tb = points[triangles[pairs[:, 0]]], points[triangles[pairs[:, 1]]]
     apart = np.zeros(len(pairs), dtype=bool)
     for u, v in ((ta, tb), (tb, ta)):
         normal = np.cross(u[:, 1] - u[:, 0], u[:, 2] - u[:, 0])
         side = np.sign(np.einsum("ijk,ik->ij", v - u[:, :1], normal))
-        apart |= (side[:, 0] != 0) & (side[:, 0] == side[:, 1]) & (side[:, 1] == side[:, 2])
+        apart |= (side >= 0).all(axis=1) | (side <= 0).all(axis=1)  # touching (a zero) is no crossing
     ta, tb = ta[~apart], tb[~apart]
     hit = np.zeros(len(ta), dtype=bool)
     for u, v in ((ta, tb), (tb, ta)):
