@@ -226,21 +226,28 @@ def graded(total: np.ndarray, pe: np.ndarray, max_sweeps: int = 50) -> np.ndarra
 
 def ray_distance(x, wall_tri, origin, direction, verts, length, chunk: int = 400_000) -> np.ndarray:
     """Return per ray the distance to the first wall triangle not incident to its vertex hit within
-    `length`, inf when none (Möller–Trumbore over KD-tree candidates)."""
+    `length`, inf when none (Möller–Trumbore over candidates near samples along the ray).
+
+    Samples every r along each ray (r = the largest centroid-to-corner distance) find every
+    triangle the ray can cross: its centroid lies within 1.5·r of some sample.
+    """
     p = x[wall_tri]
     centre = p.mean(axis=1)
-    radius = np.linalg.norm(p - centre[:, None], axis=2).max()
-    near = cKDTree(centre).query_ball_point(origin + 0.5 * length[:, None] * direction, 0.5 * length + radius)
-    counts = np.fromiter((len(a) for a in near), dtype=np.int64, count=len(near))
-    ray = np.repeat(np.arange(len(near)), counts)
-    cand = np.fromiter((i for a in near for i in a), dtype=np.int64, count=counts.sum())
+    r = np.linalg.norm(p - centre[:, None], axis=2).max()
+    steps = np.ceil(length / r).astype(np.int64) + 1
+    ray_of = np.repeat(np.arange(len(origin)), steps)
+    t = (np.arange(len(ray_of)) - np.repeat(np.cumsum(steps) - steps, steps)) * r
+    samples = origin[ray_of] + t[:, None] * direction[ray_of]
+    near = cKDTree(samples).sparse_distance_matrix(cKDTree(centre), 1.5 * r, output_type="ndarray")
+    key = np.unique(ray_of[near["i"]] * len(wall_tri) + near["j"])
+    ray, cand = key // len(wall_tri), key % len(wall_tri)
     hit = np.full(len(origin), np.inf)
     for s in range(0, len(ray), chunk):
-        r, c = ray[s:s + chunk], cand[s:s + chunk]
-        keep = (wall_tri[c] != verts[r][:, None]).all(axis=1)
-        r, c = r[keep], c[keep]
-        np.minimum.at(hit, r, _ray_triangle(origin[r], direction[r], p[c]))
-    return hit
+        rr, c = ray[s:s + chunk], cand[s:s + chunk]
+        keep = (wall_tri[c] != verts[rr][:, None]).all(axis=1)
+        rr, c = rr[keep], c[keep]
+        np.minimum.at(hit, rr, _ray_triangle(origin[rr], direction[rr], p[c]))
+    return np.where(hit <= length, hit, np.inf)
 
 
 def _ray_triangle(o, d, tri) -> np.ndarray:

@@ -1,0 +1,95 @@
+"""Benchmark of the volume stage (prism layer + TetGen core) beside TetGen alone on the same surface.
+
+    python benchmarks/volume.py [MODEL ...] [--json OUT.json]
+
+Each shared model is read, isotropically remeshed by pymeshlab at its mean edge length (a stand-in
+for vascfem.remesh), capped by vascfem.capping and oriented outward (not timed). Then, timed:
+TetGen alone (`vascfem.volume.tetrahedralize`, same switches and size bound, child process
+included) on that surface — the floor of this stage — and `build_volume` with 3 sublayers (layer,
+checks, TetGen on the inner surface, mesh checks), with and without the prism split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
+MODELS = ["ica_tube", "carotid_bifurcation", "cerebral_aneurysm", "abdominal_aorta", "cerebral_arteries"]
+
+
+def prepared(model: dict):
+    """Return the capped, outward, remeshed surface of a manifest model."""
+    import pymeshlab
+
+    from vascfem.capping import cap_openings
+    from vascfem.model import Surface
+    from vascfem.openings import assign_caps, find_openings
+    from vascfem.surface_io import read_surface
+    from vascfem.topology import signed_volume, unique_edges
+
+    s = read_surface(DATA / model["surfaces"][0]["file"], scale=model["scale_to_mm"])
+    e, _ = unique_edges(s.triangles)
+    length = np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
+    r = Surface(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
+    capped = cap_openings(r, assign_caps(find_openings(r)), warn=lambda message: None)
+    if signed_volume(capped.points, capped.triangles) < 0:
+        capped = Surface(capped.points, capped.triangles[:, ::-1], capped.ids)
+    return capped
+
+
+def bench(model: dict) -> dict:
+    """Return the timings and sizes of one model."""
+    from vascfem.volume import build_volume, tetrahedralize
+
+    surface = prepared(model)
+    row = {"model": model["id"], "surface_triangles": surface.n_triangles,
+           "wall_triangles": int((surface.ids == 1).sum())}
+    t = time.perf_counter()
+    nodes, tets = tetrahedralize(surface, 0.8, check=False)
+    row.update(tetgen_alone_s=round(time.perf_counter() - t, 2), tetgen_alone_tets=len(tets),
+               tetgen_alone_points=len(nodes))
+    for split in (False, True):
+        t = time.perf_counter()
+        mesh, report = build_volume(surface, n_layers=3, tetrahedralize_bl=split)
+        key = "split" if split else "hybrid"
+        row[f"{key}_s"] = round(time.perf_counter() - t, 2)
+        row[f"{key}_cells"] = sum(len(b.data) for b in mesh.cells)
+        row[f"{key}_points"] = len(mesh.points)
+        if not split:
+            row.update({k: report[k] for k in ("layer_seconds", "tetgen_seconds", "n_tetra", "n_wedge",
+                                               "bl_vertices_reduced", "bl_min_factor", "core_tet_min_dihedral_deg",
+                                               "prism_min_scaled_jacobian", "volume_rel_error")})
+    row["ratio_to_tetgen_alone"] = round(row["hybrid_s"] / row["tetgen_alone_s"], 2)
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("models", nargs="*", default=MODELS)
+    parser.add_argument("--json", help="also write the rows here")
+    args = parser.parse_args()
+    manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}
+    rows = []
+    print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
+    for name in args.models:
+        rows.append(bench(manifest[name]))
+        print(json.dumps(rows[-1]), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
