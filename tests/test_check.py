@@ -218,6 +218,25 @@ def test_double_sided_fin_is_removed():
     np.testing.assert_array_equal(out.triangles, s.triangles)
 
 
+def test_flap_on_an_edge_is_removed():
+    s = icosphere(2)
+    a, b, _ = s.triangles[0]
+    points = np.vstack([s.points, s.points[[a, b]].mean(axis=0) * 1.3])
+    out, report = repair_surface(Surface(points, np.vstack([s.triangles, [[a, b, s.n_points]]])))
+    assert len(report.repairs) == 1 and "removed 1 flap" in report.repairs[0]
+    np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_membrane_on_an_edge_is_refused_with_a_place():
+    s = icosphere(2)
+    a, b, _ = s.triangles[0]
+    n = s.n_points
+    points = np.vstack([s.points, 0.5 * s.points[b], 0.5 * s.points[a]])
+    membrane = [[a, b, n], [a, n, n + 1]]
+    with pytest.raises(BadInputError, match=r"1 non-manifold edge.*between points \("):
+        check_surface(Surface(points, np.vstack([s.triangles, membrane])), source="m.stl")
+
+
 def test_spheres_touching_at_a_vertex_are_split_then_the_smaller_dropped():
     big = icosphere(2)
     small = icosphere(1, radius=0.5, centre=(1.5, 0, 0))

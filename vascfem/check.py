@@ -9,7 +9,8 @@ what was done and where:
 3. ragged vessel ends: a cluster of defects (non-manifold edges or vertices, inconsistently
    oriented edges) at a boundary, all in one plane (a partly closed, badly cut end) -> the end is
    cut off by that plane moved inward past the last defect; no other defect is cut away;
-4. non-manifold vertices (sheets that touch at a point) -> split, one copy per fan;
+4. flaps (triangles hanging from a non-manifold edge by one edge) -> removed; then non-manifold
+   vertices (sheets that touch at a point) -> split, one copy per fan;
 5. pieces not connected to the largest (by area) -> removed;
 6. inconsistent orientation -> the smaller part of each component flipped;
 7. holes that are not vessel ends -> filled with a fan (an end is a loop the wall runs along:
@@ -59,6 +60,9 @@ TRIM_EDGES = 1.5
 FLAT_END = 0.05
 """A defect cluster is a flat end when its thickness is under this × its radius."""
 
+END_BEYOND = 0.02
+"""... and when under this fraction of the surface points near it lie beyond its plane."""
+
 
 @dataclass
 class CheckReport:
@@ -88,7 +92,7 @@ def repair_surface(surface: Surface, source: str = "") -> tuple[Surface, CheckRe
                          nonmanifold_edges=int((count > 2).sum()),
                          inconsistent_edges=len(_inconsistent_edges(s.triangles)),
                          nonmanifold_vertices=int((_vertex_fans(s.triangles, s.n_points)[1] > 1).sum()))
-    for step in (_remove_degenerate, _remove_duplicates, _trim_ragged_ends, _split_nonmanifold_vertices,
+    for step in (_remove_degenerate, _remove_duplicates, _trim_ragged_ends, _remove_flaps, _split_nonmanifold_vertices,
                  _refuse_nonmanifold_edges, _keep_largest_component, _orient_consistently,
                  _fill_holes, _orient_outward):
         s = step(s, report, prefix)
@@ -267,6 +271,9 @@ def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
         near = np.linalg.norm(s.points - centre, axis=1) < reach
         if ((s.points[near] - centre) @ normal).mean() > 0:
             normal = -normal  # point out of the vessel: the wall lies behind the end
+        beyond = ((s.points[near] - centre) @ normal > thickness + h).mean()
+        if beyond > END_BEYOND:
+            continue  # the surface goes on past the plane: not the end of a vessel
         cuts.append((centre, normal, radius, thickness + TRIM_EDGES * h, reach, int(defect[members].sum())))
     for centre, normal, radius, offset, reach, n_defect in cuts:
         s = clip_by_plane(s, centre - offset * normal, normal, reach)
@@ -356,8 +363,33 @@ def _largest(s: Surface) -> int:
     return int(np.argmax(np.bincount(label, weights=triangle_areas(s.points, s.triangles))))
 
 
+def _remove_flaps(s: Surface, report: CheckReport, prefix: str) -> Surface:
+    """Return s without flaps: triangles on a non-manifold edge with two free (boundary) edges, repeatedly."""
+    removed, where = 0, None
+    while True:  # a flap of k triangles goes in k rounds at most; real surfaces have one or two
+        edges, inverse, count = edge_valence(s.triangles)
+        per_tri = count[inverse].reshape(-1, 3)
+        flap = (per_tri > 2).any(axis=1) & ((per_tri == 1).sum(axis=1) >= 2)
+        if not flap.any():
+            break
+        where = where if where is not None else _at(s.points[s.triangles[flap]])
+        removed += int(flap.sum())
+        s = _subset(s, ~flap)
+    report.counts["flaps_removed"] = removed
+    if removed:
+        report.repairs.append(f"{prefix}removed {removed} flap triangle(s) hanging from non-manifold edges "
+                              f"near {where}")
+    return s
+
+
 def _split_nonmanifold_vertices(s: Surface, report: CheckReport, prefix: str) -> Surface:
-    """Return s with every vertex whose triangles form several fans split into one vertex per fan."""
+    """Return s with every vertex whose triangles form several fans split into one vertex per fan.
+
+    While a non-manifold edge remains nothing is split (that would tear the surface apart along the edge):
+    `_refuse_nonmanifold_edges` refuses it next.
+    """
+    if edge_valence(s.triangles)[2].max(initial=0) > 2:
+        return s
     label, fans = _vertex_fans(s.triangles, s.n_points)
     bad = np.where(fans > 1)[0]
     if len(bad) == 0:
