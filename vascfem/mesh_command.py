@@ -65,16 +65,16 @@ def run(args):
     stages = _Progress(quiet=args.json)
     model = mesh_vessel(args.surface, options, progress=stages.start)
     stages.start("verify")
-    from verification.report import build_report, write_report
+    from verification.report import build_report, failure_message, write_report
 
-    report = build_report(model.volume, reference=model.capped, log=model.log)
+    report = build_report(model.volume, reference=model.capped, log=model.log, source=str(args.surface))
     if args.report:
         write_report(args.report, report)
     if not report["passed"] and not options.allow_invalid:
         stages.done()
         raise VerificationError(
-            f"the mesh failed verification ({', '.join(report['failed'])}); not written to {out}. "
-            "Run with --report F.html to see where, or --allow-invalid to write it anyway")
+            f"{failure_message(report)}. Not written to {out}; "
+            "run with --report F.html to see where, or --allow-invalid to write it anyway")
     stages.start("write")
     model.write(out)
     stages.done()

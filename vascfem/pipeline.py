@@ -158,6 +158,7 @@ def add_sizing(model: MeshModel, options: MeshOptions) -> None:
                   min_edge=options.min_edge, max_edge=options.max_edge, gradation=options.gradation)
     with model.stage("sizing", **params) as counts:
         model.sizing = edge_length_field(model.capped, model.openings, model.centerlines, **params)
+        model.capped.point_data["TargetEdgeLength"] = model.sizing
         counts.update(min=float(model.sizing.min()), median=float(np.median(model.sizing)), max=float(model.sizing.max()))
 
 
