@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pymeshlab
 import pytest
 
 from vascfem.check import (check_surface, closed_volume, describe_surface, format_description, guess_units,
@@ -294,3 +295,20 @@ def test_written_and_read_back_sphere_checks_the_same(tmp_path):
     write_surface(tmp_path / "s.stl", s)
     out, warnings = check_surface(read_surface(tmp_path / "s.stl"))
     assert warnings == [] and out.n_triangles == s.n_triangles
+
+
+@pytest.mark.parametrize("case", ["bent", "two_spheres"])
+def test_self_intersections_agree_with_pymeshlab(case):
+    if case == "bent":
+        s = icosphere(2)
+        s.points[int(np.argmax(s.points[:, 2]))] = [0.07, 0.04, -1.5]
+    else:
+        a, b = icosphere(2), icosphere(2, radius=0.8, centre=(1.1, 0.23, 0.17))
+        s = Surface(np.vstack([a.points, b.points]), np.vstack([a.triangles, b.triangles + a.n_points]))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
+    ms.compute_selection_by_self_intersections_per_face()
+    expected = np.where(ms.current_mesh().face_selection_array())[0]
+    ours = np.unique(self_intersections(s))
+    assert len(ours) > 0
+    np.testing.assert_array_equal(ours, expected)
