@@ -16,6 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from vascfem.elements import LINEAR, N_CORNERS
 from vascfem.model import VolumeMesh
 from vascfem.reference_elements import tetra, wedge
 
@@ -119,8 +120,8 @@ def element_volumes(points: np.ndarray, cells: np.ndarray, cell_type: str) -> np
 
 def jacobian_suite(mesh: VolumeMesh, max_depth: int = 4) -> dict:
     """Return the Jacobian report: per cell type and region, counts, det J bounds, scaled Jacobian
-    (lower / upper) min and mean, the invalid cells (lower bound <= 0) with their centroids, and
-    `valid` (no invalid cell anywhere)."""
+    (lower / upper) min and mean, the invalid cells (lower bound <= 0, indices into the block) with
+    the centroids of their corners, and `valid` (no invalid cell anywhere)."""
     blocks, n_invalid = [], 0
     for block in mesh.cells:
         lower, upper = jacobian_bounds(mesh.points, block.data, block.type, max_depth=max_depth)
@@ -128,7 +129,7 @@ def jacobian_suite(mesh: VolumeMesh, max_depth: int = 4) -> dict:
         for tag in np.unique(block.tags):
             sel = block.tags == tag
             bad = np.flatnonzero(sel & (lower <= 0))
-            centroids = mesh.points[block.data[bad]].mean(axis=1)
+            centroids = mesh.points[block.data[bad, :N_CORNERS[LINEAR.get(block.type, block.type)]]].mean(axis=1)
             blocks.append({
                 "cell_type": block.type,
                 "region": int(tag),

@@ -1,0 +1,188 @@
+"""Reference elements and certified det J bounds: exact reproduction, exact bounds of affine
+elements, an inversion that sampling misses, and agreement with Gmsh's own bound."""
+
+import gmsh
+import numpy as np
+import pytest
+
+from vascfem.model import CellBlock, VolumeMesh
+from vascfem.reference_elements import bernstein, tetra, wedge
+from verification.jacobian import det_jacobian, element_volumes, jacobian_bounds, jacobian_suite, local_bounds
+
+FAMILY = {"tetra": tetra, "tetra10": tetra, "wedge": wedge, "wedge18": wedge}
+GMSH_TYPE = {"tetra": 4, "tetra10": 11, "wedge": 6, "wedge18": 13}
+
+HIDDEN_INVERSION = np.array([
+    [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0],
+    [0.49, -1.14, 0.02], [0.66, 0.91, 0.55], [0.4, 0.91, -0.62],
+    [0.08, -0.34, 0.3], [-0.01, 0.17, -0.24], [0.74, -0.58, 1.1],
+])
+"""A tet10 with det J > 0 at its 10 nodes and at the 4- and 5-point quadrature points, inverted between them."""
+
+
+def reference_points(cell_type, n, rng):
+    """Return n random points of the reference element."""
+    p = rng.random((4 * n, 3))
+    if FAMILY[cell_type] is tetra:
+        p = p[p.sum(axis=1) <= 1]
+    else:
+        p = p[p[:, :2].sum(axis=1) <= 1]
+        p[:, 2] = 2 * p[:, 2] - 1
+    return p[:n]
+
+
+def gmsh_min_det_jacobian(points, blocks):
+    """Return Gmsh's minDetJac per cell of each (cell_type, cells) block, loaded through the API."""
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("check")
+        tag = gmsh.model.addDiscreteEntity(3)
+        gmsh.model.mesh.addNodes(3, tag, np.arange(1, len(points) + 1), np.asarray(points).ravel())
+        out, first = [], 1
+        for cell_type, cells in blocks:
+            tags = np.arange(first, first + len(cells))
+            gmsh.model.mesh.addElementsByType(tag, GMSH_TYPE[cell_type], tags, np.asarray(cells).ravel() + 1)
+            out.append(tags)
+            first += len(cells)
+        return [np.array(gmsh.model.mesh.getElementQualities(t, "minDetJac")) for t in out]
+    finally:
+        gmsh.finalize()
+
+
+@pytest.mark.parametrize("cell_type", ["tetra", "tetra10", "wedge", "wedge18"])
+def test_shape_functions_interpolate_and_sum_to_one(cell_type):
+    family, rng = FAMILY[cell_type], np.random.default_rng(0)
+    nodes = family.NODES[cell_type]
+    assert np.allclose(family.shape(cell_type, nodes), np.eye(len(nodes)), atol=1e-14)
+    xi = reference_points(cell_type, 50, rng)
+    assert np.allclose(family.shape(cell_type, xi).sum(axis=1), 1.0)
+    assert np.allclose(family.shape_grad(cell_type, xi).sum(axis=1), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("cell_type", ["tetra10", "wedge18"])
+def test_quadratic_fields_reproduced_exactly(cell_type):
+    """Every polynomial of total degree 2 in the physical coordinates of an affine element, and its
+    gradient, is reproduced exactly by the nodal interpolant."""
+    family, rng = FAMILY[cell_type], np.random.default_rng(1)
+    a, b = rng.standard_normal((3, 3)) + 2 * np.eye(3), rng.standard_normal(3)
+    c, g, h = rng.standard_normal(), rng.standard_normal(3), rng.standard_normal((3, 3))
+    h = h + h.T
+
+    def field(x):
+        return c + x @ g + np.einsum("...i,ij,...j->...", x, h, x)
+
+    xi = reference_points(cell_type, 40, rng)
+    x = xi @ a.T + b
+    nodal = field(family.NODES[cell_type] @ a.T + b)
+    assert np.allclose(family.shape(cell_type, xi) @ nodal, field(x), atol=1e-12)
+    grad_ref = np.einsum("sn,n->s", family.shape_grad(cell_type, xi)[..., 0], nodal)
+    assert np.allclose(grad_ref, (g + 2 * x @ h) @ a[:, 0], atol=1e-11)
+
+
+@pytest.mark.parametrize("cell_type", ["tetra", "tetra10", "wedge", "wedge18"])
+def test_bound_of_affine_element_is_its_constant_det(cell_type):
+    family, rng = FAMILY[cell_type], np.random.default_rng(2)
+    maps = rng.standard_normal((20, 3, 3)) + 3 * np.eye(3)
+    x = np.einsum("eij,nj->eni", maps, family.NODES[cell_type]) + rng.standard_normal((20, 1, 3))
+    lower, upper, sampled = local_bounds(x, cell_type)
+    det = np.linalg.det(maps)
+    assert np.allclose(lower, det, rtol=1e-12) and np.allclose(upper, det, rtol=1e-12)
+    assert np.allclose(sampled, det, rtol=1e-12)
+
+
+def test_hidden_inversion_is_caught():
+    """Sampling det J at the nodes and at the quadrature points finds it positive everywhere; the
+    element is inverted in between, and its Bézier bound says so."""
+    a, b = 0.5854101966249685, 0.1381966011250105
+    gauss4 = np.array([[b, b, b], [a, b, b], [b, a, b], [b, b, a]])
+    keast5 = np.array([[0.25, 0.25, 0.25], [0.5, 1 / 6, 1 / 6], [1 / 6, 0.5, 1 / 6], [1 / 6, 1 / 6, 0.5],
+                       [1 / 6, 1 / 6, 1 / 6]])
+    x = HIDDEN_INVERSION[None]
+    samples = det_jacobian(x, "tetra10", np.vstack([tetra.NODES["tetra10"], gauss4, keast5]))
+    assert samples.min() > 1.0
+    dense = det_jacobian(x, "tetra10", reference_points("tetra10", 20000, np.random.default_rng(3)))
+    assert dense.min() < -1.0
+    lower, upper = jacobian_bounds(HIDDEN_INVERSION, np.arange(10)[None], "tetra10")
+    assert lower[0] <= dense.min() and upper[0] >= dense.max()
+    assert gmsh_min_det_jacobian(HIDDEN_INVERSION, [("tetra10", np.arange(10)[None])])[0][0] < 0
+
+
+@pytest.mark.parametrize("cell_type", ["tetra10", "wedge18", "wedge"])
+def test_bounds_bracket_dense_samples_and_agree_with_gmsh(cell_type):
+    """Random curved elements, some inverted: lower <= every sampled det J <= upper; the sign of
+    our bound equals the sign of Gmsh's minDetJac on every element, and with rtol = 1 % the values
+    of valid elements agree with Gmsh's (both approximate the true minimum from below)."""
+    family, rng = FAMILY[cell_type], np.random.default_rng(4)
+    nodes = family.NODES[cell_type]
+    x = nodes[None] + 0.1 * rng.standard_normal((400, len(nodes), 3))
+    if cell_type == "wedge":
+        x = nodes[None] + 0.3 * rng.standard_normal((400, len(nodes), 3))
+    lower, upper, sampled = local_bounds(x, cell_type, rtol=0.01)
+    dense = det_jacobian(x, cell_type, reference_points(cell_type, 3000, rng))
+    assert (lower <= dense.min(axis=1) + 1e-12).all() and (upper >= dense.max(axis=1) - 1e-12).all()
+    assert (lower <= sampled).all()
+    ours = gmsh_min_det_jacobian(x.reshape(-1, 3), [(cell_type, np.arange(x.shape[0] * x.shape[1]).reshape(x.shape[:2]))])[0]
+    assert 0.1 < (ours < 0).mean() < 0.9
+    assert ((lower > 0) == (ours > 0)).all()
+    valid = lower > 0
+    assert np.allclose(lower[valid], ours[valid], rtol=0, atol=0.02 * upper[valid].max())
+
+
+def test_linear_wedge_det_is_not_constant():
+    """A twisted wedge6: det J varies (degree 1 × 2); its bounds bracket the samples tightly."""
+    x = wedge.CORNERS.copy()
+    x[3:] += [[0.0, 0.0, 0.0], [0.0, 0.4, 0.0], [-0.4, 0.0, 0.0]]
+    lower, upper, _ = local_bounds(x[None], "wedge", rtol=1e-3)
+    dense = det_jacobian(x[None], "wedge", reference_points("wedge", 20000, np.random.default_rng(5)))[0]
+    assert dense.max() - dense.min() > 0.1
+    assert lower[0] <= dense.min() < lower[0] + 0.01 and upper[0] >= dense.max()
+
+
+def test_subdivision_children_tile_the_parent():
+    kids = tetra.subdivide(tetra.ROOT_DOMAIN[None])[0]
+    vol = np.abs(np.linalg.det(kids[:, 1:] - kids[:, :1])) / 6
+    assert np.allclose(vol, 1 / 48) and np.isclose(vol.sum(), tetra.REFERENCE_VOLUME)
+    kids = wedge.subdivide(wedge.ROOT_DOMAIN[None])[0]
+    e1, e2 = kids[:, 1] - kids[:, 0], kids[:, 2] - kids[:, 0]
+    area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) / 2
+    assert np.isclose((area * (kids[:, 3, 1] - kids[:, 3, 0])).sum(), wedge.REFERENCE_VOLUME)
+
+
+def test_bernstein_basis_is_a_partition_of_unity_and_integrates_exactly():
+    rng = np.random.default_rng(6)
+    lam = rng.dirichlet([1, 1, 1, 1], size=30)
+    assert np.allclose(bernstein.bernstein(3, 3, lam).sum(axis=1), 1.0)
+    assert (bernstein.bernstein(3, 3, lam) >= 0).all()
+    assert np.allclose(wedge.bezier_basis("wedge18", reference_points("wedge18", 30, rng)).sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize("cell_type", ["tetra10", "wedge18"])
+def test_element_volume_is_exact_on_curved_elements(cell_type):
+    """∫ det J from the Bézier coefficients equals a high-order Gauss quadrature (Duffy for the tet)."""
+    family, rng = FAMILY[cell_type], np.random.default_rng(7)
+    x = family.NODES[cell_type] + 0.08 * rng.standard_normal((len(family.NODES[cell_type]), 3))
+    g, w = np.polynomial.legendre.leggauss(6)
+    if cell_type == "tetra10":
+        s = (g + 1) / 2
+        a, b, c = np.meshgrid(s, s, s, indexing="ij")
+        xi = np.stack([a, (1 - a) * b, (1 - a) * (1 - b) * c], -1).reshape(-1, 3)
+        wt = (np.einsum("i,j,k->ijk", w, w, w) / 8 * ((1 - a) ** 2 * (1 - b))).ravel()
+    else:
+        s = (g + 1) / 2
+        a, b, c = np.meshgrid(s, s, g, indexing="ij")
+        xi = np.stack([a, (1 - a) * b, c], -1).reshape(-1, 3)
+        wt = (np.einsum("i,j,k->ijk", w, w, w) / 4 * (1 - a)).ravel()
+    exact = (det_jacobian(x[None], cell_type, xi)[0] * wt).sum()
+    assert np.isclose(element_volumes(x, np.arange(len(x))[None], cell_type)[0], exact, rtol=1e-12)
+
+
+def test_suite_reports_invalid_cells_per_region():
+    good = np.einsum("ij,nj->ni", np.diag([1.0, 2.0, 0.5]), tetra.NODES["tetra10"])
+    points = np.vstack([good, HIDDEN_INVERSION + 5.0])
+    mesh = VolumeMesh(points, [CellBlock("tetra10", np.arange(20).reshape(2, 10), [1, 2])], [], order=2, n_vertices=8)
+    suite = jacobian_suite(mesh)
+    assert not suite["valid"] and suite["invalid"] == 1
+    core, layer = suite["blocks"]
+    assert core["invalid"] == 0 and np.isclose(core["min_det_jacobian"], 1.0) and np.isclose(core["scaled_jacobian_min"], 1.0)
+    assert layer["invalid_cells"] == [1] and np.allclose(layer["invalid_centroids"][0], [5.25, 5.25, 5.25])
