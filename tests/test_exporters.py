@@ -8,17 +8,17 @@ from pathlib import Path
 
 import gmsh
 import h5py
-import meshio
 import numpy as np
 import pytest
 import vtk
 from vtk.util.numpy_support import vtk_to_numpy
+from xdmf_grids import meshio_grids
 
 import exporters
 from exporters.blocks import corner_count, corner_mesh, merge_by_type
 from exporters.gmsh.msh import GMSH_TYPES
 from exporters.gmsh.session import gmsh_model
-from exporters.node_order import PERMUTATIONS, from_format
+from exporters.node_order import PERMUTATIONS
 from exporters.prism_split import split_prisms
 from exporters.vtu.vtu import VTK_TYPES
 from vascfem.errors import BadInputError
@@ -250,19 +250,6 @@ def test_h5py_reads_the_documented_layout(tmp_path, hybrid):
 
 # --- XDMF --------------------------------------------------------------------------------------
 
-def _meshio_grids(path: Path, tmp_path: Path) -> dict:
-    """meshio reads one grid per file: give it each Grid of our .xdmf as its own document."""
-    root = ET.parse(path).getroot()
-    out = {}
-    for grid in root.find("Domain").findall("Grid"):
-        doc = ET.Element("Xdmf", Version="3.0")
-        ET.SubElement(doc, "Domain").append(grid)
-        single = path.parent / f"{grid.get('Name')}.xdmf"
-        ET.ElementTree(doc).write(single)
-        out[grid.get("Name")] = meshio.read(single)
-    return out
-
-
 def _xdmf_info(path):
     return {i.get("Name"): i.get("Value") for i in ET.parse(path).getroot().find("Domain").findall("Information")}
 
@@ -271,7 +258,7 @@ def test_meshio_reads_fenics_profile_tet10_in_vtk_order(tmp_path, tets):
     path = tmp_path / "out.xdmf"
     exporters.write(path, tets)
     assert (tmp_path / "out.h5").is_file()
-    grids = _meshio_grids(path, tmp_path)
+    grids = meshio_grids(path, tmp_path)
     cells = grids["mesh"].cells_dict
     assert list(cells) == ["tetra10"] and len(cells["tetra10"]) == len(tets.block("tetra10").data)
     np.testing.assert_array_equal(grids["mesh"].cell_data["cell_tags"][0], 1)
@@ -292,7 +279,7 @@ def test_fenics_profile_splits_prisms_only_when_asked(tmp_path, hybrid):
         exporters.write(tmp_path / "out.xdmf", hybrid)
     assert not list(tmp_path.iterdir())
     exporters.write(tmp_path / "out.xdmf", hybrid, split_prisms=True)
-    grids = _meshio_grids(tmp_path / "out.xdmf", tmp_path)
+    grids = meshio_grids(tmp_path / "out.xdmf", tmp_path)
     n_tets = len(hybrid.block("tetra10").data) + 3 * len(hybrid.block("wedge18").data)
     assert len(grids["mesh"].cells_dict["tetra10"]) == n_tets
     assert set(grids["mesh"].cell_data["cell_tags"][0]) == {1, 2}
@@ -335,9 +322,9 @@ def test_prism_split_is_conforming_valid_and_keeps_the_domain(tmp_path, hybrid):
     assert v_split == pytest.approx(v_hybrid, rel=1e-10)  # same boundary => same volume (Gmsh's Gauss10 to 1e-11)
 
 
-@pytest.mark.skipif(SYSTEM_PYTHON is None or subprocess.run([SYSTEM_PYTHON, "-c", "import dolfinx"],
-                    capture_output=True).returncode != 0, reason="dolfinx not importable by /usr/bin/python3")
 def test_dolfinx_reads_fenics_xdmf_and_facet_tags(tmp_path, hybrid):
+    if SYSTEM_PYTHON is None or subprocess.run([SYSTEM_PYTHON, "-c", "import dolfinx"], capture_output=True).returncode:
+        pytest.skip("dolfinx is not importable by /usr/bin/python3 (Debian: apt-get install python3-dolfinx)")
     path = tmp_path / "out.xdmf"
     exporters.write(path, hybrid, split_prisms=True)
     script = Path(__file__).with_name("dolfinx_read.py")

@@ -5,21 +5,20 @@ Tube along z from 0 to L, radius R, viscosity mu, mean velocity U:
     u_z = 2U (1 - r²/R²),  p = 8 mu U (L - z) / R²,  WSS = 4 mu U / R.
 Inlet (z = 0): the exact profile imposed at the velocity nodes; wall: no-slip; outlet: do-nothing
 (mu du/dn - p n = 0, which Poiseuille flow satisfies). Weak form: mu (grad u, grad v) - (p, div v)
-- (div u, q) = 0. The mesh enters skfem through the node-order table (`node_order` "skfem" row);
+- (div u, q) = 0, solved through its pressure Schur complement (`_solve_stokes`). The mesh enters skfem through the node-order table (`node_order` "skfem" row);
 geometry is isoparametric (MeshTet2), so curved wall nodes make a curved wall.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
+import scipy.sparse.linalg as spl
 from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector, FacetBasis, Functional, MeshTet2
-from skfem import condense, solve
-from skfem.helpers import ddot, div, grad
+from skfem.helpers import dot, grad
 
 from exporters.blocks import merge_by_type
 from exporters.node_order import to_format
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import WALL_ID, VolumeMesh
 
 
@@ -50,6 +49,47 @@ def to_skfem(mesh: VolumeMesh) -> MeshTet2:
     return m
 
 
+def _solve_stokes(basis_u: Basis, inlet: np.ndarray, wall: np.ndarray, mu: float, inflow) -> tuple[np.ndarray, np.ndarray]:
+    """Return (u, p) dof vectors of Taylor–Hood Stokes with u = (0, 0, inflow(x, y)) on the inlet
+    facets, u = 0 on the wall facets, do-nothing elsewhere.
+
+    mu (grad u, grad v) decouples into one scalar P2 Laplacian A per component (vector dofs are
+    interleaved: dof 3i + c is component c of scalar dof i), so with B_c = (d_c u, q) the pressure
+    solves the Schur system (CG, pressure-mass preconditioner) sum_c B_c A^-1 B_c^T p = sum_c B_c A^-1 (A_IF g_c) - B_cF g_c
+    and u_c = A^-1 (B_c^T p - A_IF g_c) on the free dofs I."""
+    basis_s = basis_u.with_element(ElementTetP2())
+    basis_p = basis_u.with_element(ElementTetP1())
+
+    @BilinearForm
+    def laplace(u, v, _):
+        return mu * dot(grad(u), grad(v))
+
+    A = laplace.assemble(basis_s).tocsr()
+    Bs = [BilinearForm(lambda u, q, _, c=c: grad(u)[c] * q).assemble(basis_s, basis_p).tocsr() for c in range(3)]
+    fixed = np.union1d(basis_s.get_dofs(inlet).all(), basis_s.get_dofs(wall).all())
+    free = np.setdiff1d(np.arange(basis_s.N), fixed)
+    g = np.zeros((3, basis_s.N))
+    inlet_dofs = np.setdiff1d(basis_s.get_dofs(inlet).all(), basis_s.get_dofs(wall).all())
+    g[2, inlet_dofs] = inflow(*basis_s.doflocs[:2, inlet_dofs])
+    lu = spl.splu(A[free][:, free].tocsc())
+    lifted = [lu.solve(A[free][:, fixed] @ g[c, fixed]) for c in range(3)]
+    BI = [B[:, free].tocsr() for B in Bs]
+    schur = spl.LinearOperator((basis_p.N, basis_p.N), dtype=float,
+                               matvec=lambda p: sum(BI[c] @ lu.solve(BI[c].T @ p) for c in range(3)))
+    mass = BilinearForm(lambda p, q, _: p * q / mu).assemble(basis_p)
+    rhs = sum(BI[c] @ lifted[c] - Bs[c][:, fixed] @ g[c, fixed] for c in range(3))
+    p, info = spl.cg(schur, rhs, rtol=1e-12, atol=0.0, M=spl.LinearOperator(mass.shape, spl.splu(mass.tocsc()).solve),
+                     maxiter=1000)
+    if info:
+        raise VerificationError(f"the Stokes pressure iteration did not converge ({info} iterations)")
+    u = np.zeros(basis_u.N)
+    for c in range(3):
+        uc = g[c].copy()
+        uc[free] = lu.solve(BI[c].T @ p) - lifted[c]
+        u[c::3] = uc
+    return u, p
+
+
 def poiseuille_check(mesh: VolumeMesh, radius: float, length: float, mu: float = 1.0, mean_velocity: float = 1.0,
                      wall_id: int = WALL_ID, inlet_id: int = 2) -> dict:
     """Return the relative errors of a Taylor–Hood Stokes solve on `mesh` against Poiseuille flow.
@@ -65,28 +105,8 @@ def poiseuille_check(mesh: VolumeMesh, radius: float, length: float, mu: float =
     U, R = mean_velocity, radius
     element_u = ElementVector(ElementTetP2())
     basis_u = Basis(m, element_u, intorder=4)
+    u_h, p_h = _solve_stokes(basis_u, inlet, wall, mu, lambda x, y: 2 * U * (1 - (x**2 + y**2) / R**2))
     basis_p = basis_u.with_element(ElementTetP1())
-
-    @BilinearForm
-    def viscous(u, v, _):
-        return mu * ddot(grad(u), grad(v))
-
-    @BilinearForm
-    def divergence(u, q, _):
-        return div(u) * q
-
-    A, B = viscous.assemble(basis_u), divergence.assemble(basis_u, basis_p)
-    K = sp.bmat([[A, -B.T], [-B, None]], format="csr")
-    x = np.zeros(K.shape[0])
-    loc = basis_u.doflocs
-    inlet_dofs = basis_u.get_dofs(inlet).all()
-    z_dofs = inlet_dofs[inlet_dofs % 3 == 2]
-    r2 = loc[0, z_dofs] ** 2 + loc[1, z_dofs] ** 2
-    x[z_dofs] = 2 * U * (1 - r2 / R**2)
-    fixed = np.union1d(inlet_dofs, basis_u.get_dofs(wall).all())
-    x[basis_u.get_dofs(wall).all()] = 0.0
-    x = solve(*condense(K, x=x, D=fixed))
-    u_h, p_h = x[:A.shape[0]], x[A.shape[0]:]
 
     def exact_u(x):
         r2 = x[0] ** 2 + x[1] ** 2
@@ -116,6 +136,6 @@ def poiseuille_check(mesh: VolumeMesh, radius: float, length: float, mu: float =
         "pressure_drop_error": float(abs(p_in / inlet_area - drop) / drop),
         "wall_area": float(wall_area),
         "n_cells": int(m.t.shape[1]),
-        "n_velocity_dofs": int(A.shape[0]),
+        "n_velocity_dofs": int(basis_u.N),
         "n_pressure_dofs": int(basis_p.N),
     }

@@ -19,7 +19,6 @@ from importlib import metadata
 from pathlib import Path
 
 import h5py
-import numpy as np
 
 from vascfem.atomic import atomic_output
 from vascfem.elements import LINEAR, N_NODES
