@@ -103,7 +103,7 @@ def test_tetgen_crash_and_hang_become_meshing_errors():
     with pytest.raises(MeshingError, match="TetGen"):
         run_tetgen(surface.points, broken, "pYQ", timeout=60)
     with pytest.raises(MeshingError, match="did not finish"):
-        run_tetgen(surface.points, surface.triangles, "pq1.1/10YQa1e-6", timeout=0.5)
+        run_tetgen(surface.points, surface.triangles, "pq1.1/10YQa0.000001", timeout=0.5)
 
 
 def test_bad_input_is_refused_with_a_clear_error():

@@ -70,9 +70,11 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     pos = np.full(len(x), -1, dtype=np.int64)
     pos[verts] = np.arange(len(verts))
     cap_of = rim_caps(surface)
-    planes = cap_planes(surface)
+    normal_of = np.zeros((int(ids.max()) + 1, 3))
+    for c, (_, n) in cap_planes(surface).items():
+        normal_of[c] = n
     rim = np.where(cap_of[verts] > 0)[0]
-    rim_normal = np.array([planes[c][1] for c in cap_of[verts[rim]]]).reshape(-1, 3)
+    rim_normal = normal_of[cap_of[verts[rim]]]
 
     edges, _ = unique_edges(wall_tri)
     pe = pos[edges]
@@ -80,15 +82,15 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     h = mean_edge_length(x, edges, pe, len(verts))
     nominal = thickness * h
     reach = ray_distance(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
-    total = np.minimum(nominal, OPPOSITE_WALL_FRACTION * reach)
-    total = graded(total, pe)
+    total = graded(np.minimum(nominal, OPPOSITE_WALL_FRACTION * reach), pe)
+    near_wall = total < nominal * (1.0 - 1e-12)
 
     fractions = layer_fractions(n_layers, ratio)
     caps = ~wall
     cap_tri_orig = tri[caps]
     for iteration in range(1, max_iterations + 1):
         _check_fit(total / nominal, min_factor, x[verts])
-        layer = _assemble(x, verts, pos, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of, planes)
+        layer = _assemble(x, verts, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of)
         bad = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
         if not bad.any():
             break
@@ -108,6 +110,8 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
         "bl_first_layer_fraction": float(fractions[0]),
         "bl_iterations": iteration,
         "bl_vertices_reduced": int(reduced.sum()),
+        "bl_vertices_reduced_by_opposite_wall": int(near_wall.sum()),
+        "bl_vertices_below_half": int((factor < 0.5).sum()),
         "bl_triangles_reduced": int(reduced[pos[wall_tri]].any(axis=1).sum()),
         "bl_min_factor": float(factor[worst]),
         "bl_min_factor_at": np.round(x[verts[worst]], 6).tolist(),
@@ -267,7 +271,7 @@ def _ray_triangle(o, d, tri) -> np.ndarray:
     return np.where(ok, t, np.inf)
 
 
-def _assemble(x, verts, pos, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of, planes) -> BoundaryLayer:
+def _assemble(x, verts, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of) -> BoundaryLayer:
     """Return the layer for given per-vertex thicknesses (no checks)."""
     n, nw, nl = len(x), len(verts), len(fractions)
     points = np.concatenate([x] + [x[verts] + (s * total)[:, None] * d for s in fractions])

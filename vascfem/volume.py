@@ -11,6 +11,7 @@ interior follows the surface by TetGen's own grading under that bound.)
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tempfile
@@ -117,7 +118,8 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     h = np.linalg.norm(pts[edges[:, 0]] - pts[edges[:, 1]], axis=1)
     local_h = np.bincount(edges.ravel(), np.repeat(h, 2), len(pts)) / np.bincount(edges.ravel(), minlength=len(pts))
     max_volume = (volume_factor * local_h.max()) ** 3 / (6.0 * np.sqrt(2.0))
-    nodes, tets, faces = run_tetgen(pts, tri, f"{switches}a{max_volume:.6g}Q", timeout)
+    bound = np.format_float_positional(max_volume, precision=6, unique=False, fractional=False, trim="-")
+    nodes, tets, faces = run_tetgen(pts, tri, f"{switches}a{bound}Q", timeout)
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError("TetGen changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -159,8 +161,10 @@ def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout
         source, result = Path(folder) / "in.npz", Path(folder) / "out.npz"
         np.savez(source, points=points, triangles=triangles.astype(np.int32), switches=switches)
         command = [sys.executable, "-m", "vascfem.tetgen_child", folder]
+        package_root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
         try:
-            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout)
+            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout, env=env)
         except subprocess.TimeoutExpired:
             raise MeshingError(f"TetGen did not finish within {timeout:.0f} s on {len(triangles)} triangles; "
                                "the surface may be degenerate (check it with `vascfem info`)") from None
