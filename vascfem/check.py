@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import BadInputError
-from .model import Surface
+from .model import WALL_ID, Surface
 from .topology import (boundary_edges, boundary_loops, edge_valence, signed_volume, triangle_areas,
                        triangle_components, triangle_edges, triangle_normals, unique_edges)
 
@@ -134,31 +134,23 @@ def _subset(s: Surface, keep: np.ndarray) -> Surface:
 
 
 def _remove_degenerate(s: Surface, report: CheckReport, prefix: str) -> Surface:
-    """Return s without repeated-vertex triangles and with zero-area triangles collapsed."""
+    """Return s without repeated-vertex triangles and with the shortest edge of each zero-area one collapsed."""
     t = s.triangles
     repeated = (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
-    zero = ~repeated & (triangle_areas(s.points, t) < ZERO_AREA * _mean_edge(s) ** 2)
+    if repeated.any():
+        report.repairs.append(f"{prefix}removed {int(repeated.sum())} degenerate triangle(s) with a repeated "
+                              f"vertex, first near {_at(s.points[t[repeated][0]])}")
+        s = _subset(s, ~repeated)
+    zero = triangle_areas(s.points, s.triangles) < ZERO_AREA * _mean_edge(s) ** 2
     report.counts["degenerate_triangles"] = int(repeated.sum() + zero.sum())
     if zero.any():
-        p = s.points[t[zero]]
+        p = s.points[s.triangles[zero]]
         k = np.argmin(np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2), axis=1)
-        a, b = t[zero, k], t[zero, (k + 1) % 3]
-        n = s.n_points
-        _, label = connected_components(sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
-        counts = np.bincount(label)
-        points = np.stack([np.bincount(label, s.points[:, i]) / counts for i in range(3)], axis=1)
-        first = np.full(label.max() + 1, n)
-        np.minimum.at(first, label, np.arange(n))
-        s = Surface(points[label], first[label][t], s.ids, s.point_data)
-        report.repairs.append(f"{prefix}collapsed {int(zero.sum())} zero-area triangle(s), "
+        pairs = np.stack([s.triangles[zero, k], s.triangles[zero, (k + 1) % 3]], axis=1)
+        points, tris, ids = collapse(s.points, s.triangles, s.ids, pairs, anchored=np.zeros(s.n_points, bool))
+        report.repairs.append(f"{prefix}collapsed the shortest edge of {int(zero.sum())} zero-area triangle(s), "
                               f"first near {_at(p[0])}")
-        t = s.triangles
-        repeated = (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
-    if repeated.any():
-        if not zero.any():
-            report.repairs.append(f"{prefix}removed {int(repeated.sum())} degenerate triangle(s) with a "
-                                  f"repeated vertex, first near {_at(s.points[t[repeated][0]])}")
-        s = _subset(s, ~repeated)
+        s = _subset(Surface(points, tris, ids, s.point_data), np.ones(len(tris), dtype=bool))
     return s
 
 
@@ -238,7 +230,7 @@ def _vertex_fans(t: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
 def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
     """Return s with each ragged vessel end (a flat cluster of defects at a boundary) cut off by a plane."""
     t = s.triangles
-    _, _, edges, _, count = _edge_pairs(t)
+    edges, _, count = edge_valence(t)
     nonmanifold = edges[count > 2]
     inconsistent = _inconsistent_edges(t)
     _, fans = _vertex_fans(t, s.n_points)
@@ -506,10 +498,9 @@ def _fill_holes(s: Surface, report: CheckReport, prefix: str) -> Surface:
     sizes = ", ".join(f"{len(r)} edges at {_at(s.points[r])}" for r in holes[:5])
     report.repairs.append(f"{prefix}filled {len(holes)} hole(s) that are not vessel ends ({sizes}"
                           f"{', ...' if len(holes) > 5 else ''})")
-    pad = {k: np.vstack([v, np.repeat(v[:1] * 0, n - s.n_points, axis=0)]) if v.ndim > 1
-           else np.r_[v, np.zeros(n - s.n_points, v.dtype)] for k, v in s.point_data.items()}
+    pad = {k: np.concatenate([v, np.zeros((n - s.n_points,) + v.shape[1:], v.dtype)]) for k, v in s.point_data.items()}
     new_tris = np.vstack(tris)
-    ids = np.r_[s.ids, np.full(len(new_tris) - s.n_triangles, s.ids[0] if s.n_triangles else 1)]
+    ids = np.r_[s.ids, np.full(len(new_tris) - s.n_triangles, WALL_ID)]
     return Surface(np.vstack(points), new_tris, ids, pad)
 
 
