@@ -1,9 +1,9 @@
 """Split every wedge (wedge or wedge18) into 3 tetrahedra (tetra or tetra10), conformingly.
 
-Rule (Dompierre et al. 1999): each quad face is cut by the diagonal through its smallest global
-vertex id, so two wedges sharing a quad face, and a boundary quad facet, cut it the same way.
-Each wedge is first turned by one of its 6 orientation-preserving symmetries so that its smallest
-vertex is local 0; the face (1, 2, 5, 4) is then cut along (1, 5) or (2, 4).
+The rule and its tables are `vascfem.prism_split`'s (Dompierre et al. 1999: each quad face is cut
+by the diagonal through its smallest global vertex id, so two wedges sharing a quad face, and a
+boundary quad facet, cut it the same way); here they act on local corner indices so that the edge
+and face nodes of a quadratic wedge can follow.
 
 Quadratic split: each tet10 takes the wedge's corner and edge nodes, and for a cut diagonal the
 quad face node. This is *not* the same map as the wedge18's: a wedge18 is P2(triangle) x P2(axis)
@@ -21,16 +21,9 @@ import numpy as np
 
 from vascfem.elements import EDGES, FACES
 from vascfem.model import CellBlock, VolumeMesh
+from vascfem.prism_split import SPLIT_15, SPLIT_24, TURN
 
 from .blocks import merge_by_type
-
-_TURNS = np.array([[0, 1, 2, 3, 4, 5], [1, 2, 0, 4, 5, 3], [2, 0, 1, 5, 3, 4],
-                   [3, 5, 4, 0, 2, 1], [4, 3, 5, 1, 0, 2], [5, 4, 3, 2, 1, 0]])
-"""Orientation-preserving wedge symmetries; row k puts local vertex k at position 0."""
-
-_TETS = np.array([[[0, 1, 2, 5], [0, 1, 5, 4], [0, 4, 5, 3]],
-                  [[0, 1, 2, 4], [0, 4, 2, 5], [0, 4, 5, 3]]])
-"""The 3 positive tets of a turned wedge: face (1,2,5,4) cut along (1,5), or along (2,4)."""
 
 
 def _pair_node() -> np.ndarray:
@@ -49,11 +42,10 @@ _PAIR_NODE = _pair_node()
 def split_wedge_block(block: CellBlock) -> CellBlock:
     """Return the tets (tetra or tetra10, 3 per wedge, same tags) of a wedge or wedge18 block."""
     corners = block.data[:, :6]
-    turn = _TURNS[np.argmin(corners, axis=1)]
+    turn = TURN[np.argmin(corners, axis=1)]
     v = np.take_along_axis(corners, turn, axis=1)
     along_15 = np.minimum(v[:, 1], v[:, 5]) < np.minimum(v[:, 2], v[:, 4])
-    local = np.take_along_axis(turn, _TETS[np.where(along_15, 0, 1)].reshape(len(v), 12), axis=1)
-    local = local.reshape(-1, 3, 4)
+    local = np.where(along_15[:, None, None], turn[:, SPLIT_15], turn[:, SPLIT_24])
     rows = np.arange(len(v))[:, None, None]
     nodes = [block.data[rows, local]]
     if block.type == "wedge18":

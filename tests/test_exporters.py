@@ -307,6 +307,14 @@ def test_vtk_reads_hybrid_profile_mixed_tet10_wedge18(tmp_path, hybrid):
                                                                                   28: _counts(hybrid)["quad9"]}
 
 
+def test_quadratic_split_takes_the_linear_split_of_vascfem_prism_split(hybrid):
+    from vascfem.prism_split import split_quads, split_wedges
+    from exporters.prism_split import split_quad_block, split_wedge_block
+    wedges, quads = hybrid.block("wedge18"), hybrid.block("quad9")
+    np.testing.assert_array_equal(split_wedge_block(wedges).data[:, :4], split_wedges(wedges.data[:, :6]))
+    np.testing.assert_array_equal(split_quad_block(quads).data[:, :3], split_quads(quads.data[:, :4]))
+
+
 def test_prism_split_is_conforming_valid_and_keeps_the_domain(tmp_path, hybrid):
     split = split_prisms(hybrid)
     tet = split.block("tetra10").data
