@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import BadInputError
+from .intersections import self_intersections
 from .model import WALL_ID, Surface
 from .topology import (boundary_edges, boundary_loops, edge_valence, signed_volume, triangle_areas,
                        triangle_components, triangle_edges, triangle_normals, unique_edges)
@@ -548,8 +549,6 @@ def _verify_manifold(s: Surface, prefix: str) -> None:
 
 def _refuse_self_intersections(s: Surface, prefix: str) -> None:
     """Raise BadInputError naming the first crossing if the surface intersects itself."""
-    from .intersections import self_intersections
-
     pairs = self_intersections(s)
     if len(pairs):
         i, j = (int(v) for v in pairs[0])
