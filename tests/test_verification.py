@@ -216,3 +216,11 @@ def test_closest_point_on_a_curved_facet():
     start = np.tile([1 / 3, 1 / 3, 1 / 3], (40, 1))
     found = closest_on_tri6(np.broadcast_to(nodes, (40, 6, 3)), query, start, steps=8)
     assert found == pytest.approx(brute, abs=1e-7)
+
+
+def test_row_ids_match_numpy_unique():
+    from verification.boundary import row_ids
+
+    rows = np.random.default_rng(5).integers(0, 4, size=(500, 3))
+    _, inverse = np.unique(rows, axis=0, return_inverse=True)
+    assert (row_ids(rows) == inverse.ravel()).all()

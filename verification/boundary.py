@@ -35,6 +35,18 @@ class Boundary:
         return self.faces[face_type][self.tags[face_type] == tag]
 
 
+def row_ids(rows: np.ndarray) -> np.ndarray:
+    """Return one id per row of an integer array, equal rows sharing it (0.. in lexicographic order);
+    a lexsort, much faster than np.unique(axis=0) on large tables."""
+    if not len(rows):
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort(rows.T[::-1])
+    s = rows[order]
+    ids = np.empty(len(rows), dtype=np.int64)
+    ids[order] = np.cumsum(np.r_[True, np.any(s[1:] != s[:-1], axis=1)]) - 1
+    return ids
+
+
 def face_node_table(cell_type: str) -> list[tuple[str, np.ndarray]]:
     """Return, per face of the cell, (face type, the cell's local node ids in the face's order).
 
@@ -72,8 +84,8 @@ def boundary_faces(mesh: VolumeMesh) -> Boundary:
     faces, tags = {}, {}
     for t, f in all_faces.items():
         k = keys[t]
-        _, inverse, count = np.unique(k, axis=0, return_inverse=True, return_counts=True)
-        once = count[inverse.ravel()] == 1
+        ids = row_ids(k)
+        once = np.bincount(ids)[ids] == 1
         faces[t], tags[t] = f[once], _lookup_tags(k[once], facet_keys.get(k.shape[1], []))
     tagged = bool(mesh.facets)
     if not tagged:
@@ -88,9 +100,7 @@ def _lookup_tags(keys: np.ndarray, facet_blocks: list[tuple[np.ndarray, np.ndarr
         return out
     fk = np.concatenate([k for k, _ in facet_blocks])
     ft = np.concatenate([t for _, t in facet_blocks])
-    both = np.concatenate([fk, keys])
-    _, inverse = np.unique(both, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
+    inverse = row_ids(np.concatenate([fk, keys]))
     lookup = np.zeros(inverse.max() + 1, dtype=np.int32)
     lookup[inverse[: len(fk)]] = ft
     return lookup[inverse[len(fk):]]

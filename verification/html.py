@@ -15,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 
 from .gates import GATES  # noqa: E402
 
@@ -40,7 +41,7 @@ window.addEventListener('load', function () {
 def _png(fig) -> str:
     """Return the figure as a data: URI of a PNG, and close it."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
@@ -52,16 +53,19 @@ def histogram_png(name: str, summary: dict, limits: list[float]) -> str | None:
         return None
     edges, counts = hist["edges"], hist["counts"]
     fig, ax = plt.subplots(figsize=(4.6, 2.6))
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.2, top=0.9)
     ax.bar(edges[:-1], counts, width=[b - a for a, b in zip(edges[:-1], edges[1:])], align="edge",
            color="#1f77b4", edgecolor="white", linewidth=0.3)
     for limit in limits:
         ax.axvline(limit, color="#d62728", linewidth=1.5)
-    ax.set_title(name, fontsize=9)
-    ax.set_xlabel(summary["label"], fontsize=7)
-    ax.set_ylabel(f"{summary['items']} count", fontsize=7)
+    ax.set_title(name, fontsize=9, parse_math=False)
+    ax.set_xlabel(summary["label"], fontsize=7, parse_math=False)
+    ax.set_ylabel(f"{summary['items']} count", fontsize=7, parse_math=False)
     ax.tick_params(labelsize=7)
     if max(counts) > 50 * max(1, sorted(counts)[len(counts) // 2]):
         ax.set_yscale("symlog", linthresh=1)
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
     return _png(fig)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from vascfem.topology import triangle_areas
 
+from .boundary import row_ids
 from .metric import Metric
 
 
@@ -21,8 +22,7 @@ def layer_columns(points: np.ndarray, wall: np.ndarray, wedges: np.ndarray) -> t
     n = len(w)
     faces = np.concatenate([w[:, :3], w[:, 3:6]])
     keys = np.sort(np.concatenate([wall, faces]), axis=1)
-    _, face_id = np.unique(keys, axis=0, return_inverse=True)
-    face_id = face_id.ravel()
+    face_id = row_ids(keys)
     wall_face, wedge_face = face_id[: len(wall)], face_id[len(wall):].reshape(2, n)
     owners = -np.ones((face_id.max() + 1, 2), dtype=np.int64)
     wedge_of = np.concatenate([np.arange(n), np.arange(n)])
