@@ -312,3 +312,18 @@ def test_self_intersections_agree_with_pymeshlab(case):
     ours = np.unique(self_intersections(s))
     assert len(ours) > 0
     np.testing.assert_array_equal(ours, expected)
+
+
+@pytest.mark.slow
+def test_real_wall_hole_and_flipped_patch_are_repaired(data_dir):
+    s = read_surface(data_dir / "carotid_bifurcation.stl", scale=1000)
+    v = np.argmin(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1))
+    star = np.unique(s.triangles[np.isin(s.triangles, [v]).any(axis=1)])
+    t = s.triangles[~np.isin(s.triangles, star).any(axis=1)].copy()  # a two-ring hole in the wall
+    patch = np.argsort(np.linalg.norm(s.points[t].mean(axis=1) - s.points[0], axis=1))[:30]
+    t[patch] = t[patch, ::-1]
+    out, report = repair_surface(Surface(s.points, t))
+    assert report.counts["flipped_triangles"] == 30 and report.counts["holes_filled"] == 1
+    assert len(report.repairs) == 3 and "inward" in report.repairs[2]
+    assert len(find_openings(out)) == 3
+    assert_clean_topology(out)
