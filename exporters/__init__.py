@@ -4,7 +4,7 @@
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
-    read("out.msh" | "out.vtu" | "out.h5")      back to a VolumeMesh (corner vertices first)
+    read("out.msh" | ".xdmf" | ".h5" | ".vtu")  back to a VolumeMesh (corner vertices first)
 
 Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
 """
@@ -34,7 +34,7 @@ class Format:
 
 FORMATS = {
     ".msh": Format(gmsh.write, gmsh.read, "Gmsh MSH 4.1, physical groups named (option binary)"),
-    ".xdmf": Format(xdmf.write, None, "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
+    ".xdmf": Format(xdmf.write, xdmf.read, "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
     ".h5": Format(hdf5.write, hdf5.read, "native HDF5 layout, P1 subset, units, stage log (option units)"),
     ".vtu": Format(vtu.write, vtu.read, "VTK unstructured grid with CellEntityIds (option binary)"),
 }
@@ -71,5 +71,6 @@ def write(path, mesh: VolumeMesh, log=None, **options) -> None:
 
 
 def read(path) -> VolumeMesh:
-    """Return the VolumeMesh in a .msh (any Gmsh mesh), .vtu or native .h5 file."""
+    """Return the VolumeMesh in a .msh (any Gmsh mesh), .xdmf (grid "mesh" + "facet_tags"), .vtu
+    or native .h5 file."""
     return _format(path, "read").read(path)

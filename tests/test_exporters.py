@@ -274,6 +274,19 @@ def test_meshio_reads_fenics_profile_tet10_in_vtk_order(tmp_path, tets):
     assert json.loads(info["profile"]) == "fenics"
 
 
+@pytest.mark.parametrize("profile", ["hybrid", "fenics"])
+def test_xdmf_read_back_is_the_mesh_written(tmp_path, hybrid, tets, profile):
+    mesh = hybrid if profile == "hybrid" else tets
+    exporters.write(tmp_path / "out.xdmf", mesh, profile=profile)
+    back = exporters.read(tmp_path / "out.xdmf")
+    assert back.n_vertices == mesh.n_vertices and back.facet_names == {1: "wall", 2: "inlet", 3: "outlet_1"}
+    np.testing.assert_array_equal(back.points, mesh.points)
+    ours = {b.type: b for b in merge_by_type(mesh.cells + mesh.facets)}
+    for b in merge_by_type(back.cells + back.facets):
+        np.testing.assert_array_equal(_rows(b), _rows(ours[b.type]))
+    assert set(ours) == {b.type for b in back.cells + back.facets}
+
+
 def test_fenics_profile_splits_prisms_only_when_asked(tmp_path, hybrid):
     with pytest.raises(BadInputError, match="split_prisms=True"):
         exporters.write(tmp_path / "out.xdmf", hybrid)
@@ -361,6 +374,8 @@ def test_unknown_suffix_and_unwritable_path_are_bad_input(tmp_path, tets):
     with pytest.raises(BadInputError, match="options are: binary"):
         exporters.write(tmp_path / "out.msh", tets, profile="hybrid")
     with pytest.raises(BadInputError, match="unknown mesh suffix"):
+        exporters.read(tmp_path / "out.stl")
+    with pytest.raises(BadInputError, match="no such file"):
         exporters.read(tmp_path / "out.xdmf")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import gmsh
 import numpy as np
 
-from exporters.gmsh.session import gmsh_model
+from exporters.gmsh.session import gmsh_model, gmsh_options
 from exporters.blocks import vertices_first
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS
 from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, VolumeMesh
@@ -26,14 +26,11 @@ _QUAD_FLIP = np.array([0, 3, 2, 1, 7, 6, 5, 4, 8])
 
 def _core(radius: float, length: float, edge: float):
     """Return (points, tet10, lateral tri6, cap tri6 (n,6), cap ids) of Gmsh's curved P2 cylinder."""
-    with gmsh_model("tube"):
+    options = {"Mesh.MeshSizeMin": edge, "Mesh.MeshSizeMax": edge, "Mesh.MeshSizeFromCurvature": 0,
+               "Mesh.MeshSizeExtendFromBoundary": 0, "General.NumThreads": 1}
+    with gmsh_model("tube"), gmsh_options(**options):
         gmsh.model.occ.addCylinder(0, 0, 0, 0, 0, length, radius)
         gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", edge)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", edge)
-        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-        gmsh.option.setNumber("General.NumThreads", 1)
         gmsh.model.mesh.generate(3)
         gmsh.model.mesh.setOrder(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()

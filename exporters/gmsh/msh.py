@@ -19,7 +19,7 @@ from vascfem.model import CellBlock, VolumeMesh
 
 from ..names import cell_names, facet_names
 from ..blocks import vertices_first
-from .session import gmsh_model
+from .session import gmsh_model, gmsh_options
 
 GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
               "triangle6": 9, "quad9": 10, "tetra10": 11, "wedge18": 13}
@@ -34,10 +34,8 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False) -> None:
     if any((b.tags <= 0).any() for b in blocks):
         raise BadInputError(f"cannot write {path}: Gmsh physical groups need ids > 0; "
                             "give every cell a region id and every facet a boundary id >= 1")
-    with atomic_output(path) as tmp, gmsh_model("vascfem_export"):
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        gmsh.option.setNumber("Mesh.Binary", int(binary))
-        gmsh.option.setNumber("Mesh.SaveAll", 0)
+    options = {"Mesh.MshFileVersion": 4.1, "Mesh.Binary": int(binary), "Mesh.SaveAll": 0}
+    with atomic_output(path) as tmp, gmsh_model("vascfem_export"), gmsh_options(**options):
         regions, boundaries = cell_names(mesh), facet_names(mesh)
         volume_of = {rid: k for k, rid in enumerate(regions, 1)}
         surface_of = {fid: k for k, fid in enumerate(boundaries, 1)}

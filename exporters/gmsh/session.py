@@ -26,3 +26,16 @@ def gmsh_model(name: str):
             gmsh.finalize()
         elif previous:
             gmsh.model.setCurrent(previous)
+
+
+@contextmanager
+def gmsh_options(**values: float):
+    """Set Gmsh number options (name with dots as keys, e.g. {"Mesh.Binary": 1}) and restore them."""
+    old = {name: gmsh.option.getNumber(name) for name in values}
+    for name, value in values.items():
+        gmsh.option.setNumber(name, value)
+    try:
+        yield
+    finally:
+        for name, value in old.items():
+            gmsh.option.setNumber(name, value)

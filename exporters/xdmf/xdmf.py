@@ -23,17 +23,18 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import h5py
+import numba
 import numpy as np
 
 from vascfem.atomic import atomic_output
-from vascfem.elements import N_NODES
+from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from ..names import cell_names, facet_names
-from ..node_order import to_format
+from ..node_order import from_format, to_format
 from .. import prism_split
-from ..blocks import merge_by_type
+from ..blocks import merge_by_type, vertices_first
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}
@@ -125,3 +126,76 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
         ET.indent(root)
         tmp.write_text('<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
 
+
+
+@numba.njit(cache=True)
+def _mixed_starts(flat: np.ndarray, nodes_of_code: np.ndarray) -> np.ndarray:
+    """Return the start of each cell record [code, nodes...] in a flat XDMF Mixed topology."""
+    starts = np.empty(len(flat), np.int64)
+    i, k = 0, 0
+    while i < len(flat):
+        starts[k] = i
+        i += 1 + nodes_of_code[flat[i]]
+        k += 1
+    return starts[:k]
+
+
+def _data(item, folder: Path) -> np.ndarray:
+    """Return the array of an XDMF DataItem (Format HDF "file.h5:/path", or XML text)."""
+    text = item.text.strip()
+    if item.get("Format", "XML") != "HDF":
+        return np.array(text.split(), dtype=float if item.get("NumberType") == "Float" else np.int64)
+    file, dataset = text.split(":", 1)
+    with h5py.File(folder / file, "r") as h5:
+        return h5[dataset][()]
+
+
+def _blocks(grid, folder: Path) -> list[CellBlock]:
+    """Return the cell blocks (internal order, tags from the grid's first Attribute) of a Grid."""
+    topology = grid.find("Topology")
+    flat = _data(topology.find("DataItem"), folder)
+    tags = _data(grid.find("Attribute").find("DataItem"), folder).astype(np.int32).ravel()
+    kind = topology.get("TopologyType")
+    if kind != "Mixed":
+        names = {v: k for k, v in XDMF_NAMES.items()}
+        if kind not in names:
+            raise BadInputError(f"XDMF topology {kind!r} is not one we read ({sorted(names)} or Mixed)")
+        data = flat.reshape(len(tags), N_NODES[names[kind]])
+        return [CellBlock(names[kind], from_format(data, names[kind], "vtk"), tags)]
+    types = {v: k for k, v in XDMF_CODES.items()}
+    nodes_of_code = np.zeros(max(types) + 1, np.int64)
+    nodes_of_code[list(types)] = [N_NODES[t] for t in types.values()]
+    flat = flat.astype(np.int64).ravel()
+    starts = _mixed_starts(flat, nodes_of_code)
+    codes = flat[starts]
+    out = []
+    for code in np.unique(codes):
+        kind = types[int(code)]
+        sel = codes == code
+        data = flat[starts[sel][:, None] + 1 + np.arange(N_NODES[kind])]
+        out.append(CellBlock(kind, from_format(data, kind, "vtk"), tags[sel]))
+    return out
+
+
+def read(path) -> VolumeMesh:
+    """Return the volume mesh of an .xdmf we wrote (either profile), or of any XDMF with a grid
+    "mesh" (and optionally "facet_tags") in the cell types we write."""
+    path = Path(path)
+    if not path.is_file():
+        raise BadInputError(f"cannot read {path}: no such file")
+    try:
+        domain = ET.parse(path).getroot().find("Domain")
+        grids = {g.get("Name"): g for g in domain.findall("Grid")}
+        info = {i.get("Name"): json.loads(i.get("Value")) for i in domain.findall("Information") if i.get("Value")}
+        points = _data(grids["mesh"].find("Geometry").find("DataItem"), path.parent).reshape(-1, 3)
+        cells = _blocks(grids["mesh"], path.parent)
+        facets = _blocks(grids["facet_tags"], path.parent) if "facet_tags" in grids else []
+    except (ET.ParseError, KeyError, OSError, AttributeError) as exc:
+        raise BadInputError(f"cannot read {path} as XDMF with a grid named 'mesh': {exc!r}") from exc
+    order = 2 if any(b.type in QUADRATIC.values() for b in cells) else 1
+    n_vertices = info.get("n_vertices")
+    if n_vertices is None:
+        points, (cells, facets), n_vertices = vertices_first(points, [cells, facets])
+    names = [{int(k): v for k, v in info.get(key, {}).items()} for key in ("facet_names", "cell_names")]
+    return VolumeMesh(points.astype(np.float64), cells, facets, order=order, n_vertices=int(n_vertices),
+                      facet_names=names[0], cell_names=names[1] or {1: "core", 2: "boundary_layer"})
