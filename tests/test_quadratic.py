@@ -1,0 +1,186 @@
+"""Quadratic upgrade: numbering, wall nodes on T0, rim and cap nodes, layer curving, repair,
+Gmsh's own validity bound on every element, and the volume of a coarse cylinder."""
+
+import numpy as np
+import pytest
+from test_jacobian import gmsh_min_det_jacobian
+from volume_fixtures import cylinder
+
+from vascfem.elements import EDGES, FACES
+from vascfem.errors import BadInputError, VerificationError
+from vascfem.locator import Locator
+from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.quadratic import closest_on_segments, rim_polylines, upgrade_to_quadratic
+from vascfem.volume import build_volume
+from verification.jacobian import element_volumes, jacobian_bounds
+
+R, LENGTH = 1.0, 4.0
+
+
+def true_cylinder(radius, length, cap_ids=(2, 3), n=1024, outward=True):
+    """Return the capped cylinder along z sampled with n points per rim (chord error ~5e-6 R):
+    wall id 1, the z = 0 cap cap_ids[0], the z = length cap cap_ids[1]."""
+    t = 2 * np.pi * np.arange(n) / n
+    ring = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(n)], axis=1)
+    points = np.vstack([ring, ring + [0, 0, length], [[0, 0, 0], [0, 0, length]]])
+    i, j = np.arange(n), (np.arange(n) + 1) % n
+    wall = np.vstack([np.stack([i, j, j + n], 1), np.stack([i, j + n, i + n], 1)])
+    caps = np.vstack([np.stack([np.full(n, 2 * n), j, i], 1), np.stack([np.full(n, 2 * n + 1), i + n, j + n], 1)])
+    ids = np.concatenate([np.full(2 * n, WALL_ID), np.full(n, cap_ids[0]), np.full(n, cap_ids[1])])
+    tris = np.vstack([wall, caps])
+    return Surface(points, tris if outward else tris[:, ::-1], ids)
+
+
+def edge_nodes(block):
+    """Return (node ids of the edge nodes (n, ne), their corner pairs (n, ne, 2)) of a quadratic block."""
+    lin = {"tetra10": "tetra", "wedge18": "wedge", "triangle6": "triangle", "quad9": "quad"}[block.type]
+    n_corners = {"tetra": 4, "wedge": 6, "triangle": 3, "quad": 4}[lin]
+    ne = len(EDGES[lin])
+    return block.data[:, n_corners:n_corners + ne], block.data[:, EDGES[lin]]
+
+
+@pytest.fixture(scope="module")
+def cylinder_meshes():
+    """The linear mixed mesh of a coarse cylinder (edge 0.5 R, 3 sublayers), its reference T0, and
+    the quadratic upgrade."""
+    linear, _ = build_volume(cylinder(R, LENGTH, 0.5 * R), n_layers=3, thickness=0.25)
+    tri = linear.block("triangle")
+    z = {int(k): linear.points[tri.data[tri.tags == k]][..., 2].mean() for k in np.unique(tri.tags) if k != WALL_ID}
+    bottom, top = sorted(z, key=z.get)
+    reference = true_cylinder(R, LENGTH, (bottom, top))
+    quad, report = upgrade_to_quadratic(linear, reference)
+    return linear, reference, quad, report
+
+
+def test_numbering_corners_first_then_edges_then_faces(cylinder_meshes):
+    linear, reference, _, _ = cylinder_meshes
+    straight, report = upgrade_to_quadratic(linear, reference, project=False)
+    nv = len(linear.points)
+    assert straight.order == 2 and straight.n_vertices == nv
+    assert np.array_equal(straight.points[:nv], linear.points)
+    assert report["points"] == nv + report["edge_nodes"] + report["face_nodes"] == len(straight.points)
+    all_edges = np.unique(np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in linear.cells]), axis=1), axis=0)
+    assert report["edge_nodes"] == len(all_edges)
+    for lin, quad in zip(linear.cells + linear.facets, straight.cells + straight.facets):
+        assert quad.type == {"tetra": "tetra10", "wedge": "wedge18", "triangle": "triangle6", "quad": "quad9"}[lin.type]
+        assert np.array_equal(quad.data[:, :lin.data.shape[1]], lin.data) and np.array_equal(quad.tags, lin.tags)
+        nodes, pairs = edge_nodes(quad)
+        assert ((nv <= nodes) & (nodes < nv + report["edge_nodes"])).all()
+        assert np.allclose(straight.points[nodes], straight.points[pairs].mean(axis=2), atol=1e-14)
+        if lin.type in FACES:
+            face = quad.data[:, -len(FACES[lin.type]):]
+            assert (face >= nv + report["edge_nodes"]).all()
+            assert np.allclose(straight.points[face], straight.points[lin.data[:, FACES[lin.type]]].mean(axis=2))
+    cell_nodes = np.unique(np.concatenate([b.data.ravel() for b in straight.cells]))
+    assert np.isin(np.concatenate([b.data.ravel() for b in straight.facets]), cell_nodes).all()
+    assert len(cell_nodes) == len(straight.points)
+
+
+def test_wall_edge_nodes_lie_on_T0(cylinder_meshes):
+    linear, reference, quad, report = cylinder_meshes
+    tri = quad.block("triangle6")
+    nodes = np.unique(edge_nodes(tri)[0][tri.tags == WALL_ID])
+    assert report["wall_edges"] == len(nodes) and report["max_wall_displacement"] > 0.01
+    diag = np.linalg.norm(np.ptp(reference.points, axis=0))
+    distance = Locator(reference).closest(quad.points[nodes], ids=np.full(len(nodes), WALL_ID)).distance
+    assert (distance <= 1e-9 * diag).sum() >= len(nodes) - report["relaxed_wall_edges"]
+    assert report["relaxed_wall_edges"] < 0.005 * report["wall_edges"]
+    radius = np.linalg.norm(quad.points[nodes, :2], axis=1)
+    assert np.abs(radius - R).max() < 1e-5
+
+
+def test_rim_nodes_on_the_rim_polyline_and_cap_nodes_in_the_cap_plane(cylinder_meshes):
+    linear, reference, quad, report = cylinder_meshes
+    tri = quad.block("triangle6")
+    wall = np.unique(edge_nodes(tri)[0][tri.tags == WALL_ID])
+    rims = rim_polylines(reference, [2, 3])
+    n_rim = 0
+    for block in quad.facets:
+        nodes, pairs = edge_nodes(block)
+        for cap in np.unique(block.tags[block.tags != WALL_ID]):
+            cap_nodes = np.unique(nodes[block.tags == cap])
+            plane = quad.points[cap_nodes, 2]
+            assert np.allclose(plane, plane[0], atol=1e-12) and np.isclose(plane[0], 0.0) | np.isclose(plane[0], LENGTH)
+            rim = cap_nodes[np.isin(cap_nodes, wall)]
+            n_rim += len(rim)
+            on_rim = closest_on_segments(quad.points[rim], reference.points[rims[int(cap)]])
+            assert np.allclose(on_rim, quad.points[rim], atol=1e-12)
+    assert n_rim == report["rim_edges"] > 0
+
+
+def test_gmsh_certifies_every_element_and_agrees_with_our_bounds(cylinder_meshes):
+    _, _, quad, report = cylinder_meshes
+    theirs = gmsh_min_det_jacobian(quad.points, [(b.type, b.data) for b in quad.cells])
+    for block, gmsh_min in zip(quad.cells, theirs):
+        lower, upper = jacobian_bounds(quad.points, block.data, block.type, rtol=0.01)
+        assert (gmsh_min > 0).all() and (lower > 0).all()
+        assert np.allclose(lower, gmsh_min, rtol=0.03)
+        assert np.isclose(report[f"min_det_jacobian_{block.type}"], lower.min(), rtol=0.5)
+
+
+def test_quadratic_volume_is_ten_times_closer_to_the_cylinder(cylinder_meshes):
+    linear, _, quad, _ = cylinder_meshes
+    exact = np.pi * R**2 * LENGTH
+
+    def volume(mesh):
+        return sum(element_volumes(mesh.points, b.data, b.type).sum() for b in mesh.cells)
+
+    linear_error, quad_error = abs(volume(linear) - exact), abs(volume(quad) - exact)
+    assert linear_error > 0.01 * exact
+    assert quad_error * 10 < linear_error
+
+
+def concave_layer(heights=(0.004, 0.008, 0.016), n_theta=4, n_z=2):
+    """Return a prism-only mesh grown outward from a patch of the cylinder r = R (a concave wall
+    seen from the domain r > R), with wall facets (id 1), and its reference T0 (the outward
+    cylinder seen from outside: the wall is the whole true cylinder)."""
+    theta = np.linspace(0, np.pi / 2, n_theta + 1)
+    z = np.linspace(0, 0.8, n_z + 1)
+    t, zz = np.meshgrid(theta, z, indexing="ij")
+    levels = []
+    for r in R + np.concatenate([[0.0], np.cumsum(heights)]):
+        levels.append(np.stack([r * np.cos(t), r * np.sin(t), zz], -1).reshape(-1, 3))
+    points = np.vstack(levels)
+    k = (np.arange(n_theta)[:, None] * (n_z + 1) + np.arange(n_z)[None]).ravel()
+    tris = np.vstack([np.stack([k, k + n_z + 1, k + 1], 1), np.stack([k + 1, k + n_z + 1, k + n_z + 2], 1)])
+    n = len(levels[0])
+    wedges = np.vstack([np.hstack([tris + i * n, tris + (i + 1) * n]) for i in range(len(heights))])
+    linear = VolumeMesh(points, [CellBlock("wedge", wedges, np.full(len(wedges), 2))],
+                        [CellBlock("triangle", tris[:, ::-1], np.full(len(tris), WALL_ID))])
+    return linear, true_cylinder(R, 1.0, outward=False)
+
+
+def test_layer_curving_keeps_thin_prisms_valid_without_relaxation():
+    """The wall sagitta (~0.019) exceeds the first sublayer (0.004): curving the wall alone inverts
+    those prisms (and the repair has to relax them); carrying the displacement up the columns
+    keeps every prism valid with every wall node on T0."""
+    linear, reference = concave_layer()
+    assert (jacobian_bounds(linear.points, linear.cells[0].data, "wedge")[0] > 0).all()
+    curved, report = upgrade_to_quadratic(linear, reference)
+    assert report["relaxed_wall_edges"] == 0 and report["repair_rounds"] == 0
+    assert report["max_wall_displacement"] > 4 * 0.004
+    assert report["curved_edges"] == 4 * report["wall_edges"]
+    assert (gmsh_min_det_jacobian(curved.points, [("wedge18", curved.cells[0].data)])[0] > 0).all()
+
+    wall_only, report = upgrade_to_quadratic(linear, reference, curve_layer=False)
+    assert report["repair_rounds"] > 0 and report["relaxed_wall_edges"] > 0
+    block = wall_only.cells[0]
+    assert (gmsh_min_det_jacobian(wall_only.points, [("wedge18", block.data)])[0] > 0).all()
+    assert (jacobian_bounds(wall_only.points, block.data, "wedge18")[0] > 0).all()
+    tri = wall_only.block("triangle6")
+    nodes = np.unique(edge_nodes(tri)[0])
+    off = Locator(reference).closest(wall_only.points[nodes], ids=np.full(len(nodes), WALL_ID)).distance > 1e-9
+    assert off.sum() == report["relaxed_wall_edges"]
+
+
+def test_invalid_linear_mesh_is_a_verification_error():
+    tet = np.array([[0.0, 0, 0], [0, 1, 0], [1, 0, 0], [0, 0, 1]])
+    mesh = VolumeMesh(tet, [CellBlock("tetra", [[0, 1, 2, 3]], [1])], [])
+    with pytest.raises(VerificationError, match="linear mesh is invalid"):
+        upgrade_to_quadratic(mesh, true_cylinder(1.0, 1.0))
+
+
+def test_unsupported_cell_type_is_refused():
+    mesh = VolumeMesh(np.zeros((5, 3)), [CellBlock("pyramid", [[0, 1, 2, 3, 4]], [1])], [])
+    with pytest.raises(BadInputError, match="pyramid"):
+        upgrade_to_quadratic(mesh, true_cylinder(1.0, 1.0))
