@@ -320,3 +320,16 @@ def test_deviation_sees_the_curving(tmp_path):
         worst[curved] = deviation_metrics(mesh.points, wall, t0)[0].values.max()
     assert worst[False] < 0.3**2 / (8 * RADIUS) * 1.5
     assert worst[False] > 10 * worst[True]
+
+
+def test_size_conformity_from_a_sizing_on_t0(meshes):
+    """A sizing given per T0 point is interpolated onto the wall: a constant 0.5 on T0 equals
+    `sizing=0.5`, and the edge ratios are the wall edge lengths / 0.5."""
+    from vascfem.surface_io import read_surface
+
+    mesh, t0 = read(meshes["tet"][0]), read_surface(meshes["t0"])
+    on_t0 = build_report(mesh, reference=t0, sizing=np.full(t0.n_points, SIZE))["metrics"]["edge_conformity"]
+    constant = build_report(mesh, sizing=SIZE)["metrics"]["edge_conformity"]
+    assert on_t0["count"] == constant["count"] > 0
+    assert on_t0["median"] == pytest.approx(constant["median"]) and on_t0["max"] == pytest.approx(constant["max"])
+    assert 0.5 < constant["median"] < 1.5

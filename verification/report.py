@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from vascfem.atomic import atomic_output
-from vascfem.elements import LINEAR
+from vascfem.elements import LINEAR, N_CORNERS
 from vascfem.errors import BadInputError
+from vascfem.locator import Locator
 from vascfem.model import WALL_ID, Surface, VolumeMesh
 
 from .boundary import boundary_faces
@@ -30,13 +31,14 @@ from .quality import quality_metrics
 from .valence import valence_metric, valence_stats
 from .volume import volume_summary
 
+
 def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
     """Return per cell block the certified lower bound of det J and lower / upper (a lower bound of
     the scaled Jacobian min det J / max det J)."""
     out = []
     for block in mesh.cells:
         lower, upper = jacobian_bounds(mesh.points, block.data, block.type)
-        loc = mesh.points[block.data[:, : _corners(block.type)]].mean(axis=1)
+        loc = mesh.points[block.data[:, : N_CORNERS[LINEAR.get(block.type, block.type)]]].mean(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             scaled = np.where(upper > 0, lower / upper, np.where(lower < 0, -1.0, 0.0))
         out += [Metric(f"jacobian_min.{block.type}", f"{block.type}: certified lower bound of det J",
@@ -46,28 +48,30 @@ def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
     return out
 
 
-def _corners(cell_type: str) -> int:
-    return {"tetra": 4, "wedge": 6}[LINEAR.get(cell_type, cell_type)]
-
-
 def _target_at(points: np.ndarray, wall: np.ndarray, sizing, reference: Surface | None) -> np.ndarray | None:
-    """Return the target edge length at every mesh point used by the wall (NaN elsewhere), or None."""
-    if sizing is None and reference is not None and "TargetEdgeLength" in reference.point_data:
-        from vascfem.locator import Locator
+    """Return the target edge length at every mesh point (NaN off the wall when interpolated), or None.
 
-        locator = Locator(reference)
-        used = np.unique(wall)
-        target = np.full(len(points), np.nan)
-        target[used] = locator.interpolate(reference.point_data["TargetEdgeLength"], locator.closest(points[used]))
-        return target
+    `sizing`: a number; one value per mesh point; or one per T0 point (then, as T0's own
+    "TargetEdgeLength" point data when `sizing` is None, interpolated at the wall points' closest
+    points on T0)."""
+    if sizing is None and reference is not None and "TargetEdgeLength" in reference.point_data:
+        sizing = reference.point_data["TargetEdgeLength"]
     if sizing is None:
         return None
     if np.ndim(sizing) == 0:
         return np.full(len(points), float(sizing))
     sizing = np.asarray(sizing, dtype=np.float64)
-    if len(sizing) != len(points):
-        raise BadInputError(f"sizing has {len(sizing)} values for {len(points)} mesh points; give one per point")
-    return sizing
+    if len(sizing) == len(points):
+        return sizing
+    if reference is None or len(sizing) != reference.n_points:
+        raise BadInputError(f"sizing has {len(sizing)} values for {len(points)} mesh points"
+                            f"{'' if reference is None else f' and {reference.n_points} T0 points'}; "
+                            "give one per mesh point or per T0 point")
+    locator = Locator(reference)
+    used = np.unique(wall)
+    target = np.full(len(points), np.nan)
+    target[used] = locator.interpolate(sizing, locator.closest(points[used]))
+    return target
 
 
 def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None, log=None,
@@ -75,9 +79,10 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
     """Return the verification report of `mesh`: summaries of every metric that applies, the valence,
     boundary layer and volume summaries, the stage log, and the gates with pass/fail.
 
-    `reference` is T0 (open, or capped with ids: only the wall id 1 is compared); `sizing` is a
-    target edge length (a number, or one per mesh point; by default T0's "TargetEdgeLength" point
-    data if present); `log` a list of StageRecord; `thresholds` overrides DEFAULT_THRESHOLDS.
+    `reference` is T0 (open, or capped with ids: only the wall id 1 is compared); `sizing` is the
+    target edge length (a number, one value per mesh point or per T0 point, e.g. model.sizing; by
+    default T0's "TargetEdgeLength" point data if present); `log` a list of StageRecord;
+    `thresholds` overrides DEFAULT_THRESHOLDS.
     """
     limits = dict(DEFAULT_THRESHOLDS)
     unknown = set(thresholds or {}) - set(limits)
