@@ -59,7 +59,8 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     `reference` is the capped T0 with ids (wall 1, caps 2, ...). `project=False` keeps every edge
     straight (an isoparametric copy of the linear mesh); `curve_layer=False` curves only the wall
     edges. `max_depth` bounds the subdivision levels of the certification. The report counts the
-    new nodes, the projected and relaxed wall edges, the certified det J bounds and the timings.
+    new nodes, the projected and relaxed wall edges, the certified det J bounds and the timings
+    (`certification_seconds` includes the repair rounds).
     """
     t_start = time.perf_counter()
     if volume.order != 1:
@@ -74,52 +75,22 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
 
     source = np.full(len(topo.edges), -1)
     displacement = np.zeros((len(wall) + len(rim), 3))
+    t_project = time.perf_counter()
     if project:
         targets = np.concatenate([wall, rim])
         source[targets] = np.arange(len(targets))
         displacement = project_to_reference(straight[nv + targets], reference, len(wall), rim_cap) - straight[nv + targets]
         if curve_layer:
             source = propagate_columns(topo, source)
+    report["projection_seconds"] = time.perf_counter() - t_project
     weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
     report["curved_edges"] = int((source >= 0).sum())
     report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
 
-    alpha = np.ones(len(displacement))
-    points = curved_points(topo, straight, source, weight, displacement, alpha)
     t_cert = time.perf_counter()
-    bounds = {b.type: local_bounds(points[b.data], b.type, max_depth=max_depth) for b in topo.cells}
+    points, alpha, bounds, rounds = certify_and_repair(topo, straight, source, weight, displacement,
+                                                       repair_rounds, max_depth)
     report["certification_seconds"] = time.perf_counter() - t_cert
-    sources = {b.type: cell_sources(b, source, nv) for b in topo.cells}
-    rounds = 0
-    while True:
-        bad = {b.type: np.flatnonzero(bounds[b.type][0] <= 0) for b in topo.cells}
-        if not any(len(v) for v in bad.values()):
-            break
-        rounds += 1
-        new_alpha = alpha.copy()
-        for b in topo.cells:
-            rows = bad[b.type]
-            if not len(rows):
-                continue
-            src = sources[b.type][rows]
-            if rounds > repair_rounds:
-                t = np.zeros(len(rows))
-            else:
-                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
-            current = np.append(alpha, 0.0)[src]  # source -1 (a straight edge) reads the appended 0
-            stuck = current.max(axis=1, initial=0.0) == 0
-            if stuck.any():
-                raise_invalid(b, rows[stuck], points)
-            np.minimum.at(new_alpha, src[src >= 0], (t[:, None] * current)[src >= 0])
-        changed = new_alpha < alpha
-        alpha = new_alpha
-        points = curved_points(topo, straight, source, weight, displacement, alpha)
-        for b in topo.cells:
-            src = sources[b.type]
-            rows = np.flatnonzero(np.append(changed, False)[src].any(axis=1))
-            lower, upper, sampled = (a.copy() for a in bounds[b.type])
-            lower[rows], upper[rows], sampled[rows] = local_bounds(points[b.data[rows]], b.type, max_depth=max_depth)
-            bounds[b.type] = (lower, upper, sampled)
 
     moved = np.linalg.norm(displacement, axis=1) > 1e-12 * np.linalg.norm(np.ptp(volume.points, axis=0))
     relaxed = (alpha < 1) & moved
@@ -130,14 +101,53 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
         "relaxed_fraction": float(relaxed.mean()) if len(alpha) else 0.0,
         "max_relaxation_distance": float(((1 - alpha) * np.linalg.norm(displacement, axis=1)).max(initial=0.0)),
     })
-    for b in topo.cells:
-        lower, upper, _ = bounds[b.type]
+    for b, (lower, upper) in zip(topo.cells, bounds):
         report[f"min_det_jacobian_{b.type}"] = float(lower.min(initial=np.inf))
         report[f"min_scaled_jacobian_{b.type}"] = float((lower / upper).min(initial=np.inf))
     report["seconds"] = time.perf_counter() - t_start
     mesh = VolumeMesh(points, topo.cells, topo.facets, order=2, n_vertices=nv,
                       facet_names=dict(volume.facet_names), cell_names=dict(volume.cell_names))
     return mesh, report
+
+
+def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
+                       displacement: np.ndarray, repair_rounds: int, max_depth: int):
+    """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds).
+
+    Starts from α = 1 (every wall node on T0) and lowers α for the sources of cells whose
+    certified lower bound is not positive, until every cell is certified valid (see the module
+    docstring); raises VerificationError for a cell invalid with all its nodes straight.
+    """
+    nv = len(straight) - len(topo.edges) - len(topo.faces)
+    alpha = np.ones(len(displacement))
+    points = curved_points(topo, straight, source, weight, displacement, alpha)
+    sources = [cell_sources(b, source, nv) for b in topo.cells]
+    bounds = [local_bounds(points[b.data], b.type, max_depth=max_depth)[:2] for b in topo.cells]
+    rounds = 0
+    while any((lower <= 0).any() for lower, _ in bounds):
+        rounds += 1
+        new_alpha = alpha.copy()
+        for b, src, (lower, _) in zip(topo.cells, sources, bounds):
+            rows = np.flatnonzero(lower <= 0)
+            if rounds > repair_rounds:
+                t = np.zeros(len(rows))
+            else:
+                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
+            current = np.append(alpha, 0.0)[src[rows]]  # source -1 (a straight edge) reads the appended 0
+            stuck = current.max(axis=1, initial=0.0) == 0
+            if stuck.any():
+                raise_invalid(b, rows[stuck], points)
+            has = src[rows] >= 0
+            np.minimum.at(new_alpha, src[rows][has], (t[:, None] * current)[has])
+        changed = np.append(new_alpha < alpha, False)
+        alpha = new_alpha
+        points = curved_points(topo, straight, source, weight, displacement, alpha)
+        for k, (b, src) in enumerate(zip(topo.cells, sources)):
+            rows = np.flatnonzero(changed[src].any(axis=1))
+            lower, upper = (a.copy() for a in bounds[k])
+            lower[rows], upper[rows], _ = local_bounds(points[b.data[rows]], b.type, max_depth=max_depth)
+            bounds[k] = (lower, upper)
+    return points, alpha, bounds, rounds
 
 
 class QuadraticTopology:

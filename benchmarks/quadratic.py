@@ -1,0 +1,99 @@
+"""Benchmark of the quadratic upgrade with certification, beside VMTK's vmtklineartoquadratic.
+
+For each shared model: load -> centerlines -> sizing -> remesh (the pipeline's own stages, default
+options), then the linear volume (tet-only as in the VMTK runs, and with the default 3-sublayer
+prism layer), then `upgrade_to_quadratic(volume, capped T0)`. Reported: cells, time of the whole
+upgrade and of the first certification pass, relaxed wall edges, and Gmsh's own count of cells with
+minDetJac <= 0 (loaded through its API). VMTK's figures were measured for the issue (tet-only
+meshes from TetGen on VMTK's remeshed surfaces, projection onto T0).
+
+Run: /tmp/venv/bin/python benchmarks/quadratic.py [model ...]
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import gmsh
+import numpy as np
+
+from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface
+from vascfem.quadratic import upgrade_to_quadratic
+from vascfem.volume import build_volume
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+VMTK = {"carotid_bifurcation": (20_000, 10.3, 73), "cerebral_aneurysm": (41_000, 26.8, 197),
+        "cerebral_arteries": (106_000, 54.8, 341)}
+"""model -> (tets, seconds, cells with negative det J by Gmsh's bound) of vmtklineartoquadratic."""
+
+GMSH_TYPE = {"tetra10": 11, "wedge18": 13}
+
+
+def gmsh_invalid(mesh) -> int:
+    """Return the number of cells whose Gmsh minDetJac is <= 0."""
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        tag = gmsh.model.addDiscreteEntity(3)
+        gmsh.model.mesh.addNodes(3, tag, np.arange(1, len(mesh.points) + 1), mesh.points.ravel())
+        bad, first = 0, 1
+        for b in mesh.cells:
+            tags = np.arange(first, first + len(b.data))
+            gmsh.model.mesh.addElementsByType(tag, GMSH_TYPE[b.type], tags, b.data.ravel() + 1)
+            bad += int((np.array(gmsh.model.mesh.getElementQualities(tags, "minDetJac")) <= 0).sum())
+            first += len(b.data)
+        return bad
+    finally:
+        gmsh.finalize()
+
+
+def run(name: str, manifest: dict) -> list[dict]:
+    """Return one result row per volume variant (tet-only, 3 sublayers) of the model."""
+    entry = manifest[name]
+    options = MeshOptions(scale=float(entry["scale_to_mm"]))
+    model = load_model(DATA / entry["surfaces"][0]["file"], scale=options.scale)
+    for stage in (add_centerlines, add_sizing, remesh_surface):
+        stage(model, options)
+    rows = []
+    for layers in (0, 3):
+        volume, _ = build_volume(model.surface, n_layers=layers)
+        upgrade_to_quadratic(volume, model.capped)
+        t0 = time.perf_counter()
+        mesh, report = upgrade_to_quadratic(volume, model.capped)
+        seconds = time.perf_counter() - t0
+        counts = {b.type: len(b.data) for b in mesh.cells}
+        rows.append({"model": name, "layers": layers, "tetra10": counts.get("tetra10", 0),
+                     "wedge18": counts.get("wedge18", 0), "seconds": seconds,
+                     "certification_seconds": report["certification_seconds"],
+                     "projection_seconds": report["projection_seconds"],
+                     "wall_edges": report["wall_edges"], "relaxed": report["relaxed_wall_edges"],
+                     "gmsh_invalid": gmsh_invalid(mesh)})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    """Return the results as a markdown table with VMTK's figures beside them."""
+    lines = ["| model | layers | tet10 / wedge18 | upgrade s (certification s, projection s) | relaxed wall edges "
+             "| invalid (Gmsh) | VMTK: tets, s, invalid (Gmsh) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        vt, vs, vi = VMTK.get(r["model"], ("-", "-", "-"))
+        lines.append(f"| {r['model']} | {r['layers']} | {r['tetra10']:,} / {r['wedge18']:,} | {r['seconds']:.2f} "
+                     f"({r['certification_seconds']:.2f}, {r['projection_seconds']:.2f}) | {r['relaxed']} of "
+                     f"{r['wall_edges']:,} | {r['gmsh_invalid']} | {vt:,}, {vs}, {vi} |")
+    return "\n".join(lines)
+
+
+def main(names: list[str]) -> None:
+    manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}
+    rows = [row for name in names or list(VMTK) for row in run(name, manifest)]
+    print(f"\n{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}\n")
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
