@@ -7,11 +7,15 @@ import numpy as np
 from vascfem.model import WALL_ID, VolumeMesh
 
 
+def default_facet_name(facet_id: int) -> str:
+    """Return the name of a boundary id by the cap-id convention: 1 wall, 2 inlet, k >= 3 outlet_<k-2>."""
+    return {WALL_ID: "wall", 2: "inlet"}.get(facet_id, f"outlet_{facet_id - 2}" if facet_id > 2 else f"boundary_{facet_id}")
+
+
 def facet_names(mesh: VolumeMesh) -> dict[int, str]:
-    """Return boundary id -> name for every facet id used (wall, inlet, outlet_1, ...; else boundary_<id>)."""
+    """Return boundary id -> name for every facet id used: mesh.facet_names, else the default."""
     used = np.unique(np.concatenate([b.tags for b in mesh.facets])) if mesh.facets else []
-    default = {WALL_ID: "wall"}
-    return {int(i): mesh.facet_names.get(int(i), default.get(int(i), f"boundary_{int(i)}")) for i in used}
+    return {int(i): mesh.facet_names.get(int(i), default_facet_name(int(i))) for i in used}
 
 
 def cell_names(mesh: VolumeMesh) -> dict[int, str]:

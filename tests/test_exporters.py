@@ -362,6 +362,36 @@ def test_dolfinx_reads_fenics_xdmf_and_facet_tags(tmp_path, hybrid):
     np.testing.assert_array_equal(result["basix_tri6_points"], _gmsh_reference_nodes("triangle6")[PERMUTATIONS["basix"]["triangle6"]])
 
 
+# --- a real pipeline volume (vascfem.volume.build_volume, linear tet + wedge) ---------------------
+
+def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
+    from vascfem.volume import build_volume
+    from volume_fixtures import cylinder
+    volume, _ = build_volume(cylinder(radius=1.0, length=2.0, size=0.4), n_layers=2)
+    assert {b.type for b in volume.cells} == {"tetra", "wedge"}
+    exporters.write(tmp_path / "v.msh", volume)
+    v_msh, min_det, counts, names = _gmsh_volume_and_quality(tmp_path / "v.msh")
+    assert min_det > 0 and counts["Prism 6"] == len(volume.block("wedge").data)
+    assert names[(2, 1)] == "wall" and names[(2, 2)] == "inlet" and names[(2, 3)] == "outlet_1"
+    exporters.write(tmp_path / "v.vtu", volume)
+    reader = vtk.vtkXMLUnstructuredGridReader()
+    reader.SetFileName(str(tmp_path / "v.vtu"))
+    reader.Update()
+    sizes = vtk.vtkCellSizeFilter()
+    sizes.SetInputData(reader.GetOutput())
+    sizes.Update()
+    cell_volume = vtk_to_numpy(sizes.GetOutput().GetCellData().GetArray("Volume"))
+    solid = np.isin(_vtk_cell_types(reader.GetOutput()), [10, 13])
+    assert cell_volume[solid].min() > 0 and cell_volume[solid].sum() == pytest.approx(v_msh, rel=1e-9)
+    exporters.write(tmp_path / "v.xdmf", volume, split_prisms=True)
+    grids = meshio_grids(tmp_path / "v.xdmf", tmp_path)
+    tet = grids["mesh"].cells_dict["tetra"]
+    p = grids["mesh"].points
+    signed = np.einsum("ij,ij->i", np.cross(p[tet[:, 1]] - p[tet[:, 0]], p[tet[:, 2]] - p[tet[:, 0]]), p[tet[:, 3]] - p[tet[:, 0]]) / 6
+    assert signed.min() > 0 and signed.sum() == pytest.approx(v_msh, rel=1e-9)
+    assert list(grids["facet_tags"].cells_dict) == ["triangle"]
+
+
 # --- bad input: clear errors, nothing half-written --------------------------------------------
 
 def test_unknown_suffix_and_unwritable_path_are_bad_input(tmp_path, tets):
