@@ -5,7 +5,8 @@ own time in the same run when a VMTK venv exists, and the tube function on 100k 
 
 Figures per model (worst line): mean distance from our points to VMTK's line over the local VMTK
 radius; our arc-length median radius over VMTK's; offset of the line ends from VMTK's over the
-opening radius. Times are wall seconds of one call (load and capping excluded).
+opening radius. Times are wall and CPU seconds (this process, all threads) of one call, load and
+capping excluded; on a shared machine the CPU time is the fairer figure.
 """
 
 from __future__ import annotations
@@ -51,11 +52,11 @@ cl.TargetIds = [i for i in range(len(centres)) if i != source]
 cl.AppendEndPoints = 1
 cl.Resampling = 1
 cl.ResamplingStepLength = step
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 cl.Execute()
-seconds = time.perf_counter() - t0
+seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
 w = vtk.vtkXMLPolyDataWriter(); w.SetFileName(out); w.SetInputData(cl.Centerlines); w.Write()
-open(out + ".json", "w").write(json.dumps({"seconds": seconds}))
+open(out + ".json", "w").write(json.dumps({"seconds": seconds, "cpu": cpu}))
 """
 
 VMTK_STEP = {"cerebral_aneurysm": 0.2, "cerebral_arteries": 0.3}
@@ -77,15 +78,20 @@ def arc_median(points, values):
 def fit(ours: Centerlines, reference: Centerlines, openings) -> dict:
     """Return the worst line's mean distance / R, radius ratio and end offset / R of `ours` against `reference`.
 
-    Reference lines are first oriented inlet -> outlet (an imported file need not be).
+    Lines are first oriented inlet -> outlet (an imported file need not be) and matched by their outlet end.
     """
     inlet = next(o for o in openings if o.role == "inlet")
     outlets = sorted((o for o in openings if o.role != "inlet"), key=lambda o: o.cap_id)
-    ref_lines = [v if np.linalg.norm(reference.points[v[0]] - inlet.center) <= np.linalg.norm(reference.points[v[-1]] - inlet.center)
-                 else v[::-1] for v in reference.lines]
+
+    def oriented(cl):
+        return [v if np.linalg.norm(cl.points[v[0]] - inlet.center) <= np.linalg.norm(cl.points[v[-1]] - inlet.center)
+                else v[::-1] for v in cl.lines]
+
+    ref_lines = oriented(reference)
     rows = []
-    for line, outlet in zip(ours.lines, outlets):
+    for line in oriented(ours):
         x = ours.points[line]
+        outlet = min(outlets, key=lambda o: np.linalg.norm(o.center - x[-1]))
         match = min(ref_lines, key=lambda v: np.linalg.norm(reference.points[v[-1]] - outlet.center))
         v, vr = reference.points[match], reference.radius[match]
         local = vr[cKDTree(v).query(x)[1]]
@@ -108,7 +114,7 @@ def load(data_dir: Path, model: dict):
 
 
 def run_vmtk(vmtk_python: str, data_dir: Path, model: dict):
-    """Return (seconds, Centerlines in mm) of VMTK's centerlines computed now, or (None, None)."""
+    """Return ({seconds, cpu}, Centerlines in mm) of VMTK's centerlines computed now, or (None, None)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "vmtk.vtp"
         run = subprocess.run([vmtk_python, "-c", VMTK_SCRIPT, str(data_dir / model["surfaces"][0]["file"]),
@@ -117,7 +123,7 @@ def run_vmtk(vmtk_python: str, data_dir: Path, model: dict):
         if run.returncode != 0 or not out.exists():
             print(f"VMTK failed on {model['id']}: {run.stderr[-400:]}", file=sys.stderr)
             return None, None
-        return json.loads(Path(f"{out}.json").read_text())["seconds"], read_centerlines(out)
+        return json.loads(Path(f"{out}.json").read_text()), read_centerlines(out)
 
 
 def tube_benchmark(n_points=100_000, n_lines=100, n_segments=100, seed=0) -> dict:
@@ -137,12 +143,16 @@ def tube_benchmark(n_points=100_000, n_lines=100, n_segments=100, seed=0) -> dic
     cl = Centerlines.from_polylines(polylines, radii)
     x = np.concatenate(queries)
     tube_function(x[:10], cl)
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        tube_function(x, cl)
-        times.append(time.perf_counter() - t0)
-    return {"points": len(x), "segments": n_lines * n_segments, "seconds_best": min(times), "seconds_median": float(np.median(times))}
+    times = [timed(tube_function, x, cl)[1] for _ in range(3)]
+    return {"points": len(x), "segments": n_lines * n_segments, "seconds_best": min(t[0] for t in times),
+            "cpu_best": min(t[1] for t in times)}
+
+
+def timed(func, *args):
+    """Return (func(*args), (wall seconds, CPU seconds of this process, all threads))."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = func(*args)
+    return result, (time.perf_counter() - t0, time.process_time() - c0)
 
 
 def main(argv=None):
@@ -156,32 +166,30 @@ def main(argv=None):
     rows = []
     for model in models:
         loaded = load(data_dir, model)
-        t0 = time.perf_counter()
-        ours = compute_centerlines(loaded.capped, loaded.openings)
-        seconds = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        edge_length_field(loaded.capped, loaded.openings, ours)
-        sizing_seconds = time.perf_counter() - t0
+        ours, (seconds, cpu) = timed(compute_centerlines, loaded.capped, loaded.openings)
+        _, (sizing_seconds, _) = timed(edge_length_field, loaded.capped, loaded.openings, ours)
         stored = read_centerlines(data_dir / f"{model['id']}_centerlines.vtp", scale=model["scale_to_mm"])
-        row = {"model": model["id"], "points": loaded.capped.n_points, "seconds": seconds,
+        row = {"model": model["id"], "points": loaded.capped.n_points, "seconds": seconds, "cpu": cpu,
                "sizing_seconds": sizing_seconds, **fit(ours, stored, loaded.openings)}
         if has_vmtk:
-            vmtk_seconds, vmtk = run_vmtk(args.vmtk_python, data_dir, model)
-            row["vmtk_seconds"] = vmtk_seconds
-            row["vmtk_now_vs_stored"] = fit(vmtk, stored, loaded.openings)["mean_d_over_r"] if vmtk else None
+            vmtk_time, vmtk = run_vmtk(args.vmtk_python, data_dir, model)
+            if vmtk_time:
+                row.update(vmtk_seconds=vmtk_time["seconds"], vmtk_cpu=vmtk_time["cpu"],
+                           vmtk_now_vs_stored=fit(vmtk, stored, loaded.openings)["mean_d_over_r"])
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
-    print("\n| model | capped points | lines (ours / VMTK) | ours (s) | VMTK (s) | mean dist / R (worst line) "
-          "| median R ours / VMTK | end offset / R | sizing (s) |")
+    print("\n| model | capped points | lines (ours / VMTK) | ours wall / CPU (s) | VMTK wall / CPU (s) "
+          "| mean dist / R (worst line) | median R ours / VMTK | end offset / R | sizing (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        vmtk_s = f"{r['vmtk_seconds']:.2f}" if r.get("vmtk_seconds") else "n/a"
-        print(f"| {r['model']} | {r['points']} | {r['lines']} / {r['reference_lines']} | {r['seconds']:.2f} | {vmtk_s} "
+        vmtk_s = f"{r['vmtk_seconds']:.2f} / {r['vmtk_cpu']:.2f}" if r.get("vmtk_seconds") else "n/a"
+        print(f"| {r['model']} | {r['points']} | {r['lines']} / {r['reference_lines']} | {r['seconds']:.2f} / {r['cpu']:.2f} "
+              f"| {vmtk_s} "
               f"| {r['mean_d_over_r']:.3f} | {r['radius_ratio_min']:.3f}–{r['radius_ratio_max']:.3f} "
               f"| {r['end_offset']:.3f} | {r['sizing_seconds']:.2f} |")
     tube = tube_benchmark()
-    print(f"\ntube function: {tube['points']} points × {tube['segments']} segments: best {tube['seconds_best']:.3f} s, "
-          f"median {tube['seconds_median']:.3f} s")
+    print(f"\ntube function: {tube['points']} points × {tube['segments']} segments: best {tube['seconds_best']:.3f} s "
+          f"wall, {tube['cpu_best']:.3f} s CPU")
 
 
 if __name__ == "__main__":

@@ -135,15 +135,15 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     tets = Delaunay(points, qhull_options="QJ")
     simplices = tets.simplices
     centre, radius = circumspheres(points[simplices])
-    inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
+    with np.errstate(invalid="ignore"):
+        inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
     keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
-    index = np.full(len(simplices) + 1, -1)
+    index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
-    neighbours = tets.neighbors[keep]
     a = np.repeat(np.arange(keep.sum()), 4)
-    b = index[neighbours.ravel()]
-    pair = (b > a)
+    b = index[tets.neighbors[keep].ravel()]
+    pair = b > a
     a, b = a[pair], b[pair]
     c, r = centre[keep], radius[keep]
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
