@@ -8,7 +8,9 @@ dropped.
 
 from __future__ import annotations
 
+import io
 import warnings
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
@@ -60,12 +62,13 @@ def read_surface(path, scale: float = 1.0) -> Surface:
 def _read_meshio(path: Path):
     import meshio
 
-    try:
-        with warnings.catch_warnings():  # meshio warns (overflow) while probing garbage bytes
+    try:  # on corrupt input meshio warns, prints, raises many kinds, or calls sys.exit: keep it quiet
+        with warnings.catch_warnings(), redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
             warnings.simplefilter("ignore")
             mesh = meshio.read(path, file_format=MESHIO_SUFFIXES[path.suffix.lower()])
-    except Exception as err:  # meshio raises many kinds on corrupt input
-        raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({err})") from None
+    except (Exception, SystemExit) as err:
+        detail = "meshio could not parse it" if isinstance(err, SystemExit) else err
+        raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({detail})") from None
     blocks = [(i, c) for i, c in enumerate(mesh.cells) if c.type == "triangle"]
     if not blocks:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), None
@@ -94,7 +97,7 @@ def _read_vtk(path: Path):
     finally:
         vtk.vtkObject.SetGlobalWarningDisplay(shown)
     data = reader.GetOutput() if path.suffix.lower() == ".vtp" else reader.GetOutputDataObject(0)
-    if data is None or data.GetNumberOfPoints() == 0:
+    if not isinstance(data, vtk.vtkDataSet) or data.GetNumberOfPoints() == 0:
         raise BadInputError(f"{path}: not a readable {path.suffix} mesh (no points found)")
     tri = vtk.vtkTriangleFilter()
     surf = vtk.vtkDataSetSurfaceFilter()
