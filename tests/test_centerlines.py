@@ -64,6 +64,20 @@ def test_cylinder_centerline_is_the_axis_with_the_radius(cylinder):
     assert step.max() < 0.25
 
 
+def test_centerlines_are_deterministic_and_scale_invariant(cylinder):
+    # VMTK fails on surfaces in metres (REFERENCE.md §3); every tolerance here is relative
+    from dataclasses import replace
+
+    capped, openings = cylinder
+    mm = compute_centerlines(capped, openings)
+    assert np.array_equal(mm.points, compute_centerlines(capped, openings).points)
+    metres = compute_centerlines(Surface(capped.points / 1000, capped.triangles, capped.ids),
+                                 [replace(o, center=o.center / 1000, radius=o.radius / 1000, area=o.area / 1e6)
+                                  for o in openings])
+    np.testing.assert_allclose(metres.points * 1000, mm.points, atol=1e-9)
+    np.testing.assert_allclose(metres.radius * 1000, mm.radius, atol=1e-9)
+
+
 def test_one_opening_is_refused(cylinder):
     capped, openings = cylinder
     with pytest.raises(BadInputError, match="single open end"):
