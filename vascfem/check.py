@@ -7,8 +7,9 @@ what was done and where:
 2. duplicated triangles: a pair of opposite winding (a double-sided fin) -> both removed; copies
    of the same winding -> one kept;
 3. ragged vessel ends: a cluster of defects (non-manifold edges or vertices, inconsistently
-   oriented edges) at a boundary, all in one plane (a partly closed, badly cut end) -> the end is
-   cut off by that plane moved inward past the last defect; no other defect is cut away;
+   oriented edges) with boundary vertices, all in one plane beyond which the surface does not go
+   (a partly closed, badly cut end) -> the end is cut off by that plane moved inward past the last
+   defect (`clip_by_plane`: crossing triangles split, no slivers, the new rim planar);
 4. flaps (triangles hanging from a non-manifold edge by one edge) -> removed; then non-manifold
    vertices (sheets that touch at a point) -> split, one copy per fan;
 5. pieces not connected to the largest (by area) -> removed;
