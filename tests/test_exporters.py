@@ -298,26 +298,27 @@ def test_fenics_profile_splits_prisms_only_when_asked(tmp_path, hybrid):
     assert set(grids["mesh"].cell_data["cell_tags"][0]) == {1, 2}
 
 
-def test_vtk_reads_hybrid_profile_mixed_tet10_wedge18(tmp_path, hybrid):
+@pytest.mark.parametrize("which", ["hybrid", "hybrid_linear"])
+def test_vtk_reads_hybrid_profile_mixed_cells(tmp_path, hybrid, tets, which):
+    mesh = _meshes(hybrid, tets)[which]
     path = tmp_path / "out.xdmf"
-    exporters.write(path, hybrid, profile="hybrid")
+    exporters.write(path, mesh, profile="hybrid")
     reader = vtk.vtkXdmfReader()
     reader.SetFileName(str(path))
     reader.Update()
     blocks = reader.GetOutputDataObject(0)
     grids = {blocks.GetMetaData(i).Get(vtk.vtkCompositeDataSet.NAME()): blocks.GetBlock(i)
              for i in range(blocks.GetNumberOfBlocks())}
-    mesh, facets = grids["mesh"], grids["facet_tags"]
-    types = _vtk_cell_types(mesh)
-    assert dict(zip(*np.unique(types, return_counts=True))) == {24: len(hybrid.block("tetra10").data),
-                                                                32: len(hybrid.block("wedge18").data)}
+    counts = {VTK_TYPES[k]: v for k, v in _counts(mesh).items()}
+    solid = {k: v for k, v in counts.items() if k in (10, 13, 24, 32)}
+    for name, expected in (("mesh", solid), ("facet_tags", {k: v for k, v in counts.items() if k not in solid})):
+        assert dict(zip(*np.unique(_vtk_cell_types(grids[name]), return_counts=True))) == expected
     sizes = vtk.vtkCellSizeFilter()
-    sizes.SetInputData(mesh)
+    sizes.SetInputData(grids["mesh"])
     sizes.Update()
     assert vtk_to_numpy(sizes.GetOutput().GetCellData().GetArray("Volume")).min() > 0
-    assert set(vtk_to_numpy(mesh.GetCellData().GetArray("cell_tags"))) == {1, 2}
-    assert dict(zip(*np.unique(_vtk_cell_types(facets), return_counts=True))) == {22: _counts(hybrid)["triangle6"],
-                                                                                  28: _counts(hybrid)["quad9"]}
+    assert set(vtk_to_numpy(grids["mesh"].GetCellData().GetArray("cell_tags"))) == {1, 2}
+    assert set(vtk_to_numpy(grids["facet_tags"].GetCellData().GetArray("facet_tags"))) == {1, 2, 3}
 
 
 def test_quadratic_split_takes_the_linear_split_of_vascfem_prism_split(hybrid):
