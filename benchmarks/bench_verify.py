@@ -21,7 +21,8 @@ from exporters import read
 from vascfem.pipeline import load_model
 from verification.report import build_report, write_html
 
-CASES = [("carotid_bifurcation.stl", 1000.0), ("ica_tube.stl", 1.0), ("cerebral_aneurysm.stl", 1000.0)]
+CASES = [("carotid_bifurcation.stl", 1000.0), ("abdominal_aorta.stl", 1.0), ("ica_tube.stl", 1.0),
+         ("cerebral_aneurysm.stl", 1000.0)]
 
 
 def gmsh_tet10(capped, path: Path) -> float:
@@ -59,7 +60,12 @@ def main(data: Path) -> list[dict]:
         for name, scale in CASES:
             model = load_model(data / name, scale=scale)
             msh = Path(tmp) / (Path(name).stem + ".msh")
-            mesh_seconds = gmsh_tet10(model.capped, msh)
+            try:
+                mesh_seconds = gmsh_tet10(model.capped, msh)
+            except Exception as err:  # Gmsh refuses some capped surfaces: record why, go on
+                rows.append({"surface": name, "gmsh": f"failed: {err}"})
+                print(json.dumps(rows[-1]), flush=True)
+                continue
             mesh = read(msh)
             t0 = time.perf_counter()
             report = build_report(mesh, reference=model.capped, source=name)

@@ -81,7 +81,7 @@ def _invert_near_corner(fraction=0.1):
     raise AssertionError("no interior tet10 found")
 
 
-def _cylinder_t0(path: Path, n_around=240, n_along=40) -> Surface:
+def _cylinder_t0(path: Path, n_around=160, n_along=20) -> Surface:
     t, z = np.meshgrid(np.linspace(0, 2 * np.pi, n_around, endpoint=False), np.linspace(0, LENGTH, n_along + 1),
                        indexing="ij")
     points = np.stack([RADIUS * np.cos(t).ravel(), RADIUS * np.sin(t).ravel(), z.ravel()], 1)
@@ -250,15 +250,13 @@ def test_html_report_opens_in_chromium_and_shows_plots(meshes, tmp_path):
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
              "--disable-background-networking", "--disable-component-update", "--disable-sync",
              f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,2400"]
-    url = html.resolve().as_uri()
-    dom = subprocess.run([str(CHROMIUM), *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120)
-    assert dom.returncode == 0
+    shot = tmp_path / "shot.png"
+    run = subprocess.run([str(CHROMIUM), *flags, f"--screenshot={shot}", "--dump-dom", html.resolve().as_uri()],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and shot.is_file()
     n_plots = html.read_text().count("class='plot'")
     assert n_plots >= 8
-    assert f'data-plots="ok {n_plots}"' in dom.stdout
-    shot = tmp_path / "shot.png"
-    run = subprocess.run([str(CHROMIUM), *flags, f"--screenshot={shot}", url], capture_output=True, timeout=120)
-    assert run.returncode == 0 and shot.is_file()
+    assert f'data-plots="ok {n_plots}"' in run.stdout
     image = imread(shot)[..., :3]
     bar_blue = np.all(np.abs(image - np.array([31, 119, 180]) / 255) < 0.03, axis=2)
     assert bar_blue.sum() > 2000
@@ -270,7 +268,7 @@ def test_boundary_layer_of_a_tube_with_three_prism_layers(tmp_path):
     from verification.tube_mesh import quadratic_tube
 
     mesh = quadratic_tube(radius=RADIUS, length=2.0, edge=0.3, n_layers=3, thickness=0.25)
-    t0 = _cylinder_t0(tmp_path / "t0.stl", n_along=20)
+    t0 = _cylinder_t0(tmp_path / "t0.stl", n_along=10)
     t0.points[:, 2] *= 2.0 / LENGTH
     report = build_report(mesh, reference=t0, thresholds={"min_layer_coverage": 1.0})
     assert report["passed"], report["failed"]

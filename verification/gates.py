@@ -42,6 +42,11 @@ N_LISTED = 20
 """Offending items listed per failed gate."""
 
 
+def matches(metric: str, names: list[str]) -> bool:
+    """Return whether a metric name is one of a gate's names (a trailing "." matches a prefix)."""
+    return any(metric == p or (p.endswith(".") and metric.startswith(p)) for p in names)
+
+
 def evaluate_gates(metrics: dict[str, Metric], scalars: dict[str, float], limits: dict) -> list[dict]:
     """Return one row per gate: rule, worst value, passed (None when off or nothing to measure), and
     the offending items, worst first."""
@@ -49,10 +54,10 @@ def evaluate_gates(metrics: dict[str, Metric], scalars: dict[str, float], limits
     for name, (key, bound, names, strict) in GATES.items():
         limit = limits.get(key)
         op = (">" if strict else "≥") if bound == "min" else "≤"
-        rule = f"{bound} {op} {limit}"
+        rule = f"{bound} {op} {limit}" if limit is not None else "off"
         row = {"name": name, "threshold": key, "limit": limit, "rule": rule, "passed": None, "value": None,
                "failures": 0, "items": []}
-        chosen = [m for n, m in metrics.items() if any(n == p or (p.endswith(".") and n.startswith(p)) for p in names)]
+        chosen = [m for n, m in metrics.items() if matches(n, names)]
         values = [s for n, s in scalars.items() if n in names]
         if limit is None or not (chosen or values):
             rows.append(row)

@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 
-from .gates import GATES  # noqa: E402
+from .gates import GATES, matches  # noqa: E402
 
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; }
@@ -107,14 +107,10 @@ def render_html(report: dict) -> str:
     for g in report["gates"]:
         if g["passed"] is False:
             out.append(f"<h2>Failing items of gate {e(g['name'])}</h2>" + _items_table(g["items"]))
-    limits: dict[str, list[float]] = {}
-    for g in report["gates"]:
-        if g["limit"] is not None:
-            for p in GATES[g["name"]][2]:
-                limits.setdefault(p, []).append(g["limit"])
+    active = [g for g in report["gates"] if g["limit"] is not None]
     out.append("<h2>Metrics</h2><div class='plots'>")
     for name, s in report["metrics"].items():
-        lim = [v for p, vs in limits.items() for v in vs if name == p or (p.endswith(".") and name.startswith(p))]
+        lim = [g["limit"] for g in active if matches(name, GATES[g["name"]][2])]
         uri = histogram_png(name, s, lim)
         if uri:
             caption = f"{e(s['label'])}: min {_fmt(s.get('min'))}, median {_fmt(s.get('median'))}, max {_fmt(s.get('max'))}"

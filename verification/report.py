@@ -94,8 +94,7 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
     face_type = "triangle6" if "triangle6" in boundary.faces else "triangle"
     wall = boundary.select(face_type, WALL_ID)
     notes = [] if boundary.tagged else ["the mesh has no facet blocks: every boundary face is taken as wall"]
-    linear = {LINEAR.get(b.type, b.type): b.data for b in mesh.cells}
-    metrics = jacobian_metrics(mesh) + quality_metrics(points, linear, wall[:, :3])
+    metrics = jacobian_metrics(mesh) + quality_metrics(points, {b.type: b.data for b in mesh.cells}, wall[:, :3])
     valence = None
     if len(wall):
         metrics.append(valence_metric(points, wall[:, :3]))
@@ -107,7 +106,8 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
         metrics += deviation_metrics(points, wall, reference)
     elif reference is not None:
         notes.append("no triangular wall facets (id 1): surface deviation not measured")
-    layers, layer_metrics = layer_summary(points, wall, linear.get("wedge"))
+    wedges = [b.data for b in mesh.cells if LINEAR.get(b.type, b.type) == "wedge"]
+    layers, layer_metrics = layer_summary(points, wall, wedges[0] if wedges else None)
     metrics += layer_metrics
     volume = volume_summary(mesh, boundary, reference)
     scalars = {"layer_coverage": layers["coverage"]}
