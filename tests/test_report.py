@@ -331,3 +331,18 @@ def test_size_conformity_from_a_sizing_on_t0(meshes):
     assert on_t0["count"] == constant["count"] > 0
     assert on_t0["median"] == pytest.approx(constant["median"]) and on_t0["max"] == pytest.approx(constant["max"])
     assert 0.5 < constant["median"] < 1.5
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".h5"])
+def test_verify_reads_other_formats(meshes, tmp_path, suffix):
+    """The same tube written as VTU and native HDF5 verifies to the same figures as the .msh."""
+    from exporters import write
+
+    mesh = read(meshes["tet"][0])
+    write(tmp_path / f"tube{suffix}", mesh)
+    via = read(tmp_path / f"tube{suffix}")
+    a, b = build_report(mesh), build_report(via)
+    assert b["passed"] and b["mesh"]["cells"] == a["mesh"]["cells"]
+    assert b["mesh"]["volume"] == pytest.approx(a["mesh"]["volume"], rel=1e-12)
+    for name in ("jacobian_min.tetra10", "tet_radius_ratio", "wall_valence"):
+        assert b["metrics"][name]["min"] == pytest.approx(a["metrics"][name]["min"], rel=1e-9)
