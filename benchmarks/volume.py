@@ -6,7 +6,7 @@ Each shared model is read, isotropically remeshed by pymeshlab at its mean edge 
 for vascfem.remesh), capped by vascfem.capping and oriented outward (not timed). Then, timed:
 TetGen alone (`vascfem.volume.tetrahedralize`, same switches and size bound, child process
 included) on that surface — the floor of this stage — and `build_volume` with 3 sublayers (layer,
-checks, TetGen on the inner surface, mesh checks), with and without the prism split.
+checks, TetGen on the inner surface, mesh checks), with and without the prism split (--no-split).
 """
 
 from __future__ import annotations
@@ -24,10 +24,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
 MODELS = ["ica_tube", "carotid_bifurcation", "cerebral_aneurysm", "abdominal_aorta", "cerebral_arteries"]
+REMESH_FACTOR = {"cerebral_aneurysm": 0.7}
+"""Target edge / mean input edge (default 1): at 1 the remeshed aneurysm's outlet cap crosses the wall."""
 
 
 def prepared(model: dict):
-    """Return the capped, outward, remeshed surface of a manifest model."""
+    """Return the capped, outward, remeshed surface of a manifest model (target edge = REMESH_FACTOR
+    × mean input edge)."""
     import pymeshlab
 
     from vascfem.capping import cap_openings
@@ -38,7 +41,7 @@ def prepared(model: dict):
 
     s = read_surface(DATA / model["surfaces"][0]["file"], scale=model["scale_to_mm"])
     e, _ = unique_edges(s.triangles)
-    length = np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
+    length = REMESH_FACTOR.get(model["id"], 1.0) * np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
     ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
@@ -49,7 +52,7 @@ def prepared(model: dict):
     return capped
 
 
-def bench(model: dict) -> dict:
+def bench(model: dict, with_split: bool = True) -> dict:
     """Return the timings and sizes of one model."""
     from vascfem.volume import build_volume, tetrahedralize
 
@@ -60,7 +63,7 @@ def bench(model: dict) -> dict:
     nodes, tets = tetrahedralize(surface, 0.8, check=False)
     row.update(tetgen_alone_s=round(time.perf_counter() - t, 2), tetgen_alone_tets=len(tets),
                tetgen_alone_points=len(nodes))
-    for split in (False, True):
+    for split in (False, True)[:1 + with_split]:
         t = time.perf_counter()
         mesh, report = build_volume(surface, n_layers=3, tetrahedralize_bl=split)
         key = "split" if split else "hybrid"
@@ -79,13 +82,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("models", nargs="*", default=MODELS)
     parser.add_argument("--json", help="also write the rows here")
+    parser.add_argument("--no-split", action="store_true", help="skip the run with the prisms split")
     args = parser.parse_args()
     manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}
     rows = []
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
     for name in args.models:
-        rows.append(bench(manifest[name]))
+        rows.append(bench(manifest[name], with_split=not args.no_split))
         print(json.dumps(rows[-1]), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

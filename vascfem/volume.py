@@ -28,6 +28,10 @@ from .prism_split import split_quads, split_wedges
 from .topology import signed_volume, unique_edges
 
 TETGEN_SWITCHES = "pq1.414/10o/165YT1e-8"
+VOLUME_TOLERANCE = 1e-6
+"""Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
+that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
+
 TETGEN_TIMEOUT = 900.0
 """Seconds before a TetGen run counts as hung."""
 
@@ -265,7 +269,7 @@ def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
                                f"{len(facets)} {face_type} facets: the mesh is not conforming or has holes")
     rel = abs(vol - enclosed_volume) / enclosed_volume
     report.update(n_points=len(mesh.points), volume=vol, volume_rel_error=float(rel))
-    if rel > 1e-9:
+    if rel > VOLUME_TOLERANCE:
         raise MeshingError(f"mesh volume {vol:.9g} differs from the enclosed volume {enclosed_volume:.9g} "
                            f"(relative {rel:.2e}); the caps may not be planar")
     return report
