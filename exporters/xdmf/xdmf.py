@@ -130,12 +130,13 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
 
 @numba.njit(cache=True)
 def _mixed_starts(flat: np.ndarray, nodes_of_code: np.ndarray) -> np.ndarray:
-    """Return the start of each cell record [code, nodes...] in a flat XDMF Mixed topology."""
+    """Return the start of each record [code, nodes...] of a flat XDMF Mixed topology (a sequential
+    walk: each record's length depends on its code)."""
     starts = np.empty(len(flat), np.int64)
     i, k = 0, 0
     while i < len(flat):
         starts[k] = i
-        i += 1 + nodes_of_code[flat[i]]
+        i += 1 + nodes_of_code[min(flat[i], len(nodes_of_code) - 1)]
         k += 1
     return starts[:k]
 
@@ -168,6 +169,9 @@ def _blocks(grid, folder: Path) -> list[CellBlock]:
     flat = flat.astype(np.int64).ravel()
     starts = _mixed_starts(flat, nodes_of_code)
     codes = flat[starts]
+    if (nodes_of_code[np.minimum(codes, len(nodes_of_code) - 1)] == 0).any() or codes.max() >= len(nodes_of_code):
+        raise BadInputError(f"XDMF Mixed topology with cell codes {sorted(set(codes.tolist()) - set(types))} "
+                            f"that we do not read (we read {sorted(types)})")
     out = []
     for code in np.unique(codes):
         kind = types[int(code)]
