@@ -327,3 +327,34 @@ def test_real_wall_hole_and_flipped_patch_are_repaired(data_dir):
     assert len(report.repairs) == 3 and "inward" in report.repairs[2]
     assert len(find_openings(out)) == 3
     assert_clean_topology(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rotated_inward_tube_with_ids_comes_out_outward_with_its_ids(seed):
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    s = tube(radius=1.5, length=9.0)
+    ids = np.where(np.arange(s.n_triangles) % 2 == 0, 1, 7)
+    inward = Surface(s.points @ q.T * 3.0 + rng.normal(size=3) * 10, s.triangles[:, ::-1], ids)
+    out, report = repair_surface(inward)
+    assert len(report.repairs) == 1 and report.counts["flipped_inward"]
+    np.testing.assert_array_equal(out.ids, ids)
+    assert closed_volume(out) == pytest.approx(np.pi * 4.5 ** 2 * 27.0, rel=0.02)
+
+
+def test_flat_and_capped_surfaces_have_no_self_intersections():
+    from vascfem.capping import cap_openings
+    from vascfem.openings import assign_caps
+
+    rng = np.random.default_rng(5)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    x, y = np.meshgrid(np.linspace(0, 7, 15), np.linspace(0, 5, 11))
+    i, j = np.meshgrid(np.arange(14), np.arange(10))
+    v = j * 15 + i
+    grid = np.concatenate([np.stack([v, v + 1, v + 16], -1).reshape(-1, 3), np.stack([v, v + 16, v + 15], -1).reshape(-1, 3)])
+    flat = Surface(np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1) @ q.T + 40.0, grid)
+    assert len(self_intersections(flat)) == 0
+    s = tube(radius=1.5, length=9.0)
+    s = Surface(s.points @ q.T * 3.0 + 17.0, s.triangles)
+    capped = cap_openings(s, assign_caps(find_openings(s)))
+    assert len(self_intersections(capped)) == 0

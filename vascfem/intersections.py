@@ -1,16 +1,20 @@
 """Self-intersections of a triangle surface: candidate pairs from a KD-tree of bounding spheres,
-then an exact-predicate segment/triangle test, all vectorised.
+then sign-of-determinant segment/triangle tests, all vectorised.
 
 Two non-coplanar triangles intersect exactly when an edge of one crosses the other (the ends of
 their common segment lie on their edges). A crossing is counted only where the orientation
 signs are strict, so triangles that merely touch at a shared vertex or edge do not count;
-triangles sharing an edge are skipped, and coplanar overlaps are not detected.
+triangles sharing an edge are skipped, and coplanar (to 1e-9 of their size) pairs are not
+crossings: coplanar overlaps are not detected.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+PLANE_TOL = 1e-9
+"""A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
 
 CHUNK = 200_000
 """Candidate pairs tested per batch (bounds the memory of the vectorised test)."""
@@ -69,19 +73,30 @@ def _segments_cross(p, q, a, b, c) -> np.ndarray:
 def _pairs_cross(points, triangles, pairs) -> np.ndarray:
     """Return, per pair, whether an edge of either triangle crosses the other.
 
-    Pairs with one triangle on one side of the other's plane (touching it at most) are ruled out first.
+    A vertex the two triangles share counts as exactly on the other's plane, and edges through it are
+    not tested (a crossing beyond a shared vertex ends on an opposite edge), so rounding cannot turn
+    a shared corner into a crossing. Pairs with one triangle on one side of the other's plane
+    (touching it at most) are ruled out first.
     """
-    ta, tb = points[triangles[pairs[:, 0]]], points[triangles[pairs[:, 1]]]
+    ia, ib = triangles[pairs[:, 0]], triangles[pairs[:, 1]]
+    ta, tb = points[ia], points[ib]
+    shared_a = (ia[:, :, None] == ib[:, None, :]).any(axis=2)
+    shared_b = (ib[:, :, None] == ia[:, None, :]).any(axis=2)
+    size = np.maximum(np.ptp(ta, axis=1).max(axis=1), np.ptp(tb, axis=1).max(axis=1))
     apart = np.zeros(len(pairs), dtype=bool)
-    for u, v in ((ta, tb), (tb, ta)):
+    for u, v, v_shared in ((ta, tb, shared_b), (tb, ta, shared_a)):
         normal = np.cross(u[:, 1] - u[:, 0], u[:, 2] - u[:, 0])
-        side = np.sign(np.einsum("ijk,ik->ij", v - u[:, :1], normal))
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+        dist = np.einsum("ijk,ik->ij", v - u[:, :1], normal)
+        side = np.where(v_shared | (np.abs(dist) < PLANE_TOL * size[:, None]), 0.0, np.sign(dist))
         apart |= (side >= 0).all(axis=1) | (side <= 0).all(axis=1)  # touching (a zero) is no crossing
-    ta, tb = ta[~apart], tb[~apart]
+    keep = ~apart
+    ta, tb, shared_a, shared_b = ta[keep], tb[keep], shared_a[keep], shared_b[keep]
     hit = np.zeros(len(ta), dtype=bool)
-    for u, v in ((ta, tb), (tb, ta)):
+    for u, v, u_shared in ((ta, tb, shared_a), (tb, ta, shared_b)):
         for k in range(3):
-            hit |= _segments_cross(u[:, k], u[:, (k + 1) % 3], v[:, 0], v[:, 1], v[:, 2])
+            free = ~(u_shared[:, k] | u_shared[:, (k + 1) % 3])
+            hit |= free & _segments_cross(u[:, k], u[:, (k + 1) % 3], v[:, 0], v[:, 1], v[:, 2])
     out = np.zeros(len(pairs), dtype=bool)
-    out[~apart] = hit
+    out[keep] = hit
     return out
