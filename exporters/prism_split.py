@@ -12,7 +12,8 @@ quartic curve that the tet edge only interpolates at the corners and the face no
 boundary of the domain is kept exactly: wall facets are wedge triangles (tri6, taken node for
 node), and a planar cap quad9 is cut into two planar tri6 with the same outer edges. So the
 domain, its volume and its wall are unchanged; only the interior parametrisation differs, and
-det J of the new tets must be checked again (a strongly curved thin layer can invert them).
+det J of the new tets is certified again (a strongly curved thin layer can invert them: then
+`split_prisms` refuses).
 """
 
 from __future__ import annotations
@@ -21,7 +22,9 @@ import numpy as np
 
 from vascfem.elements import EDGES, FACES
 from vascfem.model import CellBlock, VolumeMesh
+from vascfem.errors import VerificationError
 from vascfem.prism_split import SPLIT_15, SPLIT_24, TURN
+from verification.jacobian import jacobian_bounds
 
 from .blocks import merge_by_type
 
@@ -71,10 +74,25 @@ def split_quad_block(block: CellBlock) -> CellBlock:
     return CellBlock("triangle6" if block.type == "quad9" else "triangle", data, np.repeat(block.tags, 2))
 
 
+def check_split(points: np.ndarray, tets: CellBlock) -> None:
+    """Raise VerificationError unless every tet cut from a prism has a certified det J > 0."""
+    lower, _ = jacobian_bounds(points, tets.data, tets.type)
+    bad = np.flatnonzero(lower <= 0)
+    if len(bad):
+        where = points[tets.data[bad[0], :4]].mean(axis=0).round(4).tolist()
+        raise VerificationError(
+            f"{len(bad)} of the {len(lower)} tetrahedra cut from the prisms are not valid (det J <= 0; "
+            f"the first near {where}): these curved prisms cannot be split; keep them "
+            "(profile='hybrid' XDMF, .msh, .h5 or .vtu) or split the linear prisms before the quadratic upgrade")
+
+
 def split_prisms(mesh: VolumeMesh) -> VolumeMesh:
-    """Return the all-tetrahedral mesh: wedges split into 3 tets, quad facets into 2 triangles,
-    same points (corner vertices still first), same ids and names."""
-    cells = [split_wedge_block(b) if b.type in ("wedge", "wedge18") else b for b in mesh.cells]
+    """Return the all-tetrahedral mesh: wedges split into 3 tets (each checked: det J > 0), quad
+    facets into 2 triangles, same points (corner vertices still first), same ids and names."""
+    cut = [split_wedge_block(b) for b in mesh.cells if b.type in ("wedge", "wedge18")]
+    for block in cut:
+        check_split(mesh.points, block)
+    cells = [b for b in mesh.cells if b.type not in ("wedge", "wedge18")] + cut
     facets = [split_quad_block(b) if b.type in ("quad", "quad9") else b for b in mesh.facets]
     return VolumeMesh(mesh.points, merge_by_type(cells), merge_by_type(facets), mesh.order,
                       mesh.n_vertices, dict(mesh.facet_names), dict(mesh.cell_names))

@@ -21,7 +21,8 @@ from exporters.gmsh.session import gmsh_model
 from exporters.node_order import PERMUTATIONS
 from exporters.prism_split import split_prisms
 from exporters.vtu.vtu import VTK_TYPES
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, VerificationError
+from vascfem.model import VolumeMesh
 from verification.tube_mesh import quadratic_tube
 
 R, L, H = 1.0, 2.0, 0.35
@@ -361,6 +362,15 @@ def test_dolfinx_reads_fenics_xdmf_and_facet_tags(tmp_path, hybrid):
     assert result["region_volumes"]["1"] + result["region_volumes"]["2"] == pytest.approx(result["volume"], rel=1e-12)
     np.testing.assert_array_equal(result["basix_tet10_points"], _gmsh_reference_nodes("tetra10")[PERMUTATIONS["basix"]["tetra10"]])
     np.testing.assert_array_equal(result["basix_tri6_points"], _gmsh_reference_nodes("triangle6")[PERMUTATIONS["basix"]["triangle6"]])
+
+
+def test_split_that_would_invert_a_tet_is_refused_and_nothing_written(tmp_path, hybrid):
+    bent = VolumeMesh(hybrid.points.copy(), hybrid.cells, hybrid.facets, 2, hybrid.n_vertices)
+    wedge = hybrid.block("wedge18").data[0]
+    bent.points[wedge[15:]] = bent.points[wedge[:6]].mean(axis=0) + 3 * (bent.points[wedge[15:]] - bent.points[wedge[:6]].mean(axis=0))
+    with pytest.raises(VerificationError, match="cannot be split"):
+        exporters.write(tmp_path / "out.xdmf", bent, split_prisms=True)
+    assert not list(tmp_path.iterdir())
 
 
 # --- a real pipeline volume (vascfem.volume.build_volume, linear tet + wedge) ---------------------
