@@ -333,9 +333,9 @@ def test_size_conformity_from_a_sizing_on_t0(meshes):
     assert 0.5 < constant["median"] < 1.5
 
 
-@pytest.mark.parametrize("suffix", [".vtu", ".h5"])
+@pytest.mark.parametrize("suffix", [".vtu", ".h5", ".xdmf"])
 def test_verify_reads_other_formats(meshes, tmp_path, suffix):
-    """The same tube written as VTU and native HDF5 verifies to the same figures as the .msh."""
+    """The same tube written as VTU, native HDF5 and XDMF verifies to the same figures as the .msh."""
     from exporters import write
 
     mesh = read(meshes["tet"][0])
