@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from vascfem import tube
 from vascfem.centerlines import Centerlines
 from vascfem.tube import tube_function
 
@@ -88,7 +89,9 @@ def test_tau_in_unit_interval_and_value_is_the_true_minimum(p0, r0, p1, r1, x):
     assert result.value[0] == pytest.approx(((x - c) ** 2).sum() - r**2, abs=1e-9)
 
 
-def test_pruned_minimum_equals_exhaustive_minimum_over_many_lines():
+@pytest.mark.parametrize("parallel_from", [1, 10**9])
+def test_pruned_minimum_equals_exhaustive_minimum_over_many_lines(monkeypatch, parallel_from):
+    monkeypatch.setattr(tube, "PARALLEL_MIN_POINTS", parallel_from)
     rng = np.random.default_rng(3)
     polylines, radii = [], []
     for _ in range(5):

@@ -11,10 +11,10 @@ the exact minimiser over the segment. When it is ≤ 0 (one sphere inside the ne
 linear and its minimum is at an endpoint: we evaluate both and keep the smaller (VMTK picks one
 silently). The tube function is min F over all segments; D_c = |x − c*| and R_c = r* there.
 
-Pruning: segments are grouped into chunks of CHUNK consecutive segments of one line; a chunk's
-bounding ball (centre C, radius ρ) and largest radius R bound F from below by max(0, |x−C|−ρ)² − R²,
-and a chunk (then a segment, with its own ball) is skipped when that bound is not below the best F
-found so far. The first candidate is the segment whose midpoint is nearest (KD-tree), so the bound
+Pruning: a ball (centre C, radius ρ) holding segments whose spheres have radius ≤ R bounds F from
+below by max(0, |x−C|−ρ)² − R². Three levels of balls: each segment's, chunks of CHUNK consecutive
+segments (of one line, so they are compact), groups of CHUNK chunks; a ball is opened only when
+its bound is below the best F found so far. The first candidate is the segment whose midpoint is nearest (KD-tree), so the bound
 is tight from the start. The kernel is one numba loop over points (in parallel for large inputs), exact, not
 approximate.
 """
@@ -72,33 +72,41 @@ def _ball_bound(x, centre, rho, rmax):
 
 
 @numba.njit(cache=True)
-def _tube_point(xi, s, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax):
-    """Return (F, segment, τ) at one point: the exact minimum over all segments, starting from segment s."""
+def _tube_point(xi, s, p0, r0, p1, r1, seg_c, seg_rho, seg_rmax, chunk_c, chunk_rho, chunk_rmax,
+                group_c, group_rho, group_rmax):
+    """Return (F, segment, τ) at one point: the exact minimum over all segments, starting from segment s.
+
+    (centre, radius, largest sphere radius) of three levels of bounding balls: segments, chunks of
+    CHUNK segments, groups of CHUNK chunks; a ball is opened only when its bound is below the best F.
+    """
     f, t = _segment_power(xi, p0[s], r0[s], p1[s], r1[s])
-    for c in range(len(chunk_c)):
-        if _ball_bound(xi, chunk_c[c], chunk_rho[c], chunk_rmax[c]) >= f:
+    for g in range(len(group_c)):
+        if _ball_bound(xi, group_c[g], group_rho[g], group_rmax[g]) >= f:
             continue
-        for k in range(c * CHUNK, min((c + 1) * CHUNK, len(p0))):
-            if _ball_bound(xi, mid[k], half[k], seg_rmax[k]) >= f:
+        for c in range(g * CHUNK, min((g + 1) * CHUNK, len(chunk_c))):
+            if _ball_bound(xi, chunk_c[c], chunk_rho[c], chunk_rmax[c]) >= f:
                 continue
-            fk, tk = _segment_power(xi, p0[k], r0[k], p1[k], r1[k])
-            if fk < f:
-                f, t, s = fk, tk, k
+            for k in range(c * CHUNK, min((c + 1) * CHUNK, len(p0))):
+                if _ball_bound(xi, seg_c[k], seg_rho[k], seg_rmax[k]) >= f:
+                    continue
+                fk, tk = _segment_power(xi, p0[k], r0[k], p1[k], r1[k])
+                if fk < f:
+                    f, t, s = fk, tk, k
     return f, s, t
 
 
 @numba.njit(cache=True, parallel=True)
-def _tube_parallel(x, start, out_f, out_s, out_t, *segments):
+def _tube_parallel(x, start, out_f, out_s, out_t, *geometry):
     """Fill (F, segment, τ) for every point, points in parallel."""
     for i in numba.prange(len(x)):
-        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *segments)
+        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *geometry)
 
 
 @numba.njit(cache=True)
-def _tube_serial(x, start, out_f, out_s, out_t, *segments):
+def _tube_serial(x, start, out_f, out_s, out_t, *geometry):
     """Fill (F, segment, τ) for every point, one after the other."""
     for i in range(len(x)):
-        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *segments)
+        out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *geometry)
 
 
 PARALLEL_MIN_POINTS = 20000
@@ -120,29 +128,22 @@ def tube_function(points, cl) -> TubeResult:
     cp = np.ascontiguousarray(cl.points, dtype=np.float64)
     cr = np.ascontiguousarray(cl.radius, dtype=np.float64)
     p0, p1, r0, r1 = cp[seg[:, 0]], cp[seg[:, 1]], cr[seg[:, 0]], cr[seg[:, 1]]
-    mid = 0.5 * (p0 + p1)
-    half = 0.5 * np.linalg.norm(p1 - p0, axis=1)
-    seg_rmax = np.maximum(r0, r1)
-    chunk_c, chunk_rho, chunk_rmax = _chunk_balls(p0, p1, seg_rmax)
-    start = cKDTree(mid).query(x, k=1, workers=-1)[1].astype(np.int64) if len(x) else np.zeros(0, np.int64)
+    segments = (0.5 * (p0 + p1), 0.5 * np.linalg.norm(p1 - p0, axis=1), np.maximum(r0, r1))
+    chunks = _parent_balls(*segments)
+    groups = _parent_balls(*chunks)
+    start = cKDTree(segments[0]).query(x, k=1, workers=-1)[1].astype(np.int64) if len(x) else np.zeros(0, np.int64)
     f, s, t = np.empty(len(x)), np.empty(len(x), dtype=np.int64), np.empty(len(x))
     kernel = _tube_parallel if len(x) >= PARALLEL_MIN_POINTS else _tube_serial
-    kernel(x, start, f, s, t, p0, r0, p1, r1, mid, half, seg_rmax, chunk_c, chunk_rho, chunk_rmax)
+    kernel(x, start, f, s, t, p0, r0, p1, r1, *segments, *chunks, *groups)
     c = p0[s] + t[:, None] * (p1[s] - p0[s])
     r = r0[s] + t * (r1[s] - r0[s])
     return TubeResult(value=f, distance=np.linalg.norm(x - c, axis=1), radius=r, segment=s, tau=t, closest=c)
 
 
-def _chunk_balls(p0, p1, seg_rmax):
-    """Return (centres, radii, largest sphere radius) of the balls holding each chunk of CHUNK segments."""
-    n = len(p0)
-    group = np.arange(n) // CHUNK
-    n_chunk = group[-1] + 1
-    counts = np.bincount(group, minlength=n_chunk)[:, None]
-    centre = (np.add.reduceat(p0, np.arange(0, n, CHUNK)) + np.add.reduceat(p1, np.arange(0, n, CHUNK))) / (2 * counts)
-    reach = np.maximum(np.linalg.norm(p0 - centre[group], axis=1), np.linalg.norm(p1 - centre[group], axis=1))
-    rho = np.zeros(n_chunk)
-    np.maximum.at(rho, group, reach)
-    rmax = np.zeros(n_chunk)
-    np.maximum.at(rmax, group, seg_rmax)
-    return np.ascontiguousarray(centre), rho, rmax
+def _parent_balls(centre, rho, rmax):
+    """Return (centres, radii, largest sphere radius) of balls holding each run of CHUNK consecutive balls."""
+    group = np.arange(len(centre)) // CHUNK
+    starts = np.arange(0, len(centre), CHUNK)
+    parent = np.add.reduceat(centre, starts) / np.bincount(group)[:, None]
+    reach = np.linalg.norm(centre - parent[group], axis=1) + rho
+    return np.ascontiguousarray(parent), np.maximum.reduceat(reach, starts), np.maximum.reduceat(rmax, starts)
