@@ -7,23 +7,30 @@ upgrade and of the first certification pass, relaxed wall edges, and Gmsh's own 
 minDetJac <= 0 (loaded through its API). VMTK's figures were measured for the issue (tet-only
 meshes from TetGen on VMTK's remeshed surfaces, projection onto T0).
 
-Run: /tmp/venv/bin/python benchmarks/quadratic.py [model ...]
+Run: /tmp/venv/bin/python benchmarks/quadratic.py [model ...]   (one BLAS thread: the many small
+matrix products of the certification are slower threaded on a shared 2-core machine)
 """
 
 from __future__ import annotations
 
-import json
-import platform
-import sys
-import time
-from pathlib import Path
+import os
 
-import gmsh
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface
-from vascfem.quadratic import upgrade_to_quadratic
-from vascfem.volume import build_volume
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import gmsh  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface  # noqa: E402
+from vascfem.quadratic import upgrade_to_quadratic  # noqa: E402
+from vascfem.volume import build_volume  # noqa: E402
+from verification.jacobian import jacobian_bounds  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VMTK = {"carotid_bifurcation": (20_000, 10.3, 73), "cerebral_aneurysm": (41_000, 26.8, 197),
@@ -62,12 +69,17 @@ def run(name: str, manifest: dict) -> list[dict]:
     for layers in (0, 3):
         volume, _ = build_volume(model.surface, n_layers=layers)
         upgrade_to_quadratic(volume, model.capped)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         mesh, report = upgrade_to_quadratic(volume, model.capped)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+        c0 = time.process_time()
+        for b in mesh.cells:
+            jacobian_bounds(mesh.points, b.data, b.type)
+        certification_cpu = time.process_time() - c0
         counts = {b.type: len(b.data) for b in mesh.cells}
         rows.append({"model": name, "layers": layers, "tetra10": counts.get("tetra10", 0),
-                     "wedge18": counts.get("wedge18", 0), "seconds": seconds,
+                     "wedge18": counts.get("wedge18", 0), "seconds": seconds, "cpu_seconds": cpu,
+                     "certification_cpu_seconds": certification_cpu,
                      "certification_seconds": report["certification_seconds"],
                      "projection_seconds": report["projection_seconds"],
                      "wall_edges": report["wall_edges"], "relaxed": report["relaxed_wall_edges"],
@@ -78,20 +90,22 @@ def run(name: str, manifest: dict) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     """Return the results as a markdown table with VMTK's figures beside them."""
-    lines = ["| model | layers | tet10 / wedge18 | upgrade s (certification s, projection s) | relaxed wall edges "
-             "| invalid (Gmsh) | VMTK: tets, s, invalid (Gmsh) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| model | layers | tet10 / wedge18 | upgrade CPU s (wall s) | certification CPU s | projection s "
+             "| relaxed wall edges | invalid (Gmsh) | VMTK: tets, s, invalid (Gmsh) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         vt, vs, vi = VMTK.get(r["model"], ("-", "-", "-"))
-        lines.append(f"| {r['model']} | {r['layers']} | {r['tetra10']:,} / {r['wedge18']:,} | {r['seconds']:.2f} "
-                     f"({r['certification_seconds']:.2f}, {r['projection_seconds']:.2f}) | {r['relaxed']} of "
-                     f"{r['wall_edges']:,} | {r['gmsh_invalid']} | {vt:,}, {vs}, {vi} |")
+        lines.append(f"| {r['model']} | {r['layers']} | {r['tetra10']:,} / {r['wedge18']:,} | {r['cpu_seconds']:.2f} "
+                     f"({r['seconds']:.2f}) | {r['certification_cpu_seconds']:.2f} | {r['projection_seconds']:.2f} "
+                     f"| {r['relaxed']} of {r['wall_edges']:,} | {r['gmsh_invalid']} | {vt:,}, {vs}, {vi} |")
     return "\n".join(lines)
 
 
 def main(names: list[str]) -> None:
     manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}
     rows = [row for name in names or list(VMTK) for row in run(name, manifest)]
-    print(f"\n{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}\n")
+    print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d')}\n")
     print(table(rows))
 
 

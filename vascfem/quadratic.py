@@ -27,6 +27,7 @@ wall nodes on T0, every element certified valid.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -150,15 +151,22 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
     return points, alpha, bounds, rounds
 
 
+@dataclass
 class QuadraticTopology:
-    """The quadratic node numbering of a linear mesh: unique edges (e, 2) and quad faces (f, 4),
-    the quadratic cell and facet blocks, straight node positions, and per face its corner and
-    edge node ids (for the Coons face node)."""
+    """The quadratic node numbering of a linear mesh."""
 
-    def __init__(self, points, edges, faces, cells, facets, face_corners, face_edge_nodes):
-        self.points, self.edges, self.faces = points, edges, faces
-        self.cells, self.facets = cells, facets
-        self.face_corners, self.face_edge_nodes = face_corners, face_edge_nodes
+    points: np.ndarray
+    """Straight node positions: corners, edge midpoints, face centres."""
+    edges: np.ndarray
+    """(e, 2) corner pairs; edge i carries node nv + i."""
+    faces: np.ndarray
+    """(f, 4) sorted corners of each quad face; face j carries node nv + e + j."""
+    cells: list[CellBlock]
+    facets: list[CellBlock]
+    face_corners: np.ndarray
+    """(f, 4) corners of each face in cycle order."""
+    face_edge_nodes: np.ndarray
+    """(f, 4) edge node ids of each face (for the Coons face node)."""
 
 
 def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
