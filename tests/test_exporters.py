@@ -403,6 +403,21 @@ def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
     assert list(grids["facet_tags"].cells_dict) == ["triangle"]
 
 
+def test_pipeline_quadratic_mesh_exports_valid(tmp_path):
+    quadratic = pytest.importorskip("vascfem.quadratic")
+    from vascfem.volume import build_volume
+    from volume_fixtures import cylinder
+    surface = cylinder(radius=1.0, length=2.0, size=0.4)
+    mesh, _ = quadratic.upgrade_to_quadratic(build_volume(surface, n_layers=2)[0], surface)
+    exporters.write(tmp_path / "q.msh", mesh, binary=True)
+    v_msh, min_det, counts, _ = _gmsh_volume_and_quality(tmp_path / "q.msh")
+    assert min_det > 0 and counts["Prism 18"] == len(mesh.block("wedge18").data)
+    exporters.write(tmp_path / "q.xdmf", mesh, split_prisms=True)
+    exporters.write(tmp_path / "q.msh", exporters.read(tmp_path / "q.xdmf"))
+    v_split, min_det_split, counts, _ = _gmsh_volume_and_quality(tmp_path / "q.msh")
+    assert min_det_split > 0 and v_split == pytest.approx(v_msh, rel=1e-10) and "Prism 18" not in counts
+
+
 # --- bad input: clear errors, nothing half-written --------------------------------------------
 
 def test_unknown_suffix_and_unwritable_path_are_bad_input(tmp_path, tets):
