@@ -30,7 +30,8 @@ import numpy as np  # noqa: E402
 from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface  # noqa: E402
 from vascfem.quadratic import upgrade_to_quadratic  # noqa: E402
 from vascfem.volume import build_volume  # noqa: E402
-from verification.jacobian import jacobian_bounds  # noqa: E402
+from vascfem.topology import signed_volume  # noqa: E402
+from verification.jacobian import element_volumes, jacobian_bounds  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VMTK = {"carotid_bifurcation": (20_000, 10.3, 73), "cerebral_aneurysm": (41_000, 26.8, 197),
@@ -58,6 +59,11 @@ def gmsh_invalid(mesh) -> int:
         gmsh.finalize()
 
 
+def mesh_volume(mesh) -> float:
+    """Return Σ ∫ det J over the cells (exact for the element degree)."""
+    return float(sum(element_volumes(mesh.points, b.data, b.type).sum() for b in mesh.cells))
+
+
 def run(name: str, manifest: dict) -> list[dict]:
     """Return one result row per volume variant (tet-only, 3 sublayers) of the model."""
     entry = manifest[name]
@@ -65,6 +71,7 @@ def run(name: str, manifest: dict) -> list[dict]:
     model = load_model(DATA / entry["surfaces"][0]["file"], scale=options.scale)
     for stage in (add_centerlines, add_sizing, remesh_surface):
         stage(model, options)
+    enclosed = signed_volume(model.capped.points, model.capped.triangles)
     rows = []
     for layers in (0, 3):
         volume, _ = build_volume(model.surface, n_layers=layers)
@@ -83,7 +90,8 @@ def run(name: str, manifest: dict) -> list[dict]:
                      "certification_seconds": report["certification_seconds"],
                      "projection_seconds": report["projection_seconds"],
                      "wall_edges": report["wall_edges"], "relaxed": report["relaxed_wall_edges"],
-                     "gmsh_invalid": gmsh_invalid(mesh)})
+                     "gmsh_invalid": gmsh_invalid(mesh), "volume_T0": enclosed,
+                     "volume_linear": mesh_volume(volume), "volume_quadratic": mesh_volume(mesh)})
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -91,13 +99,15 @@ def run(name: str, manifest: dict) -> list[dict]:
 def table(rows: list[dict]) -> str:
     """Return the results as a markdown table with VMTK's figures beside them."""
     lines = ["| model | layers | tet10 / wedge18 | upgrade CPU s (wall s) | certification CPU s | projection s "
-             "| relaxed wall edges | invalid (Gmsh) | VMTK: tets, s, invalid (Gmsh) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| relaxed wall edges | invalid (Gmsh) | volume error vs capped T0: linear / quadratic "
+             "| VMTK: tets, s, invalid (Gmsh) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        vt, vs, vi = VMTK.get(r["model"], ("-", "-", "-"))
+        vmtk = "{:,}, {}, {}".format(*VMTK[r["model"]]) if r["model"] in VMTK else "-"
+        err = [(r[k] - r["volume_T0"]) / r["volume_T0"] for k in ("volume_linear", "volume_quadratic")]
         lines.append(f"| {r['model']} | {r['layers']} | {r['tetra10']:,} / {r['wedge18']:,} | {r['cpu_seconds']:.2f} "
                      f"({r['seconds']:.2f}) | {r['certification_cpu_seconds']:.2f} | {r['projection_seconds']:.2f} "
-                     f"| {r['relaxed']} of {r['wall_edges']:,} | {r['gmsh_invalid']} | {vt:,}, {vs}, {vi} |")
+                     f"| {r['relaxed']} of {r['wall_edges']:,} | {r['gmsh_invalid']} | {err[0]:+.2e} / {err[1]:+.2e} "
+                     f"| {vmtk} |")
     return "\n".join(lines)
 
 
