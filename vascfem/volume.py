@@ -168,7 +168,8 @@ def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout
         package_root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
         try:
-            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout, env=env)
+            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout, env=env,
+                                  cwd=folder)
         except subprocess.TimeoutExpired:
             raise MeshingError(f"TetGen did not finish within {timeout:.0f} s on {len(triangles)} triangles; "
                                "the surface may be degenerate (check it with `vascfem info`)") from None
