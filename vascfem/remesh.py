@@ -1,0 +1,313 @@
+"""Explicit surface remeshing T0 -> T: edge split, collapse, flip and tangential relaxation, every point
+projected back onto T0.
+
+One iteration (Botsch–Kobbelt): split edges longer than 4/3·L, collapse edges shorter than 4/5·L,
+flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
+L is the target edge length, read from the sizing field on T0 through the locator. Points move
+only on the reference triangles of their own entity (wall on the wall, a cap in its plane); rim
+vertices (where two entities meet) move only along the original rim polyline; edges between
+entities are never flipped. The topological passes are numba kernels over an array half-edge mesh
+(`remesh_kernels`); projection is one batched locator query per pass.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import remesh_kernels as K
+from .errors import BadInputError, MeshingError
+from .locator import Locator
+from .model import Surface
+from .topology import frobenius_aspect_ratio, triangle_areas, unique_edges
+
+MAX_TRIANGLES = 20_000_000
+"""A sizing field asking for more triangles than this is refused."""
+
+DEFAULTS = dict(
+    split_ratio=4.0 / 3.0,
+    collapse_ratio=4.0 / 5.0,
+    max_iterations=20,
+    final_relaxations=5,
+    relax_step=0.5,
+    max_normal_turn=0.6,
+    max_dihedral_change=0.2,
+    min_valence=4,
+    max_valence=10,
+    max_triangles=MAX_TRIANGLES,
+)
+"""The parameters of `remesh` and their defaults (angles in radians)."""
+
+
+def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, dict]:
+    """Return (the remeshed surface with ids and point data "TargetEdgeLength", statistics).
+
+    reference: the capped closed surface T0 (ids wall 1, caps 2, ...); edge_length: the target edge
+    length at each of its points. Parameters: see `DEFAULTS`.
+    """
+    unknown = set(params) - set(DEFAULTS)
+    if unknown:
+        raise TypeError(f"remesh() got unknown parameters {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+    p = {**DEFAULTS, **params}
+    edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
+    t_start = time.perf_counter()
+    projector = _Projector(reference, edge_length)
+    mesh = _Mesh.from_surface(reference, edge_length)
+    cos_turn = float(np.cos(p["max_normal_turn"]))
+    history = []
+    K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 1000)
+    for iteration in range(p["max_iterations"]):
+        ops = dict(split=mesh.split(p["split_ratio"]))
+        projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
+        ops["collapse"] = K.collapse_pass(*mesh.collapse_args(), p["collapse_ratio"], p["split_ratio"], cos_turn,
+                                          p["min_valence"], p["max_valence"])
+        mesh.compact()
+        ops["flip"] = K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], False, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+        history.append(ops)
+        if iteration >= 2 and ops["split"] == 0 and ops["collapse"] == 0 and ops["flip"] == 0:
+            break
+    for _ in range(p["final_relaxations"]):
+        K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+    surface = mesh.surface()
+    seconds = time.perf_counter() - t_start
+    stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
+    stats.update(seconds=seconds, iterations=len(history), operations=history,
+                 max_distance_to_reference=float(projector.locator.closest(surface.points).distance.max()))
+    return surface, stats
+
+
+def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.ndarray:
+    """Return the sizing field as floats, or raise BadInputError if it is unusable (before any work)."""
+    L = np.asarray(edge_length, dtype=np.float64).reshape(-1)
+    if len(L) != reference.n_points:
+        raise BadInputError(f"the sizing field has {len(L)} values for {reference.n_points} surface points")
+    bad = np.flatnonzero(~np.isfinite(L) | (L <= 0))
+    if len(bad):
+        i = bad[0]
+        raise BadInputError(
+            f"the sizing field has {len(bad)} zero, negative or NaN values (first at point {i}, "
+            f"{tuple(np.round(reference.points[i], 4))}: {L[i]}); check the centerlines or the --rel/--edge-length option")
+    lt = L[reference.triangles].mean(axis=1)
+    estimate = float((triangle_areas(reference.points, reference.triangles) / (np.sqrt(3) / 4 * lt**2)).sum())
+    if estimate > max_triangles:
+        raise BadInputError(
+            f"the sizing field asks for about {estimate:.3g} triangles (more than {max_triangles:.3g}); "
+            f"the smallest target edge is {L.min():.3g}: use a larger --rel or --edge-length, or check the --scale")
+    return L
+
+
+class _Mesh:
+    """The working surface as capacity-sized arrays for the kernels (see `remesh_kernels`)."""
+
+    def __init__(self, P, L, VF, T, TID):
+        nv, nt = len(P), len(T)
+        self.nv_nt = np.array([nv, nt], dtype=np.int64)
+        self.P, self.L, self.VF = P, L, VF.astype(np.int8)
+        self.T, self.TID = T, TID.astype(np.int32)
+        self.VA = np.ones(nv, dtype=np.bool_)
+        self.TA = np.ones(nt, dtype=np.bool_)
+        self.VNEW = np.zeros(nv, dtype=np.int8)
+        self._connect()
+
+    @property
+    def nv(self):
+        return int(self.nv_nt[0])
+
+    @property
+    def nt(self):
+        return int(self.nv_nt[1])
+
+    @classmethod
+    def from_surface(cls, surface: Surface, edge_length: np.ndarray) -> "_Mesh":
+        """Return the working mesh of a closed surface, vertex kinds from the number of ids at each vertex."""
+        return cls(surface.points.copy(), edge_length.copy(), vertex_kinds(surface), surface.triangles.copy(),
+                   surface.ids.copy())
+
+    def _connect(self):
+        """Compute twins O, valences VAL and outgoing half-edges VH from T (closed manifold required)."""
+        T = self.T[: self.nt]
+        half = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
+        edges, inverse = unique_edges(T)
+        count = np.bincount(inverse, minlength=len(edges))
+        if (count != 2).any():
+            e = edges[np.flatnonzero(count != 2)[0]]
+            raise BadInputError(
+                f"the surface to remesh must be closed and manifold; edge {tuple(e)} at "
+                f"{tuple(np.round(self.P[e[0]], 4))} has {count[count != 2][0]} triangles (cap the openings first)")
+        order = np.argsort(inverse, kind="stable")
+        first, second = order[0::2], order[1::2]
+        if (half[first, 0] == half[second, 0]).any():
+            raise BadInputError("the surface to remesh is not consistently oriented; run the surface check first")
+        self.O = np.empty(3 * len(self.T), dtype=np.int64)
+        self.O[first], self.O[second] = second, first
+        self.VH = np.empty(len(self.P), dtype=np.int64)
+        self.VH[half[:, 0]] = np.arange(len(half))
+        self.VAL = np.bincount(edges.ravel(), minlength=len(self.P)).astype(np.int64)
+
+    def reserve(self, nv: int, nt: int):
+        """Grow the arrays to hold at least nv vertices and nt triangles."""
+        def grow(a, n, fill=0):
+            if len(a) >= n:
+                return a
+            out = np.full((n,) + a.shape[1:], fill, dtype=a.dtype)
+            out[: len(a)] = a
+            return out
+
+        nv, nt = max(nv, len(self.P)), max(nt, len(self.T))
+        self.P, self.L, self.VF = grow(self.P, nv), grow(self.L, nv, 1.0), grow(self.VF, nv)
+        self.VA, self.VNEW, self.VH, self.VAL = grow(self.VA, nv), grow(self.VNEW, nv), grow(self.VH, nv), grow(self.VAL, nv)
+        self.T, self.TID, self.TA, self.O = grow(self.T, nt), grow(self.TID, nt), grow(self.TA, nt), grow(self.O, 3 * nt)
+
+    def split(self, ratio: float) -> int:
+        """Run the split pass (growing the arrays as needed); return the number of splits."""
+        self.VNEW[:] = 0
+        total = 0
+        while True:
+            self.reserve(2 * self.nv + 16, 2 * self.nt + 32)
+            done = K.split_pass(self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.VNEW, self.T, self.TID, self.TA,
+                                self.O, self.nv_nt, ratio)
+            if done >= 0:
+                return total + done
+            total += -done - 1
+
+    def collapse_args(self):
+        return (self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.T, self.TID, self.TA, self.O, self.nv_nt)
+
+    def flip_args(self):
+        return (self.P, self.VAL, self.VH, self.T, self.TID, self.TA, self.O, self.nv_nt)
+
+    def relax_args(self):
+        return (self.P, self.L, self.VF, self.VH, self.VA, self.T, self.TID, self.O, self.nv_nt)
+
+    def compact(self):
+        """Drop dead vertices and triangles, renumbering everything (order preserved)."""
+        nv, nt = self.nv, self.nt
+        vkeep = np.flatnonzero(self.VA[:nv])
+        tkeep = np.flatnonzero(self.TA[:nt])
+        vmap = np.full(nv, -1, dtype=np.int64)
+        vmap[vkeep] = np.arange(len(vkeep))
+        tmap = np.full(nt, -1, dtype=np.int64)
+        tmap[tkeep] = np.arange(len(tkeep))
+        hkeep = (3 * tkeep[:, None] + np.arange(3)).ravel()
+        O = self.O[hkeep]
+        self.O = 3 * tmap[O // 3] + O % 3
+        VH = self.VH[vkeep]
+        self.VH = 3 * tmap[VH // 3] + VH % 3
+        self.T = vmap[self.T[tkeep]]
+        self.TID, self.TA = self.TID[tkeep], self.TA[tkeep]
+        self.P, self.L, self.VF = self.P[vkeep], self.L[vkeep], self.VF[vkeep]
+        self.VA, self.VNEW, self.VAL = self.VA[vkeep], self.VNEW[vkeep], self.VAL[vkeep]
+        self.nv_nt[:] = len(vkeep), len(tkeep)
+
+    def entity_of_vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the smallest and largest entity id of the triangles at each vertex."""
+        T, ids = self.T[: self.nt][self.TA[: self.nt]], self.TID[: self.nt][self.TA[: self.nt]]
+        lo = np.full(self.nv, np.iinfo(np.int32).max, dtype=np.int32)
+        hi = np.full(self.nv, np.iinfo(np.int32).min, dtype=np.int32)
+        rep = np.repeat(ids, 3)
+        np.minimum.at(lo, T.ravel(), rep)
+        np.maximum.at(hi, T.ravel(), rep)
+        return lo, hi
+
+    def surface(self) -> Surface:
+        """Return the compacted working mesh as a Surface with point data TargetEdgeLength."""
+        self.compact()
+        return Surface(self.P.copy(), self.T.copy(), self.TID.copy(), {"TargetEdgeLength": self.L.copy()})
+
+
+def vertex_kinds(surface: Surface) -> np.ndarray:
+    """Return FREE / RIM / FIXED per point: how many distinct entity ids its triangles have (1, 2, ≥ 3)."""
+    pairs = np.unique(np.stack([surface.triangles.ravel(), np.repeat(surface.ids, 3)], axis=1), axis=0)
+    count = np.bincount(pairs[:, 0], minlength=surface.n_points)
+    return np.select([count <= 1, count == 2], [K.FREE, K.RIM], K.FIXED).astype(np.int8)
+
+
+class _Projector:
+    """Projection onto T0: free points onto their entity's triangles, rim points onto their rim polyline."""
+
+    def __init__(self, reference: Surface, edge_length: np.ndarray):
+        self.locator = Locator(reference)
+        self.edge_length = edge_length
+        edges, inverse = unique_edges(reference.triangles)
+        tri_of_half = np.repeat(np.arange(reference.n_triangles), 3)
+        lo = np.full(len(edges), np.iinfo(np.int32).max, dtype=np.int32)
+        hi = np.full(len(edges), np.iinfo(np.int32).min, dtype=np.int32)
+        np.minimum.at(lo, inverse, reference.ids[tri_of_half])
+        np.maximum.at(hi, inverse, reference.ids[tri_of_half])
+        rim = np.flatnonzero(lo != hi)
+        key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
+        order = np.argsort(key, kind="stable")
+        self.rim_edges, self.rim_key = edges[rim[order]], key[order]
+        self.keys, start = np.unique(self.rim_key, return_index=True)
+        self.ptr = np.append(start, len(self.rim_key)).astype(np.int64)
+        self.points = reference.points
+
+    def project(self, mesh: _Mesh, which: np.ndarray):
+        """Move the vertices `which` of the mesh onto T0 and update their target edge length."""
+        lo, hi = mesh.entity_of_vertices()
+        kinds = mesh.VF[: mesh.nv]
+        free = np.flatnonzero(which & (kinds == K.FREE))
+        if len(free):
+            c = self.locator.closest(mesh.P[free], ids=lo[free])
+            mesh.P[free] = c.points
+            mesh.L[free] = self.locator.interpolate(self.edge_length, c)
+        rim = np.flatnonzero(which & (kinds == K.RIM))
+        if len(rim):
+            key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
+            group = np.searchsorted(self.keys, key)
+            if (group >= len(self.keys)).any() or (self.keys[np.minimum(group, len(self.keys) - 1)] != key).any():
+                raise MeshingError("a rim vertex lost its rim (internal error of the remesher)")
+            a, b = self.rim_edges[:, 0], self.rim_edges[:, 1]
+            pts, seg, s = K.closest_on_segments(mesh.P[rim], self.points[a], self.points[b], self.ptr, group)
+            mesh.P[rim] = pts
+            mesh.L[rim] = (1 - s) * self.edge_length[a[seg]] + s * self.edge_length[b[seg]]
+
+
+def _relax(mesh: _Mesh, projector: _Projector, step: float, cos_turn: float) -> None:
+    """Relax all vertices tangentially, project them, and undo moves that turn a triangle too far."""
+    old = mesh.P[: mesh.nv].copy()
+    old_L = mesh.L[: mesh.nv].copy()
+    mesh.P[: mesh.nv] = K.relaxed_positions(*mesh.relax_args(), step)
+    projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
+    while True:  # each round restores at least one more vertex, so this ends
+        bad = K.turned_triangles(old, mesh.P, mesh.T, mesh.TA, mesh.nv_nt, cos_turn)
+        back = np.unique(mesh.T[: mesh.nt][bad])
+        back = back[(mesh.P[back] != old[back]).any(axis=1)]
+        if len(back) == 0:
+            if bad.any():
+                raise MeshingError("relaxation turned a triangle that no undo restores (internal error of the remesher)")
+            return
+        mesh.P[back], mesh.L[back] = old[back], old_L[back]
+
+
+def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None) -> dict:
+    """Return the remesh quality figures: aspect ratio f, valence of interior vertices, edge / target.
+
+    edge / target per triangle: mean edge length over the mean target of its vertices.
+    """
+    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+    edges, _ = unique_edges(surface.triangles)
+    valence = np.bincount(edges.ravel(), minlength=surface.n_points)
+    if kinds is None:
+        kinds = vertex_kinds(surface)
+    interior = valence[kinds == K.FREE]
+    p = surface.points[surface.triangles]
+    mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1)
+    ratio = mean_edge / target[surface.triangles].mean(axis=1)
+    hist = np.bincount(interior, minlength=10)
+    return dict(
+        triangles=int(surface.n_triangles),
+        points=int(surface.n_points),
+        share_f_le_1_2=float((f <= 1.2).mean()),
+        max_f=float(f.max()),
+        valence_histogram={int(k): int(v) for k, v in enumerate(hist) if v},
+        share_valence_6=float((interior == 6).mean()) if len(interior) else 1.0,
+        min_valence=int(interior.min()) if len(interior) else 0,
+        max_valence=int(interior.max()) if len(interior) else 0,
+        edge_ratio_median=float(np.median(ratio)),
+        edge_ratio_p5_p95=[float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
+        share_edge_ratio_0_7_1_3=float(((ratio >= 0.7) & (ratio <= 1.3)).mean()),
+    )
