@@ -5,8 +5,9 @@ Tube along z from 0 to L, radius R, viscosity mu, mean velocity U:
     u_z = 2U (1 - r²/R²),  p = 8 mu U (L - z) / R²,  WSS = 4 mu U / R.
 Inlet (z = 0): the exact profile imposed at the velocity nodes; wall: no-slip; outlet: do-nothing
 (mu du/dn - p n = 0, which Poiseuille flow satisfies). Weak form: mu (grad u, grad v) - (p, div v)
-- (div u, q) = 0, solved through its pressure Schur complement (`_solve_stokes`). The mesh enters skfem through the node-order table (`node_order` "skfem" row);
-geometry is isoparametric (MeshTet2), so curved wall nodes make a curved wall.
+- (div u, q) = 0, solved through its pressure Schur complement (`_solve_stokes`). The mesh enters
+skfem through the node-order table (`node_order` "skfem" row); geometry is isoparametric
+(MeshTet2), so curved wall nodes make a curved wall. Needs scikit-fem (the `test` extra).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""XDMF 3 writer; heavy data in an .h5 beside the .xdmf (h5py), both written atomically together.
+"""XDMF 3 writer and reader; heavy data in an .h5 beside the .xdmf (h5py), written atomically together.
 
 Profiles (option `profile`):
 - "fenics": one cell type per grid, as DOLFINx's XDMFFile reads it. Grid "mesh": `Tetrahedron_10`
@@ -8,9 +8,9 @@ Profiles (option `profile`):
   with wedges is refused unless `split_prisms=True` (`exporters.prism_split`: exact boundary).
 - "hybrid": `Mixed` topologies for ParaView: tet10 + wedge18 (XDMF codes 38, 41) in grid "mesh",
   tri6 + quad9 (36, 35) in grid "facet_tags" (linear: 6, 8 / 4, 5).
-Default: "fenics" when the mesh has no wedges, else "hybrid" is *not* guessed: the writer refuses
-and names both options. Id names (and the stage log, if given) are JSON in <Information> elements
-of the Domain and in attributes of the .h5 root.
+Default "fenics"; a mesh with wedges is then refused (the message names split_prisms=True and
+profile='hybrid'), never silently changed. Id names (and the stage log, if given) are JSON in
+<Information> elements of the Domain and in attributes of the .h5 root.
 
 HDF5 datasets: /mesh/geometry (n, 3) float64, /mesh/topology, /mesh/cell_tags,
 /facets/topology, /facets/facet_tags.
@@ -31,10 +31,10 @@ from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from ..names import cell_names, facet_names
-from ..node_order import from_format, to_format
 from .. import prism_split
 from ..blocks import merge_by_type, vertices_first
+from ..names import cell_names, facet_names
+from ..node_order import from_format, to_format
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}
@@ -64,6 +64,7 @@ def _mixed(blocks: list[CellBlock]) -> tuple[np.ndarray, int, np.ndarray]:
 
 
 def _grid(domain, name, h5name, n_points, topology_attrib, topology_path, topology_shape, tags_path, n_cells):
+    """Append a uniform Grid (topology, the shared geometry, one cell attribute) to `domain`."""
     grid = ET.SubElement(domain, "Grid", Name=name, GridType="Uniform")
     topo = ET.SubElement(grid, "Topology", **topology_attrib)
     ET.SubElement(topo, "DataItem", Dimensions=" ".join(map(str, topology_shape)), NumberType="Int",
@@ -125,7 +126,6 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
             ET.SubElement(domain, "Information", Name="stage_log").text = json.dumps(log, default=str)
         ET.indent(root)
         tmp.write_text('<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
-
 
 
 @numba.njit(cache=True)
