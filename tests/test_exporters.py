@@ -20,7 +20,7 @@ from exporters.gmsh.msh import GMSH_TYPES
 from exporters.gmsh.session import gmsh_model
 from exporters.node_order import PERMUTATIONS
 from exporters.prism_split import split_prisms
-from exporters.vtu.vtu import VTK_TYPES
+from exporters.vtu.vtu import VTK_TYPES, cell_types
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import VolumeMesh
 from verification.tube_mesh import quadratic_tube
@@ -43,12 +43,6 @@ def tets():
 
 def _meshes(hybrid, tets):
     return {"hybrid": hybrid, "tets": tets, "hybrid_linear": corner_mesh(hybrid)}
-
-
-def _vtk_cell_types(grid):
-    arr = grid.GetCellTypes() if vtk.vtkVersion.GetVTKMajorVersion() * 100 + vtk.vtkVersion.GetVTKMinorVersion() >= 906 \
-        else grid.GetCellTypesArray()
-    return vtk_to_numpy(arr)
 
 
 def _rows(block):
@@ -188,7 +182,7 @@ def test_vtk_reads_our_vtu(tmp_path, hybrid, tets, which):
     reader.SetFileName(str(path))
     reader.Update()
     grid = reader.GetOutput()
-    types = _vtk_cell_types(grid)
+    types = cell_types(grid)
     expected = {VTK_TYPES[k]: v for k, v in _counts(mesh).items()}
     assert dict(zip(*np.unique(types, return_counts=True))) == expected
     sizes = vtk.vtkCellSizeFilter()
@@ -313,7 +307,7 @@ def test_vtk_reads_hybrid_profile_mixed_cells(tmp_path, hybrid, tets, which):
     counts = {VTK_TYPES[k]: v for k, v in _counts(mesh).items()}
     solid = {k: v for k, v in counts.items() if k in (10, 13, 24, 32)}
     for name, expected in (("mesh", solid), ("facet_tags", {k: v for k, v in counts.items() if k not in solid})):
-        assert dict(zip(*np.unique(_vtk_cell_types(grids[name]), return_counts=True))) == expected
+        assert dict(zip(*np.unique(cell_types(grids[name]), return_counts=True))) == expected
     sizes = vtk.vtkCellSizeFilter()
     sizes.SetInputData(grids["mesh"])
     sizes.Update()
@@ -392,7 +386,7 @@ def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
     sizes.SetInputData(reader.GetOutput())
     sizes.Update()
     cell_volume = vtk_to_numpy(sizes.GetOutput().GetCellData().GetArray("Volume"))
-    solid = np.isin(_vtk_cell_types(reader.GetOutput()), [10, 13])
+    solid = np.isin(cell_types(reader.GetOutput()), [10, 13])
     assert cell_volume[solid].min() > 0 and cell_volume[solid].sum() == pytest.approx(v_msh, rel=1e-9)
     exporters.write(tmp_path / "v.xdmf", volume, split_prisms=True)
     grids = meshio_grids(tmp_path / "v.xdmf", tmp_path)

@@ -45,6 +45,12 @@ def _string_array(name, strings):
     return arr
 
 
+def cell_types(grid: vtk.vtkUnstructuredGrid) -> np.ndarray:
+    """Return the VTK cell type id of every cell of `grid` (GetCellTypes from VTK 9.6 on)."""
+    new = vtk.vtkVersion.GetVTKMajorVersion() * 100 + vtk.vtkVersion.GetVTKMinorVersion() >= 906
+    return vtk_to_numpy(grid.GetCellTypes() if new else grid.GetCellTypesArray())
+
+
 def to_grid(mesh: VolumeMesh, log=None) -> vtk.vtkUnstructuredGrid:
     """Return a vtkUnstructuredGrid of the cells and facets of `mesh` in VTK node order."""
     blocks = mesh.cells + mesh.facets
@@ -110,8 +116,7 @@ def read(path) -> VolumeMesh:
     if grid.GetNumberOfCells() == 0:
         raise BadInputError(f"{path} holds no cells; is it a VTK XML unstructured grid?")
     points = vtk_to_numpy(grid.GetPoints().GetData()).astype(np.float64)
-    types = vtk_to_numpy(grid.GetCellTypes() if vtk.vtkVersion.GetVTKMajorVersion() * 100
-                         + vtk.vtkVersion.GetVTKMinorVersion() >= 906 else grid.GetCellTypesArray())
+    types = cell_types(grid)
     offsets = vtk_to_numpy(grid.GetCells().GetOffsetsArray())
     conn = vtk_to_numpy(grid.GetCells().GetConnectivityArray())
     cd = grid.GetCellData()
