@@ -50,6 +50,10 @@ SMOOTH_HALF = 5
 
 SMOOTH_PASSES = 3
 
+MIN_PATH_RADIUS = 0.1
+"""Along a path, radii below this × the path's median radius count as that (small slivers near the
+wall would otherwise shrink the sampling step and the smoothing window to nothing)."""
+
 INSIDE_FRACTION = 0.9
 """Imported centerlines are refused when fewer of their points lie inside the closed surface."""
 
@@ -145,6 +149,9 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     b = index[tets.neighbors[keep].ravel()]
     pair = b > a
     a, b = a[pair], b[pair]
+    if not keep.any():
+        raise MeshingError("no Delaunay sphere of the surface points lies inside the surface: the capped surface "
+                           "must be closed and consistently oriented; check it with `vascfem info`")
     c, r = centre[keep], radius[keep]
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
@@ -196,7 +203,7 @@ def _radius_parameter(points: np.ndarray, radius: np.ndarray) -> np.ndarray:
 
 def _smooth_resample(points: np.ndarray, radius: np.ndarray, step: float) -> np.ndarray:
     """Return the path smoothed by shrinking-window moving averages, resampled at `step` × local radius."""
-    radius = np.maximum(radius, 1e-12)
+    radius = np.maximum(radius, MIN_PATH_RADIUS * np.median(radius))
     u = _radius_parameter(points, radius)
     keep = np.concatenate([[True], np.diff(u) > 0])
     points, radius, u = points[keep], radius[keep], u[keep]
