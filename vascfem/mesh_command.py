@@ -38,6 +38,10 @@ def add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)})")
     p.add_argument("--config", help="TOML file with the same options (CLI flags override it)")
     p.add_argument("--report", help="also write the verification report (.html or .json)")
+    p.add_argument("--xdmf-profile", choices=["fenics", "hybrid"], default="fenics",
+                   help="XDMF output: fenics = all-tet10 mesh + Triangle_6 facet tags for DOLFINx (prisms "
+                        "split conformingly), hybrid = Mixed tet10 + wedge18 for ParaView (default fenics)")
+    p.add_argument("--ascii", action="store_true", help="write .msh as ASCII (default binary)")
     for name, help_text in FLAG_HELP.items():
         flag = "--" + name.replace("_", "-")
         kind = FLAG_TYPES.get(name, float)
@@ -76,10 +80,21 @@ def run(args):
             f"{failure_message(report)}. Not written to {out}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
     stages.start("write")
-    model.write(out)
+    model.write(out, **writer_options(out, args, model.volume))
     stages.done()
     summary = _summary(model, report, out)
     return summary, _text(summary)
+
+
+def writer_options(out: Path, args, mesh) -> dict:
+    """Return the exporter options for this output suffix."""
+    suffix = out.suffix.lower()
+    if suffix == ".xdmf":
+        has_prisms = any(b.type.startswith("wedge") for b in mesh.cells)
+        return {"profile": args.xdmf_profile, "split_prisms": has_prisms and args.xdmf_profile == "fenics"}
+    if suffix == ".msh":
+        return {"binary": not args.ascii}
+    return {}
 
 
 def _summary(model, report, out) -> dict:
