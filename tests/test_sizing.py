@@ -128,3 +128,21 @@ def test_aneurysm_sac_distance_sizing_is_much_larger_radius_sizing_is_not(data_d
     assert median["distance"][0] / median["distance"][1] > 1.8
     assert median["radius"][0] / median["radius"][1] < 1.3
     assert median["distance"][0] > 1.6 * median["radius"][0]
+
+
+@pytest.mark.slow
+def test_imported_vmtk_centerlines_size_the_carotid_and_foreign_ones_are_refused(data_dir, manifest):
+    from vascfem.centerline_io import read_centerlines
+
+    model = manifest["carotid_bifurcation"]
+    surface = read_surface(data_dir / model["surfaces"][0]["file"], scale=1000)
+    capped, openings = capped_vessel(surface, np.array(model["inlet_point"]) * 1000)
+    vmtk = read_centerlines(data_dir / "carotid_bifurcation_centerlines.vtp", scale=1000)
+    length = edge_length_field(capped, openings, vmtk, mode="radius")
+    wall, _ = wall_and_cap_points(capped)
+    # wall points sit on their vessel: R_c is VMTK's radius there, between the branches' 0.85 and the CCA's 2.5
+    assert 0.85 * DEFAULT_REL < np.median(length[wall]) < 2.6 * DEFAULT_REL
+    with pytest.raises(BadInputError, match="--scale"):
+        edge_length_field(capped, openings, read_centerlines(data_dir / "carotid_bifurcation_centerlines.vtp"))
+    with pytest.raises(BadInputError, match="lie inside the surface"):
+        edge_length_field(capped, openings, read_centerlines(data_dir / "ica_tube_centerlines.vtp"))

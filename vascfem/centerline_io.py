@@ -78,7 +78,8 @@ def _read_table(path: Path):
             data = np.load(path)
             points, radius, line_id = data["points"], data["radius"], data["line"]
         except KeyError as err:
-            raise BadInputError(f"{path}: missing array {err}; an .npz needs points (n,3), radius (n,), line (n,)") from None
+            raise BadInputError(f"{path}: missing array {err}; an .npz needs points (n,3), radius (n,), "
+                                "line (n,)") from None
         except Exception as err:
             raise BadInputError(f"{path}: not a readable .npz file ({err})") from None
     else:

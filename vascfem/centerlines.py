@@ -3,8 +3,8 @@
 Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
 
 1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points
-   (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is kept when its circumcentre lies on the inner side of the
-   tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
+   (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is
+   kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
    normal. The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
    maximal inscribed sphere there (an empty Delaunay sphere touching four surface points).
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is

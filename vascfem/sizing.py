@@ -54,7 +54,10 @@ def edge_length_field(capped: Surface, openings: list[Opening], centerlines, mod
                       rel: float = DEFAULT_REL, edge_length: float | None = None, min_edge: float | None = None,
                       max_edge: float | None = None, gradation: float | None = None,
                       distance_threshold: float | None = None) -> np.ndarray:
-    """Return the target edge length per point of `capped`: L = R_el·R_c, R_el·min(D_c, threshold), constant or VaMPy's."""
+    """Return the target edge length per point of `capped`: R_el·R_c, R_el·min(D_c, threshold), constant, VaMPy's.
+
+    `openings` name the caps; `centerlines` (a Centerlines, or None for constant sizing) must lie inside.
+    """
     _check_options(mode, rel, edge_length, min_edge, max_edge, gradation, distance_threshold, centerlines)
     wall = np.unique(capped.triangles[capped.ids == WALL_ID])
     if len(wall) == 0:
@@ -96,7 +99,7 @@ def _fill_caps(capped: Surface, openings: list[Opening], length: np.ndarray) -> 
 
 
 def limit_gradation(surface: Surface, length: np.ndarray, gradation: float) -> np.ndarray:
-    """Return L'_i = min_j (L_j + g·d_ij) (d = shortest path along surface edges): the largest field ≤ L with |∇L'| ≤ g."""
+    """Return L'_i = min_j (L_j + g·d_ij), d along surface edges: the largest field ≤ L with |∇L'| ≤ g."""
     n = surface.n_points
     edges, _ = unique_edges(surface.triangles)
     d = np.linalg.norm(surface.points[edges[:, 0]] - surface.points[edges[:, 1]], axis=1) + 1e-300
@@ -121,7 +124,8 @@ def _check_options(mode, rel, edge_length, min_edge, max_edge, gradation, distan
          f"--min-edge {min_edge} is larger than --max-edge {max_edge}"),
         (positive(gradation), f"--gradation must be > 0 (the allowed growth of L per unit length), got {gradation}"),
         (positive(distance_threshold), f"the distance threshold must be > 0, got {distance_threshold}"),
-        (mode == "constant" or centerlines is not None, f"--sizing {mode} needs centerlines (computed or --centerlines)"),
+        (mode == "constant" or centerlines is not None,
+         f"--sizing {mode} needs centerlines (computed or --centerlines)"),
     ]
     for ok, message in checks:
         if not ok:

@@ -14,9 +14,9 @@ silently). The tube function is min F over all segments; D_c = |x − c*| and R_
 Pruning: a ball (centre C, radius ρ) holding segments whose spheres have radius ≤ R bounds F from
 below by max(0, |x−C|−ρ)² − R². Three levels of balls: each segment's, chunks of CHUNK consecutive
 segments (of one line, so they are compact), groups of CHUNK chunks; a ball is opened only when
-its bound is below the best F found so far. The first candidate is the segment whose midpoint is nearest (KD-tree), so the bound
-is tight from the start. The kernel is one numba loop over points (in parallel for large inputs), exact, not
-approximate.
+its bound is below the best F found so far. The first candidate is the segment whose midpoint is
+nearest (KD-tree), so the bound is tight from the start. The kernel is one numba loop over points
+(in parallel for large inputs), exact, not approximate.
 """
 
 from __future__ import annotations
