@@ -1,8 +1,11 @@
 """Explicit surface remeshing T0 -> T: edge split, collapse, flip and tangential relaxation, every point
 projected back onto T0.
 
-One iteration (Botsch–Kobbelt): split edges longer than 4/3·L, collapse edges shorter than 4/5·L,
+One iteration (Botsch–Kobbelt): split edges longer than 1.4·L, collapse edges shorter than 0.8·L
+(Botsch–Kobbelt's 4/3 and 4/5 leave the median edge at ≈ 0.94·L on our models; 1.4 centres it),
 flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
+Iterations stop when each kind of operation touches at most `settled_share` of the vertices
+(the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
 L is the target edge length, read from the sizing field on T0 through the locator. Points move
 only on the reference triangles of their own entity (wall on the wall, a cap in its plane); rim
 vertices (where two entities meet) move only along the original rim polyline; edges between
@@ -26,9 +29,10 @@ MAX_TRIANGLES = 20_000_000
 """A sizing field asking for more triangles than this is refused."""
 
 DEFAULTS = dict(
-    split_ratio=4.0 / 3.0,
-    collapse_ratio=4.0 / 5.0,
+    split_ratio=1.4,
+    collapse_ratio=0.8,
     max_iterations=20,
+    settled_share=0.002,
     final_relaxations=5,
     relax_step=0.5,
     max_normal_turn=0.6,
@@ -66,7 +70,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
         ops["flip"] = K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], False, 0)
         _relax(mesh, projector, p["relax_step"], cos_turn)
         history.append(ops)
-        if iteration >= 2 and ops["split"] == 0 and ops["collapse"] == 0 and ops["flip"] == 0:
+        if iteration >= 2 and max(ops.values()) <= p["settled_share"] * mesh.nv:
             break
     for _ in range(p["final_relaxations"]):
         K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
