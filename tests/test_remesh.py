@@ -237,3 +237,24 @@ def test_quality_figures_of_a_known_mesh():
     q = quality(Surface(points, tri), np.full(6, np.sqrt(2.0)))
     assert q["share_f_le_1_2"] == 1.0 and q["max_f"] == pytest.approx(1.0)
     assert q["valence_histogram"] == {4: 6} and q["edge_ratio_median"] == pytest.approx(1.0)
+
+
+def test_cli_remesh_writes_ids_and_target_length(data_dir, tmp_path):
+    import vtk
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    from vascfem.cli import main
+    from vascfem.surface_io import read_surface
+
+    out = tmp_path / "carotid.vtp"
+    args = ["remesh", str(data_dir / "carotid_bifurcation.stl"), "--scale", "1000", "--sizing", "constant",
+            "--edge-length", "1.0", "-o", str(out), "--json"]
+    assert main(args) == 0
+    surface = read_surface(out)
+    assert set(np.unique(surface.ids)) == {1, 2, 3, 4}
+    reader = vtk.vtkXMLPolyDataReader()
+    reader.SetFileName(str(out))
+    reader.Update()
+    target = vtk_to_numpy(reader.GetOutput().GetPointData().GetArray("TargetEdgeLength"))
+    np.testing.assert_allclose(target, 1.0)
+    assert main(["remesh", str(data_dir / "carotid_bifurcation.stl"), "-o", str(tmp_path / "x.obj")]) == 2

@@ -12,8 +12,9 @@ import json
 import os
 import sys
 import traceback
+from pathlib import Path
 
-from .errors import MeshingError, VascfemError
+from .errors import BadInputError, MeshingError, VascfemError
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -62,6 +63,33 @@ def run_centerlines(args):
     return summary, text
 
 
+def run_remesh(args):
+    from .pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface
+    from .surface_io import WRITE_SUFFIXES, write_surface
+
+    if Path(args.output).suffix.lower() not in WRITE_SUFFIXES:
+        raise BadInputError(f"{args.output}: cannot write surfaces as '{Path(args.output).suffix}'; "
+                            f"use one of {', '.join(WRITE_SUFFIXES)}")
+    names = ("scale", "inlet", "subdivide", "centerlines", "sizing", "rel", "edge_length")
+    options = MeshOptions.from_dict({k: getattr(args, k) for k in names if getattr(args, k) is not None})
+    model = load_model(args.surface, scale=options.scale, inlet=options.inlet, subdivide=options.subdivide or 0)
+    if options.sizing != "constant":
+        add_centerlines(model, options)
+    add_sizing(model, options)
+    remesh_surface(model, options)
+    write_surface(args.output, model.surface)
+    s = model.log[-1].counts
+    summary = {"output": args.output, "seconds": model.log[-1].seconds, "warnings": model.warnings,
+               **{k: v for k, v in s.items() if k != "operations"}}
+    text = "\n".join([f"wrote {args.output}: {s['triangles']} triangles, {s['points']} points in "
+                      f"{model.log[-1].seconds:.1f} s ({s['iterations']} iterations)",
+                      f"  f <= 1.2: {100 * s['share_f_le_1_2']:.2f}% (max {s['max_f']:.2f}); valence 6: "
+                      f"{100 * s['share_valence_6']:.1f}% (range {s['min_valence']}-{s['max_valence']})",
+                      f"  edge / target: median {s['edge_ratio_median']:.3f}, 5-95% {s['edge_ratio_p5_p95'][0]:.2f}-"
+                      f"{s['edge_ratio_p5_p95'][1]:.2f}"] + [f"warning: {w}" for w in model.warnings])
+    return summary, text
+
+
 def run_mesh(args):
     from .mesh_command import run
 
@@ -99,6 +127,7 @@ def run_demo(args):
 COMMANDS = {
     "info": (run_info, "check and describe a surface: size, units guess, openings, defects"),
     "centerlines": (run_centerlines, "compute the centerlines of a vessel surface; write a VMTK-compatible .vtp"),
+    "remesh": (run_remesh, "remesh a vessel surface to the sizing field; write the capped surface with ids"),
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
     "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
     "verify": (run_verify, "verify a volume mesh: Jacobians, quality, deviation from T0; JSON + HTML report"),
@@ -114,8 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         if name != "verify":
             add_common(p)
-        if name in ("info", "mesh", "centerlines"):
+        if name in ("info", "mesh", "centerlines", "remesh"):
             add_surface_options(p)
+        if name == "remesh":
+            p.add_argument("-o", "--output", required=True, metavar="OUT.vtp",
+                           help="output surface (.vtp .ply .vtu keep CellEntityIds and TargetEdgeLength; .stl does not)")
+            p.add_argument("--centerlines", help="use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them")
+            p.add_argument("--sizing", choices=["radius", "distance", "constant", "vampy"], default=None,
+                           help="radius (R_c, default) | distance (D_c) | constant (--edge-length) | vampy")
+            p.add_argument("--rel", type=float, default=None, help="R_el: target edge length / vessel size (default 0.3)")
+            p.add_argument("--edge-length", type=float, default=None, help="edge length for --sizing constant (mm)")
         if name == "centerlines":
             p.add_argument("-o", "--output", required=True, metavar="CL.vtp",
                            help="output centerlines (.vtp .vtk .npz .csv)")
