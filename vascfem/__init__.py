@@ -2,6 +2,7 @@
 
 from .errors import BadInputError, MeshingError, VascfemError, VerificationError
 from .model import MeshModel, Surface, VolumeMesh
+from .pipeline import MeshOptions, load_model, mesh_vessel
 
 __version__ = "0.1.0"
 
@@ -9,8 +10,11 @@ __all__ = [
     "BadInputError",
     "MeshingError",
     "MeshModel",
+    "MeshOptions",
     "Surface",
     "VascfemError",
     "VerificationError",
     "VolumeMesh",
+    "load_model",
+    "mesh_vessel",
 ]

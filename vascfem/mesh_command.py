@@ -19,6 +19,7 @@ FLAG_HELP = {
     "min_edge": "lower bound of the target edge length",
     "max_edge": "upper bound of the target edge length",
     "gradation": "max growth of the target edge length per unit length",
+    "distance_threshold": "upper bound of D_c for --sizing distance (mm)",
     "boundary_layer": "number of prism sublayers, 0 for none (default 3)",
     "bl_thickness": "total layer thickness as a fraction of the local edge length (default 0.25)",
     "bl_ratio": "thickness ratio of neighbouring sublayers (default 0.75)",
@@ -35,7 +36,8 @@ FLAG_TYPES = {"centerlines": str, "sizing": str, "boundary_layer": int, "order":
 
 def add_options(p: argparse.ArgumentParser) -> None:
     """Add -o, --config, --report and one flag per MeshOptions field not already present."""
-    p.add_argument("-o", "--output", required=True, help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)})")
+    p.add_argument("-o", "--output", required=True, action="append",
+                   help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)}); repeat for several formats")
     p.add_argument("--config", help="TOML file with the same options (CLI flags override it)")
     p.add_argument("--report", help="also write the verification report (.html or .json)")
     p.add_argument("--xdmf-profile", choices=["fenics", "hybrid"], default="fenics",
@@ -62,9 +64,12 @@ def options_from_args(args) -> MeshOptions:
 
 def run(args):
     """Run the pipeline on args.surface and write args.output; return (summary, text)."""
-    out = Path(args.output)
-    if out.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise BadInputError(f"{out}: cannot write '{out.suffix}' meshes; use one of {', '.join(OUTPUT_SUFFIXES)}")
+    outputs = [Path(o) for o in args.output]
+    for out in outputs:
+        if out.suffix.lower() not in OUTPUT_SUFFIXES:
+            raise BadInputError(f"{out}: cannot write '{out.suffix}' meshes; use one of {', '.join(OUTPUT_SUFFIXES)}")
+        if not out.parent.is_dir():
+            raise BadInputError(f"{out}: folder {out.parent} does not exist; create it first")
     options = options_from_args(args)
     stages = _Progress(quiet=args.json)
     model = mesh_vessel(args.surface, options, progress=stages.start)
@@ -77,12 +82,13 @@ def run(args):
     if not report["passed"] and not options.allow_invalid:
         stages.done()
         raise VerificationError(
-            f"{failure_message(report)}. Not written to {out}; "
+            f"{failure_message(report)}. Not written to {', '.join(map(str, outputs))}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
     stages.start("write")
-    model.write(out, **writer_options(out, args, model.volume))
+    for out in outputs:
+        model.write(out, **writer_options(out, args, model.volume))
     stages.done()
-    summary = _summary(model, report, out)
+    summary = _summary(model, report, outputs)
     return summary, _text(summary)
 
 
@@ -97,10 +103,10 @@ def writer_options(out: Path, args, mesh) -> dict:
     return {}
 
 
-def _summary(model, report, out) -> dict:
+def _summary(model, report, outputs) -> dict:
     vol = model.volume
     return {
-        "output": str(out),
+        "outputs": [str(o) for o in outputs],
         "order": vol.order,
         "points": len(vol.points),
         "cells": {b.type: len(b.data) for b in vol.cells},
@@ -114,7 +120,7 @@ def _summary(model, report, out) -> dict:
 
 
 def _text(summary: dict) -> str:
-    lines = [f"wrote {summary['output']} (order {summary['order']}, {summary['points']} points)"]
+    lines = [f"wrote {', '.join(summary['outputs'])} (order {summary['order']}, {summary['points']} points)"]
     lines += [f"  {k}: {v}" for k, v in {**summary["cells"], **summary["facets"]}.items()]
     lines.append("  boundary ids: " + ", ".join(f"{k} {v}" for k, v in summary["boundary_ids"].items()))
     lines += [f"  {s['name']:<12} {s['seconds']:8.2f} s" for s in summary["stages"]]

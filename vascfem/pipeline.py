@@ -41,6 +41,8 @@ class MeshOptions:
     min_edge: float | None = None
     max_edge: float | None = None
     gradation: float | None = None
+    distance_threshold: float | None = None
+    """Upper bound of D_c for --sizing distance (mm)."""
     boundary_layer: int = 3
     bl_thickness: float = 0.25
     bl_ratio: float = 0.75
@@ -155,7 +157,8 @@ def add_sizing(model: MeshModel, options: MeshOptions) -> None:
     from .sizing import edge_length_field
 
     params = dict(mode=options.sizing, rel=options.rel, edge_length=options.edge_length,
-                  min_edge=options.min_edge, max_edge=options.max_edge, gradation=options.gradation)
+                  min_edge=options.min_edge, max_edge=options.max_edge, gradation=options.gradation,
+                  distance_threshold=options.distance_threshold)
     with model.stage("sizing", **params) as counts:
         model.sizing = edge_length_field(model.capped, model.openings, model.centerlines, **params)
         model.capped.point_data["TargetEdgeLength"] = model.sizing

@@ -1,0 +1,64 @@
+"""End to end: `vascfem mesh` with its defaults on every shared vessel, checked by Gmsh and meshio."""
+
+import json
+
+import gmsh
+import numpy as np
+import pytest
+
+from conftest import MODEL_IDS
+from xdmf_grids import meshio_grids
+from vascfem.cli import main
+
+
+def open_surface(model: dict) -> dict:
+    """Return the manifest entry of the model's open surface (the one with vessel ends)."""
+    return next(s for s in model["surfaces"] if s["stats"]["boundary_loops"] > 0 and "raw" not in s["file"])
+
+
+def gmsh_check(path):
+    """Return ({element name: (count, min of Gmsh's minDetJac)}, physical group names) of a .msh."""
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.open(str(path))
+        stats = {}
+        for etype, tags in zip(*gmsh.model.mesh.getElements(3)[:2]):
+            q = gmsh.model.mesh.getElementQualities(tags, "minDetJac")
+            stats[gmsh.model.mesh.getElementProperties(etype)[0]] = (len(tags), float(q.min()))
+        names = {gmsh.model.getPhysicalName(d, t) for d, t in gmsh.model.getPhysicalGroups()}
+        return stats, names
+    finally:
+        gmsh.finalize()
+
+
+def tet_volumes(points, tets):
+    p = points[tets[:, :4]]
+    return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model_id", MODEL_IDS)
+def test_mesh_with_defaults_gives_valid_msh_and_xdmf(model_id, manifest, data_dir, tmp_path, capsys):
+    model = manifest[model_id]
+    surface = open_surface(model)
+    msh, xdmf = tmp_path / "mesh.msh", tmp_path / "mesh.xdmf"
+    code = main(["mesh", str(data_dir / surface["file"]), "--scale", str(model["scale_to_mm"]),
+                 "-o", str(msh), "-o", str(xdmf), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert summary["verification"]["passed"]
+
+    stats, names = gmsh_check(msh)
+    assert set(stats) == {"Tetrahedron 10", "Prism 18"}
+    assert all(min_det > 0 for _, min_det in stats.values()), stats
+    n_outlets = surface["stats"]["boundary_loops"] - 1
+    assert names == {"wall", "inlet", "core", "boundary_layer"} | {f"outlet_{k}" for k in range(1, n_outlets + 1)}
+
+    grids = meshio_grids(xdmf, tmp_path)
+    mesh, facets = grids["mesh"], grids["facet_tags"]
+    tets = mesh.cells_dict["tetra10"]
+    assert len(tets) == stats["Tetrahedron 10"][0] + 3 * stats["Prism 18"][0]
+    assert (tet_volumes(mesh.points, tets) > 0).all()
+    facet_ids = np.unique(np.concatenate([np.ravel(v) for v in facets.cell_data.values()]))
+    assert facet_ids.tolist() == list(range(1, n_outlets + 3))
