@@ -155,7 +155,8 @@ def test_det_jacobian_bounds_bracket_gmsh(meshes, case):
 def test_verify_passes_on_gmsh_tube(meshes, tmp_path, capsys):
     path, quality = meshes["tet"]
     out = tmp_path / "report.json"
-    assert main(["verify", str(path), "--reference", str(meshes["t0"]), "--json", str(out)]) == 0
+    assert main(["verify", str(path), "--reference", str(meshes["t0"]), "--json", str(out),
+                 "--max-deviation-rel", "0.05"]) == 0
     report = json.loads(out.read_text())
     assert report["passed"] and report["failed"] == []
     gates = {g["name"]: g for g in report["gates"]}
@@ -201,11 +202,16 @@ def _broken_mesh(path: Path, out: Path):
 
 
 def test_broken_mesh_fails_with_exit_4_and_names_the_elements(meshes, tmp_path, capsys):
+    """By default only validity gates; with --max-deviation-rel the moved wall vertex's facets are
+    named too (the wall -> T0 deviation of its facets is ≈ 0.15 / 0.5 = 0.3 of an edge)."""
     broken = tmp_path / "broken.msh"
     row, centroid, moved = _broken_mesh(meshes["tet"][0], broken)
     out, html = tmp_path / "broken.json", tmp_path / "broken.html"
-    code = main(["verify", str(broken), "--reference", str(meshes["t0"]), "--json", str(out), "--report", str(html)])
-    assert code == 4
+    args = ["verify", str(broken), "--reference", str(meshes["t0"]), "--json", str(out), "--report", str(html)]
+    assert main(args) == 4
+    assert json.loads(out.read_text())["failed"] == ["valid"]
+    capsys.readouterr()
+    assert main(args + ["--max-deviation-rel", "0.2"]) == 4
     assert "valid" in capsys.readouterr().err
     report = json.loads(out.read_text())
     assert set(report["failed"]) == {"valid", "deviation_rel"}
@@ -233,8 +239,7 @@ def test_prism_report_and_json_roundtrip(meshes, tmp_path):
 
 def test_thresholds_switch_gates(meshes):
     path, quality = meshes["tet"]
-    report = build_report(read(path), thresholds={"min_radius_ratio": 0.7, "max_dihedral": 179.0,
-                                                  "max_deviation_rel": None})
+    report = build_report(read(path), thresholds={"min_radius_ratio": 0.7, "max_dihedral": 179.0})
     gates = {g["name"]: g for g in report["gates"]}
     assert report["failed"] == ["radius_ratio"] and gates["max_dihedral"]["passed"]
     assert gates["radius_ratio"]["failures"] == (quality["tetra10"][1]["gamma"] < 0.7).sum()

@@ -15,7 +15,7 @@ DEFAULT_THRESHOLDS = {
     "min_wedge_shape": None,
     "max_aspect_ratio": None,
     "max_deviation": None,
-    "max_deviation_rel": 0.2,
+    "max_deviation_rel": None,
     "min_layer_coverage": None,
     "max_volume_error": None,
 }
