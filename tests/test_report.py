@@ -11,6 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from exporters import read
+from exporters.gmsh.session import gmsh_model, gmsh_options
 from vascfem.cli import main
 from vascfem.model import Surface
 from vascfem.surface_io import write_surface
@@ -24,14 +25,12 @@ GMSH_TYPES = {11: "tetra10", 13: "wedge18"}
 
 
 def _gmsh_tube(prisms: bool):
-    """Build a second-order tube in Gmsh: tet10 (OCC cylinder) or wedge18 (extruded disc), physical
-    groups core 1, wall 1, inlet 2, outlet_1 3."""
-    gmsh.model.add("tube")
+    """Build a second-order tube in the current Gmsh model: tet10 (OCC cylinder) or wedge18 (extruded
+    disc), physical groups core 1, wall 1, inlet 2, outlet_1 3."""
     occ = gmsh.model.occ
     if prisms:
         disc = occ.addDisk(0, 0, 0, RADIUS, RADIUS)
         occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMax", SIZE)
         out = occ.extrude([(2, disc)], 0, 0, LENGTH, numElements=[int(LENGTH / SIZE)], recombine=True)
         occ.synchronize()
         volumes, top, lateral = [t for d, t in out if d == 3], out[0][1], [t for d, t in out if d == 2][1:]
@@ -39,7 +38,6 @@ def _gmsh_tube(prisms: bool):
     else:
         occ.addCylinder(0, 0, 0, 0, 0, LENGTH, RADIUS)
         occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMax", SIZE)
         volumes, faces = [1], {}
         for _, s in gmsh.model.getEntities(2):
             z = occ.getCenterOfMass(2, s)[2]
@@ -47,7 +45,6 @@ def _gmsh_tube(prisms: bool):
     gmsh.model.addPhysicalGroup(3, volumes, 1, "core")
     for tag, name in [(1, "wall"), (2, "inlet"), (3, "outlet_1")]:
         gmsh.model.addPhysicalGroup(2, faces[tag], tag, name)
-    gmsh.option.setNumber("General.NumThreads", 1)
     gmsh.model.mesh.generate(3)
     gmsh.model.mesh.setOrder(2)
     return faces[1]
@@ -97,22 +94,19 @@ def meshes(tmp_path_factory):
     """Gmsh-written .msh files with Gmsh's own qualities: a valid tet10 tube, the same tube with one
     edge node pushed to invert its tets, and an extruded wedge18 tube; and T0 as an STL."""
     folder = tmp_path_factory.mktemp("gmsh")
-    gmsh.initialize(["-noenv"], readConfigFiles=False)
-    gmsh.option.setNumber("General.Verbosity", 1)
-    try:
-        out = {}
+    options = {"Mesh.MeshSizeMax": SIZE, "General.NumThreads": 1, "General.Verbosity": 1}
+    out = {}
+    with gmsh_model("tet"), gmsh_options(**options):
         _gmsh_tube(prisms=False)
         out["tet"] = (folder / "tet.msh", _gmsh_qualities())
         gmsh.write(str(out["tet"][0]))
         bad_edge = _invert_near_corner()
         out["inverted"] = (folder / "inverted.msh", _gmsh_qualities(), bad_edge)
         gmsh.write(str(out["inverted"][0]))
-        gmsh.model.remove()
+    with gmsh_model("wedge"), gmsh_options(**options):
         _gmsh_tube(prisms=True)
         out["wedge"] = (folder / "wedge.msh", _gmsh_qualities())
         gmsh.write(str(out["wedge"][0]))
-    finally:
-        gmsh.finalize()
     out["t0"] = folder / "t0.stl"
     _cylinder_t0(out["t0"])
     return out
