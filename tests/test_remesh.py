@@ -95,9 +95,9 @@ def test_collapse_that_would_leave_a_valence_3_vertex_is_refused():
     points, tri = OCTAHEDRON  # every vertex has valence 4: any collapse leaves two with 3
     mesh = _Mesh.from_surface(Surface(points, tri), np.full(6, 10.0))
     before = mesh.T.copy()
-    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 4, 10) == 0
+    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 4, 10, 0.0) == 0
     np.testing.assert_array_equal(mesh.T, before)
-    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 3, 10) > 0  # allowed when 3 is allowed
+    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 3, 10, 0.0) > 0  # allowed when 3 is allowed
     mesh.compact()
     assert_closed_manifold(mesh)
 
@@ -108,9 +108,9 @@ def test_collapses_never_fold_a_triangle():
     p = s.points.copy()
     p[int(np.argmax(p[:, 2]))] *= 1.6
     mesh = _Mesh.from_surface(Surface(p, s.triangles), np.full(len(p), 1.0))
-    assert K.collapse_pass(*mesh.collapse_args(), 0.0, 1e9, np.cos(0.5), 3, 99) == 0  # nothing short
+    assert K.collapse_pass(*mesh.collapse_args(), 0.0, 1e9, np.cos(0.5), 3, 99, 0.0) == 0  # nothing short
     n_before = triangle_normals(mesh.P, mesh.T)
-    done = K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, np.cos(0.5), 3, 99)
+    done = K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, np.cos(0.5), 3, 99, 0.0)
     assert done > 0
     mesh.compact()
     assert_closed_manifold(mesh)

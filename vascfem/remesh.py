@@ -31,8 +31,10 @@ MAX_TRIANGLES = 20_000_000
 DEFAULTS = dict(
     split_ratio=1.4,
     collapse_ratio=0.8,
+    valence_collapse_ratio=1.0,
     max_iterations=20,
     settled_share=0.002,
+    flip_sweeps=10,
     final_relaxations=5,
     relax_step=0.5,
     max_normal_turn=0.6,
@@ -65,9 +67,10 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
         ops = dict(split=mesh.split(p["split_ratio"]))
         projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
         ops["collapse"] = K.collapse_pass(*mesh.collapse_args(), p["collapse_ratio"], p["split_ratio"], cos_turn,
-                                          p["min_valence"], p["max_valence"])
+                                          p["min_valence"], p["max_valence"], p["valence_collapse_ratio"])
         mesh.compact()
-        ops["flip"] = K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], False, 0)
+        ops["flip"] = _flip_until_settled(mesh, cos_turn, p["max_dihedral_change"], p["flip_sweeps"])
+        ops["flip"] += K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
         _relax(mesh, projector, p["relax_step"], cos_turn)
         history.append(ops)
         if iteration >= 2 and max(ops.values()) <= p["settled_share"] * mesh.nv:
@@ -181,7 +184,7 @@ class _Mesh:
         return (self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.T, self.TID, self.TA, self.O, self.nv_nt)
 
     def flip_args(self):
-        return (self.P, self.VAL, self.VH, self.T, self.TID, self.TA, self.O, self.nv_nt)
+        return (self.P, self.VF, self.VAL, self.VH, self.T, self.TID, self.TA, self.O, self.nv_nt)
 
     def relax_args(self):
         return (self.P, self.L, self.VF, self.VH, self.VA, self.T, self.TID, self.O, self.nv_nt)
@@ -268,6 +271,17 @@ class _Projector:
             pts, seg, s = K.closest_on_segments(mesh.P[rim], self.points[a], self.points[b], self.ptr, group)
             mesh.P[rim] = pts
             mesh.L[rim] = (1 - s) * self.edge_length[a[seg]] + s * self.edge_length[b[seg]]
+
+
+def _flip_until_settled(mesh: _Mesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:
+    """Run valence flip passes until one flips nothing (at most `sweeps`); return the number of flips."""
+    total = 0
+    for _ in range(sweeps):
+        flips = K.flip_pass(*mesh.flip_args(), cos_turn, max_dihedral_change, False, 0)
+        total += flips
+        if flips == 0:
+            break
+    return total
 
 
 def _relax(mesh: _Mesh, projector: _Projector, step: float, cos_turn: float) -> None:

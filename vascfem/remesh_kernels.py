@@ -16,6 +16,9 @@ import numpy as np
 FREE, RIM, FIXED = 0, 1, 2
 """Vertex kinds: inside one entity, on a rim (two entities meet), where three or more entities meet."""
 
+OBTUSE_COS = -0.5
+"""cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
+
 MAX_RING = 64
 """Largest one-ring a kernel walks; a vertex with more neighbours is left alone."""
 
@@ -262,10 +265,21 @@ def _collapse(a, b, h, VAL, VH, VA, T, TA, O, ring_a, ka):
     VAL[d] -= 1
 
 
+@nb.njit(cache=True, inline="always")
+def _collapse_evens_valence(a, b, h, g, VAL, T):
+    """Return whether collapsing edge ab lowers Σ(valence − 6)² over a, b and the opposite c, d by ≥ 2."""
+    c = _dst(T, _nxt(h))
+    d = _dst(T, _nxt(g))
+    before = (VAL[a] - 6) ** 2 + (VAL[b] - 6) ** 2 + (VAL[c] - 6) ** 2 + (VAL[d] - 6) ** 2
+    after = (VAL[a] + VAL[b] - 10) ** 2 + (VAL[c] - 7) ** 2 + (VAL[d] - 7) ** 2
+    return after + 2 <= before
+
+
 @nb.njit(cache=True)
 def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, cos_turn, min_valence,
-                  max_valence):
-    """Collapse every edge shorter than ratio_lo·(L_a + L_b)/2 that passes the checks; return the count."""
+                  max_valence, ratio_valence):
+    """Collapse the edges shorter than ratio_lo·(L_a + L_b)/2, and those shorter than ratio_valence·L
+    whose collapse evens out the valences, that pass the checks; return the count."""
     stamp = np.zeros(1, np.int64)
     mark = np.zeros(n[0], np.int64)
     ring_a = np.empty(MAX_RING, np.int64)
@@ -279,7 +293,8 @@ def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, c
             continue
         a = _org(T, h)
         b = _dst(T, h)
-        if _dist(P, a, b) >= ratio_lo * 0.5 * (L[a] + L[b]):
+        length = _dist(P, a, b) / (0.5 * (L[a] + L[b]))
+        if length >= ratio_lo and not (length < ratio_valence and _collapse_evens_valence(a, b, h, g, VAL, T)):
             continue
         for a_, b_, h_ in ((a, b, h), (b, a, g)):
             if _collapse_ok(a_, b_, h_, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, ring_b, ratio_hi,
@@ -305,9 +320,24 @@ def _max_angle_cos(P, a, b, c):
 
 
 @nb.njit(cache=True)
-def flip_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
-    """Flip edges that lower Σ(valence − 6)² over their four vertices (or, if use_angles, that lower the
-    largest angle of the pair and raise that sum by at most valence_slack); return the number of flips.
+def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
+    """Return the valence excess of v on the side of entity tid: valence − 6 inside an entity;
+    at a rim, (triangles of tid at v) + 1 − 4, so that each side of a rim gets three triangles."""
+    if VF[v] == FREE:
+        return VAL[v] - 6
+    k = _ring(v, VH, O, T, ring)
+    count = 0
+    for i in range(k):
+        if TID[ring[i] // 3] == tid:
+            count += 1
+    return count - 3
+
+
+@nb.njit(cache=True)
+def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
+    """Flip edges that lower the sum of squared valence excesses (`_excess`) over their four vertices
+    without making an angle over 120° (or, if use_angles, that lower the largest angle of the pair and raise that sum by at most
+    valence_slack, or by any amount when that angle is over 120°); return the number of flips.
 
     Refused: edges between entities, an existing opposite edge, a new triangle normal more than
     acos(cos_turn) from the old pair's mean normal, a dihedral angle sharper by more than
@@ -331,16 +361,21 @@ def flip_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_a
         d = _dst(T, _nxt(g))
         if c == d or VAL[a] <= 3 or VAL[b] <= 3:
             continue
-        before = (VAL[a] - 6) ** 2 + (VAL[b] - 6) ** 2 + (VAL[c] - 6) ** 2 + (VAL[d] - 6) ** 2
-        after = (VAL[a] - 7) ** 2 + (VAL[b] - 7) ** 2 + (VAL[c] - 5) ** 2 + (VAL[d] - 5) ** 2
+        tid = TID[t0]
+        ea = _excess(a, tid, VF, VAL, VH, O, T, TID, ring)
+        eb = _excess(b, tid, VF, VAL, VH, O, T, TID, ring)
+        ec = _excess(c, tid, VF, VAL, VH, O, T, TID, ring)
+        ed = _excess(d, tid, VF, VAL, VH, O, T, TID, ring)
+        before = ea * ea + eb * eb + ec * ec + ed * ed
+        after = (ea - 1) ** 2 + (eb - 1) ** 2 + (ec + 1) ** 2 + (ed + 1) ** 2
+        old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
+        new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
         if use_angles:
-            if after > before + valence_slack:
-                continue
-            old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
-            new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
             if new <= old + 1e-6:
                 continue
-        elif after >= before:
+            if after > before + valence_slack and old > OBTUSE_COS:
+                continue
+        elif after >= before or (new < OBTUSE_COS and new < old):
             continue
         k = _ring(c, VH, O, T, ring)
         if k < 0:
