@@ -12,6 +12,7 @@ interior follows the surface by TetGen's own grading under that bound.)
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -123,7 +124,7 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     local_h = np.bincount(edges.ravel(), np.repeat(h, 2), len(pts)) / np.bincount(edges.ravel(), minlength=len(pts))
     max_volume = (volume_factor * local_h.max()) ** 3 / (6.0 * np.sqrt(2.0))
     bound = np.format_float_positional(max_volume, precision=6, unique=False, fractional=False, trim="-")
-    nodes, tets, faces = run_tetgen(pts, tri, f"{switches}a{bound}Q", timeout)
+    nodes, tets, faces = run_tetgen(pts, tri, f"{switches}a{bound}", timeout)
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError("TetGen changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -158,27 +159,39 @@ def _face_keys(faces: np.ndarray) -> np.ndarray:
 def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout: float):
     """Return (nodes, tets, boundary faces) of TetGen run in a child Python process.
 
-    The arrays travel through .npz files in a temporary folder; a crash, a hang past `timeout`
-    or a TetGen exception in the child becomes a MeshingError here.
+    The arrays travel through .npz files in a temporary folder (also the child's working folder,
+    where TetGen may dump files); a crash, a hang past `timeout` or a TetGen exception in the
+    child becomes a MeshingError here, naming where TetGen found the surface crossing itself.
     """
     with tempfile.TemporaryDirectory(prefix="vascfem-tetgen-") as folder:
-        source, result = Path(folder) / "in.npz", Path(folder) / "out.npz"
+        source, result, log = Path(folder) / "in.npz", Path(folder) / "out.npz", Path(folder) / "tetgen.log"
         np.savez(source, points=points, triangles=triangles.astype(np.int32), switches=switches)
         command = [sys.executable, "-m", "vascfem.tetgen_child", folder]
         package_root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
         try:
-            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=timeout, env=env,
-                                  cwd=folder)
+            with open(log, "wb") as out:
+                done = subprocess.run(command, stdout=out, stderr=subprocess.PIPE, timeout=timeout, env=env,
+                                      cwd=folder)
         except subprocess.TimeoutExpired:
             raise MeshingError(f"TetGen did not finish within {timeout:.0f} s on {len(triangles)} triangles; "
                                "the surface may be degenerate (check it with `vascfem info`)") from None
         if done.returncode != 0 or not result.is_file():
             tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
-            raise MeshingError(f"TetGen failed on {len(triangles)} triangles ({tail[0]}); check the surface "
-                               "for self-intersections, duplicate points and slivers")
+            where = _tetgen_crossings(log.read_text(errors="replace"), points)
+            raise MeshingError(f"TetGen failed on {len(triangles)} triangles ({tail[0]}){where}; check the "
+                               "surface for self-intersections, duplicate points and slivers")
         with np.load(result) as out:
             return out["nodes"], out["tets"], out["faces"]
+
+
+def _tetgen_crossings(log: str, points: np.ndarray) -> str:
+    """Return ", k crossings reported, the first near (x, y, z)" from TetGen's log, or ""."""
+    facets = re.findall(r"facet triangle: \[(\d+),(\d+),(\d+)\]", log)
+    if not facets:
+        return ""
+    first = points[np.array(facets[0], dtype=np.int64)].mean(axis=0)
+    return f", {len(facets)} crossing(s) reported, the first near {np.round(first, 4).tolist()}"
 
 
 def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
