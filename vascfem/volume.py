@@ -85,7 +85,7 @@ def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, r
             cells.append(CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
     cells = _merge_blocks(cells)
     facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
-    if len(wedges) and not tetrahedralize_bl:
+    if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
     report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
