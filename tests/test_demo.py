@@ -53,4 +53,9 @@ def test_demo_command_writes_its_files(tmp_path, capsys):
     _, _, count = edge_valence(capped.triangles)
     assert np.all(count == 2)
     assert sorted(set(capped.ids.tolist())) == [1, 2, 3, 4]
-    assert read_surface(out / "example_vessel.stl").n_triangles == summary["surface"]["triangles"]
+    wall = read_surface(out / "example_vessel.stl")
+    assert wall.n_triangles == summary["surface"]["triangles"]
+    assert np.count_nonzero(capped.ids == 1) == wall.n_triangles, "capped.vtp is T0 with its caps"
+    for name in ("remeshed", "mesh"):  # written as far as the pipeline exists
+        if name in summary["files"]:
+            assert (out / summary["files"][name].rsplit("/", 1)[-1]).is_file()

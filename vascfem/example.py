@@ -120,7 +120,7 @@ def run_demo(out_dir) -> dict:
     """Return a JSON-able summary (with a human "text") of the pipeline run on the example vessel.
 
     Writes out_dir/example_vessel.stl (the open wall), out_dir/capped.vtp (closed, ids 1, 2, ...)
-    and, when the pipeline built a volume mesh, out_dir/example_vessel.msh.
+    and, as far as the pipeline got, out_dir/remeshed.vtp and out_dir/example_vessel.msh.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -128,8 +128,12 @@ def run_demo(out_dir) -> dict:
     stl = out / "example_vessel.stl"
     write_surface(stl, vessel)
     model = _run_pipeline(stl)
+    capped = model.capped if model.capped is not None else model.surface
     files = {"surface": str(stl), "capped": str(out / "capped.vtp")}
-    write_surface(files["capped"], model.surface)
+    write_surface(files["capped"], capped)
+    if model.surface is not capped:
+        files["remeshed"] = str(out / "remeshed.vtp")
+        write_surface(files["remeshed"], model.surface)
     if model.volume is not None:
         files["mesh"] = str(out / "example_vessel.msh")
         model.write(files["mesh"])
@@ -139,7 +143,10 @@ def run_demo(out_dir) -> dict:
     summary = {
         "files": files,
         "surface": {"points": vessel.n_points, "triangles": vessel.n_triangles},
-        "capped": {"points": model.surface.n_points, "triangles": model.surface.n_triangles},
+        "capped": {"points": capped.n_points, "triangles": capped.n_triangles},
+        "remeshed": {"points": model.surface.n_points, "triangles": model.surface.n_triangles},
+        "mesh": ({b.type: len(b.data) for b in model.volume.cells + model.volume.facets}
+                 if model.volume is not None else {}),
         "openings": openings,
         "stages": stages,
         "warnings": list(model.warnings),
@@ -148,6 +155,8 @@ def run_demo(out_dir) -> dict:
     lines += [f"  {o['name']:<10} cap id {o['cap_id']}  radius {o['radius']:.3f} mm  centre {o['center']}"
               for o in openings]
     lines += [f"  stage {s['name']:<12} {s['seconds']:.2f} s" for s in stages]
+    if summary["mesh"]:
+        lines.append("  mesh: " + ", ".join(f"{n} {t}" for t, n in summary["mesh"].items()))
     lines += [f"  warning: {w}" for w in model.warnings]
     lines += [f"  wrote {name}: {path}" for name, path in files.items()]
     summary["text"] = "\n".join(lines)
