@@ -23,7 +23,7 @@ from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import WALL_ID, VolumeMesh
 
 
-def _facet_index(mesh: MeshTet2, triangles: np.ndarray) -> np.ndarray:
+def facet_index(mesh: MeshTet2, triangles: np.ndarray) -> np.ndarray:
     """Return skfem facet indices of triangles given by their 3 corner vertex ids."""
     n = np.int64(mesh.nvertices)
     key = lambda f: (f[0] * n + f[1]) * n + f[2]  # noqa: E731
@@ -101,8 +101,8 @@ def poiseuille_check(mesh: VolumeMesh, radius: float, length: float, mu: float =
     m = to_skfem(mesh)
     facets = merge_by_type(mesh.facets)
     tri = next(b for b in facets if b.type == "triangle6")
-    wall = _facet_index(m, tri.data[tri.tags == wall_id, :3])
-    inlet = _facet_index(m, tri.data[tri.tags == inlet_id, :3])
+    wall = facet_index(m, tri.data[tri.tags == wall_id, :3])
+    inlet = facet_index(m, tri.data[tri.tags == inlet_id, :3])
     U, R = mean_velocity, radius
     element_u = ElementVector(ElementTetP2())
     basis_u = Basis(m, element_u, intorder=4)
