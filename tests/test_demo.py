@@ -56,6 +56,6 @@ def test_demo_command_writes_its_files(tmp_path, capsys):
     wall = read_surface(out / "example_vessel.stl")
     assert wall.n_triangles == summary["surface"]["triangles"]
     assert np.count_nonzero(capped.ids == 1) == wall.n_triangles, "capped.vtp is T0 with its caps"
-    for name in ("remeshed", "mesh"):  # written as far as the pipeline exists
-        if name in summary["files"]:
-            assert (out / summary["files"][name].rsplit("/", 1)[-1]).is_file()
+    assert (out / "remeshed.vtp").is_file() and (out / "example_vessel.msh").is_file()
+    assert summary["mesh"]["tetra10"] > 0 and summary["mesh"]["wedge18"] > 0
+    assert [s["name"] for s in summary["stages"]][:2] == ["check", "cap"]

@@ -16,7 +16,7 @@ import numpy as np
 
 from .capping import gmsh_session
 from .errors import MeshingError
-from .model import MeshModel, Surface
+from .model import Surface
 from .surface_io import drop_unused_points, write_surface
 from .topology import signed_volume
 
@@ -97,46 +97,27 @@ def _is_end(gmsh, tag: int) -> bool:
     return bool(np.min(np.linalg.norm(end_centers() - centre, axis=1)) < 1e-6 * PARENT_LENGTH)
 
 
-def _run_pipeline(stl: Path) -> MeshModel:
-    """Return the model after every pipeline stage that exists so far.
-
-    The whole pipeline (`pipeline.mesh_vessel`) when all its stage modules are built; while one is
-    missing, reading, checking and capping (`pipeline.load_model`), with a warning naming it.
-    """
-    from . import pipeline
-
-    try:
-        return pipeline.mesh_vessel(stl)
-    except ModuleNotFoundError as err:
-        if not (err.name or "").startswith("vascfem."):
-            raise
-        missing = err.name
-    model = pipeline.load_model(stl)
-    model.warn(f"stage module {missing} is not built yet: the demo stopped after capping")
-    return model
-
-
 def run_demo(out_dir) -> dict:
-    """Return a JSON-able summary (with a human "text") of the pipeline run on the example vessel.
+    """Return a JSON-able summary (with a human "text") of the whole pipeline run on the example vessel.
 
     Writes out_dir/example_vessel.stl (the open wall), out_dir/capped.vtp (closed, ids 1, 2, ...)
-    and, as far as the pipeline got, out_dir/remeshed.vtp and out_dir/example_vessel.msh.
+    and the pipeline's out_dir/remeshed.vtp and out_dir/example_vessel.msh.
     """
+    from .pipeline import mesh_vessel
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     vessel = build_example_vessel()
     stl = out / "example_vessel.stl"
     write_surface(stl, vessel)
-    model = _run_pipeline(stl)
-    capped = model.capped if model.capped is not None else model.surface
+    model = mesh_vessel(stl)
+    capped = model.capped
     files = {"surface": str(stl), "capped": str(out / "capped.vtp")}
     write_surface(files["capped"], capped)
-    if model.surface is not capped:
-        files["remeshed"] = str(out / "remeshed.vtp")
-        write_surface(files["remeshed"], model.surface)
-    if model.volume is not None:
-        files["mesh"] = str(out / "example_vessel.msh")
-        model.write(files["mesh"])
+    files["remeshed"] = str(out / "remeshed.vtp")
+    write_surface(files["remeshed"], model.surface)
+    files["mesh"] = str(out / "example_vessel.msh")
+    model.write(files["mesh"])
     openings = [{"name": o.name, "cap_id": o.cap_id, "center": (o.center.round(4) + 0.0).tolist(),
                  "radius": round(o.radius, 4), "area": round(o.area, 4)} for o in model.openings]
     stages = [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log]
@@ -145,8 +126,7 @@ def run_demo(out_dir) -> dict:
         "surface": {"points": vessel.n_points, "triangles": vessel.n_triangles},
         "capped": {"points": capped.n_points, "triangles": capped.n_triangles},
         "remeshed": {"points": model.surface.n_points, "triangles": model.surface.n_triangles},
-        "mesh": ({b.type: len(b.data) for b in model.volume.cells + model.volume.facets}
-                 if model.volume is not None else {}),
+        "mesh": {b.type: len(b.data) for b in model.volume.cells + model.volume.facets},
         "openings": openings,
         "stages": stages,
         "warnings": list(model.warnings),
@@ -155,8 +135,7 @@ def run_demo(out_dir) -> dict:
     lines += [f"  {o['name']:<10} cap id {o['cap_id']}  radius {o['radius']:.3f} mm  centre {o['center']}"
               for o in openings]
     lines += [f"  stage {s['name']:<12} {s['seconds']:.2f} s" for s in stages]
-    if summary["mesh"]:
-        lines.append("  mesh: " + ", ".join(f"{n} {t}" for t, n in summary["mesh"].items()))
+    lines.append("  mesh: " + ", ".join(f"{n} {t}" for t, n in summary["mesh"].items()))
     lines += [f"  warning: {w}" for w in model.warnings]
     lines += [f"  wrote {name}: {path}" for name, path in files.items()]
     summary["text"] = "\n".join(lines)
