@@ -1,9 +1,11 @@
 """Benchmark of the volume stage (prism layer + TetGen core) beside TetGen alone on the same surface.
 
-    python benchmarks/volume.py [MODEL ...] [--json OUT.json]
+    python benchmarks/volume.py [MODEL ...] [--prep pipeline|pymeshlab] [--no-split] [--json OUT.json]
 
-Each shared model is read, isotropically remeshed by pymeshlab at its mean edge length (a stand-in
-for vascfem.remesh), capped by vascfem.capping and oriented outward (not timed). Then, timed:
+Each shared model is prepared (not timed): `--prep pipeline` (default) runs the pipeline's stages
+before the volume (check, caps, centerlines, sizing, vascfem.remesh with default options);
+`--prep pymeshlab` remeshes the open surface isotropically with pymeshlab at its mean edge length
+and caps it with vascfem.capping (the stand-in used before vascfem.remesh landed). Then, timed:
 TetGen alone (`vascfem.volume.tetrahedralize`, same switches and size bound, child process
 included) on that surface — the floor of this stage — and `build_volume` with 3 sublayers (layer,
 checks, TetGen on the inner surface, mesh checks), with and without the prism split (--no-split).
@@ -52,11 +54,22 @@ def prepared(model: dict):
     return capped
 
 
-def bench(model: dict, with_split: bool = True) -> dict:
+def pipeline_prepared(model: dict):
+    """Return the remeshed capped surface the pipeline hands to the volume stage."""
+    from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface
+
+    options = MeshOptions(scale=model["scale_to_mm"])
+    mesh_model = load_model(DATA / model["surfaces"][0]["file"], scale=options.scale)
+    for stage in (add_centerlines, add_sizing, remesh_surface):
+        stage(mesh_model, options)
+    return mesh_model.surface
+
+
+def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
     """Return the timings and sizes of one model."""
     from vascfem.volume import build_volume, tetrahedralize
 
-    surface = prepared(model)
+    surface = pipeline_prepared(model) if prep == "pipeline" else prepared(model)
     row = {"model": model["id"], "surface_triangles": surface.n_triangles,
            "wall_triangles": int((surface.ids == 1).sum())}
     t = time.perf_counter()
@@ -83,13 +96,14 @@ def main() -> None:
     parser.add_argument("models", nargs="*", default=MODELS)
     parser.add_argument("--json", help="also write the rows here")
     parser.add_argument("--no-split", action="store_true", help="skip the run with the prisms split")
+    parser.add_argument("--prep", choices=("pipeline", "pymeshlab"), default="pipeline")
     args = parser.parse_args()
     manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}
     rows = []
     print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
     for name in args.models:
-        rows.append(bench(manifest[name], with_split=not args.no_split))
+        rows.append(bench(manifest[name], with_split=not args.no_split, prep=args.prep))
         print(json.dumps(rows[-1]), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

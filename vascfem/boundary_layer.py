@@ -287,7 +287,7 @@ def _assemble(x, verts, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of)
     top_cap = level[nl][cap_tri]
     inner = Surface(points, np.concatenate([level[nl][wall_tri], top_cap]),
                     np.concatenate([np.full(len(wall_tri), WALL_ID), cap_ids]))
-    quads, quad_ids = sidewall_quads(wall_tri, cap_of, level)
+    quads, quad_ids = sidewall_quads(wall_tri, cap_tri, cap_of, level)
     return BoundaryLayer(points, wedges, inner, wall_tri, top_cap, cap_ids, quads, quad_ids, {})
 
 
@@ -312,15 +312,16 @@ def move_cap_interiors(x, cap_tri, x_top, cap_of) -> np.ndarray:
     return out
 
 
-def sidewall_quads(wall_tri, cap_of, level) -> tuple[np.ndarray, np.ndarray]:
+def sidewall_quads(wall_tri, cap_tri, cap_of, level) -> tuple[np.ndarray, np.ndarray]:
     """Return the outward sidewall quads of the layer on the rim edges and their cap ids.
 
-    A wall triangle (a, b, c) is outward, so along its rim edge (a, b) the outward quad of the
-    wedge stack is (a_{k-1}, a_k, b_k, b_{k-1}).
+    A rim edge is a wall half-edge (a, b) whose reverse (b, a) is a cap half-edge. The wall
+    triangle is outward, so the outward quad of its wedge stack there is (a_{k-1}, a_k, b_k, b_{k-1}).
     """
+    n = level.shape[1]
     half = np.stack([wall_tri, np.roll(wall_tri, -1, axis=1)], axis=2).reshape(-1, 2)
-    rim = (cap_of[half[:, 0]] > 0) & (cap_of[half[:, 0]] == cap_of[half[:, 1]])
-    half = half[rim]
+    cap_half = np.stack([cap_tri, np.roll(cap_tri, -1, axis=1)], axis=2).reshape(-1, 2)
+    half = half[np.isin(half[:, 0] * n + half[:, 1], cap_half[:, 1] * n + cap_half[:, 0])]
     nl = len(level) - 1
     quads = np.concatenate([np.stack([level[k - 1, half[:, 0]], level[k, half[:, 0]],
                                       level[k, half[:, 1]], level[k - 1, half[:, 1]]], axis=1)
