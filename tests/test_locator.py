@@ -113,3 +113,15 @@ def test_mixed_triangle_sizes_and_degenerate_triangles():
     d, _ = brute_force_distance(q, pts, tri[:-1])
     np.testing.assert_allclose(c.distance, np.minimum(d, c.distance), atol=1e-12)
     np.testing.assert_allclose(c.distance, d, atol=1e-12)
+
+
+def test_hints_change_nothing_but_speed(blob):
+    q = queries(blob, 300, 0.05, seed=8)
+    loc = Locator(blob)
+    plain = loc.closest(q)
+    hint = np.random.default_rng(9).integers(-1, blob.n_triangles, len(q))
+    hinted = loc.closest(q, hint=hint)
+    np.testing.assert_array_equal(hinted.triangle, plain.triangle)
+    np.testing.assert_allclose(hinted.distance, plain.distance, atol=0)
+    ids = np.where(np.arange(len(q)) % 2 == 0, 1, 2)
+    np.testing.assert_array_equal(loc.closest(q, ids=ids, hint=hint).triangle, loc.closest(q, ids=ids).triangle)

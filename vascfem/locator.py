@@ -52,13 +52,26 @@ class Locator:
         self._triangles = np.ascontiguousarray(surface.triangles, dtype=np.int64)
         self._groups: dict[int | None, list[_SizeClass]] = {}
 
-    def closest(self, points: np.ndarray, ids: np.ndarray | None = None) -> Closest:
-        """Return the closest surface point of each query (only triangles with id ids[i] for query i)."""
+    def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None) -> Closest:
+        """Return the closest surface point of each query (only triangles with id ids[i] for query i).
+
+        hint: optional guess of the triangle per query (e.g. the answer of a previous query from a
+        nearby point; −1 for none). It only speeds the search up; the answer is the same.
+        """
         q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(q)
         d2 = np.full(n, np.inf)
         tri = np.full(n, -1, dtype=np.int64)
         bary = np.zeros((n, 3))
+        if hint is not None:
+            hint = np.asarray(hint, dtype=np.int64).reshape(-1)
+            if ids is not None:
+                hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == np.asarray(ids)), hint, -1)
+            seeded = np.flatnonzero(hint >= 0)
+            sub = d2[seeded], tri[seeded], bary[seeded]
+            _closest_on_candidates(q[seeded], self._points, self._triangles,
+                                   np.arange(len(seeded) + 1, dtype=np.int64), hint[seeded], *sub)
+            d2[seeded], tri[seeded], bary[seeded] = sub
         if ids is None:
             self._query(None, np.arange(n), q, d2, tri, bary)
         else:
@@ -89,10 +102,8 @@ class Locator:
         return self._groups[entity]
 
     def _query(self, entity, rows, q, d2, tri, bary) -> None:
-        """Fill d2/tri/bary at `rows` with the closest triangle among those of `entity`."""
-        best_d2 = np.full(len(q), np.inf)
-        best_tri = np.full(len(q), -1, dtype=np.int64)
-        best_bary = np.zeros((len(q), 3))
+        """Improve d2/tri/bary at `rows` to the closest triangle among those of `entity`."""
+        best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
         for g in self._classes(entity):
             far = np.flatnonzero(_grid_closest(q, self._points, self._triangles, g.index, g.centroid, g.radii,
                                                g.start, g.origin, g.dims, g.h, g.radius, MAX_SHELL,

@@ -34,7 +34,7 @@ DEFAULTS = dict(
     valence_collapse_ratio=1.0,
     max_iterations=20,
     settled_share=0.002,
-    flip_sweeps=10,
+    flip_sweeps=4,
     final_relaxations=5,
     relax_step=0.5,
     max_normal_turn=0.6,
@@ -117,6 +117,8 @@ class _Mesh:
         self.VA = np.ones(nv, dtype=np.bool_)
         self.TA = np.ones(nt, dtype=np.bool_)
         self.VNEW = np.zeros(nv, dtype=np.int8)
+        self.RT = np.full(nv, -1, dtype=np.int64)
+        """Reference triangle each vertex was last projected onto (a search hint)."""
         self._connect()
 
     @property
@@ -166,6 +168,7 @@ class _Mesh:
         nv, nt = max(nv, len(self.P)), max(nt, len(self.T))
         self.P, self.L, self.VF = grow(self.P, nv), grow(self.L, nv, 1.0), grow(self.VF, nv)
         self.VA, self.VNEW, self.VH, self.VAL = grow(self.VA, nv), grow(self.VNEW, nv), grow(self.VH, nv), grow(self.VAL, nv)
+        self.RT = grow(self.RT, nv, -1)
         self.T, self.TID, self.TA, self.O = grow(self.T, nt), grow(self.TID, nt), grow(self.TA, nt), grow(self.O, 3 * nt)
 
     def split(self, ratio: float) -> int:
@@ -174,8 +177,8 @@ class _Mesh:
         total = 0
         while True:
             self.reserve(2 * self.nv + 16, 2 * self.nt + 32)
-            done = K.split_pass(self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.VNEW, self.T, self.TID, self.TA,
-                                self.O, self.nv_nt, ratio)
+            done = K.split_pass(self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.VNEW, self.RT, self.T,
+                                self.TID, self.TA, self.O, self.nv_nt, ratio)
             if done >= 0:
                 return total + done
             total += -done - 1
@@ -206,7 +209,7 @@ class _Mesh:
         self.T = vmap[self.T[tkeep]]
         self.TID, self.TA = self.TID[tkeep], self.TA[tkeep]
         self.P, self.L, self.VF = self.P[vkeep], self.L[vkeep], self.VF[vkeep]
-        self.VA, self.VNEW, self.VAL = self.VA[vkeep], self.VNEW[vkeep], self.VAL[vkeep]
+        self.VA, self.VNEW, self.VAL, self.RT = self.VA[vkeep], self.VNEW[vkeep], self.VAL[vkeep], self.RT[vkeep]
         self.nv_nt[:] = len(vkeep), len(tkeep)
 
     def entity_of_vertices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -258,8 +261,8 @@ class _Projector:
         kinds = mesh.VF[: mesh.nv]
         free = np.flatnonzero(which & (kinds == K.FREE))
         if len(free):
-            c = self.locator.closest(mesh.P[free], ids=lo[free])
-            mesh.P[free] = c.points
+            c = self.locator.closest(mesh.P[free], ids=lo[free], hint=mesh.RT[free])
+            mesh.P[free], mesh.RT[free] = c.points, c.triangle
             mesh.L[free] = self.locator.interpolate(self.edge_length, c)
         rim = np.flatnonzero(which & (kinds == K.RIM))
         if len(rim):

@@ -119,11 +119,11 @@ def _split_shortens(P, a, b, c, d):
 
 
 @nb.njit(cache=True)
-def split_pass(P, L, VF, VAL, VH, VA, VNEW, T, TID, TA, O, n, ratio):
+def split_pass(P, L, VF, VAL, VH, VA, VNEW, RT, T, TID, TA, O, n, ratio):
     """Split every edge longer than ratio·(L_a + L_b)/2 at its midpoint; return the number of splits.
 
-    New vertices get VNEW = 1 (to be projected), L = (L_a + L_b)/2, and kind RIM when the edge
-    separates two entities. Stops early (returns −(splits + 1)) when the arrays are full.
+    New vertices get VNEW = 1 (to be projected), L = (L_a + L_b)/2, the reference-triangle hint RT
+    of a, and kind RIM when the edge separates two entities. Stops early (returns −(splits + 1)) when the arrays are full.
     """
     splits = 0
     h = 0
@@ -158,6 +158,7 @@ def split_pass(P, L, VF, VAL, VH, VA, VNEW, T, TID, TA, O, n, ratio):
         VF[m] = RIM if TID[t0] != TID[t1] else FREE
         VNEW[m] = 1
         VA[m] = True
+        RT[m] = RT[a]
         T[t0, 0], T[t0, 1], T[t0, 2] = a, m, c
         T[t2, 0], T[t2, 1], T[t2, 2] = m, b, c
         T[t1, 0], T[t1, 1], T[t1, 2] = b, m, d
@@ -368,6 +369,8 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
         ed = _excess(d, tid, VF, VAL, VH, O, T, TID, ring)
         before = ea * ea + eb * eb + ec * ec + ed * ed
         after = (ea - 1) ** 2 + (eb - 1) ** 2 + (ec + 1) ** 2 + (ed + 1) ** 2
+        if not use_angles and after >= before:
+            continue
         old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
         new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
         if use_angles:
@@ -375,7 +378,7 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
                 continue
             if after > before + valence_slack and old > OBTUSE_COS:
                 continue
-        elif after >= before or (new < OBTUSE_COS and new < old):
+        elif new < OBTUSE_COS and new < old:
             continue
         k = _ring(c, VH, O, T, ring)
         if k < 0:
