@@ -122,7 +122,7 @@ def load_model(path, scale: float = 1.0, inlet: int | None = None, subdivide: in
                 f"{path}: the surface is closed (no open vessel ends); vascfem needs the open lumen "
                 "surface to find the inlet and outlets — give the surface before capping")
         openings = assign_caps(openings, inlet=inlet)
-        capped = cap_openings(surface, openings)
+        capped = cap_openings(surface, openings, warn=model.warn)
         counts.update(openings=len(openings), triangles=capped.n_triangles)
     model.reference, model.capped, model.surface, model.openings = surface, capped, capped, openings
     return model
@@ -263,4 +263,4 @@ def _refine_reference(model: MeshModel, levels: int) -> None:
     openings = find_openings(model.reference)
     inlet = int(np.argmin([np.linalg.norm(o.center - inlet_center) for o in openings]))
     model.openings = assign_caps(openings, inlet=inlet)
-    model.capped = model.surface = cap_openings(model.reference, model.openings)
+    model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
