@@ -232,18 +232,26 @@ def ray_distance(x, wall_tri, origin, direction, verts, length, chunk: int = 400
     """Return per ray the distance to the first wall triangle not incident to its vertex hit within
     `length`, inf when none (Möller–Trumbore over candidates near samples along the ray).
 
-    Samples every r along each ray (r = the largest centroid-to-corner distance) find every
-    triangle the ray can cross: its centroid lies within 1.5·r of some sample.
+    Triangles are binned by size R = r_min·2^k (r = centroid-to-corner distance ≤ R); for each bin,
+    samples every R along each ray find every triangle of the bin the ray can cross: its centroid
+    lies within 1.5·R of some sample. Bins keep graded meshes from paying for their coarsest part.
     """
     p = x[wall_tri]
     centre = p.mean(axis=1)
-    r = np.linalg.norm(p - centre[:, None], axis=2).max()
-    steps = np.ceil(length / r).astype(np.int64) + 1
-    ray_of = np.repeat(np.arange(len(origin)), steps)
-    t = (np.arange(len(ray_of)) - np.repeat(np.cumsum(steps) - steps, steps)) * r
-    samples = origin[ray_of] + t[:, None] * direction[ray_of]
-    near = cKDTree(samples).sparse_distance_matrix(cKDTree(centre), 1.5 * r, output_type="ndarray")
-    key = np.unique(ray_of[near["i"]] * len(wall_tri) + near["j"])
+    r = np.linalg.norm(p - centre[:, None], axis=2).max(axis=1)
+    r_min = r.min()
+    size_bin = np.ceil(np.log2(np.maximum(r / r_min, 1.0))).astype(np.int64)
+    keys = []
+    for k in np.unique(size_bin):
+        members = np.where(size_bin == k)[0]
+        step = r_min * 2.0 ** k
+        steps = np.ceil(length / step).astype(np.int64) + 1
+        ray_of = np.repeat(np.arange(len(origin)), steps)
+        t = (np.arange(len(ray_of)) - np.repeat(np.cumsum(steps) - steps, steps)) * step
+        samples = origin[ray_of] + t[:, None] * direction[ray_of]
+        near = cKDTree(samples).sparse_distance_matrix(cKDTree(centre[members]), 1.5 * step, output_type="ndarray")
+        keys.append(ray_of[near["i"]] * len(wall_tri) + members[near["j"]])
+    key = np.unique(np.concatenate(keys))
     ray, cand = key // len(wall_tri), key % len(wall_tri)
     hit = np.full(len(origin), np.inf)
     for s in range(0, len(ray), chunk):
