@@ -1,8 +1,9 @@
 """Benchmark of the quadratic upgrade with certification, beside VMTK's vmtklineartoquadratic.
 
-For each shared model: load -> centerlines -> sizing -> remesh (the pipeline's own stages, default
-options), then the linear volume (tet-only as in the VMTK runs, and with the default 3-sublayer
-prism layer), then `upgrade_to_quadratic(volume, capped T0)`. Reported: cells, time of the whole
+For each shared model: the remeshed, capped surface of the volume benchmark (`benchmarks/volume.py`:
+pymeshlab isotropic remeshing at T0's mean edge length, a stand-in for vascfem.remesh), the linear
+volume (tet-only as in the VMTK runs, and with the default 3-sublayer prism layer), then
+`upgrade_to_quadratic(volume, capped T0)` (T0 read, checked and capped by `load_model`). Reported: cells, time of the whole
 upgrade and of the first certification pass, relaxed wall edges, and Gmsh's own count of cells with
 minDetJac <= 0 (loaded through its API). VMTK's figures were measured for the issue (tet-only
 meshes from TetGen on VMTK's remeshed surfaces, projection onto T0).
@@ -27,11 +28,15 @@ from pathlib import Path  # noqa: E402
 import gmsh  # noqa: E402
 import numpy as np  # noqa: E402
 
-from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface  # noqa: E402
+from vascfem.errors import MeshingError  # noqa: E402
+from vascfem.pipeline import load_model  # noqa: E402
 from vascfem.quadratic import upgrade_to_quadratic  # noqa: E402
 from vascfem.volume import build_volume  # noqa: E402
 from vascfem.topology import signed_volume  # noqa: E402
 from verification.jacobian import element_volumes, jacobian_bounds  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from volume import prepared  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VMTK = {"carotid_bifurcation": (20_000, 10.3, 73), "cerebral_aneurysm": (41_000, 26.8, 197),
@@ -67,14 +72,16 @@ def mesh_volume(mesh) -> float:
 def run(name: str, manifest: dict) -> list[dict]:
     """Return one result row per volume variant (tet-only, 3 sublayers) of the model."""
     entry = manifest[name]
-    options = MeshOptions(scale=float(entry["scale_to_mm"]))
-    model = load_model(DATA / entry["surfaces"][0]["file"], scale=options.scale)
-    for stage in (add_centerlines, add_sizing, remesh_surface):
-        stage(model, options)
+    model = load_model(DATA / entry["surfaces"][0]["file"], scale=float(entry["scale_to_mm"]))
+    surface = prepared(entry)
     enclosed = signed_volume(model.capped.points, model.capped.triangles)
     rows = []
     for layers in (0, 3):
-        volume, _ = build_volume(model.surface, n_layers=layers)
+        try:
+            volume, _ = build_volume(surface, n_layers=layers)
+        except MeshingError as err:
+            print(json.dumps({"model": name, "layers": layers, "error": str(err)}), flush=True)
+            continue
         upgrade_to_quadratic(volume, model.capped)
         t0, c0 = time.perf_counter(), time.process_time()
         mesh, report = upgrade_to_quadratic(volume, model.capped)
