@@ -85,13 +85,13 @@ def _chunk_bounds(x, cell_type, max_depth, rtol):
     scale = np.maximum(np.abs(upper), np.abs(coef.min(axis=1)))
     elem = np.arange(len(x))
     settled = np.full(len(x), np.inf)
-    for _ in range(max_depth + 1):
+    for depth in range(max_depth + 1):
         dom_lower = coef.min(axis=1)
         refine = (sampled[elem] > 0) & (dom_lower <= 0)
         if rtol is not None:
             refine |= (sampled[elem] > 0) & (dom_lower < sampled[elem] - rtol * scale[elem])
         np.minimum.at(settled, elem[~refine], dom_lower[~refine])
-        if not refine.any() or _ == max_depth:
+        if not refine.any() or depth == max_depth:
             np.minimum.at(settled, elem[refine], dom_lower[refine])
             break
         values = np.einsum("cij,dj->dci", split, coef[refine]).reshape(-1, split.shape[1])
@@ -118,7 +118,7 @@ def element_volumes(points: np.ndarray, cells: np.ndarray, cell_type: str) -> np
     return out
 
 
-def jacobian_suite(mesh: VolumeMesh, max_depth: int = 4) -> dict:
+def jacobian_suite(mesh: VolumeMesh, max_depth: int = 8) -> dict:
     """Return the Jacobian report: per cell type and region, counts, det J bounds, scaled Jacobian
     (lower / upper) min and mean, the invalid cells (lower bound <= 0, indices into the block) with
     the centroids of their corners, and `valid` (no invalid cell anywhere)."""
