@@ -80,7 +80,8 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     if project:
         targets = np.concatenate([wall, rim])
         source[targets] = np.arange(len(targets))
-        displacement = project_to_reference(straight[nv + targets], reference, len(wall), rim_cap) - straight[nv + targets]
+        start = straight[nv + targets]
+        displacement = project_to_reference(start, reference, len(wall), rim_cap) - start
         if curve_layer:
             source = propagate_columns(topo, source)
     report["projection_seconds"] = time.perf_counter() - t_project
