@@ -36,7 +36,7 @@ VMTK_SECONDS = {"abdominal_aorta": 2.5, "carotid_bifurcation": 11.0, "ica_tube":
 
 
 def startup_seconds() -> float:
-    """Return the seconds of the first remesh call in this process on a tiny sphere (JIT load/compile)."""
+    """Return the seconds of the first remesh call in this process on a tiny two-entity sphere (JIT load/compile)."""
     from scipy.spatial import ConvexHull
 
     from vascfem.model import Surface
@@ -47,8 +47,9 @@ def startup_seconds() -> float:
     tri = ConvexHull(x).simplices
     n = np.cross(x[tri[:, 1]] - x[tri[:, 0]], x[tri[:, 2]] - x[tri[:, 0]])
     tri[(n * x[tri].mean(axis=1)).sum(axis=1) < 0] = tri[(n * x[tri].mean(axis=1)).sum(axis=1) < 0][:, ::-1]
+    ids = np.where(x[tri].mean(axis=1)[:, 2] > 0, 2, 1)  # two entities: the rim code runs too
     t0 = time.perf_counter()
-    remesh(Surface(x, tri), np.full(len(x), 0.3))
+    remesh(Surface(x, tri, ids), np.full(len(x), 0.3))
     return time.perf_counter() - t0
 
 

@@ -175,12 +175,12 @@ def _grid(index, centroid, radii) -> _SizeClass:
                       start.astype(np.int64), lo, dims, h, radius)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _dot(x0, x1, x2, y0, y1, y2):
     return x0 * y0 + x1 * y1 + x2 * y2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Return the barycentric coordinates (u, v, w) of the closest point to p on triangle abc (Ericson 5.1.5)."""
     ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
@@ -288,7 +288,7 @@ def _closest_on_candidates(q, points, triangles, ptr, cand, best_d2, best_tri, b
             _try_triangle(q[i], points, triangles, cand[j], i, best_d2, best_tri, best_bary)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _gap(x, lo, h):
     """Return the distance from coordinate x to the interval [lo, lo + h]."""
     if x < lo:
@@ -298,7 +298,7 @@ def _gap(x, lo, h):
     return 0.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _try_triangle(p, points, triangles, t, i, best_d2, best_tri, best_bary):
     """Replace the best answer of query i by triangle t if t is closer (ties: lower triangle id)."""
     ia, ib, ic = triangles[t, 0], triangles[t, 1], triangles[t, 2]

@@ -23,22 +23,22 @@ MAX_RING = 64
 """Largest one-ring a kernel walks; a vertex with more neighbours is left alone."""
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _org(T, h):
     return T[h // 3, h % 3]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _dst(T, h):
     return T[h // 3, (h % 3 + 1) % 3]
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _nxt(h):
     return 3 * (h // 3) + (h % 3 + 1) % 3
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _prv(h):
     return 3 * (h // 3) + (h % 3 + 2) % 3
 
@@ -59,7 +59,7 @@ def _ring(v, VH, O, T, out):
             return k
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _normal(P, a, b, c):
     """Return (x1 − x0) × (x2 − x0) of triangle (a, b, c) as three scalars."""
     u0, u1, u2 = P[b, 0] - P[a, 0], P[b, 1] - P[a, 1], P[b, 2] - P[a, 2]
@@ -67,7 +67,7 @@ def _normal(P, a, b, c):
     return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _normal_at(P, x, a, b, c, pos):
     """Return the normal of triangle (a, b, c) with vertex x moved to pos."""
     pa0, pa1, pa2 = (pos[0], pos[1], pos[2]) if a == x else (P[a, 0], P[a, 1], P[a, 2])
@@ -78,7 +78,7 @@ def _normal_at(P, x, a, b, c, pos):
     return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _cos(a0, a1, a2, b0, b1, b2):
     """Return the cosine of the angle between two vectors (−1 if either is zero)."""
     na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
@@ -88,13 +88,13 @@ def _cos(a0, a1, a2, b0, b1, b2):
     return (a0 * b0 + a1 * b1 + a2 * b2) / (na * nb_)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _dist(P, a, b):
     d0, d1, d2 = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1], P[a, 2] - P[b, 2]
     return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _twin(O, h, g):
     O[h] = g
     O[g] = h
@@ -266,7 +266,7 @@ def _collapse(a, b, h, VAL, VH, VA, T, TA, O, ring_a, ka):
     VAL[d] -= 1
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _collapse_evens_valence(a, b, h, g, VAL, T):
     """Return whether collapsing edge ab lowers Σ(valence − 6)² over a, b and the opposite c, d by ≥ 2."""
     c = _dst(T, _nxt(h))
