@@ -56,8 +56,10 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
                         smoothing: int = 5, min_factor: float = 0.1, max_iterations: int = 12) -> BoundaryLayer:
     """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
 
-    Raises BadInputError for an open or inward surface, MeshingError when the layer cannot fit
-    anywhere with at least `min_factor` of the requested thickness.
+    Raises BadInputError for an open, inward or self-intersecting surface (the input is tested for
+    crossings only when the inner surface of the layer has some: an offset of a clean surface that
+    is clean itself proves nothing is crossed), MeshingError when the layer cannot fit anywhere
+    with at least `min_factor` of the requested thickness.
     """
     if n_layers < 1 or thickness <= 0 or ratio <= 0:
         raise BadInputError(f"boundary layer needs n_layers >= 1, thickness > 0, ratio > 0 "
@@ -88,15 +90,23 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     fractions = layer_fractions(n_layers, ratio)
     caps = ~wall
     cap_tri_orig = tri[caps]
+    input_checked, bad = False, np.zeros(len(verts), dtype=bool)
     for iteration in range(1, max_iterations + 1):
-        _check_fit(total / nominal, min_factor, x[verts])
+        if (total / nominal).min() < min_factor:
+            break
         layer = _assemble(x, verts, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of)
-        bad = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
+        bad, crossed = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
+        if crossed and not input_checked:
+            check_no_self_intersections(surface)
+            input_checked = True
         if not bad.any():
             break
         total[bad] *= 0.5
         total = graded(total, pe)
-    else:
+    if (total / nominal).min() < min_factor or bad.any():
+        if not input_checked:
+            check_no_self_intersections(surface)
+        _check_fit(total / nominal, min_factor, x[verts])
         raise MeshingError(f"boundary layer still tangled at {int(bad.sum())} wall vertices after "
                            f"{max_iterations} reductions, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
                            "try a smaller --bl-thickness or --boundary-layer 0")
@@ -127,6 +137,17 @@ def _check_fit(factor: np.ndarray, min_factor: float, where: np.ndarray) -> None
         raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
                            f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
                            f"near {np.round(where[worst], 4).tolist()}); try a smaller --bl-thickness")
+
+
+def check_no_self_intersections(surface: Surface) -> None:
+    """Raise BadInputError when two triangles of the surface cross each other."""
+    from .intersections import self_intersections
+
+    crossing = self_intersections(surface)
+    if len(crossing):
+        where = surface.points[surface.triangles[crossing[0, 0]]].mean(axis=0)
+        raise BadInputError(f"surface self-intersects: {len(crossing)} crossing triangle pairs, e.g. near "
+                            f"{np.round(where, 4).tolist()}; repair or remesh the surface before meshing")
 
 
 def check_closed(surface: Surface) -> None:
@@ -337,10 +358,11 @@ def sidewall_quads(wall_tri, cap_tri, cap_of, level) -> tuple[np.ndarray, np.nda
     return quads, np.tile(cap_of[half[:, 0]], nl)
 
 
-def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -> np.ndarray:
-    """Return per wall vertex whether a prism at it is not certified positive, the inner surface is
+def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -> tuple[np.ndarray, bool]:
+    """Return (per wall vertex whether a prism at it is not certified positive, the inner surface is
     inverted, shrunk below MIN_INNER_AREA_RATIO or self-intersecting there, or a cap triangle of its
-    cap turned over (rim_cap: cap id per wall vertex, 0 off the rim)."""
+    cap turned over; whether the inner surface self-intersects). rim_cap: cap id per wall vertex,
+    0 off the rim. Crossings are looked for only when nothing else is wrong."""
     from .intersections import self_intersections
 
     nt = len(wall_tri)
@@ -353,11 +375,12 @@ def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -
     turned = np.einsum("ij,ij->i", triangle_normals(layer.points, layer.cap_triangles),
                        triangle_normals(x, cap_tri)) <= 0
     bad |= np.isin(rim_cap, layer.cap_ids[turned]) & (rim_cap > 0)
-    if not bad.any():
-        hits = np.unique(self_intersections(layer.inner))
-        bad[pos[wall_tri[hits[hits < nt]]].ravel()] = True
-        bad |= np.isin(rim_cap, layer.cap_ids[hits[hits >= nt] - nt]) & (rim_cap > 0)
-    return bad
+    if bad.any():
+        return bad, False
+    hits = np.unique(self_intersections(layer.inner))
+    bad[pos[wall_tri[hits[hits < nt]]].ravel()] = True
+    bad |= np.isin(rim_cap, layer.cap_ids[hits[hits >= nt] - nt]) & (rim_cap > 0)
+    return bad, len(hits) > 0
 
 
 def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:

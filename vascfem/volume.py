@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .boundary_layer import check_closed, grow_boundary_layer, wedge_edge_jacobians, wedge_jacobian_lower_bound
+from .boundary_layer import (check_closed, check_no_self_intersections, grow_boundary_layer, wedge_edge_jacobians,
+                             wedge_jacobian_lower_bound)
 from .elements import BOUNDARY_FACES
 from .errors import BadInputError, MeshingError
 from .model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
@@ -51,8 +52,6 @@ def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, r
     if volume_factor <= 0:
         raise BadInputError(f"volume_factor must be > 0 (got {volume_factor})")
     t0 = time.perf_counter()
-    check_closed(surface)
-    check_no_self_intersections(surface)
     report: dict = {}
     if n_layers:
         layer = grow_boundary_layer(surface, n_layers, thickness, ratio)
@@ -61,6 +60,8 @@ def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, r
         wall_tri = layer.wall_triangles
         cap_tri, cap_ids, quads, quad_ids = layer.cap_triangles, layer.cap_ids, layer.quads, layer.quad_ids
     else:
+        check_closed(surface)
+        check_no_self_intersections(surface)
         points, inner, wedges = surface.points, surface, np.zeros((0, 6), dtype=np.int64)
         caps = surface.ids != WALL_ID
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
@@ -137,17 +138,6 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     if (vol <= 0).any():
         raise MeshingError(f"TetGen produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets.astype(np.int64)
-
-
-def check_no_self_intersections(surface: Surface) -> None:
-    """Raise BadInputError when two triangles of the surface cross each other."""
-    from .intersections import self_intersections
-
-    crossing = self_intersections(surface)
-    if len(crossing):
-        where = surface.points[surface.triangles[crossing[0, 0]]].mean(axis=0)
-        raise BadInputError(f"surface self-intersects: {len(crossing)} crossing triangle pairs, e.g. near "
-                            f"{np.round(where, 4).tolist()}; repair or remesh the surface before meshing")
 
 
 def _face_keys(faces: np.ndarray) -> np.ndarray:
