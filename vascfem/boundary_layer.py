@@ -390,9 +390,13 @@ def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.nda
     wedge is the minimum over the three vertical edges, bounded by the Bézier coefficients
     f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic.
     """
-    f = wedge_edge_jacobians(points, wedges)
-    bezier = np.stack([f[:, 0], 2 * f[:, 1] - 0.5 * (f[:, 0] + f[:, 2]), f[:, 2]], axis=1)
-    return bezier.min(axis=(1, 2))
+    return bezier_lower_bound(wedge_edge_jacobians(points, wedges))
+
+
+def bezier_lower_bound(f: np.ndarray) -> np.ndarray:
+    """Return per wedge min over the edges of the Bézier coefficients of det J from its values
+    f (w, ζ ∈ {0, ½, 1}, 3 edges)."""
+    return np.stack([f[:, 0], 2 * f[:, 1] - 0.5 * (f[:, 0] + f[:, 2]), f[:, 2]], axis=1).min(axis=(1, 2))
 
 
 def wedge_edge_jacobians(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:

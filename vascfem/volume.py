@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .boundary_layer import (check_closed, check_no_self_intersections, grow_boundary_layer, wedge_edge_jacobians,
-                             wedge_jacobian_lower_bound)
+from .boundary_layer import (bezier_lower_bound, check_closed, check_no_self_intersections, grow_boundary_layer,
+                             wedge_edge_jacobians)
 from .elements import BOUNDARY_FACES
 from .errors import BadInputError, MeshingError
 from .model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
@@ -192,7 +192,12 @@ def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
 
 def wedge_volumes(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
     """Return the exact volumes of linear wedges: ∫ det J, Simpson in ζ, centroid in the triangle."""
-    f = wedge_edge_jacobians(points, wedges).mean(axis=2)
+    return _wedge_volumes(wedge_edge_jacobians(points, wedges))
+
+
+def _wedge_volumes(f: np.ndarray) -> np.ndarray:
+    """Return wedge volumes from det J at ζ ∈ {0, ½, 1} on the three vertical edges (w, 3, 3)."""
+    f = f.mean(axis=2)
     return 0.5 * (f[:, 0] + 4 * f[:, 1] + f[:, 2]) / 6.0
 
 
@@ -227,12 +232,22 @@ def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
 
 
 def _face_multiplicity(keys: np.ndarray) -> np.ndarray:
-    """Return per row how many rows of `keys` are equal to it (lexsort, then run lengths)."""
+    """Return per row how many rows of `keys` are equal to it (sorted by one packed int64 key per
+    row, or lexsorted when the ids are too large to pack, then run lengths)."""
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
-    order = np.lexsort(keys.T[::-1])
-    ordered = keys[order]
-    start = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
+    bits = 63 // keys.shape[1]
+    if keys.max() < 2 ** bits:
+        packed = np.zeros(len(keys), dtype=np.int64)
+        for column in keys.T:
+            packed = (packed << bits) | column
+        order = np.argsort(packed, kind="stable")
+        ordered = packed[order]
+        start = np.concatenate([[True], ordered[1:] != ordered[:-1]])
+    else:
+        order = np.lexsort(keys.T[::-1])
+        ordered = keys[order]
+        start = np.concatenate([[True], (ordered[1:] != ordered[:-1]).any(axis=1)])
     group = np.cumsum(start) - 1
     count = np.empty(len(keys), dtype=np.int64)
     count[order] = np.bincount(group)[group]
@@ -253,10 +268,10 @@ def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
                     report[f"{name}_tet_min_dihedral_deg"] = round(float(dihedral[b.tags == tag].min()), 3)
                     report[f"{name}_tets_below_10deg"] = int((dihedral[b.tags == tag] < 10).sum())
         else:
-            v = wedge_volumes(mesh.points, b.data)
-            jac = wedge_jacobian_lower_bound(mesh.points, b.data)
-            lower = min(lower, jac.min())
-            corners = wedge_edge_jacobians(mesh.points, b.data)[:, [0, 2]].reshape(len(b.data), -1)
+            f = wedge_edge_jacobians(mesh.points, b.data)
+            v = _wedge_volumes(f)
+            lower = min(lower, bezier_lower_bound(f).min())
+            corners = f[:, [0, 2]].reshape(len(b.data), -1)
             report["prism_min_scaled_jacobian"] = round(float((corners.min(axis=1) / corners.max(axis=1)).min()), 4)
         vol += float(v.sum())
         report[f"n_{b.type}"] = report.get(f"n_{b.type}", 0) + len(b.data)
