@@ -9,7 +9,7 @@ import pytest
 from vascfem.boundary_layer import wedge_jacobian_lower_bound
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import Surface
-from vascfem.topology import signed_volume, triangle_areas, triangle_normals
+from vascfem.topology import signed_volume, triangle_areas
 from vascfem.volume import boundary_faces, build_volume, run_tetgen, tet_volumes, wedge_volumes
 
 from volume_fixtures import bent_tube, bifurcation, cylinder
