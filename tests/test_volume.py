@@ -187,3 +187,12 @@ def test_gmsh_reads_our_msh_and_agrees(tmp_path):
     assert counts["triangle"] == len(mesh.block("triangle").data)
     assert counts["quadrilateral"] == len(mesh.block("quad").data)
     assert {"wall", "inlet", "outlet_1"} <= groups
+
+
+def test_closed_surface_without_caps_gets_a_layer_and_no_quads():
+    from volume_fixtures import _occ_surface
+
+    sphere = _occ_surface(lambda occ: occ.addSphere(0, 0, 0, 1.0), 0.35)
+    mesh, _ = build_volume(sphere, n_layers=2)
+    assert_valid_mesh(mesh, sphere, 2)
+    assert [b.type for b in mesh.facets] == ["triangle"]
