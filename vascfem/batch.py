@@ -25,12 +25,11 @@ import json
 import subprocess
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 from .atomic import atomic_output
 from .errors import BadInputError
-from .pipeline import MeshOptions
+from .pipeline import MeshOptions, read_toml
 
 FALLBACK = {"boundary_layer": 2, "bl_thickness": 0.15}
 """Options changed for the one retry of a failed case: a thinner layer with fewer sublayers."""
@@ -41,12 +40,7 @@ SUMMARY_COLUMNS = ["name", "status", "attempts", "seconds", "points", "cells", "
 def read_cases(path) -> list[dict]:
     """Return the cases of a CASES.toml, each with its merged options, surface and output paths resolved."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise BadInputError(f"{path}: no such cases file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise BadInputError(f"{path}: not valid TOML ({err})") from None
+    data = read_toml(path, "cases file")
     defaults = data.get("defaults", {})
     cases = data.get("case", [])
     if not cases:

@@ -25,6 +25,17 @@ SUBDIVISION_TRIGGER = 1.5
 MAX_AUTO_SUBDIVISION = 2
 
 
+def read_toml(path, what: str) -> dict:
+    """Return the TOML file's contents; BadInputError when it is missing or not TOML."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise BadInputError(f"{path}: no such {what}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise BadInputError(f"{path}: not valid TOML ({err})") from None
+
+
 @dataclass
 class MeshOptions:
     """Every parameter of `vascfem mesh`, with its default (CLI: --name-with-dashes, TOML: name)."""
@@ -55,13 +66,7 @@ class MeshOptions:
     @classmethod
     def from_toml(cls, path, **overrides) -> "MeshOptions":
         """Return options read from a TOML file (top-level keys or a [mesh] table), then `overrides`."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise BadInputError(f"{path}: no such config file") from None
-        except tomllib.TOMLDecodeError as err:
-            raise BadInputError(f"{path}: not valid TOML ({err})") from None
+        data = read_toml(path, "config file")
         data = data.get("mesh", data)
         return cls.from_dict({**data, **{k: v for k, v in overrides.items() if v is not None}}, source=str(path))
 
