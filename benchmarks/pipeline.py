@@ -46,7 +46,7 @@ def row(name: str, s: dict) -> str:
 
 
 HEADER = ("| case | " + " | ".join(STAGES) + " | wall s (incl. verify + write) | tet10 | wedge18 | peak MB |\n"
-          "|---" * (len(STAGES) + 5) + "|")
+          + "|---" * (len(STAGES) + 5) + "|")
 
 
 def models() -> None:

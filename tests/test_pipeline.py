@@ -62,3 +62,25 @@ def test_mesh_with_defaults_gives_valid_msh_and_xdmf(model_id, manifest, data_di
     assert (tet_volumes(mesh.points, tets) > 0).all()
     facet_ids = np.unique(np.concatenate([np.ravel(v) for v in facets.cell_data.values()]))
     assert facet_ids.tolist() == list(range(1, n_outlets + 3))
+
+
+def test_order_one_mesh_is_verified_and_report_written(data_dir, tmp_path, capsys):
+    out, report = tmp_path / "aorta.vtu", tmp_path / "aorta.json"
+    code = main(["mesh", str(data_dir / "abdominal_aorta.stl"), "--order", "1", "--rel", "0.5",
+                 "--boundary-layer", "2", "-o", str(out), "--report", str(report), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and out.is_file()
+    assert set(summary["cells"]) == {"tetra", "wedge"}
+    written = json.loads(report.read_text())
+    assert written["passed"] and summary["verification"]["by"].startswith("verification.report")
+    assert written["boundary_layer"]["coverage"] == 1.0
+
+
+def test_order_one_without_report_runs_the_jacobian_gate(data_dir, tmp_path, capsys):
+    out = tmp_path / "aorta.msh"
+    code = main(["mesh", str(data_dir / "abdominal_aorta.stl"), "--order", "1", "--rel", "0.6",
+                 "--boundary-layer", "1", "-o", str(out), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["verification"]["by"] == "verification.jacobian suite"
+    stats, _ = gmsh_check(out)
+    assert all(min_det > 0 for _, min_det in stats.values())
