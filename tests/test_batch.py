@@ -1,7 +1,6 @@
 """`vascfem batch`: case file parsing, failure isolation, statuses, summary, rerun skipping."""
 
 import csv
-import json
 
 import pytest
 
@@ -34,23 +33,23 @@ def test_bad_case_files_are_refused(tmp_path, body, words):
         read_cases(write_cases(tmp_path, body))
 
 
-def test_failed_cases_are_reported_and_rerun_skips_done_ones(tmp_path):
+def test_one_corrupt_case_fails_alone_and_rerun_skips_the_done_one(tmp_path, data_dir):
     (tmp_path / "corrupt.stl").write_bytes(b"solid nonsense\n this is not a mesh \x00\x01")
-    (tmp_path / "missing_ok.msh").write_text("placeholder")
-    path = write_cases(tmp_path, '[[case]]\nname = "corrupt"\nsurface = "corrupt.stl"\n'
-                                 '[[case]]\nname = "done"\nsurface = "whatever.stl"\n')
+    path = write_cases(tmp_path, '[defaults]\nrel = 0.6\nboundary_layer = 1\n'
+                                 '[[case]]\nname = "corrupt"\nsurface = "corrupt.stl"\n'
+                                 f'[[case]]\nname = "aorta"\nsurface = "{data_dir / "abdominal_aorta.stl"}"\n'
+                                 'output = "h5"\n')
     out = tmp_path / "out"
-    (out / "status").mkdir(parents=True)
-    done_output = out / "done.msh"
-    done_output.write_text("mesh")
-    (out / "status" / "done.json").write_text(json.dumps({"name": "done", "status": "ok", "output": str(done_output)}))
-
-    statuses = {s["name"]: s for s in run_batch(path, out, workers=1)}
-    assert statuses["done"]["skipped"] and statuses["done"]["status"] == "ok"
-    bad = statuses["corrupt"]
+    statuses = {s["name"]: s for s in run_batch(path, out, workers=2)}
+    good, bad = statuses["aorta"], statuses["corrupt"]
+    assert good["status"] == "ok" and (out / "aorta.h5").is_file() and good["cells"] > 0
     assert bad["status"] == "failed" and bad["exit_code"] == 2 and bad["attempts"] == 1
-    assert "corrupt.stl" in bad["message"]
-    assert not (out / "corrupt.msh").exists()
-    rows = list(csv.DictReader(open(out / "summary.csv")))
-    assert [r["name"] for r in rows] == ["corrupt", "done"]
+    assert "corrupt.stl" in bad["message"] and not (out / "corrupt.msh").exists()
+    rows = {r["name"]: r for r in csv.DictReader(open(out / "summary.csv"))}
+    assert rows["aorta"]["status"] == "ok" and rows["corrupt"]["status"] == "failed"
+
+    before = (out / "aorta.h5").stat().st_mtime_ns
+    again = {s["name"]: s for s in run_batch(path, out, workers=1)}
+    assert again["aorta"]["skipped"] and not again["corrupt"]["skipped"]
+    assert (out / "aorta.h5").stat().st_mtime_ns == before
     assert main(["batch", str(path), "-o", str(out), "--workers", "1"]) == 3
