@@ -27,6 +27,7 @@ from vascfem.centerlines import Centerlines, compute_centerlines
 from vascfem.pipeline import load_model
 from vascfem.sizing import edge_length_field
 from vascfem.tube import tube_function
+from verification.centerline_fit import arc_median, distance_to_polyline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,17 +63,8 @@ open(out + ".json", "w").write(json.dumps({"seconds": seconds, "cpu": cpu}))
 VMTK_STEP = {"cerebral_aneurysm": 0.2, "cerebral_arteries": 0.3}
 
 
-def distance_to_polyline(x, polyline):
-    """Return the distance from each point x to the polyline (exact, point-segment)."""
-    a, d = polyline[:-1], np.diff(polyline, axis=0)
-    t = np.clip(np.einsum("nsj,sj->ns", x[:, None] - a, d) / np.maximum((d * d).sum(1), 1e-300), 0, 1)
-    return np.linalg.norm(x[:, None] - (a + t[..., None] * d), axis=2).min(axis=1)
 
 
-def arc_median(points, values):
-    """Return the median of `values` along the polyline by arc length."""
-    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    return float(np.median(np.interp(np.linspace(0, s[-1], 4001), s, values)))
 
 
 def fit(ours: Centerlines, reference: Centerlines, openings) -> dict:

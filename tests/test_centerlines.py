@@ -14,6 +14,7 @@ from vascfem.model import Surface
 from vascfem.openings import assign_caps, find_openings
 from vascfem.surface_io import read_surface, write_surface
 from vascfem.topology import signed_volume
+from verification.centerline_fit import arc_median, distance_to_polyline
 
 
 def open_cylinder(radius=1.0, length=10.0, n_theta=32, n_z=41) -> Surface:
@@ -171,17 +172,8 @@ def test_vmtk_files_of_the_shared_data_read_with_scale(data_dir, manifest):
 
 # ---- computed vs VMTK on the shared models ----
 
-def distance_to_polyline(x, polyline):
-    """Return the distance from each point x to the polyline (exact, point-segment)."""
-    a, d = polyline[:-1], np.diff(polyline, axis=0)
-    t = np.clip(np.einsum("nsj,sj->ns", x[:, None] - a, d) / np.maximum((d * d).sum(1), 1e-300), 0, 1)
-    return np.linalg.norm(x[:, None] - (a + t[..., None] * d), axis=2).min(axis=1)
 
 
-def arc_median(points, values):
-    """Return the median of `values` along the polyline by arc length (not by sample)."""
-    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    return float(np.median(np.interp(np.linspace(0, s[-1], 4001), s, values)))
 
 
 def compare_with_vmtk(data_dir, model):
@@ -244,3 +236,10 @@ def test_cli_refuses_a_surface_with_one_opening(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2, err
     assert "open end" in err and not (tmp_path / "cl.vtp").exists()
+
+
+def test_centerline_fit_measures_on_a_known_polyline():
+    line = np.array([[0.0, 0, 0], [10, 0, 0], [10, 10, 0]])
+    x = np.array([[5.0, 3, 0], [12, 5, 0], [-4, 3, 0]])
+    np.testing.assert_allclose(distance_to_polyline(x, line), [3, 2, 5])
+    assert arc_median(line, np.array([1.0, 3.0, 100.0])) == pytest.approx(3.0, abs=0.02)
