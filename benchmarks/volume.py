@@ -21,7 +21,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
@@ -33,25 +32,11 @@ REMESH_FACTOR = {"cerebral_aneurysm": 0.7}
 def prepared(model: dict):
     """Return the capped, outward, remeshed surface of a manifest model (target edge = REMESH_FACTOR
     × mean input edge)."""
-    import pymeshlab
+    sys.path.insert(0, str(ROOT / "tests"))
+    from volume_fixtures import pymeshlab_capped
 
-    from vascfem.capping import cap_openings
-    from vascfem.model import Surface
-    from vascfem.openings import assign_caps, find_openings
-    from vascfem.surface_io import read_surface
-    from vascfem.topology import signed_volume, unique_edges
-
-    s = read_surface(DATA / model["surfaces"][0]["file"], scale=model["scale_to_mm"])
-    e, _ = unique_edges(s.triangles)
-    length = REMESH_FACTOR.get(model["id"], 1.0) * np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
-    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
-    r = Surface(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
-    capped = cap_openings(r, assign_caps(find_openings(r)), warn=lambda message: None)
-    if signed_volume(capped.points, capped.triangles) < 0:
-        capped = Surface(capped.points, capped.triangles[:, ::-1], capped.ids)
-    return capped
+    return pymeshlab_capped(DATA / model["surfaces"][0]["file"], model["scale_to_mm"],
+                            REMESH_FACTOR.get(model["id"], 1.0))
 
 
 def pipeline_prepared(model: dict):

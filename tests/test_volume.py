@@ -12,7 +12,7 @@ from vascfem.model import Surface
 from vascfem.topology import signed_volume, triangle_areas
 from vascfem.volume import boundary_faces, build_volume, run_tetgen, tet_volumes, wedge_volumes
 
-from volume_fixtures import bent_tube, bifurcation, cylinder
+from volume_fixtures import bent_tube, bifurcation, cylinder, pymeshlab_capped
 
 
 def sorted_rows(a):
@@ -125,25 +125,8 @@ def test_bad_input_is_refused_with_a_clear_error():
 
 def prepared_vessel(data_dir, manifest, model, coarsen):
     """Return the capped, outward, isotropically remeshed surface of a shared model."""
-    import pymeshlab
-
-    from vascfem.capping import cap_openings
-    from vascfem.openings import assign_caps, find_openings
-    from vascfem.surface_io import read_surface
-    from vascfem.topology import unique_edges
-
     m = manifest[model]
-    s = read_surface(data_dir / m["surfaces"][0]["file"], scale=m["scale_to_mm"])
-    e, _ = unique_edges(s.triangles)
-    length = coarsen * np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
-    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
-    r = Surface(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
-    capped = cap_openings(r, assign_caps(find_openings(r)), warn=lambda message: None)
-    if signed_volume(capped.points, capped.triangles) < 0:
-        capped = Surface(capped.points, capped.triangles[:, ::-1], capped.ids)
-    return capped
+    return pymeshlab_capped(data_dir / m["surfaces"][0]["file"], m["scale_to_mm"], coarsen)
 
 
 @pytest.mark.slow

@@ -88,3 +88,26 @@ def bifurcation(radius: float = 1.0, branch: float = 0.7, size: float = 0.2) -> 
         kids = [occ.addCylinder(0, 0, 0, s * 4 * np.sin(0.6), 0, 4 * np.cos(0.6), branch) for s in (1, -1)]
         occ.fuse([(3, parent)], [(3, ball)] + [(3, k) for k in kids])
     return _occ_surface(build, size)
+
+
+def pymeshlab_capped(path, scale: float, edge_factor: float) -> Surface:
+    """Return the surface in `path` remeshed isotropically by pymeshlab (target edge = edge_factor ×
+    its mean edge), capped by vascfem.capping and oriented outward: a stand-in for our own remesher."""
+    import pymeshlab
+
+    from vascfem.capping import cap_openings
+    from vascfem.openings import assign_caps, find_openings
+    from vascfem.surface_io import read_surface
+    from vascfem.topology import unique_edges
+
+    s = read_surface(path, scale=scale)
+    e, _ = unique_edges(s.triangles)
+    length = edge_factor * np.linalg.norm(s.points[e[:, 0]] - s.points[e[:, 1]], axis=1).mean()
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(s.points, s.triangles))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(length), iterations=6)
+    r = Surface(ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix())
+    capped = cap_openings(r, assign_caps(find_openings(r)), warn=lambda message: None)
+    if signed_volume(capped.points, capped.triangles) < 0:
+        capped = Surface(capped.points, capped.triangles[:, ::-1], capped.ids)
+    return capped
