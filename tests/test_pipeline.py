@@ -84,3 +84,25 @@ def test_order_one_without_report_runs_the_jacobian_gate(data_dir, tmp_path, cap
     assert code == 0 and summary["verification"]["by"] == "verification.jacobian suite"
     stats, _ = gmsh_check(out)
     assert all(min_det > 0 for _, min_det in stats.values())
+
+
+def test_mesh_failing_verification_exits_4_and_writes_nothing(data_dir, tmp_path, monkeypatch, capsys):
+    import verification.report as report_module
+
+    real = report_module.build_report
+
+    def failing(*args, **kwargs):
+        report = real(*args, **kwargs)
+        gate = {"name": "jacobian", "passed": False, "rule": "det J > 0", "value": -1.0, "failures": 1,
+                "items": [{"items": "tetra", "index": 7, "location": [1.0, 2.0, 3.0]}]}
+        return {**report, "passed": False, "failed": ["jacobian"], "gates": [gate]}
+
+    monkeypatch.setattr(report_module, "build_report", failing)
+    out, report = tmp_path / "m.msh", tmp_path / "r.json"
+    args = ["mesh", str(data_dir / "abdominal_aorta.stl"), "--order", "1", "--rel", "0.6",
+            "--boundary-layer", "1", "-o", str(out), "--report", str(report)]
+    assert main(args) == 4
+    err = capsys.readouterr().err
+    assert "jacobian" in err and "tetra 7" in err and "--allow-invalid" in err
+    assert not out.exists() and report.is_file()
+    assert main(args + ["--allow-invalid"]) == 0 and out.is_file()
