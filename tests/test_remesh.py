@@ -156,12 +156,24 @@ def test_sphere_to_constant_size_meets_the_quality_goals():
     assert stats["share_f_le_1_2"] >= 0.995 and stats["max_f"] < 2
     assert 0.95 <= stats["edge_ratio_median"] <= 1.05
     assert stats["share_edge_ratio_0_7_1_3"] >= 0.95
-    assert stats["min_valence"] >= 4 and stats["max_valence"] <= 8
+    assert stats["min_valence"] >= 4 and stats["max_valence"] <= 8 and stats["share_valence_6"] >= 0.8
     assert np.abs(np.linalg.norm(out.points, axis=1) - 5.0).max() < 0.1  # on the faceted sphere
     assert Locator(s).closest(out.points).distance.max() < 1e-9
     mesh = _Mesh.from_surface(out, out.point_data["TargetEdgeLength"])
     assert_closed_manifold(mesh)
     assert signed_volume(out.points, out.triangles) > 0
+
+
+def test_coarse_start_raises_the_share_of_valence_6():
+    """Remeshing at 2·L, one Loop level and remeshing at L leaves ≥ 85% valence 6 where a start from the
+    input leaves its dislocations frozen in (≈ 76% on this sphere)."""
+    s = sphere(3000, radius=5.0, seed=1)
+    target = 0.25 + 0.25 * (s.points[:, 2] + 5.0) / 10.0
+    _, two_level = remesh(s, target)
+    _, direct = remesh(s, target, coarse_factor=1.0)
+    assert two_level["share_valence_6"] >= 0.85
+    assert two_level["share_valence_6"] > direct["share_valence_6"] + 0.08
+    assert two_level["share_f_le_1_2"] >= 0.995 and 0.95 <= two_level["edge_ratio_median"] <= 1.05
 
 
 def test_graded_field_is_followed():

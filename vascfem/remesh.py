@@ -6,6 +6,10 @@ One iteration (Botsch–Kobbelt): split edges longer than 1.4·L, collapse edges
 flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
 Iterations stop when each kind of operation touches at most `settled_share` of the vertices
 (the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
+Two levels (`coarse_factor` c = 2): the iterations first run from T0 to the target c·L, that mesh
+gets one Loop subdivision (every new vertex has valence 6) and is projected onto T0, and the
+iterations run again to L. Started from T0 directly, the collapses leave 5–7 dislocations that
+flips cannot remove (≈ 76% valence 6); the subdivided coarse mesh keeps c⁻² of them (≈ 92%).
 L is the target edge length, read from the sizing field on T0 through the locator. Points move
 only on the reference triangles of their own entity (wall on the wall, a cap in its plane); rim
 vertices (where two entities meet) move only along the original rim polyline; edges between
@@ -23,6 +27,7 @@ from . import remesh_kernels as K
 from .errors import BadInputError, MeshingError
 from .locator import Locator
 from .model import Surface
+from .subdivision import loop_subdivide
 from .topology import frobenius_aspect_ratio, triangle_areas, unique_edges
 
 MAX_TRIANGLES = 20_000_000
@@ -32,6 +37,7 @@ DEFAULTS = dict(
     split_ratio=1.4,
     collapse_ratio=0.8,
     valence_collapse_ratio=1.0,
+    coarse_factor=2.0,
     max_iterations=20,
     settled_share=0.002,
     flip_sweeps=4,
@@ -58,11 +64,35 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     p = {**DEFAULTS, **params}
     edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
     t_start = time.perf_counter()
-    projector = _Projector(reference, edge_length)
-    mesh = _Mesh.from_surface(reference, edge_length)
+    locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
-    history = []
+    coarse_history = []
+    if p["coarse_factor"] > 1:
+        coarse_length = p["coarse_factor"] * edge_length
+        mesh = _Mesh.from_surface(reference, coarse_length)
+        coarse_history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
+        start = loop_subdivide(mesh.surface(), 1)
+        mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])
+        projector = _Projector(reference, edge_length, locator)
+        projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
+    else:
+        mesh = _Mesh.from_surface(reference, edge_length)
+        projector = _Projector(reference, edge_length, locator)
+    history = _iterate(mesh, projector, p, cos_turn)
+    surface = mesh.surface()
+    seconds = time.perf_counter() - t_start
+    stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
+    stats.update(seconds=seconds, iterations=len(history), operations=history,
+                 coarse_iterations=len(coarse_history),
+                 max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
+    return surface, stats
+
+
+def _iterate(mesh: "_Mesh", projector: "_Projector", p: dict, cos_turn: float) -> list[dict]:
+    """Run split / collapse / flip / relax iterations until settled, then the final relaxations;
+    return the operation counts of each iteration."""
     K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 1000)
+    history = []
     for iteration in range(p["max_iterations"]):
         ops = dict(split=mesh.split(p["split_ratio"]))
         projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
@@ -78,12 +108,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     for _ in range(p["final_relaxations"]):
         K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
         _relax(mesh, projector, p["relax_step"], cos_turn)
-    surface = mesh.surface()
-    seconds = time.perf_counter() - t_start
-    stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
-    stats.update(seconds=seconds, iterations=len(history), operations=history,
-                 max_distance_to_reference=float(projector.locator.closest(surface.points).distance.max()))
-    return surface, stats
+    return history
 
 
 def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.ndarray:
@@ -214,13 +239,7 @@ class _Mesh:
 
     def entity_of_vertices(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the smallest and largest entity id of the triangles at each vertex."""
-        T, ids = self.T[: self.nt][self.TA[: self.nt]], self.TID[: self.nt][self.TA[: self.nt]]
-        lo = np.full(self.nv, np.iinfo(np.int32).max, dtype=np.int32)
-        hi = np.full(self.nv, np.iinfo(np.int32).min, dtype=np.int32)
-        rep = np.repeat(ids, 3)
-        np.minimum.at(lo, T.ravel(), rep)
-        np.maximum.at(hi, T.ravel(), rep)
-        return lo, hi
+        return K.entity_range(self.T, self.TID, self.TA, self.nv_nt)
 
     def surface(self) -> Surface:
         """Return the compacted working mesh as a Surface with point data TargetEdgeLength."""
@@ -230,16 +249,18 @@ class _Mesh:
 
 def vertex_kinds(surface: Surface) -> np.ndarray:
     """Return FREE / RIM / FIXED per point: how many distinct entity ids its triangles have (1, 2, ≥ 3)."""
-    pairs = np.unique(np.stack([surface.triangles.ravel(), np.repeat(surface.ids, 3)], axis=1), axis=0)
-    count = np.bincount(pairs[:, 0], minlength=surface.n_points)
+    ids = surface.ids.astype(np.int64)
+    span = int(ids.max() - ids.min()) + 1 if len(ids) else 1
+    pairs = np.unique(surface.triangles.astype(np.int64).ravel() * span + np.repeat(ids - ids.min(), 3))
+    count = np.bincount(pairs // span, minlength=surface.n_points)
     return np.select([count <= 1, count == 2], [K.FREE, K.RIM], K.FIXED).astype(np.int8)
 
 
 class _Projector:
     """Projection onto T0: free points onto their entity's triangles, rim points onto their rim polyline."""
 
-    def __init__(self, reference: Surface, edge_length: np.ndarray):
-        self.locator = Locator(reference)
+    def __init__(self, reference: Surface, edge_length: np.ndarray, locator: Locator):
+        self.locator = locator
         self.edge_length = edge_length
         edges, inverse = unique_edges(reference.triangles)
         tri_of_half = np.repeat(np.arange(reference.n_triangles), 3)

@@ -193,7 +193,8 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
                  min_valence, max_valence):
     """Return whether removing a into b (along half-edge h = a→b, b keeps its place) keeps the mesh valid.
 
-    Refused: a FIXED, a RIM unless h is a rim edge towards a rim vertex, a non-manifold result
+    Refused: a FIXED, a RIM unless h is a rim edge towards a rim vertex whose two opposite vertices
+    are FREE, a non-manifold result
     (link condition), an opposite vertex left with fewer than min_valence edges, b with more than
     max_valence, a triangle normal turning by more than acos(cos_turn), an edge longer than
     ratio_hi·L.
@@ -206,6 +207,8 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
         return False
     c = _dst(T, _nxt(h))
     d = _dst(T, _nxt(g))
+    if rim_edge and (VF[c] != FREE or VF[d] != FREE):
+        return False  # a triangle with three rim vertices: its entity could lose its last triangle at the rim
     if VAL[c] - 1 < min_valence or VAL[d] - 1 < min_valence or VAL[a] + VAL[b] - 4 > max_valence:
         return False
     ka = _ring(a, VH, O, T, ring_a)
@@ -335,89 +338,174 @@ def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
 
 
 @nb.njit(cache=True)
+def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
+    """Return the change of Σ(excess)² over the four vertices if edge h is flipped (2 − 2·(e_a + e_b − e_c − e_d) + 2)."""
+    tid = TID[h // 3]
+    g = O[h]
+    ea = _excess(_org(T, h), tid, VF, VAL, VH, O, T, TID, ring)
+    eb = _excess(_dst(T, h), tid, VF, VAL, VH, O, T, TID, ring)
+    ec = _excess(_dst(T, _nxt(h)), tid, VF, VAL, VH, O, T, TID, ring)
+    ed = _excess(_dst(T, _nxt(g)), tid, VF, VAL, VH, O, T, TID, ring)
+    return 4 - 2 * (ea + eb - ec - ed)
+
+
+@nb.njit(cache=True)
+def _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+    """Return whether edge h may be flipped: inside one entity, no existing opposite edge, no new normal
+    more than acos(cos_turn) from the pair's mean normal, no dihedral angle sharper by more than
+    max_dihedral_change, no vertex left with fewer than 3 edges."""
+    t0 = h // 3
+    if not TA[t0]:
+        return False
+    g = O[h]
+    if TID[t0] != TID[g // 3]:
+        return False
+    a = _org(T, h)
+    b = _dst(T, h)
+    c = _dst(T, _nxt(h))
+    d = _dst(T, _nxt(g))
+    if c == d or VAL[a] <= 3 or VAL[b] <= 3:
+        return False
+    k = _ring(c, VH, O, T, ring)
+    if k < 0:
+        return False
+    for i in range(k):
+        if _dst(T, ring[i]) == d:
+            return False
+    m0, m1, m2 = _normal(P, a, b, c)
+    q0, q1, q2 = _normal(P, b, a, d)
+    s0, s1, s2 = m0 + q0, m1 + q1, m2 + q2
+    n0, n1, n2 = _normal(P, a, d, c)
+    r0, r1, r2 = _normal(P, d, b, c)
+    if _cos(n0, n1, n2, s0, s1, s2) < cos_turn or _cos(r0, r1, r2, s0, s1, s2) < cos_turn:
+        return False
+    old_dihedral = np.arccos(min(1.0, max(-1.0, _cos(m0, m1, m2, q0, q1, q2))))
+    new_dihedral = np.arccos(min(1.0, max(-1.0, _cos(n0, n1, n2, r0, r1, r2))))
+    return new_dihedral <= old_dihedral + max_dihedral_change
+
+
+@nb.njit(cache=True)
+def _angles_before_after(h, P, T, O):
+    """Return the cosines of the largest angle of the pair at edge h before and after its flip."""
+    g = O[h]
+    a = _org(T, h)
+    b = _dst(T, h)
+    c = _dst(T, _nxt(h))
+    d = _dst(T, _nxt(g))
+    old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
+    new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
+    return old, new
+
+
+@nb.njit(cache=True)
+def _flip(h, VAL, VH, T, O):
+    """Flip edge h: triangles (a, b, c), (b, a, d) become (c, a, d), (d, b, c); the new edge c–d is
+    half-edge 3·t0 + 2."""
+    g = O[h]
+    t0 = h // 3
+    t1 = g // 3
+    a = _org(T, h)
+    b = _dst(T, h)
+    c = _dst(T, _nxt(h))
+    d = _dst(T, _nxt(g))
+    o_bc, o_ca, o_ad, o_db = O[_nxt(h)], O[_prv(h)], O[_nxt(g)], O[_prv(g)]
+    T[t0, 0], T[t0, 1], T[t0, 2] = c, a, d
+    T[t1, 0], T[t1, 1], T[t1, 2] = d, b, c
+    _twin(O, 3 * t0, o_ca)
+    _twin(O, 3 * t0 + 1, o_ad)
+    _twin(O, 3 * t0 + 2, 3 * t1 + 2)
+    _twin(O, 3 * t1, o_db)
+    _twin(O, 3 * t1 + 1, o_bc)
+    VH[a] = 3 * t0 + 1
+    VH[b] = 3 * t1 + 1
+    VH[c] = 3 * t0
+    VH[d] = 3 * t1
+    VAL[a] -= 1
+    VAL[b] -= 1
+    VAL[c] += 1
+    VAL[d] += 1
+
+
+@nb.njit(cache=True)
 def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
     """Flip edges that lower the sum of squared valence excesses (`_excess`) over their four vertices
     without making an angle over 120° (or, if use_angles, that lower the largest angle of the pair and raise that sum by at most
     valence_slack, or by any amount when that angle is over 120°); return the number of flips.
 
-    Refused: edges between entities, an existing opposite edge, a new triangle normal more than
-    acos(cos_turn) from the old pair's mean normal, a dihedral angle sharper by more than
-    max_dihedral_change (radians), a vertex left with fewer than 3 edges.
+    Refused: what `_flippable` refuses.
     """
     ring = np.empty(MAX_RING, np.int64)
     flips = 0
     for h in range(3 * n[1]):
-        t0 = h // 3
-        if not TA[t0]:
+        if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
             continue
-        g = O[h]
-        if h > g:
+        change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+        if not use_angles and change >= 0:
             continue
-        t1 = g // 3
-        if TID[t0] != TID[t1]:
-            continue
-        a = _org(T, h)
-        b = _dst(T, h)
-        c = _dst(T, _nxt(h))
-        d = _dst(T, _nxt(g))
-        if c == d or VAL[a] <= 3 or VAL[b] <= 3:
-            continue
-        tid = TID[t0]
-        ea = _excess(a, tid, VF, VAL, VH, O, T, TID, ring)
-        eb = _excess(b, tid, VF, VAL, VH, O, T, TID, ring)
-        ec = _excess(c, tid, VF, VAL, VH, O, T, TID, ring)
-        ed = _excess(d, tid, VF, VAL, VH, O, T, TID, ring)
-        before = ea * ea + eb * eb + ec * ec + ed * ed
-        after = (ea - 1) ** 2 + (eb - 1) ** 2 + (ec + 1) ** 2 + (ed + 1) ** 2
-        if not use_angles and after >= before:
-            continue
-        old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
-        new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
+        old, new = _angles_before_after(h, P, T, O)
         if use_angles:
             if new <= old + 1e-6:
                 continue
-            if after > before + valence_slack and old > OBTUSE_COS:
+            if change > valence_slack and old > OBTUSE_COS:
                 continue
         elif new < OBTUSE_COS and new < old:
             continue
-        k = _ring(c, VH, O, T, ring)
-        if k < 0:
+        if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
             continue
-        exists = False
-        for i in range(k):
-            if _dst(T, ring[i]) == d:
-                exists = True
-        if exists:
-            continue
-        m0, m1, m2 = _normal(P, a, b, c)
-        q0, q1, q2 = _normal(P, b, a, d)
-        s0, s1, s2 = m0 + q0, m1 + q1, m2 + q2
-        n0, n1, n2 = _normal(P, a, d, c)
-        r0, r1, r2 = _normal(P, d, b, c)
-        if _cos(n0, n1, n2, s0, s1, s2) < cos_turn or _cos(r0, r1, r2, s0, s1, s2) < cos_turn:
-            continue
-        old_dihedral = np.arccos(min(1.0, max(-1.0, _cos(m0, m1, m2, q0, q1, q2))))
-        new_dihedral = np.arccos(min(1.0, max(-1.0, _cos(n0, n1, n2, r0, r1, r2))))
-        if new_dihedral > old_dihedral + max_dihedral_change:
-            continue
-        o_bc, o_ca, o_ad, o_db = O[_nxt(h)], O[_prv(h)], O[_nxt(g)], O[_prv(g)]
-        T[t0, 0], T[t0, 1], T[t0, 2] = c, a, d
-        T[t1, 0], T[t1, 1], T[t1, 2] = d, b, c
-        _twin(O, 3 * t0, o_ca)
-        _twin(O, 3 * t0 + 1, o_ad)
-        _twin(O, 3 * t0 + 2, 3 * t1 + 2)
-        _twin(O, 3 * t1, o_db)
-        _twin(O, 3 * t1 + 1, o_bc)
-        VH[a] = 3 * t0 + 1
-        VH[b] = 3 * t1 + 1
-        VH[c] = 3 * t0
-        VH[d] = 3 * t1
-        VAL[a] -= 1
-        VAL[b] -= 1
-        VAL[c] += 1
-        VAL[d] += 1
+        _flip(h, VAL, VH, T, O)
         flips += 1
     return flips
+
+
+@nb.njit(cache=True)
+def _quad_edges(h, T, O, out):
+    """Fill out[:4] with the four outer edges of the pair of triangles at the (just flipped) edge h."""
+    g = O[h]
+    out[0], out[1], out[2], out[3] = _nxt(h), _prv(h), _nxt(g), _prv(g)
+
+
+@nb.njit(cache=True)
+def dislocation_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change):
+    """Glide valence defects into each other: flip an edge whose flip leaves Σ(excess)² unchanged when
+    one of the four edges around the flipped pair can then be flipped to lower it; return the pairs done.
+
+    A 5–7 pair (a dislocation) moves by one such neutral flip; two that meet annihilate in the second
+    flip. Both flips must pass `_flippable` and not make an angle over 120°.
+    """
+    ring = np.empty(MAX_RING, np.int64)
+    quad = np.empty(4, np.int64)
+    pairs = 0
+    for h in range(3 * n[1]):
+        if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
+            continue
+        if _valence_change(h, VF, VAL, VH, O, T, TID, ring) != 0:
+            continue
+        old, new = _angles_before_after(h, P, T, O)
+        if new < OBTUSE_COS and new < old:
+            continue
+        if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+            continue
+        t0 = h // 3
+        _flip(h, VAL, VH, T, O)
+        e = 3 * t0 + 2
+        _quad_edges(e, T, O, quad)
+        done = False
+        for i in range(4):
+            q = O[quad[i]] if O[quad[i]] < quad[i] else quad[i]
+            if TID[q // 3] != TID[O[q] // 3] or _valence_change(q, VF, VAL, VH, O, T, TID, ring) >= 0:
+                continue
+            old2, new2 = _angles_before_after(q, P, T, O)
+            if new2 < OBTUSE_COS and new2 < old2:
+                continue
+            if _flippable(q, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+                _flip(q, VAL, VH, T, O)
+                done = True
+                break
+        if done:
+            pairs += 1
+        else:
+            _flip(e, VAL, VH, T, O)
+    return pairs
 
 
 @nb.njit(cache=True)
@@ -496,6 +584,20 @@ def turned_triangles(P_old, P_new, T, TA, n, cos_turn):
         if o0 != 0.0 or o1 != 0.0 or o2 != 0.0:
             bad[t] = _cos(o0, o1, o2, n0, n1, n2) < cos_turn
     return bad
+
+
+@nb.njit(cache=True)
+def entity_range(T, TID, TA, n):
+    """Return (lo, hi): the smallest and largest entity id of the alive triangles at each vertex."""
+    lo = np.full(n[0], np.iinfo(np.int32).max, np.int32)
+    hi = np.full(n[0], np.iinfo(np.int32).min, np.int32)
+    for t in range(n[1]):
+        if TA[t]:
+            for k in range(3):
+                v = T[t, k]
+                lo[v] = min(lo[v], TID[t])
+                hi[v] = max(hi[v], TID[t])
+    return lo, hi
 
 
 @nb.njit(cache=True)
