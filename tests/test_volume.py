@@ -9,10 +9,10 @@ import pytest
 from vascfem.boundary_layer import wedge_jacobian_lower_bound
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import Surface
-from vascfem.topology import signed_volume, triangle_areas
+from vascfem.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.volume import boundary_faces, build_volume, run_tetgen, tet_volumes, wedge_volumes
 
-from volume_fixtures import bent_tube, bifurcation, cylinder, pymeshlab_capped
+from volume_fixtures import bent_tube, bifurcation, cylinder, graded_cylinder, pymeshlab_capped
 
 
 def sorted_rows(a):
@@ -94,6 +94,31 @@ def test_no_layer_gives_an_all_tet_mesh_on_the_input_surface():
     assert_valid_mesh(mesh, surface, 0)
     assert np.array_equal(mesh.points[:surface.n_points], surface.points)
     assert sorted_rows(mesh.block("triangle").data).tolist() == sorted_rows(surface.triangles).tolist()
+
+
+def test_core_follows_the_local_surface_edge_length():
+    """A tube whose wall edges grow 3x from one end to the other: the core tets away from the wall
+    are about 2x shorter at the fine end than at the coarse end (under one global size bound they
+    would be alike), and at both ends their edges are 1.0-1.6x the size volume_factor x the nearest
+    surface point's mean edge length (TetGen's size bounds the circumradius; median 1.27x)."""
+    from scipy.spatial import cKDTree
+
+    surface = graded_cylinder(radius=1.0, length=4.0, fine=0.12, coarse=0.36)
+    mesh, _ = build_volume(surface, n_layers=3, volume_factor=0.8)
+    tets = mesh.block("tetra")
+    p = mesh.points[tets.data[tets.tags == 1]]
+    centre = p.mean(axis=1)
+    edge = np.linalg.norm(p[:, [0, 0, 0, 1, 1, 2]] - p[:, [1, 2, 3, 2, 3, 3]], axis=2).mean(axis=1)
+    edges, _ = unique_edges(surface.triangles)
+    length = np.linalg.norm(surface.points[edges[:, 0]] - surface.points[edges[:, 1]], axis=1)
+    local_h = (np.bincount(edges.ravel(), np.repeat(length, 2), surface.n_points)
+               / np.bincount(edges.ravel(), minlength=surface.n_points))
+    ratio = edge / (0.8 * local_h[cKDTree(surface.points).query(centre)[1]])
+    inside = np.hypot(centre[:, 0], centre[:, 1]) < 0.6
+    fine, coarse = inside & (centre[:, 2] < 1.0), inside & (centre[:, 2] > 3.0)
+    assert np.median(edge[fine]) < 0.6 * np.median(edge[coarse])
+    for end in (fine, coarse):
+        assert 1.0 < np.median(ratio[end]) < 1.6
 
 
 def test_tetgen_crash_and_hang_become_meshing_errors():

@@ -9,17 +9,23 @@ from vascfem.model import Surface
 from vascfem.topology import signed_volume
 
 
-def _occ_surface(build, size: float) -> Surface:
+def _occ_surface(build, size: float, size_at=None) -> Surface:
     """Return the boundary of the OCC volume made by build(): planar faces are caps (ids 2, 3, ... in
-    face order), all other faces the wall (id 1); triangles oriented outward."""
+    face order), all other faces the wall (id 1); triangles oriented outward. Edge length `size`, or
+    size_at(x, y, z) when given."""
     gmsh.initialize(["-noenv"])
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("fixture")
         build(gmsh.model.occ)
         gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMin", size)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        if size_at is None:
+            gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+            gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+        else:
+            gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+            gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+            gmsh.model.mesh.setSizeCallback(lambda dim, tag, x, y, z, lc: size_at(x, y, z))
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()
@@ -73,6 +79,13 @@ def _orient_pieces(pieces: list[np.ndarray]) -> list[np.ndarray]:
 def cylinder(radius: float = 1.0, length: float = 4.0, size: float = 0.25) -> Surface:
     """Return a capped straight tube along z."""
     return _occ_surface(lambda occ: occ.addCylinder(0, 0, 0, 0, 0, length, radius), size)
+
+
+def graded_cylinder(radius: float = 1.0, length: float = 4.0, fine: float = 0.12, coarse: float = 0.36) -> Surface:
+    """Return a capped tube along z whose edge length grows linearly from `fine` at z = 0 to `coarse`
+    at z = length."""
+    return _occ_surface(lambda occ: occ.addCylinder(0, 0, 0, 0, 0, length, radius), fine,
+                        lambda x, y, z: fine + (coarse - fine) * min(max(z / length, 0.0), 1.0))
 
 
 def bent_tube(radius: float = 0.5, bend: float = 2.0, size: float = 0.15) -> Surface:

@@ -1,12 +1,18 @@
 """The linear volume mesh: prism boundary layer + TetGen core, with the checks that make it trusted.
 
-TetGen runs in a child Python process, so a crash (segfault) or a hang on a bad surface becomes a
-MeshingError and never takes the caller down. Switches: `pq1.414/10o/165YT1e-8` (radius-edge ratio
-1.414, min dihedral 10°, max dihedral 165° in the optimisation, surface kept: no Steiner points on
-it) plus a volume bound `a` = the volume of a regular tet of edge volume_factor × the largest local
-surface edge length. (TetGen's point metrics
-`-m` need a background mesh, and loading one crashes the `tetgen` 0.8 wrapper, so the size in the
-interior follows the surface by TetGen's own grading under that bound.)
+TetGen (MeshPy's build of TetGen 1.6) runs in a child Python process, so a crash (segfault) or a
+hang on a bad surface becomes a MeshingError and never takes the caller down. Switches:
+`pq1.414/10o/165YT1e-8m` (radius-edge ratio 1.414, min dihedral 10°, max dihedral 165° in the
+optimisation, surface kept: no Steiner points on it) with a size per surface point (`-m`, TetGen's
+point metric) = volume_factor × the mean length of its surface edges. TetGen splits a tetrahedron
+whose circumradius exceeds the size at one of its vertices and gives each point it inserts the size
+interpolated from the tetrahedron it falls in, so the core follows the local wall size and grades
+between walls of different sizes. Measured on the five shared models, the core edges come out at a
+median of 1.27 × the size (p10–p90 1.0–1.55), the same near the wall and in the middle: with the
+default 0.8 the core edges match the local surface edges (median 1.02 ×).
+(The `tetgen` package, TetGen 1.6.0 behind pyvista's wrapper, only takes the sizes as a background
+mesh, and that path segfaults in its "Interpolating mesh size" step on every shared model, even
+with a single background tetrahedron around the surface; pyvista/tetgen issue 65.)
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from .model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
 from .prism_split import split_quads, split_wedges
 from .topology import signed_volume, unique_edges
 
-TETGEN_SWITCHES = "pq1.414/10o/165YT1e-8"
+TETGEN_SWITCHES = "pq1.414/10o/165YT1e-8m"
 VOLUME_TOLERANCE = 1e-6
 """Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
 that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
@@ -112,8 +118,10 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     """Return (nodes, tets) of TetGen on the closed surface: nodes[:k] are the k used surface points
     in increasing id order, tets positive; the boundary faces are exactly the input triangles.
 
-    Raises BadInputError when the surface self-intersects (tested unless `check` is False because
-    the caller has just tested it), MeshingError when TetGen fails, crashes or exceeds `timeout` s.
+    Each surface point gets the size volume_factor × the mean length of its surface edges (used by
+    the `m` switch). Raises BadInputError when the surface self-intersects (tested unless `check` is
+    False because the caller has just tested it), MeshingError when TetGen fails, crashes or exceeds
+    `timeout` s.
     """
     if check:
         check_no_self_intersections(surface)
@@ -123,9 +131,7 @@ def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float 
     edges, _ = unique_edges(tri)
     h = np.linalg.norm(pts[edges[:, 0]] - pts[edges[:, 1]], axis=1)
     local_h = np.bincount(edges.ravel(), np.repeat(h, 2), len(pts)) / np.bincount(edges.ravel(), minlength=len(pts))
-    max_volume = (volume_factor * local_h.max()) ** 3 / (6.0 * np.sqrt(2.0))
-    bound = np.format_float_positional(max_volume, precision=6, unique=False, fractional=False, trim="-")
-    nodes, tets, faces = run_tetgen(pts, tri, f"{switches}a{bound}", timeout)
+    nodes, tets, faces = run_tetgen(pts, tri, switches, timeout, sizes=volume_factor * local_h)
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError("TetGen changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -146,16 +152,19 @@ def _face_keys(faces: np.ndarray) -> np.ndarray:
     return s[np.lexsort(s.T[::-1])]
 
 
-def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout: float):
+def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout: float,
+               sizes: np.ndarray | None = None):
     """Return (nodes, tets, boundary faces) of TetGen run in a child Python process.
 
-    The arrays travel through .npz files in a temporary folder (also the child's working folder,
-    where TetGen may dump files); a crash, a hang past `timeout` or a TetGen exception in the
-    child becomes a MeshingError here, naming where TetGen found the surface crossing itself.
+    `sizes`: one per point, TetGen's point metrics (the `m` switch uses them). The arrays travel
+    through .npz files in a temporary folder (also the child's working folder, where TetGen may dump
+    files); a crash, a hang past `timeout` or a TetGen exception in the child becomes a
+    MeshingError here, naming where TetGen found the surface crossing itself.
     """
     with tempfile.TemporaryDirectory(prefix="vascfem-tetgen-") as folder:
         source, result, log = Path(folder) / "in.npz", Path(folder) / "out.npz", Path(folder) / "tetgen.log"
-        np.savez(source, points=points, triangles=triangles.astype(np.int32), switches=switches)
+        arrays = {} if sizes is None else {"sizes": np.asarray(sizes, dtype=np.float64)}
+        np.savez(source, points=points, triangles=triangles.astype(np.int32), switches=switches, **arrays)
         command = [sys.executable, "-m", "vascfem.tetgen_child", folder]
         package_root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}

@@ -38,7 +38,7 @@ NODE_ORDER = "internal = Gmsh MSH 4.1 (vascfem.elements; permutations in exporte
 def _versions() -> dict[str, str]:
     """Return the versions of vascfem and the libraries that shaped the mesh."""
     out = {}
-    for name in ("vascfem", "numpy", "scipy", "gmsh", "tetgen", "vtk", "h5py"):
+    for name in ("vascfem", "numpy", "scipy", "gmsh", "meshpy", "vtk", "h5py"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
