@@ -12,6 +12,7 @@ from vascfem.boundary_layer import (
     wedge_jacobian_lower_bound,
 )
 from vascfem.errors import BadInputError, MeshingError
+from vascfem.intersections import first_hits
 from vascfem.model import CellBlock, Surface
 from vascfem.prism_split import split_quads, split_wedges
 from vascfem.volume import boundary_faces, tet_volumes, wedge_volumes
@@ -94,6 +95,42 @@ def test_cylinder_layer_columns_radial_and_caps_in_plane(tube):
     first = np.linalg.norm(layer.points[top] - layer.points[layer.wedges[:len(layer.wedges) // 3, :3]], axis=2)
     total = layer.report["bl_mean_thickness"]
     assert np.median(first) == pytest.approx(layer_fractions(3, 0.75)[0] * total, rel=0.1)
+
+
+def test_first_hits_of_rays_agree_with_testing_every_triangle(tube):
+    """Rays from the tube's wall vertices (inward, and in random directions) hit the first triangle
+    not at their own vertex that testing all triangles finds; in the tube of radius 1 a ray along
+    the inward radius meets the opposite wall at t ≈ 2."""
+    wall = tube.triangles[tube.ids == 1]
+    verts = np.unique(wall)
+    verts = verts[np.abs(tube.points[verts, 2] - 1.5) < 1.4]  # not on the rims: no rays grazing a cap edge
+    start = tube.points[verts]
+    inward = -start * [1, 1, 0]
+    inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+    rng = np.random.default_rng(3)
+    anywhere = rng.normal(size=start.shape)
+    anywhere /= np.linalg.norm(anywhere, axis=1, keepdims=True)
+    p = tube.points[wall]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    for direction, length in ((inward, 2.5), (inward, 1.5), (anywhere, 1.0), (anywhere, 5.0)):
+        got = first_hits(tube.points, wall, start, direction, verts, np.full(len(verts), length))
+        want = np.full(len(verts), np.inf)
+        for r in range(len(verts)):  # Möller–Trumbore against every triangle
+            pv = np.cross(direction[r], e2)
+            det = np.einsum("ij,ij->i", e1, pv)
+            tv = start[r] - p[:, 0]
+            qv = np.cross(tv, e1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / det
+                u, v, t = np.einsum("ij,ij->i", tv, pv) * inv, qv @ direction[r] * inv, np.einsum("ij,ij->i", e2, qv) * inv
+            ok = ((np.abs(det) > 1e-9 * np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)) & (u >= 0)
+                  & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= length) & (wall != verts[r]).all(axis=1))
+            want[r] = t[ok].min() if ok.any() else np.inf
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+        if direction is inward:
+            assert np.isfinite(got).all() if length > 2 else np.isinf(got).all()
+            if length > 2:
+                assert np.allclose(got[np.abs(start[:, 2] - 1.5) < 1.0], 2.0, atol=0.02)
 
 
 def test_thin_tube_reduces_the_layer_locally_and_reports_it():

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
-from scipy.spatial import cKDTree
 
 from .errors import BadInputError, MeshingError
+from .intersections import first_hits, self_intersections
 from .model import WALL_ID, Surface
 from .topology import edge_valence, signed_volume, triangle_normals, unique_edges
 
@@ -83,7 +83,7 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     d = smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, smoothing)
     h = mean_edge_length(x, edges, pe, len(verts))
     nominal = thickness * h
-    reach = ray_distance(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
+    reach = first_hits(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
     total = graded(np.minimum(nominal, OPPOSITE_WALL_FRACTION * reach), pe)
     near_wall = total < nominal * (1.0 - 1e-12)
 
@@ -141,8 +141,6 @@ def _check_fit(factor: np.ndarray, min_factor: float, where: np.ndarray) -> None
 
 def check_no_self_intersections(surface: Surface) -> None:
     """Raise BadInputError when two triangles of the surface cross each other."""
-    from .intersections import self_intersections
-
     crossing = self_intersections(surface)
     if len(crossing):
         where = surface.points[surface.triangles[crossing[0, 0]]].mean(axis=0)
@@ -157,8 +155,8 @@ def check_closed(surface: Surface) -> None:
     if len(open_edges):
         raise BadInputError(f"surface is not closed: {len(open_edges)} edges without exactly two triangles, "
                             f"e.g. at {np.round(surface.points[open_edges[0, 0]], 4).tolist()}; cap the openings first")
-    half = np.stack([surface.triangles, np.roll(surface.triangles, -1, axis=1)], axis=2).reshape(-1, 2)
-    _, count = np.unique(half, axis=0, return_counts=True)
+    half = np.stack([surface.triangles, np.roll(surface.triangles, -1, axis=1)], axis=2).reshape(-1, 2).astype(np.int64)
+    _, count = np.unique(half[:, 0] * surface.n_points + half[:, 1], return_counts=True)
     if (count > 1).any():
         raise BadInputError(f"surface orientation is inconsistent: {int((count > 1).sum())} edges run the same way "
                             "in both their triangles; reorient the triangles consistently")
@@ -203,18 +201,20 @@ def layer_fractions(n_layers: int, ratio: float) -> np.ndarray:
 def smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, iterations) -> np.ndarray:
     """Return the unit inward directions per wall vertex: area-weighted normals, Laplacian smoothed,
     rim directions projected into their cap plane."""
-    n = np.zeros((len(verts), 3))
-    tn = triangle_normals(x, wall_tri)
-    for k in range(3):
-        np.add.at(n, pos[wall_tri[:, k]], -tn)
-    d = _in_plane(_unit(n), rim, rim_normal)
-    deg = np.bincount(pe.ravel(), minlength=len(verts))[:, None]
+    nv = len(verts)
+    corner = pos[wall_tri].ravel()
+    tn = np.repeat(-triangle_normals(x, wall_tri), 3, axis=0)
+    d = _in_plane(_unit(_sum_at(corner, tn, nv)), rim, rim_normal)
+    deg = np.bincount(pe.ravel(), minlength=nv)[:, None]
+    ends, starts = np.concatenate([pe[:, 0], pe[:, 1]]), np.concatenate([pe[:, 1], pe[:, 0]])
     for _ in range(iterations):
-        s = np.zeros_like(d)
-        np.add.at(s, pe[:, 0], d[pe[:, 1]])
-        np.add.at(s, pe[:, 1], d[pe[:, 0]])
-        d = _in_plane(_unit(0.5 * d + 0.5 * s / deg), rim, rim_normal)
+        d = _in_plane(_unit(0.5 * d + 0.5 * _sum_at(ends, d[starts], nv) / deg), rim, rim_normal)
     return d
+
+
+def _sum_at(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Return the (n, 3) sums of the rows of values per index (np.add.at, by bincount)."""
+    return np.stack([np.bincount(index, values[:, k], n) for k in range(3)], axis=1)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -247,57 +247,6 @@ def graded(total: np.ndarray, pe: np.ndarray, max_sweeps: int = 50) -> np.ndarra
             break
         total = limit
     return total
-
-
-def ray_distance(x, wall_tri, origin, direction, verts, length, chunk: int = 400_000) -> np.ndarray:
-    """Return per ray the distance to the first wall triangle not incident to its vertex hit within
-    `length`, inf when none (Möller–Trumbore over candidates near samples along the ray).
-
-    Triangles are binned by size R = r_min·2^k (r = centroid-to-corner distance ≤ R); for each bin,
-    samples every R along each ray find every triangle of the bin the ray can cross: its centroid
-    lies within 1.5·R of some sample. Bins keep graded meshes from paying for their coarsest part.
-    """
-    p = x[wall_tri]
-    centre = p.mean(axis=1)
-    r = np.linalg.norm(p - centre[:, None], axis=2).max(axis=1)
-    r_min = r.min()
-    size_bin = np.ceil(np.log2(np.maximum(r / r_min, 1.0))).astype(np.int64)
-    keys = []
-    for k in np.unique(size_bin):
-        members = np.where(size_bin == k)[0]
-        step = r_min * 2.0 ** k
-        steps = np.ceil(length / step).astype(np.int64) + 1
-        ray_of = np.repeat(np.arange(len(origin)), steps)
-        t = (np.arange(len(ray_of)) - np.repeat(np.cumsum(steps) - steps, steps)) * step
-        samples = origin[ray_of] + t[:, None] * direction[ray_of]
-        near = cKDTree(samples).sparse_distance_matrix(cKDTree(centre[members]), 1.5 * step, output_type="ndarray")
-        keys.append(ray_of[near["i"]] * len(wall_tri) + members[near["j"]])
-    key = np.unique(np.concatenate(keys))
-    ray, cand = key // len(wall_tri), key % len(wall_tri)
-    hit = np.full(len(origin), np.inf)
-    for s in range(0, len(ray), chunk):
-        rr, c = ray[s:s + chunk], cand[s:s + chunk]
-        keep = (wall_tri[c] != verts[rr][:, None]).all(axis=1)
-        rr, c = rr[keep], c[keep]
-        np.minimum.at(hit, rr, _ray_triangle(origin[rr], direction[rr], p[c]))
-    return np.where(hit <= length, hit, np.inf)
-
-
-def _ray_triangle(o, d, tri) -> np.ndarray:
-    """Return the ray parameter t > 0 of the hit of o + t·d with each triangle, inf when none."""
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    pv = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, pv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / det
-        tv = o - tri[:, 0]
-        u = np.einsum("ij,ij->i", tv, pv) * inv
-        qv = np.cross(tv, e1)
-        v = np.einsum("ij,ij->i", d, qv) * inv
-        t = np.einsum("ij,ij->i", e2, qv) * inv
-    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
-    ok = (np.abs(det) > 1e-9 * scale) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    return np.where(ok, t, np.inf)
 
 
 def _assemble(x, verts, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of) -> BoundaryLayer:
@@ -363,8 +312,6 @@ def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -
     inverted, shrunk below MIN_INNER_AREA_RATIO or self-intersecting there, or a cap triangle of its
     cap turned over; whether the inner surface self-intersects). rim_cap: cap id per wall vertex,
     0 off the rim. Crossings are looked for only when nothing else is wrong."""
-    from .intersections import self_intersections
-
     nt = len(wall_tri)
     bad_tri = (wedge_jacobian_lower_bound(layer.points, layer.wedges) <= 0).reshape(-1, nt).any(axis=0)
     n0 = triangle_normals(x, wall_tri)

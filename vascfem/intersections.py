@@ -1,102 +1,283 @@
-"""Self-intersections of a triangle surface: candidate pairs from a KD-tree of bounding spheres,
-then sign-of-determinant segment/triangle tests, all vectorised.
+"""Self-intersections of a triangle surface and first hits of rays on it, over a uniform grid of
+the triangles' bounding boxes, in compiled kernels (numba, cached).
 
+Self-intersections: candidate pairs from the grid, then sign-of-determinant segment/triangle tests.
 Two non-coplanar triangles intersect exactly when an edge of one crosses the other (the ends of
 their common segment lie on their edges). A crossing is counted only where the orientation
 signs are strict, so triangles that merely touch at a shared vertex or edge do not count;
 triangles sharing an edge are skipped, and coplanar (to 1e-9 of their size) pairs are not
 crossings: coplanar overlaps are not detected.
+
+Candidates: every triangle is entered in the grid cells its bounding box overlaps (cell = the 90th
+percentile of the boxes' largest side, doubled until there are at most MAX_ENTRIES_PER_TRIANGLE
+entries per triangle); two triangles are a candidate when their boxes overlap, and a pair is tested
+once, in the cell holding the lower corner of the boxes' intersection. Every pair whose boxes
+overlap is tested, so no crossing is missed.
+
+Rays: each walks the grid cells it passes through in order (Amanatides–Woo) and tests the triangles
+entered there (Möller–Trumbore), stopping at the first cell that starts behind its nearest hit.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import numba as nb
 import numpy as np
-from scipy.spatial import cKDTree
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
 
-CHUNK = 200_000
-"""Candidate pairs tested per batch (bounds the memory of the vectorised test)."""
+MAX_ENTRIES_PER_TRIANGLE = 16
+"""Grid cells per triangle on average at most (bounds the memory when a few triangles are huge)."""
+
+
+class BoxGrid(NamedTuple):
+    """Triangle bounding boxes entered in a uniform grid: entry e of triangle owner[e] lies in cell
+    keys[e] = (x·ny + y)·nz + z (sorted), cells of side `cell` from `origin`, shape = (nx, ny, nz)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    keys: np.ndarray
+    owner: np.ndarray
+    shape: np.ndarray
+    origin: np.ndarray
+    cell: float
+
+
+def box_grid(points: np.ndarray, triangles: np.ndarray) -> BoxGrid:
+    """Return the grid of the triangles' bounding boxes (cell = the 90th percentile of the boxes'
+    largest side, doubled until there are at most MAX_ENTRIES_PER_TRIANGLE entries per triangle)."""
+    p = points[triangles]
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    origin = lo.min(axis=0)
+    cell = max(float(np.quantile((hi - lo).max(axis=1), 0.9)), 1e-300)
+    while True:
+        first = np.floor((lo - origin) / cell).astype(np.int64)
+        last = np.floor((hi - origin) / cell).astype(np.int64)
+        span = last - first + 1
+        per = span.prod(axis=1)
+        if per.sum() <= MAX_ENTRIES_PER_TRIANGLE * len(triangles):
+            break
+        cell *= 2.0
+    shape = last.max(axis=0) + 1
+    owner = np.repeat(np.arange(len(triangles)), per)
+    rank = np.arange(len(owner)) - np.repeat(np.cumsum(per) - per, per)
+    sy, sz = span[owner, 1], span[owner, 2]
+    cx, cy, cz = first[owner, 0] + rank // (sy * sz), first[owner, 1] + (rank // sz) % sy, first[owner, 2] + rank % sz
+    keys = (cx * shape[1] + cy) * shape[2] + cz
+    order = np.argsort(keys, kind="stable")
+    return BoxGrid(lo, hi, keys[order], owner[order], shape, origin, cell)
 
 
 def self_intersections(surface) -> np.ndarray:
-    """Return the (k, 2) ids (i < j) of triangle pairs that cross each other."""
-    pairs = candidate_pairs(surface.points, surface.triangles)
-    hits = [pairs[i:i + CHUNK][_pairs_cross(surface.points, surface.triangles, pairs[i:i + CHUNK])]
-            for i in range(0, len(pairs), CHUNK)]
-    return np.concatenate(hits) if hits else np.zeros((0, 2), dtype=np.int64)
-
-
-def candidate_pairs(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Return the (c, 2) pairs i < j whose bounding boxes overlap and that share no edge.
-
-    Found as pairs of bounding spheres (centre = centroid, radius = largest centroid-to-vertex
-    distance) that overlap, then kept where the axis-aligned boxes overlap too.
-    """
+    """Return the (k, 2) ids (i < j) of triangle pairs that cross each other, sorted by (i, j)."""
+    points = np.ascontiguousarray(surface.points, dtype=np.float64)
+    triangles = np.ascontiguousarray(surface.triangles, dtype=np.int64)
     if len(triangles) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    p = points[triangles]
-    centre = p.mean(axis=1)
-    radius = np.linalg.norm(p - centre[:, None], axis=2).max(axis=1)
-    tree = cKDTree(centre)
-    typical = np.quantile(radius, 0.99)
-    pairs = [tree.query_pairs(2.0 * typical, output_type="ndarray")]
-    big = np.where(radius > typical)[0]
-    for i in big:  # the few oversized triangles get their own, wider search
-        near = np.asarray(tree.query_ball_point(centre[i], radius[i] + radius.max()), dtype=np.int64)
-        pairs.append(np.stack([np.full(len(near), i), near], axis=1))
-    pairs = np.sort(np.concatenate(pairs), axis=1)
-    dist = np.linalg.norm(centre[pairs[:, 0]] - centre[pairs[:, 1]], axis=1)
-    pairs = pairs[(dist <= radius[pairs[:, 0]] + radius[pairs[:, 1]]) & (pairs[:, 0] != pairs[:, 1])]
-    key = np.unique(pairs @ np.array([len(triangles), 1]))
-    pairs = np.stack([key // len(triangles), key % len(triangles)], axis=1)
-    lo, hi = p.min(axis=1), p.max(axis=1)
-    boxes = ((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]])).all(axis=1)
-    pairs = pairs[boxes]
-    shared = (triangles[pairs[:, 0]][:, :, None] == triangles[pairs[:, 1]][:, None, :]).sum(axis=(1, 2))
-    return pairs[shared < 2]
+    grid = box_grid(points, triangles)
+    hits = np.empty((len(triangles), 2), dtype=np.int64)
+    found = _crossing_pairs(points, triangles, *grid, hits)
+    if found > len(hits):  # more crossings than triangles: run again with room for all
+        hits = np.empty((found, 2), dtype=np.int64)
+        _crossing_pairs(points, triangles, *grid, hits)
+    hits = hits[:found]
+    return hits[np.lexsort(hits.T[::-1])]
 
 
-def _orient(a, b, c, d) -> np.ndarray:
-    """Return sign of det[b - a, c - a, d - a] (6 × the signed volume of the tetrahedron abcd)."""
-    return np.sign(np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a))
-
-
-def _segments_cross(p, q, a, b, c) -> np.ndarray:
-    """Return whether segment pq crosses triangle abc strictly (ends on opposite sides, inside)."""
-    sides = _orient(a, b, c, p) * _orient(a, b, c, q) < 0
-    s1, s2, s3 = _orient(p, q, a, b), _orient(p, q, b, c), _orient(p, q, c, a)
-    return sides & (s1 != 0) & (s1 == s2) & (s2 == s3)
-
-
-def _pairs_cross(points, triangles, pairs) -> np.ndarray:
-    """Return, per pair, whether an edge of either triangle crosses the other.
-
-    A vertex the two triangles share counts as exactly on the other's plane, and edges through it are
-    not tested (a crossing beyond a shared vertex ends on an opposite edge), so rounding cannot turn
-    a shared corner into a crossing. Pairs with one triangle on one side of the other's plane
-    (touching it at most) are ruled out first.
-    """
-    ia, ib = triangles[pairs[:, 0]], triangles[pairs[:, 1]]
-    ta, tb = points[ia], points[ib]
-    shared_a = (ia[:, :, None] == ib[:, None, :]).any(axis=2)
-    shared_b = (ib[:, :, None] == ia[:, None, :]).any(axis=2)
-    size = np.maximum(np.ptp(ta, axis=1).max(axis=1), np.ptp(tb, axis=1).max(axis=1))
-    apart = np.zeros(len(pairs), dtype=bool)
-    for u, v, v_shared in ((ta, tb, shared_b), (tb, ta, shared_a)):
-        normal = np.cross(u[:, 1] - u[:, 0], u[:, 2] - u[:, 0])
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-        dist = np.einsum("ijk,ik->ij", v - u[:, :1], normal)
-        side = np.where(v_shared | (np.abs(dist) < PLANE_TOL * size[:, None]), 0.0, np.sign(dist))
-        apart |= (side >= 0).all(axis=1) | (side <= 0).all(axis=1)  # touching (a zero) is no crossing
-    keep = ~apart
-    ta, tb, shared_a, shared_b = ta[keep], tb[keep], shared_a[keep], shared_b[keep]
-    hit = np.zeros(len(ta), dtype=bool)
-    for u, v, u_shared in ((ta, tb, shared_a), (tb, ta, shared_b)):
-        for k in range(3):
-            free = ~(u_shared[:, k] | u_shared[:, (k + 1) % 3])
-            hit |= free & _segments_cross(u[:, k], u[:, (k + 1) % 3], v[:, 0], v[:, 1], v[:, 2])
-    out = np.zeros(len(pairs), dtype=bool)
-    out[keep] = hit
+def first_hits(points: np.ndarray, triangles: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+               skip: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Return per ray o + t·d (t > 0, d unit) the t of its first hit within `length` of a triangle
+    not incident to vertex skip[r], inf when none (Möller–Trumbore on the triangles of the grid
+    cells the ray passes through, in order, stopping at the first cell behind a hit)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+    out = np.full(len(origins), np.inf)
+    if len(triangles):
+        _first_hits(points, triangles, *box_grid(points, triangles), np.ascontiguousarray(origins, dtype=np.float64),
+                    np.ascontiguousarray(directions, dtype=np.float64), np.asarray(skip, dtype=np.int64),
+                    np.broadcast_to(np.asarray(length, dtype=np.float64), (len(origins),)).copy(), out)
     return out
+
+
+@nb.njit(cache=True)
+def _crossing_pairs(points, triangles, lo, hi, keys, owner, shape, origin, cell, out):
+    """Return the number of crossing pairs (i < j) among triangles entered in the same grid cell,
+    the first len(out) of them written to out; keys: the sorted cell keys (x·ny + y)·nz + z of the
+    entries, owner: their triangles, shape: (nx, ny, nz)."""
+    found = 0
+    start = 0
+    count = len(keys)
+    while start < count:
+        stop = start
+        key = keys[start]
+        while stop < count and keys[stop] == key:
+            stop += 1
+        cz = key % shape[2]
+        cy = (key // shape[2]) % shape[1]
+        cx = key // (shape[1] * shape[2])
+        for a in range(start, stop):
+            for b in range(a + 1, stop):
+                i, j = owner[a], owner[b]
+                if i > j:
+                    i, j = j, i
+                if not _boxes_meet_here(lo, hi, i, j, origin, cell, cx, cy, cz):
+                    continue
+                if _pair_crosses(points, triangles[i], triangles[j]):
+                    if found < len(out):
+                        out[found, 0], out[found, 1] = i, j
+                    found += 1
+        start = stop
+    return found
+
+
+@nb.njit(cache=True)
+def _first_hits(points, triangles, lo, hi, keys, owner, shape, origin, cell, o, d, skip, length, out):
+    """Write to out[r] the first hit of ray r (see first_hits), walking the grid cells along it
+    (Amanatides–Woo) and testing the triangles entered in each."""
+    c = np.empty(3, dtype=np.int64)
+    step = np.empty(3, dtype=np.int64)
+    t_next = np.empty(3)
+    t_delta = np.empty(3)
+    for r in range(len(o)):
+        for a in range(3):
+            x = (o[r, a] - origin[a]) / cell
+            c[a] = np.int64(np.floor(x))
+            if d[r, a] > 0:
+                step[a], t_next[a], t_delta[a] = 1, (c[a] + 1 - x) * cell / d[r, a], cell / d[r, a]
+            elif d[r, a] < 0:
+                step[a], t_next[a], t_delta[a] = -1, (x - c[a]) * cell / -d[r, a], cell / -d[r, a]
+            else:
+                step[a], t_next[a], t_delta[a] = 0, np.inf, np.inf
+        best = np.inf
+        t_enter = 0.0
+        while t_enter <= length[r] and t_enter < best:
+            if 0 <= c[0] < shape[0] and 0 <= c[1] < shape[1] and 0 <= c[2] < shape[2]:
+                key = (c[0] * shape[1] + c[1]) * shape[2] + c[2]
+                for e in range(np.searchsorted(keys, key), np.searchsorted(keys, key, side="right")):
+                    tri = triangles[owner[e]]
+                    if tri[0] == skip[r] or tri[1] == skip[r] or tri[2] == skip[r]:
+                        continue
+                    best = min(best, _ray_triangle(o[r], d[r], points[tri[0]], points[tri[1]], points[tri[2]]))
+            a = 0 if t_next[0] <= min(t_next[1], t_next[2]) else (1 if t_next[1] <= t_next[2] else 2)
+            t_enter = t_next[a]
+            t_next[a] += t_delta[a]
+            c[a] += step[a]
+        out[r] = best if best <= length[r] else np.inf
+
+
+@nb.njit(cache=True)
+def _ray_triangle(o, d, a, b, c) -> float:
+    """Return the parameter t > 0 where o + t·d meets triangle abc, inf when it does not (Möller–
+    Trumbore; a ray closer to parallel than |det| ≤ 1e-9 |b - a||c - a| counts as missing)."""
+    e1 = (b[0] - a[0], b[1] - a[1], b[2] - a[2])
+    e2 = (c[0] - a[0], c[1] - a[1], c[2] - a[2])
+    pv = (d[1] * e2[2] - d[2] * e2[1], d[2] * e2[0] - d[0] * e2[2], d[0] * e2[1] - d[1] * e2[0])
+    det = e1[0] * pv[0] + e1[1] * pv[1] + e1[2] * pv[2]
+    scale = np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2) * np.sqrt(e2[0] ** 2 + e2[1] ** 2 + e2[2] ** 2)
+    if not abs(det) > 1e-9 * scale:
+        return np.inf
+    inv = 1.0 / det
+    tv = (o[0] - a[0], o[1] - a[1], o[2] - a[2])
+    u = (tv[0] * pv[0] + tv[1] * pv[1] + tv[2] * pv[2]) * inv
+    qv = (tv[1] * e1[2] - tv[2] * e1[1], tv[2] * e1[0] - tv[0] * e1[2], tv[0] * e1[1] - tv[1] * e1[0])
+    v = (d[0] * qv[0] + d[1] * qv[1] + d[2] * qv[2]) * inv
+    t = (e2[0] * qv[0] + e2[1] * qv[1] + e2[2] * qv[2]) * inv
+    if u >= 0 and v >= 0 and u + v <= 1 and t > 0:
+        return t
+    return np.inf
+
+
+@nb.njit(cache=True)
+def _boxes_meet_here(lo, hi, i, j, origin, cell, cx, cy, cz):
+    """Return whether the boxes of i and j overlap and the lower corner of their intersection lies
+    in cell (cx, cy, cz) (so a pair sharing several cells is tested once)."""
+    c = (cx, cy, cz)
+    for d in range(3):
+        low = max(lo[i, d], lo[j, d])
+        if low > min(hi[i, d], hi[j, d]):
+            return False
+        if np.int64(np.floor((low - origin[d]) / cell)) != c[d]:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
+def _orient(a, b, c, d) -> float:
+    """Return sign of det[b - a, c - a, d - a] (6 × the signed volume of the tetrahedron abcd)."""
+    u0, u1, u2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    v0, v1, v2 = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    w0, w1, w2 = d[0] - a[0], d[1] - a[1], d[2] - a[2]
+    return np.sign((u1 * v2 - u2 * v1) * w0 + (u2 * v0 - u0 * v2) * w1 + (u0 * v1 - u1 * v0) * w2)
+
+
+@nb.njit(cache=True)
+def _segment_crosses(p, q, a, b, c) -> bool:
+    """Return whether segment pq crosses triangle abc strictly (ends on opposite sides, inside)."""
+    if _orient(a, b, c, p) * _orient(a, b, c, q) >= 0:
+        return False
+    s1, s2, s3 = _orient(p, q, a, b), _orient(p, q, b, c), _orient(p, q, c, a)
+    return s1 != 0 and s1 == s2 and s2 == s3
+
+
+@nb.njit(cache=True)
+def _pair_crosses(points, ia, ib) -> bool:
+    """Return whether an edge of either triangle (vertex ids ia, ib) crosses the other.
+
+    Triangles sharing an edge never cross. A vertex the two triangles share counts as exactly on the
+    other's plane, and edges through it are not tested (a crossing beyond a shared vertex ends on an
+    opposite edge), so rounding cannot turn a shared corner into a crossing. A triangle on one side
+    of the other's plane (touching it at most) rules the pair out first.
+    """
+    shared_a = shared_b = n_shared = 0
+    for r in range(3):
+        for s in range(3):
+            if ia[r] == ib[s]:
+                shared_a |= 1 << r
+                shared_b |= 1 << s
+                n_shared += 1
+    if n_shared >= 2:
+        return False
+    size = 0.0
+    for d in range(3):
+        a, b, c = points[ia[0], d], points[ia[1], d], points[ia[2], d]
+        size = max(size, max(a, b, c) - min(a, b, c))
+        a, b, c = points[ib[0], d], points[ib[1], d], points[ib[2], d]
+        size = max(size, max(a, b, c) - min(a, b, c))
+    if not (_straddles(points, ia, ib, shared_b, size) and _straddles(points, ib, ia, shared_a, size)):
+        return False
+    return _edge_crosses(points, ia, shared_a, ib) or _edge_crosses(points, ib, shared_b, ia)
+
+
+@nb.njit(cache=True)
+def _straddles(points, u, v, v_shared, size) -> bool:
+    """Return whether the vertices of v not shared with u (bits of v_shared) lie strictly on both
+    sides of u's plane (closer than PLANE_TOL × size counts as on it)."""
+    p0, p1, p2 = points[u[0]], points[u[1]], points[u[2]]
+    e1 = (p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2])
+    e2 = (p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2])
+    n0, n1, n2 = e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]
+    norm = max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
+    above = below = False
+    for k in range(3):
+        if v_shared >> k & 1:
+            continue
+        q = points[v[k]]
+        dist = ((q[0] - p0[0]) * n0 + (q[1] - p0[1]) * n1 + (q[2] - p0[2]) * n2) / norm
+        if abs(dist) >= PLANE_TOL * size:
+            above |= dist > 0
+            below |= dist < 0
+    return above and below
+
+
+@nb.njit(cache=True)
+def _edge_crosses(points, u, u_shared, v) -> bool:
+    """Return whether an edge of u through no shared vertex (bits of u_shared) crosses v."""
+    for k in range(3):
+        m = (k + 1) % 3
+        if (u_shared >> k & 1) or (u_shared >> m & 1):
+            continue
+        if _segment_crosses(points[u[k]], points[u[m]], points[v[0]], points[v[1]], points[v[2]]):
+            return True
+    return False
