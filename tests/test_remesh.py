@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from vascfem import remesh_kernels as K
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, MeshingError
 from vascfem.locator import Locator
 from vascfem.model import Surface
 from vascfem.remesh import _Mesh, quality, remesh, vertex_kinds
@@ -174,6 +174,30 @@ def test_coarse_start_raises_the_share_of_valence_6():
     assert two_level["share_valence_6"] >= 0.85
     assert two_level["share_valence_6"] > direct["share_valence_6"] + 0.08
     assert two_level["share_f_le_1_2"] >= 0.995 and 0.95 <= two_level["edge_ratio_median"] <= 1.05
+
+
+def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
+    """On a tube of radius 1, 2·L = 1.4 leaves ~4 edges around: that coarse mesh is poor, so the
+    remesh starts from T0 instead; at L = 0.5 the coarse level is used."""
+    s = capped_cylinder()
+    _, thin = remesh(s, np.full(s.n_points, 0.7))
+    _, fine = remesh(s, np.full(s.n_points, 0.5))
+    assert not thin["coarse_start"] and fine["coarse_start"]
+    assert thin["max_f"] < 2 and thin["share_f_le_1_2"] >= 0.95
+
+
+def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
+    """R_el = 1.8 on the aneurysm asks for edges longer than the vessel is wide: needles, refused by name."""
+    from vascfem.centerline_io import read_centerlines
+    from vascfem.pipeline import load_model
+    from vascfem.sizing import edge_length_field
+
+    scale = manifest["cerebral_aneurysm"]["scale_to_mm"]
+    model = load_model(data_dir / "cerebral_aneurysm.stl", scale=scale)
+    cl = read_centerlines(data_dir / "cerebral_aneurysm_centerlines.vtp", scale=scale)
+    sizing = edge_length_field(model.capped, model.openings, cl, mode="radius", rel=1.8)
+    with pytest.raises(MeshingError, match="degenerate triangles .* use a smaller --rel"):
+        remesh(model.capped, sizing)
 
 
 def test_graded_field_is_followed():

@@ -33,6 +33,9 @@ from .topology import frobenius_aspect_ratio, triangle_areas, unique_edges
 MAX_TRIANGLES = 20_000_000
 """A sizing field asking for more triangles than this is refused."""
 
+MAX_ASPECT_RATIO = 10.0
+"""A remeshed triangle with a larger Frobenius aspect ratio is degenerate: the remesh is refused."""
+
 DEFAULTS = dict(
     split_ratio=1.4,
     collapse_ratio=0.8,
@@ -66,26 +69,46 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     t_start = time.perf_counter()
     locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
-    coarse_history = []
-    if p["coarse_factor"] > 1:
-        coarse_length = p["coarse_factor"] * edge_length
-        mesh = _Mesh.from_surface(reference, coarse_length)
-        coarse_history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
-        start = loop_subdivide(mesh.surface(), 1)
-        mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])
-        projector = _Projector(reference, edge_length, locator)
-        projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
-    else:
+    projector = _Projector(reference, edge_length, locator)
+    mesh, coarse_history = _coarse_start(reference, edge_length, locator, projector, p, cos_turn)
+    coarse_used = mesh is not None
+    if not coarse_used:
         mesh = _Mesh.from_surface(reference, edge_length)
-        projector = _Projector(reference, edge_length, locator)
     history = _iterate(mesh, projector, p, cos_turn)
     surface = mesh.surface()
     seconds = time.perf_counter() - t_start
     stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
     stats.update(seconds=seconds, iterations=len(history), operations=history,
-                 coarse_iterations=len(coarse_history),
+                 coarse_iterations=len(coarse_history), coarse_start=coarse_used,
                  max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
+    if stats["max_f"] > MAX_ASPECT_RATIO:
+        f = frobenius_aspect_ratio(surface.points, surface.triangles)
+        worst = int(np.argmax(f))
+        where = np.round(surface.points[surface.triangles[worst]].mean(axis=0), 4).tolist()
+        raise MeshingError(
+            f"remeshing left {int((f > MAX_ASPECT_RATIO).sum())} degenerate triangles (aspect ratio up to {f.max():.3g}, "
+            f"the worst near {where}, target edge {surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}): "
+            "the target edge is too long for the vessel there; use a smaller --rel or --edge-length")
     return surface, stats
+
+
+def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
+    """Return (the working mesh at L from the coarse level, its iterations), or (None, ...) when the
+    coarse level is off or its mesh is poor (f ≤ 1.2 for < 98% of triangles or max f > 2: the coarse
+    target is too long for the vessel), in which case remeshing starts from T0."""
+    if p["coarse_factor"] <= 1:
+        return None, []
+    coarse_length = p["coarse_factor"] * edge_length
+    mesh = _Mesh.from_surface(reference, coarse_length)
+    history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
+    coarse = mesh.surface()
+    f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
+    if (f <= 1.2).mean() < 0.98 or f.max() > 2.0:
+        return None, history
+    start = loop_subdivide(coarse, 1)
+    mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])
+    projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
+    return mesh, history
 
 
 def _iterate(mesh: "_Mesh", projector: "_Projector", p: dict, cos_turn: float) -> list[dict]:
