@@ -1,12 +1,15 @@
 """Closest points on a triangle surface: a uniform-grid candidate search, then exact point–triangle distances.
 
-The search is exact, not approximate. Triangles are binned by centroid into a grid of cell size h;
-a query visits the cells in shells of growing Chebyshev distance s around its own cell and stops
-when (s − 1)·h > d + r, where d is the best distance found and r ≥ max |vertex − centroid| of any
-binned triangle: no triangle left can then be closer than d. Queries far from the surface (not settled
-within a few shells) take the candidates of a k-d tree instead: the triangles with a centroid within
-|p − nearest centroid| + r. Triangles are grouped into size classes
-(factor 4 in r) so that a few large triangles (e.g. cap fans) do not widen the search for the rest.
+The search is exact, not approximate. Each triangle is binned into every cell of a uniform grid
+(cell size h ≥ its bounding box, so at most 2 × 2 × 2 cells) that its bounding box overlaps; a
+query visits the cells in shells of growing Chebyshev distance s around its own cell, skipping
+cells farther than d, and stops when (s − 1)·h > d, where d is the best distance found: a triangle
+closer than d has a point in a cell closer than d, where it is binned. With a good hint (a nearby
+triangle, as when a point moved a little) d is small and one or two cells are searched. Queries
+far from the surface (not settled within a few shells) take the candidates of a k-d tree instead:
+the triangles with a centroid within |p − nearest centroid| + r, r ≥ max |vertex − centroid|.
+Triangles are grouped into size classes (factor 4 in r) so that a few large triangles (e.g. cap
+fans) do not coarsen the grid for the rest.
 """
 
 from __future__ import annotations
@@ -23,10 +26,10 @@ SIZE_CLASS_FACTOR = 4.0
 """Ratio of the largest to the smallest triangle radius within one size class (beyond the 90th percentile)."""
 
 CELLS_PER_TRIANGLE = 16.0
+"""Upper bound on the number of grid cells per binned triangle (memory bound of a grid)."""
 
 MAX_SHELL = 3
 """Grid shells searched before a query counts as far and goes to the k-d tree."""
-"""Upper bound on the number of grid cells per binned triangle (memory bound of a grid)."""
 
 
 @dataclass
@@ -105,8 +108,8 @@ class Locator:
         """Improve d2/tri/bary at `rows` to the closest triangle among those of `entity`."""
         best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
         for g in self._classes(entity):
-            far = np.flatnonzero(_grid_closest(q, self._points, self._triangles, g.index, g.centroid, g.radii,
-                                               g.start, g.origin, g.dims, g.h, g.radius, MAX_SHELL,
+            far = np.flatnonzero(_grid_closest(q, self._points, self._triangles, g.entry_index, g.entry_centroid,
+                                               g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
                                                best_d2, best_tri, best_bary))
             if len(far):
                 _far_queries(g, q[far], self._points, self._triangles, far, best_d2, best_tri, best_bary)
@@ -130,12 +133,17 @@ def _far_queries(g, q, points, triangles, rows, best_d2, best_tri, best_bary) ->
 
 @dataclass
 class _SizeClass:
-    """Triangles of one size class binned into a uniform grid (CSR: cell c holds index[start[c]:start[c+1]])."""
+    """Triangles of one size class binned into a uniform grid (CSR: cell c holds the entries
+    start[c]:start[c+1], each a triangle id with its centroid and radius, stored in cell order so that
+    a query reads them one after the other)."""
 
     index: np.ndarray
     centroid: np.ndarray
-    radii: np.ndarray
-    """Per binned triangle (in index order): centroid and max |vertex − centroid|."""
+    """Per triangle of the class: its id and centroid (for the k-d tree)."""
+    entry_index: np.ndarray
+    entry_centroid: np.ndarray
+    entry_radii: np.ndarray
+    """Per entry: triangle id, centroid and max |vertex − centroid|."""
     start: np.ndarray
     origin: np.ndarray
     dims: np.ndarray
@@ -153,25 +161,34 @@ def _size_classes(points, triangles, sel) -> list[_SizeClass]:
     r = np.linalg.norm(p - centroid[:, None], axis=2).max(axis=1)
     r90 = max(float(np.percentile(r, 90)), 1e-300)
     label = np.ceil(np.log(np.maximum(r, r90) / r90) / np.log(SIZE_CLASS_FACTOR) - 1e-12).astype(np.int64)
-    return [_grid(sel[label == v], centroid[label == v], r[label == v] * (1 + 1e-9)) for v in np.unique(label)]
+    return [_grid(sel[label == v], centroid[label == v], r[label == v] * (1 + 1e-9), p.min(axis=1)[label == v],
+                  p.max(axis=1)[label == v]) for v in np.unique(label)]
 
 
-def _grid(index, centroid, radii) -> _SizeClass:
-    """Return the grid of cell size h ≈ 2·max radius over the centroids (h grown until within the cell budget)."""
+def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
+    """Return the grid of cell size h ≥ 2·max radius (≥ every bounding box; grown until within the cell
+    budget) with each triangle in the ≤ 8 cells its bounding box overlaps."""
     radius = float(radii.max())
-    lo = centroid.min(axis=0)
-    extent = np.maximum(centroid.max(axis=0) - lo, 1e-300)
+    lo = box_lo.min(axis=0)
+    extent = np.maximum(box_hi.max(axis=0) - lo, 1e-300)
     h = max(2.0 * radius, float(extent.max()) * 1e-6)
     while True:
         dims = np.floor(extent / h).astype(np.int64) + 1
         if dims.prod() <= CELLS_PER_TRIANGLE * len(index) + 8:
             break
         h *= 1.25
-    cell = np.minimum(np.floor((centroid - lo) / h).astype(np.int64), dims - 1)
+    first = np.minimum(np.floor((box_lo - lo) / h).astype(np.int64), dims - 1)
+    last = np.minimum(np.floor((box_hi - lo) / h).astype(np.int64), dims - 1)
+    corner = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    cell = first[:, None, :] + corner[None]  # (n, 8, 3)
+    inside = (cell <= last[:, None, :]).all(axis=2)
+    owner = np.broadcast_to(np.arange(len(index))[:, None], inside.shape)[inside]
+    cell = cell[inside]
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     order = np.argsort(key, kind="stable")
     start = np.searchsorted(key[order], np.arange(dims.prod() + 1))
-    return _SizeClass(index[order], np.ascontiguousarray(centroid[order]), radii[order],
+    owner = owner[order]
+    return _SizeClass(index, centroid, index[owner], np.ascontiguousarray(centroid[owner]), radii[owner],
                       start.astype(np.int64), lo, dims, h, radius)
 
 
@@ -228,12 +245,12 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @nb.njit(cache=True)
-def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, radius, max_shell,
+def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, max_shell,
                   best_d2, best_tri, best_bary):
     """Update best_* in place with the closest triangle of the grid; return the queries not settled in max_shell.
 
     Cells are visited in shells around the query's cell; a cell is skipped when its box is farther
-    than d + radius, a triangle when |p − centroid| − r_t > d.
+    than d, a triangle when |p − centroid| − r_t > d.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     smax = min(max(nx, max(ny, nz)), max_shell)
@@ -244,7 +261,7 @@ def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, d
         for d in range(3):
             c[d] = min(max(int(np.floor((p[d] - origin[d]) / h)), 0), dims[d] - 1)
         for s in range(smax + 1):
-            reach = np.sqrt(best_d2[i]) + radius
+            reach = np.sqrt(best_d2[i])
             if (s - 1) * h > reach:
                 break
             for ci in range(max(c[0] - s, 0), min(c[0] + s, nx - 1) + 1):
@@ -275,8 +292,8 @@ def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, d
                             if lower > 0.0 and lower * lower > best_d2[i]:
                                 continue
                             _try_triangle(p, points, triangles, index[j], i, best_d2, best_tri, best_bary)
-                        reach = np.sqrt(best_d2[i]) + radius
-        unresolved[i] = smax * h <= np.sqrt(best_d2[i]) + radius
+                        reach = np.sqrt(best_d2[i])
+        unresolved[i] = smax * h <= np.sqrt(best_d2[i])
     return unresolved
 
 
