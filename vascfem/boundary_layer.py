@@ -84,8 +84,8 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     h = mean_edge_length(x, edges, pe, len(verts))
     nominal = thickness * h
     reach = first_hits(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
-    total = graded(np.minimum(nominal, OPPOSITE_WALL_FRACTION * reach), pe)
-    near_wall = total < nominal * (1.0 - 1e-12)
+    near_wall = OPPOSITE_WALL_FRACTION * reach < nominal
+    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe)
 
     fractions = layer_fractions(n_layers, ratio)
     caps = ~wall
