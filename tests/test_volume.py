@@ -121,12 +121,21 @@ def test_core_follows_the_local_surface_edge_length():
         assert 1.0 < np.median(ratio[end]) < 1.6
 
 
-def test_tetgen_crash_and_hang_become_meshing_errors():
+def test_tetgen_crash_and_hang_become_meshing_errors(monkeypatch):
+    import subprocess
+    import sys
+
     surface = cylinder(size=0.5)
     broken = surface.triangles.copy()
-    broken[0, 0] = 10**7  # a vertex id TetGen will read out of bounds
+    broken[0, 0] = 10**7  # a vertex id out of range: TetGen makes no mesh
     with pytest.raises(MeshingError, match="TetGen"):
         run_tetgen(surface.points, broken, "pYQ", timeout=60)
+    run = subprocess.run
+    with monkeypatch.context() as patch:  # a child that dies of a segfault, as TetGen may
+        patch.setattr(subprocess, "run", lambda command, **kw: run(
+            [sys.executable, "-c", "import ctypes; ctypes.string_at(0)"], **kw))
+        with pytest.raises(MeshingError, match="TetGen failed .*exit code -11"):
+            run_tetgen(surface.points, surface.triangles, "pYQ", timeout=60)
     with pytest.raises(MeshingError, match="did not finish"):
         run_tetgen(surface.points, surface.triangles, "pq1.1/10YQa0.000001", timeout=0.5)
 

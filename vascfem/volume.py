@@ -7,9 +7,11 @@ optimisation, surface kept: no Steiner points on it) with a size per surface poi
 point metric) = volume_factor × the mean length of its surface edges. TetGen splits a tetrahedron
 whose circumradius exceeds the size at one of its vertices and gives each point it inserts the size
 interpolated from the tetrahedron it falls in, so the core follows the local wall size and grades
-between walls of different sizes. Measured on the five shared models, the core edges come out at a
-median of 1.27 × the size (p10–p90 1.0–1.55), the same near the wall and in the middle: with the
-default 0.8 the core edges match the local surface edges (median 1.02 ×).
+between walls of different sizes; the size bounds the circumradius, it is not an edge length.
+Measured on the five shared models (benchmarks/README.md, volume), a core tet's mean edge is a
+median 1.26 × the size at the nearest surface point (p10–p90 1.12–1.39), the same near the wall
+and further in: with the default 0.8 the core edges match the wall edges. No global volume bound
+is added: every inserted point's size is a convex combination of surface sizes.
 (The `tetgen` package, TetGen 1.6.0 behind pyvista's wrapper, only takes the sizes as a background
 mesh, and that path segfaults in its "Interpolating mesh size" step on every shared model, even
 with a single background tetrahedron around the surface; pyvista/tetgen issue 65.)
