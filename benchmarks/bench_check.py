@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from vascfem.check import repair_surface
-from vascfem.intersections import candidate_pairs, self_intersections
+from vascfem.intersections import box_grid, self_intersections
 from vascfem.surface_io import read_surface
 
 
@@ -23,16 +23,17 @@ def cpu(func, *args):
 
 def main(data_dir: Path) -> None:
     manifest = json.loads((data_dir / "manifest.json").read_text())
-    print("| surface | triangles | repairs | check (s) | candidate pairs | self_intersections (s) |")
+    print("| surface | triangles | repairs | check (s) | grid entries | self_intersections (s) |")
     print("|---|---|---|---|---|---|")
     for model in manifest["models"]:
         for entry in model["surfaces"]:
             surface = read_surface(data_dir / entry["file"], scale=model["scale_to_mm"])
             (checked, report), t_check = cpu(repair_surface, surface)
-            pairs = candidate_pairs(checked.points, checked.triangles)
+            entries = len(box_grid(checked.points, checked.triangles).keys)
+            self_intersections(checked)  # compile (or load) the numba kernels first
             _, t_int = cpu(self_intersections, checked)
             print(f"| {entry['file']} | {surface.n_triangles} | {len(report.repairs)} | {t_check:.2f} | "
-                  f"{len(pairs)} | {t_int:.2f} |")
+                  f"{entries} | {t_int:.2f} |")
 
 
 if __name__ == "__main__":

@@ -6,9 +6,13 @@ Each shared model is prepared (not timed): `--prep pipeline` (default) runs the 
 before the volume (check, caps, centerlines, sizing, vascfem.remesh with default options);
 `--prep pymeshlab` remeshes the open surface isotropically with pymeshlab at its mean edge length
 and caps it with vascfem.capping (the stand-in used before vascfem.remesh landed). Then, timed:
-TetGen alone (`vascfem.volume.tetrahedralize`, same switches and size bound, child process
+TetGen alone (`vascfem.volume.tetrahedralize`, same switches and per-point sizes, child process
 included) on that surface — the floor of this stage — and `build_volume` with 3 sublayers (layer,
 checks, TetGen on the inner surface, mesh checks), with and without the prism split (--no-split).
+Untimed: how the core edges of build_volume follow the sizes, as the ratio of each core tet's mean
+edge to volume_factor × the mean surface edge at the nearest inner-surface point (median, p10, p90;
+near the wall = centroid within one local edge of it), and the median core edge per quartile of
+that local surface edge (the grading).
 """
 
 from __future__ import annotations
@@ -50,12 +54,45 @@ def pipeline_prepared(model: dict):
     return mesh_model.surface
 
 
+def core_conformity(mesh, inner, volume_factor: float = 0.8) -> dict:
+    """Return the median (p10, p90) of core tet mean edge / (volume_factor × local surface edge at
+    the nearest inner-surface point), overall, near the wall and inside, and the median core edge
+    and ratio per quartile of that local edge."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from vascfem.model import CORE_ID
+    from vascfem.topology import unique_edges
+
+    tets = mesh.block("tetra")
+    p = mesh.points[tets.data[tets.tags == CORE_ID]]
+    edge = np.linalg.norm(p[:, [0, 0, 0, 1, 1, 2]] - p[:, [1, 2, 3, 2, 3, 3]], axis=2).mean(axis=1)
+    used = np.unique(inner.triangles)
+    edges, _ = unique_edges(inner.triangles)
+    length = np.linalg.norm(inner.points[edges[:, 0]] - inner.points[edges[:, 1]], axis=1)
+    count = np.bincount(edges.ravel(), minlength=len(inner.points))
+    local = np.bincount(edges.ravel(), np.repeat(length, 2), len(inner.points)) / np.maximum(count, 1)
+    dist, near = cKDTree(inner.points[used]).query(p.mean(axis=1))
+    h = local[used[near]]
+    ratio = edge / (volume_factor * h)
+    out = {}
+    for key, keep in (("core_edge_ratio", slice(None)), ("near_wall", dist < h), ("inside", dist >= h)):
+        r = ratio[keep]
+        out[key] = [round(float(np.median(r)), 2), round(float(np.percentile(r, 10)), 2),
+                    round(float(np.percentile(r, 90)), 2)]
+    quartile = np.digitize(h, np.quantile(h, [0.25, 0.5, 0.75]))
+    out["local_edge_quartiles"] = [round(float(v), 3) for v in np.quantile(h, [0, 0.25, 0.5, 0.75, 1])]
+    out["core_edge_by_quartile"] = [round(float(np.median(edge[quartile == q])), 3) for q in range(4)]
+    out["ratio_by_quartile"] = [round(float(np.median(ratio[quartile == q])), 2) for q in range(4)]
+    return out
+
+
 def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
     """Return the timings and sizes of one model."""
     from vascfem.volume import build_volume, tetrahedralize
 
     surface = pipeline_prepared(model) if prep == "pipeline" else prepared(model)
-    row = {"model": model["id"], "surface_triangles": surface.n_triangles,
+    row = {"model": model["id"], "load": round(os.getloadavg()[0], 2), "surface_triangles": surface.n_triangles,
            "wall_triangles": int((surface.ids == 1).sum())}
     t = time.perf_counter()
     nodes, tets = tetrahedralize(surface, 0.8, check=False)
@@ -72,6 +109,9 @@ def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
             row.update({k: report[k] for k in ("layer_seconds", "tetgen_seconds", "n_tetra", "n_wedge",
                                                "bl_vertices_reduced", "bl_min_factor", "core_tet_min_dihedral_deg",
                                                "prism_min_scaled_jacobian", "volume_rel_error")})
+            from vascfem.boundary_layer import grow_boundary_layer
+
+            row.update(core_conformity(mesh, grow_boundary_layer(surface, 3).inner))
     row["ratio_to_tetgen_alone"] = round(row["hybrid_s"] / row["tetgen_alone_s"], 2)
     return row
 
