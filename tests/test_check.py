@@ -297,6 +297,23 @@ def test_written_and_read_back_sphere_checks_the_same(tmp_path):
     assert warnings == [] and out.n_triangles == s.n_triangles
 
 
+def test_file_with_many_coincident_unused_points_reads_to_its_surface(tmp_path):
+    """VMTK's remeshing output keeps ~115k unused points, many coincident: pairing those for the merge
+    ran out of memory. Here 60 000 unused copies of one point, and every used point duplicated."""
+    import meshio
+
+    s = icosphere(3, radius=2.0)
+    n = s.n_points
+    points = np.vstack([s.points, s.points, np.zeros((60_000, 3))])
+    triangles = s.triangles.copy()
+    triangles[::2] += n  # half the triangles use the copies
+    meshio.write(tmp_path / "s.vtu", meshio.Mesh(points, [("triangle", triangles)]))
+    out = read_surface(tmp_path / "s.vtu")
+    assert out.n_points == n and out.n_triangles == s.n_triangles
+    _, warnings = check_surface(out)
+    assert warnings == []
+
+
 @pytest.mark.parametrize("case", ["bent", "two_spheres"])
 def test_self_intersections_agree_with_pymeshlab(case):
     if case == "bent":

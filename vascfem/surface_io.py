@@ -121,23 +121,30 @@ def _read_vtk(path: Path):
 
 
 def merge_duplicate_points(points: np.ndarray, triangles: np.ndarray, tolerance: float = MERGE_TOLERANCE):
-    """Return (points, triangles) with points closer than tolerance × mean edge merged into one."""
+    """Return (points, triangles) with the used points closer than tolerance × mean edge merged into one.
+
+    Only points the triangles use take part, and exact copies are merged first (a file may carry
+    thousands of unused or coincident points; pairing those would need memory quadratic in their number).
+    """
     if len(triangles) == 0:
         return points, triangles
     p = points[triangles]
     mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean()
-    pairs = cKDTree(points).query_pairs(tolerance * max(mean_edge, 1e-300), output_type="ndarray")
-    if len(pairs) == 0:
-        return points, triangles
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
+    used, local = np.unique(triangles, return_inverse=True)
+    distinct, copy_of = np.unique(points[used], axis=0, return_inverse=True)
+    pairs = cKDTree(distinct).query_pairs(tolerance * max(mean_edge, 1e-300), output_type="ndarray")
+    label = np.arange(len(distinct))
+    if len(pairs):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
 
-    n = len(points)
-    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = connected_components(graph, directed=False)
-    first = np.full(label.max() + 1, n)
-    np.minimum.at(first, label, np.arange(n))
-    return points, first[label][triangles]
+        n = len(distinct)
+        graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+    label = label[copy_of.reshape(-1)]
+    first = np.full(label.max() + 1, len(points))
+    np.minimum.at(first, label, used)  # each group is represented by its lowest point id
+    return points, first[label][local.reshape(triangles.shape)]
 
 
 def drop_unused_points(points: np.ndarray, triangles: np.ndarray):
