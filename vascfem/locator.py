@@ -156,13 +156,18 @@ class _SizeClass:
 
 def _size_classes(points, triangles, sel) -> list[_SizeClass]:
     """Return the triangles `sel` grouped by r = max |vertex − centroid| (r ≤ r90, then classes ×4), gridded."""
-    p = points[triangles[sel]]
-    centroid = p.mean(axis=1)
-    r = np.linalg.norm(p - centroid[:, None], axis=2).max(axis=1)
+    a, b, c = (points[triangles[sel, k]] for k in range(3))
+    centroid = (a + b + c) / 3.0
+    r = np.sqrt(np.maximum(np.maximum(((a - centroid) ** 2).sum(axis=1), ((b - centroid) ** 2).sum(axis=1)),
+                           ((c - centroid) ** 2).sum(axis=1)))
+    box_lo, box_hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
     r90 = max(float(np.percentile(r, 90)), 1e-300)
     label = np.ceil(np.log(np.maximum(r, r90) / r90) / np.log(SIZE_CLASS_FACTOR) - 1e-12).astype(np.int64)
-    return [_grid(sel[label == v], centroid[label == v], r[label == v] * (1 + 1e-9), p.min(axis=1)[label == v],
-                  p.max(axis=1)[label == v]) for v in np.unique(label)]
+    classes = []
+    for v in np.unique(label):
+        k = label == v
+        classes.append(_grid(sel[k], centroid[k], r[k] * (1 + 1e-9), box_lo[k], box_hi[k]))
+    return classes
 
 
 def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
@@ -179,17 +184,34 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
         h *= 1.25
     first = np.minimum(np.floor((box_lo - lo) / h).astype(np.int64), dims - 1)
     last = np.minimum(np.floor((box_hi - lo) / h).astype(np.int64), dims - 1)
-    corner = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-    cell = first[:, None, :] + corner[None]  # (n, 8, 3)
-    inside = (cell <= last[:, None, :]).all(axis=2)
-    owner = np.broadcast_to(np.arange(len(index))[:, None], inside.shape)[inside]
-    cell = cell[inside]
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    order = np.argsort(key, kind="stable")
-    start = np.searchsorted(key[order], np.arange(dims.prod() + 1))
-    owner = owner[order]
+    start, owner = _bin_boxes(first, last, dims)
     return _SizeClass(index, centroid, index[owner], np.ascontiguousarray(centroid[owner]), radii[owner],
-                      start.astype(np.int64), lo, dims, h, radius)
+                      start, lo, dims, h, radius)
+
+
+@nb.njit(cache=True)
+def _bin_boxes(first, last, dims):
+    """Return the CSR (start, owner) of the cells: box i is in every cell from first[i] to last[i]
+    (owners in increasing order within a cell)."""
+    ny, nz = dims[1], dims[2]
+    start = np.zeros(dims[0] * ny * nz + 1, np.int64)
+    for i in range(len(first)):
+        for a in range(first[i, 0], last[i, 0] + 1):
+            for b in range(first[i, 1], last[i, 1] + 1):
+                for c in range(first[i, 2], last[i, 2] + 1):
+                    start[(a * ny + b) * nz + c + 1] += 1
+    for k in range(1, len(start)):
+        start[k] += start[k - 1]
+    fill = start[:-1].copy()
+    owner = np.empty(start[-1], np.int64)
+    for i in range(len(first)):
+        for a in range(first[i, 0], last[i, 0] + 1):
+            for b in range(first[i, 1], last[i, 1] + 1):
+                for c in range(first[i, 2], last[i, 2] + 1):
+                    cell = (a * ny + b) * nz + c
+                    owner[fill[cell]] = i
+                    fill[cell] += 1
+    return start, owner
 
 
 @nb.njit(cache=True)
