@@ -192,26 +192,33 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
 @nb.njit(cache=True)
 def _bin_boxes(first, last, dims):
     """Return the CSR (start, owner) of the cells: box i is in every cell from first[i] to last[i]
-    (owners in increasing order within a cell)."""
-    ny, nz = dims[1], dims[2]
-    start = np.zeros(dims[0] * ny * nz + 1, np.int64)
+    (a counting sort; owners in increasing order within a cell)."""
+    cells = np.empty(27, np.int64)  # 8 suffice (h ≥ every box); 27 leaves room for round-off
+    start = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)
     for i in range(len(first)):
-        for a in range(first[i, 0], last[i, 0] + 1):
-            for b in range(first[i, 1], last[i, 1] + 1):
-                for c in range(first[i, 2], last[i, 2] + 1):
-                    start[(a * ny + b) * nz + c + 1] += 1
-    for k in range(1, len(start)):
-        start[k] += start[k - 1]
+        for k in range(_box_cells(first[i], last[i], dims, cells)):
+            start[cells[k] + 1] += 1
+    for c in range(1, len(start)):
+        start[c] += start[c - 1]
     fill = start[:-1].copy()
     owner = np.empty(start[-1], np.int64)
     for i in range(len(first)):
-        for a in range(first[i, 0], last[i, 0] + 1):
-            for b in range(first[i, 1], last[i, 1] + 1):
-                for c in range(first[i, 2], last[i, 2] + 1):
-                    cell = (a * ny + b) * nz + c
-                    owner[fill[cell]] = i
-                    fill[cell] += 1
+        for k in range(_box_cells(first[i], last[i], dims, cells)):
+            owner[fill[cells[k]]] = i
+            fill[cells[k]] += 1
     return start, owner
+
+
+@nb.njit(cache=True)
+def _box_cells(first, last, dims, out):
+    """Fill out[:k] with the flat ids of the cells from first to last; return k."""
+    k = 0
+    for a in range(first[0], last[0] + 1):
+        for b in range(first[1], last[1] + 1):
+            for c in range(first[2], last[2] + 1):
+                out[k] = (a * dims[1] + b) * dims[2] + c
+                k += 1
+    return k
 
 
 @nb.njit(cache=True)
