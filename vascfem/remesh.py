@@ -36,6 +36,9 @@ MAX_TRIANGLES = 20_000_000
 MAX_ASPECT_RATIO = 10.0
 """A remeshed triangle with a larger Frobenius aspect ratio is degenerate: the remesh is refused."""
 
+COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
+"""A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
+
 DEFAULTS = dict(
     split_ratio=1.4,
     collapse_ratio=0.8,
@@ -94,8 +97,8 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
 
 def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
     """Return (the working mesh at L from the coarse level, its iterations), or (None, ...) when the
-    coarse level is off or its mesh is poor (f ≤ 1.2 for < 98% of triangles or max f > 2: the coarse
-    target is too long for the vessel), in which case remeshing starts from T0."""
+    coarse level is off or its mesh is poor (`COARSE_MIN_SHARE`, `COARSE_MAX_F`: the coarse target
+    is too long for the vessel), in which case remeshing starts from T0."""
     if p["coarse_factor"] <= 1:
         return None, []
     coarse_length = p["coarse_factor"] * edge_length
@@ -103,7 +106,7 @@ def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tu
     history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
     coarse = mesh.surface()
     f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
-    if (f <= 1.2).mean() < 0.98 or f.max() > 2.0:
+    if (f <= 1.2).mean() < COARSE_MIN_SHARE or f.max() > COARSE_MAX_F:
         return None, history
     start = loop_subdivide(coarse, 1)
     mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])

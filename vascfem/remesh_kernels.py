@@ -458,57 +458,6 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
 
 
 @nb.njit(cache=True)
-def _quad_edges(h, T, O, out):
-    """Fill out[:4] with the four outer edges of the pair of triangles at the (just flipped) edge h."""
-    g = O[h]
-    out[0], out[1], out[2], out[3] = _nxt(h), _prv(h), _nxt(g), _prv(g)
-
-
-@nb.njit(cache=True)
-def dislocation_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change):
-    """Glide valence defects into each other: flip an edge whose flip leaves Σ(excess)² unchanged when
-    one of the four edges around the flipped pair can then be flipped to lower it; return the pairs done.
-
-    A 5–7 pair (a dislocation) moves by one such neutral flip; two that meet annihilate in the second
-    flip. Both flips must pass `_flippable` and not make an angle over 120°.
-    """
-    ring = np.empty(MAX_RING, np.int64)
-    quad = np.empty(4, np.int64)
-    pairs = 0
-    for h in range(3 * n[1]):
-        if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
-            continue
-        if _valence_change(h, VF, VAL, VH, O, T, TID, ring) != 0:
-            continue
-        old, new = _angles_before_after(h, P, T, O)
-        if new < OBTUSE_COS and new < old:
-            continue
-        if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
-            continue
-        t0 = h // 3
-        _flip(h, VAL, VH, T, O)
-        e = 3 * t0 + 2
-        _quad_edges(e, T, O, quad)
-        done = False
-        for i in range(4):
-            q = O[quad[i]] if O[quad[i]] < quad[i] else quad[i]
-            if TID[q // 3] != TID[O[q] // 3] or _valence_change(q, VF, VAL, VH, O, T, TID, ring) >= 0:
-                continue
-            old2, new2 = _angles_before_after(q, P, T, O)
-            if new2 < OBTUSE_COS and new2 < old2:
-                continue
-            if _flippable(q, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
-                _flip(q, VAL, VH, T, O)
-                done = True
-                break
-        if done:
-            pairs += 1
-        else:
-            _flip(e, VAL, VH, T, O)
-    return pairs
-
-
-@nb.njit(cache=True)
 def relaxed_positions(P, L, VF, VH, VA, T, TID, O, n, step):
     """Return the points after one tangential relaxation step (Jacobi).
 
