@@ -339,7 +339,7 @@ def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
 
 @nb.njit(cache=True)
 def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
-    """Return the change of Σ(excess)² over the four vertices if edge h is flipped (2 − 2·(e_a + e_b − e_c − e_d) + 2)."""
+    """Return the change of Σ(excess)² over the four vertices if edge h is flipped: 4 − 2·(e_a + e_b − e_c − e_d)."""
     tid = TID[h // 3]
     g = O[h]
     ea = _excess(_org(T, h), tid, VF, VAL, VH, O, T, TID, ring)
