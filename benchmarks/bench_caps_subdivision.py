@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vascfem.capping import cap_openings
-from vascfem.openings import assign_caps, find_openings
-from vascfem.subdivision import loop_subdivide
-from vascfem.surface_io import read_surface
-from vascfem.topology import boundary_loops, signed_volume
+from vascfem.surface.capping import cap_openings
+from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.subdivision import loop_subdivide
+from vascfem.surface.io import read_surface
+from vascfem.geometry.topology import boundary_loops, signed_volume
 
 DATA = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared" / "data"
 

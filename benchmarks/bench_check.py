@@ -9,9 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-from vascfem.check import repair_surface
-from vascfem.intersections import box_grid, self_intersections
-from vascfem.surface_io import read_surface
+from vascfem.surface.check import repair_surface
+from vascfem.geometry.intersections import box_grid, self_intersections
+from vascfem.surface.io import read_surface
 
 
 def cpu(func, *args):

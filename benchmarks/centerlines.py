@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vascfem.centerline_io import read_centerlines
-from vascfem.centerlines import Centerlines, compute_centerlines
+from vascfem.centerlines.io import read_centerlines
+from vascfem.centerlines.compute import Centerlines, compute_centerlines
 from vascfem.pipeline import load_model
-from vascfem.sizing import edge_length_field
-from vascfem.tube import tube_function
+from vascfem.sizing.fields import edge_length_field
+from vascfem.centerlines.tube import tube_function
 from verification.centerline_fit import arc_median, distance_to_polyline
 
 ROOT = Path(__file__).resolve().parents[1]

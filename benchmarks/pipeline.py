@@ -25,7 +25,7 @@ STAGES = ["check", "cap", "subdivide", "centerlines", "sizing", "remesh", "volum
 def run(surface: Path, scale: float, *extra: str) -> dict:
     """Return the --json summary of one `vascfem mesh` run, with wall seconds and peak memory added."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-m", "vascfem.cli", "mesh", str(surface), "--scale", str(scale),
+        cmd = ["/usr/bin/time", "-f", "%M", sys.executable, "-m", "vascfem.app.cli", "mesh", str(surface), "--scale", str(scale),
                "-o", f"{tmp}/mesh.msh", "--json", *extra]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)

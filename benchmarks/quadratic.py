@@ -1,7 +1,7 @@
 """Benchmark of the quadratic upgrade with certification, beside VMTK's vmtklineartoquadratic.
 
 For each shared model: the remeshed, capped surface of the volume benchmark (`benchmarks/volume.py`:
-pymeshlab isotropic remeshing at T0's mean edge length, a stand-in for vascfem.remesh), the linear
+pymeshlab isotropic remeshing at T0's mean edge length, a stand-in for vascfem.remesh.driver), the linear
 volume (tet-only as in the VMTK runs, and with the default 3-sublayer prism layer), then
 `upgrade_to_quadratic(volume, capped T0)` (T0 read, checked and capped by `load_model`). Reported: cells, time of the whole
 upgrade and of the first certification pass, relaxed wall edges, and Gmsh's own count of cells with
@@ -30,10 +30,10 @@ import numpy as np  # noqa: E402
 
 from vascfem.errors import MeshingError  # noqa: E402
 from vascfem.pipeline import load_model  # noqa: E402
-from vascfem.quadratic import upgrade_to_quadratic  # noqa: E402
-from vascfem.volume import build_volume  # noqa: E402
-from vascfem.topology import signed_volume  # noqa: E402
-from verification.jacobian import element_volumes, jacobian_bounds  # noqa: E402
+from vascfem.highorder.quadratic import upgrade_to_quadratic  # noqa: E402
+from vascfem.volume.build import build_volume  # noqa: E402
+from vascfem.geometry.topology import signed_volume  # noqa: E402
+from vascfem.highorder.jacobian import element_volumes, jacobian_bounds  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from volume import prepared  # noqa: E402

@@ -73,7 +73,7 @@ def run_vmtk(vmtk_python: str, capped, sizing, keep: str | None = None) -> tuple
     import subprocess
     import tempfile
 
-    from vascfem.surface_io import read_surface
+    from vascfem.surface.io import read_surface
 
     with tempfile.TemporaryDirectory() as tmp:
         source, out = Path(tmp) / "in.npz", Path(tmp) / "out.vtp"
@@ -92,7 +92,7 @@ def startup_seconds() -> float:
     from scipy.spatial import ConvexHull
 
     from vascfem.model import Surface
-    from vascfem.remesh import remesh
+    from vascfem.remesh.driver import remesh
 
     x = np.random.default_rng(0).normal(size=(200, 3))
     x /= np.linalg.norm(x, axis=1, keepdims=True)
@@ -107,7 +107,7 @@ def startup_seconds() -> float:
 
 def hausdorff_relative(reference, output, target_out) -> dict:
     """Return max and 99th percentile of distance / local target, both ways (T0 → output, output → T0)."""
-    from vascfem.locator import Locator
+    from vascfem.geometry.locator import Locator
 
     p = output.points[output.triangles]
     samples = np.vstack([output.points, 0.5 * (p + np.roll(p, -1, axis=1)).reshape(-1, 3), p.mean(axis=1)])
@@ -123,11 +123,11 @@ def hausdorff_relative(reference, output, target_out) -> dict:
 
 def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1) -> dict:
     """Return the timings and quality figures of one model."""
-    from vascfem.centerline_io import read_centerlines
-    from vascfem.locator import Locator
+    from vascfem.centerlines.io import read_centerlines
+    from vascfem.geometry.locator import Locator
     from vascfem.pipeline import load_model
-    from vascfem.remesh import quality, remesh
-    from vascfem.sizing import edge_length_field
+    from vascfem.remesh.driver import quality, remesh
+    from vascfem.sizing.fields import edge_length_field
 
     surface_file, cl_file, rel = MODELS[name]
     manifest = {m["id"]: m for m in json.loads((DATA / "manifest.json").read_text())["models"]}

@@ -3,10 +3,10 @@
     python benchmarks/volume.py [MODEL ...] [--prep pipeline|pymeshlab] [--no-split] [--json OUT.json]
 
 Each shared model is prepared (not timed): `--prep pipeline` (default) runs the pipeline's stages
-before the volume (check, caps, centerlines, sizing, vascfem.remesh with default options);
+before the volume (check, caps, centerlines, sizing, vascfem.remesh.driver with default options);
 `--prep pymeshlab` remeshes the open surface isotropically with pymeshlab at its mean edge length
-and caps it with vascfem.capping (the stand-in used before vascfem.remesh landed). Then, timed:
-TetGen alone (`vascfem.volume.tetrahedralize`, same switches and per-point sizes, child process
+and caps it with vascfem.surface.capping (the stand-in used before vascfem.remesh.driver landed). Then, timed:
+TetGen alone (`vascfem.volume.build.tetrahedralize`, same switches and per-point sizes, child process
 included) on that surface — the floor of this stage — and `build_volume` with 3 sublayers (layer,
 checks, TetGen on the inner surface, mesh checks), with and without the prism split (--no-split).
 Untimed: how the core edges of build_volume follow the sizes, as the ratio of each core tet's mean
@@ -62,7 +62,7 @@ def core_conformity(mesh, inner, volume_factor: float = 0.8) -> dict:
     from scipy.spatial import cKDTree
 
     from vascfem.model import CORE_ID
-    from vascfem.topology import unique_edges
+    from vascfem.geometry.topology import unique_edges
 
     tets = mesh.block("tetra")
     p = mesh.points[tets.data[tets.tags == CORE_ID]]
@@ -89,7 +89,7 @@ def core_conformity(mesh, inner, volume_factor: float = 0.8) -> dict:
 
 def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
     """Return the timings and sizes of one model."""
-    from vascfem.volume import build_volume, tetrahedralize
+    from vascfem.volume.build import build_volume, tetrahedralize
 
     surface = pipeline_prepared(model) if prep == "pipeline" else prepared(model)
     row = {"model": model["id"], "load": round(os.getloadavg()[0], 2), "surface_triangles": surface.n_triangles,
@@ -109,7 +109,7 @@ def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
             row.update({k: report[k] for k in ("layer_seconds", "tetgen_seconds", "n_tetra", "n_wedge",
                                                "bl_vertices_reduced", "bl_min_factor", "core_tet_min_dihedral_deg",
                                                "prism_min_scaled_jacobian", "volume_rel_error")})
-            from vascfem.boundary_layer import grow_boundary_layer
+            from vascfem.volume.boundary_layer import grow_boundary_layer
 
             row.update(core_conformity(mesh, grow_boundary_layer(surface, 3).inner))
     row["ratio_to_tetgen_alone"] = round(row["hybrid_s"] / row["tetgen_alone_s"], 2)

@@ -17,9 +17,9 @@ from skfem import Basis, ElementTetP2, asm, condense, solve
 from skfem.models.poisson import laplace
 
 import vascfem
-from exporters.prism_split import split_prisms
-from vascfem.example import build_example_vessel
-from vascfem.surface_io import write_surface
+from vascfem.highorder.prism_split import split_prisms
+from vascfem.app.example import build_example_vessel
+from vascfem.surface.io import write_surface
 from verification.stokes import facet_index, to_skfem
 
 

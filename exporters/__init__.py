@@ -20,7 +20,7 @@ from typing import Callable
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
-from . import gmsh, hdf5, vtu, xdmf
+from exporters import gmsh, hdf5, vtu, xdmf
 
 
 @dataclass(frozen=True)

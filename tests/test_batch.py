@@ -4,8 +4,8 @@ import csv
 
 import pytest
 
-from vascfem.batch import read_cases, run_batch
-from vascfem.cli import main
+from vascfem.app.batch import read_cases, run_batch
+from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 
 

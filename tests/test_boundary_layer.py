@@ -5,17 +5,16 @@ import itertools
 import numpy as np
 import pytest
 
-from vascfem.boundary_layer import (
+from vascfem.volume.boundary_layer import (
     check_closed,
     grow_boundary_layer,
     layer_fractions,
-    wedge_jacobian_lower_bound,
 )
 from vascfem.errors import BadInputError, MeshingError
-from vascfem.intersections import first_hits
+from vascfem.geometry.intersections import first_hits
 from vascfem.model import CellBlock, Surface
-from vascfem.prism_split import split_quads, split_wedges
-from vascfem.volume import boundary_faces, tet_volumes, wedge_volumes
+from vascfem.volume.prism_split import split_quads, split_wedges
+from vascfem.volume.measures import boundary_faces, tet_volumes, wedge_jacobian_lower_bound, wedge_volumes
 
 from volume_fixtures import bent_tube, cylinder
 

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from test_openings import frustum, match_openings, outward, polygon_area, real_surfaces
-from vascfem.capping import cap_openings, mesh_disc
+from vascfem.surface.capping import cap_openings, mesh_disc
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import WALL_ID, Surface
-from vascfem.openings import assign_caps, find_openings
-from vascfem.surface_io import read_surface
-from vascfem.topology import edge_valence, signed_volume, triangle_normals
+from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.io import read_surface
+from vascfem.geometry.topology import edge_valence, signed_volume, triangle_normals
 
 
 def min_angles(points, triangles):

@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from vascfem.capping import cap_openings
-from vascfem.centerline_io import read_centerlines, write_centerlines
-from vascfem.centerlines import Centerlines, compute_centerlines, validate_centerlines
-from vascfem.cli import main
+from vascfem.surface.capping import cap_openings
+from vascfem.centerlines.io import read_centerlines, write_centerlines
+from vascfem.centerlines.compute import Centerlines, compute_centerlines, validate_centerlines
+from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
-from vascfem.openings import assign_caps, find_openings
-from vascfem.surface_io import read_surface, write_surface
-from vascfem.topology import signed_volume
+from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.io import read_surface, write_surface
+from vascfem.geometry.topology import signed_volume
 from verification.centerline_fit import arc_median, distance_to_polyline
 
 

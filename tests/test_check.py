@@ -6,14 +6,14 @@ import numpy as np
 import pymeshlab
 import pytest
 
-from vascfem.check import (check_surface, closed_volume, describe_surface, format_description, guess_units,
+from vascfem.surface.check import (check_surface, closed_volume, describe_surface, format_description, guess_units,
                            repair_surface)
 from vascfem.errors import BadInputError
-from vascfem.intersections import self_intersections
+from vascfem.geometry.intersections import self_intersections
 from vascfem.model import Surface
-from vascfem.openings import find_openings
-from vascfem.surface_io import read_surface, write_surface
-from vascfem.topology import boundary_loops, edge_valence, signed_volume, triangle_components
+from vascfem.surface.openings import find_openings
+from vascfem.surface.io import read_surface, write_surface
+from vascfem.geometry.topology import boundary_loops, edge_valence, signed_volume, triangle_components
 
 INWARD = {"carotid_bifurcation.stl", "abdominal_aorta.stl", "abdominal_aorta_capped.stl"}
 
@@ -360,8 +360,8 @@ def test_rotated_inward_tube_with_ids_comes_out_outward_with_its_ids(seed):
 
 
 def test_flat_and_capped_surfaces_have_no_self_intersections():
-    from vascfem.capping import cap_openings
-    from vascfem.openings import assign_caps
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.openings import assign_caps
 
     rng = np.random.default_rng(5)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))

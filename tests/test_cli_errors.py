@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from test_check import icosphere, tube
-from vascfem.cli import main
+from vascfem.app.cli import main
 from vascfem.model import Surface
-from vascfem.surface_io import write_surface
+from vascfem.surface.io import write_surface
 
 LINES_VTK = """# vtk DataFile Version 3.0
 lines only
@@ -94,7 +94,7 @@ def test_entry_point_exit_code(tmp_path):
     path = tmp_path / "empty.stl"
     path.write_bytes(b"")
     script = Path(sys.executable).parent / "vascfem"
-    command = [str(script)] if script.exists() else [sys.executable, "-c", "import sys; from vascfem.cli import main; sys.exit(main())"]
+    command = [str(script)] if script.exists() else [sys.executable, "-c", "import sys; from vascfem.app.cli import main; sys.exit(main())"]
     done = subprocess.run(command + ["info", str(path)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stdout == "" and done.stderr.strip().splitlines() == [f"vascfem info: error: {path}: the file is empty"]

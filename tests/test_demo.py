@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from test_openings import fans_closed_volume
-from vascfem.cli import main
-from vascfem.example import end_centers, build_example_vessel
-from vascfem.openings import find_openings
-from vascfem.surface_io import read_surface
-from vascfem.topology import edge_valence, triangle_components
+from vascfem.app.cli import main
+from vascfem.app.example import end_centers, build_example_vessel
+from vascfem.surface.openings import find_openings
+from vascfem.surface.io import read_surface
+from vascfem.geometry.topology import edge_valence, triangle_components
 
 
 @pytest.fixture(scope="module")

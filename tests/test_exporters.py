@@ -15,11 +15,11 @@ from vtk.util.numpy_support import vtk_to_numpy
 from xdmf_grids import meshio_grids
 
 import exporters
-from exporters.blocks import corner_count, corner_mesh, merge_by_type
+from vascfem.volume.blocks import corner_count, corner_mesh, merge_by_type
 from exporters.gmsh.msh import GMSH_TYPES
-from exporters.gmsh.session import gmsh_model
+from vascfem.gmsh_session import gmsh_model
 from exporters.node_order import PERMUTATIONS
-from exporters.prism_split import split_prisms
+from vascfem.highorder.prism_split import split_prisms
 from exporters.vtu.vtu import VTK_TYPES, cell_types
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import VolumeMesh
@@ -317,8 +317,8 @@ def test_vtk_reads_hybrid_profile_mixed_cells(tmp_path, hybrid, tets, which):
 
 
 def test_quadratic_split_takes_the_linear_split_of_vascfem_prism_split(hybrid):
-    from vascfem.prism_split import split_quads, split_wedges
-    from exporters.prism_split import split_quad_block, split_wedge_block
+    from vascfem.volume.prism_split import split_quads, split_wedges
+    from vascfem.highorder.prism_split import split_quad_block, split_wedge_block
     wedges, quads = hybrid.block("wedge18"), hybrid.block("quad9")
     np.testing.assert_array_equal(split_wedge_block(wedges).data[:, :4], split_wedges(wedges.data[:, :6]))
     np.testing.assert_array_equal(split_quad_block(quads).data[:, :3], split_quads(quads.data[:, :4]))
@@ -367,10 +367,10 @@ def test_split_that_would_invert_a_tet_is_refused_and_nothing_written(tmp_path, 
     assert not list(tmp_path.iterdir())
 
 
-# --- a real pipeline volume (vascfem.volume.build_volume, linear tet + wedge) ---------------------
+# --- a real pipeline volume (vascfem.volume.build.build_volume, linear tet + wedge) ---------------------
 
 def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
-    from vascfem.volume import build_volume
+    from vascfem.volume.build import build_volume
     from volume_fixtures import cylinder
     volume, _ = build_volume(cylinder(radius=1.0, length=2.0, size=0.4), n_layers=2)
     assert {b.type for b in volume.cells} == {"tetra", "wedge"}
@@ -398,8 +398,8 @@ def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
 
 
 def test_pipeline_quadratic_mesh_exports_valid(tmp_path):
-    quadratic = pytest.importorskip("vascfem.quadratic")
-    from vascfem.volume import build_volume
+    quadratic = pytest.importorskip("vascfem.highorder.quadratic")
+    from vascfem.volume.build import build_volume
     from volume_fixtures import cylinder
     surface = cylinder(radius=1.0, length=2.0, size=0.4)
     mesh, _ = quadratic.upgrade_to_quadratic(build_volume(surface, n_layers=2)[0], surface)

@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from vascfem.model import CellBlock, VolumeMesh
-from vascfem.reference_elements import bernstein, tetra, wedge
-from verification.jacobian import det_jacobian, element_volumes, jacobian_bounds, jacobian_suite, local_bounds
+from vascfem.highorder import bernstein
+from vascfem.highorder import tetra
+from vascfem.highorder import wedge
+from vascfem.highorder.jacobian import det_jacobian, element_volumes, jacobian_bounds, local_bounds
+from verification.jacobian import jacobian_suite
 
 FAMILY = {"tetra": tetra, "tetra10": tetra, "wedge": wedge, "wedge18": wedge}
 GMSH_TYPE = {"tetra": 4, "tetra10": 11, "wedge": 6, "wedge18": 13}

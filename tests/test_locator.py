@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from vascfem.locator import Locator
+from vascfem.geometry.locator import Locator
 from vascfem.model import Surface
 
 

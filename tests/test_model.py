@@ -1,7 +1,7 @@
 import numpy as np
 
 from vascfem.model import MeshModel, Surface
-from vascfem.topology import boundary_loops, signed_volume, frobenius_aspect_ratio, unique_edges
+from vascfem.geometry.topology import boundary_loops, signed_volume, frobenius_aspect_ratio, unique_edges
 
 
 def tetrahedron():

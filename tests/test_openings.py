@@ -5,9 +5,9 @@ import pytest
 
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
-from vascfem.openings import assign_caps, find_openings
-from vascfem.surface_io import read_surface
-from vascfem.topology import boundary_loops, signed_volume
+from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.io import read_surface
+from vascfem.geometry.topology import boundary_loops, signed_volume
 
 
 def frustum(n=16, r0=2.0, r1=1.0, height=3.0, rings=4, center=(0.0, 0.0, 0.0)):

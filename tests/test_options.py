@@ -2,9 +2,9 @@
 
 import pytest
 
-from vascfem.cli import build_parser
+from vascfem.app.cli import build_parser
 from vascfem.errors import BadInputError
-from vascfem.mesh_command import options_from_args
+from vascfem.app.mesh_command import options_from_args
 from vascfem.pipeline import MeshOptions
 
 

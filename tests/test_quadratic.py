@@ -8,11 +8,11 @@ from volume_fixtures import cylinder
 
 from vascfem.elements import EDGES, FACES
 from vascfem.errors import BadInputError, VerificationError
-from vascfem.locator import Locator
+from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
-from vascfem.quadratic import closest_on_segments, rim_polylines, upgrade_to_quadratic
-from vascfem.volume import build_volume
-from verification.jacobian import element_volumes, jacobian_bounds
+from vascfem.highorder.quadratic import closest_on_segments, rim_polylines, upgrade_to_quadratic
+from vascfem.volume.build import build_volume
+from vascfem.highorder.jacobian import element_volumes, jacobian_bounds
 
 R, LENGTH = 1.0, 4.0
 

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from vascfem import remesh_kernels as K
+from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
-from vascfem.locator import Locator
+from vascfem.geometry.locator import Locator
 from vascfem.model import Surface
-from vascfem.remesh import _Mesh, quality, remesh, vertex_kinds
-from vascfem.topology import signed_volume, triangle_normals, unique_edges
+from vascfem.remesh.driver import _Mesh, quality, remesh, vertex_kinds
+from vascfem.geometry.topology import signed_volume, triangle_normals, unique_edges
 
 OCTAHEDRON = (np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]]),
               np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]))
@@ -188,9 +188,9 @@ def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
 
 def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
     """R_el = 1.8 on the aneurysm asks for edges longer than the vessel is wide: needles, refused by name."""
-    from vascfem.centerline_io import read_centerlines
+    from vascfem.centerlines.io import read_centerlines
     from vascfem.pipeline import load_model
-    from vascfem.sizing import edge_length_field
+    from vascfem.sizing.fields import edge_length_field
 
     scale = manifest["cerebral_aneurysm"]["scale_to_mm"]
     model = load_model(data_dir / "cerebral_aneurysm.stl", scale=scale)
@@ -279,8 +279,8 @@ def test_cli_remesh_writes_ids_and_target_length(data_dir, tmp_path):
     import vtk
     from vtk.util.numpy_support import vtk_to_numpy
 
-    from vascfem.cli import main
-    from vascfem.surface_io import read_surface
+    from vascfem.app.cli import main
+    from vascfem.surface.io import read_surface
 
     out = tmp_path / "carotid.vtp"
     args = ["remesh", str(data_dir / "carotid_bifurcation.stl"), "--scale", "1000", "--sizing", "constant",

@@ -11,12 +11,12 @@ import pytest
 from scipy.spatial import cKDTree
 
 from exporters import read
-from exporters.gmsh.session import gmsh_model, gmsh_options
-from vascfem.cli import main
+from vascfem.gmsh_session import gmsh_model, gmsh_options
+from vascfem.app.cli import main
 from vascfem.model import Surface
-from vascfem.surface_io import write_surface
-from verification.jacobian import jacobian_bounds
-from verification.quality import tet_radius_ratio
+from vascfem.surface.io import write_surface
+from vascfem.highorder.jacobian import jacobian_bounds
+from vascfem.volume.measures import tet_radius_ratio
 from verification.report import build_report, write_report
 
 RADIUS, LENGTH, SIZE = 1.0, 4.0, 0.5
@@ -322,7 +322,7 @@ def test_deviation_sees_the_curving(tmp_path):
 def test_size_conformity_from_a_sizing_on_t0(meshes):
     """A sizing given per T0 point is interpolated onto the wall: a constant 0.5 on T0 equals
     `sizing=0.5`, and the edge ratios are the wall edge lengths / 0.5."""
-    from vascfem.surface_io import read_surface
+    from vascfem.surface.io import read_surface
 
     mesh, t0 = read(meshes["tet"][0]), read_surface(meshes["t0"])
     on_t0 = build_report(mesh, reference=t0, sizing=np.full(t0.n_points, SIZE))["metrics"]["edge_conformity"]

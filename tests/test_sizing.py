@@ -2,12 +2,12 @@ import numpy as np
 import pytest
 
 from test_centerlines import capped_vessel, open_cylinder
-from vascfem.centerlines import Centerlines, compute_centerlines, voronoi_graph
+from vascfem.centerlines.compute import Centerlines, compute_centerlines, voronoi_graph
 from vascfem.errors import BadInputError
 from vascfem.model import WALL_ID
-from vascfem.sizing import DEFAULT_REL, edge_length_field, limit_gradation, target_area, vampy_edge_length
-from vascfem.surface_io import read_surface
-from vascfem.topology import unique_edges
+from vascfem.sizing.fields import DEFAULT_REL, edge_length_field, limit_gradation, target_area, vampy_edge_length
+from vascfem.surface.io import read_surface
+from vascfem.geometry.topology import unique_edges
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +132,7 @@ def test_aneurysm_sac_distance_sizing_is_much_larger_radius_sizing_is_not(data_d
 
 @pytest.mark.slow
 def test_imported_vmtk_centerlines_size_the_carotid_and_foreign_ones_are_refused(data_dir, manifest):
-    from vascfem.centerline_io import read_centerlines
+    from vascfem.centerlines.io import read_centerlines
 
     model = manifest["carotid_bifurcation"]
     surface = read_surface(data_dir / model["surfaces"][0]["file"], scale=1000)

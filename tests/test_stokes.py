@@ -9,7 +9,7 @@ from xdmf_grids import meshio_grids
 
 import exporters
 from exporters.node_order import from_format
-from exporters.prism_split import split_prisms
+from vascfem.highorder.prism_split import split_prisms
 from vascfem.model import CellBlock, VolumeMesh
 from verification.stokes import poiseuille_check
 from verification.tube_mesh import quadratic_tube, straighten

@@ -5,12 +5,12 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from test_openings import frustum
-from vascfem.capping import cap_openings
+from vascfem.surface.capping import cap_openings
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
-from vascfem.openings import assign_caps, find_openings
-from vascfem.subdivision import loop_beta, loop_subdivide
-from vascfem.topology import boundary_loops, edge_valence, signed_volume, triangle_normals
+from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.subdivision import loop_beta, loop_subdivide
+from vascfem.geometry.topology import boundary_loops, edge_valence, signed_volume, triangle_normals
 
 PHI = (1 + np.sqrt(5)) / 2
 

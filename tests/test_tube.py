@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vascfem import tube
-from vascfem.centerlines import Centerlines
-from vascfem.tube import tube_function
+from vascfem.centerlines import tube
+from vascfem.centerlines.compute import Centerlines
+from vascfem.centerlines.tube import tube_function
 
 
 def line(points, radius):

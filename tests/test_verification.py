@@ -7,13 +7,14 @@ from scipy.spatial import cKDTree
 
 from vascfem.elements import EDGES
 from vascfem.model import Surface
-from verification.boundary import face_node_table, lattice, lattice_triangles, map_triangles
+from verification.boundary import lattice, lattice_triangles, map_triangles
 from verification.conformity import area_conformity, edge_conformity
 from verification.deviation import reference_to_wall, wall_to_reference
 from verification.layers import layer_columns
 from verification.metric import Metric, summarize
-from verification.quality import (tet_dihedral_angles, tet_radius_ratio, triangle_aspect_ratio,
-                                  wedge_corner_scaled_jacobian, wedge_shape)
+from verification.quality import triangle_aspect_ratio
+from vascfem.volume.measures import (face_node_table, tet_dihedral_angles, tet_radius_ratio,
+                                     wedge_corner_scaled_jacobian, wedge_shape)
 from verification.valence import valence_stats
 from verification.volume import face_flux
 
@@ -219,7 +220,7 @@ def test_closest_point_on_a_curved_facet():
 
 
 def test_row_ids_match_numpy_unique():
-    from verification.boundary import row_ids
+    from vascfem.geometry.topology import row_ids
 
     rows = np.random.default_rng(5).integers(0, 4, size=(500, 3))
     _, inverse = np.unique(rows, axis=0, return_inverse=True)

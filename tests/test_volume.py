@@ -6,11 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from vascfem.boundary_layer import wedge_jacobian_lower_bound
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import Surface
-from vascfem.topology import signed_volume, triangle_areas, unique_edges
-from vascfem.volume import boundary_faces, build_volume, run_tetgen, tet_volumes, wedge_volumes
+from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
+from vascfem.volume.build import build_volume
+from vascfem.volume.measures import boundary_faces, tet_volumes, wedge_jacobian_lower_bound, wedge_volumes
+from vascfem.volume.tetgen import run_tetgen
 
 from volume_fixtures import bent_tube, bifurcation, cylinder, graded_cylinder, pymeshlab_capped
 
@@ -155,7 +156,7 @@ def test_bad_input_is_refused_with_a_clear_error():
         build_volume(surface, n_layers=-1)
 
 
-# --- real vessels: capped by vascfem.capping, remeshed isotropically by pymeshlab -----------------
+# --- real vessels: capped by vascfem.surface.capping, remeshed isotropically by pymeshlab -----------------
 
 def prepared_vessel(data_dir, manifest, model, coarsen):
     """Return the capped, outward, isotropically remeshed surface of a shared model."""

@@ -6,7 +6,7 @@ import gmsh
 import numpy as np
 
 from vascfem.model import Surface
-from vascfem.topology import signed_volume
+from vascfem.geometry.topology import signed_volume
 
 
 def _occ_surface(build, size: float, size_at=None) -> Surface:
@@ -105,13 +105,13 @@ def bifurcation(radius: float = 1.0, branch: float = 0.7, size: float = 0.2) -> 
 
 def pymeshlab_capped(path, scale: float, edge_factor: float) -> Surface:
     """Return the surface in `path` remeshed isotropically by pymeshlab (target edge = edge_factor ×
-    its mean edge), capped by vascfem.capping and oriented outward: a stand-in for our own remesher."""
+    its mean edge), capped by vascfem.surface.capping and oriented outward: a stand-in for our own remesher."""
     import pymeshlab
 
-    from vascfem.capping import cap_openings
-    from vascfem.openings import assign_caps, find_openings
-    from vascfem.surface_io import read_surface
-    from vascfem.topology import unique_edges
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.openings import assign_caps, find_openings
+    from vascfem.surface.io import read_surface
+    from vascfem.geometry.topology import unique_edges
 
     s = read_surface(path, scale=scale)
     e, _ = unique_edges(s.triangles)

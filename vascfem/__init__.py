@@ -1,8 +1,8 @@
 """vascfem: quadratic, certified finite element meshes of blood vessels from lumen surfaces."""
 
-from .errors import BadInputError, MeshingError, VascfemError, VerificationError
-from .model import MeshModel, Surface, VolumeMesh
-from .pipeline import MeshOptions, load_model, mesh_vessel
+from vascfem.errors import BadInputError, MeshingError, VascfemError, VerificationError
+from vascfem.model import MeshModel, Surface, VolumeMesh
+from vascfem.pipeline import MeshOptions, load_model, mesh_vessel
 
 __version__ = "0.1.0"
 

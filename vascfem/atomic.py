@@ -7,7 +7,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import BadInputError
+from vascfem.errors import BadInputError
 
 
 @contextmanager

@@ -182,7 +182,7 @@ class MeshModel:
         """Write the volume mesh (format by suffix: .msh .xdmf .h5 .vtu), ids and names included."""
         import exporters
 
-        from .errors import BadInputError
+        from vascfem.errors import BadInputError
 
         if self.volume is None:
             raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")

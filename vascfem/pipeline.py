@@ -16,8 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import BadInputError
-from .model import MeshModel
+from vascfem.errors import BadInputError
+from vascfem.model import MeshModel
 
 SUBDIVISION_TRIGGER = 1.5
 """Automatic Loop subdivision: one level while the median T0 wall edge exceeds this many target edges."""
@@ -105,10 +105,10 @@ class MeshOptions:
 
 def load_model(path, scale: float = 1.0, inlet: int | None = None, subdivide: int = 0) -> MeshModel:
     """Return a MeshModel with T0 read, checked and repaired, Loop-subdivided, its openings found and capped."""
-    from .capping import cap_openings
-    from .check import check_surface
-    from .openings import assign_caps, find_openings
-    from .surface_io import read_surface
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.check import check_surface
+    from vascfem.surface.openings import assign_caps, find_openings
+    from vascfem.surface.io import read_surface
 
     path = Path(path)
     surface = read_surface(path, scale=scale)
@@ -135,7 +135,7 @@ def load_model(path, scale: float = 1.0, inlet: int | None = None, subdivide: in
 
 def _subdivide(model: MeshModel, surface, levels: int):
     """Return the surface after `levels` of Loop subdivision, logged."""
-    from .subdivision import loop_subdivide
+    from vascfem.surface.subdivision import loop_subdivide
 
     with model.stage("subdivide", levels=levels) as counts:
         surface = loop_subdivide(surface, levels)
@@ -147,11 +147,11 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.centerlines: imported from options.centerlines, or computed from the capped surface."""
     with model.stage("centerlines", imported=options.centerlines) as counts:
         if options.centerlines:
-            from .centerline_io import read_centerlines
+            from vascfem.centerlines.io import read_centerlines
 
             model.centerlines = read_centerlines(options.centerlines, scale=options.scale)
         else:
-            from .centerlines import compute_centerlines
+            from vascfem.centerlines.compute import compute_centerlines
 
             model.centerlines = compute_centerlines(model.capped, model.openings)
         counts.update(lines=len(model.centerlines.lines), points=len(model.centerlines.points))
@@ -159,7 +159,7 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
 
 def add_sizing(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.sizing: target edge length per point of the capped surface."""
-    from .sizing import edge_length_field
+    from vascfem.sizing.fields import edge_length_field
 
     params = dict(mode=options.sizing, rel=options.rel, edge_length=options.edge_length,
                   min_edge=options.min_edge, max_edge=options.max_edge, gradation=options.gradation,
@@ -177,7 +177,7 @@ def auto_subdivision_levels(model: MeshModel) -> int:
     median target edge (the remesher projects onto T0, so T0 must resolve the target size), at most
     MAX_AUTO_SUBDIVISION levels.
     """
-    from .topology import unique_edges
+    from vascfem.geometry.topology import unique_edges
 
     edges, _ = unique_edges(model.reference.triangles)
     median_edge = float(np.median(np.linalg.norm(np.diff(model.reference.points[edges], axis=1)[:, 0], axis=1)))
@@ -191,7 +191,7 @@ def auto_subdivision_levels(model: MeshModel) -> int:
 
 def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
     """Replace model.surface by the remeshed surface that follows the sizing field."""
-    from .remesh import remesh
+    from vascfem.remesh.driver import remesh
 
     with model.stage("remesh") as counts:
         model.surface, stats = remesh(model.capped, model.sizing)
@@ -200,7 +200,7 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
 
 def add_volume(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.volume with the linear mesh: prism boundary layer + TetGen core."""
-    from .volume import build_volume
+    from vascfem.volume.build import build_volume
 
     params = dict(n_layers=options.boundary_layer, thickness=options.bl_thickness, ratio=options.bl_ratio,
                   volume_factor=options.volume_factor, tetrahedralize_bl=options.tetrahedralize_bl)
@@ -212,7 +212,7 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
 
 def upgrade_order(model: MeshModel, options: MeshOptions) -> None:
     """Upgrade model.volume to 10-node tets and 18-node prisms, wall nodes on T0, certified valid."""
-    from .quadratic import upgrade_to_quadratic
+    from vascfem.highorder.quadratic import upgrade_to_quadratic
 
     with model.stage("quadratic") as counts:
         names = model.volume.facet_names
@@ -260,8 +260,8 @@ def mesh_vessel(path, options: MeshOptions | None = None, progress: Callable[[st
 
 def _refine_reference(model: MeshModel, levels: int) -> None:
     """Loop-subdivide T0 and its capped version in place of the originals (same openings and ids)."""
-    from .capping import cap_openings
-    from .openings import assign_caps, find_openings
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.openings import assign_caps, find_openings
 
     inlet_center = next(o.center for o in model.openings if o.role == "inlet")
     model.reference = _subdivide(model, model.reference, levels)

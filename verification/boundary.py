@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
+from vascfem.geometry.topology import row_ids
 from vascfem.model import WALL_ID, VolumeMesh
+from vascfem.volume.measures import boundary_faces as cell_boundary_faces
 
 
 @dataclass
@@ -35,58 +36,17 @@ class Boundary:
         return self.faces[face_type][self.tags[face_type] == tag]
 
 
-def row_ids(rows: np.ndarray) -> np.ndarray:
-    """Return one id per row of an integer array, equal rows sharing it (0.. in lexicographic order);
-    a lexsort, much faster than np.unique(axis=0) on large tables."""
-    if not len(rows):
-        return np.zeros(0, dtype=np.int64)
-    order = np.lexsort(rows.T[::-1])
-    s = rows[order]
-    ids = np.empty(len(rows), dtype=np.int64)
-    ids[order] = np.cumsum(np.r_[True, np.any(s[1:] != s[:-1], axis=1)]) - 1
-    return ids
-
-
-def face_node_table(cell_type: str) -> list[tuple[str, np.ndarray]]:
-    """Return, per face of the cell, (face type, the cell's local node ids in the face's order).
-
-    Linear faces list the corners; quadratic ones add the edge nodes in the face's EDGES order and,
-    for quads, the face node.
-    """
-    linear = LINEAR.get(cell_type, cell_type)
-    quadratic = cell_type != linear
-    n_corner, edges = N_CORNERS[linear], [set(e) for e in EDGES[linear].tolist()]
-    quad_faces = [set(f) for f in FACES.get(linear, np.zeros((0, 4))).tolist()]
-    table = []
-    for face_type, corners in BOUNDARY_FACES[linear]:
-        nodes = list(corners)
-        if quadratic:
-            nodes += [n_corner + edges.index({corners[i], corners[j]}) for i, j in EDGES[face_type].tolist()]
-            if face_type == "quad":
-                nodes.append(n_corner + len(edges) + quad_faces.index(set(corners)))
-        table.append(("triangle6" if quadratic and face_type == "triangle" else
-                      "quad9" if quadratic else face_type, np.array(nodes)))
-    return table
-
-
 def boundary_faces(mesh: VolumeMesh) -> Boundary:
     """Return the faces that belong to one cell only, outward, tagged from the mesh's facet blocks."""
-    candidates: dict[str, list[np.ndarray]] = {}
-    for block in mesh.cells:
-        for face_type, local in face_node_table(block.type):
-            candidates.setdefault(face_type, []).append(block.data[:, local])
-    all_faces = {t: np.concatenate(v) for t, v in candidates.items()}
-    keys = {t: np.sort(f[:, : (3 if t.startswith("tri") else 4)], axis=1) for t, f in all_faces.items()}
+    faces, _ = cell_boundary_faces(mesh.cells)
     facet_keys = {}
     for block in mesh.facets:
         n = 3 if block.type.startswith("tri") else 4
         facet_keys.setdefault(n, []).append((np.sort(block.data[:, :n], axis=1), block.tags))
-    faces, tags = {}, {}
-    for t, f in all_faces.items():
-        k = keys[t]
-        ids = row_ids(k)
-        once = np.bincount(ids)[ids] == 1
-        faces[t], tags[t] = f[once], _lookup_tags(k[once], facet_keys.get(k.shape[1], []))
+    tags = {}
+    for t, f in faces.items():
+        k = np.sort(f[:, : (3 if t.startswith("tri") else 4)], axis=1)
+        tags[t] = _lookup_tags(k, facet_keys.get(k.shape[1], []))
     tagged = bool(mesh.facets)
     if not tagged:
         tags = {t: np.full(len(f), WALL_ID, dtype=np.int32) for t, f in faces.items()}

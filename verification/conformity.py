@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.topology import triangle_areas, unique_edges
+from vascfem.geometry.topology import triangle_areas, unique_edges
 
-from .metric import Metric
+from verification.metric import Metric
 
 
 def edge_conformity(points: np.ndarray, triangles: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.locator import Locator
+from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, Surface
 
-from .boundary import lattice, lattice_triangles, map_triangles, triangle6_basis, triangle6_basis_grad
-from .metric import Metric
+from verification.boundary import lattice, lattice_triangles, map_triangles, triangle6_basis, triangle6_basis_grad
+from verification.metric import Metric
 
 SAMPLE_LEVEL = 4
 """Lattice level n: (n+1)(n+2)/2 samples per facet (15), n² sub-triangles (16)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metric import Metric
+from verification.metric import Metric
 
 DEFAULT_THRESHOLDS = {
     "min_jacobian": 0.0,

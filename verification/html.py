@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 
-from .gates import GATES, matches  # noqa: E402
+from verification.gates import GATES, matches  # noqa: E402
 
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em; color: #222; }

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.topology import triangle_areas
+from vascfem.geometry.topology import triangle_areas
 
-from .boundary import row_ids
-from .metric import Metric
+from vascfem.geometry.topology import row_ids
+from verification.metric import Metric
 
 
 def layer_columns(points: np.ndarray, wall: np.ndarray, wedges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,19 +17,19 @@ import numpy as np
 from vascfem.atomic import atomic_output
 from vascfem.elements import LINEAR, N_CORNERS
 from vascfem.errors import BadInputError
-from vascfem.locator import Locator
+from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, Surface, VolumeMesh
 
-from .boundary import boundary_faces
-from .conformity import conformity_metrics
-from .deviation import deviation_metrics
-from .gates import DEFAULT_THRESHOLDS, evaluate_gates
-from .jacobian import jacobian_bounds
-from .layers import layer_summary
-from .metric import Metric, summarize
-from .quality import quality_metrics
-from .valence import valence_metric, valence_stats
-from .volume import volume_summary
+from verification.boundary import boundary_faces
+from verification.conformity import conformity_metrics
+from verification.deviation import deviation_metrics
+from verification.gates import DEFAULT_THRESHOLDS, evaluate_gates
+from vascfem.highorder.jacobian import jacobian_bounds
+from verification.layers import layer_summary
+from verification.metric import Metric, summarize
+from verification.quality import quality_metrics
+from verification.valence import valence_metric, valence_stats
+from verification.volume import volume_summary
 
 
 def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
@@ -156,7 +156,7 @@ def write_json(path, report: dict) -> None:
 
 def write_html(path, report: dict) -> None:
     """Write the report as one self-contained HTML page with its plots embedded (atomically)."""
-    from .html import render_html
+    from verification.html import render_html
 
     with atomic_output(path) as tmp:
         Path(tmp).write_text(render_html(report), encoding="utf-8")

@@ -17,7 +17,7 @@ import scipy.sparse.linalg as spl
 from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector, FacetBasis, Functional, MeshTet2
 from skfem.helpers import dot, grad
 
-from exporters.blocks import merge_by_type
+from vascfem.volume.blocks import merge_by_type
 from exporters.node_order import to_format
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import WALL_ID, VolumeMesh
@@ -42,7 +42,7 @@ def to_skfem(mesh: VolumeMesh) -> MeshTet2:
     blocks = merge_by_type(mesh.cells)
     if mesh.order != 2 or [b.type for b in blocks] != ["tetra10"]:
         raise BadInputError("the Stokes check needs an all-tetra10 mesh; split prisms first "
-                            "(exporters.prism_split.split_prisms)")
+                            "(vascfem.highorder.prism_split.split_prisms)")
     t = to_format(blocks[0].data, "tetra10", "skfem")
     m = MeshTet2(mesh.points.T, t.T)
     if m.nvertices != mesh.n_vertices or not np.allclose(m.p[:, :m.nvertices], mesh.points[:mesh.n_vertices].T):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.topology import boundary_edges, vertex_valence
+from vascfem.geometry.topology import boundary_edges, vertex_valence
 
-from .metric import Metric
+from verification.metric import Metric
 
 
 def valence_stats(triangles: np.ndarray, n_points: int) -> dict:

@@ -11,8 +11,8 @@ import numpy as np
 
 from vascfem.model import WALL_ID, VolumeMesh
 
-from .boundary import Boundary, triangle6_basis, triangle6_basis_grad
-from .jacobian import element_volumes
+from verification.boundary import Boundary, triangle6_basis, triangle6_basis_grad
+from vascfem.highorder.jacobian import element_volumes
 
 _A, _B = 0.445948490915965, 0.091576213509771
 TRI_POINTS = np.array([(1 - 2 * _A, _A, _A), (_A, 1 - 2 * _A, _A), (_A, _A, 1 - 2 * _A),

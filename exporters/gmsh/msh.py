@@ -17,9 +17,9 @@ from vascfem.elements import QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from ..names import cell_names, facet_names
-from ..blocks import vertices_first
-from .session import gmsh_model, gmsh_options
+from exporters.names import cell_names, facet_names
+from vascfem.volume.blocks import vertices_first
+from vascfem.gmsh_session import gmsh_model, gmsh_options
 
 GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
               "triangle6": 9, "quad9": 10, "tetra10": 11, "wedge18": 13}

@@ -25,10 +25,10 @@ from vascfem.elements import LINEAR, N_NODES
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from ..gmsh.msh import GMSH_TYPES
-from ..names import cell_names, facet_names
-from ..blocks import corner_count, merge_by_type
-from ..vtu.vtu import VTK_TYPES
+from exporters.gmsh.msh import GMSH_TYPES
+from exporters.names import cell_names, facet_names
+from vascfem.volume.blocks import corner_count, merge_by_type
+from exporters.vtu.vtu import VTK_TYPES
 
 FORMAT = "vascfem-mesh"
 FORMAT_VERSION = 1

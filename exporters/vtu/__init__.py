@@ -1,5 +1,5 @@
 """VTK XML unstructured grid (.vtu) with CellEntityIds, written and read with the `vtk` package."""
 
-from .vtu import read, write
+from exporters.vtu.vtu import read, write
 
 __all__ = ["read", "write"]

@@ -20,9 +20,9 @@ from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from ..names import cell_names, facet_names
-from ..node_order import from_format, to_format
-from ..blocks import vertices_first
+from exporters.names import cell_names, facet_names
+from exporters.node_order import from_format, to_format
+from vascfem.volume.blocks import vertices_first
 
 VTK_TYPES = {"triangle": 5, "quad": 9, "tetra": 10, "wedge": 13,
              "triangle6": 22, "quad9": 28, "tetra10": 24, "wedge18": 32}

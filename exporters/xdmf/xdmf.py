@@ -5,7 +5,7 @@ Profiles (option `profile`):
   (or `Tetrahedron`) in VTK node order with a cell attribute "cell_tags" (region ids); grid
   "facet_tags": `Triangle_6` (or `Triangle`) boundary facets on the same geometry with the cell
   attribute "facet_tags" (boundary ids), so `read_meshtags(mesh, name="facet_tags")` works. A mesh
-  with wedges is refused unless `split_prisms=True` (`exporters.prism_split`: exact boundary).
+  with wedges is refused unless `split_prisms=True` (`vascfem.highorder.prism_split`: exact boundary).
 - "hybrid": `Mixed` topologies for ParaView: tet10 + wedge18 (XDMF codes 38, 41) in grid "mesh",
   tri6 + quad9 (36, 35) in grid "facet_tags" (linear: 6, 8 / 4, 5).
 Default "fenics"; a mesh with wedges is then refused (the message names split_prisms=True and
@@ -31,10 +31,10 @@ from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from .. import prism_split
-from ..blocks import merge_by_type, vertices_first
-from ..names import cell_names, facet_names
-from ..node_order import from_format, to_format
+from vascfem.highorder import prism_split
+from vascfem.volume.blocks import merge_by_type, vertices_first
+from exporters.names import cell_names, facet_names
+from exporters.node_order import from_format, to_format
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}

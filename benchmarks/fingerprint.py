@@ -1,0 +1,68 @@
+"""Fingerprint the meshes of shared models (counts + SHA-256 of points and cells), to show that a
+refactoring leaves the mesh unchanged: run it before and after, then `--compare BEFORE.json`.
+
+    python benchmarks/fingerprint.py -o before.json                # default: aorta + carotid
+    python benchmarks/fingerprint.py --compare before.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import vascfem
+
+DATA = Path(os.environ.get("VASCFEM_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+MODELS = {"abdominal_aorta": 1.0, "carotid_bifurcation": 1.0}
+
+
+def digest(*arrays) -> str:
+    """Return the SHA-256 of the arrays' bytes (C order)."""
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def fingerprint(path: Path, scale: float = 1.0) -> dict:
+    """Return counts and checksums of the surface T and the volume mesh that mesh_vessel makes of `path`."""
+    model = vascfem.mesh_vessel(path, scale=scale)
+    vol, surf = model.volume, model.surface
+    return {
+        "surface": {"points": surf.n_points, "triangles": surf.n_triangles,
+                    "sha256": digest(surf.points, surf.triangles, surf.ids)},
+        "volume": {"points": len(vol.points),
+                   "cells": {b.type: len(b.data) for b in vol.cells},
+                   "facets": {b.type: len(b.data) for b in vol.facets},
+                   "sha256_points": digest(vol.points),
+                   "sha256_cells": digest(*[a for b in vol.cells + vol.facets for a in (b.data, b.tags)])},
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("models", nargs="*", default=list(MODELS))
+    p.add_argument("-o", "--output")
+    p.add_argument("--compare")
+    args = p.parse_args(argv)
+    result = {m: fingerprint(DATA / f"{m}.stl", MODELS.get(m, 1.0)) for m in args.models}
+    text = json.dumps(result, indent=1)
+    if args.output:
+        Path(args.output).write_text(text)
+    print(text)
+    if args.compare:
+        before = json.loads(Path(args.compare).read_text())
+        same = {m: before.get(m) == result[m] for m in result}
+        print(json.dumps({"identical": same}))
+        return 0 if all(same.values()) else 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,179 @@
+"""`vascfem mesh`: options (one flag per MeshOptions field), progress per stage, verification, export."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from vascfem.errors import BadInputError, VerificationError
+from vascfem.pipeline import MeshOptions, mesh_vessel
+
+OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu")
+
+FLAG_HELP = {
+    "centerlines": "use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them",
+    "sizing": "radius (R_c, default) | distance (D_c) | constant (--edge-length) | vampy",
+    "rel": "R_el: target edge length / vessel size (default 0.3)",
+    "edge_length": "edge length for --sizing constant (mm)",
+    "min_edge": "lower bound of the target edge length",
+    "max_edge": "upper bound of the target edge length",
+    "gradation": "max growth of the target edge length per unit length",
+    "distance_threshold": "upper bound of D_c for --sizing distance (mm)",
+    "boundary_layer": "number of prism sublayers, 0 for none (default 3)",
+    "bl_thickness": "total layer thickness as a fraction of the local edge length (default 0.25)",
+    "bl_ratio": "thickness ratio of neighbouring sublayers (default 0.75)",
+    "tetrahedralize_bl": "split the prisms into tetrahedra, conformingly",
+    "volume_factor": "TetGen size = factor x local surface edge length (default 0.8)",
+    "order": "element order, 1 or 2 (default 2)",
+    "allow_invalid": "write the mesh even if it fails the validity gate",
+}
+
+
+FLAG_TYPES = {"centerlines": str, "sizing": str, "boundary_layer": int, "order": int,
+              "tetrahedralize_bl": bool, "allow_invalid": bool}
+
+
+def add_options(p: argparse.ArgumentParser) -> None:
+    """Add -o, --config, --report and one flag per MeshOptions field not already present."""
+    p.add_argument("-o", "--output", required=True, action="append",
+                   help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)}); repeat for several formats")
+    p.add_argument("--config", help="TOML file with the same options (CLI flags override it)")
+    p.add_argument("--report", help="also write the verification report (.html or .json)")
+    p.add_argument("--xdmf-profile", choices=["fenics", "hybrid"], default="fenics",
+                   help="XDMF output: fenics = all-tet10 mesh + Triangle_6 facet tags for DOLFINx (prisms "
+                        "split conformingly), hybrid = Mixed tet10 + wedge18 for ParaView (default fenics)")
+    p.add_argument("--ascii", action="store_true", help="write .msh as ASCII (default binary)")
+    for name, help_text in FLAG_HELP.items():
+        flag = "--" + name.replace("_", "-")
+        kind = FLAG_TYPES.get(name, float)
+        if kind is bool:
+            p.add_argument(flag, action="store_true", default=None, help=help_text)
+        else:
+            p.add_argument(flag, type=kind, default=None, help=help_text)
+
+
+def options_from_args(args) -> MeshOptions:
+    """Return MeshOptions: defaults, then the --config file, then the flags given on the command line."""
+    given = {name: getattr(args, name) for name in list(FLAG_HELP) + ["scale", "inlet", "subdivide"]}
+    given = {k: v for k, v in given.items() if v is not None}
+    if args.config:
+        return MeshOptions.from_toml(args.config, **given)
+    return MeshOptions.from_dict(given)
+
+
+def run(args):
+    """Run the pipeline on args.surface and write args.output; return (summary, text)."""
+    outputs = [Path(o) for o in args.output]
+    for out in outputs:
+        if out.suffix.lower() not in OUTPUT_SUFFIXES:
+            raise BadInputError(f"{out}: cannot write '{out.suffix}' meshes; use one of {', '.join(OUTPUT_SUFFIXES)}")
+        if not out.parent.is_dir():
+            raise BadInputError(f"{out}: folder {out.parent} does not exist; create it first")
+    options = options_from_args(args)
+    stages = _Progress(quiet=args.json)
+    model = mesh_vessel(args.surface, options, progress=stages.start)
+    stages.start("verify")
+    report = verify(model, args.report, str(args.surface))
+    if not report["passed"] and not options.allow_invalid:
+        stages.done()
+        from verification.report import failure_message
+
+        raise VerificationError(
+            f"{failure_message(report)}. Not written to {', '.join(map(str, outputs))}; "
+            "run with --report F.html to see where, or --allow-invalid to write it anyway")
+    stages.start("write")
+    for out in outputs:
+        model.write(out, **writer_options(out, args, model.volume))
+    stages.done()
+    summary = _summary(model, report, outputs)
+    return summary, _text(summary)
+
+
+def verify(model, report_path: str | None, source: str) -> dict:
+    """Return the verification of model.volume: {"passed", "failed", "by", ...}.
+
+    With a report path, every suite and gate of `verification.report` runs and the report is
+    written. Without one only the validity gate is needed, and for order 2 the quadratic stage has
+    already certified every element by its Bézier bounds (it raises otherwise), so it is not
+    computed twice; an order-1 mesh gets the Jacobian suite.
+    """
+    if report_path:
+        from verification.report import build_report, write_report
+
+        report = build_report(model.volume, reference=model.capped, log=model.log, source=source)
+        write_report(report_path, report)
+        return {**report, "by": "verification.report (every gate)"}
+    if model.volume.order == 2:
+        return {"passed": True, "failed": [], "by": "quadratic stage: certified Bezier bounds of det J > 0"}
+    from verification.jacobian import jacobian_suite
+
+    suite = jacobian_suite(model.volume)
+    return {"passed": suite["valid"], "failed": [] if suite["valid"] else ["jacobian"],
+            "by": "vascfem.highorder.jacobian suite", "gates": [_jacobian_gate(suite)]}
+
+
+def _jacobian_gate(suite: dict) -> dict:
+    """Return the Jacobian suite as a gate in the shape `failure_message` reads."""
+    items = [{"items": b["cell_type"], "index": i, "location": c}
+             for b in suite["blocks"] for i, c in zip(b["invalid_cells"], b["invalid_centroids"])]
+    worst = min((b["min_det_jacobian"] for b in suite["blocks"]), default=0.0)
+    return {"name": "jacobian", "passed": suite["valid"], "rule": "certified det J lower bound > 0",
+            "value": worst, "failures": suite["invalid"], "items": items}
+
+
+def writer_options(out: Path, args, mesh) -> dict:
+    """Return the exporter options for this output suffix."""
+    suffix = out.suffix.lower()
+    if suffix == ".xdmf":
+        has_prisms = any(b.type.startswith("wedge") for b in mesh.cells)
+        return {"profile": args.xdmf_profile, "split_prisms": has_prisms and args.xdmf_profile == "fenics"}
+    if suffix == ".msh":
+        return {"binary": not args.ascii}
+    return {}
+
+
+def _summary(model, report, outputs) -> dict:
+    vol = model.volume
+    return {
+        "outputs": [str(o) for o in outputs],
+        "order": vol.order,
+        "points": len(vol.points),
+        "cells": {b.type: len(b.data) for b in vol.cells},
+        "facets": {b.type: len(b.data) for b in vol.facets},
+        "boundary_ids": {str(k): v for k, v in model.facet_names.items()},
+        "stages": [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log],
+        "seconds": round(sum(r.seconds for r in model.log), 3),
+        "warnings": model.warnings,
+        "verification": {"passed": report["passed"], "failed": report["failed"], "by": report["by"]},
+    }
+
+
+def _text(summary: dict) -> str:
+    lines = [f"wrote {', '.join(summary['outputs'])} (order {summary['order']}, {summary['points']} points)"]
+    lines += [f"  {k}: {v}" for k, v in {**summary["cells"], **summary["facets"]}.items()]
+    lines.append("  boundary ids: " + ", ".join(f"{k} {v}" for k, v in summary["boundary_ids"].items()))
+    lines += [f"  {s['name']:<12} {s['seconds']:8.2f} s" for s in summary["stages"]]
+    lines.append(f"  total        {summary['seconds']:8.2f} s")
+    lines += [f"warning: {w}" for w in summary["warnings"]]
+    return "\n".join(lines)
+
+
+class _Progress:
+    """One line per stage on stderr (rich), with its time when it ends."""
+
+    def __init__(self, quiet: bool):
+        from rich.console import Console
+
+        self.console = Console(stderr=True, quiet=quiet)
+        self.name, self.t0 = None, 0.0
+
+    def start(self, name: str) -> None:
+        self.done()
+        self.name, self.t0 = name, time.perf_counter()
+        self.console.print(f"[bold]{name}[/bold] ...", end="\r")
+
+    def done(self) -> None:
+        if self.name:
+            self.console.print(f"[green]✓[/green] {self.name:<12} {time.perf_counter() - self.t0:6.2f} s")
+            self.name = None

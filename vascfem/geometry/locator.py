@@ -1,0 +1,364 @@
+"""Closest points on a triangle surface: a uniform-grid candidate search, then exact point–triangle distances.
+
+The search is exact, not approximate. Each triangle is binned into every cell of a uniform grid
+(cell size h ≥ its bounding box, so at most 2 × 2 × 2 cells) that its bounding box overlaps; a
+query visits the cells in shells of growing Chebyshev distance s around its own cell, skipping
+cells farther than d, and stops when (s − 1)·h > d, where d is the best distance found: a triangle
+closer than d has a point in a cell closer than d, where it is binned. With a good hint (a nearby
+triangle, as when a point moved a little) d is small and one or two cells are searched. Queries
+far from the surface (not settled within a few shells) take the candidates of a k-d tree instead:
+the triangles with a centroid within |p − nearest centroid| + r, r ≥ max |vertex − centroid|.
+Triangles are grouped into size classes (factor 4 in r) so that a few large triangles (e.g. cap
+fans) do not coarsen the grid for the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vascfem.model import Surface
+
+SIZE_CLASS_FACTOR = 4.0
+"""Ratio of the largest to the smallest triangle radius within one size class (beyond the 90th percentile)."""
+
+CELLS_PER_TRIANGLE = 16.0
+"""Upper bound on the number of grid cells per binned triangle (memory bound of a grid)."""
+
+MAX_SHELL = 3
+"""Grid shells searched before a query counts as far and goes to the k-d tree."""
+
+
+@dataclass
+class Closest:
+    """The closest point on the surface for each query."""
+
+    points: np.ndarray
+    """(k, 3) closest points."""
+    triangle: np.ndarray
+    """(k,) index of the triangle they lie on."""
+    bary: np.ndarray
+    """(k, 3) barycentric coordinates in that triangle (sum 1, all ≥ 0)."""
+    distance: np.ndarray
+    """(k,) Euclidean distance from the query to the closest point."""
+
+
+class Locator:
+    """Exact closest-point queries on a fixed triangle surface, optionally restricted to one entity id."""
+
+    def __init__(self, surface: Surface):
+        self.surface = surface
+        self._points = np.ascontiguousarray(surface.points, dtype=np.float64)
+        self._triangles = np.ascontiguousarray(surface.triangles, dtype=np.int64)
+        self._groups: dict[int | None, list[_SizeClass]] = {}
+
+    def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None) -> Closest:
+        """Return the closest surface point of each query (only triangles with id ids[i] for query i).
+
+        hint: optional guess of the triangle per query (e.g. the answer of a previous query from a
+        nearby point; −1 for none). It only speeds the search up; the answer is the same.
+        """
+        q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(q)
+        d2 = np.full(n, np.inf)
+        tri = np.full(n, -1, dtype=np.int64)
+        bary = np.zeros((n, 3))
+        if hint is not None:
+            hint = np.asarray(hint, dtype=np.int64).reshape(-1)
+            if ids is not None:
+                hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == np.asarray(ids)), hint, -1)
+            seeded = np.flatnonzero(hint >= 0)
+            sub = d2[seeded], tri[seeded], bary[seeded]
+            _closest_on_candidates(q[seeded], self._points, self._triangles,
+                                   np.arange(len(seeded) + 1, dtype=np.int64), hint[seeded], *sub)
+            d2[seeded], tri[seeded], bary[seeded] = sub
+        if ids is None:
+            self._query(None, np.arange(n), q, d2, tri, bary)
+        else:
+            ids = np.asarray(ids).reshape(-1)
+            if len(ids) != n:
+                raise ValueError(f"ids has {len(ids)} entries for {n} query points")
+            for value in np.unique(ids):
+                sel = np.flatnonzero(ids == value)
+                self._query(int(value), sel, q[sel], d2, tri, bary)
+        closest = np.einsum("kj,kjd->kd", bary, self._points[self._triangles[tri]])
+        return Closest(closest, tri, bary, np.sqrt(d2))
+
+    def interpolate(self, values: np.ndarray, closest: Closest) -> np.ndarray:
+        """Return Σ_j bary_j · values[vertex_j] at each closest point (values per surface point)."""
+        v = np.asarray(values)[self._triangles[closest.triangle]]
+        return np.einsum("kj,kj...->k...", closest.bary, v)
+
+    def _classes(self, entity: int | None) -> list["_SizeClass"]:
+        """Return (building once) the size classes of the triangles with this id (all if None)."""
+        if entity not in self._groups:
+            if entity is None:
+                sel = np.arange(len(self._triangles))
+            else:
+                sel = np.flatnonzero(self.surface.ids == entity)
+                if len(sel) == 0:
+                    raise ValueError(f"the surface has no triangle with entity id {entity}")
+            self._groups[entity] = _size_classes(self._points, self._triangles, sel)
+        return self._groups[entity]
+
+    def _query(self, entity, rows, q, d2, tri, bary) -> None:
+        """Improve d2/tri/bary at `rows` to the closest triangle among those of `entity`."""
+        best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
+        for g in self._classes(entity):
+            far = np.flatnonzero(_grid_closest(q, self._points, self._triangles, g.entry_index, g.entry_centroid,
+                                               g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
+                                               best_d2, best_tri, best_bary))
+            if len(far):
+                _far_queries(g, q[far], self._points, self._triangles, far, best_d2, best_tri, best_bary)
+        d2[rows], tri[rows], bary[rows] = best_d2, best_tri, best_bary
+
+
+def _far_queries(g, q, points, triangles, rows, best_d2, best_tri, best_bary) -> None:
+    """Settle queries far from the surface with a k-d tree: candidates within |p − nearest centroid| + r."""
+    if g.tree is None:
+        g.tree = cKDTree(g.centroid)
+    near, _ = g.tree.query(q)
+    bound = np.minimum(near, np.sqrt(best_d2[rows])) + g.radius
+    lists = g.tree.query_ball_point(q, bound)
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    cand = g.index[np.concatenate(lists).astype(np.int64)]
+    sub = best_d2[rows], best_tri[rows], best_bary[rows]
+    _closest_on_candidates(q, points, triangles, ptr, cand, *sub)
+    best_d2[rows], best_tri[rows], best_bary[rows] = sub
+
+
+@dataclass
+class _SizeClass:
+    """Triangles of one size class binned into a uniform grid (CSR: cell c holds the entries
+    start[c]:start[c+1], each a triangle id with its centroid and radius, stored in cell order so that
+    a query reads them one after the other)."""
+
+    index: np.ndarray
+    centroid: np.ndarray
+    """Per triangle of the class: its id and centroid (for the k-d tree)."""
+    entry_index: np.ndarray
+    entry_centroid: np.ndarray
+    entry_radii: np.ndarray
+    """Per entry: triangle id, centroid and max |vertex − centroid|."""
+    start: np.ndarray
+    origin: np.ndarray
+    dims: np.ndarray
+    h: float
+    radius: float
+    """Largest distance from a centroid to a vertex of its triangle."""
+    tree: cKDTree | None = None
+    """k-d tree over the centroids, built on the first far query."""
+
+
+def _size_classes(points, triangles, sel) -> list[_SizeClass]:
+    """Return the triangles `sel` grouped by r = max |vertex − centroid| (r ≤ r90, then classes ×4), gridded."""
+    a, b, c = (points[triangles[sel, k]] for k in range(3))
+    centroid = (a + b + c) / 3.0
+    r = np.sqrt(np.maximum(np.maximum(((a - centroid) ** 2).sum(axis=1), ((b - centroid) ** 2).sum(axis=1)),
+                           ((c - centroid) ** 2).sum(axis=1)))
+    box_lo, box_hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+    r90 = max(float(np.percentile(r, 90)), 1e-300)
+    label = np.ceil(np.log(np.maximum(r, r90) / r90) / np.log(SIZE_CLASS_FACTOR) - 1e-12).astype(np.int64)
+    classes = []
+    for v in np.unique(label):
+        k = label == v
+        classes.append(_grid(sel[k], centroid[k], r[k] * (1 + 1e-9), box_lo[k], box_hi[k]))
+    return classes
+
+
+def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
+    """Return the grid of cell size h ≥ 2·max radius (≥ every bounding box; grown until within the cell
+    budget) with each triangle in the ≤ 8 cells its bounding box overlaps."""
+    radius = float(radii.max())
+    lo = box_lo.min(axis=0)
+    extent = np.maximum(box_hi.max(axis=0) - lo, 1e-300)
+    h = max(2.0 * radius, float(extent.max()) * 1e-6)
+    while True:
+        dims = np.floor(extent / h).astype(np.int64) + 1
+        if dims.prod() <= CELLS_PER_TRIANGLE * len(index) + 8:
+            break
+        h *= 1.25
+    first = np.minimum(np.floor((box_lo - lo) / h).astype(np.int64), dims - 1)
+    last = np.minimum(np.floor((box_hi - lo) / h).astype(np.int64), dims - 1)
+    start, owner = _bin_boxes(first, last, dims)
+    return _SizeClass(index, centroid, index[owner], np.ascontiguousarray(centroid[owner]), radii[owner],
+                      start, lo, dims, h, radius)
+
+
+@nb.njit(cache=True)
+def _bin_boxes(first, last, dims):
+    """Return the CSR (start, owner) of the cells: box i is in every cell from first[i] to last[i]
+    (a counting sort; owners in increasing order within a cell)."""
+    cells = np.empty(27, np.int64)  # 8 suffice (h ≥ every box); 27 leaves room for round-off
+    start = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)
+    for i in range(len(first)):
+        for k in range(_box_cells(first[i], last[i], dims, cells)):
+            start[cells[k] + 1] += 1
+    for c in range(1, len(start)):
+        start[c] += start[c - 1]
+    fill = start[:-1].copy()
+    owner = np.empty(start[-1], np.int64)
+    for i in range(len(first)):
+        for k in range(_box_cells(first[i], last[i], dims, cells)):
+            owner[fill[cells[k]]] = i
+            fill[cells[k]] += 1
+    return start, owner
+
+
+@nb.njit(cache=True)
+def _box_cells(first, last, dims, out):
+    """Fill out[:k] with the flat ids of the cells from first to last; return k."""
+    k = 0
+    for a in range(first[0], last[0] + 1):
+        for b in range(first[1], last[1] + 1):
+            for c in range(first[2], last[2] + 1):
+                out[k] = (a * dims[1] + b) * dims[2] + c
+                k += 1
+    return k
+
+
+@nb.njit(cache=True)
+def _dot(x0, x1, x2, y0, y1, y2):
+    return x0 * y0 + x1 * y1 + x2 * y2
+
+
+@nb.njit(cache=True)
+def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Return the barycentric coordinates (u, v, w) of the closest point to p on triangle abc (Ericson 5.1.5)."""
+    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
+    ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
+    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
+    d1 = _dot(ab0, ab1, ab2, ap0, ap1, ap2)
+    d2 = _dot(ac0, ac1, ac2, ap0, ap1, ap2)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bp0, bp1, bp2 = p0 - b0, p1 - b1, p2 - b2
+    d3 = _dot(ab0, ab1, ab2, bp0, bp1, bp2)
+    d4 = _dot(ac0, ac1, ac2, bp0, bp1, bp2)
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return 1.0 - v, v, 0.0
+    cp0, cp1, cp2 = p0 - c0, p1 - c1, p2 - c2
+    d5 = _dot(ab0, ab1, ab2, cp0, cp1, cp2)
+    d6 = _dot(ac0, ac1, ac2, cp0, cp1, cp2)
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return 1.0 - w, 0.0, w
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - w, w
+    total = va + vb + vc
+    if total <= 0.0:  # zero-area triangle: the closest of its vertices
+        da = _dot(ap0, ap1, ap2, ap0, ap1, ap2)
+        db = _dot(bp0, bp1, bp2, bp0, bp1, bp2)
+        dc = _dot(cp0, cp1, cp2, cp0, cp1, cp2)
+        if da <= db and da <= dc:
+            return 1.0, 0.0, 0.0
+        if db <= dc:
+            return 0.0, 1.0, 0.0
+        return 0.0, 0.0, 1.0
+    v = vb / total
+    w = vc / total
+    return 1.0 - v - w, v, w
+
+
+@nb.njit(cache=True)
+def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, max_shell,
+                  best_d2, best_tri, best_bary):
+    """Update best_* in place with the closest triangle of the grid; return the queries not settled in max_shell.
+
+    Cells are visited in shells around the query's cell; a cell is skipped when its box is farther
+    than d, a triangle when |p − centroid| − r_t > d.
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    smax = min(max(nx, max(ny, nz)), max_shell)
+    unresolved = np.zeros(len(q), np.bool_)
+    c = np.empty(3, np.int64)
+    for i in range(len(q)):
+        p = q[i]
+        for d in range(3):
+            c[d] = min(max(int(np.floor((p[d] - origin[d]) / h)), 0), dims[d] - 1)
+        for s in range(smax + 1):
+            reach = np.sqrt(best_d2[i])
+            if (s - 1) * h > reach:
+                break
+            for ci in range(max(c[0] - s, 0), min(c[0] + s, nx - 1) + 1):
+                gx = _gap(p[0], origin[0] + ci * h, h)
+                if gx > reach:
+                    continue
+                for cj in range(max(c[1] - s, 0), min(c[1] + s, ny - 1) + 1):
+                    gy = _gap(p[1], origin[1] + cj * h, h)
+                    if gx * gx + gy * gy > reach * reach:
+                        continue
+                    full = abs(ci - c[0]) == s or abs(cj - c[1]) == s
+                    ck = max(c[2] - s, 0)
+                    k_hi = min(c[2] + s, nz - 1)
+                    while ck <= k_hi:
+                        if not (full or abs(ck - c[2]) == s):
+                            ck = max(ck + 1, c[2] + s)
+                            continue
+                        gz = _gap(p[2], origin[2] + ck * h, h)
+                        cell = (ci * ny + cj) * nz + ck
+                        ck += 1
+                        if gx * gx + gy * gy + gz * gz > reach * reach:
+                            continue
+                        for j in range(start[cell], start[cell + 1]):
+                            dx = p[0] - centroid[j, 0]
+                            dy = p[1] - centroid[j, 1]
+                            dz = p[2] - centroid[j, 2]
+                            lower = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[j]
+                            if lower > 0.0 and lower * lower > best_d2[i]:
+                                continue
+                            _try_triangle(p, points, triangles, index[j], i, best_d2, best_tri, best_bary)
+                        reach = np.sqrt(best_d2[i])
+        unresolved[i] = smax * h <= np.sqrt(best_d2[i])
+    return unresolved
+
+
+@nb.njit(cache=True)
+def _closest_on_candidates(q, points, triangles, ptr, cand, best_d2, best_tri, best_bary):
+    """Update best_* in place with the closest of the candidate triangles cand[ptr[i]:ptr[i+1]] of query i."""
+    for i in range(len(q)):
+        for j in range(ptr[i], ptr[i + 1]):
+            _try_triangle(q[i], points, triangles, cand[j], i, best_d2, best_tri, best_bary)
+
+
+@nb.njit(cache=True)
+def _gap(x, lo, h):
+    """Return the distance from coordinate x to the interval [lo, lo + h]."""
+    if x < lo:
+        return lo - x
+    if x > lo + h:
+        return x - lo - h
+    return 0.0
+
+
+@nb.njit(cache=True)
+def _try_triangle(p, points, triangles, t, i, best_d2, best_tri, best_bary):
+    """Replace the best answer of query i by triangle t if t is closer (ties: lower triangle id)."""
+    ia, ib, ic = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+    a0, a1, a2 = points[ia, 0], points[ia, 1], points[ia, 2]
+    b0, b1, b2 = points[ib, 0], points[ib, 1], points[ib, 2]
+    c0, c1, c2 = points[ic, 0], points[ic, 1], points[ic, 2]
+    u, v, w = _closest_on_triangle(p[0], p[1], p[2], a0, a1, a2, b0, b1, b2, c0, c1, c2)
+    dx = u * a0 + v * b0 + w * c0 - p[0]
+    dy = u * a1 + v * b1 + w * c1 - p[1]
+    dz = u * a2 + v * b2 + w * c2 - p[2]
+    d2 = dx * dx + dy * dy + dz * dz
+    if d2 < best_d2[i] or (d2 == best_d2[i] and t < best_tri[i]):
+        best_d2[i] = d2
+        best_tri[i] = t
+        best_bary[i, 0] = u
+        best_bary[i, 1] = v
+        best_bary[i, 2] = w

@@ -1,0 +1,133 @@
+"""Edge tables and connectivity of triangle surfaces, as array operations."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+
+def triangle_edges(triangles: np.ndarray) -> np.ndarray:
+    """Return the directed half-edges (3m, 2): row 3t+k is edge (v_k, v_{k+1}) of triangle t."""
+    t = np.asarray(triangles)
+    return np.stack([t, np.roll(t, -1, axis=1)], axis=2).reshape(-1, 2)
+
+
+def unique_edges(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (edges (e, 2) with e[:,0] < e[:,1], inverse (3m,) mapping half-edge -> edge)."""
+    half = np.sort(triangle_edges(triangles), axis=1).astype(np.int64)
+    n = int(half.max()) + 1 if len(half) else 1
+    key, inverse = np.unique(half[:, 0] * n + half[:, 1], return_inverse=True)  # same order as axis=0
+    return np.stack([key // n, key % n], axis=1), inverse.ravel()
+
+
+def edge_valence(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (edges, inverse, count): how many triangles share each unique edge."""
+    edges, inverse = unique_edges(triangles)
+    return edges, inverse, np.bincount(inverse, minlength=len(edges))
+
+
+def boundary_edges(triangles: np.ndarray) -> np.ndarray:
+    """Return the directed boundary half-edges (b, 2), oriented as in their triangle."""
+    _, inverse, count = edge_valence(triangles)
+    return triangle_edges(triangles)[count[inverse] == 1]
+
+
+def boundary_loops(triangles: np.ndarray) -> list[np.ndarray]:
+    """Return each boundary loop as an ordered array of vertex ids (following triangle winding).
+
+    Assumes a manifold boundary (every boundary vertex has one outgoing boundary edge).
+    """
+    half = boundary_edges(triangles)
+    if len(half) == 0:
+        return []
+    nxt = dict(zip(half[:, 0].tolist(), half[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in half[:, 0].tolist():
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen and v in nxt:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        loops.append(np.array(loop, dtype=np.int64))
+    return loops
+
+
+def triangle_adjacency(triangles: np.ndarray) -> sp.csr_matrix:
+    """Return the sparse (m, m) matrix linking triangles that share an edge."""
+    m = len(triangles)
+    _, inverse = unique_edges(triangles)
+    tri = np.repeat(np.arange(m), 3)
+    inc = sp.csr_matrix((np.ones(3 * m), (tri, inverse)), shape=(m, inverse.max() + 1 if m else 0))
+    adj = (inc @ inc.T).tocsr()
+    adj.setdiag(0)
+    adj.eliminate_zeros()
+    return adj
+
+
+def triangle_components(triangles: np.ndarray) -> tuple[int, np.ndarray]:
+    """Return (number of edge-connected components, component label per triangle)."""
+    if len(triangles) == 0:
+        return 0, np.zeros(0, dtype=np.int64)
+    return connected_components(triangle_adjacency(triangles), directed=False)
+
+
+def vertex_valence(triangles: np.ndarray, n_points: int) -> np.ndarray:
+    """Return the number of edges at each vertex."""
+    edges, _ = unique_edges(triangles)
+    return np.bincount(edges.ravel(), minlength=n_points)
+
+
+def triangle_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the area-weighted normals (m, 3): n = (x1 - x0) × (x2 - x0), |n| = 2A."""
+    p = points[triangles]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the triangle areas A = |(x1 - x0) × (x2 - x0)| / 2."""
+    return 0.5 * np.linalg.norm(triangle_normals(points, triangles), axis=1)
+
+
+def signed_volume(points: np.ndarray, triangles: np.ndarray) -> float:
+    """Return the enclosed volume V = Σ x0 · (x1 × x2) / 6 (positive for outward normals)."""
+    p = points[triangles]
+    return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
+
+
+def frobenius_aspect_ratio(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return f = (e1² + e2² + e3²) / (4√3·A) per triangle (1 for equilateral)."""
+    p = points[triangles]
+    e2 = ((p - np.roll(p, -1, axis=1)) ** 2).sum(axis=2).sum(axis=1)
+    area = triangle_areas(points, triangles)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(area > 0, e2 / (4.0 * np.sqrt(3.0) * area), np.inf)
+
+
+def row_ids(rows: np.ndarray) -> np.ndarray:
+    """Return one id per row of a non-negative integer table, equal rows sharing it (0, 1, ... in
+    lexicographic order of the rows).
+
+    Rows are packed into one int64 key when the ids fit (63 // k bits each; packing keeps the
+    lexicographic order), else lexsorted; both are much faster than np.unique(axis=0).
+    """
+    rows = np.asarray(rows)
+    if not len(rows):
+        return np.zeros(0, dtype=np.int64)
+    bits = 63 // rows.shape[1]
+    if rows.min() >= 0 and rows.max() < 2 ** bits:
+        key = np.zeros(len(rows), dtype=np.int64)
+        for column in rows.T:
+            key = (key << bits) | column.astype(np.int64)
+        order = np.argsort(key, kind="stable")
+        s = key[order]
+        start = np.r_[True, s[1:] != s[:-1]]
+    else:
+        order = np.lexsort(rows.T[::-1])
+        s = rows[order]
+        start = np.r_[True, np.any(s[1:] != s[:-1], axis=1)]
+    ids = np.empty(len(rows), dtype=np.int64)
+    ids[order] = np.cumsum(start) - 1
+    return ids

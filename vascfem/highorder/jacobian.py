@@ -1,0 +1,116 @@
+"""Certified bounds of the Jacobian determinant of linear and quadratic tetrahedra and wedges.
+
+det J of a Lagrange element is a polynomial over its reference element (see
+`vascfem.highorder`: degree 3 on a tet10, degree 4 in the triangle × 5 along the axis on
+a wedge18, 1 × 2 on a linear wedge, constant on a linear tet). It is sampled at the equispaced
+lattice of that degree and turned into Bézier coefficients by the exact Lagrange -> Bernstein
+transform; min coefficient <= det J <= max coefficient (Johnen, Remacle, Geuzaine, JCP 2013).
+Where the bound is inconclusive (min coefficient <= 0 < every sampled value) the reference element
+is subdivided (1 -> 8) and re-expanded, a few levels deep. Values are det ∂x/∂ξ in Gmsh's
+reference elements, so they compare one to one with Gmsh's "minDetJac".
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from vascfem.highorder import tetra, wedge
+
+FAMILY = {"tetra": tetra, "tetra10": tetra, "wedge": wedge, "wedge18": wedge}
+"""Cell type -> its reference element module."""
+
+CHUNK = 4096
+"""Elements per vectorised block (bounds the memory of the (E, K, 3, 3) Jacobians)."""
+
+
+def det3(j: np.ndarray) -> np.ndarray:
+    """Return det of (..., 3, 3) matrices by the cofactor formula."""
+    return (j[..., 0, 0] * (j[..., 1, 1] * j[..., 2, 2] - j[..., 1, 2] * j[..., 2, 1])
+            - j[..., 0, 1] * (j[..., 1, 0] * j[..., 2, 2] - j[..., 1, 2] * j[..., 2, 0])
+            + j[..., 0, 2] * (j[..., 1, 0] * j[..., 2, 1] - j[..., 1, 1] * j[..., 2, 0]))
+
+
+def det_jacobian(x: np.ndarray, cell_type: str, xi: np.ndarray) -> np.ndarray:
+    """Return det J (E, S) of elements with node coordinates x (E, n, 3) at reference points xi
+    (S, 3); J_ij = Σ_a x_ai ∂N_a/∂ξ_j."""
+    grad = FAMILY[cell_type].shape_grad(cell_type, xi)
+    s, n = grad.shape[:2]
+    jac = np.matmul(np.swapaxes(x, 1, 2), grad.transpose(1, 0, 2).reshape(n, 3 * s))
+    return det3(jac.reshape(len(x), 3, s, 3).transpose(0, 2, 1, 3))
+
+
+def bezier_coefficients(x: np.ndarray, cell_type: str):
+    """Return (Bézier coefficients (E, K), values at the lattice (E, K)) of det J of elements x (E, n, 3)."""
+    family = FAMILY[cell_type]
+    values = det_jacobian(x, cell_type, family.sample_points(cell_type, family.ROOT_DOMAIN[None])[0])
+    return values @ family.lagrange_to_bezier(cell_type).T, values
+
+
+@lru_cache(maxsize=None)
+def subdivision_values(cell_type: str) -> np.ndarray:
+    """Return V (8, K, K): values of det J at the lattice of child c = V[c] @ the parent's Bézier
+    coefficients (children of the 1 -> 8 split, in the parent's reference coordinates)."""
+    family = FAMILY[cell_type]
+    children = family.subdivide(family.ROOT_DOMAIN[None])[0]
+    return family.bezier_basis(cell_type, family.sample_points(cell_type, children))
+
+
+def local_bounds(x: np.ndarray, cell_type: str, max_depth: int = 8, rtol: float | None = None):
+    """Return (lower, upper, sampled minimum) of det J per element, x (E, n, 3) node coordinates.
+
+    lower <= min det J <= sampled minimum and max det J <= upper, certified. A sub-domain is
+    subdivided (Bézier coefficients re-expanded on the 8 children, up to `max_depth` levels) while
+    its element is undecided (lower <= 0 < sampled minimum) or, with `rtol`, while its bound lies
+    more than rtol · max|det J| below the sampled minimum. An element still undecided at max_depth
+    keeps its non-positive lower bound.
+    """
+    x = np.asarray(x, dtype=float)
+    lower, upper, sampled = (np.empty(len(x)) for _ in range(3))
+    for s in range(0, len(x), CHUNK):
+        part = slice(s, s + CHUNK)
+        lower[part], upper[part], sampled[part] = _chunk_bounds(x[part], cell_type, max_depth, rtol)
+    return lower, upper, sampled
+
+
+def _chunk_bounds(x, cell_type, max_depth, rtol):
+    """Return local_bounds for one block of elements."""
+    to_bezier = FAMILY[cell_type].lagrange_to_bezier(cell_type).T
+    split = subdivision_values(cell_type)
+    coef, values = bezier_coefficients(x, cell_type)
+    upper, sampled = coef.max(axis=1), values.min(axis=1)
+    scale = np.maximum(np.abs(upper), np.abs(coef.min(axis=1)))
+    elem = np.arange(len(x))
+    settled = np.full(len(x), np.inf)
+    for depth in range(max_depth + 1):
+        dom_lower = coef.min(axis=1)
+        refine = (sampled[elem] > 0) & (dom_lower <= 0)
+        if rtol is not None:
+            refine |= (sampled[elem] > 0) & (dom_lower < sampled[elem] - rtol * scale[elem])
+        np.minimum.at(settled, elem[~refine], dom_lower[~refine])
+        if not refine.any() or depth == max_depth:
+            np.minimum.at(settled, elem[refine], dom_lower[refine])
+            break
+        values = np.einsum("cij,dj->dci", split, coef[refine]).reshape(-1, split.shape[1])
+        elem = np.repeat(elem[refine], len(split))
+        coef = values @ to_bezier
+        np.minimum.at(sampled, elem, values.min(axis=1))
+    return settled, upper, sampled
+
+
+def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, **options):
+    """Return certified (lower, upper) bounds of det J per cell; options as in `local_bounds`."""
+    lower, upper, _ = local_bounds(np.asarray(points)[np.asarray(cells)], cell_type, **options)
+    return lower, upper
+
+
+def element_volumes(points: np.ndarray, cells: np.ndarray, cell_type: str) -> np.ndarray:
+    """Return ∫ det J dξ per cell, exact: |reference| × mean of the Bézier coefficients."""
+    x = np.asarray(points)[np.asarray(cells)]
+    family = FAMILY[cell_type]
+    out = np.empty(len(x))
+    for s in range(0, len(x), CHUNK):
+        coef, _ = bezier_coefficients(x[s:s + CHUNK], cell_type)
+        out[s:s + CHUNK] = family.REFERENCE_VOLUME * coef.mean(axis=1)
+    return out

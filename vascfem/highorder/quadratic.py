@@ -1,0 +1,354 @@
+"""Quadratic upgrade of the linear mixed mesh: tetra10 + wedge18 cells, triangle6 + quad9 facets,
+wall nodes on T0, every element certified valid.
+
+1. Topology: one node per unique edge, one per quad face (wedge sides, layer sidewalls in the
+   caps); numbering corners first (the linear points), then edge nodes, then face nodes.
+2. Projection: the node of each wall edge goes to its closest point on the wall of T0 (the
+   locator, restricted to id 1). A rim edge (shared by a wall facet and a cap facet) goes to its
+   closest point on the rim polyline of T0 (the edges between wall triangles and that cap's
+   triangles, or T0's open boundary when T0 carries no such cap). Cap edges stay straight, in
+   their plane.
+3. Layer curving (isoparametric, Moxey et al. 2015): the displacement d of each wall edge is
+   carried up its prism column (edge (a, b) of a wedge's bottom triangle -> edge (a+3, b+3) of its
+   top one) into every sublayer and onto the layer's inner surface, scaled by the chord ratio
+   |edge| / |wall edge|, which reproduces the offsets of a circular arc exactly (convex or
+   concave: sagitta ∝ c² / ρ with c and ρ shrinking or growing together). The core tetrahedra on
+   the inner surface take those curved faces; their other edges stay straight. Quad face nodes
+   are the Coons centre of their four edges: x_f = Σ x_edge / 2 - Σ x_corner / 4.
+4. Certification and repair: det J of every cell is bounded by its Bézier coefficients
+   (`vascfem.highorder.jacobian`). A cell whose lower bound is not positive is relaxed: its wall
+   sources (the wall edges its curved nodes come from) are scaled by the largest fraction
+   t ∈ [0, 1] that bisection certifies valid; shared sources take the smallest fraction, the
+   cells around every changed source are certified again, and this repeats. After
+   `repair_rounds` rounds the sources of cells still invalid are made straight. A cell invalid
+   with all its sources straight is invalid in the linear mesh: VerificationError (exit 4).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vascfem.highorder.jacobian import local_bounds
+
+from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
+from vascfem.errors import BadInputError, VerificationError
+from vascfem.geometry.locator import Locator
+from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.geometry.topology import boundary_edges, triangle_edges
+
+BISECTION_STEPS = 10
+"""Bisection steps on the relaxation fraction of an invalid cell (resolution 2^-10)."""
+
+REPAIR_MARGIN = 0.1
+"""A relaxed cell is accepted when its det J lower bound is at least this fraction of its straight
+(linear) cell's, so that repair never leaves a barely valid cell."""
+
+WEDGE_COLUMN = np.array([
+    [np.flatnonzero((EDGES["wedge"] == e).all(axis=1))[0] for e in (bottom, (bottom[0] + 3, bottom[1] + 3))]
+    for bottom in [(0, 1), (0, 2), (1, 2)]
+])
+"""(3, 2): positions in EDGES["wedge"] of each bottom-triangle edge and the top edge above it."""
+
+
+def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool = True, curve_layer: bool = True,
+                         repair_rounds: int = 6, max_depth: int = 8) -> tuple[VolumeMesh, dict]:
+    """Return (quadratic VolumeMesh, report) of the linear `volume`, wall nodes on `reference`.
+
+    `reference` is the capped T0 with ids (wall 1, caps 2, ...). `project=False` keeps every edge
+    straight (an isoparametric copy of the linear mesh); `curve_layer=False` curves only the wall
+    edges. `max_depth` bounds the subdivision levels of the certification. The report counts the
+    new nodes, the projected and relaxed wall edges, the certified det J bounds and the timings
+    (`certification_seconds` includes the repair rounds).
+    """
+    t_start = time.perf_counter()
+    if volume.order != 1:
+        raise BadInputError("upgrade_to_quadratic needs a linear mesh (order 1); this one has order "
+                            f"{volume.order}")
+    topo = quadratic_topology(volume)
+    straight = topo.points.copy()
+    nv = len(volume.points)
+    wall, rim, rim_cap = wall_edges(topo, nv)
+    report = {"vertices": nv, "edge_nodes": len(topo.edges), "face_nodes": len(topo.faces),
+              "points": len(straight), "wall_edges": int(len(wall) + len(rim)), "rim_edges": int(len(rim))}
+
+    source = np.full(len(topo.edges), -1)
+    displacement = np.zeros((len(wall) + len(rim), 3))
+    t_project = time.perf_counter()
+    if project:
+        targets = np.concatenate([wall, rim])
+        source[targets] = np.arange(len(targets))
+        start = straight[nv + targets]
+        displacement = project_to_reference(start, reference, len(wall), rim_cap) - start
+        if curve_layer:
+            source = propagate_columns(topo, source)
+    report["projection_seconds"] = time.perf_counter() - t_project
+    weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
+    report["curved_edges"] = int((source >= 0).sum())
+    report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
+
+    t_cert = time.perf_counter()
+    points, alpha, bounds, rounds = certify_and_repair(topo, straight, source, weight, displacement,
+                                                       repair_rounds, max_depth)
+    report["certification_seconds"] = time.perf_counter() - t_cert
+
+    moved = np.linalg.norm(displacement, axis=1) > 1e-12 * np.linalg.norm(np.ptp(volume.points, axis=0))
+    relaxed = (alpha < 1) & moved
+    report.update({
+        "repair_rounds": rounds,
+        "relaxed_wall_edges": int(relaxed.sum()),
+        "straightened_wall_edges": int(((alpha == 0) & moved).sum()),
+        "relaxed_fraction": float(relaxed.mean()) if len(alpha) else 0.0,
+        "max_relaxation_distance": float(((1 - alpha) * np.linalg.norm(displacement, axis=1)).max(initial=0.0)),
+    })
+    for b, (lower, upper) in zip(topo.cells, bounds):
+        report[f"min_det_jacobian_{b.type}"] = float(lower.min(initial=np.inf))
+        report[f"min_scaled_jacobian_{b.type}"] = float((lower / upper).min(initial=np.inf))
+    report["seconds"] = time.perf_counter() - t_start
+    mesh = VolumeMesh(points, topo.cells, topo.facets, order=2, n_vertices=nv,
+                      facet_names=dict(volume.facet_names), cell_names=dict(volume.cell_names))
+    return mesh, report
+
+
+def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
+                       displacement: np.ndarray, repair_rounds: int, max_depth: int):
+    """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds).
+
+    Starts from α = 1 (every wall node on T0) and lowers α for the sources of cells whose
+    certified lower bound is not positive, until every cell is certified valid (see the module
+    docstring); raises VerificationError for a cell invalid with all its nodes straight.
+    """
+    nv = len(straight) - len(topo.edges) - len(topo.faces)
+    alpha = np.ones(len(displacement))
+    points = curved_points(topo, straight, source, weight, displacement, alpha)
+    sources = [cell_sources(b, source, nv) for b in topo.cells]
+    bounds = [local_bounds(points[b.data], b.type, max_depth=max_depth)[:2] for b in topo.cells]
+    rounds = 0
+    while any((lower <= 0).any() for lower, _ in bounds):
+        rounds += 1
+        new_alpha = alpha.copy()
+        for b, src, (lower, _) in zip(topo.cells, sources, bounds):
+            rows = np.flatnonzero(lower <= 0)
+            if rounds > repair_rounds:
+                t = np.zeros(len(rows))
+            else:
+                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
+            current = np.append(alpha, 0.0)[src[rows]]  # source -1 (a straight edge) reads the appended 0
+            stuck = current.max(axis=1, initial=0.0) == 0
+            if stuck.any():
+                raise_invalid(b, rows[stuck], points)
+            has = src[rows] >= 0
+            np.minimum.at(new_alpha, src[rows][has], (t[:, None] * current)[has])
+        changed = np.append(new_alpha < alpha, False)
+        alpha = new_alpha
+        points = curved_points(topo, straight, source, weight, displacement, alpha)
+        for k, (b, src) in enumerate(zip(topo.cells, sources)):
+            rows = np.flatnonzero(changed[src].any(axis=1))
+            lower, upper = (a.copy() for a in bounds[k])
+            lower[rows], upper[rows], _ = local_bounds(points[b.data[rows]], b.type, max_depth=max_depth)
+            bounds[k] = (lower, upper)
+    return points, alpha, bounds, rounds
+
+
+@dataclass
+class QuadraticTopology:
+    """The quadratic node numbering of a linear mesh."""
+
+    points: np.ndarray
+    """Straight node positions: corners, edge midpoints, face centres."""
+    edges: np.ndarray
+    """(e, 2) corner pairs; edge i carries node nv + i."""
+    faces: np.ndarray
+    """(f, 4) sorted corners of each quad face; face j carries node nv + e + j."""
+    cells: list[CellBlock]
+    facets: list[CellBlock]
+    face_corners: np.ndarray
+    """(f, 4) corners of each face in cycle order."""
+    face_edge_nodes: np.ndarray
+    """(f, 4) edge node ids of each face (for the Coons face node)."""
+
+
+def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
+    """Return the quadratic numbering of `volume`: node nv + i on edge i, nv + ne + j on face j."""
+    blocks = volume.cells + volume.facets
+    for b in blocks:
+        if b.type not in EDGES:
+            raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
+                                f"(expected {', '.join(EDGES)})")
+    nv = len(volume.points)
+    pairs = np.concatenate([np.sort(b.data[:, EDGES[b.type]], axis=2).reshape(-1, 2) for b in blocks])
+    keys, edge_of = np.unique(pairs[:, 0] * nv + pairs[:, 1], return_inverse=True)
+    edges = np.stack([keys // nv, keys % nv], axis=1)
+    quads = [b for b in blocks if b.type in FACES]
+    corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
+    corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
+    faces, first, face_of = np.unique(np.sort(corners, axis=1), axis=0, return_index=True, return_inverse=True)
+    face_of = face_of.ravel()
+
+    new_blocks, face_edges, e0, f0 = [], [], 0, 0
+    for b in blocks:
+        n_e = len(b.data) * len(EDGES[b.type])
+        cols = [b.data, nv + edge_of[e0:e0 + n_e].reshape(len(b.data), -1)]
+        e0 += n_e
+        if b.type in FACES:
+            n_f = len(b.data) * len(FACES[b.type])
+            cols.append(nv + len(edges) + face_of[f0:f0 + n_f].reshape(len(b.data), -1))
+            face_edges.append(cols[1][:, face_edge_positions(b.type)].reshape(-1, 4))
+            f0 += n_f
+        new_blocks.append(CellBlock(QUADRATIC[b.type], np.hstack(cols), b.tags))
+    face_edge_nodes = np.concatenate(face_edges)[first] if face_edges else np.zeros((0, 4), dtype=np.int64)
+    face_corners = corners[first]
+    x = volume.points
+    points = np.vstack([x, x[edges].mean(axis=1), x[face_corners].mean(axis=1)])
+    n_cells = len(volume.cells)
+    return QuadraticTopology(points, edges, faces, new_blocks[:n_cells], new_blocks[n_cells:],
+                             face_corners, face_edge_nodes)
+
+
+def face_edge_positions(cell_type: str) -> np.ndarray:
+    """Return (n_faces, 4): for each quad face of the cell, the positions in EDGES of its 4 edges."""
+    edges = [tuple(sorted(e)) for e in EDGES[cell_type].tolist()]
+    return np.array([[edges.index(tuple(sorted((f[k], f[(k + 1) % 4])))) for k in range(4)]
+                     for f in FACES[cell_type].tolist()])
+
+
+def wall_edges(topo: QuadraticTopology, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (wall edges not on a rim, rim edges, cap id of each rim edge) as edge indices.
+
+    A rim edge is an edge of a wall facet that also belongs to a cap facet (id != wall)."""
+    on_wall, cap_of = [], []
+    for b in topo.facets:
+        n, ne = N_CORNERS[LINEAR[b.type]], len(EDGES[LINEAR[b.type]])
+        e = b.data[:, n:n + ne] - nv
+        is_wall = b.tags == WALL_ID
+        on_wall.append(e[is_wall].ravel())
+        cap_of.append(np.stack([e[~is_wall].ravel(), np.repeat(b.tags[~is_wall], e.shape[1])], axis=1))
+    on_wall = np.unique(np.concatenate(on_wall)) if on_wall else np.zeros(0, dtype=np.int64)
+    cap_of = np.concatenate(cap_of) if cap_of else np.zeros((0, 2), dtype=np.int64)
+    is_rim = np.isin(on_wall, cap_of[:, 0])
+    rim = on_wall[is_rim]
+    cap_id = np.zeros(len(topo.edges), dtype=np.int64)
+    cap_id[cap_of[:, 0]] = cap_of[:, 1]
+    return on_wall[~is_rim], rim, cap_id[rim]
+
+
+def project_to_reference(x: np.ndarray, reference: Surface, n_wall: int, rim_cap: np.ndarray) -> np.ndarray:
+    """Return the targets of the edge nodes x: the first n_wall onto the wall of T0 (id 1), the
+    rest onto the rim polyline of T0 of their cap."""
+    out = x.copy()
+    if n_wall:
+        out[:n_wall] = Locator(reference).closest(x[:n_wall], ids=np.full(n_wall, WALL_ID)).points
+    caps = np.unique(rim_cap)
+    rims = rim_polylines(reference, caps.tolist())
+    for cap in caps:
+        sel = n_wall + np.flatnonzero(rim_cap == cap)
+        out[sel] = closest_on_segments(x[sel], reference.points[rims[int(cap)]])
+    return out
+
+
+def rim_polylines(reference: Surface, caps: list[int]) -> dict[int, np.ndarray]:
+    """Return cap id -> its rim on T0 as vertex pairs (s, 2): the edges between a wall triangle and
+    a triangle of that cap; for an open T0 (no cap triangles) the open boundary edges."""
+    n = len(reference.points)
+    half = np.sort(triangle_edges(reference.triangles), axis=1)
+    keys = half[:, 0] * n + half[:, 1]
+    order = np.argsort(keys, kind="stable")
+    keys, owner = keys[order], np.repeat(reference.ids, 3)[order]
+    start = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    lo, hi = np.minimum.reduceat(owner, start), np.maximum.reduceat(owner, start)
+    edges = np.stack([keys[start] // n, keys[start] % n], axis=1)
+    capped = (reference.ids != WALL_ID).any()
+    rims = {}
+    for cap in caps:
+        rims[cap] = edges[(lo == WALL_ID) & (hi == cap)] if capped else boundary_edges(reference.triangles)
+        if not len(rims[cap]):
+            raise BadInputError(f"the reference surface has no rim for cap {cap}: no edge between the wall "
+                                f"(id {WALL_ID}) and cap {cap}, and no open boundary; pass the capped T0 with ids")
+    return rims
+
+
+def closest_on_segments(q: np.ndarray, seg: np.ndarray, chunk: int = 512) -> np.ndarray:
+    """Return the closest point of each query q (k, 3) on the segments seg (s, 2, 3), brute force."""
+    a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
+    len2 = np.maximum((ab * ab).sum(axis=1), np.finfo(float).tiny)
+    out = np.empty_like(q)
+    for s in range(0, len(q), chunk):
+        p = q[s:s + chunk, None, :]
+        t = np.clip(((p - a) * ab).sum(axis=2) / len2, 0.0, 1.0)
+        c = a + t[..., None] * ab
+        best = np.argmin(((p - c) ** 2).sum(axis=2), axis=1)
+        out[s:s + chunk] = c[np.arange(len(best)), best]
+    return out
+
+
+def propagate_columns(topo: QuadraticTopology, source: np.ndarray) -> np.ndarray:
+    """Return the wall source of every edge: each wedge passes the source of a bottom (top) edge to
+    the top (bottom) edge above (below) it, sublayer by sublayer, until nothing changes."""
+    source = source.copy()
+    nv = len(topo.points) - len(topo.edges) - len(topo.faces)
+    pairs = [b.data[:, 6 + WEDGE_COLUMN].reshape(-1, 2) - nv for b in topo.cells if b.type == "wedge18"]
+    if not pairs:
+        return source
+    lo, hi = np.concatenate(pairs).T
+    while True:
+        up = (source[lo] >= 0) & (source[hi] < 0)
+        down = (source[hi] >= 0) & (source[lo] < 0)
+        if not (up.any() or down.any()):
+            return source
+        source[hi[up]] = source[lo[up]]
+        source[lo[down]] = source[hi[down]]
+
+
+def chord_ratio(x: np.ndarray, edges: np.ndarray, source: np.ndarray, wall: np.ndarray) -> np.ndarray:
+    """Return |edge| / |its wall edge| per edge (0 where an edge has no source)."""
+    length = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
+    has = source >= 0
+    out = np.zeros(len(edges))
+    out[has] = length[has] / length[wall[source[has]]]
+    return out
+
+
+def curved_points(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
+                  displacement: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Return the node positions: edge node i at straight + α_s · w_i · d_s (s its source), face
+    nodes at the Coons centre Σ x_edge / 2 - Σ x_corner / 4 of their curved edges."""
+    points = straight.copy()
+    nv = len(straight) - len(topo.edges) - len(topo.faces)
+    has = np.flatnonzero(source >= 0)
+    s = source[has]
+    points[nv + has] += (alpha[s] * weight[has])[:, None] * displacement[s]
+    if len(topo.faces):
+        points[nv + len(topo.edges):] = (points[topo.face_edge_nodes].sum(axis=1) / 2
+                                         - points[topo.face_corners].sum(axis=1) / 4)
+    return points
+
+
+def cell_sources(block: CellBlock, source: np.ndarray, nv: int) -> np.ndarray:
+    """Return the wall source of each edge node of each cell (n_cells, n_edges), -1 for straight edges."""
+    n, ne = N_CORNERS[LINEAR[block.type]], len(EDGES[LINEAR[block.type]])
+    return source[block.data[:, n:n + ne] - nv]
+
+
+def largest_valid_fraction(x_straight: np.ndarray, x_curved: np.ndarray, cell_type: str, max_depth: int) -> np.ndarray:
+    """Return per cell the largest t in [0, 1] (by bisection) with straight + t (curved - straight)
+    certified valid with margin: lower bound >= REPAIR_MARGIN × the straight cell's (0 if none)."""
+    lo, hi = np.zeros(len(x_straight)), np.ones(len(x_straight))
+    delta = x_curved - x_straight
+    floor = np.maximum(REPAIR_MARGIN * local_bounds(x_straight, cell_type, max_depth=max_depth)[0], 0.0)
+    for _ in range(BISECTION_STEPS):
+        mid = (lo + hi) / 2
+        ok = local_bounds(x_straight + mid[:, None, None] * delta, cell_type, max_depth=max_depth)[0] > floor
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    return lo
+
+
+def raise_invalid(block: CellBlock, rows: np.ndarray, points: np.ndarray) -> None:
+    """Raise VerificationError for cells that stay invalid with every curved node straight."""
+    centre = points[block.data[rows[0], :N_CORNERS[LINEAR[block.type]]]].mean(axis=0)
+    raise VerificationError(
+        f"{len(rows)} {block.type} cell(s) have det J <= 0 even with straight edges (cell {int(rows[0])} near "
+        f"{np.round(centre, 4).tolist()}): the linear mesh is invalid there; check the boundary layer "
+        "(thinner layers, fewer sublayers) or the surface near that point")

@@ -1,0 +1,381 @@
+"""Explicit surface remeshing T0 -> T: edge split, collapse, flip and tangential relaxation, every point
+projected back onto T0.
+
+One iteration (Botsch–Kobbelt): split edges longer than 1.4·L, collapse edges shorter than 0.8·L
+(Botsch–Kobbelt's 4/3 and 4/5 leave the median edge at ≈ 0.94·L on our models; 1.4 centres it),
+flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
+Iterations stop when each kind of operation touches at most `settled_share` of the vertices
+(the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
+Two levels (`coarse_factor` c = 2): the iterations first run from T0 to the target c·L, that mesh
+gets one Loop subdivision (every new vertex has valence 6) and is projected onto T0, and the
+iterations run again to L. Started from T0 directly, the collapses leave 5–7 dislocations that
+flips cannot remove (≈ 76% valence 6); the subdivided coarse mesh keeps c⁻² of them (≈ 92%).
+L is the target edge length, read from the sizing field on T0 through the locator. Points move
+only on the reference triangles of their own entity (wall on the wall, a cap in its plane); rim
+vertices (where two entities meet) move only along the original rim polyline; edges between
+entities are never flipped. The topological passes are numba kernels over an array half-edge mesh
+(`remesh_kernels`); projection is one batched locator query per pass.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vascfem.remesh import kernels as K
+from vascfem.errors import BadInputError, MeshingError
+from vascfem.geometry.locator import Locator
+from vascfem.model import Surface
+from vascfem.surface.subdivision import loop_subdivide
+from vascfem.geometry.topology import frobenius_aspect_ratio, triangle_areas, unique_edges
+
+MAX_TRIANGLES = 20_000_000
+"""A sizing field asking for more triangles than this is refused."""
+
+MAX_ASPECT_RATIO = 10.0
+"""A remeshed triangle with a larger Frobenius aspect ratio is degenerate: the remesh is refused."""
+
+COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
+"""A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
+
+DEFAULTS = dict(
+    split_ratio=1.4,
+    collapse_ratio=0.8,
+    valence_collapse_ratio=1.0,
+    coarse_factor=2.0,
+    max_iterations=20,
+    settled_share=0.002,
+    flip_sweeps=4,
+    final_relaxations=5,
+    relax_step=0.5,
+    max_normal_turn=0.6,
+    max_dihedral_change=0.2,
+    min_valence=4,
+    max_valence=10,
+    max_triangles=MAX_TRIANGLES,
+)
+"""The parameters of `remesh` and their defaults (angles in radians)."""
+
+
+def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, dict]:
+    """Return (the remeshed surface with ids and point data "TargetEdgeLength", statistics).
+
+    reference: the capped closed surface T0 (ids wall 1, caps 2, ...); edge_length: the target edge
+    length at each of its points. Parameters: see `DEFAULTS`.
+    """
+    unknown = set(params) - set(DEFAULTS)
+    if unknown:
+        raise TypeError(f"remesh() got unknown parameters {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+    p = {**DEFAULTS, **params}
+    edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
+    t_start = time.perf_counter()
+    locator = Locator(reference)
+    cos_turn = float(np.cos(p["max_normal_turn"]))
+    projector = _Projector(reference, edge_length, locator)
+    mesh, coarse_history = _coarse_start(reference, edge_length, locator, projector, p, cos_turn)
+    coarse_used = mesh is not None
+    if not coarse_used:
+        mesh = _Mesh.from_surface(reference, edge_length)
+    history = _iterate(mesh, projector, p, cos_turn)
+    surface = mesh.surface()
+    seconds = time.perf_counter() - t_start
+    stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
+    stats.update(seconds=seconds, iterations=len(history), operations=history,
+                 coarse_iterations=len(coarse_history), coarse_start=coarse_used,
+                 max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
+    if stats["max_f"] > MAX_ASPECT_RATIO:
+        f = frobenius_aspect_ratio(surface.points, surface.triangles)
+        worst = int(np.argmax(f))
+        where = np.round(surface.points[surface.triangles[worst]].mean(axis=0), 4).tolist()
+        raise MeshingError(
+            f"remeshing left {int((f > MAX_ASPECT_RATIO).sum())} degenerate triangles (aspect ratio up to {f.max():.3g}, "
+            f"the worst near {where}, target edge {surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}): "
+            "the target edge is too long for the vessel there; use a smaller --rel or --edge-length")
+    return surface, stats
+
+
+def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
+    """Return (the working mesh at L from the coarse level, its iterations), or (None, ...) when the
+    coarse level is off or its mesh is poor (`COARSE_MIN_SHARE`, `COARSE_MAX_F`: the coarse target
+    is too long for the vessel), in which case remeshing starts from T0."""
+    if p["coarse_factor"] <= 1:
+        return None, []
+    coarse_length = p["coarse_factor"] * edge_length
+    mesh = _Mesh.from_surface(reference, coarse_length)
+    history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
+    coarse = mesh.surface()
+    f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
+    if (f <= 1.2).mean() < COARSE_MIN_SHARE or f.max() > COARSE_MAX_F:
+        return None, history
+    start = loop_subdivide(coarse, 1)
+    mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])
+    projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
+    return mesh, history
+
+
+def _iterate(mesh: "_Mesh", projector: "_Projector", p: dict, cos_turn: float) -> list[dict]:
+    """Run split / collapse / flip / relax iterations until settled, then the final relaxations;
+    return the operation counts of each iteration."""
+    K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 1000)
+    history = []
+    for iteration in range(p["max_iterations"]):
+        ops = dict(split=mesh.split(p["split_ratio"]))
+        projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
+        ops["collapse"] = K.collapse_pass(*mesh.collapse_args(), p["collapse_ratio"], p["split_ratio"], cos_turn,
+                                          p["min_valence"], p["max_valence"], p["valence_collapse_ratio"])
+        mesh.compact()
+        ops["flip"] = _flip_until_settled(mesh, cos_turn, p["max_dihedral_change"], p["flip_sweeps"])
+        ops["flip"] += K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+        history.append(ops)
+        if iteration >= 2 and max(ops.values()) <= p["settled_share"] * mesh.nv:
+            break
+    for _ in range(p["final_relaxations"]):
+        K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+    return history
+
+
+def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.ndarray:
+    """Return the sizing field as floats, or raise BadInputError if it is unusable (before any work)."""
+    L = np.asarray(edge_length, dtype=np.float64).reshape(-1)
+    if len(L) != reference.n_points:
+        raise BadInputError(f"the sizing field has {len(L)} values for {reference.n_points} surface points")
+    bad = np.flatnonzero(~np.isfinite(L) | (L <= 0))
+    if len(bad):
+        i = bad[0]
+        raise BadInputError(
+            f"the sizing field has {len(bad)} zero, negative or NaN values (first at point {i}, "
+            f"{tuple(np.round(reference.points[i], 4))}: {L[i]}); check the centerlines or the --rel/--edge-length option")
+    lt = L[reference.triangles].mean(axis=1)
+    estimate = float((triangle_areas(reference.points, reference.triangles) / (np.sqrt(3) / 4 * lt**2)).sum())
+    if estimate > max_triangles:
+        raise BadInputError(
+            f"the sizing field asks for about {estimate:.3g} triangles (more than {max_triangles:.3g}); "
+            f"the smallest target edge is {L.min():.3g}: use a larger --rel or --edge-length, or check the --scale")
+    return L
+
+
+class _Mesh:
+    """The working surface as capacity-sized arrays for the kernels (see `remesh_kernels`)."""
+
+    def __init__(self, P, L, VF, T, TID):
+        nv, nt = len(P), len(T)
+        self.nv_nt = np.array([nv, nt], dtype=np.int64)
+        self.P, self.L, self.VF = P, L, VF.astype(np.int8)
+        self.T, self.TID = T, TID.astype(np.int32)
+        self.VA = np.ones(nv, dtype=np.bool_)
+        self.TA = np.ones(nt, dtype=np.bool_)
+        self.VNEW = np.zeros(nv, dtype=np.int8)
+        self.RT = np.full(nv, -1, dtype=np.int64)
+        """Reference triangle each vertex was last projected onto (a search hint)."""
+        self._connect()
+
+    @property
+    def nv(self):
+        return int(self.nv_nt[0])
+
+    @property
+    def nt(self):
+        return int(self.nv_nt[1])
+
+    @classmethod
+    def from_surface(cls, surface: Surface, edge_length: np.ndarray) -> "_Mesh":
+        """Return the working mesh of a closed surface, vertex kinds from the number of ids at each vertex."""
+        return cls(surface.points.copy(), edge_length.copy(), vertex_kinds(surface), surface.triangles.copy(),
+                   surface.ids.copy())
+
+    def _connect(self):
+        """Compute twins O, valences VAL and outgoing half-edges VH from T (closed manifold required)."""
+        T = self.T[: self.nt]
+        half = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
+        edges, inverse = unique_edges(T)
+        count = np.bincount(inverse, minlength=len(edges))
+        if (count != 2).any():
+            e = edges[np.flatnonzero(count != 2)[0]]
+            raise BadInputError(
+                f"the surface to remesh must be closed and manifold; edge {tuple(e)} at "
+                f"{tuple(np.round(self.P[e[0]], 4))} has {count[count != 2][0]} triangles (cap the openings first)")
+        order = np.argsort(inverse, kind="stable")
+        first, second = order[0::2], order[1::2]
+        if (half[first, 0] == half[second, 0]).any():
+            raise BadInputError("the surface to remesh is not consistently oriented; run the surface check first")
+        self.O = np.empty(3 * len(self.T), dtype=np.int64)
+        self.O[first], self.O[second] = second, first
+        self.VH = np.empty(len(self.P), dtype=np.int64)
+        self.VH[half[:, 0]] = np.arange(len(half))
+        self.VAL = np.bincount(edges.ravel(), minlength=len(self.P)).astype(np.int64)
+
+    def reserve(self, nv: int, nt: int):
+        """Grow the arrays to hold at least nv vertices and nt triangles."""
+        def grow(a, n, fill=0):
+            if len(a) >= n:
+                return a
+            out = np.full((n,) + a.shape[1:], fill, dtype=a.dtype)
+            out[: len(a)] = a
+            return out
+
+        nv, nt = max(nv, len(self.P)), max(nt, len(self.T))
+        self.P, self.L, self.VF = grow(self.P, nv), grow(self.L, nv, 1.0), grow(self.VF, nv)
+        self.VA, self.VNEW, self.VH, self.VAL = grow(self.VA, nv), grow(self.VNEW, nv), grow(self.VH, nv), grow(self.VAL, nv)
+        self.RT = grow(self.RT, nv, -1)
+        self.T, self.TID, self.TA, self.O = grow(self.T, nt), grow(self.TID, nt), grow(self.TA, nt), grow(self.O, 3 * nt)
+
+    def split(self, ratio: float) -> int:
+        """Run the split pass (growing the arrays as needed); return the number of splits."""
+        self.VNEW[:] = 0
+        total = 0
+        while True:
+            self.reserve(2 * self.nv + 16, 2 * self.nt + 32)
+            done = K.split_pass(self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.VNEW, self.RT, self.T,
+                                self.TID, self.TA, self.O, self.nv_nt, ratio)
+            if done >= 0:
+                return total + done
+            total += -done - 1
+
+    def collapse_args(self):
+        return (self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.T, self.TID, self.TA, self.O, self.nv_nt)
+
+    def flip_args(self):
+        return (self.P, self.VF, self.VAL, self.VH, self.T, self.TID, self.TA, self.O, self.nv_nt)
+
+    def relax_args(self):
+        return (self.P, self.L, self.VF, self.VH, self.VA, self.T, self.TID, self.O, self.nv_nt)
+
+    def compact(self):
+        """Drop dead vertices and triangles, renumbering everything (order preserved)."""
+        nv, nt = self.nv, self.nt
+        vkeep = np.flatnonzero(self.VA[:nv])
+        tkeep = np.flatnonzero(self.TA[:nt])
+        vmap = np.full(nv, -1, dtype=np.int64)
+        vmap[vkeep] = np.arange(len(vkeep))
+        tmap = np.full(nt, -1, dtype=np.int64)
+        tmap[tkeep] = np.arange(len(tkeep))
+        hkeep = (3 * tkeep[:, None] + np.arange(3)).ravel()
+        O = self.O[hkeep]
+        self.O = 3 * tmap[O // 3] + O % 3
+        VH = self.VH[vkeep]
+        self.VH = 3 * tmap[VH // 3] + VH % 3
+        self.T = vmap[self.T[tkeep]]
+        self.TID, self.TA = self.TID[tkeep], self.TA[tkeep]
+        self.P, self.L, self.VF = self.P[vkeep], self.L[vkeep], self.VF[vkeep]
+        self.VA, self.VNEW, self.VAL, self.RT = self.VA[vkeep], self.VNEW[vkeep], self.VAL[vkeep], self.RT[vkeep]
+        self.nv_nt[:] = len(vkeep), len(tkeep)
+
+    def entity_of_vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the smallest and largest entity id of the triangles at each vertex."""
+        return K.entity_range(self.T, self.TID, self.TA, self.nv_nt)
+
+    def surface(self) -> Surface:
+        """Return the compacted working mesh as a Surface with point data TargetEdgeLength."""
+        self.compact()
+        return Surface(self.P.copy(), self.T.copy(), self.TID.copy(), {"TargetEdgeLength": self.L.copy()})
+
+
+def vertex_kinds(surface: Surface) -> np.ndarray:
+    """Return FREE / RIM / FIXED per point: how many distinct entity ids its triangles have (1, 2, ≥ 3)."""
+    ids = surface.ids.astype(np.int64)
+    span = int(ids.max() - ids.min()) + 1 if len(ids) else 1
+    pairs = np.unique(surface.triangles.astype(np.int64).ravel() * span + np.repeat(ids - ids.min(), 3))
+    count = np.bincount(pairs // span, minlength=surface.n_points)
+    return np.select([count <= 1, count == 2], [K.FREE, K.RIM], K.FIXED).astype(np.int8)
+
+
+class _Projector:
+    """Projection onto T0: free points onto their entity's triangles, rim points onto their rim polyline."""
+
+    def __init__(self, reference: Surface, edge_length: np.ndarray, locator: Locator):
+        self.locator = locator
+        self.edge_length = edge_length
+        edges, inverse = unique_edges(reference.triangles)
+        tri_of_half = np.repeat(np.arange(reference.n_triangles), 3)
+        lo = np.full(len(edges), np.iinfo(np.int32).max, dtype=np.int32)
+        hi = np.full(len(edges), np.iinfo(np.int32).min, dtype=np.int32)
+        np.minimum.at(lo, inverse, reference.ids[tri_of_half])
+        np.maximum.at(hi, inverse, reference.ids[tri_of_half])
+        rim = np.flatnonzero(lo != hi)
+        key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
+        order = np.argsort(key, kind="stable")
+        self.rim_edges, self.rim_key = edges[rim[order]], key[order]
+        self.keys, start = np.unique(self.rim_key, return_index=True)
+        self.ptr = np.append(start, len(self.rim_key)).astype(np.int64)
+        self.points = reference.points
+
+    def project(self, mesh: _Mesh, which: np.ndarray):
+        """Move the vertices `which` of the mesh onto T0 and update their target edge length."""
+        lo, hi = mesh.entity_of_vertices()
+        kinds = mesh.VF[: mesh.nv]
+        free = np.flatnonzero(which & (kinds == K.FREE))
+        if len(free):
+            c = self.locator.closest(mesh.P[free], ids=lo[free], hint=mesh.RT[free])
+            mesh.P[free], mesh.RT[free] = c.points, c.triangle
+            mesh.L[free] = self.locator.interpolate(self.edge_length, c)
+        rim = np.flatnonzero(which & (kinds == K.RIM))
+        if len(rim):
+            key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
+            group = np.searchsorted(self.keys, key)
+            if (group >= len(self.keys)).any() or (self.keys[np.minimum(group, len(self.keys) - 1)] != key).any():
+                raise MeshingError("a rim vertex lost its rim (internal error of the remesher)")
+            a, b = self.rim_edges[:, 0], self.rim_edges[:, 1]
+            pts, seg, s = K.closest_on_segments(mesh.P[rim], self.points[a], self.points[b], self.ptr, group)
+            mesh.P[rim] = pts
+            mesh.L[rim] = (1 - s) * self.edge_length[a[seg]] + s * self.edge_length[b[seg]]
+
+
+def _flip_until_settled(mesh: _Mesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:
+    """Run valence flip passes until one flips nothing (at most `sweeps`); return the number of flips."""
+    total = 0
+    for _ in range(sweeps):
+        flips = K.flip_pass(*mesh.flip_args(), cos_turn, max_dihedral_change, False, 0)
+        total += flips
+        if flips == 0:
+            break
+    return total
+
+
+def _relax(mesh: _Mesh, projector: _Projector, step: float, cos_turn: float) -> None:
+    """Relax all vertices tangentially, project them, and undo moves that turn a triangle too far."""
+    old = mesh.P[: mesh.nv].copy()
+    old_L = mesh.L[: mesh.nv].copy()
+    mesh.P[: mesh.nv] = K.relaxed_positions(*mesh.relax_args(), step)
+    projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
+    while True:  # each round restores at least one more vertex, so this ends
+        bad = K.turned_triangles(old, mesh.P, mesh.T, mesh.TA, mesh.nv_nt, cos_turn)
+        back = np.unique(mesh.T[: mesh.nt][bad])
+        back = back[(mesh.P[back] != old[back]).any(axis=1)]
+        if len(back) == 0:
+            if bad.any():
+                raise MeshingError("relaxation turned a triangle that no undo restores (internal error of the remesher)")
+            return
+        mesh.P[back], mesh.L[back] = old[back], old_L[back]
+
+
+def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None) -> dict:
+    """Return the remesh quality figures: aspect ratio f, valence of interior vertices, edge / target.
+
+    edge / target per triangle: mean edge length over the mean target of its vertices.
+    """
+    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+    edges, _ = unique_edges(surface.triangles)
+    valence = np.bincount(edges.ravel(), minlength=surface.n_points)
+    if kinds is None:
+        kinds = vertex_kinds(surface)
+    interior = valence[kinds == K.FREE]
+    p = surface.points[surface.triangles]
+    mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1)
+    ratio = mean_edge / target[surface.triangles].mean(axis=1)
+    hist = np.bincount(interior, minlength=10)
+    return dict(
+        triangles=int(surface.n_triangles),
+        points=int(surface.n_points),
+        share_f_le_1_2=float((f <= 1.2).mean()),
+        max_f=float(f.max()),
+        valence_histogram={int(k): int(v) for k, v in enumerate(hist) if v},
+        share_valence_6=float((interior == 6).mean()) if len(interior) else 1.0,
+        min_valence=int(interior.min()) if len(interior) else 0,
+        max_valence=int(interior.max()) if len(interior) else 0,
+        edge_ratio_median=float(np.median(ratio)),
+        edge_ratio_p5_p95=[float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
+        share_edge_ratio_0_7_1_3=float(((ratio >= 0.7) & (ratio <= 1.3)).mean()),
+    )

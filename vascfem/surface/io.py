@@ -1,0 +1,203 @@
+"""Reading and writing triangle surfaces.
+
+Formats, by suffix: STL (ASCII and binary), PLY, OBJ, OFF, VTU through meshio; VTP and legacy
+VTK through VTK's own readers (meshio reads neither polydata flavour). On reading, coordinates
+are scaled, duplicate vertices merged (tolerance 1e-6 × mean edge length) and unused vertices
+dropped.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vascfem.atomic import atomic_output
+from vascfem.errors import BadInputError
+from vascfem.model import Surface
+
+MESHIO_SUFFIXES = {".stl": "stl", ".ply": "ply", ".obj": "obj", ".off": "off", ".vtu": "vtu"}
+VTK_SUFFIXES = {".vtp", ".vtk"}
+READ_SUFFIXES = sorted(set(MESHIO_SUFFIXES) | VTK_SUFFIXES)
+WRITE_SUFFIXES = [".vtp", ".stl", ".ply", ".vtu"]
+
+MERGE_TOLERANCE = 1e-6
+"""Vertices closer than this times the mean edge length are merged."""
+
+
+def read_surface(path, scale: float = 1.0) -> Surface:
+    """Return the triangle surface in `path`, scaled by `scale`, duplicates merged, unused dropped.
+
+    Cell data named like entity ids (`CellEntityIds`, `ids`) is kept as the triangles' ids.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in MESHIO_SUFFIXES and suffix not in VTK_SUFFIXES:
+        raise BadInputError(
+            f"{path}: unknown surface format '{suffix}'; use one of {', '.join(READ_SUFFIXES)}"
+        )
+    if not path.is_file():
+        raise BadInputError(f"{path}: no such file; check the path")
+    if path.stat().st_size == 0:
+        raise BadInputError(f"{path}: the file is empty")
+    if not (scale > 0 and np.isfinite(scale)):
+        raise BadInputError(f"--scale must be a positive number, got {scale}")
+    reader = _read_vtk if suffix in VTK_SUFFIXES else _read_meshio
+    points, triangles, ids = reader(path)
+    if len(triangles) == 0:
+        raise BadInputError(f"{path}: the mesh has no triangles; vascfem needs a triangulated lumen surface")
+    if not np.isfinite(points).all():
+        raise BadInputError(f"{path}: some point coordinates are NaN or infinite")
+    points, triangles = merge_duplicate_points(points * scale, triangles)
+    keep = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) & (triangles[:, 0] != triangles[:, 2])
+    triangles, ids = triangles[keep], (ids[keep] if ids is not None else None)
+    points, triangles = drop_unused_points(points, triangles)
+    return Surface(points, triangles, ids)
+
+
+def _read_meshio(path: Path):
+    import meshio
+
+    try:  # on corrupt input meshio warns, prints, raises many kinds, or calls sys.exit: keep it quiet
+        with warnings.catch_warnings(), redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
+            warnings.simplefilter("ignore")
+            mesh = meshio.read(path, file_format=MESHIO_SUFFIXES[path.suffix.lower()])
+    except (Exception, SystemExit) as err:
+        detail = "meshio could not parse it" if isinstance(err, SystemExit) else err
+        raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({detail})") from None
+    blocks = [(i, c) for i, c in enumerate(mesh.cells) if c.type == "triangle"]
+    if not blocks:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), None
+    triangles = np.concatenate([c.data for _, c in blocks])
+    ids = None
+    for name in ("CellEntityIds", "ids", "gmsh:physical", "medit:ref"):
+        if name in mesh.cell_data:
+            ids = np.concatenate([mesh.cell_data[name][i] for i, _ in blocks]).astype(np.int32)
+            break
+    return np.asarray(mesh.points, dtype=np.float64), triangles, ids
+
+
+def _read_vtk(path: Path):
+    import vtk
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    if path.suffix.lower() == ".vtp":
+        reader = vtk.vtkXMLPolyDataReader()
+    else:
+        reader = vtk.vtkGenericDataObjectReader()
+    reader.SetFileName(str(path))
+    shown = vtk.vtkObject.GetGlobalWarningDisplay()
+    vtk.vtkObject.GlobalWarningDisplayOff()  # a corrupt file is reported by our own one-line error
+    try:
+        reader.Update()
+    finally:
+        vtk.vtkObject.SetGlobalWarningDisplay(shown)
+    data = reader.GetOutput() if path.suffix.lower() == ".vtp" else reader.GetOutputDataObject(0)
+    if not isinstance(data, vtk.vtkDataSet) or data.GetNumberOfPoints() == 0:
+        raise BadInputError(f"{path}: not a readable {path.suffix} mesh (no points found)")
+    tri = vtk.vtkTriangleFilter()
+    surf = vtk.vtkDataSetSurfaceFilter()
+    surf.SetInputData(data)
+    tri.SetInputConnection(surf.GetOutputPort())
+    tri.PassLinesOff()
+    tri.PassVertsOff()
+    tri.Update()
+    out = tri.GetOutput()
+    points = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64) if out.GetPoints() else np.zeros((0, 3))
+    if out.GetNumberOfPolys() == 0:
+        return points, np.zeros((0, 3), dtype=np.int64), None
+    conn = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int64)
+    ids = None
+    for name in ("CellEntityIds", "ids"):
+        arr = out.GetCellData().GetArray(name)
+        if arr is not None:
+            ids = vtk_to_numpy(arr).astype(np.int32).ravel()
+            break
+    return points, conn, ids
+
+
+def merge_duplicate_points(points: np.ndarray, triangles: np.ndarray, tolerance: float = MERGE_TOLERANCE):
+    """Return (points, triangles) with the used points closer than tolerance × mean edge merged into one.
+
+    Only points the triangles use take part, and exact copies are merged first (a file may carry
+    thousands of unused or coincident points; pairing those would need memory quadratic in their number).
+    """
+    if len(triangles) == 0:
+        return points, triangles
+    p = points[triangles]
+    mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean()
+    used, local = np.unique(triangles, return_inverse=True)
+    distinct, copy_of = np.unique(points[used], axis=0, return_inverse=True)
+    pairs = cKDTree(distinct).query_pairs(tolerance * max(mean_edge, 1e-300), output_type="ndarray")
+    label = np.arange(len(distinct))
+    if len(pairs):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
+
+        n = len(distinct)
+        graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+    label = label[copy_of.reshape(-1)]
+    first = np.full(label.max() + 1, len(points))
+    np.minimum.at(first, label, used)  # each group is represented by its lowest point id
+    return points, first[label][local.reshape(triangles.shape)]
+
+
+def drop_unused_points(points: np.ndarray, triangles: np.ndarray):
+    """Return (points, triangles) with points no triangle uses removed and ids renumbered."""
+    used = np.zeros(len(points), dtype=bool)
+    used[triangles.ravel()] = True
+    new_id = np.cumsum(used) - 1
+    return points[used], new_id[triangles]
+
+
+def write_surface(path, surface: Surface) -> None:
+    """Write `surface` atomically; entity ids go to cell data `CellEntityIds` where the format has it."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        raise BadInputError(f"{path}: cannot write surfaces as '{suffix}'; use one of {', '.join(WRITE_SUFFIXES)}")
+    with atomic_output(path) as tmp:
+        if suffix == ".vtp":
+            _write_vtp(tmp, surface)
+        else:
+            import meshio
+
+            cell_data = {} if suffix == ".stl" else {"CellEntityIds": [surface.ids]}
+            point_data = {} if suffix == ".stl" else dict(surface.point_data)
+            fmt = {".stl": "stl", ".ply": "ply", ".vtu": "vtu"}[suffix]
+            meshio.write(tmp, meshio.Mesh(surface.points, [("triangle", surface.triangles)],
+                                          cell_data=cell_data, point_data=point_data),
+                         file_format=fmt, **({"binary": True} if fmt == "stl" else {}))
+
+
+def _write_vtp(path: Path, surface: Surface) -> None:
+    import vtk
+    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+
+    poly = vtk.vtkPolyData()
+    pts = vtk.vtkPoints()
+    pts.SetData(numpy_to_vtk(surface.points, deep=True))
+    poly.SetPoints(pts)
+    cells = vtk.vtkCellArray()
+    offsets = numpy_to_vtkIdTypeArray(np.arange(0, 3 * surface.n_triangles + 1, 3, dtype=np.int64), deep=True)
+    conn = numpy_to_vtkIdTypeArray(surface.triangles.ravel().astype(np.int64), deep=True)
+    cells.SetData(offsets, conn)
+    poly.SetPolys(cells)
+    ids = numpy_to_vtk(surface.ids, deep=True)
+    ids.SetName("CellEntityIds")
+    poly.GetCellData().AddArray(ids)
+    for name, values in surface.point_data.items():
+        arr = numpy_to_vtk(np.ascontiguousarray(values), deep=True)
+        arr.SetName(name)
+        poly.GetPointData().AddArray(arr)
+    writer = vtk.vtkXMLPolyDataWriter()
+    writer.SetFileName(str(path))
+    writer.SetInputData(poly)
+    writer.SetDataModeToBinary()
+    if not writer.Write():
+        raise BadInputError(f"{path}: VTK could not write the file")

@@ -1,0 +1,333 @@
+"""The prismatic boundary layer: N sublayers of wedges grown inward from the wall triangles.
+
+Every wall vertex v gets N copies x_v + s_k·T_v·d_v (k = 1..N) along the smoothed inward normal d_v,
+with total thickness T_v = thickness × (mean incident wall edge length) and cumulative fractions s_k
+of a geometric series thinnest at the wall: t_k ∝ q^(N-1-k), k = 0 at the wall. Rim vertices (wall ∩
+cap) move inside their cap plane, so the sidewall quads of the layer lie in the cap and carry its id;
+the cap's interior vertices follow by the harmonic extension of the rim displacement, so the cap
+triangles meet the inner rim. Where the layer would tangle (non-positive prism Jacobian, inverted
+or intersecting inner surface, too close to the opposite wall) the thickness is reduced locally and
+smoothly; the report says how many vertices were reduced and by how much.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+
+from vascfem.errors import BadInputError, MeshingError
+from vascfem.geometry.intersections import first_hits, self_intersections
+from vascfem.model import WALL_ID, Surface
+from vascfem.geometry.topology import edge_valence, signed_volume, triangle_normals, unique_edges
+from vascfem.volume.measures import wedge_jacobian_lower_bound
+
+OPPOSITE_WALL_FRACTION = 0.4
+"""The layer may fill at most this fraction of the distance to the opposite wall along d_v."""
+
+GRADATION = 0.3
+"""Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u)."""
+
+MIN_INNER_AREA_RATIO = 0.1
+"""An inner-surface triangle smaller than this fraction of its wall triangle counts as tangled."""
+
+
+@dataclass
+class BoundaryLayer:
+    """The grown layer: points (original points first, cap interiors moved in plane, then N·|W|
+    layer points), wedges per sublayer, the inner closed surface the core fills, and the facets."""
+
+    points: np.ndarray
+    wedges: np.ndarray
+    """(N·m_wall, 6) in the internal order: bottom (0, 1, 2) toward top (3, 4, 5), layer by layer."""
+    inner: Surface
+    """The closed surface bounding the core: the top of the layer plus the cap interiors (ids kept)."""
+    wall_triangles: np.ndarray
+    cap_triangles: np.ndarray
+    cap_ids: np.ndarray
+    quads: np.ndarray
+    """(N·rim edges, 4) sidewall quads at the caps, outward."""
+    quad_ids: np.ndarray
+    report: dict
+
+
+def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 0.25, ratio: float = 0.75,
+                        smoothing: int = 5, min_factor: float = 0.1, max_iterations: int = 12) -> BoundaryLayer:
+    """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
+
+    Raises BadInputError for an open, inward or self-intersecting surface (the input is tested for
+    crossings only when the inner surface of the layer has some: an offset of a clean surface that
+    is clean itself proves nothing is crossed), MeshingError when the layer cannot fit anywhere
+    with at least `min_factor` of the requested thickness.
+    """
+    if n_layers < 1 or thickness <= 0 or ratio <= 0:
+        raise BadInputError(f"boundary layer needs n_layers >= 1, thickness > 0, ratio > 0 "
+                            f"(got {n_layers}, {thickness}, {ratio})")
+    check_closed(surface)
+    x, tri, ids = surface.points, surface.triangles, surface.ids
+    wall = ids == WALL_ID
+    wall_tri = tri[wall]
+    verts = np.unique(wall_tri)
+    pos = np.full(len(x), -1, dtype=np.int64)
+    pos[verts] = np.arange(len(verts))
+    cap_of = rim_caps(surface)
+    normal_of = np.zeros((int(ids.max()) + 1, 3))
+    for c, (_, n) in cap_planes(surface).items():
+        normal_of[c] = n
+    rim = np.where(cap_of[verts] > 0)[0]
+    rim_normal = normal_of[cap_of[verts[rim]]]
+
+    edges, _ = unique_edges(wall_tri)
+    pe = pos[edges]
+    d = smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, smoothing)
+    h = mean_edge_length(x, edges, pe, len(verts))
+    nominal = thickness * h
+    reach = first_hits(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
+    near_wall = OPPOSITE_WALL_FRACTION * reach < nominal
+    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe)
+
+    fractions = layer_fractions(n_layers, ratio)
+    caps = ~wall
+    cap_tri_orig = tri[caps]
+    input_checked, bad = False, np.zeros(len(verts), dtype=bool)
+    for iteration in range(1, max_iterations + 1):
+        if (total / nominal).min() < min_factor:
+            break
+        layer = _assemble(x, verts, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of)
+        bad, crossed = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
+        if crossed and not input_checked:
+            check_no_self_intersections(surface)
+            input_checked = True
+        if not bad.any():
+            break
+        total[bad] *= 0.5
+        total = graded(total, pe)
+    if (total / nominal).min() < min_factor or bad.any():
+        if not input_checked:
+            check_no_self_intersections(surface)
+        _check_fit(total / nominal, min_factor, x[verts])
+        raise MeshingError(f"boundary layer still tangled at {int(bad.sum())} wall vertices after "
+                           f"{max_iterations} reductions, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
+                           "try a smaller --bl-thickness or --boundary-layer 0")
+    factor = total / nominal
+    worst = int(np.argmin(factor))
+    reduced = factor < 1.0 - 1e-12
+    layer.report = {
+        "bl_layers": int(n_layers),
+        "bl_thickness_fraction": float(thickness),
+        "bl_ratio": float(ratio),
+        "bl_first_layer_fraction": float(fractions[0]),
+        "bl_iterations": iteration,
+        "bl_vertices_reduced": int(reduced.sum()),
+        "bl_vertices_reduced_by_opposite_wall": int(near_wall.sum()),
+        "bl_vertices_below_half": int((factor < 0.5).sum()),
+        "bl_triangles_reduced": int(reduced[pos[wall_tri]].any(axis=1).sum()),
+        "bl_min_factor": float(factor[worst]),
+        "bl_min_factor_at": np.round(x[verts[worst]], 6).tolist(),
+        "bl_mean_thickness": float(total.mean()),
+    }
+    return layer
+
+
+def _check_fit(factor: np.ndarray, min_factor: float, where: np.ndarray) -> None:
+    """Raise MeshingError when some vertex keeps less than min_factor of the requested thickness."""
+    worst = int(np.argmin(factor))
+    if factor[worst] < min_factor:
+        raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
+                           f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
+                           f"near {np.round(where[worst], 4).tolist()}); try a smaller --bl-thickness")
+
+
+def check_no_self_intersections(surface: Surface) -> None:
+    """Raise BadInputError when two triangles of the surface cross each other."""
+    crossing = self_intersections(surface)
+    if len(crossing):
+        where = surface.points[surface.triangles[crossing[0, 0]]].mean(axis=0)
+        raise BadInputError(f"surface self-intersects: {len(crossing)} crossing triangle pairs, e.g. near "
+                            f"{np.round(where, 4).tolist()}; repair or remesh the surface before meshing")
+
+
+def check_closed(surface: Surface) -> None:
+    """Raise BadInputError unless every edge has two triangles, oriented consistently and outward."""
+    edges, _, count = edge_valence(surface.triangles)
+    open_edges = edges[count != 2]
+    if len(open_edges):
+        raise BadInputError(f"surface is not closed: {len(open_edges)} edges without exactly two triangles, "
+                            f"e.g. at {np.round(surface.points[open_edges[0, 0]], 4).tolist()}; cap the openings first")
+    half = np.stack([surface.triangles, np.roll(surface.triangles, -1, axis=1)], axis=2).reshape(-1, 2).astype(np.int64)
+    _, count = np.unique(half[:, 0] * surface.n_points + half[:, 1], return_counts=True)
+    if (count > 1).any():
+        raise BadInputError(f"surface orientation is inconsistent: {int((count > 1).sum())} edges run the same way "
+                            "in both their triangles; reorient the triangles consistently")
+    if signed_volume(surface.points, surface.triangles) <= 0:
+        raise BadInputError("surface normals point inward (enclosed volume <= 0); reorient the surface")
+
+
+def rim_caps(surface: Surface) -> np.ndarray:
+    """Return per point the cap id of the cap it borders when it is also a wall point, else 0."""
+    n = surface.n_points
+    on_wall = np.zeros(n, dtype=bool)
+    on_wall[surface.triangles[surface.ids == WALL_ID].ravel()] = True
+    cap_of = np.zeros(n, dtype=np.int64)
+    caps = surface.ids != WALL_ID
+    cap_pts = surface.triangles[caps].ravel()
+    cap_id = np.repeat(surface.ids[caps], 3)
+    cap_of[cap_pts] = cap_id
+    conflict = np.zeros(n, dtype=bool)
+    conflict[cap_pts[cap_of[cap_pts] != cap_id]] = True
+    if conflict.any():
+        raise BadInputError(f"two caps share a vertex at {np.round(surface.points[np.argmax(conflict)], 4).tolist()}")
+    cap_of[~on_wall] = 0
+    return cap_of
+
+
+def cap_planes(surface: Surface) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Return cap id -> (centroid, outward unit normal) of the cap triangles (area weighted)."""
+    planes = {}
+    for c in np.unique(surface.ids[surface.ids != WALL_ID]):
+        t = surface.triangles[surface.ids == c]
+        n = triangle_normals(surface.points, t).sum(axis=0)
+        planes[int(c)] = (surface.points[np.unique(t)].mean(axis=0), n / np.linalg.norm(n))
+    return planes
+
+
+def layer_fractions(n_layers: int, ratio: float) -> np.ndarray:
+    """Return the cumulative thickness fractions s_1..s_N: t_k ∝ q^(N-1-k), s_N = 1."""
+    t = ratio ** (n_layers - 1 - np.arange(n_layers, dtype=float))
+    return np.cumsum(t) / t.sum()
+
+
+def smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, iterations) -> np.ndarray:
+    """Return the unit inward directions per wall vertex: area-weighted normals, Laplacian smoothed,
+    rim directions projected into their cap plane."""
+    nv = len(verts)
+    corner = pos[wall_tri].ravel()
+    tn = np.repeat(-triangle_normals(x, wall_tri), 3, axis=0)
+    d = _in_plane(_unit(_sum_at(corner, tn, nv)), rim, rim_normal)
+    deg = np.bincount(pe.ravel(), minlength=nv)[:, None]
+    ends, starts = np.concatenate([pe[:, 0], pe[:, 1]]), np.concatenate([pe[:, 1], pe[:, 0]])
+    for _ in range(iterations):
+        d = _in_plane(_unit(0.5 * d + 0.5 * _sum_at(ends, d[starts], nv) / deg), rim, rim_normal)
+    return d
+
+
+def _sum_at(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Return the (n, 3) sums of the rows of values per index (np.add.at, by bincount)."""
+    return np.stack([np.bincount(index, values[:, k], n) for k in range(3)], axis=1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _in_plane(d, rim, rim_normal) -> np.ndarray:
+    """Return d with the rim rows projected onto their cap plane and renormalised."""
+    d = d.copy()
+    p = d[rim] - np.einsum("ij,ij->i", d[rim], rim_normal)[:, None] * rim_normal
+    d[rim] = _unit(p)
+    return d
+
+
+def mean_edge_length(x, edges, pe, n) -> np.ndarray:
+    """Return per wall vertex the mean length of its incident wall edges."""
+    length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+    total = np.bincount(pe.ravel(), weights=np.repeat(length, 2), minlength=n)
+    return total / np.bincount(pe.ravel(), minlength=n)
+
+
+def graded(total: np.ndarray, pe: np.ndarray, max_sweeps: int = 50) -> np.ndarray:
+    """Return total reduced until no neighbour is more than (1 + GRADATION) times thicker."""
+    total = total.copy()
+    for _ in range(max_sweeps):
+        limit = total.copy()
+        np.minimum.at(limit, pe[:, 0], (1 + GRADATION) * total[pe[:, 1]])
+        np.minimum.at(limit, pe[:, 1], (1 + GRADATION) * total[pe[:, 0]])
+        if np.array_equal(limit, total):
+            break
+        total = limit
+    return total
+
+
+def _assemble(x, verts, wall_tri, cap_tri, cap_ids, d, total, fractions, cap_of) -> BoundaryLayer:
+    """Return the layer for given per-vertex thicknesses (no checks)."""
+    n, nw, nl = len(x), len(verts), len(fractions)
+    points = np.concatenate([x] + [x[verts] + (s * total)[:, None] * d for s in fractions])
+    level = np.empty((nl + 1, n), dtype=np.int64)
+    level[0] = np.arange(n)
+    for k in range(1, nl + 1):
+        level[k] = level[0]
+        level[k, verts] = n + (k - 1) * nw + np.arange(nw)
+    a, b, c = wall_tri.T
+    wedges = np.concatenate([np.stack([level[k - 1, a], level[k - 1, c], level[k - 1, b],
+                                       level[k, a], level[k, c], level[k, b]], axis=1) for k in range(1, nl + 1)])
+    points[:n] = move_cap_interiors(x, cap_tri, points[level[nl]], cap_of)
+    top_cap = level[nl][cap_tri]
+    inner = Surface(points, np.concatenate([level[nl][wall_tri], top_cap]),
+                    np.concatenate([np.full(len(wall_tri), WALL_ID), cap_ids]))
+    quads, quad_ids = sidewall_quads(wall_tri, cap_tri, cap_of, level)
+    return BoundaryLayer(points, wedges, inner, wall_tri, top_cap, cap_ids, quads, quad_ids, {})
+
+
+def move_cap_interiors(x, cap_tri, x_top, cap_of) -> np.ndarray:
+    """Return the original points with the cap-interior points moved by the harmonic extension
+    (uniform graph Laplacian over the cap triangles) of the rim displacement x_top - x."""
+    out = x.copy()
+    if len(cap_tri) == 0:
+        return out
+    edges, _ = unique_edges(cap_tri)
+    inner = np.setdiff1d(np.unique(cap_tri), np.where(cap_of > 0)[0])
+    if len(inner) == 0:
+        return out
+    n = len(x)
+    w = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    lap = sp.diags(np.asarray(w.sum(axis=1)).ravel()) - w
+    rim = np.where(cap_of > 0)[0]
+    disp_rim = x_top[rim] - x[rim]
+    rhs = -lap[inner][:, rim] @ disp_rim
+    disp = spsolve(lap[inner][:, inner].tocsc(), rhs)
+    out[inner] += disp.reshape(-1, 3)
+    return out
+
+
+def sidewall_quads(wall_tri, cap_tri, cap_of, level) -> tuple[np.ndarray, np.ndarray]:
+    """Return the outward sidewall quads of the layer on the rim edges and their cap ids.
+
+    A rim edge is a wall half-edge (a, b) whose reverse (b, a) is a cap half-edge. The wall
+    triangle is outward, so the outward quad of its wedge stack there is (a_{k-1}, a_k, b_k, b_{k-1}).
+    """
+    n = level.shape[1]
+    half = np.stack([wall_tri, np.roll(wall_tri, -1, axis=1)], axis=2).reshape(-1, 2)
+    cap_half = np.stack([cap_tri, np.roll(cap_tri, -1, axis=1)], axis=2).reshape(-1, 2)
+    half = half[np.isin(half[:, 0] * n + half[:, 1], cap_half[:, 1] * n + cap_half[:, 0])]
+    nl = len(level) - 1
+    quads = np.concatenate([np.stack([level[k - 1, half[:, 0]], level[k, half[:, 0]],
+                                      level[k, half[:, 1]], level[k - 1, half[:, 1]]], axis=1)
+                            for k in range(1, nl + 1)]) if len(half) else np.zeros((0, 4), dtype=np.int64)
+    return quads, np.tile(cap_of[half[:, 0]], nl)
+
+
+def tangled_vertices(layer: BoundaryLayer, x, wall_tri, cap_tri, pos, rim_cap) -> tuple[np.ndarray, bool]:
+    """Return (per wall vertex whether a prism at it is not certified positive, the inner surface is
+    inverted, shrunk below MIN_INNER_AREA_RATIO or self-intersecting there, or a cap triangle of its
+    cap turned over; whether the inner surface self-intersects). rim_cap: cap id per wall vertex,
+    0 off the rim. Crossings are looked for only when nothing else is wrong."""
+    nt = len(wall_tri)
+    bad_tri = (wedge_jacobian_lower_bound(layer.points, layer.wedges) <= 0).reshape(-1, nt).any(axis=0)
+    n0 = triangle_normals(x, wall_tri)
+    n1 = triangle_normals(layer.points, layer.inner.triangles[:nt])
+    bad_tri |= np.einsum("ij,ij->i", n0, n1) <= MIN_INNER_AREA_RATIO * np.einsum("ij,ij->i", n0, n0)
+    bad = np.zeros(len(rim_cap), dtype=bool)
+    bad[pos[wall_tri[bad_tri]].ravel()] = True
+    turned = np.einsum("ij,ij->i", triangle_normals(layer.points, layer.cap_triangles),
+                       triangle_normals(x, cap_tri)) <= 0
+    bad |= np.isin(rim_cap, layer.cap_ids[turned]) & (rim_cap > 0)
+    if bad.any():
+        return bad, False
+    hits = np.unique(self_intersections(layer.inner))
+    bad[pos[wall_tri[hits[hits < nt]]].ravel()] = True
+    bad |= np.isin(rim_cap, layer.cap_ids[hits[hits >= nt] - nt]) & (rim_cap > 0)
+    return bad, len(hits) > 0
+
+

@@ -1,0 +1,124 @@
+"""The linear volume mesh: prism boundary layer + core tetrahedra, with the checks that make it trusted.
+
+`build_volume` grows the layer (`vascfem.volume.boundary_layer`), fills the inner surface with the
+core mesher (`vascfem.volume.tetgen`), assembles the tagged cells and facets and checks the result:
+every cell positive, the mesh conforming, its boundary exactly the facets, its volume the enclosed one.
+"""
+
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vascfem.errors import BadInputError, MeshingError
+from vascfem.geometry.topology import signed_volume
+from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.volume.blocks import merge_by_type
+from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
+from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_dihedral_angles, tet_volumes,
+                                     wedge_edge_jacobians, wedge_volumes_from_jacobians)
+from vascfem.volume.prism_split import split_quads, split_wedges
+from vascfem.volume.tetgen import TETGEN_TIMEOUT, tetrahedralize
+
+VOLUME_TOLERANCE = 1e-6
+"""Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
+that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
+
+
+def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, ratio: float = 0.75,
+                 volume_factor: float = 0.8, tetrahedralize_bl: bool = False,
+                 timeout: float = TETGEN_TIMEOUT) -> tuple[VolumeMesh, dict]:
+    """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
+
+    Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
+    `tetrahedralize_bl`); facets: `triangle` (wall = the input wall triangles, caps) and `quad`
+    (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
+    """
+    if n_layers < 0:
+        raise BadInputError(f"n_layers must be >= 0 (got {n_layers})")
+    if volume_factor <= 0:
+        raise BadInputError(f"volume_factor must be > 0 (got {volume_factor})")
+    t0 = time.perf_counter()
+    report: dict = {}
+    if n_layers:
+        layer = grow_boundary_layer(surface, n_layers, thickness, ratio)
+        report.update(layer.report)
+        points, inner, wedges = layer.points, layer.inner, layer.wedges
+        wall_tri = layer.wall_triangles
+        cap_tri, cap_ids, quads, quad_ids = layer.cap_triangles, layer.cap_ids, layer.quads, layer.quad_ids
+    else:
+        check_closed(surface)
+        check_no_self_intersections(surface)
+        points, inner, wedges = surface.points, surface, np.zeros((0, 6), dtype=np.int64)
+        caps = surface.ids != WALL_ID
+        wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
+        quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
+    t1 = time.perf_counter()
+    nodes, tets = tetrahedralize(inner, volume_factor, timeout=timeout, check=False)
+    t2 = time.perf_counter()
+    used = np.unique(inner.triangles)
+    tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]
+    points = np.concatenate([points, nodes[len(used):]])
+
+    cells = [CellBlock("tetra", tets, np.full(len(tets), CORE_ID))]
+    tri_facets = [wall_tri, cap_tri]
+    tri_ids = [np.full(len(wall_tri), WALL_ID), cap_ids]
+    if len(wedges):
+        if tetrahedralize_bl:
+            bl = split_wedges(wedges)
+            cells.append(CellBlock("tetra", bl, np.full(len(bl), LAYER_ID)))
+            tri_facets.append(split_quads(quads))
+            tri_ids.append(np.repeat(quad_ids, 2))
+        else:
+            cells.append(CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
+    cells = merge_by_type(cells)
+    facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
+    if len(quads) and not tetrahedralize_bl:
+        facets.append(CellBlock("quad", quads, quad_ids))
+    mesh = VolumeMesh(points, cells, facets)
+    report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
+    report.update(layer_seconds=round(t1 - t0, 3), tetgen_seconds=round(t2 - t1, 3),
+                  volume_seconds=round(time.perf_counter() - t0, 3))
+    return mesh, report
+
+
+def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
+    """Return the quality summary of a linear mesh; raise MeshingError when a cell is not positive,
+    the mesh is not conforming, the boundary is not the facets, or the volume is not the enclosed one."""
+    vol, lower, report = 0.0, np.inf, {}
+    for b in mesh.cells:
+        if b.type == "tetra":
+            v = tet_volumes(mesh.points, b.data)
+            lower = min(lower, v.min() if len(v) else np.inf)
+            dihedral = tet_dihedral_angles(mesh.points, b.data).min(axis=1)
+            for tag, name in ((CORE_ID, "core"), (LAYER_ID, "layer")):
+                if (b.tags == tag).any():
+                    report[f"{name}_tet_min_dihedral_deg"] = round(float(dihedral[b.tags == tag].min()), 3)
+                    report[f"{name}_tets_below_10deg"] = int((dihedral[b.tags == tag] < 10).sum())
+        else:
+            f = wedge_edge_jacobians(mesh.points, b.data)
+            v = wedge_volumes_from_jacobians(f)
+            lower = min(lower, bezier_lower_bound(f).min())
+            corners = f[:, [0, 2]].reshape(len(b.data), -1)
+            report["prism_min_scaled_jacobian"] = round(float((corners.min(axis=1) / corners.max(axis=1)).min()), 4)
+        vol += float(v.sum())
+        report[f"n_{b.type}"] = report.get(f"n_{b.type}", 0) + len(b.data)
+    if lower <= 0:
+        raise MeshingError(f"volume mesh has non-positive cells (min det J {lower:.3g})")
+    bnd, over = boundary_faces(mesh.cells)
+    if over:
+        raise MeshingError(f"volume mesh is not conforming: {over} faces shared by more than two cells")
+    for face_type, faces in bnd.items():
+        block = mesh.block(face_type)
+        facets = block.data if block is not None else faces[:0]
+        if not np.array_equal(face_keys(faces), face_keys(facets)):
+            raise MeshingError(f"volume mesh boundary ({len(faces)} {face_type} faces) is not the "
+                               f"{len(facets)} {face_type} facets: the mesh is not conforming or has holes")
+    rel = abs(vol - enclosed_volume) / enclosed_volume
+    report.update(n_points=len(mesh.points), volume=vol, volume_rel_error=float(rel))
+    if rel > VOLUME_TOLERANCE:
+        raise MeshingError(f"mesh volume {vol:.9g} differs from the enclosed volume {enclosed_volume:.9g} "
+                           f"(relative {rel:.2e}); the caps may not be planar")
+    return report

@@ -1,0 +1,185 @@
+"""Measures of straight cells and the faces of a cell mesh: volumes, det J bounds of linear wedges,
+tet radius ratio and dihedral angles, prism shape, and the boundary faces read off the cells.
+
+The volume stage checks its linear mesh with them and the verification suites report them; a
+quadratic cell is measured on its corner vertices here (its curved map is `vascfem.highorder`'s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
+from vascfem.geometry.topology import frobenius_aspect_ratio, row_ids
+from vascfem.model import CellBlock
+
+TET_FACES = np.array([(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)])
+"""Face k is opposite vertex k, oriented outward for a positive tet."""
+
+
+WEDGE_CORNERS = np.array([(0, 1, 2, 3), (1, 2, 0, 4), (2, 0, 1, 5), (3, 5, 4, 0), (4, 3, 5, 1), (5, 4, 3, 2)])
+"""Corner c, its two neighbours in its triangle and its neighbour across the layer, ordered so that
+det[x_a - x_c, x_b - x_c, x_d - x_c] > 0 for a valid wedge (Gmsh orientation)."""
+
+
+IDEAL_WEDGE_CORNER = np.sqrt(3.0) / 2.0
+"""Corner scaled Jacobian of a right prism over an equilateral triangle: sin 60°."""
+
+
+def _tet_vectors(points: np.ndarray, tets: np.ndarray):
+    x = points[tets[:, :4]]
+    return x, x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]
+
+
+def tet_face_normals(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Return (n, 4, 3) outward area normals of the faces opposite each vertex, |n| = 2·area."""
+    f = points[tets[:, :4]][:, TET_FACES]
+    return np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0])
+
+
+def tet_radius_ratio(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Return ρ = 3·r_in / R per tet, r_in = 3V/S, R = |a²(b×c) + b²(c×a) + c²(a×b)| / (12|V|).
+
+    1 for the regular tet, signed like V (negative when inverted); equals Gmsh's "gamma".
+    """
+    _, a, b, c = _tet_vectors(points, tets)
+    six_v = np.einsum("ij,ij->i", a, np.cross(b, c))
+    area = 0.5 * np.linalg.norm(tet_face_normals(points, tets), axis=2).sum(axis=1)
+    lift = (
+        (a * a).sum(1)[:, None] * np.cross(b, c)
+        + (b * b).sum(1)[:, None] * np.cross(c, a)
+        + (c * c).sum(1)[:, None] * np.cross(a, b)
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_in = 0.5 * six_v / area
+        r_out = np.linalg.norm(lift, axis=1) / (2.0 * np.abs(six_v))
+        return np.where(six_v != 0, 3.0 * r_in / r_out, 0.0)
+
+
+def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Return (n, 6) dihedral angles in degrees at the edges EDGES["tetra"]: π − ∠(n_k, n_l).
+
+    n_k, n_l are the outward normals of the two faces meeting at edge (i, j), the faces opposite
+    the other two vertices k, l. The regular tet has arccos(1/3) ≈ 70.53° at every edge.
+    """
+    n = tet_face_normals(points, tets)
+    n = n / np.linalg.norm(n, axis=2, keepdims=True)
+    other = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
+    cos = np.einsum("nej,nej->ne", n[:, other[:, 0]], n[:, other[:, 1]])
+    return np.degrees(np.pi - np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def wedge_corner_scaled_jacobian(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return (n, 6) det[e_a, e_b, e_d] / (|e_a||e_b||e_d|) / sin 60° at each corner (1 for a right
+    prism over an equilateral triangle, negative where the corner is inverted)."""
+    x = points[wedges[:, :6]][:, WEDGE_CORNERS]
+    e = x[:, :, 1:] - x[:, :, :1]
+    det = np.einsum("ncj,ncj->nc", e[:, :, 0], np.cross(e[:, :, 1], e[:, :, 2]))
+    norm = np.linalg.norm(e, axis=3).prod(axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(norm > 0, det / norm, 0.0) / IDEAL_WEDGE_CORNER
+
+
+def wedge_shape(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return q = min(corner scaled Jacobians, 1/f(bottom triangle), 1/f(top triangle)) per wedge.
+
+    1 for a right prism over an equilateral triangle whatever its height (thin boundary-layer
+    prisms are not penalised for being thin); a prism whose top is sheared by s over height h
+    has q = h / √(h² + s²); q < 0 when a corner is inverted.
+    """
+    w = wedges[:, :6]
+    corner = wedge_corner_scaled_jacobian(points, w).min(axis=1)
+    f = np.maximum(frobenius_aspect_ratio(points, w[:, :3]), frobenius_aspect_ratio(points, w[:, 3:6]))
+    return np.minimum(corner, 1.0 / f)
+
+
+def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Return the signed volumes det[x1 - x0, x2 - x0, x3 - x0] / 6 of the corner tets."""
+    p = points[tets[:, :4]]
+    return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
+
+
+def wedge_volumes(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return the exact volumes of linear wedges: ∫ det J, Simpson in ζ, centroid in the triangle."""
+    return wedge_volumes_from_jacobians(wedge_edge_jacobians(points, wedges))
+
+
+def wedge_volumes_from_jacobians(f: np.ndarray) -> np.ndarray:
+    """Return wedge volumes from det J at ζ ∈ {0, ½, 1} on the three vertical edges (w, 3, 3)."""
+    f = f.mean(axis=2)
+    return 0.5 * (f[:, 0] + 4 * f[:, 1] + f[:, 2]) / 6.0
+
+
+def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return a certified lower bound of det J per linear wedge (Gmsh order, ζ from bottom to top).
+
+    det J is linear in the triangle coordinates and quadratic in ζ, so its minimum over the
+    wedge is the minimum over the three vertical edges, bounded by the Bézier coefficients
+    f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic.
+    """
+    return bezier_lower_bound(wedge_edge_jacobians(points, wedges))
+
+
+def bezier_lower_bound(f: np.ndarray) -> np.ndarray:
+    """Return per wedge min over the edges of the Bézier coefficients of det J from its values
+    f (w, ζ ∈ {0, ½, 1}, 3 edges)."""
+    return np.stack([f[:, 0], 2 * f[:, 1] - 0.5 * (f[:, 0] + f[:, 2]), f[:, 2]], axis=1).min(axis=(1, 2))
+
+
+def wedge_edge_jacobians(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
+    """Return det J (w, 3 ζ ∈ {0, ½, 1}, 3 vertical edges) per linear wedge."""
+    p = points[wedges]
+    a0, b0 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    a1, b1 = p[:, 4] - p[:, 3], p[:, 5] - p[:, 3]
+    vertical = p[:, 3:] - p[:, :3]
+    out = np.empty((len(wedges), 3, 3))
+    for i, z in enumerate((0.0, 0.5, 1.0)):
+        n = np.cross((1 - z) * a0 + z * a1, (1 - z) * b0 + z * b1)
+        out[:, i] = np.einsum("wj,wkj->wk", n, vertical)
+    return out
+
+
+def face_node_table(cell_type: str) -> list[tuple[str, np.ndarray]]:
+    """Return, per face of the cell, (face type, the cell's local node ids in the face's order).
+
+    Linear faces list the corners; quadratic ones add the edge nodes in the face's EDGES order and,
+    for quads, the face node.
+    """
+    linear = LINEAR.get(cell_type, cell_type)
+    quadratic = cell_type != linear
+    n_corner, edges = N_CORNERS[linear], [set(e) for e in EDGES[linear].tolist()]
+    quad_faces = [set(f) for f in FACES.get(linear, np.zeros((0, 4))).tolist()]
+    table = []
+    for face_type, corners in BOUNDARY_FACES[linear]:
+        nodes = list(corners)
+        if quadratic:
+            nodes += [n_corner + edges.index({corners[i], corners[j]}) for i, j in EDGES[face_type].tolist()]
+            if face_type == "quad":
+                nodes.append(n_corner + len(edges) + quad_faces.index(set(corners)))
+        table.append(("triangle6" if quadratic and face_type == "triangle" else
+                      "quad9" if quadratic else face_type, np.array(nodes)))
+    return table
+
+
+def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
+    """Return ({face type: the faces that belong to one cell only, outward, all their nodes in
+    `face_node_table` order}, the number of faces shared by more than two cells)."""
+    candidates: dict[str, list[np.ndarray]] = {}
+    for block in cells:
+        for face_type, local in face_node_table(block.type):
+            candidates.setdefault(face_type, []).append(block.data[:, local])
+    out, over = {}, 0
+    for face_type, blocks in candidates.items():
+        faces = np.concatenate(blocks)
+        ids = row_ids(np.sort(faces[:, : (3 if face_type.startswith("tri") else 4)], axis=1))
+        count = np.bincount(ids)[ids]
+        out[face_type] = faces[count == 1]
+        over += int((count > 2).sum())
+    return out, over
+
+
+
+def face_keys(faces: np.ndarray) -> np.ndarray:
+    """Return the sorted rows of the sorted faces (a canonical set for comparison)."""
+    s = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    return s[np.lexsort(s.T[::-1])]

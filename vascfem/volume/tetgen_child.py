@@ -1,0 +1,54 @@
+"""The child-process side of `vascfem.volume.build.run_tetgen`: `python -m vascfem.volume.tetgen_child FOLDER`.
+
+Reads FOLDER/in.npz (points, triangles, switches, optional per-point sizes), hands them to TetGen
+(MeshPy's build of TetGen 1.6) as the files it reads itself — FOLDER/plc.node, plc.smesh and, with
+sizes, plc.mtr: TetGen's point metrics for `-m` — runs it, and writes FOLDER/out.npz (nodes, tets,
+boundary faces). Imports only numpy and meshpy, so the child starts fast; a crash here cannot
+reach the caller.
+"""
+
+import sys
+from itertools import chain
+from pathlib import Path
+
+import numpy as np
+
+
+def main(folder: str) -> None:
+    """Run TetGen on folder/in.npz and write folder/out.npz."""
+    from meshpy.tet import MeshInfo, Options, tetrahedralize
+
+    with np.load(Path(folder) / "in.npz") as data:
+        points, triangles, switches = data["points"], data["triangles"], str(data["switches"])
+        sizes = data["sizes"] if "sizes" in data.files else None
+    base = str(Path(folder) / "plc")
+    write_plc(base, points, triangles, sizes)
+    plc = MeshInfo()
+    plc.load_poly(base)
+    if sizes is not None:
+        plc.load_mtr(base)
+    out = tetrahedralize(plc, Options(switches))
+    if not len(out.points) or not len(out.elements):
+        raise RuntimeError("TetGen generated no tetrahedra")
+    np.savez(Path(folder) / "out.npz", nodes=_array(out.points, np.float64, 3),
+             tets=_array(out.elements, np.int64, 4), faces=_array(out.faces, np.int64, 3))
+
+
+def write_plc(base: str, points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray | None) -> None:
+    """Write base.node (points, ids from 0), base.smesh (the triangles) and, with sizes, base.mtr."""
+    ids = np.arange(len(points))
+    np.savetxt(base + ".node", np.column_stack([ids, points]), fmt=["%d"] + ["%.17g"] * 3,
+               header=f"{len(points)} 3 0 0", comments="")
+    np.savetxt(base + ".smesh", np.column_stack([np.full(len(triangles), 3), triangles]), fmt="%d",
+               header=f"0 3 0 0\n{len(triangles)} 0", footer="0\n0", comments="")
+    if sizes is not None:
+        np.savetxt(base + ".mtr", sizes, fmt="%.17g", header=f"{len(points)} 1", comments="")
+
+
+def _array(rows, dtype, width: int) -> np.ndarray:
+    """Return a MeshPy array (a sequence of rows) as an (n, width) numpy array."""
+    return np.fromiter(chain.from_iterable(rows), dtype=dtype, count=width * len(rows)).reshape(-1, width)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
