@@ -78,7 +78,7 @@ def run(name: str, manifest: dict) -> list[dict]:
     rows = []
     for layers in (0, 3):
         try:
-            volume, _ = build_volume(surface, n_layers=layers)
+            volume, _ = build_volume(surface, boundary_layer=layers)
         except MeshingError as err:
             print(json.dumps({"model": name, "layers": layers, "error": str(err)}), flush=True)
             continue

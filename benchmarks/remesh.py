@@ -135,7 +135,7 @@ def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1) -> dic
     t0 = time.perf_counter()
     model = load_model(DATA / surface_file, scale=scale)
     cl = read_centerlines(DATA / cl_file, scale=scale)
-    sizing = edge_length_field(model.capped, model.openings, cl, mode="radius", rel=rel)
+    sizing = edge_length_field(model.capped, model.openings, cl, sizing="radius", rel=rel)
     t_prep = time.perf_counter() - t0
     runs = []
     for _ in range(repeat):  # best of `repeat`: the machine is shared, the output is the same each time
@@ -149,14 +149,14 @@ def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1) -> dic
     row = dict(model=name, rel=rel, input_triangles=capped.n_triangles, prepare_seconds=t_prep,
                remesh_seconds=t_remesh, remesh_cpu=cpu_remesh, vmtk_seconds=VMTK_SECONDS[name], vmtk_measured=False,
                vertex_distance_over_diagonal=float(dist.max() / diag))
-    row.update({k: v for k, v in stats.items() if k not in ("operations", "seconds")})
+    row.update({k: v for k, v in stats.as_dict().items() if k not in ("operations", "seconds")})
     if vmtk_python and Path(vmtk_python).exists():
         timing, vmtk_out = run_vmtk(vmtk_python, capped, sizing)
         if timing:
             loc = Locator(capped)
             target = loc.interpolate(sizing, loc.closest(vmtk_out.points))
             row.update(vmtk_seconds=timing["seconds"], vmtk_cpu=timing["cpu"], vmtk_measured=True,
-                       vmtk=quality(vmtk_out, target))
+                       vmtk=quality(vmtk_out, target).as_dict())
     row["speedup_vs_vmtk"] = row["vmtk_seconds"] / t_remesh
     row["speedup_vs_issue"] = VMTK_SECONDS[name] / t_remesh
     row.update(hausdorff_relative(capped, out, out.point_data["TargetEdgeLength"]))

@@ -100,7 +100,7 @@ def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
                tetgen_alone_points=len(nodes))
     for split in (False, True)[:1 + with_split]:
         t = time.perf_counter()
-        mesh, report = build_volume(surface, n_layers=3, tetrahedralize_bl=split)
+        mesh, report = build_volume(surface, boundary_layer=3, tetrahedralize_bl=split)
         key = "split" if split else "hybrid"
         row[f"{key}_s"] = round(time.perf_counter() - t, 2)
         row[f"{key}_cells"] = sum(len(b.data) for b in mesh.cells)

@@ -73,7 +73,7 @@ def test_quad_split_keeps_winding_and_uses_the_smallest_vertex():
 
 
 def test_cylinder_layer_columns_radial_and_caps_in_plane(tube):
-    layer = grow_boundary_layer(tube, n_layers=3, thickness=0.25, ratio=0.75)
+    layer = grow_boundary_layer(tube, boundary_layer=3, bl_thickness=0.25, bl_ratio=0.75)
     n_wall = int((tube.ids == 1).sum())
     assert layer.wedges.shape == (3 * n_wall, 6)
     assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
@@ -134,7 +134,7 @@ def test_first_hits_of_rays_agree_with_testing_every_triangle(tube):
 
 def test_thin_tube_reduces_the_layer_locally_and_reports_it():
     thin = bent_tube(radius=0.25, bend=1.0, size=0.2)
-    layer = grow_boundary_layer(thin, n_layers=3, thickness=1.0)
+    layer = grow_boundary_layer(thin, boundary_layer=3, bl_thickness=1.0)
     assert layer.report["bl_vertices_reduced"] > 0
     assert 0.1 <= layer.report["bl_min_factor"] < 1.0
     assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
@@ -142,7 +142,7 @@ def test_thin_tube_reduces_the_layer_locally_and_reports_it():
 
 def test_a_thickness_that_cannot_fit_is_refused(tube):
     with pytest.raises(MeshingError, match="does not fit"):
-        grow_boundary_layer(tube, n_layers=3, thickness=40.0)
+        grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0)
 
 
 def test_open_inward_and_inconsistent_surfaces_are_refused(tube):
@@ -155,4 +155,4 @@ def test_open_inward_and_inconsistent_surfaces_are_refused(tube):
     with pytest.raises(BadInputError, match="inconsistent"):
         check_closed(Surface(tube.points, flipped, tube.ids))
     with pytest.raises(BadInputError):
-        grow_boundary_layer(tube, n_layers=0)
+        grow_boundary_layer(tube, boundary_layer=0)

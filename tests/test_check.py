@@ -6,7 +6,8 @@ import numpy as np
 import pymeshlab
 import pytest
 
-from vascfem.surface.check import (check_surface, closed_volume, describe_surface, format_description, guess_units,
+from vascfem.app.info import describe_surface, format_description
+from vascfem.surface.check import (check_surface, closed_volume, guess_units,
                            repair_surface)
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections

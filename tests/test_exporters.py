@@ -372,7 +372,7 @@ def test_split_that_would_invert_a_tet_is_refused_and_nothing_written(tmp_path, 
 def test_pipeline_volume_mesh_exports_valid_in_every_format(tmp_path):
     from vascfem.volume.build import build_volume
     from volume_fixtures import cylinder
-    volume, _ = build_volume(cylinder(radius=1.0, length=2.0, size=0.4), n_layers=2)
+    volume, _ = build_volume(cylinder(radius=1.0, length=2.0, size=0.4), boundary_layer=2)
     assert {b.type for b in volume.cells} == {"tetra", "wedge"}
     exporters.write(tmp_path / "v.msh", volume)
     v_msh, min_det, counts, names = _gmsh_volume_and_quality(tmp_path / "v.msh")
@@ -402,7 +402,7 @@ def test_pipeline_quadratic_mesh_exports_valid(tmp_path):
     from vascfem.volume.build import build_volume
     from volume_fixtures import cylinder
     surface = cylinder(radius=1.0, length=2.0, size=0.4)
-    mesh, _ = quadratic.upgrade_to_quadratic(build_volume(surface, n_layers=2)[0], surface)
+    mesh, _ = quadratic.upgrade_to_quadratic(build_volume(surface, boundary_layer=2)[0], surface)
     exporters.write(tmp_path / "q.msh", mesh, binary=True)
     v_msh, min_det, counts, _ = _gmsh_volume_and_quality(tmp_path / "q.msh")
     assert min_det > 0 and counts["Prism 18"] == len(mesh.block("wedge18").data)

@@ -43,7 +43,7 @@ def edge_nodes(block):
 def cylinder_meshes():
     """The linear mixed mesh of a coarse cylinder (edge 0.5 R, 3 sublayers), its reference T0, and
     the quadratic upgrade."""
-    linear, _ = build_volume(cylinder(R, LENGTH, 0.5 * R), n_layers=3, thickness=0.25)
+    linear, _ = build_volume(cylinder(R, LENGTH, 0.5 * R), boundary_layer=3, bl_thickness=0.25)
     tri = linear.block("triangle")
     z = {int(k): linear.points[tri.data[tri.tags == k]][..., 2].mean() for k in np.unique(tri.tags) if k != WALL_ID}
     bottom, top = sorted(z, key=z.get)

@@ -153,10 +153,10 @@ def test_flip_across_entities_never_happens():
 def test_sphere_to_constant_size_meets_the_quality_goals():
     s = sphere(1500, radius=5.0)
     out, stats = remesh(s, np.full(s.n_points, 0.5))
-    assert stats["share_f_le_1_2"] >= 0.995 and stats["max_f"] < 2
-    assert 0.95 <= stats["edge_ratio_median"] <= 1.05
-    assert stats["share_edge_ratio_0_7_1_3"] >= 0.95
-    assert stats["min_valence"] >= 4 and stats["max_valence"] <= 8 and stats["share_valence_6"] >= 0.8
+    assert stats.share_f_le_1_2 >= 0.995 and stats.max_f < 2
+    assert 0.95 <= stats.edge_ratio_median <= 1.05
+    assert stats.share_edge_ratio_0_7_1_3 >= 0.95
+    assert stats.min_valence >= 4 and stats.max_valence <= 8 and stats.share_valence_6 >= 0.8
     assert np.abs(np.linalg.norm(out.points, axis=1) - 5.0).max() < 0.1  # on the faceted sphere
     assert Locator(s).closest(out.points).distance.max() < 1e-9
     mesh = _Mesh.from_surface(out, out.point_data["TargetEdgeLength"])
@@ -171,9 +171,9 @@ def test_coarse_start_raises_the_share_of_valence_6():
     target = 0.25 + 0.25 * (s.points[:, 2] + 5.0) / 10.0
     _, two_level = remesh(s, target)
     _, direct = remesh(s, target, coarse_factor=1.0)
-    assert two_level["share_valence_6"] >= 0.85
-    assert two_level["share_valence_6"] > direct["share_valence_6"] + 0.08
-    assert two_level["share_f_le_1_2"] >= 0.995 and 0.95 <= two_level["edge_ratio_median"] <= 1.05
+    assert two_level.share_valence_6 >= 0.85
+    assert two_level.share_valence_6 > direct.share_valence_6 + 0.08
+    assert two_level.share_f_le_1_2 >= 0.995 and 0.95 <= two_level.edge_ratio_median <= 1.05
 
 
 def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
@@ -182,8 +182,8 @@ def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
     s = capped_cylinder()
     _, thin = remesh(s, np.full(s.n_points, 0.7))
     _, fine = remesh(s, np.full(s.n_points, 0.5))
-    assert not thin["coarse_start"] and fine["coarse_start"]
-    assert thin["max_f"] < 2 and thin["share_f_le_1_2"] >= 0.95
+    assert not thin.coarse_start and fine.coarse_start
+    assert thin.max_f < 2 and thin.share_f_le_1_2 >= 0.95
 
 
 def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
@@ -195,7 +195,7 @@ def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
     scale = manifest["cerebral_aneurysm"]["scale_to_mm"]
     model = load_model(data_dir / "cerebral_aneurysm.stl", scale=scale)
     cl = read_centerlines(data_dir / "cerebral_aneurysm_centerlines.vtp", scale=scale)
-    sizing = edge_length_field(model.capped, model.openings, cl, mode="radius", rel=1.8)
+    sizing = edge_length_field(model.capped, model.openings, cl, sizing="radius", rel=1.8)
     with pytest.raises(MeshingError, match="degenerate triangles .* use a smaller --rel"):
         remesh(model.capped, sizing)
 
@@ -204,7 +204,7 @@ def test_graded_field_is_followed():
     s = sphere(3000, radius=5.0, seed=1)
     target = 0.25 + 0.25 * (s.points[:, 2] + 5.0) / 10.0  # 0.25 at the south pole to 0.5 at the north
     out, stats = remesh(s, target)
-    assert 0.93 <= stats["edge_ratio_median"] <= 1.07 and stats["share_edge_ratio_0_7_1_3"] >= 0.95
+    assert 0.93 <= stats.edge_ratio_median <= 1.07 and stats.share_edge_ratio_0_7_1_3 >= 0.95
     p = out.points[out.triangles]
     edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1)
     z = p[:, :, 2].mean(axis=1)
@@ -237,7 +237,7 @@ def test_capped_cylinder_keeps_ids_rims_and_planar_caps():
     wall_only = Surface(s.points, s.triangles[s.ids == 1])
     assert Locator(wall_only).closest(out.points[wall]).distance.max() < 1e-12
     # every rim edge separates exactly a wall and a cap triangle: the rim is a clean closed curve
-    assert stats["share_f_le_1_2"] >= 0.99
+    assert stats.share_f_le_1_2 >= 0.99
     assert signed_volume(out.points, out.triangles) > 0
     assert not (vertex_kinds(out) == K.FIXED).any()
 
@@ -271,8 +271,8 @@ def test_sizing_that_asks_for_too_many_triangles_is_refused():
 def test_quality_figures_of_a_known_mesh():
     points, tri = OCTAHEDRON
     q = quality(Surface(points, tri), np.full(6, np.sqrt(2.0)))
-    assert q["share_f_le_1_2"] == 1.0 and q["max_f"] == pytest.approx(1.0)
-    assert q["valence_histogram"] == {4: 6} and q["edge_ratio_median"] == pytest.approx(1.0)
+    assert q.share_f_le_1_2 == 1.0 and q.max_f == pytest.approx(1.0)
+    assert q.valence_histogram == {4: 6} and q.edge_ratio_median == pytest.approx(1.0)
 
 
 def test_cli_remesh_writes_ids_and_target_length(data_dir, tmp_path):

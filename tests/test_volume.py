@@ -73,7 +73,7 @@ def fixture_surface(request):
 
 
 def test_prism_layer_and_core_on_gmsh_tubes(fixture_surface):
-    mesh, report = build_volume(fixture_surface, n_layers=3)
+    mesh, report = build_volume(fixture_surface, boundary_layer=3)
     assert_valid_mesh(mesh, fixture_surface, 3)
     assert {"wedge", "tetra"} == {b.type for b in mesh.cells}
     assert report["n_wedge"] == 3 * int((fixture_surface.ids == 1).sum())
@@ -83,7 +83,7 @@ def test_prism_layer_and_core_on_gmsh_tubes(fixture_surface):
 
 
 def test_split_layer_is_all_tets_and_conforming(fixture_surface):
-    mesh, report = build_volume(fixture_surface, n_layers=2, tetrahedralize_bl=True)
+    mesh, report = build_volume(fixture_surface, boundary_layer=2, tetrahedralize_bl=True)
     assert [b.type for b in mesh.cells] == ["tetra"] and [b.type for b in mesh.facets] == ["triangle"]
     assert_valid_mesh(mesh, fixture_surface, 2, split=True)
     assert report["layer_tet_min_dihedral_deg"] > 0
@@ -91,7 +91,7 @@ def test_split_layer_is_all_tets_and_conforming(fixture_surface):
 
 def test_no_layer_gives_an_all_tet_mesh_on_the_input_surface():
     surface = cylinder(size=0.35)
-    mesh, report = build_volume(surface, n_layers=0)
+    mesh, report = build_volume(surface, boundary_layer=0)
     assert_valid_mesh(mesh, surface, 0)
     assert np.array_equal(mesh.points[:surface.n_points], surface.points)
     assert sorted_rows(mesh.block("triangle").data).tolist() == sorted_rows(surface.triangles).tolist()
@@ -105,7 +105,7 @@ def test_core_follows_the_local_surface_edge_length():
     from scipy.spatial import cKDTree
 
     surface = graded_cylinder(radius=1.0, length=4.0, fine=0.12, coarse=0.36)
-    mesh, _ = build_volume(surface, n_layers=3, volume_factor=0.8)
+    mesh, _ = build_volume(surface, boundary_layer=3, volume_factor=0.8)
     tets = mesh.block("tetra")
     p = mesh.points[tets.data[tets.tags == 1]]
     centre = p.mean(axis=1)
@@ -151,9 +151,9 @@ def test_bad_input_is_refused_with_a_clear_error():
     with pytest.raises(BadInputError, match="self-intersects"):
         build_volume(crossing)
     with pytest.raises(MeshingError, match="does not fit"):
-        build_volume(surface, thickness=40.0)
+        build_volume(surface, bl_thickness=40.0)
     with pytest.raises(BadInputError):
-        build_volume(surface, n_layers=-1)
+        build_volume(surface, boundary_layer=-1)
 
 
 # --- real vessels: capped by vascfem.surface.capping, remeshed isotropically by pymeshlab -----------------
@@ -168,11 +168,11 @@ def prepared_vessel(data_dir, manifest, model, coarsen):
 @pytest.mark.parametrize("model, coarsen", [("carotid_bifurcation", 1.6), ("abdominal_aorta", 2.0)])
 def test_real_vessels_with_three_sublayers(data_dir, manifest, model, coarsen):
     surface = prepared_vessel(data_dir, manifest, model, coarsen)
-    mesh, report = build_volume(surface, n_layers=3)
+    mesh, report = build_volume(surface, boundary_layer=3)
     assert_valid_mesh(mesh, surface, 3)
     assert report["bl_min_factor"] >= 0.1
     if model == "carotid_bifurcation":
-        split, _ = build_volume(surface, n_layers=3, tetrahedralize_bl=True)
+        split, _ = build_volume(surface, boundary_layer=3, tetrahedralize_bl=True)
         assert_valid_mesh(split, surface, 3, split=True)
 
 
@@ -180,7 +180,7 @@ def test_gmsh_reads_our_msh_and_agrees(tmp_path):
     gmsh = pytest.importorskip("gmsh")
     exporters = pytest.importorskip("exporters")
     surface = cylinder(size=0.4)
-    mesh, _ = build_volume(surface, n_layers=2)
+    mesh, _ = build_volume(surface, boundary_layer=2)
     mesh.facet_names = {1: "wall", 2: "inlet", 3: "outlet_1"}
     path = tmp_path / "tube.msh"
     exporters.write(path, mesh)
@@ -211,6 +211,6 @@ def test_closed_surface_without_caps_gets_a_layer_and_no_quads():
     from volume_fixtures import _occ_surface
 
     sphere = _occ_surface(lambda occ: occ.addSphere(0, 0, 0, 1.0), 0.35)
-    mesh, _ = build_volume(sphere, n_layers=2)
+    mesh, _ = build_volume(sphere, boundary_layer=2)
     assert_valid_mesh(mesh, sphere, 2)
     assert [b.type for b in mesh.facets] == ["triangle"]

@@ -142,7 +142,8 @@ class MeshModel:
     `reference` is T0 as read (scaled, merged, checked, optionally Loop-subdivided); no stage
     modifies it. `capped` is T0 closed by flat caps; `surface` is the working surface T with entity
     ids (wall 1, caps 2, ...), remeshed by the remeshing stage. Later stages fill `centerlines`,
-    `sizing` (target edge length per point of `capped`) and `volume`.
+    `sizing` (target edge length per point of `capped`) and `volume`; each stage's record of what it
+    found or made (`check`, `remesh_stats`) is kept beside its result.
     """
 
     reference: Surface
@@ -152,8 +153,14 @@ class MeshModel:
     """T0 closed with its flat caps (ids 1, 2, ...): what the remesher and the quadratic upgrade
     project onto, and where the sizing field lives (one value per point)."""
     centerlines: Any = None
-    sizing: Any = None
+    """`vascfem.centerlines.compute.Centerlines`, or None (constant sizing needs none)."""
+    sizing: np.ndarray | None = None
+    """Target edge length per point of `capped`."""
     volume: VolumeMesh | None = None
+    check: Any = None
+    """`vascfem.surface.check.CheckReport` of T0: repairs, notes, counts."""
+    remesh_stats: Any = None
+    """`vascfem.remesh.driver.RemeshStats` of the remeshed surface."""
     source: str | None = None
     scale: float = 1.0
     warnings: list[str] = field(default_factory=list)

@@ -1,28 +1,59 @@
-"""The whole pipeline: surface file -> checked, capped T0 -> centerlines -> sizing -> remeshed
-surface -> boundary layer + TetGen core -> quadratic upgrade -> verified mesh.
+"""The whole pipeline: surface file -> checked T0 -> openings and flat caps -> centerlines -> sizing ->
+remeshed surface -> boundary layer + TetGen core -> quadratic upgrade.
 
-Each stage is a function `stage(model, options)` that fills one field of the `MeshModel` and logs
-itself; `mesh_vessel` runs them in order. `MeshOptions` is the one place where every parameter and
-its default lives: the CLI flags and the TOML config keys map one to one onto its fields.
+Each stage is a function `stage(model, options)` that fills fields of the `MeshModel` and logs
+itself; `STAGES` lists them in order with the parameter groups they read, and `run_pipeline`
+runs them up to a named stage. Every subcommand of the CLI runs this one sequence (`info` up to
+"openings", `centerlines` up to "centerlines", `remesh` up to "remesh", `mesh` all of it), so the
+same input and options give the same surface whichever command made it.
+
+`MeshOptions` has one field per parameter that a stage declares (`vascfem.options.Param`, next to
+the stage function that takes it): its defaults, TOML keys, CLI flags and validation all come
+from those declarations.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from vascfem.centerlines import io as centerline_io
 from vascfem.errors import BadInputError
-from vascfem.model import MeshModel
+from vascfem.highorder import quadratic
+from vascfem.model import WALL_ID, MeshModel
+from vascfem.options import Param, ParamGroup, check_values
+from vascfem.remesh import driver as remesher
+from vascfem.sizing import fields as sizing_fields
+from vascfem.surface import io as surface_io
+from vascfem.surface import openings as surface_openings
+from vascfem.surface import subdivision
+from vascfem.volume import boundary_layer, build, tetgen
 
 SUBDIVISION_TRIGGER = 1.5
 """Automatic Loop subdivision: one level while the median T0 wall edge exceeds this many target edges."""
 
 MAX_AUTO_SUBDIVISION = 2
+
+OUTPUT = ParamGroup("output", "Output", (
+    Param("allow_invalid", bool, False, "write the mesh even when it fails the validity gate (never the default)"),
+    Param("xdmf_profile", str, "fenics", "`.xdmf` output: fenics = all-tet10 (prisms split) + Triangle_6 facet tags "
+          "for DOLFINx; hybrid = Mixed tet10 + wedge18", choices=("fenics", "hybrid")),
+    Param("ascii", bool, False, "write `.msh` as ASCII instead of binary"),
+))
+"""How `vascfem mesh` writes its result (read by the application, not by a meshing stage)."""
+
+GROUPS: tuple[ParamGroup, ...] = (
+    surface_io.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
+    boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
+)
+"""Every parameter group, in the order of the help, the README table and `MeshOptions`."""
+
+PARAMS: dict[str, Param] = {p.name: p for g in GROUPS for p in g}
 
 
 def read_toml(path, what: str) -> dict:
@@ -36,32 +67,8 @@ def read_toml(path, what: str) -> dict:
         raise BadInputError(f"{path}: not valid TOML ({err})") from None
 
 
-@dataclass
-class MeshOptions:
-    """Every parameter of `vascfem mesh`, with its default (CLI: --name-with-dashes, TOML: name)."""
-
-    scale: float = 1.0
-    inlet: int | None = None
-    subdivide: int | None = None
-    """Loop levels; None = automatic (see SUBDIVISION_TRIGGER)."""
-    centerlines: str | None = None
-    """Import these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them."""
-    sizing: str = "radius"
-    rel: float = 0.3
-    edge_length: float | None = None
-    min_edge: float | None = None
-    max_edge: float | None = None
-    gradation: float | None = None
-    distance_threshold: float | None = None
-    """Upper bound of D_c for --sizing distance (mm)."""
-    boundary_layer: int = 3
-    bl_thickness: float = 0.25
-    bl_ratio: float = 0.75
-    tetrahedralize_bl: bool = False
-    volume_factor: float = 0.8
-    order: int = 2
-    allow_invalid: bool = False
-    """Write the mesh even when it fails the validity gate (never the default)."""
+class _OptionsMethods:
+    """Methods of `MeshOptions` (its fields come from `GROUPS`)."""
 
     @classmethod
     def from_toml(cls, path, **overrides) -> "MeshOptions":
@@ -72,73 +79,85 @@ class MeshOptions:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "options") -> "MeshOptions":
-        """Return options from a dict with `MeshOptions` field names (dashes allowed), unknown keys refused."""
-        names = {f.name for f in fields(cls)}
+        """Return options from a dict of parameter names (dashes allowed); unknown names and bad values refused."""
         clean = {k.replace("-", "_"): v for k, v in data.items()}
-        unknown = sorted(set(clean) - names)
-        if unknown:
-            raise BadInputError(f"{source}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
-        return cls(**clean).validated()
+        return cls(**check_values(PARAMS.values(), clean, source=source)).validated()
 
     def validated(self) -> "MeshOptions":
-        """Return self after checking every value; BadInputError names the first bad one."""
-        checks = [
-            (self.scale > 0, "scale must be > 0"),
-            (self.sizing in ("radius", "distance", "constant", "vampy"), "sizing must be radius, distance, constant or vampy"),
-            (self.sizing != "constant" or (self.edge_length or 0) > 0, "--sizing constant needs --edge-length L > 0"),
-            (self.rel > 0, "rel must be > 0"),
-            (self.subdivide is None or 0 <= self.subdivide <= 4, "subdivide must be 0..4"),
-            (self.boundary_layer >= 0, "boundary_layer must be >= 0"),
-            (0 < self.bl_thickness < 2, "bl_thickness must be in (0, 2) (a fraction of the local edge length)"),
-            (self.bl_ratio > 0, "bl_ratio must be > 0"),
-            (self.volume_factor > 0, "volume_factor must be > 0"),
-            (self.order in (1, 2), "order must be 1 or 2"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise BadInputError(f"bad option: {message}")
+        """Return self after checking every value and the combinations; BadInputError names the first bad one."""
+        for name, value in self.as_dict().items():
+            setattr(self, name, PARAMS[name].checked(value))
+        sizing_fields.check_combination(self.sizing, self.edge_length, self.min_edge, self.max_edge)
         return self
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def of(self, group: ParamGroup) -> dict:
+        """Return {name: value} of one parameter group: the keyword arguments of its stage function."""
+        return {p.name: getattr(self, p.name) for p in group}
 
-def load_model(path, scale: float = 1.0, inlet: int | None = None, subdivide: int = 0) -> MeshModel:
-    """Return a MeshModel with T0 read, checked and repaired, Loop-subdivided, its openings found and capped."""
-    from vascfem.surface.capping import cap_openings
-    from vascfem.surface.check import check_surface
-    from vascfem.surface.openings import assign_caps, find_openings
-    from vascfem.surface.io import read_surface
+
+MeshOptions = dataclasses.make_dataclass(
+    "MeshOptions",
+    [(p.name, p.type if p.default is not None else (p.type | None), dataclasses.field(default=p.default))
+     for p in PARAMS.values()],
+    bases=(_OptionsMethods,),
+    namespace={"__doc__": "Every parameter of `vascfem mesh`, with its default (CLI: --name-with-dashes, "
+                          "TOML: name); declared by the stages, see `GROUPS`."},
+)
+MeshOptions.__module__ = __name__
+
+
+def load_surface(path, options: MeshOptions) -> MeshModel:
+    """Return a MeshModel whose T0 is the surface in `path`, read (scaled), checked and repaired."""
+    from vascfem.surface.check import repair_surface
 
     path = Path(path)
-    surface = read_surface(path, scale=scale)
-    model = MeshModel(reference=surface, surface=surface, source=str(path), scale=scale)
-    with model.stage("check", scale=scale) as counts:
-        surface, warnings = check_surface(surface, source=str(path))
+    surface = surface_io.read_surface(path, scale=options.scale)
+    model = MeshModel(reference=surface, surface=surface, source=str(path), scale=options.scale)
+    with model.stage("check", scale=options.scale) as counts:
+        surface, report = repair_surface(surface, source=str(path))
+        warnings = report.warnings(str(path))
         for w in warnings:
             model.warn(w)
-        counts.update(points=surface.n_points, triangles=surface.n_triangles, warnings=len(warnings))
-    if subdivide:
-        surface = _subdivide(model, surface, subdivide)
-    with model.stage("cap", inlet=inlet) as counts:
-        openings = find_openings(surface)
-        if not openings:
-            raise BadInputError(
-                f"{path}: the surface is closed (no open vessel ends); vascfem needs the open lumen "
-                "surface to find the inlet and outlets — give the surface before capping")
-        openings = assign_caps(openings, inlet=inlet)
-        capped = cap_openings(surface, openings, warn=model.warn)
-        counts.update(openings=len(openings), triangles=capped.n_triangles)
-    model.reference, model.capped, model.surface, model.openings = surface, capped, capped, openings
+        counts.update(read_points=model.reference.n_points, read_triangles=model.reference.n_triangles,
+                      points=surface.n_points, triangles=surface.n_triangles, warnings=len(warnings))
+    model.reference = model.surface = surface
+    model.check = report
     return model
 
 
-def _subdivide(model: MeshModel, surface, levels: int):
-    """Return the surface after `levels` of Loop subdivision, logged."""
-    from vascfem.surface.subdivision import loop_subdivide
+def subdivide(model: MeshModel, options: MeshOptions) -> None:
+    """Replace T0 by its Loop subdivision with options.subdivide levels (automatic levels: see `add_sizing`)."""
+    model.reference = model.surface = _subdivided(model, model.reference, options.subdivide)
 
+
+def find_openings(model: MeshModel, options: MeshOptions) -> None:
+    """Fill model.openings: the boundary loops of T0 with their cap ids and roles (the inlet by options.inlet)."""
+    with model.stage("openings", inlet=options.inlet) as counts:
+        model.openings = surface_openings.assign_caps(surface_openings.find_openings(model.reference),
+                                                      inlet=options.inlet)
+        counts.update(openings=len(model.openings))
+
+
+def cap(model: MeshModel, options: MeshOptions) -> None:
+    """Fill model.capped (= model.surface): T0 closed by one flat cap per opening."""
+    from vascfem.surface.capping import cap_openings
+
+    if not model.openings:
+        raise BadInputError(
+            f"{model.source}: the surface is closed (no open vessel ends); vascfem needs the open lumen "
+            "surface to find the inlet and outlets — give the surface before capping")
+    with model.stage("cap", inlet=options.inlet) as counts:
+        model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
+        counts.update(openings=len(model.openings), triangles=model.capped.n_triangles)
+
+
+def _subdivided(model: MeshModel, surface, levels: int):
+    """Return the surface after `levels` of Loop subdivision, logged."""
     with model.stage("subdivide", levels=levels) as counts:
-        surface = loop_subdivide(surface, levels)
+        surface = subdivision.loop_subdivide(surface, levels)
         counts.update(points=surface.n_points, triangles=surface.n_triangles)
     return surface
 
@@ -147,9 +166,7 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.centerlines: imported from options.centerlines, or computed from the capped surface."""
     with model.stage("centerlines", imported=options.centerlines) as counts:
         if options.centerlines:
-            from vascfem.centerlines.io import read_centerlines
-
-            model.centerlines = read_centerlines(options.centerlines, scale=options.scale)
+            model.centerlines = centerline_io.read_centerlines(options.centerlines, scale=options.scale)
         else:
             from vascfem.centerlines.compute import compute_centerlines
 
@@ -158,15 +175,23 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
 
 
 def add_sizing(model: MeshModel, options: MeshOptions) -> None:
-    """Fill model.sizing: target edge length per point of the capped surface."""
-    from vascfem.sizing.fields import edge_length_field
+    """Fill model.sizing: the target edge length per point of the capped surface.
 
-    params = dict(mode=options.sizing, rel=options.rel, edge_length=options.edge_length,
-                  min_edge=options.min_edge, max_edge=options.max_edge, gradation=options.gradation,
-                  distance_threshold=options.distance_threshold)
+    With options.subdivide None (automatic), T0 is first Loop-subdivided when it is coarse for the
+    field (`auto_subdivision_levels`), and the field is computed again on the finer T0."""
+    _size(model, options)
+    if options.subdivide is None:
+        levels = auto_subdivision_levels(model)
+        if levels:
+            model.warn(f"T0 is coarse for the sizing field: applied {levels} level(s) of Loop subdivision")
+            _refine_reference(model, levels)
+            _size(model, options)
+
+
+def _size(model: MeshModel, options: MeshOptions) -> None:
+    params = options.of(sizing_fields.PARAMS)
     with model.stage("sizing", **params) as counts:
-        model.sizing = edge_length_field(model.capped, model.openings, model.centerlines, **params)
-        model.capped.point_data["TargetEdgeLength"] = model.sizing
+        model.sizing = sizing_fields.edge_length_field(model.capped, model.openings, model.centerlines, **params)
         counts.update(min=float(model.sizing.min()), median=float(np.median(model.sizing)), max=float(model.sizing.max()))
 
 
@@ -181,7 +206,7 @@ def auto_subdivision_levels(model: MeshModel) -> int:
 
     edges, _ = unique_edges(model.reference.triangles)
     median_edge = float(np.median(np.linalg.norm(np.diff(model.reference.points[edges], axis=1)[:, 0], axis=1)))
-    wall = np.unique(model.capped.triangles[model.capped.ids == 1])
+    wall = np.unique(model.capped.triangles[model.capped.ids == WALL_ID])
     target = float(np.median(model.sizing[wall]))
     levels = 0
     while median_edge / 2**levels > SUBDIVISION_TRIGGER * target and levels < MAX_AUTO_SUBDIVISION:
@@ -189,83 +214,111 @@ def auto_subdivision_levels(model: MeshModel) -> int:
     return levels
 
 
+def _refine_reference(model: MeshModel, levels: int) -> None:
+    """Loop-subdivide T0 and its capped version in place of the originals (same openings and ids)."""
+    from vascfem.surface.capping import cap_openings
+
+    inlet_center = next(o.center for o in model.openings if o.role == "inlet")
+    model.reference = _subdivided(model, model.reference, levels)
+    openings = surface_openings.find_openings(model.reference)
+    inlet = int(np.argmin([np.linalg.norm(o.center - inlet_center) for o in openings]))
+    model.openings = surface_openings.assign_caps(openings, inlet=inlet)
+    model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
+
+
 def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
     """Replace model.surface by the remeshed surface that follows the sizing field."""
-    from vascfem.remesh.driver import remesh
-
+    params = options.of(remesher.PARAMS)
     with model.stage("remesh") as counts:
-        model.surface, stats = remesh(model.capped, model.sizing)
-        counts.update(stats)
+        model.surface, model.remesh_stats = remesher.remesh(model.capped, model.sizing, **params)
+        counts.update(model.remesh_stats.as_dict())
 
 
 def add_volume(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.volume with the linear mesh: prism boundary layer + TetGen core."""
-    from vascfem.volume.build import build_volume
-
-    params = dict(n_layers=options.boundary_layer, thickness=options.bl_thickness, ratio=options.bl_ratio,
-                  volume_factor=options.volume_factor, tetrahedralize_bl=options.tetrahedralize_bl)
+    params = {**options.of(boundary_layer.PARAMS), **options.of(tetgen.PARAMS), **options.of(build.PARAMS)}
     with model.stage("volume", **params) as counts:
-        model.volume, report = build_volume(model.surface, **params)
+        model.volume, report = build.build_volume(model.surface, **params)
         model.volume.facet_names = model.facet_names
         counts.update(report)
 
 
 def upgrade_order(model: MeshModel, options: MeshOptions) -> None:
     """Upgrade model.volume to 10-node tets and 18-node prisms, wall nodes on T0, certified valid."""
-    from vascfem.highorder.quadratic import upgrade_to_quadratic
-
     with model.stage("quadratic") as counts:
         names = model.volume.facet_names
-        model.volume, report = upgrade_to_quadratic(model.volume, model.capped)
+        model.volume, report = quadratic.upgrade_to_quadratic(model.volume, model.capped)
         model.volume.facet_names = names
         counts.update(report)
 
 
-STAGES: list[tuple[str, Callable[[MeshModel, MeshOptions], None]]] = [
-    ("centerlines", add_centerlines),
-    ("sizing", add_sizing),
-    ("remesh", remesh_surface),
-    ("volume", add_volume),
-    ("quadratic", upgrade_order),
-]
+def _always(options: MeshOptions) -> bool:
+    return True
 
 
-def mesh_vessel(path, options: MeshOptions | None = None, progress: Callable[[str], None] | None = None,
-                **overrides) -> MeshModel:
-    """Return the MeshModel of the vessel surface in `path` after every stage of the pipeline.
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the pipeline: its name, its function, the parameter groups it reads, and when it runs."""
 
-    `options` (or keyword overrides with MeshOptions field names) set the parameters.
+    name: str
+    run: Callable[[MeshModel, MeshOptions], None] | None
+    groups: tuple[ParamGroup, ...]
+    runs: Callable[[MeshOptions], bool] = _always
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("load", None, (surface_io.PARAMS,)),
+    Stage("subdivide", subdivide, (subdivision.PARAMS,), runs=lambda o: bool(o.subdivide)),
+    Stage("openings", find_openings, (surface_openings.PARAMS,)),
+    Stage("cap", cap, ()),
+    Stage("centerlines", add_centerlines, (centerline_io.PARAMS,),
+          runs=lambda o: o.sizing != "constant" or o.centerlines is not None),
+    Stage("sizing", add_sizing, (sizing_fields.PARAMS,)),
+    Stage("remesh", remesh_surface, (remesher.PARAMS,)),
+    Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS)),
+    Stage("quadratic", upgrade_order, (quadratic.PARAMS,), runs=lambda o: o.order == 2),
+)
+"""The stages in order; "load" makes the model from the file (`load_surface`). Constant sizing needs
+no centerlines; order 1 skips the quadratic upgrade."""
+
+STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def groups_until(stage: str) -> tuple[ParamGroup, ...]:
+    """Return the parameter groups read by the stages up to and including `stage`."""
+    last = STAGE_NAMES.index(stage)
+    return tuple(g for s in STAGES[: last + 1] for g in s.groups)
+
+
+def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NAMES[-1],
+                 progress: Callable[[str], None] | None = None, **overrides) -> MeshModel:
+    """Return the MeshModel of the vessel surface in `path` after the stages up to `until`.
+
+    `options` (or keyword overrides with MeshOptions field names) set the parameters;
     `progress(stage_name)` is called before each stage.
     """
+    if until not in STAGE_NAMES:
+        raise BadInputError(f"no stage '{until}'; the stages are {', '.join(STAGE_NAMES)}")
     if options is None:
         options = MeshOptions.from_dict(overrides)
     elif overrides:
         options = MeshOptions.from_dict({**options.as_dict(), **overrides})
     notify = progress or (lambda name: None)
     notify("load")
-    model = load_model(path, scale=options.scale, inlet=options.inlet, subdivide=options.subdivide or 0)
-    for name, stage in STAGES:
-        if name == "quadratic" and options.order == 1:
-            continue
-        notify(name)
-        stage(model, options)
-        if name == "sizing" and options.subdivide is None:
-            levels = auto_subdivision_levels(model)
-            if levels:
-                model.warn(f"T0 is coarse for the sizing field: applied {levels} level(s) of Loop subdivision")
-                _refine_reference(model, levels)
-                add_sizing(model, options)
+    model = load_surface(path, options)
+    for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
+        if stage.runs(options):
+            notify(stage.name)
+            stage.run(model, options)
     return model
 
 
-def _refine_reference(model: MeshModel, levels: int) -> None:
-    """Loop-subdivide T0 and its capped version in place of the originals (same openings and ids)."""
-    from vascfem.surface.capping import cap_openings
-    from vascfem.surface.openings import assign_caps, find_openings
+def mesh_vessel(path, options: MeshOptions | None = None, progress: Callable[[str], None] | None = None,
+                **overrides) -> MeshModel:
+    """Return the MeshModel of the vessel surface in `path` after every stage of the pipeline."""
+    return run_pipeline(path, options, progress=progress, **overrides)
 
-    inlet_center = next(o.center for o in model.openings if o.role == "inlet")
-    model.reference = _subdivide(model, model.reference, levels)
-    openings = find_openings(model.reference)
-    inlet = int(np.argmin([np.linalg.norm(o.center - inlet_center) for o in openings]))
-    model.openings = assign_caps(openings, inlet=inlet)
-    model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
+
+def load_model(path, scale: float = 1.0, inlet: int | None = None, subdivide: int = 0) -> MeshModel:
+    """Return a MeshModel with T0 read, checked and repaired, Loop-subdivided, its openings found and capped."""
+    return run_pipeline(path, MeshOptions.from_dict(dict(scale=scale, inlet=inlet, subdivide=subdivide)), until="cap")

@@ -51,11 +51,8 @@ def jacobian_metrics(mesh: VolumeMesh) -> list[Metric]:
 def _target_at(points: np.ndarray, wall: np.ndarray, sizing, reference: Surface | None) -> np.ndarray | None:
     """Return the target edge length at every mesh point (NaN off the wall when interpolated), or None.
 
-    `sizing`: a number; one value per mesh point; or one per T0 point (then, as T0's own
-    "TargetEdgeLength" point data when `sizing` is None, interpolated at the wall points' closest
-    points on T0)."""
-    if sizing is None and reference is not None and "TargetEdgeLength" in reference.point_data:
-        sizing = reference.point_data["TargetEdgeLength"]
+    `sizing`: a number; one value per mesh point; or one per T0 point (then interpolated at the wall
+    points' closest points on T0)."""
     if sizing is None:
         return None
     if np.ndim(sizing) == 0:
@@ -80,8 +77,8 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
     boundary layer and volume summaries, the stage log, and the gates with pass/fail.
 
     `reference` is T0 (open, or capped with ids: only the wall id 1 is compared); `sizing` is the
-    target edge length (a number, one value per mesh point or per T0 point, e.g. model.sizing; by
-    default T0's "TargetEdgeLength" point data if present); `log` a list of StageRecord;
+    target edge length (a number, one value per mesh point or per T0 point, e.g. model.sizing; None:
+    no size conformity); `log` a list of StageRecord;
     `thresholds` overrides DEFAULT_THRESHOLDS.
     """
     limits = dict(DEFAULT_THRESHOLDS)

@@ -3,6 +3,9 @@
 Each subcommand is a function `run_X(args) -> (summary dict, human text)`; `main` prints the
 text (or the summary as JSON with --json) and maps vascfem's exceptions to exit codes:
 0 success, 2 bad input or usage, 3 meshing failed, 4 the result failed verification.
+
+The subcommands that read a surface run the pipeline's stages (`vascfem.pipeline.run_pipeline`) up
+to the stage they need, and take the flags of exactly those stages' parameters (`vascfem.app.flags`).
 """
 
 from __future__ import annotations
@@ -12,81 +15,56 @@ import json
 import os
 import sys
 import traceback
-from pathlib import Path
 
-from vascfem.errors import BadInputError, MeshingError, VascfemError
-
-
-def add_common(p: argparse.ArgumentParser) -> None:
-    """Options every subcommand has."""
-    p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
-
-
-def add_surface_options(p: argparse.ArgumentParser) -> None:
-    """Options of every subcommand that reads a vessel surface."""
-    p.add_argument("surface", help="lumen surface (.stl .vtp .ply .obj .off .vtu .vtk)")
-    p.add_argument("--scale", type=float, default=None,
-                   help="multiply input coordinates by S (e.g. 1000 for a surface in metres)")
-    p.add_argument("--inlet", type=int, default=None,
-                   help="index of the opening that is the inlet (as listed by `vascfem info`); "
-                        "default: the largest opening")
-    p.add_argument("--subdivide", type=int, default=None, metavar="N",
-                   help="Loop subdivision levels (mesh: default automatic when T0 is coarse for the sizing)")
+from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
+from vascfem.errors import MeshingError, VascfemError
 
 
 def run_info(args):
-    from vascfem.surface.check import describe_surface, format_description
+    from vascfem.app.info import describe_model, format_description
+    from vascfem.pipeline import run_pipeline
 
-    summary = describe_surface(args.surface, scale=args.scale or 1.0, inlet=args.inlet)
+    summary = describe_model(run_pipeline(args.surface, options_from_args(args), until=args.until))
     return summary, format_description(summary)
 
 
 def run_centerlines(args):
-    from vascfem.centerlines.io import write_centerlines
-    from vascfem.centerlines.compute import compute_centerlines
-    from vascfem.pipeline import load_model
+    from vascfem.centerlines.io import SUFFIXES, write_centerlines
+    from vascfem.pipeline import run_pipeline
 
-    model = load_model(args.surface, scale=args.scale or 1.0, inlet=args.inlet, subdivide=args.subdivide or 0)
-    with model.stage("centerlines") as counts:
-        cl = compute_centerlines(model.capped, model.openings)
-        counts.update(lines=cl.n_lines, points=len(cl.points))
-    write_centerlines(args.output, cl)
+    output = check_output_suffix(args.output, SUFFIXES, "centerlines")
+    model = run_pipeline(args.surface, options_from_args(args), until=args.until)
+    cl, record = model.centerlines, model.log[-1]
+    write_centerlines(output, cl)
     lengths = cl.line_lengths()
-    summary = {"output": args.output, "lines": cl.n_lines, "points": len(cl.points),
+    summary = {"output": str(output), "lines": cl.n_lines, "points": len(cl.points),
                "line_lengths": lengths.tolist(), "radius_min": float(cl.radius.min()),
-               "radius_max": float(cl.radius.max()), "seconds": model.log[-1].seconds, "warnings": model.warnings}
-    text = "\n".join([f"wrote {args.output}: {cl.n_lines} centerline(s), {len(cl.points)} points, "
-                      f"radius {cl.radius.min():.3g}-{cl.radius.max():.3g}, in {model.log[-1].seconds:.1f} s"]
+               "radius_max": float(cl.radius.max()), "seconds": record.seconds, "warnings": model.warnings}
+    outlets = sorted((o for o in model.openings if o.role != "inlet"), key=lambda o: o.cap_id)
+    text = "\n".join([f"wrote {output}: {cl.n_lines} centerline(s), {len(cl.points)} points, "
+                      f"radius {cl.radius.min():.3g}-{cl.radius.max():.3g}, in {record.seconds:.1f} s"]
                      + [f"  line {k}: inlet -> {o.name}, {length:.2f} long" for k, (o, length) in
-                        enumerate(zip(sorted((o for o in model.openings if o.role != "inlet"), key=lambda o: o.cap_id), lengths))]
+                        enumerate(zip(outlets, lengths))]
                      + [f"warning: {w}" for w in model.warnings])
     return summary, text
 
 
 def run_remesh(args):
-    from vascfem.pipeline import MeshOptions, add_centerlines, add_sizing, load_model, remesh_surface
+    from vascfem.pipeline import run_pipeline
     from vascfem.surface.io import WRITE_SUFFIXES, write_surface
 
-    if Path(args.output).suffix.lower() not in WRITE_SUFFIXES:
-        raise BadInputError(f"{args.output}: cannot write surfaces as '{Path(args.output).suffix}'; "
-                            f"use one of {', '.join(WRITE_SUFFIXES)}")
-    names = ("scale", "inlet", "subdivide", "centerlines", "sizing", "rel", "edge_length")
-    options = MeshOptions.from_dict({k: getattr(args, k) for k in names if getattr(args, k) is not None})
-    model = load_model(args.surface, scale=options.scale, inlet=options.inlet, subdivide=options.subdivide or 0)
-    if options.sizing != "constant":
-        add_centerlines(model, options)
-    add_sizing(model, options)
-    remesh_surface(model, options)
-    write_surface(args.output, model.surface)
-    s = model.log[-1].counts
-    summary = {"output": args.output, "seconds": model.log[-1].seconds, "warnings": model.warnings,
-               **{k: v for k, v in s.items() if k != "operations"}}
-    text = "\n".join([f"wrote {args.output}: {s['triangles']} triangles, {s['points']} points in "
-                      f"{model.log[-1].seconds:.1f} s ({s['iterations']} iterations)",
-                      f"  f <= 1.2: {100 * s['share_f_le_1_2']:.2f}% (max {s['max_f']:.2f}); valence 6: "
-                      f"{100 * s['share_valence_6']:.1f}% (range {s['min_valence']}-{s['max_valence']})",
-                      f"  edge / target: median {s['edge_ratio_median']:.3f}, 5-95% {s['edge_ratio_p5_p95'][0]:.2f}-"
-                      f"{s['edge_ratio_p5_p95'][1]:.2f}"] + [f"warning: {w}" for w in model.warnings])
+    output = check_output_suffix(args.output, WRITE_SUFFIXES, "surfaces")
+    model = run_pipeline(args.surface, options_from_args(args), until=args.until)
+    write_surface(output, model.surface)
+    s, seconds = model.remesh_stats, model.log[-1].seconds
+    summary = {"output": str(output), "seconds": seconds, "warnings": model.warnings,
+               **{k: v for k, v in s.as_dict().items() if k != "operations"}}
+    text = "\n".join([f"wrote {output}: {s.triangles} triangles, {s.points} points in "
+                      f"{seconds:.1f} s ({s.iterations} iterations)",
+                      f"  f <= 1.2: {100 * s.share_f_le_1_2:.2f}% (max {s.max_f:.2f}); valence 6: "
+                      f"{100 * s.share_valence_6:.1f}% (range {s.min_valence}-{s.max_valence})",
+                      f"  edge / target: median {s.edge_ratio_median:.3f}, 5-95% {s.edge_ratio_p5_p95[0]:.2f}-"
+                      f"{s.edge_ratio_p5_p95[1]:.2f}"] + [f"warning: {w}" for w in model.warnings])
     return summary, text
 
 
@@ -134,6 +112,9 @@ COMMANDS = {
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
+SURFACE_COMMANDS = {"info": "openings", "centerlines": "centerlines", "remesh": "remesh"}
+"""Subcommand -> the last pipeline stage it runs (`mesh` runs them all, see mesh_command)."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vascfem", description=__doc__.splitlines()[0])
@@ -142,17 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(func=func)
         if name != "verify":
-            add_common(p)
-        if name in ("info", "mesh", "centerlines", "remesh"):
-            add_surface_options(p)
+            p.add_argument("--json", action="store_true", help="print a machine-readable summary on stdout")
+        if name in SURFACE_COMMANDS:
+            add_surface_command(p, SURFACE_COMMANDS[name])
         if name == "remesh":
             p.add_argument("-o", "--output", required=True, metavar="OUT.vtp",
                            help="output surface (.vtp .ply .vtu keep CellEntityIds and TargetEdgeLength; .stl does not)")
-            p.add_argument("--centerlines", help="use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them")
-            p.add_argument("--sizing", choices=["radius", "distance", "constant", "vampy"], default=None,
-                           help="radius (R_c, default) | distance (D_c) | constant (--edge-length) | vampy")
-            p.add_argument("--rel", type=float, default=None, help="R_el: target edge length / vessel size (default 0.3)")
-            p.add_argument("--edge-length", type=float, default=None, help="edge length for --sizing constant (mm)")
         if name == "centerlines":
             p.add_argument("-o", "--output", required=True, metavar="CL.vtp",
                            help="output centerlines (.vtp .vtk .npz .csv)")

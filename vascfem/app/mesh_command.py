@@ -1,4 +1,4 @@
-"""`vascfem mesh`: options (one flag per MeshOptions field), progress per stage, verification, export."""
+"""`vascfem mesh`: options (one flag per declared parameter), progress per stage, verification, export."""
 
 from __future__ import annotations
 
@@ -6,70 +6,24 @@ import argparse
 import time
 from pathlib import Path
 
-from vascfem.errors import BadInputError, VerificationError
-from vascfem.pipeline import MeshOptions, mesh_vessel
+from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
+from vascfem.errors import VerificationError
+from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
 
 OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu")
 
-FLAG_HELP = {
-    "centerlines": "use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them",
-    "sizing": "radius (R_c, default) | distance (D_c) | constant (--edge-length) | vampy",
-    "rel": "R_el: target edge length / vessel size (default 0.3)",
-    "edge_length": "edge length for --sizing constant (mm)",
-    "min_edge": "lower bound of the target edge length",
-    "max_edge": "upper bound of the target edge length",
-    "gradation": "max growth of the target edge length per unit length",
-    "distance_threshold": "upper bound of D_c for --sizing distance (mm)",
-    "boundary_layer": "number of prism sublayers, 0 for none (default 3)",
-    "bl_thickness": "total layer thickness as a fraction of the local edge length (default 0.25)",
-    "bl_ratio": "thickness ratio of neighbouring sublayers (default 0.75)",
-    "tetrahedralize_bl": "split the prisms into tetrahedra, conformingly",
-    "volume_factor": "TetGen size = factor x local surface edge length (default 0.8)",
-    "order": "element order, 1 or 2 (default 2)",
-    "allow_invalid": "write the mesh even if it fails the validity gate",
-}
-
-
-FLAG_TYPES = {"centerlines": str, "sizing": str, "boundary_layer": int, "order": int,
-              "tetrahedralize_bl": bool, "allow_invalid": bool}
-
 
 def add_options(p: argparse.ArgumentParser) -> None:
-    """Add -o, --config, --report and one flag per MeshOptions field not already present."""
+    """Add SURFACE, -o, --config, --report and one flag per parameter of every stage (`vascfem.pipeline.GROUPS`)."""
     p.add_argument("-o", "--output", required=True, action="append",
                    help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)}); repeat for several formats")
-    p.add_argument("--config", help="TOML file with the same options (CLI flags override it)")
     p.add_argument("--report", help="also write the verification report (.html or .json)")
-    p.add_argument("--xdmf-profile", choices=["fenics", "hybrid"], default="fenics",
-                   help="XDMF output: fenics = all-tet10 mesh + Triangle_6 facet tags for DOLFINx (prisms "
-                        "split conformingly), hybrid = Mixed tet10 + wedge18 for ParaView (default fenics)")
-    p.add_argument("--ascii", action="store_true", help="write .msh as ASCII (default binary)")
-    for name, help_text in FLAG_HELP.items():
-        flag = "--" + name.replace("_", "-")
-        kind = FLAG_TYPES.get(name, float)
-        if kind is bool:
-            p.add_argument(flag, action="store_true", default=None, help=help_text)
-        else:
-            p.add_argument(flag, type=kind, default=None, help=help_text)
-
-
-def options_from_args(args) -> MeshOptions:
-    """Return MeshOptions: defaults, then the --config file, then the flags given on the command line."""
-    given = {name: getattr(args, name) for name in list(FLAG_HELP) + ["scale", "inlet", "subdivide"]}
-    given = {k: v for k, v in given.items() if v is not None}
-    if args.config:
-        return MeshOptions.from_toml(args.config, **given)
-    return MeshOptions.from_dict(given)
+    add_surface_command(p, STAGE_NAMES[-1], GROUPS)
 
 
 def run(args):
     """Run the pipeline on args.surface and write args.output; return (summary, text)."""
-    outputs = [Path(o) for o in args.output]
-    for out in outputs:
-        if out.suffix.lower() not in OUTPUT_SUFFIXES:
-            raise BadInputError(f"{out}: cannot write '{out.suffix}' meshes; use one of {', '.join(OUTPUT_SUFFIXES)}")
-        if not out.parent.is_dir():
-            raise BadInputError(f"{out}: folder {out.parent} does not exist; create it first")
+    outputs = [check_output_suffix(o, OUTPUT_SUFFIXES, "meshes") for o in args.output]
     options = options_from_args(args)
     stages = _Progress(quiet=args.json)
     model = mesh_vessel(args.surface, options, progress=stages.start)
@@ -84,7 +38,7 @@ def run(args):
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
     stages.start("write")
     for out in outputs:
-        model.write(out, **writer_options(out, args, model.volume))
+        model.write(out, **writer_options(out, options, model.volume))
     stages.done()
     summary = _summary(model, report, outputs)
     return summary, _text(summary)
@@ -101,7 +55,7 @@ def verify(model, report_path: str | None, source: str) -> dict:
     if report_path:
         from verification.report import build_report, write_report
 
-        report = build_report(model.volume, reference=model.capped, log=model.log, source=source)
+        report = build_report(model.volume, reference=model.capped, sizing=model.sizing, log=model.log, source=source)
         write_report(report_path, report)
         return {**report, "by": "verification.report (every gate)"}
     if model.volume.order == 2:
@@ -122,14 +76,14 @@ def _jacobian_gate(suite: dict) -> dict:
             "value": worst, "failures": suite["invalid"], "items": items}
 
 
-def writer_options(out: Path, args, mesh) -> dict:
-    """Return the exporter options for this output suffix."""
+def writer_options(out: Path, options, mesh) -> dict:
+    """Return the exporter options for this output suffix (from the `output` parameters)."""
     suffix = out.suffix.lower()
     if suffix == ".xdmf":
         has_prisms = any(b.type.startswith("wedge") for b in mesh.cells)
-        return {"profile": args.xdmf_profile, "split_prisms": has_prisms and args.xdmf_profile == "fenics"}
+        return {"profile": options.xdmf_profile, "split_prisms": has_prisms and options.xdmf_profile == "fenics"}
     if suffix == ".msh":
-        return {"binary": not args.ascii}
+        return {"binary": not options.ascii}
     return {}
 
 
@@ -160,12 +114,15 @@ def _text(summary: dict) -> str:
 
 
 class _Progress:
-    """One line per stage on stderr (rich), with its time when it ends."""
+    """One line per stage on stderr (rich), with its time when it ends; silent with --json or when
+    stderr is not a terminal (a log file or a pipe gets the summary and the errors only)."""
 
     def __init__(self, quiet: bool):
+        import sys
+
         from rich.console import Console
 
-        self.console = Console(stderr=True, quiet=quiet)
+        self.console = Console(stderr=True, quiet=quiet or not sys.stderr.isatty())
         self.name, self.t0 = None, 0.0
 
     def start(self, name: str) -> None:

@@ -7,7 +7,7 @@ import argparse
 import json
 import sys
 
-from vascfem.errors import BadInputError, VerificationError
+from vascfem.errors import VerificationError
 
 from verification.gates import DEFAULT_THRESHOLDS
 
@@ -41,8 +41,9 @@ def read_mesh(path, scale: float = 1.0):
     """Return the VolumeMesh in `path` (by suffix, through exporters.read), coordinates × scale."""
     from exporters import read
 
-    if not (scale > 0):
-        raise BadInputError(f"--scale must be a positive number, got {scale}")
+    from vascfem.surface import io as surface_io
+
+    scale = surface_io.PARAMS["scale"].checked(scale)
     mesh = read(path)
     mesh.points = mesh.points * scale
     return mesh
@@ -57,8 +58,10 @@ def run(args):
     mesh = read_mesh(args.mesh, args.scale)
     reference = read_surface(args.reference, scale=args.scale) if args.reference else None
     thresholds = {k: getattr(args, k) for k in DEFAULT_THRESHOLDS}
-    report = build_report(mesh, reference=reference, sizing=args.edge_length, thresholds=thresholds,
-                          source=str(args.mesh))
+    sizing = args.edge_length
+    if sizing is None and reference is not None:
+        sizing = reference.point_data.get("TargetEdgeLength")  # a `vascfem remesh` output carries its target
+    report = build_report(mesh, reference=reference, sizing=sizing, thresholds=thresholds, source=str(args.mesh))
     if args.json not in (None, "-"):
         write_json(args.json, report)
     if args.report:

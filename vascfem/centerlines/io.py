@@ -19,6 +19,13 @@ import numpy as np
 from vascfem.atomic import atomic_output
 from vascfem.centerlines.compute import Centerlines
 from vascfem.errors import BadInputError
+from vascfem.options import Param, ParamGroup
+from vascfem.surface import io as surface_io
+
+PARAMS = ParamGroup("centerlines", "Centerlines", (
+    Param("centerlines", str, None, "use these centerlines (VMTK .vtp/.vtk, .npz, .csv) instead of computing them",
+          none="computed from the surface", path=True, metavar="CL"),
+))
 
 RADIUS_ARRAY = "MaximumInscribedSphereRadius"
 SUFFIXES = (".vtp", ".vtk", ".npz", ".csv")
@@ -33,8 +40,7 @@ def read_centerlines(path, scale: float = 1.0) -> Centerlines:
         raise BadInputError(f"{path}: unknown centerline format '{suffix}'; use one of {', '.join(SUFFIXES)}")
     if not path.is_file():
         raise BadInputError(f"{path}: no such file; check the path")
-    if not (np.isfinite(scale) and scale > 0):
-        raise BadInputError(f"--scale must be a positive number, got {scale}")
+    scale = surface_io.PARAMS["scale"].checked(scale)
     reader = _read_vtk if suffix in (".vtp", ".vtk") else _read_table
     points, radius, lines = reader(path)
     lines = [line for line in lines if len(line) >= 2]

@@ -37,6 +37,12 @@ from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.options import Param, ParamGroup
+
+PARAMS = ParamGroup("quadratic", "Element order", (
+    Param("order", int, 2, "1: tet4 + wedge6; 2: tet10 + wedge18, wall nodes on T0, every element certified",
+          choices=(1, 2)),
+))
 from vascfem.geometry.topology import boundary_edges, triangle_edges
 
 BISECTION_STEPS = 10

@@ -20,6 +20,7 @@ entities are never flipped. The topological passes are numba kernels over an arr
 from __future__ import annotations
 
 import time
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -27,6 +28,7 @@ from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.locator import Locator
 from vascfem.model import Surface
+from vascfem.options import Param, ParamGroup
 from vascfem.surface.subdivision import loop_subdivide
 from vascfem.geometry.topology import frobenius_aspect_ratio, triangle_areas, unique_edges
 
@@ -39,35 +41,75 @@ MAX_ASPECT_RATIO = 10.0
 COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
 """A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
 
-DEFAULTS = dict(
-    split_ratio=1.4,
-    collapse_ratio=0.8,
-    valence_collapse_ratio=1.0,
-    coarse_factor=2.0,
-    max_iterations=20,
-    settled_share=0.002,
-    flip_sweeps=4,
-    final_relaxations=5,
-    relax_step=0.5,
-    max_normal_turn=0.6,
-    max_dihedral_change=0.2,
-    min_valence=4,
-    max_valence=10,
-    max_triangles=MAX_TRIANGLES,
-)
-"""The parameters of `remesh` and their defaults (angles in radians)."""
+PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
+    Param("split_ratio", float, 1.4, "split edges longer than this × the target edge L", low=1, low_open=True),
+    Param("collapse_ratio", float, 0.8, "collapse edges shorter than this × L", low=0, high=1, low_open=True, high_open=True),
+    Param("valence_collapse_ratio", float, 1.0, "also collapse edges shorter than this × L where that evens out valences",
+          low=0, low_open=True),
+    Param("coarse_factor", float, 2.0, "remesh first to this × L, Loop-subdivide, then to L (1: one level, from T0)",
+          low=1),
+    Param("max_iterations", int, 20, "most split/collapse/flip/relax iterations per level", low=1),
+    Param("settled_share", float, 0.002, "stop when each kind of operation touches at most this share of the vertices",
+          low=0, high=1),
+    Param("flip_sweeps", int, 4, "valence flip sweeps per iteration", low=0),
+    Param("final_relaxations", int, 5, "angle-flip and relaxation passes after the iterations", low=0),
+    Param("relax_step", float, 0.5, "tangential relaxation step, a fraction of the way to the weighted centroid",
+          low=0, high=1, low_open=True),
+    Param("max_normal_turn", float, 0.6, "refuse a collapse or flip that turns a triangle normal by more (radians)",
+          low=0, high=3.1416, low_open=True),
+    Param("max_dihedral_change", float, 0.2, "refuse a flip that sharpens the dihedral angle by more (radians)",
+          low=0, low_open=True),
+    Param("min_valence", int, 4, "refuse a collapse that leaves a vertex with fewer edges", low=3),
+    Param("max_valence", int, 10, "refuse a collapse that leaves a vertex with more edges", low=6),
+    Param("max_triangles", int, MAX_TRIANGLES, "refuse a sizing field asking for more triangles", low=1),
+))
+"""The parameters of `remesh` (angles in radians)."""
 
 
-def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, dict]:
+@dataclass
+class SurfaceQuality:
+    """The remesh quality figures of a surface against its target edge length."""
+
+    triangles: int
+    points: int
+    share_f_le_1_2: float
+    """Share of triangles with Frobenius aspect ratio f ≤ 1.2."""
+    max_f: float
+    valence_histogram: dict[int, int]
+    """Interior vertices per valence."""
+    share_valence_6: float
+    min_valence: int
+    max_valence: int
+    edge_ratio_median: float
+    """Median over triangles of mean edge length / mean target."""
+    edge_ratio_p5_p95: list[float]
+    share_edge_ratio_0_7_1_3: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class RemeshStats(SurfaceQuality):
+    """What `remesh` made: the quality figures, the iterations run and the distance to T0."""
+
+    seconds: float = 0.0
+    iterations: int = 0
+    operations: list[dict] | None = None
+    """Operation counts of each iteration of the final level."""
+    coarse_iterations: int = 0
+    coarse_start: bool = False
+    """True when the final level started from the subdivided coarse mesh, False when from T0."""
+    max_distance_to_reference: float = 0.0
+
+
+def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, RemeshStats]:
     """Return (the remeshed surface with ids and point data "TargetEdgeLength", statistics).
 
     reference: the capped closed surface T0 (ids wall 1, caps 2, ...); edge_length: the target edge
-    length at each of its points. Parameters: see `DEFAULTS`.
+    length at each of its points. Parameters: `PARAMS`.
     """
-    unknown = set(params) - set(DEFAULTS)
-    if unknown:
-        raise TypeError(f"remesh() got unknown parameters {sorted(unknown)}; known: {sorted(DEFAULTS)}")
-    p = {**DEFAULTS, **params}
+    p = {**PARAMS.defaults(), **PARAMS.check(**params)}
     edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
     t_start = time.perf_counter()
     locator = Locator(reference)
@@ -80,11 +122,12 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     history = _iterate(mesh, projector, p, cos_turn)
     surface = mesh.surface()
     seconds = time.perf_counter() - t_start
-    stats = quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv])
-    stats.update(seconds=seconds, iterations=len(history), operations=history,
-                 coarse_iterations=len(coarse_history), coarse_start=coarse_used,
-                 max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
-    if stats["max_f"] > MAX_ASPECT_RATIO:
+    stats = RemeshStats(
+        **quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv]).as_dict(),
+        seconds=seconds, iterations=len(history), operations=history,
+        coarse_iterations=len(coarse_history), coarse_start=coarse_used,
+        max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
+    if stats.max_f > MAX_ASPECT_RATIO:
         f = frobenius_aspect_ratio(surface.points, surface.triangles)
         worst = int(np.argmax(f))
         where = np.round(surface.points[surface.triangles[worst]].mean(axis=0), 4).tolist()
@@ -351,7 +394,7 @@ def _relax(mesh: _Mesh, projector: _Projector, step: float, cos_turn: float) -> 
         mesh.P[back], mesh.L[back] = old[back], old_L[back]
 
 
-def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None) -> dict:
+def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None) -> SurfaceQuality:
     """Return the remesh quality figures: aspect ratio f, valence of interior vertices, edge / target.
 
     edge / target per triangle: mean edge length over the mean target of its vertices.
@@ -366,7 +409,7 @@ def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = Non
     mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1)
     ratio = mean_edge / target[surface.triangles].mean(axis=1)
     hist = np.bincount(interior, minlength=10)
-    return dict(
+    return SurfaceQuality(
         triangles=int(surface.n_triangles),
         points=int(surface.n_points),
         share_f_le_1_2=float((f <= 1.2).mean()),

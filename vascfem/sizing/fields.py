@@ -12,7 +12,7 @@ its lumen whatever its diameter. Modes:
 - ``vampy``: VaMPy's diameter law (REFERENCE.md §9): D = 2·D_c, N = clamp(13/35·D² + 6, 6, 20) elements
   across, L = D/N · `rel` (there `rel` is VaMPy's coarsening factor: use rel=1 to reproduce VaMPy).
 
-DEFAULT_REL = 0.3 gives 2π/0.3 ≈ 21 edges around a vessel and 2/0.3 ≈ 7 across it (VMTK users' common
+R_el = 0.3 (the default) gives 2π/0.3 ≈ 21 edges around a vessel and 2/0.3 ≈ 7 across it (VMTK users' common
 edge-length factor with a radius array).
 
 Cap points (on cap triangles only, not on the rim) take the mean of their rim's values: a cap never
@@ -29,13 +29,24 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from vascfem.errors import BadInputError
-from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.topology import unique_edges
+from vascfem.model import WALL_ID, Opening, Surface
+from vascfem.options import Param, ParamGroup
 
 MODES = ("radius", "distance", "constant", "vampy")
 
-DEFAULT_REL = 0.3
-"""R_el: target edge length over vessel size (radius or distance to the centerline)."""
+PARAMS = ParamGroup("sizing", "Sizing field", (
+    Param("sizing", str, "radius", "radius (R_c) | distance (D_c) | constant (--edge-length) | vampy", choices=MODES),
+    Param("rel", float, 0.3, "R_el: target edge length / vessel size (0.3: about 21 edges around a vessel)",
+          low=0, low_open=True, metavar="R"),
+    Param("edge_length", float, None, "edge length for --sizing constant (mm)", low=0, low_open=True, metavar="L"),
+    Param("min_edge", float, None, "lower bound of the target edge length (mm)", low=0, low_open=True, metavar="L"),
+    Param("max_edge", float, None, "upper bound of the target edge length (mm)", low=0, low_open=True, metavar="L"),
+    Param("gradation", float, None, "largest growth of the target edge length per unit length along the surface",
+          low=0, low_open=True, metavar="G"),
+    Param("distance_threshold", float, None, "upper bound of D_c for --sizing distance (mm)", low=0, low_open=True,
+          metavar="D"),
+))
 
 
 def target_area(edge_length):
@@ -50,20 +61,26 @@ def vampy_edge_length(distance, coarsening: float = 1.0) -> np.ndarray:
     return diameter / n * coarsening
 
 
-def edge_length_field(capped: Surface, openings: list[Opening], centerlines, mode: str = "radius",
-                      rel: float = DEFAULT_REL, edge_length: float | None = None, min_edge: float | None = None,
+def edge_length_field(capped: Surface, openings: list[Opening], centerlines,
+                      sizing: str = PARAMS["sizing"].default, rel: float = PARAMS["rel"].default,
+                      edge_length: float | None = None, min_edge: float | None = None,
                       max_edge: float | None = None, gradation: float | None = None,
                       distance_threshold: float | None = None) -> np.ndarray:
     """Return the target edge length per point of `capped`: R_el·R_c, R_el·min(D_c, threshold), constant, VaMPy's.
 
     `openings` name the caps; `centerlines` (a Centerlines, or None for constant sizing) must lie inside.
+    Parameters: `PARAMS`.
     """
-    _check_options(mode, rel, edge_length, min_edge, max_edge, gradation, distance_threshold, centerlines)
+    PARAMS.check(sizing=sizing, rel=rel, edge_length=edge_length, min_edge=min_edge, max_edge=max_edge,
+                 gradation=gradation, distance_threshold=distance_threshold)
+    check_combination(sizing, edge_length, min_edge, max_edge)
+    if sizing != "constant" and centerlines is None:
+        raise BadInputError(f"bad option: --sizing {sizing} needs centerlines (computed or --centerlines)")
     wall = np.unique(capped.triangles[capped.ids == WALL_ID])
     if len(wall) == 0:
         raise BadInputError("the capped surface has no wall triangles (id 1); cannot size it")
     length = np.full(capped.n_points, np.nan)
-    if mode == "constant":
+    if sizing == "constant":
         length[:] = edge_length
     else:
         from vascfem.centerlines.compute import validate_centerlines
@@ -76,11 +93,11 @@ def edge_length_field(capped: Surface, openings: list[Opening], centerlines, mod
             "radius": lambda: rel * tube.radius,
             "distance": lambda: rel * distance,
             "vampy": lambda: vampy_edge_length(distance, rel),
-        }[mode]()
+        }[sizing]()
         _fill_caps(capped, openings, length)
     if min_edge is not None or max_edge is not None:
         length = np.clip(length, min_edge, max_edge)
-    _check_field(capped, length, mode)
+    _check_field(capped, length, sizing)
     return length if gradation is None else limit_gradation(capped, length, gradation)
 
 
@@ -110,26 +127,12 @@ def limit_gradation(surface: Surface, length: np.ndarray, gradation: float) -> n
     return gradation * dijkstra(graph, directed=True, indices=n)[:n]
 
 
-def _check_options(mode, rel, edge_length, min_edge, max_edge, gradation, distance_threshold, centerlines) -> None:
-    """Raise BadInputError naming the first sizing option that is out of range."""
-    positive = lambda v: v is None or (np.isfinite(v) and v > 0)  # noqa: E731
-    checks = [
-        (mode in MODES, f"--sizing must be one of {', '.join(MODES)}, got {mode!r}"),
-        (mode != "constant" or edge_length is not None, "--sizing constant needs --edge-length L"),
-        (positive(edge_length), f"--edge-length must be > 0, got {edge_length}"),
-        (positive(rel) and rel is not None, f"--rel must be > 0, got {rel}"),
-        (positive(min_edge), f"--min-edge must be > 0, got {min_edge}"),
-        (positive(max_edge), f"--max-edge must be > 0, got {max_edge}"),
-        (min_edge is None or max_edge is None or min_edge <= max_edge,
-         f"--min-edge {min_edge} is larger than --max-edge {max_edge}"),
-        (positive(gradation), f"--gradation must be > 0 (the allowed growth of L per unit length), got {gradation}"),
-        (positive(distance_threshold), f"the distance threshold must be > 0, got {distance_threshold}"),
-        (mode == "constant" or centerlines is not None,
-         f"--sizing {mode} needs centerlines (computed or --centerlines)"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise BadInputError(f"bad sizing option: {message}")
+def check_combination(sizing: str, edge_length, min_edge, max_edge) -> None:
+    """Raise BadInputError when the sizing options do not fit together (each alone is checked by `PARAMS`)."""
+    if sizing == "constant" and edge_length is None:
+        raise BadInputError("bad option: --sizing constant needs --edge-length L > 0")
+    if min_edge is not None and max_edge is not None and min_edge > max_edge:
+        raise BadInputError(f"bad option: --min-edge {min_edge} is larger than --max-edge {max_edge}")
 
 
 def _check_field(surface: Surface, length: np.ndarray, mode: str) -> None:

@@ -28,7 +28,6 @@ under 1°) and a size that suggests metres are reported as notes; nothing is cha
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -76,12 +75,16 @@ class CheckReport:
     units: str | None = None
     """The units warning of `guess_units`, if any."""
 
+    def warnings(self, source: str = "") -> list[str]:
+        """Return one warning per repair or note, and the units warning."""
+        units = [f"{source}: {self.units}" if source else self.units] if self.units else []
+        return self.repairs + self.notes + units
+
 
 def check_surface(surface: Surface, source: str = "") -> tuple[Surface, list[str]]:
     """Return (repaired surface, one warning per repair or note); raise BadInputError if unrepairable."""
     surface, report = repair_surface(surface, source)
-    return surface, report.repairs + report.notes + ([f"{source}: {report.units}" if source else report.units]
-                                                      if report.units else [])
+    return surface, report.warnings(source)
 
 
 def repair_surface(surface: Surface, source: str = "") -> tuple[Surface, CheckReport]:
@@ -580,80 +583,3 @@ def _note_near_degenerate(s: Surface, report: CheckReport, prefix: str) -> None:
                             f"{_at(s.points[s.triangles[worst]])}); remeshing replaces them")
 
 
-def describe_surface(path, scale: float = 1.0, inlet: int | None = None) -> dict:
-    """Return a JSON-ready summary of the surface in `path`: size, units guess, quality, defects and repairs,
-    topology (components, Euler characteristic, genus) and each opening (role, centre, radius, normal, area).
-
-    Raises BadInputError as `read_surface` and `check_surface` do.
-    """
-    from vascfem.surface.openings import assign_caps, find_openings
-    from vascfem.surface.io import read_surface
-
-    raw = read_surface(path, scale=scale)
-    surface, report = repair_surface(raw, source=Path(path).name)
-    edges, _, _ = edge_valence(surface.triangles)
-    lengths = np.linalg.norm(surface.points[edges[:, 0]] - surface.points[edges[:, 1]], axis=1)
-    loops = boundary_loops(surface.triangles)
-    euler = surface.n_points - len(edges) + surface.n_triangles
-    openings = assign_caps(find_openings(surface), inlet=inlet)
-    lo, hi = surface.points.min(axis=0), surface.points.max(axis=0)
-    return {
-        "file": str(path),
-        "scale": float(scale),
-        "input": {"points": raw.n_points, "triangles": raw.n_triangles},
-        "points": surface.n_points,
-        "triangles": surface.n_triangles,
-        "bbox": {"min": lo.tolist(), "max": hi.tolist()},
-        "extent": (hi - lo).tolist(),
-        "units_warning": report.units,
-        "edge_length": {"min": float(lengths.min()), "mean": float(lengths.mean()), "max": float(lengths.max())},
-        "min_angle_deg": float(report.counts["min_angle_deg"]),
-        "area": float(triangle_areas(surface.points, surface.triangles).sum()),
-        "enclosed_volume": float(report.counts["enclosed_volume"]),
-        "defects": {k: (v if isinstance(v, (bool, str)) else int(v) if float(v).is_integer() else float(v))
-                    for k, v in report.counts.items() if k not in ("min_angle_deg", "enclosed_volume")},
-        "repairs": list(report.repairs),
-        "notes": list(report.notes),
-        "components": int(report.counts["input_components"]),
-        "closed": not loops,
-        "boundary_loops": len(loops),
-        "euler_characteristic": int(euler),
-        "genus": (2 - len(loops) - int(euler)) // 2,
-        "openings": [{"index": k, "role": o.role, "cap_id": int(o.cap_id), "center": o.center.tolist(),
-                      "radius": float(o.radius), "normal": o.normal.tolist(), "area": float(o.area),
-                      "rim_points": int(len(o.rim))} for k, o in enumerate(openings)],
-    }
-
-
-def format_description(summary: dict) -> str:
-    """Return the human-readable text of `describe_surface`'s summary."""
-    def vec(v):
-        return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
-
-    e = summary["edge_length"]
-    lines = [
-        f"{summary['file']} (scale {summary['scale']:g})",
-        f"  read: {summary['input']['points']} points, {summary['input']['triangles']} triangles; "
-        f"after check: {summary['points']} points, {summary['triangles']} triangles",
-        f"  bounding box {vec(summary['bbox']['min'])} - {vec(summary['bbox']['max'])}, "
-        f"extent {vec(summary['extent'])}",
-        f"  units: {summary['units_warning'] or 'millimetres (size looks right)'}",
-        f"  edge length min / mean / max: {e['min']:.4g} / {e['mean']:.4g} / {e['max']:.4g}; "
-        f"min angle {summary['min_angle_deg']:.3g}°",
-        f"  area {summary['area']:.6g}, enclosed volume {summary['enclosed_volume']:.6g}"
-        + ("" if summary["closed"] else " (openings closed by fans)"),
-        f"  topology: {summary['components']} component(s) read, {summary['boundary_loops']} boundary loop(s), "
-        f"Euler characteristic {summary['euler_characteristic']}, genus {summary['genus']}"
-        + (", closed" if summary["closed"] else ""),
-        "  defects found: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in summary["defects"].items()),
-    ]
-    lines += ["  repairs:"] + [f"    - {r}" for r in summary["repairs"]] if summary["repairs"] else ["  repairs: none needed"]
-    lines += [f"  note: {n}" for n in summary["notes"]]
-    if not summary["openings"]:
-        lines.append("  openings: no openings (a closed surface); `vascfem mesh` needs the open lumen surface")
-    else:
-        lines.append(f"  openings: {len(summary['openings'])}")
-        for o in summary["openings"]:
-            lines.append(f"    [{o['index']}] {o['role']:<6} cap id {o['cap_id']}: centre {vec(o['center'])}, "
-                         f"radius {o['radius']:.4g}, outward normal {vec(o['normal'])}, area {o['area']:.4g}")
-    return "\n".join(lines)

@@ -19,6 +19,12 @@ from scipy.spatial import cKDTree
 from vascfem.atomic import atomic_output
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
+from vascfem.options import Param, ParamGroup
+
+PARAMS = ParamGroup("load", "Input", (
+    Param("scale", float, 1.0, "multiply input coordinates by this (1000 for a surface in metres)",
+          low=0, low_open=True, metavar="S"),
+))
 
 MESHIO_SUFFIXES = {".stl": "stl", ".ply": "ply", ".obj": "obj", ".off": "off", ".vtu": "vtu"}
 VTK_SUFFIXES = {".vtp", ".vtk"}
@@ -44,8 +50,7 @@ def read_surface(path, scale: float = 1.0) -> Surface:
         raise BadInputError(f"{path}: no such file; check the path")
     if path.stat().st_size == 0:
         raise BadInputError(f"{path}: the file is empty")
-    if not (scale > 0 and np.isfinite(scale)):
-        raise BadInputError(f"--scale must be a positive number, got {scale}")
+    scale = PARAMS["scale"].checked(scale)
     reader = _read_vtk if suffix in VTK_SUFFIXES else _read_meshio
     points, triangles, ids = reader(path)
     if len(triangles) == 0:

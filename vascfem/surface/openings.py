@@ -22,6 +22,12 @@ import numpy as np
 from vascfem.errors import BadInputError
 from vascfem.model import Opening, Surface
 from vascfem.geometry.topology import boundary_edges, boundary_loops
+from vascfem.options import Param, ParamGroup
+
+PARAMS = ParamGroup("load", "Openings", (
+    Param("inlet", int, None, "index of the opening that is the inlet, as `vascfem info` lists them",
+          low=0, none="the largest opening", metavar="K"),
+))
 
 
 def rim_geometry(points: np.ndarray, rim: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:

@@ -20,6 +20,13 @@ import scipy.sparse as sp
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
 from vascfem.geometry.topology import unique_edges
+from vascfem.options import Param, ParamGroup
+
+PARAMS = ParamGroup("load", "Subdivision", (
+    Param("subdivide", int, None, "levels of Loop subdivision of T0", low=0, high=4, metavar="N",
+          none="automatic: one level per factor 2 while T0's median edge exceeds 1.5 × the median target "
+               "edge (at most 2)"),
+))
 
 
 def loop_beta(valence: np.ndarray) -> np.ndarray:

@@ -21,8 +21,17 @@ from scipy.sparse.linalg import spsolve
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.intersections import first_hits, self_intersections
 from vascfem.model import WALL_ID, Surface
+from vascfem.options import Param, ParamGroup
 from vascfem.geometry.topology import edge_valence, signed_volume, triangle_normals, unique_edges
 from vascfem.volume.measures import wedge_jacobian_lower_bound
+
+PARAMS = ParamGroup("volume", "Boundary layer", (
+    Param("boundary_layer", int, 3, "number of prism sublayers (0: none)", low=0, metavar="N"),
+    Param("bl_thickness", float, 0.25, "total layer thickness / local edge length (thinned locally where it "
+          "does not fit)", low=0, low_open=True, metavar="F"),
+    Param("bl_ratio", float, 0.75, "thickness ratio of neighbouring sublayers, thinnest at the wall", low=0,
+          low_open=True, metavar="Q"),
+))
 
 OPPOSITE_WALL_FRACTION = 0.4
 """The layer may fill at most this fraction of the distance to the opposite wall along d_v."""
@@ -53,7 +62,8 @@ class BoundaryLayer:
     report: dict
 
 
-def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 0.25, ratio: float = 0.75,
+def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary_layer"].default,
+                        bl_thickness: float = PARAMS["bl_thickness"].default, bl_ratio: float = PARAMS["bl_ratio"].default,
                         smoothing: int = 5, min_factor: float = 0.1, max_iterations: int = 12) -> BoundaryLayer:
     """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
 
@@ -62,9 +72,10 @@ def grow_boundary_layer(surface: Surface, n_layers: int = 3, thickness: float = 
     is clean itself proves nothing is crossed), MeshingError when the layer cannot fit anywhere
     with at least `min_factor` of the requested thickness.
     """
-    if n_layers < 1 or thickness <= 0 or ratio <= 0:
-        raise BadInputError(f"boundary layer needs n_layers >= 1, thickness > 0, ratio > 0 "
-                            f"(got {n_layers}, {thickness}, {ratio})")
+    PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio)
+    if boundary_layer < 1:
+        raise BadInputError("bad option: --boundary-layer must be >= 1 to grow a layer, got 0")
+    n_layers, thickness, ratio = boundary_layer, bl_thickness, bl_ratio
     check_closed(surface)
     x, tri, ids = surface.points, surface.triangles, surface.ids
     wall = ids == WALL_ID

@@ -12,38 +12,48 @@ import time
 
 import numpy as np
 
-from vascfem.errors import BadInputError, MeshingError
+from vascfem.errors import MeshingError
 from vascfem.geometry.topology import signed_volume
 from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.options import Param, ParamGroup
 from vascfem.volume.blocks import merge_by_type
+from vascfem.volume import boundary_layer as layer_stage
+from vascfem.volume import tetgen
 from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
 from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_dihedral_angles, tet_volumes,
                                      wedge_edge_jacobians, wedge_volumes_from_jacobians)
 from vascfem.volume.prism_split import split_quads, split_wedges
 from vascfem.volume.tetgen import TETGEN_TIMEOUT, tetrahedralize
 
+PARAMS = ParamGroup("volume", "Layer cells", (
+    Param("tetrahedralize_bl", bool, False, "split the prisms into tetrahedra, conformingly"),
+))
+
 VOLUME_TOLERANCE = 1e-6
 """Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
 that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
 
 
-def build_volume(surface: Surface, n_layers: int = 3, thickness: float = 0.25, ratio: float = 0.75,
-                 volume_factor: float = 0.8, tetrahedralize_bl: bool = False,
+def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["boundary_layer"].default,
+                 bl_thickness: float = layer_stage.PARAMS["bl_thickness"].default,
+                 bl_ratio: float = layer_stage.PARAMS["bl_ratio"].default,
+                 volume_factor: float = tetgen.PARAMS["volume_factor"].default,
+                 tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
                  timeout: float = TETGEN_TIMEOUT) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
     `tetrahedralize_bl`); facets: `triangle` (wall = the input wall triangles, caps) and `quad`
     (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
+    Parameters: the `PARAMS` of `boundary_layer`, `tetgen` and this module.
     """
-    if n_layers < 0:
-        raise BadInputError(f"n_layers must be >= 0 (got {n_layers})")
-    if volume_factor <= 0:
-        raise BadInputError(f"volume_factor must be > 0 (got {volume_factor})")
+    layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio)
+    tetgen.PARAMS.check(volume_factor=volume_factor)
+    PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
     report: dict = {}
-    if n_layers:
-        layer = grow_boundary_layer(surface, n_layers, thickness, ratio)
+    if boundary_layer:
+        layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio)
         report.update(layer.report)
         points, inner, wedges = layer.points, layer.inner, layer.wedges
         wall_tri = layer.wall_triangles

@@ -31,8 +31,14 @@ import numpy as np
 from vascfem.errors import MeshingError
 from vascfem.geometry.topology import unique_edges
 from vascfem.model import Surface
+from vascfem.options import Param, ParamGroup
 from vascfem.volume.boundary_layer import check_no_self_intersections
 from vascfem.volume.measures import face_keys, tet_volumes
+
+PARAMS = ParamGroup("volume", "Core", (
+    Param("volume_factor", float, 0.8, "TetGen size per surface point = factor × its mean surface edge length "
+          "(core edges come out ≈ 1.27 × the size: at 0.8 they match the wall)", low=0, low_open=True, metavar="F"),
+))
 
 TETGEN_SWITCHES = "pq1.414/10o/165YT1e-8m"
 
@@ -41,7 +47,7 @@ TETGEN_TIMEOUT = 900.0
 """Seconds before a TetGen run counts as hung."""
 
 
-def tetrahedralize(surface: Surface, volume_factor: float = 0.8, timeout: float = TETGEN_TIMEOUT,
+def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_factor"].default, timeout: float = TETGEN_TIMEOUT,
                    switches: str = TETGEN_SWITCHES, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of TetGen on the closed surface: nodes[:k] are the k used surface points
     in increasing id order, tets positive; the boundary faces are exactly the input triangles.
