@@ -10,7 +10,8 @@ from vascfem.elements import EDGES, FACES
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
-from vascfem.highorder.quadratic import closest_on_segments, rim_polylines, upgrade_to_quadratic
+from vascfem.geometry.projection import Projector
+from vascfem.highorder.quadratic import upgrade_to_quadratic
 from vascfem.volume.build import build_volume
 from vascfem.highorder.jacobian import element_volumes, jacobian_bounds
 
@@ -93,7 +94,7 @@ def test_rim_nodes_on_the_rim_polyline_and_cap_nodes_in_the_cap_plane(cylinder_m
     linear, reference, quad, report = cylinder_meshes
     tri = quad.block("triangle6")
     wall = np.unique(edge_nodes(tri)[0][tri.tags == WALL_ID])
-    rims = rim_polylines(reference, [2, 3])
+    projector = Projector(reference)
     n_rim = 0
     for block in quad.facets:
         nodes, pairs = edge_nodes(block)
@@ -103,7 +104,7 @@ def test_rim_nodes_on_the_rim_polyline_and_cap_nodes_in_the_cap_plane(cylinder_m
             assert np.allclose(plane, plane[0], atol=1e-12) and np.isclose(plane[0], 0.0) | np.isclose(plane[0], LENGTH)
             rim = cap_nodes[np.isin(cap_nodes, wall)]
             n_rim += len(rim)
-            on_rim = closest_on_segments(quad.points[rim], reference.points[rims[int(cap)]])
+            on_rim = projector.onto_rims(quad.points[rim], WALL_ID, int(cap)).points
             assert np.allclose(on_rim, quad.points[rim], atol=1e-12)
     assert n_rim == report["rim_edges"] > 0
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
+from vascfem.geometry.projection import Projector
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.locator import Locator
@@ -221,14 +222,8 @@ def test_capped_cylinder_keeps_ids_rims_and_planar_caps():
     assert len(rim) > 20
     np.testing.assert_allclose(np.sort(np.unique(np.round(rim[:, 2], 9))), [0.0, 4.0], atol=1e-9)
     # rim vertices lie on the original rim polyline (the edges of s between a wall and a cap triangle)
-    edges, inverse = unique_edges(s.triangles)
-    ids_at = np.zeros((len(edges), 2), dtype=np.int64)
-    order = np.argsort(inverse, kind="stable")
-    ids_at[inverse[order[0::2]], 0], ids_at[inverse[order[1::2]], 1] = (np.repeat(s.ids, 3)[order[0::2]],
-                                                                         np.repeat(s.ids, 3)[order[1::2]])
-    polyline = edges[ids_at[:, 0] != ids_at[:, 1]]
-    on_rim, _, _ = K.closest_on_segments(rim, s.points[polyline[:, 0]], s.points[polyline[:, 1]],
-                                         np.array([0, len(polyline)]), np.zeros(len(rim), dtype=np.int64))
+    cap = np.where(rim[:, 2] < 2.0, 2, 3)
+    on_rim = Projector(s).onto_rims(rim, 1, cap).points
     assert np.linalg.norm(on_rim - rim, axis=1).max() < 1e-12
     for cap, z in ((2, 0.0), (3, 4.0)):
         v = np.unique(out.triangles[out.ids == cap])

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vascfem.surface.capping import gmsh_session
+from vascfem.gmsh_session import gmsh_model
 from vascfem.errors import MeshingError
 from vascfem.model import Surface
 from vascfem.surface.io import drop_unused_points, write_surface
@@ -45,7 +45,7 @@ def end_centers() -> np.ndarray:
 
 def build_example_vessel(mesh_size: float = MESH_SIZE) -> Surface:
     """Return the example vessel wall: an open (3 ends), manifold, outward triangle surface in mm."""
-    with gmsh_session("vascfem_example") as gmsh:
+    with gmsh_model("vascfem_example") as gmsh:
         occ = gmsh.model.occ
         z_s, depth, width = STENOSIS
         zs = np.linspace(-PARENT_LENGTH, 0.0, 16)

@@ -35,7 +35,7 @@ from vascfem.highorder.jacobian import local_bounds
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
-from vascfem.geometry.locator import Locator
+from vascfem.geometry.projection import Projector
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 
@@ -43,7 +43,6 @@ PARAMS = ParamGroup("quadratic", "Element order", (
     Param("order", int, 2, "1: tet4 + wedge6; 2: tet10 + wedge18, wall nodes on T0, every element certified",
           choices=(1, 2)),
 ))
-from vascfem.geometry.topology import boundary_edges, triangle_edges
 
 BISECTION_STEPS = 10
 """Bisection steps on the relaxation fraction of an invalid cell (resolution 2^-10)."""
@@ -242,50 +241,13 @@ def wall_edges(topo: QuadraticTopology, nv: int) -> tuple[np.ndarray, np.ndarray
 
 def project_to_reference(x: np.ndarray, reference: Surface, n_wall: int, rim_cap: np.ndarray) -> np.ndarray:
     """Return the targets of the edge nodes x: the first n_wall onto the wall of T0 (id 1), the
-    rest onto the rim polyline of T0 of their cap."""
+    rest onto the rim polyline of T0 between the wall and their cap."""
     out = x.copy()
+    projector = Projector(reference)
     if n_wall:
-        out[:n_wall] = Locator(reference).closest(x[:n_wall], ids=np.full(n_wall, WALL_ID)).points
-    caps = np.unique(rim_cap)
-    rims = rim_polylines(reference, caps.tolist())
-    for cap in caps:
-        sel = n_wall + np.flatnonzero(rim_cap == cap)
-        out[sel] = closest_on_segments(x[sel], reference.points[rims[int(cap)]])
-    return out
-
-
-def rim_polylines(reference: Surface, caps: list[int]) -> dict[int, np.ndarray]:
-    """Return cap id -> its rim on T0 as vertex pairs (s, 2): the edges between a wall triangle and
-    a triangle of that cap; for an open T0 (no cap triangles) the open boundary edges."""
-    n = len(reference.points)
-    half = np.sort(triangle_edges(reference.triangles), axis=1)
-    keys = half[:, 0] * n + half[:, 1]
-    order = np.argsort(keys, kind="stable")
-    keys, owner = keys[order], np.repeat(reference.ids, 3)[order]
-    start = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-    lo, hi = np.minimum.reduceat(owner, start), np.maximum.reduceat(owner, start)
-    edges = np.stack([keys[start] // n, keys[start] % n], axis=1)
-    capped = (reference.ids != WALL_ID).any()
-    rims = {}
-    for cap in caps:
-        rims[cap] = edges[(lo == WALL_ID) & (hi == cap)] if capped else boundary_edges(reference.triangles)
-        if not len(rims[cap]):
-            raise BadInputError(f"the reference surface has no rim for cap {cap}: no edge between the wall "
-                                f"(id {WALL_ID}) and cap {cap}, and no open boundary; pass the capped T0 with ids")
-    return rims
-
-
-def closest_on_segments(q: np.ndarray, seg: np.ndarray, chunk: int = 512) -> np.ndarray:
-    """Return the closest point of each query q (k, 3) on the segments seg (s, 2, 3), brute force."""
-    a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
-    len2 = np.maximum((ab * ab).sum(axis=1), np.finfo(float).tiny)
-    out = np.empty_like(q)
-    for s in range(0, len(q), chunk):
-        p = q[s:s + chunk, None, :]
-        t = np.clip(((p - a) * ab).sum(axis=2) / len2, 0.0, 1.0)
-        c = a + t[..., None] * ab
-        best = np.argmin(((p - c) ** 2).sum(axis=2), axis=1)
-        out[s:s + chunk] = c[np.arange(len(best)), best]
+        out[:n_wall] = projector.onto_entities(x[:n_wall], WALL_ID).points
+    if len(rim_cap):
+        out[n_wall:] = projector.onto_rims(x[n_wall:], WALL_ID, rim_cap).points
     return out
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.locator import Locator
+from vascfem.geometry.projection import Projector
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.subdivision import loop_subdivide
@@ -326,24 +327,12 @@ def vertex_kinds(surface: Surface) -> np.ndarray:
 
 
 class _Projector:
-    """Projection onto T0: free points onto their entity's triangles, rim points onto their rim polyline."""
+    """Projection of the working mesh onto T0 (`vascfem.geometry.projection.Projector`), carrying the
+    target edge length along: free points onto their entity's triangles, rim points onto their rim."""
 
     def __init__(self, reference: Surface, edge_length: np.ndarray, locator: Locator):
-        self.locator = locator
+        self.projector = Projector(reference, locator)
         self.edge_length = edge_length
-        edges, inverse = unique_edges(reference.triangles)
-        tri_of_half = np.repeat(np.arange(reference.n_triangles), 3)
-        lo = np.full(len(edges), np.iinfo(np.int32).max, dtype=np.int32)
-        hi = np.full(len(edges), np.iinfo(np.int32).min, dtype=np.int32)
-        np.minimum.at(lo, inverse, reference.ids[tri_of_half])
-        np.maximum.at(hi, inverse, reference.ids[tri_of_half])
-        rim = np.flatnonzero(lo != hi)
-        key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
-        order = np.argsort(key, kind="stable")
-        self.rim_edges, self.rim_key = edges[rim[order]], key[order]
-        self.keys, start = np.unique(self.rim_key, return_index=True)
-        self.ptr = np.append(start, len(self.rim_key)).astype(np.int64)
-        self.points = reference.points
 
     def project(self, mesh: _Mesh, which: np.ndarray):
         """Move the vertices `which` of the mesh onto T0 and update their target edge length."""
@@ -351,19 +340,17 @@ class _Projector:
         kinds = mesh.VF[: mesh.nv]
         free = np.flatnonzero(which & (kinds == K.FREE))
         if len(free):
-            c = self.locator.closest(mesh.P[free], ids=lo[free], hint=mesh.RT[free])
+            c = self.projector.onto_entities(mesh.P[free], lo[free], hint=mesh.RT[free])
             mesh.P[free], mesh.RT[free] = c.points, c.triangle
-            mesh.L[free] = self.locator.interpolate(self.edge_length, c)
+            mesh.L[free] = self.projector.locator.interpolate(self.edge_length, c)
         rim = np.flatnonzero(which & (kinds == K.RIM))
         if len(rim):
-            key = lo[rim].astype(np.int64) * 2**32 + hi[rim]
-            group = np.searchsorted(self.keys, key)
-            if (group >= len(self.keys)).any() or (self.keys[np.minimum(group, len(self.keys) - 1)] != key).any():
-                raise MeshingError("a rim vertex lost its rim (internal error of the remesher)")
-            a, b = self.rim_edges[:, 0], self.rim_edges[:, 1]
-            pts, seg, s = K.closest_on_segments(mesh.P[rim], self.points[a], self.points[b], self.ptr, group)
-            mesh.P[rim] = pts
-            mesh.L[rim] = (1 - s) * self.edge_length[a[seg]] + s * self.edge_length[b[seg]]
+            try:
+                c = self.projector.onto_rims(mesh.P[rim], lo[rim], hi[rim])
+            except BadInputError:
+                raise MeshingError("a rim vertex lost its rim (internal error of the remesher)") from None
+            mesh.P[rim] = c.points
+            mesh.L[rim] = c.interpolate(self.edge_length)
 
 
 def _flip_until_settled(mesh: _Mesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:

@@ -549,26 +549,3 @@ def entity_range(T, TID, TA, n):
     return lo, hi
 
 
-@nb.njit(cache=True)
-def closest_on_segments(q, A, B, ptr, group):
-    """Return (points, segment, s) of the closest point on segments A[j]B[j], j in ptr[group[i]]:ptr[group[i]+1]."""
-    out = np.empty_like(q)
-    seg = np.empty(len(q), np.int64)
-    par = np.empty(len(q))
-    for i in range(len(q)):
-        best = np.inf
-        for j in range(ptr[group[i]], ptr[group[i] + 1]):
-            u0, u1, u2 = B[j, 0] - A[j, 0], B[j, 1] - A[j, 1], B[j, 2] - A[j, 2]
-            w0, w1, w2 = q[i, 0] - A[j, 0], q[i, 1] - A[j, 1], q[i, 2] - A[j, 2]
-            uu = u0 * u0 + u1 * u1 + u2 * u2
-            s = 0.0 if uu == 0.0 else min(1.0, max(0.0, (u0 * w0 + u1 * w1 + u2 * w2) / uu))
-            e0, e1, e2 = w0 - s * u0, w1 - s * u1, w2 - s * u2
-            d2 = e0 * e0 + e1 * e1 + e2 * e2
-            if d2 < best:
-                best = d2
-                seg[i] = j
-                par[i] = s
-        j = seg[i]
-        for k in range(3):
-            out[i, k] = A[j, k] + par[i] * (B[j, k] - A[j, k])
-    return out, seg, par

@@ -15,13 +15,13 @@ Cap triangles get the opening's cap id and face out of the vessel (+normal).
 from __future__ import annotations
 
 import warnings
-from contextlib import contextmanager
 from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError, MeshingError
+from vascfem.gmsh_session import gmsh_model
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.topology import triangle_normals
 
@@ -31,32 +31,6 @@ PLANAR_WARN = 0.01
 SIZE_GROWTH = 0.5
 """Cap mesh size h(x) = min(mean rim edge, min_i (l_i + SIZE_GROWTH·|x − m_i|)) over rim edges i
 of length l_i and midpoint m_i: equilateral triangles on every rim edge, graded inward."""
-
-
-@contextmanager
-def gmsh_session(name: str):
-    """Yield the gmsh module with a fresh model `name`, silent; finalize (or drop the model) on exit.
-
-    When gmsh is already initialised by the caller, only our model is removed and the caller's
-    model made current again (options we set stay set); else gmsh is finalized, also after an
-    exception.
-    """
-    import gmsh
-
-    owner = not gmsh.isInitialized()
-    if owner:
-        gmsh.initialize(readConfigFiles=False, interruptible=False)
-    callers_model = None if owner else gmsh.model.getCurrent()
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.add(name)
-        yield gmsh
-    finally:
-        if owner:
-            gmsh.finalize()
-        else:
-            gmsh.model.remove()
-            gmsh.model.setCurrent(callers_model)
 
 
 def plane_frame(normal: np.ndarray) -> np.ndarray:
@@ -83,7 +57,7 @@ def mesh_disc(uv: np.ndarray, label: str = "a cap") -> tuple[np.ndarray, np.ndar
     def size(dim, tag, x, y, z, lc):
         return float(min(largest, np.min(edge + SIZE_GROWTH * np.hypot(middle[:, 0] - x, middle[:, 1] - y))))
 
-    with gmsh_session("vascfem_cap") as gmsh:
+    with gmsh_model("vascfem_cap") as gmsh:
         geo = gmsh.model.geo
         pts = [geo.addPoint(u, v, 0.0) for u, v in uv.tolist()]
         lines = [geo.addLine(pts[i], pts[(i + 1) % n]) for i in range(n)]
