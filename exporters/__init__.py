@@ -4,6 +4,7 @@
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
+    write_model("out.msh", model)               a MeshModel's volume and its stage log
     read("out.msh" | ".xdmf" | ".h5" | ".vtu")  back to a VolumeMesh (corner vertices first)
 
 Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
@@ -68,6 +69,13 @@ def write(path, mesh: VolumeMesh, log=None, **options) -> None:
     if "log" in accepted and log is not None:
         options["log"] = _plain_log(log)
     fmt.write(path, mesh, **options)
+
+
+def write_model(path, model, **options) -> None:
+    """Write a MeshModel's volume mesh with its stage log (`write(path, model.volume, log=model.log)`)."""
+    if model.volume is None:
+        raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
+    write(path, model.volume, log=model.log, **options)
 
 
 def read(path) -> VolumeMesh:

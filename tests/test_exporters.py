@@ -18,7 +18,7 @@ import exporters
 from vascfem.volume.blocks import corner_count, corner_mesh, merge_by_type
 from exporters.gmsh.msh import GMSH_TYPES
 from vascfem.gmsh_session import gmsh_model
-from exporters.node_order import PERMUTATIONS
+from vascfem.node_order import PERMUTATIONS
 from vascfem.highorder.prism_split import split_prisms
 from exporters.vtu.vtu import VTK_TYPES, cell_types
 from vascfem.errors import BadInputError, VerificationError

@@ -81,7 +81,7 @@ def test_order_one_without_report_runs_the_jacobian_gate(data_dir, tmp_path, cap
     code = main(["mesh", str(data_dir / "abdominal_aorta.stl"), "--order", "1", "--rel", "0.6",
                  "--boundary-layer", "1", "-o", str(out), "--json"])
     summary = json.loads(capsys.readouterr().out)
-    assert code == 0 and summary["verification"]["by"] == "vascfem.highorder.jacobian suite"
+    assert code == 0 and summary["verification"]["by"] == "verification.jacobian suite"
     stats, _ = gmsh_check(out)
     assert all(min_det > 0 for _, min_det in stats.values())
 

@@ -184,13 +184,3 @@ class MeshModel:
     def warn(self, message: str) -> None:
         """Keep a warning for the summary and the report."""
         self.warnings.append(message)
-
-    def write(self, path, **options) -> None:
-        """Write the volume mesh (format by suffix: .msh .xdmf .h5 .vtu), ids and names included."""
-        import exporters
-
-        from vascfem.errors import BadInputError
-
-        if self.volume is None:
-            raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
-        exporters.write(path, self.volume, log=self.log, **options)

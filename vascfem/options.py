@@ -119,10 +119,10 @@ class ParamGroup:
     params: tuple[Param, ...]
     advanced: bool = False
     """Listed in an advanced section of the help and the README (tunables most users leave alone)."""
-    _by_name: dict = field(default_factory=dict, compare=False, repr=False)
+    _by_name: dict = field(init=False, compare=False, repr=False)
 
     def __post_init__(self):
-        self._by_name.update({p.name: p for p in self.params})
+        object.__setattr__(self, "_by_name", {p.name: p for p in self.params})
 
     def __getitem__(self, name: str) -> Param:
         return self._by_name[name]

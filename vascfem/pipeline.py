@@ -25,7 +25,7 @@ import numpy as np
 from vascfem.centerlines import io as centerline_io
 from vascfem.errors import BadInputError
 from vascfem.highorder import quadratic
-from vascfem.model import WALL_ID, MeshModel
+from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
 from vascfem.sizing import fields as sizing_fields
@@ -33,11 +33,6 @@ from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
 from vascfem.surface import subdivision
 from vascfem.volume import boundary_layer, build, tetgen
-
-SUBDIVISION_TRIGGER = 1.5
-"""Automatic Loop subdivision: one level while the median T0 wall edge exceeds this many target edges."""
-
-MAX_AUTO_SUBDIVISION = 2
 
 OUTPUT = ParamGroup("output", "Output", (
     Param("allow_invalid", bool, False, "write the mesh even when it fails the validity gate (never the default)"),
@@ -178,10 +173,10 @@ def add_sizing(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.sizing: the target edge length per point of the capped surface.
 
     With options.subdivide None (automatic), T0 is first Loop-subdivided when it is coarse for the
-    field (`auto_subdivision_levels`), and the field is computed again on the finer T0."""
+    field (`vascfem.surface.subdivision.auto_levels`), and the field is computed again on the finer T0."""
     _size(model, options)
     if options.subdivide is None:
-        levels = auto_subdivision_levels(model)
+        levels = subdivision.auto_levels(model.reference, model.capped, model.sizing)
         if levels:
             model.warn(f"T0 is coarse for the sizing field: applied {levels} level(s) of Loop subdivision")
             _refine_reference(model, levels)
@@ -193,25 +188,6 @@ def _size(model: MeshModel, options: MeshOptions) -> None:
     with model.stage("sizing", **params) as counts:
         model.sizing = sizing_fields.edge_length_field(model.capped, model.openings, model.centerlines, **params)
         counts.update(min=float(model.sizing.min()), median=float(np.median(model.sizing)), max=float(model.sizing.max()))
-
-
-def auto_subdivision_levels(model: MeshModel) -> int:
-    """Return how many Loop levels make T0 fine enough for the sizing field.
-
-    Rule: one level per factor 2 while the median wall edge of T0 exceeds SUBDIVISION_TRIGGER × the
-    median target edge (the remesher projects onto T0, so T0 must resolve the target size), at most
-    MAX_AUTO_SUBDIVISION levels.
-    """
-    from vascfem.geometry.topology import unique_edges
-
-    edges, _ = unique_edges(model.reference.triangles)
-    median_edge = float(np.median(np.linalg.norm(np.diff(model.reference.points[edges], axis=1)[:, 0], axis=1)))
-    wall = np.unique(model.capped.triangles[model.capped.ids == WALL_ID])
-    target = float(np.median(model.sizing[wall]))
-    levels = 0
-    while median_edge / 2**levels > SUBDIVISION_TRIGGER * target and levels < MAX_AUTO_SUBDIVISION:
-        levels += 1
-    return levels
 
 
 def _refine_reference(model: MeshModel, levels: int) -> None:

@@ -32,7 +32,7 @@ from exporters.vtu.vtu import VTK_TYPES
 
 FORMAT = "vascfem-mesh"
 FORMAT_VERSION = 1
-NODE_ORDER = "internal = Gmsh MSH 4.1 (vascfem.elements; permutations in exporters/node_order.py)"
+NODE_ORDER = "internal = Gmsh MSH 4.1 (vascfem.elements; permutations in vascfem/node_order.py)"
 
 
 def _versions() -> dict[str, str]:

@@ -21,7 +21,7 @@ from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from exporters.names import cell_names, facet_names
-from exporters.node_order import from_format, to_format
+from vascfem.node_order import from_format, to_format
 from vascfem.volume.blocks import vertices_first
 
 VTK_TYPES = {"triangle": 5, "quad": 9, "tetra": 10, "wedge": 13,

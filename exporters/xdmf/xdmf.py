@@ -34,7 +34,7 @@ from vascfem.model import CellBlock, VolumeMesh
 from vascfem.highorder import prism_split
 from vascfem.volume.blocks import merge_by_type, vertices_first
 from exporters.names import cell_names, facet_names
-from exporters.node_order import from_format, to_format
+from vascfem.node_order import from_format, to_format
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}

@@ -1,1 +1,1 @@
-"""vascfem.app."""
+"""The application: the `vascfem` command line and its subcommands, batch runs, the example vessel, the README generator."""

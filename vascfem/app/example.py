@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from exporters import write_model
+
 from vascfem.gmsh_session import gmsh_model
 from vascfem.errors import MeshingError
 from vascfem.model import Surface
@@ -117,7 +119,7 @@ def run_demo(out_dir) -> dict:
     files["remeshed"] = str(out / "remeshed.vtp")
     write_surface(files["remeshed"], model.surface)
     files["mesh"] = str(out / "example_vessel.msh")
-    model.write(files["mesh"])
+    write_model(files["mesh"], model)
     openings = [{"name": o.name, "cap_id": o.cap_id, "center": (o.center.round(4) + 0.0).tolist(),
                  "radius": round(o.radius, 4), "area": round(o.area, 4)} for o in model.openings]
     stages = [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log]

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import NamedTuple
+
+from exporters import write_model
 
 from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
 from vascfem.errors import VerificationError
@@ -28,24 +31,36 @@ def run(args):
     stages = _Progress(quiet=args.json)
     model = mesh_vessel(args.surface, options, progress=stages.start)
     stages.start("verify")
-    report = verify(model, args.report, str(args.surface))
-    if not report["passed"] and not options.allow_invalid:
+    verdict = verify(model, args.report, str(args.surface))
+    if not verdict.passed and not options.allow_invalid:
         stages.done()
         from verification.report import failure_message
 
         raise VerificationError(
-            f"{failure_message(report)}. Not written to {', '.join(map(str, outputs))}; "
+            f"{failure_message(verdict.report)}. Not written to {', '.join(map(str, outputs))}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
     stages.start("write")
     for out in outputs:
-        model.write(out, **writer_options(out, options, model.volume))
+        write_model(out, model, **writer_options(out, options, model.volume))
     stages.done()
-    summary = _summary(model, report, outputs)
+    summary = _summary(model, verdict, outputs)
     return summary, _text(summary)
 
 
-def verify(model, report_path: str | None, source: str) -> dict:
-    """Return the verification of model.volume: {"passed", "failed", "by", ...}.
+class Verdict(NamedTuple):
+    """The verification of a mesh before it is written."""
+
+    passed: bool
+    failed: list[str]
+    """Names of the failed gates."""
+    by: str
+    """What decided: the full report, the quadratic stage's certification, or the Jacobian suite."""
+    report: dict
+    """The report (or the gates) in the shape `verification.report.failure_message` reads."""
+
+
+def verify(model, report_path: str | None, source: str) -> Verdict:
+    """Return the verification of model.volume.
 
     With a report path, every suite and gate of `verification.report` runs and the report is
     written. Without one only the validity gate is needed, and for order 2 the quadratic stage has
@@ -57,14 +72,14 @@ def verify(model, report_path: str | None, source: str) -> dict:
 
         report = build_report(model.volume, reference=model.capped, sizing=model.sizing, log=model.log, source=source)
         write_report(report_path, report)
-        return {**report, "by": "verification.report (every gate)"}
+        return Verdict(report["passed"], report["failed"], "verification.report (every gate)", report)
     if model.volume.order == 2:
-        return {"passed": True, "failed": [], "by": "quadratic stage: certified Bezier bounds of det J > 0"}
+        return Verdict(True, [], "quadratic stage: certified Bezier bounds of det J > 0", {"gates": []})
     from verification.jacobian import jacobian_suite
 
     suite = jacobian_suite(model.volume)
-    return {"passed": suite["valid"], "failed": [] if suite["valid"] else ["jacobian"],
-            "by": "vascfem.highorder.jacobian suite", "gates": [_jacobian_gate(suite)]}
+    return Verdict(suite["valid"], [] if suite["valid"] else ["jacobian"], "verification.jacobian suite",
+                   {"gates": [_jacobian_gate(suite)]})
 
 
 def _jacobian_gate(suite: dict) -> dict:
@@ -87,7 +102,7 @@ def writer_options(out: Path, options, mesh) -> dict:
     return {}
 
 
-def _summary(model, report, outputs) -> dict:
+def _summary(model, verdict: Verdict, outputs) -> dict:
     vol = model.volume
     return {
         "outputs": [str(o) for o in outputs],
@@ -99,7 +114,7 @@ def _summary(model, report, outputs) -> dict:
         "stages": [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log],
         "seconds": round(sum(r.seconds for r in model.log), 3),
         "warnings": model.warnings,
-        "verification": {"passed": report["passed"], "failed": report["failed"], "by": report["by"]},
+        "verification": {"passed": verdict.passed, "failed": verdict.failed, "by": verdict.by},
     }
 
 

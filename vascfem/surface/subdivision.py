@@ -18,14 +18,19 @@ import numpy as np
 import scipy.sparse as sp
 
 from vascfem.errors import BadInputError
-from vascfem.model import Surface
+from vascfem.model import WALL_ID, Surface
 from vascfem.geometry.topology import unique_edges
 from vascfem.options import Param, ParamGroup
 
+SUBDIVISION_TRIGGER = 1.5
+"""Automatic Loop subdivision: one level while the median T0 edge exceeds this many target edges."""
+
+MAX_AUTO_SUBDIVISION = 2
+
 PARAMS = ParamGroup("load", "Subdivision", (
     Param("subdivide", int, None, "levels of Loop subdivision of T0", low=0, high=4, metavar="N",
-          none="automatic: one level per factor 2 while T0's median edge exceeds 1.5 × the median target "
-               "edge (at most 2)"),
+          none=f"automatic: one level per factor 2 while T0's median edge exceeds {SUBDIVISION_TRIGGER:g} × the "
+               f"median target edge (at most {MAX_AUTO_SUBDIVISION})"),
 ))
 
 
@@ -101,3 +106,20 @@ def loop_subdivide(surface: Surface, levels: int) -> Surface:
         ], axis=1).reshape(-1, 3)
         ids = np.repeat(ids, 4)
     return Surface(points, triangles, ids, point_data)
+
+
+def auto_levels(reference: Surface, capped: Surface, edge_length: np.ndarray) -> int:
+    """Return how many Loop levels make T0 fine enough for the target edge length (per point of `capped`).
+
+    One level per factor 2 while the median edge of T0 exceeds SUBDIVISION_TRIGGER × the median
+    target edge on the wall (the remesher projects onto T0, so T0 must resolve the target size),
+    at most MAX_AUTO_SUBDIVISION levels.
+    """
+    edges, _ = unique_edges(reference.triangles)
+    median_edge = float(np.median(np.linalg.norm(np.diff(reference.points[edges], axis=1)[:, 0], axis=1)))
+    wall = np.unique(capped.triangles[capped.ids == WALL_ID])
+    target = float(np.median(edge_length[wall]))
+    levels = 0
+    while median_edge / 2**levels > SUBDIVISION_TRIGGER * target and levels < MAX_AUTO_SUBDIVISION:
+        levels += 1
+    return levels

@@ -1,1 +1,1 @@
-"""vascfem.volume."""
+"""The linear volume mesh: prism boundary layer, TetGen core, the checks, cell measures and boundary faces, cell blocks."""
