@@ -29,7 +29,7 @@ MAX_AUTO_SUBDIVISION = 2
 
 PARAMS = ParamGroup("load", "Subdivision", (
     Param("subdivide", int, None, "levels of Loop subdivision of T0", low=0, high=4, metavar="N",
-          none=f"automatic: one level per factor 2 while T0's median edge exceeds {SUBDIVISION_TRIGGER:g} × the "
+          none=f"automatic where a sizing field exists (mesh, remesh): one level per factor 2 while T0's median edge exceeds {SUBDIVISION_TRIGGER:g} × the "
                f"median target edge (at most {MAX_AUTO_SUBDIVISION})"),
 ))
 
