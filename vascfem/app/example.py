@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from exporters import write_model
-
 from vascfem.gmsh_session import gmsh_model
 from vascfem.errors import MeshingError
 from vascfem.model import Surface
@@ -105,6 +103,7 @@ def run_demo(out_dir) -> dict:
     Writes out_dir/example_vessel.stl (the open wall), out_dir/capped.vtp (closed, ids 1, 2, ...)
     and the pipeline's out_dir/remeshed.vtp and out_dir/example_vessel.msh.
     """
+    from exporters import write_model
     from vascfem.pipeline import mesh_vessel
 
     out = Path(out_dir)

@@ -7,8 +7,6 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-from exporters import write_model
-
 from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
 from vascfem.errors import VerificationError
 from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
@@ -39,6 +37,8 @@ def run(args):
         raise VerificationError(
             f"{failure_message(verdict.report)}. Not written to {', '.join(map(str, outputs))}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
+    from exporters import write_model  # vtk and h5py load only when a mesh is written
+
     stages.start("write")
     for out in outputs:
         write_model(out, model, **writer_options(out, options, model.volume))
