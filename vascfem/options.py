@@ -9,7 +9,7 @@ field, the TOML key and, with dashes, the flag (`bl_thickness` -> `--bl-thicknes
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from vascfem.errors import BadInputError
@@ -37,11 +37,21 @@ class Param:
     """What the value None means (e.g. "automatic"); empty when None is not allowed."""
     path: bool = False
     metavar: str | None = None
+    multiple: bool = False
+    """The value is a tuple of values of `type` (a flag given repeatedly, a list in TOML); the default
+    must be a tuple, and the range applies to each item."""
 
     @property
     def flag(self) -> str:
         """The command-line flag: --name-with-dashes."""
         return "--" + self.name.replace("_", "-")
+
+    @property
+    def annotation(self):
+        """The type of the value: `type`, `type | None` when None is allowed, `tuple[type, ...]` when multiple."""
+        if self.multiple:
+            return tuple[self.type, ...]
+        return self.type if self.default is not None else self.type | None
 
     def range_text(self) -> str:
         """Return the valid values in words: '> 0', 'in [0, 4]', 'one of a, b'."""
@@ -57,8 +67,10 @@ class Param:
 
     def default_text(self) -> str:
         """Return the default for tables and help: the value, or what None means."""
-        if self.default is None:
+        if self.default is None or (self.multiple and not self.default):
             return self.none or "none"
+        if self.multiple:
+            return ", ".join(map(str, self.default))
         if self.type is bool:
             return "on" if self.default else "off"
         return str(self.default)
@@ -70,6 +82,9 @@ class Param:
             if self.none or self.default is None:
                 return None
             raise self._error(value, "needs a value")
+        if self.multiple:
+            items = value if isinstance(value, (list, tuple)) else [value]
+            return tuple(replace(self, multiple=False, none="").checked(v) for v in items)
         rule = self.range_text() or f"a {self.type.__name__}"
         try:
             value = self._convert(value)

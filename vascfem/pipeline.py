@@ -29,6 +29,7 @@ from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
 from vascfem.sizing import fields as sizing_fields
+from vascfem.surface import check as surface_check
 from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
 from vascfem.surface import subdivision
@@ -43,7 +44,7 @@ OUTPUT = ParamGroup("output", "Output", (
 """How `vascfem mesh` writes its result (read by the application, not by a meshing stage)."""
 
 GROUPS: tuple[ParamGroup, ...] = (
-    surface_io.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
+    surface_io.PARAMS, surface_check.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
     boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
@@ -95,7 +96,7 @@ class _OptionsMethods:
 
 MeshOptions = dataclasses.make_dataclass(
     "MeshOptions",
-    [(p.name, p.type if p.default is not None else (p.type | None), dataclasses.field(default=p.default))
+    [(p.name, p.annotation, dataclasses.field(default=p.default))
      for p in PARAMS.values()],
     bases=(_OptionsMethods,),
     namespace={"__doc__": "Every parameter of `vascfem mesh`, with its default (CLI: --name-with-dashes, "
@@ -105,14 +106,14 @@ MeshOptions.__module__ = __name__
 
 
 def load_surface(path, options: MeshOptions) -> MeshModel:
-    """Return a MeshModel whose T0 is the surface in `path`, read (scaled), checked and repaired."""
-    from vascfem.surface.check import repair_surface
-
+    """Return a MeshModel whose T0 is the surface in `path`, read (scaled), checked and repaired (holes
+    filled and loops kept as options.fill_hole and options.keep_opening say)."""
     path = Path(path)
     surface = surface_io.read_surface(path, scale=options.scale)
     model = MeshModel(reference=surface, surface=surface, source=str(path), scale=options.scale)
-    with model.stage("check", scale=options.scale) as counts:
-        surface, report = repair_surface(surface, source=str(path))
+    params = options.of(surface_check.PARAMS)
+    with model.stage("check", scale=options.scale, **params) as counts:
+        surface, report = surface_check.repair_surface(surface, source=str(path), **params)
         warnings = report.warnings(str(path))
         for w in warnings:
             model.warn(w)
@@ -243,7 +244,7 @@ class Stage:
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("load", None, (surface_io.PARAMS,)),
+    Stage("load", None, (surface_io.PARAMS, surface_check.PARAMS)),
     Stage("subdivide", subdivide, (subdivision.PARAMS,), runs=lambda o: bool(o.subdivide)),
     Stage("openings", find_openings, (surface_openings.PARAMS,)),
     Stage("cap", cap, ()),

@@ -19,12 +19,13 @@ def add_param_flags(p: argparse.ArgumentParser, groups) -> None:
     for group in groups:
         section = p.add_argument_group(group.title)
         for param in group:
-            help_text = f"{param.help} (default: {param.default_text()}"
-            help_text += f"; {param.range_text()})" if param.range_text() and not param.choices else ")"
+            about = [f"default: {param.default_text()}"] + [param.range_text()] * bool(param.range_text() and not param.choices)
+            help_text = f"{param.help} ({'; '.join(about + ['repeatable'] * param.multiple)})"
             if param.type is bool:
                 section.add_argument(param.flag, dest=param.name, action="store_true", default=None, help=help_text)
             else:
                 section.add_argument(param.flag, dest=param.name, type=str if param.path else param.type,
+                                     action="append" if param.multiple else "store",
                                      default=None, choices=param.choices or None,
                                      metavar=param.metavar or (None if param.choices else "N" if param.type is int else "X"),
                                      help=help_text)

@@ -21,7 +21,9 @@ def describe_surface(path, scale: float = 1.0, inlet: int | None = None, options
 
 def describe_model(model: MeshModel) -> dict:
     """Return a JSON-ready summary of a loaded model: size, units guess, quality, defects and repairs,
-    topology (components, Euler characteristic, genus) and each opening (role, centre, radius, normal, area)."""
+    topology (components, Euler characteristic, genus), each boundary loop the check found (what is done
+    with it and why, its radius against the local vessel radius, the opening it became) and each opening
+    (role, centre, radius, normal, area)."""
     surface, report = model.reference, model.check
     read = model.log[0].counts
     edges, _, _ = edge_valence(surface.triangles)
@@ -51,10 +53,20 @@ def describe_model(model: MeshModel) -> dict:
         "boundary_loops": len(loops),
         "euler_characteristic": int(euler),
         "genus": (2 - len(loops) - int(euler)) // 2,
+        "loops": [{"index": l.index, "action": l.action, "reason": l.reason, "unsure": l.unsure, "edges": l.edges,
+                   "center": list(l.center), "radius": l.radius, "vessel_radius": l.vessel_radius, "ratio": l.ratio,
+                   "wall_along": l.wall_along, "opening": _opening_of(l, model.openings)} for l in report.loops],
         "openings": [{"index": k, "role": o.role, "cap_id": int(o.cap_id), "center": o.center.tolist(),
                       "radius": float(o.radius), "normal": o.normal.tolist(), "area": float(o.area),
                       "rim_points": int(len(o.rim))} for k, o in enumerate(model.openings)],
     }
+
+
+def _opening_of(loop, openings) -> int | None:
+    """Return the index of the opening that `loop` became (the one with the nearest centre), None for a hole."""
+    if loop.action != "opening" or not openings:
+        return None
+    return int(np.argmin([np.linalg.norm(o.center - np.asarray(loop.center)) for o in openings]))
 
 
 def format_description(summary: dict) -> str:
@@ -81,6 +93,13 @@ def format_description(summary: dict) -> str:
     ]
     lines += ["  repairs:"] + [f"    - {r}" for r in summary["repairs"]] if summary["repairs"] else ["  repairs: none needed"]
     lines += [f"  note: {n}" for n in summary["notes"]]
+    if summary["loops"]:
+        lines.append(f"  boundary loops: {len(summary['loops'])} (largest first; K of --fill-hole K / --keep-opening K)")
+        for l in summary["loops"]:
+            what = f"opening {l['opening']}" if l["action"] == "opening" else "filled hole"
+            lines.append(f"    [{l['index']}] {what}: {l['edges']} edges, radius {l['radius']:.4g} = {l['ratio']:.2g} × "
+                         f"the local vessel radius {l['vessel_radius']:.4g}; {l['reason']}"
+                         + (f" (kept as an opening; `--fill-hole {l['index']}` to close it)" if l["unsure"] else ""))
     if not summary["openings"]:
         lines.append("  openings: no openings (a closed surface); `vascfem mesh` needs the open lumen surface")
     else:

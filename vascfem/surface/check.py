@@ -14,9 +14,9 @@ what was done and where:
    vertices (sheets that touch at a point) -> split, one copy per fan;
 5. pieces not connected to the largest (by area) -> removed;
 6. inconsistent orientation -> the smaller part of each component flipped;
-7. holes that are not vessel ends -> filled with a fan (an end is a loop the wall runs along:
-   the wall normals at its rim are at more than 60° to the loop's normal; at a hole in the wall
-   they are nearly parallel to it);
+7. holes in the wall -> filled with a fan; only loops that are clearly defects are holes, every
+   other loop is an opening (`classify_loops`, the rules in its docstring; `fill_hole` and
+   `keep_opening` name loops to decide otherwise);
 8. inward orientation -> all triangles flipped. Outward means a positive enclosed volume, for an
    open surface with each loop closed temporarily by a fan from its centre.
 
@@ -35,8 +35,11 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError
+from vascfem.geometry.inscribed import inscribed_radii
 from vascfem.geometry.intersections import self_intersections
 from vascfem.model import WALL_ID, Surface
+from vascfem.options import Param, ParamGroup
+from vascfem.surface.openings import loop_order
 from vascfem.geometry.topology import (boundary_edges, boundary_loops, edge_valence, signed_volume, triangle_areas,
                        triangle_components, triangle_edges, triangle_normals, unique_edges)
 
@@ -49,8 +52,27 @@ ZERO_AREA = 1e-10
 METRES_EXTENT = 0.5
 """A surface whose largest bounding-box side is under this is probably in metres."""
 
+PARAMS = ParamGroup("check", "Holes and openings", (
+    Param("fill_hole", int, (), "close boundary loop K with a fan as a hole in the wall (K as `vascfem info` "
+          "lists the loops: largest first)", low=0, metavar="K", multiple=True),
+    Param("keep_opening", int, (), "keep boundary loop K as an opening even if it looks like a hole",
+          low=0, metavar="K", multiple=True),
+))
+"""What the check stage does with chosen boundary loops, overriding `classify_loops`."""
+
+FEW_EDGES = 6
+"""A loop of at most this many edges is a defect (a missing vertex's fan, a missing triangle or two):
+the smallest real vessel ends in the shared models have 11 edges."""
+
+HOLE_RATIO = 0.2
+"""A loop whose radius is under this × the local vessel radius is a defect."""
+
+END_RATIO = 0.5
+"""A loop at least this × the local vessel radius, along which the wall runs, is a vessel end; the
+real ends of the shared models measure 1.0 to 1.7 (the inscribed ball is smaller than the rim)."""
+
 END_MAX_COS = 0.5
-"""A loop is a vessel end when the median |cos| of wall normals at its rim to its normal is under this."""
+"""The wall runs along a loop when the median |cos| of wall normals at its rim to its normal is under this."""
 
 CLUSTER_EDGES = 5.0
 """Defect and boundary vertices closer than this × mean edge belong to one cluster."""
@@ -72,6 +94,8 @@ class CheckReport:
     repairs: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     counts: dict = field(default_factory=dict)
+    loops: list[BoundaryLoop] = field(default_factory=list)
+    """Every boundary loop before the holes are filled, in `loop_order`, with what was done to it."""
     units: str | None = None
     """The units warning of `guess_units`, if any."""
 
@@ -87,8 +111,13 @@ def check_surface(surface: Surface, source: str = "") -> tuple[Surface, list[str
     return surface, report.warnings(source)
 
 
-def repair_surface(surface: Surface, source: str = "") -> tuple[Surface, CheckReport]:
-    """Return (repaired surface, CheckReport): the steps of the module docstring, then verification."""
+def repair_surface(surface: Surface, source: str = "", fill_hole: tuple[int, ...] = PARAMS["fill_hole"].default,
+                   keep_opening: tuple[int, ...] = PARAMS["keep_opening"].default) -> tuple[Surface, CheckReport]:
+    """Return (repaired surface, CheckReport): the steps of the module docstring, then verification.
+
+    `fill_hole`, `keep_opening`: loop indices (`CheckReport.loops`) to fill or keep whatever
+    `classify_loops` says (parameters: `PARAMS`).
+    """
     report = CheckReport()
     prefix = f"{source}: " if source else ""
     s = surface.copy()
@@ -97,9 +126,10 @@ def repair_surface(surface: Surface, source: str = "") -> tuple[Surface, CheckRe
                          nonmanifold_edges=int((count > 2).sum()),
                          inconsistent_edges=len(_inconsistent_edges(s.triangles)),
                          nonmanifold_vertices=int((_vertex_fans(s.triangles, s.n_points)[1] > 1).sum()))
+    chosen = PARAMS.check(fill_hole=fill_hole, keep_opening=keep_opening)
     for step in (_remove_degenerate, _remove_duplicates, _trim_ragged_ends, _remove_flaps, _split_nonmanifold_vertices,
                  _refuse_nonmanifold_edges, _keep_largest_component, _orient_consistently,
-                 _fill_holes, _orient_outward):
+                 lambda s, report, prefix: _fill_holes(s, report, prefix, **chosen), _orient_outward):
         s = step(s, report, prefix)
     _verify_manifold(s, prefix)
     _refuse_self_intersections(s, prefix)
@@ -471,9 +501,41 @@ def _orient_consistently(s: Surface, report: CheckReport, prefix: str) -> Surfac
     return s
 
 
-def loop_is_end(s: Surface, rim: np.ndarray) -> bool:
-    """Return whether boundary loop `rim` is a vessel end: the wall normals at its rim edges are at more than
-    60° to the loop's normal (median |cos| < END_MAX_COS)."""
+@dataclass(frozen=True)
+class BoundaryLoop:
+    """One boundary loop at the check stage and what vascfem does with it (`vascfem info` lists them)."""
+
+    index: int
+    """Its place in `loop_order` (largest disc area first): K of --fill-hole K / --keep-opening K."""
+    edges: int
+    center: tuple[float, float, float]
+    radius: float
+    """Mean distance of the rim points to their mean."""
+    vessel_radius: float
+    """Local vessel radius: the median inscribed-ball radius at the rim vertices (`inscribed_radii`)."""
+    wall_along: bool
+    """Whether the wall runs along the loop (as along a vessel end) rather than lying across it."""
+    action: str
+    """"opening" or "hole" (filled)."""
+    reason: str
+    unsure: bool = False
+    """Kept as an opening without being clearly a vessel end (the check warns)."""
+
+    @property
+    def ratio(self) -> float:
+        """The loop's radius over the local vessel radius."""
+        return self.radius / self.vessel_radius if self.vessel_radius > 0 else float("inf")
+
+    def describe(self) -> str:
+        """Return 'loop K (13 edges at (x, y, z), radius 2 = 0.2 × the local vessel radius 10)'."""
+        return (f"loop {self.index} ({self.edges} edges at {_at(self.center)}, radius {self.radius:.3g} = "
+                f"{self.ratio:.2g} × the local vessel radius {self.vessel_radius:.3g})")
+
+
+def wall_runs_along(s: Surface, rim: np.ndarray) -> bool:
+    """Return whether the wall runs along boundary loop `rim` (as along a vessel end, not across it as
+    across a hole in the wall): its normals at the rim edges are at more than 60° to the loop's normal
+    (median |cos| < END_MAX_COS)."""
     p = s.points[rim]
     area = np.cross(p - p.mean(axis=0), np.roll(p, -1, axis=0) - p.mean(axis=0)).sum(axis=0)
     if len(rim) < 4 or not np.linalg.norm(area) > 0:
@@ -485,10 +547,69 @@ def loop_is_end(s: Surface, rim: np.ndarray) -> bool:
     return bool(np.median(cos) < END_MAX_COS)
 
 
-def _fill_holes(s: Surface, report: CheckReport, prefix: str) -> Surface:
-    """Return s with every boundary loop that is not a vessel end closed by a fan from its centre."""
-    holes = [rim for rim in boundary_loops(s.triangles) if not loop_is_end(s, rim)]
+def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_opening=()) -> list[BoundaryLoop]:
+    """Return a BoundaryLoop per rim of `rims` (given in `loop_order`): an opening or a hole, and why.
+
+    The first rule that applies decides: loop K is kept if K is in `keep_opening`, filled if K is in
+    `fill_hole`; a loop of at most FEW_EDGES edges is a hole; one of at least END_RATIO × the local
+    vessel radius along which the wall runs is a vessel end (an opening); the largest loop (K = 0) is
+    an opening; a loop under HOLE_RATIO × the local vessel radius is a hole; every other loop is an
+    opening that is `unsure` (warned), as is the largest when it is under HOLE_RATIO.
+    The local vessel radius is measured at the rim itself, so a short stump on a chamber gets its own
+    radius, and a hole in the wall that of the vessel around it.
+    """
+    if not rims:
+        return []
+    inward = -1.0 if closed_volume(s) >= 0 else 1.0
+    radii = inscribed_radii(s.points, s.triangles, np.concatenate(rims), inward)
+    vessel = [float(np.median(r)) for r in np.split(radii, np.cumsum([len(r) for r in rims])[:-1])]
+    loops = []
+    for k, (rim, local) in enumerate(zip(rims, vessel)):  # a handful of loops
+        centre = s.points[rim].mean(axis=0)
+        radius = float(np.linalg.norm(s.points[rim] - centre, axis=1).mean())
+        ratio = radius / local if local > 0 else float("inf")
+        along = wall_runs_along(s, rim)
+        unsure = False
+        if k in keep_opening:
+            action, reason = "opening", f"kept by --keep-opening {k}"
+        elif k in fill_hole:
+            action, reason = "hole", f"filled by --fill-hole {k}"
+        elif len(rim) <= FEW_EDGES:
+            action, reason = "hole", f"a defect: only {len(rim)} edges (at most {FEW_EDGES})"
+        elif ratio >= END_RATIO and along:
+            action, reason = "opening", f"a vessel end: at least {END_RATIO:g} × the local vessel radius, the wall runs along it"
+        elif k == 0:
+            action, reason, unsure = "opening", "the largest loop: never filled unless asked", ratio < HOLE_RATIO
+        elif ratio < HOLE_RATIO:
+            action, reason = "hole", f"a defect: under {HOLE_RATIO:g} × the local vessel radius"
+        else:
+            action, unsure = "opening", True
+            reason = ("not clearly a hole: " + (f"under {END_RATIO:g} × the local vessel radius" if ratio < END_RATIO
+                                                else "the wall lies across it"))
+        loops.append(BoundaryLoop(k, len(rim), tuple(float(v) for v in centre), radius, local, along, action,
+                                  reason, unsure))
+    return loops
+
+
+def _fill_holes(s: Surface, report: CheckReport, prefix: str, fill_hole=(), keep_opening=()) -> Surface:
+    """Return s with the boundary loops that `classify_loops` calls holes closed by a fan from their centre."""
+    rims = boundary_loops(s.triangles)
+    rims = [rims[i] for i in loop_order(s.points, rims)]
+    for k in sorted(set(fill_hole) | set(keep_opening)):
+        if k >= len(rims):
+            flag = "--fill-hole" if k in fill_hole else "--keep-opening"
+            raise BadInputError(f"{prefix}{flag} {k} names no boundary loop: the surface has {len(rims)}, numbered "
+                                f"0 to {len(rims) - 1} (see `vascfem info`)" if rims else
+                                f"{prefix}{flag} {k} names no boundary loop: the surface is closed")
+    both = sorted(set(fill_hole) & set(keep_opening))
+    if both:
+        raise BadInputError(f"{prefix}loop {both[0]} is given both to --fill-hole and to --keep-opening; give one")
+    report.loops = classify_loops(s, rims, fill_hole, keep_opening)
+    holes = [rim for rim, loop in zip(rims, report.loops) if loop.action == "hole"]
     report.counts["holes_filled"] = len(holes)
+    report.notes += [f"{prefix}boundary {loop.describe()} is neither clearly a vessel end nor clearly a hole "
+                     f"({loop.reason}): kept as an opening; `--fill-hole {loop.index}` to close it"
+                     for loop in report.loops if loop.unsure]
     if not holes:
         return s
     points, tris = [s.points], [s.triangles]
@@ -500,9 +621,10 @@ def _fill_holes(s: Surface, report: CheckReport, prefix: str) -> Surface:
         points.append(s.points[rim].mean(axis=0, keepdims=True))
         tris.append(np.stack([np.roll(rim, -1), rim, np.full(len(rim), n)], axis=1))
         n += 1
-    sizes = ", ".join(f"{len(r)} edges at {_at(s.points[r])}" for r in holes[:5])
-    report.repairs.append(f"{prefix}filled {len(holes)} hole(s) that are not vessel ends ({sizes}"
-                          f"{', ...' if len(holes) > 5 else ''})")
+    filled = [loop for loop in report.loops if loop.action == "hole"]
+    report.repairs.append(f"{prefix}filled {len(holes)} hole(s) in the wall with a fan ("
+                          f"{'; '.join(f'{loop.describe()}, {loop.reason}' for loop in filled[:5])}"
+                          f"{'; ...' if len(holes) > 5 else ''}); `--keep-opening K` keeps loop K open")
     pad = {k: np.concatenate([v, np.zeros((n - s.n_points,) + v.shape[1:], v.dtype)]) for k, v in s.point_data.items()}
     new_tris = np.vstack(tris)
     ids = np.r_[s.ids, np.full(len(new_tris) - s.n_triangles, WALL_ID)]

@@ -66,14 +66,20 @@ def find_openings(surface: Surface) -> list[Opening]:
     for rim in loops:
         center, normal, radius, area = rim_geometry(surface.points, rim)
         openings.append(Opening(rim=rim, center=center, normal=normal, radius=radius, area=area))
-    if not openings:
-        return []
-    areas = np.array([o.area for o in openings])
-    centers = np.array([o.center for o in openings])
-    area_key = np.round(areas / areas.max(), 9)
-    centre_key = np.round(centers / np.ptp(surface.points, axis=0).max(), 9)
-    order = np.lexsort((centre_key[:, 2], centre_key[:, 1], centre_key[:, 0], -area_key))
-    return [openings[i] for i in order]
+    return [openings[i] for i in loop_order(surface.points, loops)]
+
+
+def loop_order(points: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
+    """Return the indices that put boundary loops in the documented order (module docstring): by
+    decreasing disc area |½ Σ (p_i − c0) × (p_{i+1} − c0)|, ties by the centre's x, then y, then z."""
+    if not loops:
+        return np.zeros(0, dtype=np.int64)
+    centers = np.array([points[rim].mean(axis=0) for rim in loops])
+    areas = np.array([np.linalg.norm(np.cross(points[rim] - c, np.roll(points[rim], -1, axis=0) - c).sum(axis=0))
+                      for rim, c in zip(loops, centers)])
+    area_key = np.round(areas / max(areas.max(), 1e-300), 9)
+    centre_key = np.round(centers / max(np.ptp(points, axis=0).max(), 1e-300), 9)
+    return np.lexsort((centre_key[:, 2], centre_key[:, 1], centre_key[:, 0], -area_key))
 
 
 def assign_caps(openings: list[Opening], inlet: int | None = None) -> list[Opening]:

@@ -1,0 +1,62 @@
+"""Local vessel radius without centerlines: the radius of the largest empty ball that touches the
+surface at a vertex from inside (a discrete maximal inscribed sphere, the "shrinking ball" of Ma,
+Bai and Wang, "3D medial axis point approximation using nearest neighbors and the normal field",
+The Visual Computer 28, 2012).
+
+At a vertex p with inward unit normal n, the ball of radius r touching p is centred at c = p + r·n.
+Start with r = the bounding-box diagonal; while some surface point q lies inside the ball, shrink it
+to the ball through p and q tangent at p: r = |q − p|² / (2 n·(q − p)) (n·(q − p) > 0 for every q
+inside, so r decreases). Points within the longest edge at p are ignored: they bound the ball by
+the wall's own curvature and noise (on a marching-cubes stair step two neighbours give any radius),
+not by the opposite wall. In a tube of radius R the ball has radius R; in a chamber, the chamber's.
+Only the vertices asked for are shrunk, all at once; the surface may be open.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vascfem.geometry.topology import triangle_normals, unique_edges
+
+NEIGHBOURS = 16
+"""Points nearest to each ball centre examined per round (the nearest inside the ball and beyond the
+longest edge at p shrinks it)."""
+
+ROUNDS = 50
+"""Most shrinking rounds; the real vessels converge in under 10."""
+
+
+def inscribed_radii(points: np.ndarray, triangles: np.ndarray, vertices: np.ndarray, inward: float = 1.0) -> np.ndarray:
+    """Return the radius of the maximal inscribed ball touching the surface at each of `vertices`.
+
+    `inward` is +1 when the triangle normals point into the vessel, −1 when they point out. The
+    result is at most the bounding-box diagonal (a vertex no other point faces keeps that).
+    """
+    points = np.asarray(points, dtype=float)
+    vertices = np.asarray(vertices, dtype=np.int64)
+    normal = np.zeros_like(points)
+    face = triangle_normals(points, triangles)
+    for k in range(3):
+        np.add.at(normal, triangles[:, k], face)
+    n = inward * normal[vertices] / np.maximum(np.linalg.norm(normal[vertices], axis=1, keepdims=True), 1e-300)
+    edges, _ = unique_edges(triangles)
+    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    longest = np.zeros(len(points))
+    np.maximum.at(longest, edges.ravel(), np.repeat(length, 2))
+    tree = cKDTree(points)
+    p, near = points[vertices], longest[vertices][:, None]
+    r = np.full(len(vertices), float(np.linalg.norm(np.ptp(points, axis=0))))
+    rows = np.arange(len(vertices))
+    for _ in range(ROUNDS):
+        distance, index = tree.query(p + r[:, None] * n, k=min(NEIGHBOURS, len(points)))
+        distance, index = distance.reshape(len(p), -1), index.reshape(len(p), -1)
+        q = points[index] - p[:, None]
+        inside = (distance < r[:, None] * (1 - 1e-9)) & (np.linalg.norm(q, axis=2) > near)
+        first = np.argmax(inside, axis=1)
+        shrink = inside[rows, first]
+        if not shrink.any():
+            break
+        q = q[rows, first]
+        r = np.where(shrink, np.einsum("ij,ij->i", q, q) / (2 * np.maximum(np.einsum("ij,ij->i", q, n), 1e-300)), r)
+    return r
