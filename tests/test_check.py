@@ -89,6 +89,8 @@ def test_real_surface_checks_clean(data_dir, manifest, model_id, name):
     if stats["boundary_loops"] == 0:
         assert signed_volume(surface.points, surface.triangles) == pytest.approx(-stats["signed_volume_mm3"], rel=1e-4)
     assert report.counts["near_degenerate"] == stats["tris_min_angle_below_1deg"]
+    assert report.counts["holes_filled"] == 0 and len(report.loops) == stats["boundary_loops"]
+    assert all(l.action == "opening" and not l.unsure for l in report.loops)
 
 
 @pytest.mark.slow
@@ -105,6 +107,8 @@ def test_raw_aneurysm_is_repaired_to_the_five_ends(data_dir, manifest):
     trims = [r for r in report.repairs if "ragged" in r]
     assert len(trims) == 5 and all("(" in r for r in trims)
     assert len(report.repairs) == 6
+    assert report.counts["holes_filled"] == 0  # its small holes lie in the ragged ends, cut off with them
+    assert [l.action for l in report.loops] == ["opening"] * 5 and not any(l.unsure for l in report.loops)
     assert_clean_topology(surface)
     assert len(self_intersections(surface)) == 0
     stats = manifest["cerebral_aneurysm"]["surfaces"][0]["stats"]
@@ -340,9 +344,13 @@ def test_real_wall_hole_and_flipped_patch_are_repaired(data_dir):
     t = s.triangles[~np.isin(s.triangles, star).any(axis=1)].copy()  # a two-ring hole in the wall
     patch = np.argsort(np.linalg.norm(s.points[t].mean(axis=1) - s.points[0], axis=1))[:30]
     t[patch] = t[patch, ::-1]
-    out, report = repair_surface(Surface(s.points, t))
+    kept, report = repair_surface(Surface(s.points, t))  # 12 edges, 0.6 × the vessel radius, the wall across it
+    assert report.counts["holes_filled"] == 0 and len(find_openings(kept)) == 4
+    assert [l.unsure for l in report.loops] == [False, False, False, True]
+    assert any("kept as an opening; `--fill-hole 3` to close it" in n for n in report.notes)
+    out, report = repair_surface(Surface(s.points, t), fill_hole=(3,))
     assert report.counts["flipped_triangles"] == 30 and report.counts["holes_filled"] == 1
-    assert len(report.repairs) == 3 and "inward" in report.repairs[2]
+    assert len(report.repairs) == 3 and "inward" in report.repairs[2] and "--fill-hole 3" in report.repairs[1]
     assert len(find_openings(out)) == 3
     assert_clean_topology(out)
 

@@ -9,6 +9,8 @@ to the ball through p and q tangent at p: r = |q − p|² / (2 n·(q − p)) (n�
 inside, so r decreases). Points within the longest edge at p are ignored: they bound the ball by
 the wall's own curvature and noise (on a marching-cubes stair step two neighbours give any radius),
 not by the opposite wall. In a tube of radius R the ball has radius R; in a chamber, the chamber's.
+At the rim of a hole the vertex normal is one-sided and tilted, and the ball reads up to ~25 % small
+(measured on a ball of radius 10 punched with a hole of radius 1.3): a hole looks larger, never smaller.
 Only the vertices asked for are shrunk, all at once; the surface may be open.
 """
 
