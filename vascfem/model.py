@@ -161,6 +161,8 @@ class MeshModel:
     """`vascfem.surface.check.CheckReport` of T0: repairs, notes, counts."""
     remesh_stats: Any = None
     """`vascfem.remesh.driver.RemeshStats` of the remeshed surface."""
+    ends: list = field(default_factory=list)
+    """`vascfem.surface.ends.EndCut` per vessel end the ends stage opened or cut."""
     source: str | None = None
     scale: float = 1.0
     warnings: list[str] = field(default_factory=list)

@@ -30,6 +30,7 @@ from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
 from vascfem.sizing import fields as sizing_fields
 from vascfem.surface import check as surface_check
+from vascfem.surface import ends as surface_ends
 from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
 from vascfem.surface import subdivision
@@ -44,7 +45,8 @@ OUTPUT = ParamGroup("output", "Output", (
 """How `vascfem mesh` writes its result (read by the application, not by a meshing stage)."""
 
 GROUPS: tuple[ParamGroup, ...] = (
-    surface_io.PARAMS, surface_check.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
+    surface_io.PARAMS, surface_check.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, surface_ends.PARAMS,
+    centerline_io.PARAMS, sizing_fields.PARAMS,
     boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
@@ -129,6 +131,19 @@ def subdivide(model: MeshModel, options: MeshOptions) -> None:
     model.reference = model.surface = _subdivided(model, model.reference, options.subdivide)
 
 
+def open_ends(model: MeshModel, options: MeshOptions) -> None:
+    """Replace T0 by T0 with every end open and planar: closed surfaces opened, non-planar ends cut (model.ends)."""
+    from vascfem.centerlines.compute import compute_centerlines
+
+    params = options.of(surface_ends.PARAMS)
+    with model.stage("ends", **params) as counts:
+        surface, model.ends = surface_ends.open_ends(model.reference, **params, centerlines=compute_centerlines)
+        for cut in model.ends:
+            model.warn(f"{model.source}: {cut.describe()}")
+        counts.update(ends_changed=len(model.ends), removed=[round(c.removed, 4) for c in model.ends])
+    model.reference = model.surface = surface
+
+
 def find_openings(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.openings: the boundary loops of T0 with their cap ids and roles (the inlet by options.inlet)."""
     with model.stage("openings", inlet=options.inlet) as counts:
@@ -144,7 +159,8 @@ def cap(model: MeshModel, options: MeshOptions) -> None:
     if not model.openings:
         raise BadInputError(
             f"{model.source}: the surface is closed (no open vessel ends); vascfem needs the open lumen "
-            "surface to find the inlet and outlets — give the surface before capping")
+            "surface to find the inlet and outlets — give the surface before capping, or let --clip-ends auto "
+            "open it")
     with model.stage("cap", inlet=options.inlet) as counts:
         model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
         counts.update(openings=len(model.openings), triangles=model.capped.n_triangles)
@@ -245,6 +261,7 @@ class Stage:
 
 STAGES: tuple[Stage, ...] = (
     Stage("load", None, (surface_io.PARAMS, surface_check.PARAMS)),
+    Stage("ends", open_ends, (surface_ends.PARAMS,), runs=lambda o: o.clip_ends != "off"),
     Stage("subdivide", subdivide, (subdivision.PARAMS,), runs=lambda o: bool(o.subdivide)),
     Stage("openings", find_openings, (surface_openings.PARAMS,)),
     Stage("cap", cap, ()),

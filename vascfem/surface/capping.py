@@ -139,9 +139,22 @@ def _label(k: int, o: Opening) -> str:
     return f"opening {k} (cap id {o.cap_id}, centre {np.round(o.center, 3).tolist()})"
 
 
+def flattening_flips(surface: Surface, openings: list[Opening]) -> np.ndarray:
+    """Return the mask of the triangles of `surface` that moving every rim onto its cap plane turns over."""
+    points = surface.points.copy()
+    for o in openings:
+        points[o.rim] -= np.outer((points[o.rim] - o.center) @ o.normal, o.normal)
+    return _flipped(surface.points, points, surface.triangles)
+
+
+def _flipped(before: np.ndarray, after: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the mask of triangles whose normal turns by more than 90° from `before` to `after`."""
+    return np.einsum("ij,ij->i", triangle_normals(before, triangles), triangle_normals(after, triangles)) < 0
+
+
 def _check_wall_not_flipped(before: np.ndarray, after: np.ndarray, triangles: np.ndarray) -> None:
     """Raise BadInputError when moving the rims onto their planes turned a wall triangle over."""
-    flipped = np.einsum("ij,ij->i", triangle_normals(before, triangles), triangle_normals(after, triangles)) < 0
+    flipped = _flipped(before, after, triangles)
     if flipped.any():
         t = int(np.flatnonzero(flipped)[0])
         raise BadInputError(

@@ -315,8 +315,12 @@ def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
     return s
 
 
-def clip_by_plane(s: Surface, origin: np.ndarray, normal: np.ndarray, reach: float) -> Surface:
+def clip_by_plane(s: Surface, origin: np.ndarray, normal: np.ndarray, reach: float = np.inf,
+                  region: np.ndarray | None = None) -> Surface:
     """Return s with the part on the +normal side of the plane, within `reach` of origin, cut away.
+
+    `region` (a bool per point), when given, limits the cut further to those points: a vessel end's
+    piece beyond the plane, not another branch that the plane also crosses.
 
     Triangles that cross the plane are split at the edge crossings (a shared edge gets one new point).
     No slivers are left along the cut: a kept vertex within 0.25 mean edge of a crossing on one of its
@@ -326,6 +330,8 @@ def clip_by_plane(s: Surface, origin: np.ndarray, normal: np.ndarray, reach: flo
     short = 0.25 * _mean_edge(s)
     d = (s.points - origin) @ normal
     far = np.linalg.norm(s.points - origin, axis=1) >= reach
+    if region is not None:
+        far |= ~region
     d[far] = np.minimum(d[far], 0.0)  # nothing beyond the reach is cut
     t = s.triangles
     edges, inverse = unique_edges(t)

@@ -1,0 +1,459 @@
+"""Vessel ends made cappable: closed surfaces opened, ends that are not planar cut by a plane.
+
+Surfaces straight out of a segmentation are closed (flat caps, or rounded marching-cubes ends at
+the image border) or end in ragged, oblique or wavy rims that no flat cap closes. This stage leaves
+every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
+they are.
+
+1. A closed surface. Its flat caps (edge-connected patches whose triangles are coplanar to
+   FLAT_DEG, disc-like, bounded by one loop along which the wall turns away: `check.loop_is_end`)
+   are removed, so the openings are exactly where the caps were. A closed surface without flat
+   caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
+   r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
+   at each tip and the tip is cut as in 2.
+2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
+   or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
+   vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
+   position from the end inward, in steps of STEP × R, where the cut is clean: the whole rim lies
+   beyond the plane, the piece cut away reaches no other end, the cut leaves one new loop, the
+   section is round enough (ROUND) and centred on the axis (CENTRED), and the wall behind it runs
+   along the axis (the area-weighted mean of n·ν over a band BAND × R deep is under TAPER: on a
+   rounded tip the wall turns towards the axis). At most `max_clip` radii of vessel are removed.
+3. `clip_length` F cuts every end F radii in from its centre (the first clean position from there
+   inward); `clip_planes` cut the ends they name by the planes given.
+
+The length removed at an end is the extent of the removed piece beyond its cut plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from vascfem.errors import BadInputError
+from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volume, triangle_areas,
+                                       triangle_components, triangle_normals, unique_edges)
+from vascfem.model import Opening, Surface
+from vascfem.options import Param, ParamGroup
+from vascfem.surface.capping import flattening_flips, plane_frame
+from vascfem.surface.check import _subset, clip_by_plane, loop_is_end
+from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
+
+STRAY = 0.15
+"""An open end is cut when a rim point lies farther than this × R from the rim's plane (the five
+shared models stray at most 0.07 R)."""
+
+STEP = 0.1
+"""Cut positions are tried this × R apart along the axis."""
+
+REFINE = 3
+"""Bisections between the last position that is not clean and the first that is."""
+
+TILT_DEG = (10.0, 20.0)
+"""At a rounded tip of a closed surface, planes tilted by these angles (8 azimuths each) are tried too:
+the image border that closed the segmentation is seldom normal to the vessel."""
+
+AXIS_CHORD = 2.0
+"""The cut's normal is the chord of the axis from the cut to this × R inward: the vessel's direction
+behind the cut (the last radius of a provisional centerline bends towards the rim's or the tip's centre)."""
+
+ROUND = 0.4
+"""A clean section has min / max distance of its rim to its centre at least this (clean shared ends: ≥ 0.58)."""
+
+CENTRED = 0.5
+"""... and its centre within this × its radius of the axis point."""
+
+BAND = 0.25
+"""The wall direction is measured on the band this × R deep behind the cut."""
+
+TAPER = 0.07
+"""... where the mean n·ν of the wall may be at most this (sin 8.6°): on the rounded tips of the capped
+aorta it reaches 0.15 about where the open aorta was cut."""
+
+FLAT_DEG = 1.0
+"""Triangles of a flat cap are coplanar to this angle (degrees)."""
+
+FLAT_DISC = 0.5
+"""A flat cap's area is at least this × π r² (r the mean radius of its rim): disc-like, not a sliver."""
+
+MAX_REMOVED_AREA = 0.25
+"""Opening a closed surface may remove at most this fraction of its area (a sphere has no ends)."""
+
+
+class ClipPlanes(tuple):
+    """Explicit clip planes: ((point, normal), ...), from TOML [{point = [x, y, z], normal = [x, y, z]}, ...]
+    or the flag text "x y z nx ny nz; x y z nx ny nz"."""
+
+    def __new__(cls, value=()):
+        if isinstance(value, str):
+            rows = [r.replace(",", " ").split() for r in value.split(";") if r.strip()]
+            value = [(r[:3], r[3:]) for r in rows] if all(len(r) == 6 for r in rows) else None
+        planes = []
+        try:
+            for plane in value:
+                point, normal = (plane["point"], plane["normal"]) if isinstance(plane, dict) else plane
+                point, normal = (tuple(float(x) for x in v) for v in (point, normal))
+                if len(point) != 3 or len(normal) != 3 or not np.linalg.norm(normal) > 0:
+                    raise ValueError
+                planes.append((point, normal))
+        except (TypeError, ValueError, KeyError):
+            raise BadInputError(
+                f"bad option: clip_planes must be a list of planes, each {{point = [x, y, z], normal = [x, y, z]}} "
+                f"(TOML) or 'x y z nx ny nz; ...' (--clip-planes), got {value!r}") from None
+        return super().__new__(cls, planes)
+
+
+PARAMS = ParamGroup("ends", "Vessel ends", (
+    Param("clip_ends", str, "auto", "auto: cut the ends that cannot be capped flat (not planar) by a plane normal to "
+          "the vessel, and open closed surfaces; off: leave the ends as they are", choices=("auto", "off")),
+    Param("clip_length", float, None, "cut every end this many radii in from its centre", low=0, low_open=True,
+          none="cut only the ends that need it", metavar="F"),
+    Param("max_clip", float, 2.0, "an automatic cut removes at most this many local radii of vessel",
+          low=0, low_open=True, metavar="F"),
+    Param("clip_planes", ClipPlanes, None, "explicit cut planes, one per end: TOML [{point = [x, y, z], normal = "
+          "[x, y, z]}, ...] or 'x y z nx ny nz; ...'; the normal points out of the vessel", none="none",
+          metavar="PLANES"),
+))
+
+
+@dataclass
+class EndCut:
+    """What was done at one vessel end, and the opening it left."""
+
+    kind: str
+    """"cap removed" (a flat cap of a closed surface), "tip cut" (a rounded closed end), "clipped" (an open end)."""
+    center: np.ndarray
+    normal: np.ndarray
+    """Outward unit normal of the new opening."""
+    radius: float
+    area: float
+    """Area of the disc the new opening spans: its cap's area."""
+    removed: float
+    """Extent of the piece cut away beyond the new opening's plane (0 for a removed flat cap)."""
+    reason: str
+
+    def describe(self) -> str:
+        """Return one line for warnings and `vascfem info`."""
+        at = ", ".join(f"{v:.4g}" for v in self.center)
+        cut = f"; removed {self.removed:.3g} mm ({self.removed / self.radius:.2f} R) of vessel" if self.removed else ""
+        return f"{self.kind} at ({at}): {self.reason}{cut}; new cap radius {self.radius:.3g}, area {self.area:.4g}"
+
+
+CenterlinesOf = Callable[[Surface, list[Opening]], object]
+"""compute_centerlines(capped, openings) -> Centerlines (lines from the inlet's centre to each outlet's)."""
+
+
+def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
+              clip_length: float | None = PARAMS["clip_length"].default,
+              max_clip: float = PARAMS["max_clip"].default,
+              clip_planes: ClipPlanes | None = PARAMS["clip_planes"].default,
+              centerlines: CenterlinesOf | None = None) -> tuple[Surface, list[EndCut]]:
+    """Return (surface with every end open and planar-cut where needed, one EndCut per end changed).
+
+    `centerlines` computes the provisional axes (the centerline stage's `compute_centerlines`; the
+    surface stage may not import it). BadInputError names an end that no clean cut within
+    `max_clip` radii opens, and a closed surface without identifiable ends.
+    """
+    PARAMS.check(clip_ends=clip_ends, clip_length=clip_length, max_clip=max_clip, clip_planes=clip_planes)
+    if clip_ends == "off":
+        return surface, []
+    cuts: list[EndCut] = []
+    if not boundary_loops(surface.triangles):
+        surface, cuts = _open_closed(surface, max_clip, centerlines)
+    openings = find_openings(surface)
+    plans = _plan(surface, openings, clip_length, clip_planes)
+    axes = _axes(surface, openings, centerlines) if any(p[1] is None for p in plans.values()) else {}
+    for center, axis, (start, plane, reason) in [(openings[k].center, axes.get(k), plans[k]) for k in sorted(plans)]:
+        surface, cut = _cut_end(surface, center, axis, start, plane, max_clip)
+        cuts.append(EndCut("clipped", *cut, reason))
+    return surface, cuts
+
+
+def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip: float, radius: float | None = None,
+             tilt: bool = False):
+    """Return (surface, (centre, normal, radius, area, length removed)) after cutting the end whose
+    centre was `center`: by `plane`, or at the first clean position from `start` radii (of `radius`,
+    default the opening's) along `axis`."""
+    openings = find_openings(surface)
+    k = int(np.argmin([np.linalg.norm(o.center - center) for o in openings]))
+    o = openings[k]
+    others = np.concatenate([q.rim for j, q in enumerate(openings) if j != k] or [np.zeros(0, np.int64)])
+    label = f"the end at {_at(o.center)} (radius {o.radius:.3g})"
+    if plane is not None:
+        found = _cut(surface, plane[0], plane[1], o.rim, others, o.radius)
+        if found is None:
+            raise BadInputError(f"the clip plane through {_at(plane[0])} with normal {_at(plane[1])} does not cut "
+                                f"{label} cleanly (the whole rim beyond it, one round section); move it inward")
+    else:
+        found = _scan(surface, axis, radius or o.radius, o.rim, others, start, max_clip + start, label, tilt)
+    surface, rim, removed = found[:3]
+    return surface, (*rim_geometry(surface.points, rim), removed)
+
+
+def _plan(surface: Surface, openings: list[Opening], clip_length, clip_planes) -> dict:
+    """Return {opening index: (start in radii or None, explicit plane or None, reason)} of the ends to cut."""
+    plans = {}
+    for point, normal in clip_planes or ():
+        point, normal = np.asarray(point), np.asarray(normal) / np.linalg.norm(normal)
+        k = int(np.argmin([np.linalg.norm(o.center - point) for o in openings])) if openings else -1
+        if k < 0:
+            raise BadInputError("clip_planes given but the surface has no open end to cut")
+        if ((surface.points[openings[k].rim] - point) @ normal).mean() < 0:
+            normal = -normal
+        plans[k] = (None, (point, normal), "cut by the clip plane given")
+    for k, o in enumerate(openings):
+        if k in plans:
+            continue
+        if clip_length is not None:
+            plans[k] = (clip_length, None, f"cut {clip_length:g} radii in (clip_length)")
+            continue
+        stray = float(np.abs((surface.points[o.rim] - o.center) @ o.normal).max()) / o.radius
+        flips = int(flattening_flips(surface, [o]).sum())
+        if stray > STRAY or flips:
+            why = " and ".join(([f"the rim strays {stray:.2f} R from its plane"] if stray > STRAY else [])
+                               + ([f"flattening it would turn {flips} wall triangle(s) over"] if flips else []))
+            plans[k] = (0.0, None, f"not planar ({why}); cut by a plane normal to the vessel")
+    return plans
+
+
+def _axes(surface: Surface, openings: list[Opening], centerlines: CenterlinesOf | None) -> dict[int, np.ndarray]:
+    """Return {opening index: the provisional centerline from that end inward (points (k, 3))}."""
+    if centerlines is None:
+        raise BadInputError("cutting the ends needs the vessel axes: pass centerlines=compute_centerlines")
+    capped = fan_capped(surface, assign_caps(openings))
+    cl = centerlines(capped, assign_caps(openings))
+    axes = {}
+    for k, o in enumerate(openings):
+        ends = [(np.linalg.norm(cl.points[line[i]] - o.center), line if i == 0 else line[::-1])
+                for line in cl.lines for i in (0, -1)]
+        axes[k] = cl.points[min(ends, key=lambda e: e[0])[1]]
+    return axes
+
+
+def fan_capped(surface: Surface, openings: list[Opening]) -> Surface:
+    """Return the surface closed by one fan per opening from its centre (fan ids = cap ids): a provisional
+    closed surface for the centerlines of ends that cannot be capped flat."""
+    points, tris, ids = [surface.points], [surface.triangles], [surface.ids]
+    n = surface.n_points
+    for k, o in enumerate(openings):
+        points.append(o.center[None])
+        tris.append(np.stack([np.roll(o.rim, -1), o.rim, np.full(len(o.rim), n + k)], axis=1))
+        ids.append(np.full(len(o.rim), o.cap_id))
+    return Surface(np.vstack(points), np.vstack(tris), np.concatenate(ids))
+
+
+def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: float, limit: float, label: str,
+          tilt: bool = False):
+    """Return (surface, new rim, length removed) of the first clean cut from `start` radii along `axis` inward.
+
+    The first clean position is refined by REFINE bisections. With `tilt`, planes tilted by TILT_DEG
+    from the axis normal are tried too, and the cut that removes the least area is kept. Raise
+    BadInputError naming the end when every clean cut would remove more than `limit` radii.
+    """
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+    found = [f for f in (_first_clean(s, axis, arc, radius, seeds, others, start, limit, tilted)
+                         for tilted in (_tilts() if tilt else [None])) if f is not None]
+    if not found:
+        raise BadInputError(f"{label}: no clean planar cut within {limit:g} radii of the end (a cut there leaves "
+                            "several loops, a section of odd shape, or a wall that does not run along the vessel); "
+                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes")
+    return min(found, key=lambda f: f[3])[:3]
+
+
+def _tilts() -> list:
+    """Return the plane tilts tried at a rounded tip: (angle, azimuth) pairs, the untilted plane first."""
+    return [None] + [(np.radians(a), np.radians(b)) for a in TILT_DEG for b in range(0, 360, 45)]
+
+
+def _first_clean(s, axis, arc, radius, seeds, others, start, limit, tilt):
+    """Return the _cut result of the first clean position along the axis (bisected), or None within `limit`."""
+    def plane(t):
+        origin = _along(axis, arc, t)
+        normal = origin - _along(axis, arc, t + AXIS_CHORD * radius)
+        normal /= np.linalg.norm(normal)
+        if tilt is not None:
+            frame = plane_frame(normal)
+            normal = np.cos(tilt[0]) * normal + np.sin(tilt[0]) * (np.cos(tilt[1]) * frame[0] + np.sin(tilt[1]) * frame[1])
+        return origin, normal
+
+    t, last = start * radius, None
+    while t < arc[-1]:
+        origin, normal = plane(t)
+        if float(((s.points[seeds] - origin) @ normal).max()) > limit * radius:
+            return None
+        found = _cut(s, origin, normal, seeds, others, radius)
+        if found is not None:
+            if found[2] > limit * radius:
+                return None
+            if last is not None:
+                lo, hi = last, t
+                for _ in range(REFINE):
+                    mid = 0.5 * (lo + hi)
+                    trial = _cut(s, *plane(mid), seeds, others, radius)
+                    lo, hi, found = (lo, mid, trial) if trial is not None else (mid, hi, found)
+            return found
+        last, t = t, t + STEP * radius
+    return None
+
+
+def _along(axis: np.ndarray, arc: np.ndarray, t: float) -> np.ndarray:
+    """Return the point of the polyline at arc length t (clamped to its ends)."""
+    return np.array([np.interp(t, arc, axis[:, k]) for k in range(3)])
+
+
+def _cut(s: Surface, origin, normal, seeds, others, radius: float):
+    """Return (clipped surface, new rim, length removed, area removed) of the cut by the plane (origin, normal), or None
+    when the cut is not clean (module docstring, step 2)."""
+    d = (s.points - origin) @ normal
+    if not (d[seeds] > 0).all():
+        return None
+    beyond = d > 0
+    edges = unique_edges(s.triangles)[0]
+    e = edges[beyond[edges].all(axis=1)]
+    _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
+                                                  shape=(s.n_points, s.n_points)), directed=False)
+    piece = beyond & np.isin(label, label[seeds])
+    if len(others) and piece[others].any():
+        return None
+    clipped = clip_by_plane(s, origin, normal, region=piece)
+    tol = 1e-6 * radius
+    new = [rim for rim in boundary_loops(clipped.triangles)
+           if np.abs((clipped.points[rim] - origin) @ normal).max() < tol]
+    if len(new) != 1 or triangle_components(clipped.triangles)[0] != 1:
+        return None
+    rim = new[0]
+    center, rim_normal, r, _ = rim_geometry(clipped.points, rim)
+    dist = np.linalg.norm(clipped.points[rim] - center, axis=1)
+    if rim_normal @ normal < 0.99 or np.linalg.norm(center - origin) > CENTRED * r or dist.min() < ROUND * dist.max():
+        return None
+    if wall_inclination(clipped, center, normal, r) > TAPER:
+        return None
+    removed_area = triangle_areas(s.points, s.triangles).sum() - triangle_areas(clipped.points, clipped.triangles).sum()
+    return clipped, rim, float(d[piece].max()), float(removed_area)
+
+
+def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float) -> float:
+    """Return the area-weighted mean n·ν of the wall in the band BAND × radius deep behind the plane
+    (center, normal) within 2 radii of the centre: 0 where the wall runs along ν, > 0 where it closes."""
+    d = (s.points - center) @ normal
+    p = s.points[s.triangles].mean(axis=1)
+    dt = d[s.triangles]
+    band = (dt <= 1e-9 * radius).all(axis=1) & (dt >= -BAND * radius).all(axis=1) & \
+        (np.linalg.norm(p - center, axis=1) < 2.0 * radius)
+    n = triangle_normals(s.points, s.triangles[band])
+    total = np.linalg.norm(n, axis=1).sum()
+    return float((n @ normal).sum() / total) if total > 0 else 0.0
+
+
+def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
+    """Return (s with its ends open, one EndCut per end) for a closed surface (module docstring, step 1)."""
+    caps = flat_caps(s)
+    if caps:
+        keep = np.ones(s.n_triangles, dtype=bool)
+        for tris in caps:
+            keep[tris] = False
+        opened = _subset(s, keep)
+        cuts = []
+        for rim in boundary_loops(opened.triangles):
+            center, normal, radius, area = rim_geometry(opened.points, rim)
+            cuts.append(EndCut("cap removed", center, normal, radius, area, 0.0, "flat cap of a closed surface removed"))
+        return opened, cuts
+    return _cut_tips(s, max_clip, centerlines)
+
+
+def flat_caps(s: Surface) -> list[np.ndarray]:
+    """Return the triangle indices of each flat cap of a closed surface (module docstring, step 1)."""
+    tn = triangle_normals(s.points, s.triangles)
+    unit = tn / np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-300)
+    _, inverse, count = edge_valence(s.triangles)
+    half = np.where(count[inverse] == 2)[0]
+    half = half[np.argsort(inverse[half], kind="stable")]
+    ta, tb = half[0::2] // 3, half[1::2] // 3
+    flat = np.einsum("ij,ij->i", unit[ta], unit[tb]) > np.cos(np.radians(FLAT_DEG))
+    m = s.n_triangles
+    _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
+                                    directed=False)
+    size = np.bincount(label)
+    caps = []
+    for k in np.flatnonzero(size >= 4):  # patches of a few triangles are voxel facets, not caps
+        tris = np.flatnonzero(label == k)
+        loops = boundary_loops(s.triangles[tris])
+        if len(loops) != 1 or len(tris) > m // 2:
+            continue
+        rim = loops[0]
+        p = s.points[rim]
+        radius = float(np.linalg.norm(p - p.mean(axis=0), axis=1).mean())
+        if triangle_areas(s.points, s.triangles[tris]).sum() < FLAT_DISC * np.pi * radius**2:
+            continue
+        rest = np.ones(m, dtype=bool)
+        rest[tris] = False
+        if loop_is_end(Surface(s.points, s.triangles[rest]), rim[::-1]):
+            caps.append(tris)
+    return caps
+
+
+def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
+    """Return (s with each rounded tip cut off, one EndCut per tip); BadInputError when none is found."""
+    tips = rounded_tips(s)
+    if len(tips) < 2:
+        raise BadInputError("the surface is closed and no vessel end can be identified on it (no flat cap, "
+                            f"{len(tips)} rounded tip(s)); give the open lumen surface, or cut its ends with planes")
+    holes = np.zeros(s.n_points, dtype=bool)
+    holes[tips] = True
+    holed = _subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
+    openings = find_openings(holed)
+    axes = _axes(holed, openings, centerlines)
+    radii = _tip_radii(holed, openings, axes)
+    surface, cuts = holed, []
+    for k, o in enumerate(openings):
+        surface, cut = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], tilt=True)
+        cuts.append(EndCut("tip cut", *cut, "rounded end of a closed surface cut"))
+    total_area = triangle_areas(s.points, s.triangles).sum()
+    removed_area = total_area - triangle_areas(surface.points, surface.triangles).sum()
+    if removed_area > MAX_REMOVED_AREA * total_area:
+        raise BadInputError(f"the surface is closed and has no identifiable vessel ends: opening it at its "
+                            f"{len(tips)} tips would remove {100 * removed_area / total_area:.0f}% of it")
+    return surface, cuts
+
+
+def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
+    """Return the vessel radius near each provisional tip opening: the median distance from the axis
+    point 2 typical radii in to the wall."""
+    tree = cKDTree(s.points)
+    typical = _typical_radius(s)
+    out = []
+    for k in range(len(openings)):
+        axis = axes[k]
+        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+        out.append(float(tree.query(_along(axis, arc, 2.0 * typical))[0]))
+    return out
+
+
+def _typical_radius(s: Surface) -> float:
+    """Return r = 2V/A, the radius of a long tube with the surface's volume V and area A."""
+    return 2.0 * abs(signed_volume(s.points, s.triangles)) / triangle_areas(s.points, s.triangles).sum()
+
+
+def rounded_tips(s: Surface) -> np.ndarray:
+    """Return the vertex ids of the rounded tips of a closed surface: the local maxima of the geodesic
+    distance from its farthest point over a ball of one typical radius (2V/A)."""
+    edges = unique_edges(s.triangles)[0]
+    length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
+    start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
+    first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
+    f = dijkstra(graph, directed=False, indices=first)
+    tree = cKDTree(s.points)
+    near = tree.query_ball_point(s.points, _typical_radius(s), workers=-1)
+    top = np.array([f[i] >= f[n].max() for i, n in enumerate(near)])
+    tips = np.r_[first, np.flatnonzero(top)]
+    return np.unique(tips)
+
+
+def _at(p) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in np.asarray(p, dtype=float).ravel()) + ")"
