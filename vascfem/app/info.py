@@ -22,8 +22,9 @@ def describe_surface(path, scale: float = 1.0, inlet: int | None = None, options
 def describe_model(model: MeshModel) -> dict:
     """Return a JSON-ready summary of a loaded model: size, units guess, quality, defects and repairs,
     topology (components, Euler characteristic, genus), each boundary loop the check found (what is done
-    with it and why, its radius against the local vessel radius, the opening it became) and each opening
-    (role, centre, radius, normal, area)."""
+    with it and why, its radius against the local vessel radius, the opening it became), the ends the
+    ends stage opened or cut (the caps found on a closed surface) and each opening (role, centre, radius,
+    normal, area)."""
     surface, report = model.reference, model.check
     read = model.log[0].counts
     edges, _, _ = edge_valence(surface.triangles)
@@ -56,6 +57,8 @@ def describe_model(model: MeshModel) -> dict:
         "loops": [{"index": l.index, "action": l.action, "reason": l.reason, "unsure": l.unsure, "edges": l.edges,
                    "center": list(l.center), "radius": l.radius, "vessel_radius": l.vessel_radius, "ratio": l.ratio,
                    "wall_along": l.wall_along, "opening": _opening_of(l, model.openings)} for l in report.loops],
+        "ends": [{"kind": c.kind, "center": c.center.tolist(), "normal": c.normal.tolist(), "radius": float(c.radius),
+                  "cap_area": float(c.area), "length_removed": float(c.removed), "reason": c.reason} for c in model.ends],
         "openings": [{"index": k, "role": o.role, "cap_id": int(o.cap_id), "center": o.center.tolist(),
                       "radius": float(o.radius), "normal": o.normal.tolist(), "area": float(o.area),
                       "rim_points": int(len(o.rim))} for k, o in enumerate(model.openings)],
@@ -100,6 +103,11 @@ def format_description(summary: dict) -> str:
             lines.append(f"    [{l['index']}] {what}: {l['edges']} edges, radius {l['radius']:.4g} = {l['ratio']:.2g} × "
                          f"the local vessel radius {l['vessel_radius']:.4g}; {l['reason']}"
                          + (f" (kept as an opening; `--fill-hole {l['index']}` to close it)" if l["unsure"] else ""))
+    if summary["ends"]:
+        lines.append(f"  ends opened or cut: {len(summary['ends'])}")
+        for c in summary["ends"]:
+            lines.append(f"    - {c['kind']} at {vec(c['center'])}: {c['reason']}; cap radius {c['radius']:.4g}, "
+                         f"area {c['cap_area']:.4g}, length removed {c['length_removed']:.4g}")
     if not summary["openings"]:
         lines.append("  openings: no openings (a closed surface); `vascfem mesh` needs the open lumen surface")
     else:

@@ -320,6 +320,8 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float):
     piece = beyond & np.isin(label, label[seeds])
     if len(others) and piece[others].any():
         return None
+    if wall_inclination(s, origin, normal, radius) > TAPER:
+        return None  # the wall closes behind the plane (cheap test first: the band barely changes by the cut)
     clipped = clip_by_plane(s, origin, normal, region=piece)
     tol = 1e-6 * radius
     new = [rim for rim in boundary_loops(clipped.triangles)
