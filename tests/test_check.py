@@ -12,6 +12,7 @@ from vascfem.surface.check import (check_surface, closed_volume, guess_units,
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.model import Surface
+from vascfem.pipeline import MeshOptions
 from vascfem.surface.openings import find_openings
 from vascfem.surface.io import read_surface, write_surface
 from vascfem.geometry.topology import boundary_loops, edge_valence, signed_volume, triangle_components
@@ -136,7 +137,7 @@ def test_describe_real_surface_is_json(data_dir):
 
 @pytest.mark.slow
 def test_describe_closed_surface_says_no_openings(data_dir):
-    summary = describe_surface(data_dir / "abdominal_aorta_capped.stl")
+    summary = describe_surface(data_dir / "abdominal_aorta_capped.stl", options=MeshOptions(clip_ends="off"))
     assert summary["openings"] == [] and summary["closed"] and summary["genus"] == 0
     assert "no openings" in format_description(summary)
 

@@ -58,4 +58,4 @@ def test_demo_command_writes_its_files(tmp_path, capsys):
     assert np.count_nonzero(capped.ids == 1) == wall.n_triangles, "capped.vtp is T0 with its caps"
     assert (out / "remeshed.vtp").is_file() and (out / "example_vessel.msh").is_file()
     assert summary["mesh"]["tetra10"] > 0 and summary["mesh"]["wedge18"] > 0
-    assert [s["name"] for s in summary["stages"]][:3] == ["check", "openings", "cap"]
+    assert [s["name"] for s in summary["stages"]][:4] == ["check", "ends", "openings", "cap"]

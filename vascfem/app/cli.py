@@ -21,10 +21,9 @@ from vascfem.errors import MeshingError, VascfemError
 
 
 def run_info(args):
-    from vascfem.app.info import describe_model, format_description
-    from vascfem.pipeline import run_pipeline
+    from vascfem.app.info import describe_surface, format_description
 
-    summary = describe_model(run_pipeline(args.surface, options_from_args(args), until=args.until))
+    summary = describe_surface(args.surface, options=options_from_args(args))
     return summary, format_description(summary)
 
 

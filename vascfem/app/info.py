@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_areas
 from vascfem.model import MeshModel
 from vascfem.pipeline import MeshOptions, run_pipeline
@@ -13,10 +14,18 @@ from vascfem.pipeline import MeshOptions, run_pipeline
 def describe_surface(path, scale: float = 1.0, inlet: int | None = None, options: MeshOptions | None = None) -> dict:
     """Return a JSON-ready summary of the surface in `path` (see `describe_model`).
 
-    Raises BadInputError as the load stage does.
+    Raises BadInputError as the load stage does; when only the ends stage refuses the surface, the
+    summary describes it with its ends as they are and says why under "ends_problem".
     """
     options = options or MeshOptions.from_dict(dict(scale=scale, inlet=inlet))
-    return describe_model(run_pipeline(path, options, until="openings"))
+    try:
+        return describe_model(run_pipeline(path, options, until="openings"))
+    except BadInputError as err:
+        if options.clip_ends == "off":
+            raise
+        summary = describe_model(run_pipeline(path, options, until="openings", clip_ends="off"))
+        summary["ends_problem"] = str(err)  # the surface as it is, and why `vascfem mesh` would stop at its ends
+        return summary
 
 
 def describe_model(model: MeshModel) -> dict:
@@ -103,6 +112,8 @@ def format_description(summary: dict) -> str:
             lines.append(f"    [{l['index']}] {what}: {l['edges']} edges, radius {l['radius']:.4g} = {l['ratio']:.2g} × "
                          f"the local vessel radius {l['vessel_radius']:.4g}; {l['reason']}"
                          + (f" (kept as an opening; `--fill-hole {l['index']}` to close it)" if l["unsure"] else ""))
+    if summary.get("ends_problem"):
+        lines.append(f"  ends: {summary['ends_problem']}")
     if summary["ends"]:
         lines.append(f"  ends opened or cut: {len(summary['ends'])}")
         for c in summary["ends"]:
