@@ -6,7 +6,7 @@ every end a planar rim that `vascfem.surface.capping` closes cleanly; clean plan
 they are.
 
 1. A closed surface. Its flat caps (edge-connected patches whose triangles are coplanar to
-   FLAT_DEG, disc-like, bounded by one loop along which the wall turns away: `check.loop_is_end`)
+   FLAT_DEG, disc-like, bounded by one loop along which the wall turns away: `check.wall_runs_along`)
    are removed, so the openings are exactly where the caps were. A closed surface without flat
    caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
    r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
@@ -41,7 +41,7 @@ from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volu
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import flattening_flips, plane_frame
-from vascfem.surface.check import _subset, clip_by_plane, loop_is_end
+from vascfem.surface.check import _subset, clip_by_plane, wall_runs_along
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 
 STRAY = 0.15
@@ -394,7 +394,7 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
             continue
         rest = np.ones(m, dtype=bool)
         rest[tris] = False
-        if loop_is_end(Surface(s.points, s.triangles[rest]), rim[::-1]):
+        if wall_runs_along(Surface(s.points, s.triangles[rest]), rim[::-1]):
             caps.append(tris)
     return caps
 
