@@ -139,8 +139,8 @@ class StageRecord:
 class MeshModel:
     """The state of one vessel through the pipeline.
 
-    `reference` is T0 as read (scaled, merged, checked, optionally Loop-subdivided); no stage
-    modifies it. `capped` is T0 closed by flat caps; `surface` is the working surface T with entity
+    `reference` is T0 as prepared (read, scaled, merged, checked, its ends opened or cut, optionally
+    Loop-subdivided, flow extensions grown); no stage after that modifies it. `capped` is T0 closed by flat caps; `surface` is the working surface T with entity
     ids (wall 1, caps 2, ...), remeshed by the remeshing stage. Later stages fill `centerlines`,
     `sizing` (target edge length per point of `capped`) and `volume`; each stage's record of what it
     found or made (`check`, `remesh_stats`) is kept beside its result.
@@ -163,6 +163,8 @@ class MeshModel:
     """`vascfem.remesh.driver.RemeshStats` of the remeshed surface."""
     ends: list = field(default_factory=list)
     """`vascfem.surface.ends.EndCut` per vessel end the ends stage opened or cut."""
+    extensions: list = field(default_factory=list)
+    """`vascfem.surface.extensions.Extension` per vessel end given a flow extension."""
     source: str | None = None
     scale: float = 1.0
     warnings: list[str] = field(default_factory=list)

@@ -31,6 +31,7 @@ from vascfem.remesh import driver as remesher
 from vascfem.sizing import fields as sizing_fields
 from vascfem.surface import check as surface_check
 from vascfem.surface import ends as surface_ends
+from vascfem.surface import extensions as surface_extensions
 from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
 from vascfem.surface import subdivision
@@ -46,6 +47,7 @@ OUTPUT = ParamGroup("output", "Output", (
 
 GROUPS: tuple[ParamGroup, ...] = (
     surface_io.PARAMS, surface_check.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, surface_ends.PARAMS,
+    surface_extensions.PARAMS,
     centerline_io.PARAMS, sizing_fields.PARAMS,
     boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
@@ -152,6 +154,22 @@ def find_openings(model: MeshModel, options: MeshOptions) -> None:
         counts.update(openings=len(model.openings))
 
 
+def extend(model: MeshModel, options: MeshOptions) -> None:
+    """Replace T0 by T0 with a flow extension grown at each end asked for, and model.openings by its
+    openings (the caps moved to the new ends, same ids and names; model.extensions)."""
+    from vascfem.centerlines.compute import compute_centerlines
+
+    params = options.of(surface_extensions.PARAMS)
+    with model.stage("extensions", **params) as counts:
+        surface, model.openings, model.extensions = surface_extensions.extend_ends(
+            model.reference, model.openings, **params, centerlines=compute_centerlines)
+        for e in model.extensions:
+            model.warn(f"{model.source}: {e.describe()}")
+        counts.update(extended=len(model.extensions), lengths=[round(e.length, 4) for e in model.extensions],
+                      points=surface.n_points, triangles=surface.n_triangles)
+    model.reference = model.surface = surface
+
+
 def cap(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.capped (= model.surface): T0 closed by one flat cap per opening."""
     from vascfem.surface.capping import cap_openings
@@ -211,11 +229,9 @@ def _refine_reference(model: MeshModel, levels: int) -> None:
     """Loop-subdivide T0 and its capped version in place of the originals (same openings and ids)."""
     from vascfem.surface.capping import cap_openings
 
-    inlet_center = next(o.center for o in model.openings if o.role == "inlet")
     model.reference = _subdivided(model, model.reference, levels)
-    openings = surface_openings.find_openings(model.reference)
-    inlet = int(np.argmin([np.linalg.norm(o.center - inlet_center) for o in openings]))
-    model.openings = surface_openings.assign_caps(openings, inlet=inlet)
+    model.openings = surface_openings.carry_caps(surface_openings.find_openings(model.reference),
+                                                 [o.center for o in model.openings], model.openings)
     model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
 
 
@@ -264,6 +280,8 @@ STAGES: tuple[Stage, ...] = (
     Stage("ends", open_ends, (surface_ends.PARAMS,), runs=lambda o: o.clip_ends != "off"),
     Stage("subdivide", subdivide, (subdivision.PARAMS,), runs=lambda o: bool(o.subdivide)),
     Stage("openings", find_openings, (surface_openings.PARAMS,)),
+    Stage("extensions", extend, (surface_extensions.PARAMS,),
+          runs=lambda o: bool(o.flow_extension_inlet or o.flow_extension_outlet)),
     Stage("cap", cap, ()),
     Stage("centerlines", add_centerlines, (centerline_io.PARAMS,),
           runs=lambda o: o.sizing != "constant" or o.centerlines is not None),

@@ -102,3 +102,15 @@ def assign_caps(openings: list[Opening], inlet: int | None = None) -> list[Openi
             out.append(replace(o, cap_id=next_id, role="outlet"))
             next_id += 1
     return out
+
+
+def carry_caps(openings: list[Opening], centers, old: list[Opening]) -> list[Opening]:
+    """Return, per opening of `old` (in its order), the opening of `openings` whose centre is nearest
+    to centers[k], with old[k]'s cap id and role: the caps keep their ids and names when the ends move."""
+    if len(openings) != len(old):
+        raise BadInputError(f"the surface has {len(openings)} openings where {len(old)} were expected")
+    now = np.array([o.center for o in openings])
+    nearest = [int(np.argmin(np.linalg.norm(now - c, axis=1))) for c in centers]
+    if len(set(nearest)) != len(old):
+        raise BadInputError("two moved ends are nearest to the same opening; the openings cannot be matched")
+    return [replace(openings[j], cap_id=o.cap_id, role=o.role) for j, o in zip(nearest, old)]
