@@ -1,0 +1,215 @@
+"""Flow extensions: a tube grown out of each end, its section turning into a circle, the caps moved to its end.
+
+The carotid (scale 1000) is extended by 5 R at every end; a hooked tube whose outlet faces its own
+inlet segment 3.5 R away is the extension that would run into the vessel.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from test_pipeline import gmsh_check
+from vascfem.app.cli import main
+from vascfem.errors import BadInputError
+from vascfem.geometry.intersections import self_intersections
+from vascfem.geometry.topology import boundary_loops
+from vascfem.model import Surface
+from vascfem.pipeline import run_pipeline
+from vascfem.surface import extensions
+from vascfem.surface import io as surface_io
+from vascfem.surface.capping import plane_frame
+
+F = 5.0
+FAST = dict(rel=0.5, boundary_layer=1, order=1)
+
+
+@pytest.fixture(scope="module")
+def carotid_path(data_dir):
+    return data_dir / "carotid_bifurcation.stl"
+
+
+@pytest.fixture(scope="module")
+def plain(carotid_path):
+    return run_pipeline(carotid_path, until="openings", scale=1000)
+
+
+@pytest.fixture(scope="module")
+def extended(carotid_path):
+    return run_pipeline(carotid_path, until="volume", scale=1000, flow_extension_inlet=F, flow_extension_outlet=F,
+                        **FAST)
+
+
+def test_new_caps_lie_F_radii_out_along_the_old_normals_with_the_old_ids_and_names(plain, extended):
+    assert [(o.cap_id, o.name) for o in extended.openings] == [(o.cap_id, o.name) for o in plain.openings]
+    assert extended.facet_names == plain.facet_names
+    for old, new in zip(plain.openings, extended.openings):
+        offset = new.center - old.center
+        axial = offset @ old.normal
+        assert axial == pytest.approx(F * old.radius, rel=0.05), old.name
+        assert np.linalg.norm(offset - axial * old.normal) < 0.05 * F * old.radius, old.name
+        assert new.normal @ old.normal > 0.999
+    assert len(extended.warnings) - len(plain.warnings) == len(plain.openings)
+    for o in plain.openings:  # each extension named in a warning: end, length, radius
+        assert any(f"flow extension at the {o.name} " in w and f"radius {o.radius:.4g} mm" in w
+                   and f"{F * o.radius:.4g} mm" in w for w in extended.warnings)
+
+
+def test_new_caps_of_the_remeshed_surface_are_circles(plain, extended):
+    surface = extended.surface
+    for old, new in zip(plain.openings, extended.openings):
+        loops = boundary_loops(surface.triangles[surface.ids == new.cap_id])
+        assert len(loops) == 1
+        r = np.linalg.norm(surface.points[loops[0]] - new.center, axis=1)
+        assert np.ptp(r) / r.mean() <= 0.02, new.name
+        assert r.mean() == pytest.approx(old.radius, rel=0.02)
+
+
+def test_no_self_intersection(extended):
+    assert len(self_intersections(extended.reference)) == 0
+    assert len(self_intersections(extended.capped)) == 0
+    assert len(self_intersections(extended.surface)) == 0
+
+
+def test_centerlines_reach_the_new_caps(plain, extended):
+    cl = extended.centerlines
+    ends = np.array([cl.points[line[i]] for line in cl.lines for i in (0, -1)])
+    for old, new in zip(plain.openings, extended.openings):
+        assert np.linalg.norm(ends - new.center, axis=1).min() < 0.05 * old.radius, new.name
+        beyond = (cl.points - old.center) @ old.normal
+        near_axis = np.linalg.norm(cl.points - old.center - np.outer(beyond, old.normal), axis=1) < old.radius
+        assert np.count_nonzero(near_axis & (beyond > 0.5 * old.radius)) >= 10  # sampled along the extension
+
+
+def test_sizing_on_the_extension_equals_the_ends(plain, extended):
+    capped, rel = extended.capped, FAST["rel"]
+    wall = np.unique(capped.triangles[capped.ids == 1])
+    for o in plain.openings:
+        x = capped.points[wall] - o.center
+        s = x @ o.normal
+        near = np.linalg.norm(x - np.outer(s, o.normal), axis=1) < 1.5 * o.radius
+        on_extension = np.median(extended.sizing[wall][near & (s > 2 * o.radius) & (s < (F - 0.5) * o.radius)])
+        at_end = np.median(extended.sizing[wall][near & (s > -o.radius) & (s < 0)])
+        assert on_extension == pytest.approx(at_end, rel=0.05), o.name
+        assert on_extension == pytest.approx(rel * o.radius, rel=0.05), o.name
+
+
+def test_the_extension_leaves_the_rim_along_the_wall(plain):
+    surface, o = plain.reference, plain.openings[0]
+    points, triangles, _ = extensions.extension_tube(surface, o, o.normal, F * o.radius)
+    m = len(o.rim)
+    first = points[:m] - surface.points[o.rim]
+    wall = surface.points[o.rim] - extensions._inward_neighbours(surface, o.rim)
+    u = np.cross(o.normal, np.cross(surface.points[o.rim] - o.center, o.normal))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    wall = (wall @ o.normal)[:, None] * o.normal + (wall * u).sum(axis=1)[:, None] * u  # in the plane (n, u)
+    cos = (first * wall).sum(axis=1) / np.linalg.norm(first, axis=1) / np.linalg.norm(wall, axis=1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 15
+    last = points[-m:] - (o.center + F * o.radius * o.normal)
+    assert np.abs(last @ o.normal).max() < 1e-9 * o.radius
+    assert np.linalg.norm(last, axis=1) == pytest.approx(o.radius, rel=1e-9)
+    grown = Surface(np.vstack([surface.points, points]), np.vstack([surface.triangles, triangles]))
+    assert len(boundary_loops(grown.triangles)) == len(plain.openings)
+
+
+def test_preserve_shape_keeps_the_ends_section(plain):
+    surface, o = plain.reference, plain.openings[1]
+    points, _, _ = extensions.extension_tube(surface, o, o.normal, F * o.radius, shape="preserve")
+    rim = surface.points[o.rim] - o.center
+    section = rim - np.outer(rim @ o.normal, o.normal)
+    last = points[-len(o.rim):] - o.center
+    np.testing.assert_allclose(last - np.outer(last @ o.normal, o.normal), section, atol=1e-9 * o.radius)
+    assert np.abs(np.linalg.norm(section, axis=1) - o.radius).max() > 1e-3 * o.radius  # not the circle
+
+
+def test_centerline_direction_is_followed(carotid_path, plain):
+    model = run_pipeline(carotid_path, until="extensions", scale=1000, flow_extension_outlet=2.0,
+                         flow_extension_direction="centerline")
+    assert [e.name for e in model.extensions] == [o.name for o in plain.openings if o.role == "outlet"]
+    angles = []
+    for e in model.extensions:
+        new = next(o for o in model.openings if o.cap_id == e.cap_id)
+        np.testing.assert_allclose(new.center, e.center + 2.0 * e.radius * e.direction, atol=1e-3 * e.radius)
+        assert new.normal @ e.direction > 0.9999
+        old = next(o for o in plain.openings if o.cap_id == e.cap_id)
+        angles.append(np.degrees(np.arccos(np.clip(e.direction @ old.normal, -1, 1))))
+    assert max(angles) > 0.5  # the centerline direction is not the normal
+    assert len(self_intersections(model.reference)) == 0
+
+
+def test_no_extension_by_default_leaves_the_surface_alone(carotid_path, plain):
+    model = run_pipeline(carotid_path, until="cap", scale=1000)
+    assert "extensions" not in [r.name for r in model.log]
+    surface, openings, made = extensions.extend_ends(plain.reference, plain.openings)
+    assert surface is plain.reference and openings is plain.openings and made == []
+
+
+def hooked_tube(radius=1.0, n_theta=24, step=0.2) -> Surface:
+    """Return an open tube of `radius` along a planar hook: +x from (0, 0), a half turn up to y = 8, back
+    along −x, a quarter turn down; its end at (3, 4.5) faces the first segment's wall (y = 1) 3.5 R away."""
+    def arc(center, r, a0, a1):
+        a = np.linspace(np.radians(a0), np.radians(a1), max(int(abs(np.radians(a1 - a0)) * r / step), 2))
+        return np.c_[center[0] + r * np.cos(a), center[1] + r * np.sin(a)]
+
+    def line(p, q):
+        t = np.linspace(0, 1, max(int(np.linalg.norm(np.subtract(q, p)) / step), 2))[:, None]
+        return (1 - t) * np.asarray(p, float) + t * np.asarray(q, float)
+
+    parts = [line((0, 0), (12, 0)), arc((12, 4), 4, -90, 90), line((12, 8), (6, 8)), arc((6, 5), 3, 90, 180),
+             line((3, 5), (3, 4.5))]
+    path = np.vstack([parts[0]] + [p[1:] for p in parts[1:]])
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.c_[-tangent[:, 1], tangent[:, 0]]
+    phi = 2 * np.pi * np.arange(n_theta) / n_theta
+    xy = path[:, None, :] + radius * np.cos(phi)[None, :, None] * normal[:, None, :]
+    points = np.concatenate([xy, radius * np.broadcast_to(np.sin(phi), xy.shape[:2])[..., None]], axis=2).reshape(-1, 3)
+    ids = np.arange(len(points)).reshape(len(path), n_theta)
+    a, b = ids[:-1], ids[1:]
+    an, bn = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
+    triangles = np.concatenate([np.stack([a, an, b], -1), np.stack([an, bn, b], -1)], axis=1).reshape(-1, 3)
+    return Surface(points, triangles)
+
+
+@pytest.fixture(scope="module")
+def hook(tmp_path_factory):
+    path = tmp_path_factory.mktemp("hook") / "hook.stl"
+    surface_io.write_surface(path, hooked_tube())
+    return path
+
+
+def test_an_extension_that_runs_into_the_vessel_is_shortened_with_a_warning(hook):
+    model = run_pipeline(hook, until="extensions", flow_extension_inlet=4.0, flow_extension_outlet=4.0)
+    short = [e for e in model.extensions if e.length < e.asked]
+    assert len(short) == 1 and len(model.extensions) == 2
+    e = short[0]
+    assert e.center[1] == pytest.approx(4.5, abs=0.05)  # the end that faces the vessel
+    assert 2.0 * e.radius <= e.length <= 3.0 * e.radius  # about 1 R before the wall 3.5 R out
+    assert any("shortened" in w and "flow extension" in w for w in model.warnings)
+    assert len(self_intersections(model.reference)) == 0
+
+
+def test_an_extension_that_would_hit_the_vessel_early_is_refused_naming_the_end(hook, tmp_path, capsys):
+    out = tmp_path / "hook.msh"
+    code = main(["mesh", str(hook), "-o", str(out), "--flow-extension-outlet", "8", "--flow-extension-inlet", "8",
+                 "--boundary-layer", "1", "--order", "1"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    assert "flow extension" in err and "runs into the vessel" in err and "Traceback" not in err
+    assert "(3, 4.5" in err or "centre (3" in err
+    with pytest.raises(BadInputError, match="runs into the vessel"):
+        run_pipeline(hook, until="extensions", flow_extension_outlet=8.0, flow_extension_inlet=8.0)
+
+
+@pytest.mark.slow
+def test_extended_carotid_with_defaults_is_a_valid_msh(carotid_path, tmp_path, capsys):
+    msh = tmp_path / "extended.msh"
+    code = main(["mesh", str(carotid_path), "--scale", "1000", "--flow-extension-inlet", str(F),
+                 "--flow-extension-outlet", str(F), "-o", str(msh), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["verification"]["passed"]
+    stats, names = gmsh_check(msh)
+    assert set(stats) == {"Tetrahedron 10", "Prism 18"}
+    assert all(min_det > 0 for _, min_det in stats.values()), stats
+    assert names == {"wall", "inlet", "outlet_1", "outlet_2", "core", "boundary_layer"}
