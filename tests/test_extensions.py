@@ -18,7 +18,6 @@ from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
-from vascfem.surface.capping import plane_frame
 
 F = 5.0
 FAST = dict(rel=0.5, boundary_layer=1, order=1)
@@ -122,18 +121,23 @@ def test_preserve_shape_keeps_the_ends_section(plain):
     assert np.abs(np.linalg.norm(section, axis=1) - o.radius).max() > 1e-3 * o.radius  # not the circle
 
 
-def test_centerline_direction_is_followed(carotid_path, plain):
-    model = run_pipeline(carotid_path, until="extensions", scale=1000, flow_extension_outlet=2.0,
+def test_centerline_direction_is_followed(tmp_path):
+    path = tmp_path / "oblique.stl"
+    tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)])
+    x, y = tube.points[:, 0], tube.points[:, 1]
+    tube.points[:, 0] += 0.3 * y * np.clip((x - 8) / 2, 0, 1)  # the end at x = 10 cut 17° oblique
+    surface_io.write_surface(path, tube)
+    model = run_pipeline(path, until="extensions", flow_extension_inlet=2.0, flow_extension_outlet=2.0,
                          flow_extension_direction="centerline")
-    assert [e.name for e in model.extensions] == [o.name for o in plain.openings if o.role == "outlet"]
-    angles = []
-    for e in model.extensions:
-        new = next(o for o in model.openings if o.cap_id == e.cap_id)
-        np.testing.assert_allclose(new.center, e.center + 2.0 * e.radius * e.direction, atol=1e-3 * e.radius)
-        assert new.normal @ e.direction > 0.9999
-        old = next(o for o in plain.openings if o.cap_id == e.cap_id)
-        angles.append(np.degrees(np.arccos(np.clip(e.direction @ old.normal, -1, 1))))
-    assert max(angles) > 0.5  # the centerline direction is not the normal
+    e = next(e for e in model.extensions if e.center[0] > 5)
+    old_normal = next(o.normal for o in run_pipeline(path, until="openings").openings if o.center[0] > 5)
+    assert np.degrees(np.arccos(old_normal[0])) > 10
+    assert np.degrees(np.arccos(e.direction[0])) < 3  # along the vessel, not along the end's normal
+    new = next(o for o in model.openings if o.cap_id == e.cap_id)
+    np.testing.assert_allclose(new.center, e.center + 2.0 * e.radius * e.direction, atol=1e-3 * e.radius)
+    assert new.normal @ e.direction > 0.9999
+    r = np.linalg.norm(model.reference.points[new.rim] - new.center, axis=1)
+    assert np.ptp(r) / r.mean() < 0.02
     assert len(self_intersections(model.reference)) == 0
 
 
@@ -144,20 +148,9 @@ def test_no_extension_by_default_leaves_the_surface_alone(carotid_path, plain):
     assert surface is plain.reference and openings is plain.openings and made == []
 
 
-def hooked_tube(radius=1.0, n_theta=24, step=0.2) -> Surface:
-    """Return an open tube of `radius` along a planar hook: +x from (0, 0), a half turn up to y = 8, back
-    along −x, a quarter turn down; its end at (3, 4.5) faces the first segment's wall (y = 1) 3.5 R away."""
-    def arc(center, r, a0, a1):
-        a = np.linspace(np.radians(a0), np.radians(a1), max(int(abs(np.radians(a1 - a0)) * r / step), 2))
-        return np.c_[center[0] + r * np.cos(a), center[1] + r * np.sin(a)]
-
-    def line(p, q):
-        t = np.linspace(0, 1, max(int(np.linalg.norm(np.subtract(q, p)) / step), 2))[:, None]
-        return (1 - t) * np.asarray(p, float) + t * np.asarray(q, float)
-
-    parts = [line((0, 0), (12, 0)), arc((12, 4), 4, -90, 90), line((12, 8), (6, 8)), arc((6, 5), 3, 90, 180),
-             line((3, 5), (3, 4.5))]
-    path = np.vstack([parts[0]] + [p[1:] for p in parts[1:]])
+def tube_along(path, radius=1.0, n_theta=24) -> Surface:
+    """Return the open tube of `radius` along a planar path (points (k, 2) in the xy plane)."""
+    path = np.asarray(path, dtype=float)
     tangent = np.gradient(path, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     normal = np.c_[-tangent[:, 1], tangent[:, 0]]
@@ -169,6 +162,22 @@ def hooked_tube(radius=1.0, n_theta=24, step=0.2) -> Surface:
     an, bn = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
     triangles = np.concatenate([np.stack([a, an, b], -1), np.stack([an, bn, b], -1)], axis=1).reshape(-1, 3)
     return Surface(points, triangles)
+
+
+def hooked_tube(step=0.2) -> Surface:
+    """Return an open tube of radius 1 along a planar hook: +x from (0, 0), a half turn up to y = 8, back
+    along −x, a quarter turn down; its end at (3, 4.5) faces the first segment's wall (y = 1) 3.5 R away."""
+    def arc(center, r, a0, a1):
+        a = np.linspace(np.radians(a0), np.radians(a1), max(int(abs(np.radians(a1 - a0)) * r / step), 2))
+        return np.c_[center[0] + r * np.cos(a), center[1] + r * np.sin(a)]
+
+    def line(p, q):
+        t = np.linspace(0, 1, max(int(np.linalg.norm(np.subtract(q, p)) / step), 2))[:, None]
+        return (1 - t) * np.asarray(p, float) + t * np.asarray(q, float)
+
+    parts = [line((0, 0), (12, 0)), arc((12, 4), 4, -90, 90), line((12, 8), (6, 8)), arc((6, 5), 3, 90, 180),
+             line((3, 5), (3, 4.5))]
+    return tube_along(np.vstack([parts[0]] + [p[1:] for p in parts[1:]]))
 
 
 @pytest.fixture(scope="module")
