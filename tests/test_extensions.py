@@ -5,6 +5,7 @@ inlet segment 3.5 R away is the extension that would run into the vessel.
 """
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
+from vascfem.surface.openings import carry_caps
 
 F = 5.0
 FAST = dict(rel=0.5, boundary_layer=1, order=1)
@@ -222,3 +224,13 @@ def test_extended_carotid_with_defaults_is_a_valid_msh(carotid_path, tmp_path, c
     assert set(stats) == {"Tetrahedron 10", "Prism 18"}
     assert all(min_det > 0 for _, min_det in stats.values()), stats
     assert names == {"wall", "inlet", "outlet_1", "outlet_2", "core", "boundary_layer"}
+
+
+def test_carry_caps_keeps_ids_and_roles_whatever_the_order(plain):
+    openings = plain.openings
+    moved = [replace(o, center=o.center + 3 * o.radius * o.normal, cap_id=0, role="outlet") for o in openings[::-1]]
+    kept = carry_caps(moved, [o.center + 3 * o.radius * o.normal for o in openings], openings)
+    assert [(o.cap_id, o.role) for o in kept] == [(o.cap_id, o.role) for o in openings]
+    np.testing.assert_allclose([o.center for o in kept], [m.center for m in moved[::-1]])
+    with pytest.raises(BadInputError, match="openings"):
+        carry_caps(moved[:2], [o.center for o in openings], openings)
