@@ -20,7 +20,8 @@ JITTER, so that no four are cocircular) and are joined quad by quad into two tri
 remesher makes the final triangles); the last ring, exact, is the new open end: the cap moves there.
 
 An extension that crosses the vessel or an earlier extension (`vascfem.geometry.intersections`) is
-shortened to CLEARANCE·R before its first crossing, with a warning; when that leaves less than
+shortened to CLEARANCE·R before the far ring of its first crossing triangle (and tested again), with
+a warning; when that leaves less than
 MIN_KEPT of the length asked for, it is refused (BadInputError naming the end).
 """
 
