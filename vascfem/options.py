@@ -40,6 +40,9 @@ class Param:
     multiple: bool = False
     """The value is a tuple of values of `type` (a flag given repeatedly, a list in TOML); the default
     must be a tuple, and the range applies to each item."""
+    nargs: int | None = None
+    """Each value is a tuple of this many values of `type` (one flag takes them all: --refine X Y Z R F);
+    the range applies to each number, further rules are the stage's."""
 
     @property
     def flag(self) -> str:
@@ -48,10 +51,11 @@ class Param:
 
     @property
     def annotation(self):
-        """The type of the value: `type`, `type | None` when None is allowed, `tuple[type, ...]` when multiple."""
+        """The type of the value: `type`, `type | None` when None is allowed, tuples for nargs and multiple."""
+        item = tuple[(self.type,) * self.nargs] if self.nargs else self.type
         if self.multiple:
-            return tuple[self.type, ...]
-        return self.type if self.default is not None else self.type | None
+            return tuple[item, ...]
+        return item if self.default is not None else item | None
 
     def range_text(self) -> str:
         """Return the valid values in words: '> 0', 'in [0, 4]', 'one of a, b'."""
@@ -71,6 +75,8 @@ class Param:
             return self.none or "none"
         if self.multiple:
             return ", ".join(map(str, self.default))
+        if self.nargs:
+            return str(self.default)
         if self.type is bool:
             return "on" if self.default else "off"
         return str(self.default)
@@ -85,6 +91,10 @@ class Param:
         if self.multiple:
             items = value if isinstance(value, (list, tuple)) else [value]
             return tuple(replace(self, multiple=False, none="").checked(v) for v in items)
+        if self.nargs:
+            if not isinstance(value, (list, tuple)) or len(value) != self.nargs:
+                raise self._error(value, f"takes {self.nargs} values ({self.metavar or 'X ' * self.nargs})".rstrip())
+            return tuple(replace(self, nargs=None, none="").checked(v) for v in value)
         rule = self.range_text() or f"a {self.type.__name__}"
         try:
             value = self._convert(value)

@@ -34,7 +34,7 @@ from vascfem.surface import ends as surface_ends
 from vascfem.surface import extensions as surface_extensions
 from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
-from vascfem.surface import subdivision
+from vascfem.surface import smoothing, subdivision
 from vascfem.volume import boundary_layer, build, tetgen
 
 OUTPUT = ParamGroup("output", "Output", (
@@ -46,9 +46,8 @@ OUTPUT = ParamGroup("output", "Output", (
 """How `vascfem mesh` writes its result (read by the application, not by a meshing stage)."""
 
 GROUPS: tuple[ParamGroup, ...] = (
-    surface_io.PARAMS, surface_check.PARAMS, surface_openings.PARAMS, subdivision.PARAMS, surface_ends.PARAMS,
-    surface_extensions.PARAMS,
-    centerline_io.PARAMS, sizing_fields.PARAMS,
+    surface_io.PARAMS, surface_check.PARAMS, surface_ends.PARAMS, subdivision.PARAMS, smoothing.PARAMS,
+    surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
     boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
@@ -144,6 +143,21 @@ def open_ends(model: MeshModel, options: MeshOptions) -> None:
             model.warn(f"{model.source}: {cut.describe()}")
         counts.update(ends_changed=len(model.ends), removed=[round(c.removed, 4) for c in model.ends])
     model.reference = model.surface = surface
+
+
+def smooth(model: MeshModel, options: MeshOptions) -> None:
+    """Replace T0 by its smoothed version (options.smooth), the open ends fixed; warn with the largest
+    displacement and the volume change."""
+    params = options.of(smoothing.PARAMS)
+    with model.stage("smooth", **params) as counts:
+        model.reference, result = smoothing.smooth_surface(model.reference, **params)
+        model.surface = model.reference
+        counts.update(max_displacement=result.max_displacement, max_deviation=result.max_deviation,
+                      volume_change=result.volume_change)
+    model.warn(f"smoothed T0 ({options.smooth}, {options.smooth_iterations} iterations, open ends fixed): largest "
+               f"displacement {result.max_displacement:.3g} ({result.max_displacement / result.mean_edge:.2f} × the "
+               f"mean edge) at {np.round(result.where, 4).tolist()}, largest distance from the surface before "
+               f"{result.max_deviation:.3g}, volume change {100 * result.volume_change:+.2g}%")
 
 
 def find_openings(model: MeshModel, options: MeshOptions) -> None:
@@ -279,6 +293,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("load", None, (surface_io.PARAMS, surface_check.PARAMS)),
     Stage("ends", open_ends, (surface_ends.PARAMS,), runs=lambda o: o.clip_ends != "off"),
     Stage("subdivide", subdivide, (subdivision.PARAMS,), runs=lambda o: bool(o.subdivide)),
+    Stage("smooth", smooth, (smoothing.PARAMS,), runs=lambda o: o.smooth != "none"),
     Stage("openings", find_openings, (surface_openings.PARAMS,)),
     Stage("extensions", extend, (surface_extensions.PARAMS,),
           runs=lambda o: bool(o.flow_extension_inlet or o.flow_extension_outlet)),

@@ -24,10 +24,11 @@ def add_param_flags(p: argparse.ArgumentParser, groups) -> None:
             if param.type is bool:
                 section.add_argument(param.flag, dest=param.name, action="store_true", default=None, help=help_text)
             else:
+                metavar = param.metavar or (None if param.choices else "N" if param.type is int else "X")
                 section.add_argument(param.flag, dest=param.name, type=str if param.path else param.type,
-                                     action="append" if param.multiple else "store",
+                                     action="append" if param.multiple else "store", nargs=param.nargs,
                                      default=None, choices=param.choices or None,
-                                     metavar=param.metavar or (None if param.choices else "N" if param.type is int else "X"),
+                                     metavar=tuple(metavar.split()) if param.nargs and metavar else metavar,
                                      help=help_text)
 
 

@@ -80,6 +80,23 @@ def vertex_valence(triangles: np.ndarray, n_points: int) -> np.ndarray:
     return np.bincount(edges.ravel(), minlength=n_points)
 
 
+def umbrella_operator(triangles: np.ndarray, n_points: int, free: np.ndarray) -> sp.csr_matrix:
+    """Return U = W − I on the `free` rows (zero rows elsewhere), W the mean over each vertex's edge neighbours."""
+    edges, _ = unique_edges(triangles)
+    rows, cols = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    keep = free[rows]
+    rows, cols = rows[keep], cols[keep]
+    degree = np.bincount(rows, minlength=n_points).astype(np.float64)
+    W = sp.csr_matrix((1.0 / degree[rows], (rows, cols)), shape=(n_points, n_points))
+    return (W - sp.diags(np.where(degree > 0, 1.0, 0.0))).tocsr()
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the area-weighted vertex normals n_i = Σ of the triangle normals at i (|n_i| = 2 × their area)."""
+    n = np.repeat(triangle_normals(points, triangles), 3, axis=0)
+    return np.stack([np.bincount(triangles.ravel(), n[:, k], minlength=len(points)) for k in range(3)], axis=1)
+
+
 def triangle_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Return the area-weighted normals (m, 3): n = (x1 - x0) × (x2 - x0), |n| = 2A."""
     p = points[triangles]
