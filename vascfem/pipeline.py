@@ -29,6 +29,7 @@ from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
 from vascfem.sizing import fields as sizing_fields
+from vascfem.sizing import regions
 from vascfem.surface import check as surface_check
 from vascfem.surface import ends as surface_ends
 from vascfem.surface import extensions as surface_extensions
@@ -47,7 +48,7 @@ OUTPUT = ParamGroup("output", "Output", (
 
 GROUPS: tuple[ParamGroup, ...] = (
     surface_io.PARAMS, surface_check.PARAMS, surface_ends.PARAMS, subdivision.PARAMS, smoothing.PARAMS,
-    surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS,
+    surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS, regions.PARAMS,
     boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
@@ -87,6 +88,7 @@ class _OptionsMethods:
         for name, value in self.as_dict().items():
             setattr(self, name, PARAMS[name].checked(value))
         sizing_fields.check_combination(self.sizing, self.edge_length, self.min_edge, self.max_edge)
+        regions.check_regions(self.refine)
         return self
 
     def as_dict(self) -> dict:
@@ -234,8 +236,13 @@ def add_sizing(model: MeshModel, options: MeshOptions) -> None:
 
 def _size(model: MeshModel, options: MeshOptions) -> None:
     params = options.of(sizing_fields.PARAMS)
-    with model.stage("sizing", **params) as counts:
-        model.sizing = sizing_fields.edge_length_field(model.capped, model.openings, model.centerlines, **params)
+    with model.stage("sizing", **params, refine=options.refine) as counts:
+        field = sizing_fields.edge_length_field(model.capped, model.openings, model.centerlines, **params)
+        model.sizing = regions.refined_field(model.capped, field, options.refine, options.gradation)
+        counts.update(refined=int((model.sizing < field).sum()))
+        for k in regions.regions_missing(model.capped, options.refine):
+            model.warn(f"--refine region {k} {list(options.refine[k - 1])} contains no point of the surface; "
+                       "it changes nothing (check its centre and radius, in mm after --scale)")
         counts.update(min=float(model.sizing.min()), median=float(np.median(model.sizing)), max=float(model.sizing.max()))
 
 
@@ -300,7 +307,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("cap", cap, ()),
     Stage("centerlines", add_centerlines, (centerline_io.PARAMS,),
           runs=lambda o: o.sizing != "constant" or o.centerlines is not None),
-    Stage("sizing", add_sizing, (sizing_fields.PARAMS,)),
+    Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS)),
     Stage("remesh", remesh_surface, (remesher.PARAMS,)),
     Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS)),
     Stage("quadratic", upgrade_order, (quadratic.PARAMS,), runs=lambda o: o.order == 2),
