@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 from vascfem.errors import BadInputError
 from vascfem.geometry.inscribed import inscribed_radii
 from vascfem.geometry.intersections import self_intersections
+from vascfem.surface.repair import repair_self_intersections
 from vascfem.model import WALL_ID, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.openings import loop_order
@@ -132,7 +133,7 @@ def repair_surface(surface: Surface, source: str = "", fill_hole: tuple[int, ...
                  lambda s, report, prefix: _fill_holes(s, report, prefix, **chosen), _orient_outward):
         s = step(s, report, prefix)
     _verify_manifold(s, prefix)
-    _refuse_self_intersections(s, prefix)
+    s = _repair_self_intersections(s, report, prefix)
     _note_near_degenerate(s, report, prefix)
     report.units = guess_units(s)
     return s, report
@@ -679,15 +680,20 @@ def _verify_manifold(s: Surface, prefix: str) -> None:
                                 f"{_at(s.points[np.ravel(where[0])])}; repair the surface there and retry")
 
 
-def _refuse_self_intersections(s: Surface, prefix: str) -> None:
-    """Raise BadInputError naming the first crossing if the surface intersects itself."""
+def _repair_self_intersections(s: Surface, report: CheckReport, prefix: str) -> Surface:
+    """Return s with its small self-intersections smoothed away locally (`vascfem.surface.repair`), one
+    repair message naming each region; BadInputError when the crossings are too large to repair."""
     pairs = self_intersections(s)
-    if len(pairs):
-        i, j = (int(v) for v in pairs[0])
-        raise BadInputError(
-            f"{prefix}the surface intersects itself: {len(pairs)} crossing triangle pair(s), e.g. triangles {i} "
-            f"and {j} near {_at(s.points[np.r_[s.triangles[i], s.triangles[j]]])}; fix the segmentation or "
-            "smoothing there and retry")
+    report.counts["self_intersections"] = len(pairs)
+    if len(pairs) == 0:
+        return s
+    s, regions = repair_self_intersections(s, pairs, prefix)
+    places = "; ".join(f"at {_at(r.centre)}: {r.pairs} pair(s), {r.points} points moved by up to "
+                       f"{r.max_displacement:.3g} ({r.max_displacement / r.local_edge:.2f} × the local edge)"
+                       for r in regions)
+    report.repairs.append(f"{prefix}smoothed away {len(pairs)} small self-intersection(s) (crossing triangle pairs) "
+                          f"in {len(regions)} region(s): {places}")
+    return s
 
 
 def triangle_min_angles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
