@@ -4,7 +4,7 @@
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
-    write_model("out.msh", model)               a MeshModel's volume and its stage log
+    write_model("out.msh", model)               a MeshModel's volume, its stage log, and NAME.boundaries.json beside
     read("out.msh" | ".xdmf" | ".h5" | ".vtu")  back to a VolumeMesh (corner vertices first)
 
 Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from vascfem.boundaries import mesh_boundaries, sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
@@ -56,26 +57,38 @@ def _plain_log(log):
     return [dataclasses.asdict(r) if dataclasses.is_dataclass(r) else r for r in log]
 
 
-def write(path, mesh: VolumeMesh, log=None, **options) -> None:
-    """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) is stored
-    where the format has room for it (.h5, .xdmf, .vtu; not .msh)."""
+def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
+    """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) and
+    `boundaries` (`vascfem.boundaries` metadata; default computed from the mesh) are stored where
+    the format has room for them (log: .h5, .xdmf, .vtu, .vtkhdf; boundaries: .h5, .xdmf, .vtkhdf)."""
     fmt = _format(path, "write")
     accepted = inspect.signature(fmt.write).parameters
-    unknown = sorted(set(options) - set(accepted) - {"log"})
+    unknown = sorted(set(options) - set(accepted) - {"log", "boundaries"})
     if unknown:
-        allowed = [p for p in accepted if p not in ("path", "mesh", "log")]
+        allowed = [p for p in accepted if p not in ("path", "mesh", "log", "boundaries")]
         raise BadInputError(f"option {', '.join(unknown)} does not apply to {Path(path).suffix} output; "
                             f"its options are: {', '.join(allowed) or 'none'}")
     if "log" in accepted and log is not None:
         options["log"] = _plain_log(log)
+    if "boundaries" in accepted:
+        options["boundaries"] = boundaries if boundaries is not None else mesh_boundaries(mesh)
     fmt.write(path, mesh, **options)
 
 
-def write_model(path, model, **options) -> None:
-    """Write a MeshModel's volume mesh with its stage log (`write(path, model.volume, log=model.log)`)."""
+def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **options) -> None:
+    """Write a MeshModel's volume mesh with its stage log (`write(path, model.volume, log=model.log)`)
+    and its boundary metadata beside it as NAME.boundaries.json (`boundaries`, or
+    `model.boundaries(probes)` when None). On failure neither file is left."""
     if model.volume is None:
         raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
-    write(path, model.volume, log=model.log, **options)
+    metadata = boundaries if boundaries is not None else model.boundaries(probes)
+    sidecar = sidecar_path(path)
+    write_boundaries(sidecar, metadata)
+    try:
+        write(path, model.volume, log=model.log, boundaries=metadata, **options)
+    except BaseException:
+        sidecar.unlink(missing_ok=True)
+        raise
 
 
 def read(path) -> VolumeMesh:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vascfem.geometry.topology import row_ids
+from vascfem.highorder.facets import triangle6_basis
 from vascfem.model import WALL_ID, VolumeMesh
 from vascfem.volume.measures import boundary_faces as cell_boundary_faces
 
@@ -64,21 +65,6 @@ def _lookup_tags(keys: np.ndarray, facet_blocks: list[tuple[np.ndarray, np.ndarr
     lookup = np.zeros(inverse.max() + 1, dtype=np.int32)
     lookup[inverse[: len(fk)]] = ft
     return lookup[inverse[len(fk):]]
-
-
-def triangle6_basis(bary: np.ndarray) -> np.ndarray:
-    """Return (k, 6) P2 shape functions at barycentric points (λ0, λ1, λ2): λi(2λi − 1), 4λiλj."""
-    l0, l1, l2 = np.asarray(bary, dtype=np.float64).T
-    return np.stack([l0 * (2 * l0 - 1), l1 * (2 * l1 - 1), l2 * (2 * l2 - 1), 4 * l0 * l1, 4 * l1 * l2, 4 * l0 * l2], 1)
-
-
-def triangle6_basis_grad(bary: np.ndarray) -> np.ndarray:
-    """Return (k, 6, 2) derivatives of the P2 shape functions along ξ = λ1, η = λ2."""
-    l0, l1, l2 = np.asarray(bary, dtype=np.float64).T
-    z = np.zeros_like(l0)
-    d_xi = np.stack([1 - 4 * l0, 4 * l1 - 1, z, 4 * (l0 - l1), 4 * l2, -4 * l2], 1)
-    d_eta = np.stack([1 - 4 * l0, z, 4 * l2 - 1, -4 * l1, 4 * l1, 4 * (l0 - l2)], 1)
-    return np.stack([d_xi, d_eta], 2)
 
 
 def lattice(n: int) -> np.ndarray:

@@ -15,7 +15,8 @@ import numpy as np
 from vascfem.geometry.locator import Locator
 from vascfem.model import WALL_ID, Surface
 
-from verification.boundary import lattice, lattice_triangles, map_triangles, triangle6_basis, triangle6_basis_grad
+from vascfem.highorder.facets import triangle6_basis, triangle6_basis_grad
+from verification.boundary import lattice, lattice_triangles, map_triangles
 from verification.metric import Metric
 
 SAMPLE_LEVEL = 4

@@ -17,7 +17,7 @@ from vascfem.elements import QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from exporters.names import cell_names, facet_names
+from vascfem.names import cell_names, facet_names
 from vascfem.volume.blocks import vertices_first
 from vascfem.gmsh_session import gmsh_model, gmsh_options
 

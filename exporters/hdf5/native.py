@@ -7,7 +7,8 @@
 /cells/<type>/region_ids     (m,) int32           attrs of /cells/<type>: cell_type, n_nodes,
                                                   node_order, gmsh_type, vtk_type
 /cells.attrs["names"]        JSON {region id: name}
-/facets/<type>/...           the same with boundary_ids; /facets.attrs["names"] {id: name}
+/facets/<type>/...           the same with boundary_ids; /facets.attrs["names"] {id: name},
+                             /facets.attrs["boundaries"] the boundary metadata JSON (vascfem.boundaries)
 /p1/<linear type>/connectivity  the corner columns of each cell block: with /p1.attrs
                                 n_vertices they are the P1 (pressure) mesh on points[:n_vertices]
 """
@@ -21,12 +22,13 @@ from pathlib import Path
 import h5py
 
 from vascfem.atomic import atomic_output
+from vascfem.boundaries import mesh_boundaries, to_json
 from vascfem.elements import LINEAR, N_NODES
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from exporters.gmsh.msh import GMSH_TYPES
-from exporters.names import cell_names, facet_names
+from vascfem.names import cell_names, facet_names
 from vascfem.volume.blocks import corner_count, merge_by_type
 from exporters.vtu.vtu import VTK_TYPES
 
@@ -55,8 +57,10 @@ def _write_blocks(group, blocks: list[CellBlock], tag_name: str) -> None:
                          gmsh_type=GMSH_TYPES[b.type], vtk_type=VTK_TYPES[b.type])
 
 
-def write(path, mesh: VolumeMesh, *, log=None, units: str = "mm") -> None:
-    """Write `mesh` in the native HDF5 layout (module doc), with `units` and the stage `log`."""
+def write(path, mesh: VolumeMesh, *, log=None, boundaries=None, units: str = "mm") -> None:
+    """Write `mesh` in the native HDF5 layout (module doc), with `units`, the stage `log` and the
+    `boundaries` metadata (default `mesh_boundaries(mesh)`)."""
+    boundaries = boundaries if boundaries is not None else mesh_boundaries(mesh, units=units)
     with atomic_output(path) as tmp, h5py.File(tmp, "w") as h5:
         h5.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, order=mesh.order,
                         n_vertices=mesh.n_vertices, units=units, node_order=NODE_ORDER,
@@ -68,6 +72,7 @@ def write(path, mesh: VolumeMesh, *, log=None, units: str = "mm") -> None:
         _write_blocks(h5.create_group("facets"), mesh.facets, "boundary_ids")
         h5["cells"].attrs["names"] = json.dumps(cell_names(mesh))
         h5["facets"].attrs["names"] = json.dumps(facet_names(mesh))
+        h5["facets"].attrs["boundaries"] = to_json(boundaries)
         p1 = h5.create_group("p1")
         p1.attrs["n_vertices"] = mesh.n_vertices
         for b in merge_by_type(mesh.cells):

@@ -20,7 +20,7 @@ from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from exporters.names import cell_names, facet_names
+from vascfem.names import cell_names, facet_names
 from vascfem.node_order import from_format, to_format
 from vascfem.volume.blocks import vertices_first
 

@@ -9,8 +9,9 @@ Profiles (option `profile`):
 - "hybrid": `Mixed` topologies for ParaView: tet10 + wedge18 (XDMF codes 38, 41) in grid "mesh",
   tri6 + quad9 (36, 35) in grid "facet_tags" (linear: 6, 8 / 4, 5).
 Default "fenics"; a mesh with wedges is then refused (the message names split_prisms=True and
-profile='hybrid'), never silently changed. Id names (and the stage log, if given) are JSON in
-<Information> elements of the Domain and in attributes of the .h5 root.
+profile='hybrid'), never silently changed. Id names, the boundary metadata (`vascfem.boundaries`:
+areas, centroids, normals, flow splits) and the stage log (if given) are JSON in <Information>
+elements of the Domain and in attributes of the .h5 root.
 
 HDF5 datasets: /mesh/geometry (n, 3) float64, /mesh/topology, /mesh/cell_tags,
 /facets/topology, /facets/facet_tags.
@@ -27,13 +28,14 @@ import numba
 import numpy as np
 
 from vascfem.atomic import atomic_output
+from vascfem.boundaries import mesh_boundaries
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from vascfem.highorder import prism_split
 from vascfem.volume.blocks import merge_by_type, vertices_first
-from exporters.names import cell_names, facet_names
+from vascfem.names import cell_names, facet_names
 from vascfem.node_order import from_format, to_format
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
@@ -77,9 +79,12 @@ def _grid(domain, name, h5name, n_points, topology_attrib, topology_path, topolo
                   Format="HDF").text = f"{h5name}:{tags_path}"
 
 
-def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: bool = False, log=None) -> None:
-    """Write `mesh` as .xdmf + .h5 in the "fenics" or "hybrid" profile (see the module doc)."""
+def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: bool = False, log=None,
+          boundaries=None) -> None:
+    """Write `mesh` as .xdmf + .h5 in the "fenics" or "hybrid" profile (see the module doc), with the
+    `boundaries` metadata (default `mesh_boundaries(mesh)`, taken before any prism split)."""
     path = Path(path)
+    boundaries = boundaries if boundaries is not None else mesh_boundaries(mesh)
     has_wedges = any(b.type in ("wedge", "wedge18") for b in mesh.cells)
     if profile not in (None,) + PROFILES:
         raise BadInputError(f"unknown XDMF profile {profile!r}; choose one of {PROFILES}")
@@ -97,7 +102,8 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
     root = ET.Element("Xdmf", Version="3.0")
     domain = ET.SubElement(root, "Domain")
     info = {"facet_names": facet_names(mesh), "cell_names": cell_names(mesh), "n_vertices": mesh.n_vertices,
-            "order": mesh.order, "profile": profile, "node_order": "vtk"}
+            "order": mesh.order, "profile": profile, "node_order": "vtk",
+            "boundaries": boundaries}
     with atomic_output(path, extra_suffixes=(".h5",)) as tmp:
         with h5py.File(tmp.with_suffix(".h5"), "w") as h5:
             h5["/mesh/geometry"] = mesh.points
