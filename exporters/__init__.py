@@ -4,8 +4,9 @@
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
+    write("out.vtkhdf", mesh)                   VTKHDF (VTK's HDF5 layout), the same grid as the .vtu
     write_model("out.msh", model)               a MeshModel's volume, its stage log, and NAME.boundaries.json beside
-    read("out.msh" | ".xdmf" | ".h5" | ".vtu")  back to a VolumeMesh (corner vertices first)
+    read("out.msh" | ".xdmf" | ".h5" | ".vtu" | ".vtkhdf")  back to a VolumeMesh (corner vertices first)
 
 Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
 """
@@ -22,7 +23,7 @@ from vascfem.boundaries import mesh_boundaries, sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
-from exporters import gmsh, hdf5, vtu, xdmf
+from exporters import gmsh, hdf5, vtkhdf, vtu, xdmf
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,7 @@ FORMATS = {
     ".xdmf": Format(xdmf.write, xdmf.read, "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
     ".h5": Format(hdf5.write, hdf5.read, "native HDF5 layout, P1 subset, units, stage log (option units)"),
     ".vtu": Format(vtu.write, vtu.read, "VTK unstructured grid with CellEntityIds (option binary)"),
+    ".vtkhdf": Format(vtkhdf.write, vtkhdf.read, "VTKHDF unstructured grid (VTK's HDF5 layout), ids as cell data"),
 }
 """Output suffix -> format: the one registry."""
 

@@ -109,3 +109,22 @@ def write_boundaries(path, metadata: dict) -> None:
 def read_boundaries(path) -> dict:
     """Return the metadata of a NAME.boundaries.json file."""
     return json.loads(Path(path).read_text())
+
+
+def format_boundaries(metadata: dict) -> str:
+    """Return one line per boundary: id, name, area, equivalent radius, normal, flow splits."""
+    def vec(v):
+        return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
+
+    lines = []
+    for b in metadata["boundaries"]:
+        line = f"{b['id']:>3} {b['name']:<12} area {b['area']:.6g} {metadata['units']}², centroid {vec(b['centroid'])}"
+        if "normal" in b:
+            line += f", r_eq {b['radius']:.4g}, normal {vec(b['normal'])}"
+        if "split_area" in b:
+            line += f", split by area {b['split_area']:.3f}, Murray {b['split_murray']:.3f}"
+        lines.append(line)
+    if "probes" in metadata:
+        p = metadata["probes"]
+        lines.append(f"probes: {len(p['points'])} ({p['per_line']} per centerline, {p['dropped']} outside dropped)")
+    return "\n".join(lines)

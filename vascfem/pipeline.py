@@ -43,6 +43,8 @@ OUTPUT = ParamGroup("output", "Output", (
     Param("xdmf_profile", str, "fenics", "`.xdmf` output: fenics = all-tet10 (prisms split) + Triangle_6 facet tags "
           "for DOLFINx; hybrid = Mixed tet10 + wedge18", choices=("fenics", "hybrid")),
     Param("ascii", bool, False, "write `.msh` as ASCII instead of binary"),
+    Param("probes", int, 0, "probe points per centerline, inside the lumen, written to NAME.boundaries.json",
+          low=0, metavar="N"),
 ))
 """How `vascfem mesh` writes its result (read by the application, not by a meshing stage)."""
 

@@ -51,29 +51,44 @@ def cell_types(grid: vtk.vtkUnstructuredGrid) -> np.ndarray:
     return vtk_to_numpy(grid.GetCellTypes() if new else grid.GetCellTypesArray())
 
 
+def vtk_arrays(mesh: VolumeMesh) -> dict[str, np.ndarray]:
+    """Return the cells and facets of `mesh` as VTK's flat arrays: connectivity (VTK node order),
+    offsets (n + 1), types (uint8), CellEntityIds (boundary id on facets, 0 on cells), RegionIds
+    (region id on cells, 0 on facets)."""
+    blocks = mesh.cells + mesh.facets
+    conn = np.concatenate([to_format(b.data, b.type, "vtk").ravel() for b in blocks])
+    sizes = np.concatenate([np.full(len(b.data), N_NODES[b.type]) for b in blocks])
+    n_cells = sum(len(b.data) for b in mesh.cells)
+    tags = np.concatenate([b.tags for b in blocks])
+    is_cell = np.arange(len(tags)) < n_cells
+    return {"connectivity": conn.astype(np.int64), "offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            "types": np.concatenate([np.full(len(b.data), VTK_TYPES[b.type], np.uint8) for b in blocks]),
+            "CellEntityIds": np.where(is_cell, 0, tags).astype(np.int32),
+            "RegionIds": np.where(is_cell, tags, 0).astype(np.int32)}
+
+
+def name_strings(mesh: VolumeMesh) -> dict[str, list[str]]:
+    """Return the names as string field data: FacetNames and RegionNames, "id=name" each."""
+    return {"FacetNames": [f"{k}={v}" for k, v in facet_names(mesh).items()],
+            "RegionNames": [f"{k}={v}" for k, v in cell_names(mesh).items()]}
+
+
 def to_grid(mesh: VolumeMesh, log=None) -> vtk.vtkUnstructuredGrid:
     """Return a vtkUnstructuredGrid of the cells and facets of `mesh` in VTK node order."""
-    blocks = mesh.cells + mesh.facets
+    arrays = vtk_arrays(mesh)
     grid = vtk.vtkUnstructuredGrid()
     points = vtk.vtkPoints()
     points.SetData(numpy_to_vtk(mesh.points, deep=1))
     grid.SetPoints(points)
-    conn = np.concatenate([to_format(b.data, b.type, "vtk").ravel() for b in blocks])
-    sizes = np.concatenate([np.full(len(b.data), N_NODES[b.type]) for b in blocks])
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
     cell_array = vtk.vtkCellArray()
-    cell_array.SetData(numpy_to_vtkIdTypeArray(offsets.astype(np.int64), deep=1),
-                       numpy_to_vtkIdTypeArray(conn.astype(np.int64), deep=1))
-    types = np.concatenate([np.full(len(b.data), VTK_TYPES[b.type], np.uint8) for b in blocks])
-    grid.SetCells(numpy_to_vtk(types, deep=1, array_type=vtk.VTK_UNSIGNED_CHAR), cell_array)
-    n_cells = sum(len(b.data) for b in mesh.cells)
-    tags = np.concatenate([b.tags for b in blocks])
-    is_cell = np.arange(len(tags)) < n_cells
-    grid.GetCellData().AddArray(_int_array("CellEntityIds", np.where(is_cell, 0, tags)))
-    grid.GetCellData().AddArray(_int_array("RegionIds", np.where(is_cell, tags, 0)))
+    cell_array.SetData(numpy_to_vtkIdTypeArray(arrays["offsets"], deep=1),
+                       numpy_to_vtkIdTypeArray(arrays["connectivity"], deep=1))
+    grid.SetCells(numpy_to_vtk(arrays["types"], deep=1, array_type=vtk.VTK_UNSIGNED_CHAR), cell_array)
+    grid.GetCellData().AddArray(_int_array("CellEntityIds", arrays["CellEntityIds"]))
+    grid.GetCellData().AddArray(_int_array("RegionIds", arrays["RegionIds"]))
     fd = grid.GetFieldData()
-    fd.AddArray(_string_array("FacetNames", [f"{k}={v}" for k, v in facet_names(mesh).items()]))
-    fd.AddArray(_string_array("RegionNames", [f"{k}={v}" for k, v in cell_names(mesh).items()]))
+    for name, strings in name_strings(mesh).items():
+        fd.AddArray(_string_array(name, strings))
     fd.AddArray(_int_array("NumberOfVertices", [mesh.n_vertices]))
     fd.AddArray(_int_array("ElementOrder", [mesh.order]))
     if log is not None:
@@ -112,9 +127,13 @@ def read(path) -> VolumeMesh:
     reader = vtk.vtkXMLUnstructuredGridReader()
     reader.SetFileName(str(path))
     reader.Update()
-    grid = reader.GetOutput()
+    return from_grid(reader.GetOutput(), path)
+
+
+def from_grid(grid: vtk.vtkUnstructuredGrid, path) -> VolumeMesh:
+    """Return the volume mesh of an unstructured grid with CellEntityIds / RegionIds (read from `path`)."""
     if grid.GetNumberOfCells() == 0:
-        raise BadInputError(f"{path} holds no cells; is it a VTK XML unstructured grid?")
+        raise BadInputError(f"{path} holds no cells; is it a VTK unstructured grid?")
     points = vtk_to_numpy(grid.GetPoints().GetData()).astype(np.float64)
     types = cell_types(grid)
     offsets = vtk_to_numpy(grid.GetCells().GetOffsetsArray())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vascfem.boundaries import format_boundaries, opening_boundaries
 from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_areas
 from vascfem.model import MeshModel
@@ -32,8 +33,8 @@ def describe_model(model: MeshModel) -> dict:
     """Return a JSON-ready summary of a loaded model: size, units guess, quality, defects and repairs,
     topology (components, Euler characteristic, genus), each boundary loop the check found (what is done
     with it and why, its radius against the local vessel radius, the opening it became), the ends the
-    ends stage opened or cut (the caps found on a closed surface) and each opening (role, centre, radius,
-    normal, area)."""
+    ends stage opened or cut (the caps found on a closed surface), each opening (role, centre, radius,
+    normal, area) and the openings' boundary metadata (`vascfem.boundaries.opening_boundaries`)."""
     surface, report = model.reference, model.check
     read = model.log[0].counts
     edges, _, _ = edge_valence(surface.triangles)
@@ -71,6 +72,7 @@ def describe_model(model: MeshModel) -> dict:
         "openings": [{"index": k, "role": o.role, "cap_id": int(o.cap_id), "center": o.center.tolist(),
                       "radius": float(o.radius), "normal": o.normal.tolist(), "area": float(o.area),
                       "rim_points": int(len(o.rim))} for k, o in enumerate(model.openings)],
+        "boundaries": opening_boundaries(model.openings),
     }
 
 
@@ -126,4 +128,6 @@ def format_description(summary: dict) -> str:
         for o in summary["openings"]:
             lines.append(f"    [{o['index']}] {o['role']:<6} cap id {o['cap_id']}: centre {vec(o['center'])}, "
                          f"radius {o['radius']:.4g}, outward normal {vec(o['normal'])}, area {o['area']:.4g}")
+        lines.append("  boundary metadata (as NAME.boundaries.json beside a mesh; here from the flat rim discs):")
+        lines += ["    " + line for line in format_boundaries(summary["boundaries"]).splitlines()]
     return "\n".join(lines)

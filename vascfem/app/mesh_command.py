@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import NamedTuple
 
 from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
-from vascfem.errors import VerificationError
+from vascfem.boundaries import format_boundaries
+from vascfem.errors import BadInputError, VerificationError
 from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
 
-OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu")
+OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu", ".vtkhdf")
 
 
 def add_options(p: argparse.ArgumentParser) -> None:
@@ -25,6 +26,10 @@ def add_options(p: argparse.ArgumentParser) -> None:
 def run(args):
     """Run the pipeline on args.surface and write args.output; return (summary, text)."""
     outputs = [check_output_suffix(o, OUTPUT_SUFFIXES, "meshes") for o in args.output]
+    for out in outputs:
+        if out.suffix.lower() == ".xdmf" and out.with_suffix(".h5") in outputs:
+            raise BadInputError(f"{out} keeps its heavy data in {out.with_suffix('.h5')}, which is also asked "
+                                "for as a native .h5 output; give one of them another name")
     options = options_from_args(args)
     stages = _Progress(quiet=args.json)
     model = mesh_vessel(args.surface, options, progress=stages.start)
@@ -40,10 +45,11 @@ def run(args):
     from exporters import write_model  # vtk and h5py load only when a mesh is written
 
     stages.start("write")
+    boundaries = model.boundaries(probes=options.probes)
     for out in outputs:
-        write_model(out, model, **writer_options(out, options, model.volume))
+        write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
     stages.done()
-    summary = _summary(model, verdict, outputs)
+    summary = _summary(model, verdict, outputs) | {"boundaries": boundaries}
     return summary, _text(summary)
 
 
@@ -122,6 +128,8 @@ def _text(summary: dict) -> str:
     lines = [f"wrote {', '.join(summary['outputs'])} (order {summary['order']}, {summary['points']} points)"]
     lines += [f"  {k}: {v}" for k, v in {**summary["cells"], **summary["facets"]}.items()]
     lines.append("  boundary ids: " + ", ".join(f"{k} {v}" for k, v in summary["boundary_ids"].items()))
+    if "boundaries" in summary:
+        lines += ["  " + line for line in format_boundaries(summary["boundaries"]).splitlines()]
     lines += [f"  {s['name']:<12} {s['seconds']:8.2f} s" for s in summary["stages"]]
     lines.append(f"  total        {summary['seconds']:8.2f} s")
     lines += [f"warning: {w}" for w in summary["warnings"]]

@@ -11,11 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from vascfem.centerlines.compute import Centerlines, points_inside
+from vascfem.errors import BadInputError
 from vascfem.model import Surface
 
 
 def probe_points(cl: Centerlines, n: int, capped: Surface) -> dict:
     """Return {"per_line", "points" (m, 3), "line" (m,), "radius" (m,), "dropped"} for n probes per line."""
+    if n < 0:
+        raise BadInputError(f"probes: {n} points per centerline; give N >= 0")
     points, line_ids, radii = [], [], []
     for k, line in enumerate(cl.lines):
         p, r = cl.points[line], cl.radius[line]
