@@ -1,0 +1,151 @@
+"""Steady Stokes flow in a vascfem mesh with DOLFINx 0.5 (P2-P1 Taylor–Hood, curved P2 geometry).
+
+    vascfem mesh carotid.stl --scale 1000 -o carotid.xdmf        # writes carotid.boundaries.json too
+    python3 examples/dolfinx_stokes.py carotid.xdmf --flow 6000    # mm³/s; writes carotid_velocity.pvd
+
+Reads the FEniCS-profile XDMF (grid "mesh" = Tetrahedron_10, grid "facet_tags" = Triangle_6) and the
+boundary metadata beside it (NAME.boundaries.json: ids, roles, the inlet's centroid, outward normal
+and equivalent radius R). Solves −div(2μ ε(u)) + ∇p = 0, div u = 0 with
+
+    inlet:   u = −n · 2U (1 − ρ²/R²)₊,  ρ the distance from the inlet's axis, U = Q / A (mean velocity)
+    wall:    u = 0
+    outlets: zero traction (2μ ε(u) − p I)·n = 0 (the natural condition of this form)
+
+Units: lengths in mm, μ in Pa·s, Q in mm³/s give u in mm/s and p in Pa. Prints the pressure drop
+(mean inlet pressure − area-weighted mean outlet pressure), every outlet's flow and share of the
+inflow, and the mass balance (Σ outflow − inflow) / inflow; `--json` prints the same as one JSON
+line. The velocity goes to NAME_velocity.pvd for ParaView (VTKFile keeps the P2 field on the
+curved P2 cells; DOLFINx 0.5's XDMFFile.write_function fails on curved P2 geometry).
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import ufl
+from dolfinx import fem, io
+from dolfinx.fem.petsc import LinearProblem
+from mpi4py import MPI
+
+
+def parse_args():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("mesh", help="FEniCS-profile .xdmf written by vascfem (NAME.boundaries.json beside it)")
+    p.add_argument("--flow", type=float, default=6000.0, help="inflow rate Q in mm³/s (default 6000 = 6 mL/s)")
+    p.add_argument("--viscosity", type=float, default=3.5e-3, help="dynamic viscosity μ in Pa·s (default 3.5e-3)")
+    p.add_argument("-o", "--output", help="velocity output .pvd (default NAME_velocity.pvd)")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON line")
+    return p.parse_args()
+
+
+def read_mesh(path: Path):
+    """Return (mesh, facet tags, boundary metadata) of a vascfem FEniCS-profile XDMF."""
+    with io.XDMFFile(MPI.COMM_WORLD, str(path), "r") as f:
+        domain = f.read_mesh(name="mesh")
+        domain.topology.create_connectivity(domain.topology.dim - 1, domain.topology.dim)
+        facet_tags = f.read_meshtags(domain, name="facet_tags")
+    sidecar = path.with_name(path.stem + ".boundaries.json")
+    if not sidecar.is_file():
+        sys.exit(f"dolfinx_stokes: {sidecar} not found; write the mesh with `vascfem mesh ... -o {path.name}`")
+    return domain, facet_tags, json.loads(sidecar.read_text())
+
+
+def inflow_profile(inlet: dict, flow: float):
+    """Return u(x) (3, n) = −n · 2U (1 − ρ²/R²)₊ for DOLFINx's interpolate, U = Q / A."""
+    c, n, radius = np.array(inlet["centroid"]), np.array(inlet["normal"]), inlet["radius"]
+    peak = 2.0 * flow / inlet["area"]
+
+    def u(x):
+        d = x.T - c
+        rho2 = (d * d).sum(axis=1) - (d @ n) ** 2
+        return -np.outer(n, peak * np.clip(1.0 - rho2 / radius**2, 0.0, None))
+
+    return u
+
+
+def solve(domain, facet_tags, meta: dict, flow: float, mu: float):
+    """Return (velocity, pressure) of the Stokes problem of the module doc."""
+    cell = domain.ufl_cell()
+    W = fem.FunctionSpace(domain, ufl.VectorElement("Lagrange", cell, 2) * ufl.FiniteElement("Lagrange", cell, 1))
+    V, _ = W.sub(0).collapse()
+    fdim = domain.topology.dim - 1
+    role = {b["id"]: b["role"] for b in meta["boundaries"]}
+    inlet = next(b for b in meta["boundaries"] if b["role"] == "inlet")
+
+    def velocity_bc(value, ids):
+        facets = np.concatenate([facet_tags.find(i) for i in ids])
+        dofs = fem.locate_dofs_topological((W.sub(0), V), fdim, facets)
+        return fem.dirichletbc(value, dofs, W.sub(0))
+
+    zero, inflow = fem.Function(V), fem.Function(V)
+    inflow.interpolate(inflow_profile(inlet, flow))
+    bcs = [velocity_bc(inflow, [inlet["id"]]), velocity_bc(zero, [i for i, r in role.items() if r == "wall"])]
+
+    (u, p), (v, q) = ufl.TrialFunctions(W), ufl.TestFunctions(W)
+    eps = ufl.sym
+    a = (2 * mu * ufl.inner(eps(ufl.grad(u)), eps(ufl.grad(v))) - p * ufl.div(v) - q * ufl.div(u)) * ufl.dx
+    L = ufl.inner(fem.Constant(domain, np.zeros(3)), v) * ufl.dx
+    options = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+    t0 = time.perf_counter()
+    w = LinearProblem(a, L, bcs=bcs, petsc_options=options).solve()
+    print(f"solve {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return w.sub(0).collapse(), w.sub(1).collapse()
+
+
+def boundary_results(domain, facet_tags, meta: dict, u, p) -> dict:
+    """Return per boundary id its flow ∫ u·n ds and mean pressure ∫ p ds / ∫ ds, and the summary."""
+    ds = ufl.Measure("ds", domain=domain, subdomain_data=facet_tags)
+    n = ufl.FacetNormal(domain)
+
+    def integral(form):
+        return domain.comm.allreduce(fem.assemble_scalar(fem.form(form)), op=MPI.SUM)
+
+    flows, pressures = {}, {}
+    for b in meta["boundaries"]:
+        i = b["id"]
+        flows[i] = integral(ufl.dot(u, n) * ds(i))
+        pressures[i] = integral(p * ds(i)) / integral(fem.Constant(domain, 1.0) * ds(i))
+    inlet = next(b["id"] for b in meta["boundaries"] if b["role"] == "inlet")
+    outlets = [b for b in meta["boundaries"] if b["role"] == "outlet"]
+    inflow = -flows[inlet]
+    outflow = sum(flows[b["id"]] for b in outlets)
+    outlet_pressure = sum(pressures[b["id"]] * b["area"] for b in outlets) / sum(b["area"] for b in outlets)
+    return {
+        "inflow": inflow,
+        "outflows": {b["name"]: flows[b["id"]] for b in outlets},
+        "split": {b["name"]: flows[b["id"]] / inflow for b in outlets},
+        "wall_flux": sum(flows[b["id"]] for b in meta["boundaries"] if b["role"] == "wall"),
+        "mass_balance": (outflow - inflow) / inflow,
+        "pressure_drop": pressures[inlet] - outlet_pressure,
+        "mean_pressure": {b["name"]: pressures[b["id"]] for b in meta["boundaries"] if b["role"] != "wall"},
+        "dofs": u.function_space.dofmap.index_map.size_global * 3,
+    }
+
+
+def main():
+    args = parse_args()
+    path = Path(args.mesh)
+    domain, facet_tags, meta = read_mesh(path)
+    u, p = solve(domain, facet_tags, meta, args.flow, args.viscosity)
+    result = boundary_results(domain, facet_tags, meta, u, p)
+    out = Path(args.output) if args.output else path.with_name(path.stem + "_velocity.pvd")
+    u.name = "velocity"
+    with io.VTKFile(domain.comm, str(out), "w") as f:
+        f.write_function(u)
+    result["velocity_file"] = str(out)
+    if domain.comm.rank:
+        return
+    if args.json:
+        print(json.dumps(result))
+        return
+    print(f"inflow {result['inflow']:.6g} mm³/s; pressure drop {result['pressure_drop']:.6g} Pa")
+    for name, q in result["outflows"].items():
+        print(f"  {name:<10} flow {q:.6g} mm³/s  ({100 * result['split'][name]:.2f}% of the inflow)")
+    print(f"  mass balance (Σ outflow − inflow) / inflow = {result['mass_balance']:.2e}; velocity in {out}")
+
+
+if __name__ == "__main__":
+    main()
