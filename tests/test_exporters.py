@@ -430,7 +430,7 @@ def test_unknown_suffix_and_unwritable_path_are_bad_input(tmp_path, tets):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
-@pytest.mark.parametrize("suffix", [".msh", ".vtu", ".h5", ".xdmf"])
+@pytest.mark.parametrize("suffix", [".msh", ".vtu", ".h5", ".xdmf", ".vtkhdf"])
 def test_failure_at_the_final_rename_leaves_nothing(tmp_path, hybrid, suffix, monkeypatch):
     def fail(*_):
         raise OSError("disk full")
@@ -447,3 +447,40 @@ def test_failure_inside_the_xdmf_writer_removes_the_h5_too(tmp_path, tets, monke
     with pytest.raises(RuntimeError):
         exporters.write(tmp_path / "out.xdmf", tets)
     assert not list(tmp_path.iterdir())
+
+
+# --- VTKHDF and the boundary metadata beside a mesh -----------------------------------------
+
+@pytest.mark.parametrize("which", ["hybrid", "tets", "hybrid_linear"])
+def test_vtkhdf_read_back_by_vtk_is_the_mesh_written(tmp_path, hybrid, tets, which):
+    mesh = _meshes(hybrid, tets)[which]
+    exporters.write(tmp_path / "m.vtkhdf", mesh)
+    back = exporters.read(tmp_path / "m.vtkhdf")  # through vtk.vtkHDFReader
+    np.testing.assert_array_equal(back.points, mesh.points)
+    assert back.n_vertices == mesh.n_vertices and back.facet_names == {1: "wall", 2: "inlet", 3: "outlet_1"}
+    for ours, theirs in zip(merge_by_type(mesh.cells + mesh.facets), merge_by_type(back.cells + back.facets)):
+        assert ours.type == theirs.type
+        np.testing.assert_array_equal(_rows(ours), _rows(theirs))
+
+
+def test_model_write_puts_the_boundary_json_beside_and_nothing_on_failure(tmp_path, hybrid, monkeypatch):
+    from vascfem.boundaries import read_boundaries
+    from vascfem.model import MeshModel, Surface
+
+    empty = Surface(np.zeros((0, 3)), np.zeros((0, 3)))
+    model = MeshModel(reference=empty, surface=empty, volume=hybrid)
+    model.write(tmp_path / "tube.h5")
+    meta = read_boundaries(tmp_path / "tube.boundaries.json")
+    area = {b["name"]: b["area"] for b in meta["boundaries"]}
+    assert area["wall"] == pytest.approx(WALL, rel=1e-4) and area["inlet"] == pytest.approx(CAP, rel=1e-4)
+    inlet = next(b for b in meta["boundaries"] if b["role"] == "inlet")
+    np.testing.assert_allclose(inlet["normal"], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(inlet["centroid"], [0, 0, 0], atol=1e-12)
+    assert inlet["radius"] == pytest.approx(R, rel=1e-4)
+    def broken(path, mesh, *, binary=True):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setitem(exporters.FORMATS, ".msh", exporters.Format(broken, None, "fails"))
+    with pytest.raises(RuntimeError):
+        model.write(tmp_path / "other.msh")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tube.boundaries.json", "tube.h5"]
