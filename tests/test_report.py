@@ -242,7 +242,10 @@ def test_thresholds_switch_gates(meshes):
 
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium")
 def test_html_report_opens_in_chromium_and_shows_plots(meshes, tmp_path):
+    import matplotlib.colors
     from matplotlib.image import imread
+
+    from verification.pictures import CAP_COLOURS, MARK
 
     html = tmp_path / "report.html"
     assert main(["verify", str(meshes["tet"][0]), "--reference", str(meshes["t0"]), "--report", str(html)]) == 0
@@ -253,12 +256,21 @@ def test_html_report_opens_in_chromium_and_shows_plots(meshes, tmp_path):
     run = subprocess.run([str(CHROMIUM), *flags, f"--screenshot={shot}", "--dump-dom", html.resolve().as_uri()],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0 and shot.is_file()
-    n_plots = html.read_text().count("class='plot'")
+    n_plots = html.read_text().count("<img class='plot")
     assert n_plots >= 8
     assert f'data-plots="ok {n_plots}"' in run.stdout
     image = imread(shot)[..., :3]
     bar_blue = np.all(np.abs(image - np.array([31, 119, 180]) / 255) < 0.03, axis=2)
     assert bar_blue.sum() > 2000
+    # the mesh pictures: boundary by id with the worst elements marked and labelled, and the cut
+    page = html.read_text()
+    assert page.count("class='plot mesh'") == 2 and "alt='mesh view'" in page and "alt='layer cut'" in page
+    for label in ("min scaled Jacobian", "min dihedral angle", "max deviation from T0"):
+        assert label in page
+    def shown(colour, tol=0.03):
+        return np.all(np.abs(image - np.array(matplotlib.colors.to_rgb(colour))) < tol, axis=2).sum()
+    assert shown(MARK) > 300  # the magenta rings and label frames
+    assert shown(CAP_COLOURS[0], 0.12) > 50 and shown(CAP_COLOURS[1], 0.12) > 50  # both caps, shaded
 
 
 def test_boundary_layer_of_a_tube_with_three_prism_layers(tmp_path):

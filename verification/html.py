@@ -1,5 +1,6 @@
-"""The report as one self-contained HTML page: summary, gate table, histograms (matplotlib, Agg,
-embedded as base64 PNG), the worst items with their location, stage timings.
+"""The report as one self-contained HTML page: summary, pictures of the mesh (when given), gate
+table, histograms (matplotlib, Agg, embedded as base64 PNG), the worst items with their location,
+stage timings.
 
 A small inline script marks `<body data-plots="ok N">` once all N plots have decoded (or
 "broken K" when K did not), so a headless browser can check that the page shows its plots.
@@ -38,7 +39,7 @@ window.addEventListener('load', function () {
 """
 
 
-def _png(fig) -> str:
+def png_uri(fig) -> str:
     """Return the figure as a data: URI of a PNG, and close it."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
@@ -66,7 +67,7 @@ def histogram_png(name: str, summary: dict, limits: list[float]) -> str | None:
         ax.set_yscale("symlog", linthresh=1)
         ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
         ax.yaxis.set_minor_formatter(NullFormatter())
-    return _png(fig)
+    return png_uri(fig)
 
 
 def _fmt(v) -> str:
@@ -83,8 +84,9 @@ def _items_table(items: list[dict]) -> str:
     return f"<table><tr><th>item</th><th>index</th><th>value</th><th>location</th></tr>{rows}</table>"
 
 
-def render_html(report: dict) -> str:
-    """Return the HTML page of a report made by `build_report`."""
+def render_html(report: dict, pictures=()) -> str:
+    """Return the HTML page of a report made by `build_report`, with `pictures` ((name, caption,
+    data URI) each, `verification.pictures.mesh_pictures`) shown after the summary."""
     e = html.escape
     status = "PASSED" if report["passed"] else "FAILED: " + ", ".join(report["failed"])
     out = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>vascfem verification</title>"
@@ -98,6 +100,11 @@ def render_html(report: dict) -> str:
              "volume error": mesh.get("volume_error")}
     out.append("<table>" + "".join(f"<tr><th>{e(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in facts.items()) + "</table>")
     out += [f"<p>{e(n)}</p>" for n in report["notes"]]
+    if pictures:
+        out.append("<h2>Mesh</h2><div class='plots'>")
+        out += [f"<figure><img class='plot mesh' alt='{e(name)}' src='{uri}'><figcaption>{e(caption)}</figcaption></figure>"
+                for name, caption, uri in pictures]
+        out.append("</div>")
     out.append("<h2>Gates</h2><table><tr><th>gate</th><th>rule</th><th>worst value</th><th>failing</th><th>result</th></tr>")
     for g in report["gates"]:
         cls, word = {True: ("pass", "pass"), False: ("fail", "FAIL"), None: ("off", "off")}[g["passed"]]

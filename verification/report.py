@@ -151,19 +151,23 @@ def write_json(path, report: dict) -> None:
         Path(tmp).write_text(json.dumps(report, indent=2))
 
 
-def write_html(path, report: dict) -> None:
-    """Write the report as one self-contained HTML page with its plots embedded (atomically)."""
+def write_html(path, report: dict, mesh: VolumeMesh | None = None) -> None:
+    """Write the report as one self-contained HTML page with its plots embedded (atomically), and
+    with `mesh` the pictures of `verification.pictures` (boundary by id, worst elements, layer cut)."""
     from verification.html import render_html
+    from verification.pictures import mesh_pictures
 
+    pictures = mesh_pictures(mesh, report) if mesh is not None else ()
     with atomic_output(path) as tmp:
-        Path(tmp).write_text(render_html(report), encoding="utf-8")
+        Path(tmp).write_text(render_html(report, pictures), encoding="utf-8")
 
 
-def write_report(path, report: dict) -> None:
-    """Write the report as HTML (.html, .htm) or JSON (.json), by suffix."""
+def write_report(path, report: dict, mesh: VolumeMesh | None = None) -> None:
+    """Write the report as HTML (.html, .htm; with the mesh's pictures when `mesh` is given) or JSON
+    (.json), by suffix."""
     suffix = Path(path).suffix.lower()
     if suffix in (".html", ".htm"):
-        write_html(path, report)
+        write_html(path, report, mesh)
     elif suffix == ".json":
         write_json(path, report)
     else:

@@ -65,7 +65,7 @@ def run(args):
     if args.json not in (None, "-"):
         write_json(args.json, report)
     if args.report:
-        write_html(args.report, report)
+        write_html(args.report, report, mesh)
     text = summary_text(report)
     if not report["passed"]:
         print(json.dumps(report, indent=2) if args.json == "-" else text)
