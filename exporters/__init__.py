@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from vascfem.boundaries import mesh_boundaries, sidecar_path, write_boundaries
+from vascfem.boundaries import sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
@@ -61,7 +61,7 @@ def _plain_log(log):
 
 def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
     """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) and
-    `boundaries` (`vascfem.boundaries` metadata; default computed from the mesh) are stored where
+    `boundaries` (`vascfem.boundaries` metadata; by default the writer computes it from the mesh) are stored where
     the format has room for them (log: .h5, .xdmf, .vtu, .vtkhdf; boundaries: .h5, .xdmf, .vtkhdf)."""
     fmt = _format(path, "write")
     accepted = inspect.signature(fmt.write).parameters
@@ -72,8 +72,8 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
                             f"its options are: {', '.join(allowed) or 'none'}")
     if "log" in accepted and log is not None:
         options["log"] = _plain_log(log)
-    if "boundaries" in accepted:
-        options["boundaries"] = boundaries if boundaries is not None else mesh_boundaries(mesh)
+    if "boundaries" in accepted and boundaries is not None:
+        options["boundaries"] = boundaries
     fmt.write(path, mesh, **options)
 
 
