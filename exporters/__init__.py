@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from vascfem.boundaries import sidecar_path, write_boundaries
+from vascfem.boundaries import model_boundaries, sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
@@ -80,10 +80,10 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
 def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **options) -> None:
     """Write a MeshModel's volume mesh with its stage log (`write(path, model.volume, log=model.log)`)
     and its boundary metadata beside it as NAME.boundaries.json (`boundaries`, or
-    `model.boundaries(probes)` when None). On failure neither file is left."""
+    `model_boundaries(model, probes)` when None). On failure neither file is left."""
     if model.volume is None:
         raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
-    metadata = boundaries if boundaries is not None else model.boundaries(probes)
+    metadata = boundaries if boundaries is not None else model_boundaries(model, probes)
     sidecar = sidecar_path(path)
     write_boundaries(sidecar, metadata)
     try:

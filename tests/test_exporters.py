@@ -463,13 +463,13 @@ def test_vtkhdf_read_back_by_vtk_is_the_mesh_written(tmp_path, hybrid, tets, whi
         np.testing.assert_array_equal(_rows(ours), _rows(theirs))
 
 
-def test_model_write_puts_the_boundary_json_beside_and_nothing_on_failure(tmp_path, hybrid, monkeypatch):
+def test_write_model_puts_the_boundary_json_beside_and_nothing_on_failure(tmp_path, hybrid, monkeypatch):
     from vascfem.boundaries import read_boundaries
     from vascfem.model import MeshModel, Surface
 
     empty = Surface(np.zeros((0, 3)), np.zeros((0, 3)))
     model = MeshModel(reference=empty, surface=empty, volume=hybrid)
-    model.write(tmp_path / "tube.h5")
+    exporters.write_model(tmp_path / "tube.h5", model)
     meta = read_boundaries(tmp_path / "tube.boundaries.json")
     area = {b["name"]: b["area"] for b in meta["boundaries"]}
     assert area["wall"] == pytest.approx(WALL, rel=1e-4) and area["inlet"] == pytest.approx(CAP, rel=1e-4)
@@ -482,5 +482,5 @@ def test_model_write_puts_the_boundary_json_beside_and_nothing_on_failure(tmp_pa
 
     monkeypatch.setitem(exporters.FORMATS, ".msh", exporters.Format(broken, None, "fails"))
     with pytest.raises(RuntimeError):
-        model.write(tmp_path / "other.msh")
+        exporters.write_model(tmp_path / "other.msh", model)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tube.boundaries.json", "tube.h5"]

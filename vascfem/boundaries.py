@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from vascfem.atomic import atomic_output
+from vascfem.errors import BadInputError
 from vascfem.highorder.facets import face_quadrature, gauss_rules
-from vascfem.model import WALL_ID, Opening, VolumeMesh
+from vascfem.model import WALL_ID, MeshModel, Opening, VolumeMesh
 from vascfem.names import facet_names
 
 FORMAT = "vascfem-boundaries"
@@ -84,6 +85,19 @@ def mesh_boundaries(mesh: VolumeMesh, units: str = "mm") -> dict:
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "units": units,
             "integration": f"Gauss {AREA_GAUSS_POINTS} points per direction over the P{mesh.order} facets",
             "boundaries": table}
+
+
+def model_boundaries(model: MeshModel, probes: int = 0) -> dict:
+    """Return the boundary metadata of a model's volume mesh, with `probes` points per centerline
+    (`vascfem.centerlines.probes`) when probes > 0."""
+    if model.volume is None:
+        raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
+    metadata = mesh_boundaries(model.volume)
+    if probes:
+        from vascfem.centerlines.probes import probe_points
+
+        metadata["probes"] = probe_points(model.centerlines, probes, model.capped)
+    return metadata
 
 
 def opening_boundaries(openings: list[Opening], units: str = "mm") -> dict:

@@ -188,18 +188,3 @@ class MeshModel:
     def warn(self, message: str) -> None:
         """Keep a warning for the summary and the report."""
         self.warnings.append(message)
-
-    def boundaries(self, probes: int = 0) -> dict:
-        """Return the boundary metadata of the volume mesh (`vascfem.boundaries`), with `probes`
-        points per centerline when probes > 0."""
-        from vascfem.boundaries import mesh_boundaries
-        from vascfem.errors import BadInputError
-
-        if self.volume is None:
-            raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
-        metadata = mesh_boundaries(self.volume)
-        if probes:
-            from vascfem.centerlines.probes import probe_points
-
-            metadata["probes"] = probe_points(self.centerlines, probes, self.capped)
-        return metadata

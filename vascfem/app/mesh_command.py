@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
-from vascfem.boundaries import format_boundaries
+from vascfem.boundaries import format_boundaries, model_boundaries
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
 
@@ -45,7 +45,7 @@ def run(args):
     from exporters import write_model  # vtk and h5py load only when a mesh is written
 
     stages.start("write")
-    boundaries = model.boundaries(probes=options.probes)
+    boundaries = model_boundaries(model, probes=options.probes)
     for out in outputs:
         write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
     stages.done()
@@ -77,7 +77,7 @@ def verify(model, report_path: str | None, source: str) -> Verdict:
         from verification.report import build_report, write_report
 
         report = build_report(model.volume, reference=model.capped, sizing=model.sizing, log=model.log, source=source)
-        write_report(report_path, report)
+        write_report(report_path, report, mesh=model.volume)
         return Verdict(report["passed"], report["failed"], "verification.report (every gate)", report)
     if model.volume.order == 2:
         return Verdict(True, [], "quadratic stage: certified Bezier bounds of det J > 0", {"gates": []})
