@@ -32,6 +32,13 @@ def run(args):
                                 "for as a native .h5 output; give one of them another name")
     options = options_from_args(args)
     stages = _Progress(quiet=args.json)
+    try:
+        return _mesh_and_write(args, options, outputs, stages)
+    finally:
+        stages.stop()
+
+
+def _mesh_and_write(args, options, outputs, stages) -> tuple[dict, str]:
     model = mesh_vessel(args.surface, options, progress=stages.start)
     stages.start("verify")
     verdict = verify(model, args.report, str(args.surface))
@@ -137,23 +144,40 @@ def _text(summary: dict) -> str:
 
 
 class _Progress:
-    """One line per stage on stderr (rich), with its time when it ends; silent with --json or when
-    stderr is not a terminal (a log file or a pipe gets the summary and the errors only)."""
+    """Progress on stderr: while a stage runs, a spinner with its elapsed time; when it ends, one line
+    with its time. Silent with --json or when stderr is not a terminal (a log file or a pipe gets
+    the summary and the errors only)."""
 
-    def __init__(self, quiet: bool):
+    def __init__(self, quiet: bool, console=None):
         import sys
 
         from rich.console import Console
 
-        self.console = Console(stderr=True, quiet=quiet or not sys.stderr.isatty())
-        self.name, self.t0 = None, 0.0
+        self.console = console or Console(stderr=True)
+        self.quiet = quiet or not (self.console.is_terminal if console else sys.stderr.isatty())
+        self.name, self.t0, self.live = None, 0.0, None
 
     def start(self, name: str) -> None:
         self.done()
         self.name, self.t0 = name, time.perf_counter()
-        self.console.print(f"[bold]{name}[/bold] ...", end="\r")
+        if not self.quiet:
+            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+            self.live = Progress(SpinnerColumn(), TextColumn("[bold]{task.description}"), TimeElapsedColumn(),
+                                 console=self.console, transient=True)
+            self.live.add_task(name, total=None)
+            self.live.start()
 
     def done(self) -> None:
-        if self.name:
-            self.console.print(f"[green]✓[/green] {self.name:<12} {time.perf_counter() - self.t0:6.2f} s")
-            self.name = None
+        """End the running stage with its line: ✓ name, seconds."""
+        name = self.name
+        self.stop()
+        if name and not self.quiet:
+            self.console.print(f"[green]✓[/green] {name:<12} {time.perf_counter() - self.t0:6.2f} s")
+
+    def stop(self) -> None:
+        """Stop the spinner and forget the running stage without a line (a failed stage gets its error instead)."""
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+        self.name = None
