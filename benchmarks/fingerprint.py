@@ -3,6 +3,7 @@ refactoring leaves the mesh unchanged: run it before and after, then `--compare 
 
     python benchmarks/fingerprint.py -o before.json                # default: aorta + carotid
     python benchmarks/fingerprint.py --compare before.json
+    python benchmarks/fingerprint.py --compare before.json --set core_mesher=tetgen   # with options
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import hashlib
 import json
 import os
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +32,10 @@ def digest(*arrays) -> str:
     return h.hexdigest()
 
 
-def fingerprint(path: Path, scale: float = 1.0) -> dict:
-    """Return counts and checksums of the surface T and the volume mesh that mesh_vessel makes of `path`."""
-    model = vascfem.mesh_vessel(path, scale=scale)
+def fingerprint(path: Path, scale: float = 1.0, **options) -> dict:
+    """Return counts and checksums of the surface T and the volume mesh that mesh_vessel makes of
+    `path` (with MeshOptions `options`)."""
+    model = vascfem.mesh_vessel(path, scale=scale, **options)
     vol, surf = model.volume, model.surface
     return {
         "surface": {"points": surf.n_points, "triangles": surf.n_triangles,
@@ -50,8 +53,17 @@ def main(argv=None) -> int:
     p.add_argument("models", nargs="*", default=list(MODELS))
     p.add_argument("-o", "--output")
     p.add_argument("--compare")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a MeshOptions value (TOML syntax: core_mesher='\"tetgen\"' or bare words), repeatable")
     args = p.parse_args(argv)
-    result = {m: fingerprint(DATA / f"{m}.stl", MODELS.get(m, 1.0)) for m in args.models}
+    options = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        try:
+            options[name] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            options[name] = value
+    result = {m: fingerprint(DATA / f"{m}.stl", MODELS.get(m, 1.0), **options) for m in args.models}
     text = json.dumps(result, indent=1)
     if args.output:
         Path(args.output).write_text(text)

@@ -106,7 +106,7 @@ def bench(model: dict, with_split: bool = True, prep: str = "pipeline") -> dict:
         row[f"{key}_cells"] = sum(len(b.data) for b in mesh.cells)
         row[f"{key}_points"] = len(mesh.points)
         if not split:
-            row.update({k: report[k] for k in ("layer_seconds", "tetgen_seconds", "n_tetra", "n_wedge",
+            row.update({k: report[k] for k in ("layer_seconds", "core_seconds", "n_tetra", "n_wedge",
                                                "bl_vertices_reduced", "bl_min_factor", "core_tet_min_dihedral_deg",
                                                "prism_min_scaled_jacobian", "volume_rel_error")})
             from vascfem.volume.boundary_layer import grow_boundary_layer

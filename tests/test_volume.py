@@ -1,5 +1,5 @@
-"""The linear volume mesh (prism layer + TetGen core): validity, conformity, exact boundary, exact
-volume, on gmsh tubes and on real vessels, plus the refusals of bad input."""
+"""The linear volume mesh (prism layer + TetGen or HXT core): validity, conformity, exact boundary,
+exact volume, on gmsh tubes and on real vessels, plus the refusals of bad input."""
 
 import json
 
@@ -7,10 +7,13 @@ import numpy as np
 import pytest
 
 from vascfem.errors import BadInputError, MeshingError
-from vascfem.model import Surface
+from vascfem.model import CellBlock, Surface
 from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.volume.build import build_volume
-from vascfem.volume.measures import boundary_faces, tet_volumes, wedge_jacobian_lower_bound, wedge_volumes
+from vascfem.volume.core import mean_edge_lengths, tetrahedralize
+from vascfem.volume.hxt import run_hxt
+from vascfem.volume.measures import (boundary_faces, tet_dihedral_angles, tet_volumes, wedge_jacobian_lower_bound,
+                                     wedge_volumes)
 from vascfem.volume.tetgen import run_tetgen
 
 from volume_fixtures import bent_tube, bifurcation, cylinder, graded_cylinder, pymeshlab_capped
@@ -72,8 +75,9 @@ def fixture_surface(request):
     return make()
 
 
-def test_prism_layer_and_core_on_gmsh_tubes(fixture_surface):
-    mesh, report = build_volume(fixture_surface, boundary_layer=3)
+@pytest.mark.parametrize("core_mesher", ["tetgen", "hxt"])
+def test_prism_layer_and_core_on_gmsh_tubes(fixture_surface, core_mesher):
+    mesh, report = build_volume(fixture_surface, boundary_layer=3, core_mesher=core_mesher)
     assert_valid_mesh(mesh, fixture_surface, 3)
     assert {"wedge", "tetra"} == {b.type for b in mesh.cells}
     assert report["n_wedge"] == 3 * int((fixture_surface.ids == 1).sum())
@@ -97,15 +101,17 @@ def test_no_layer_gives_an_all_tet_mesh_on_the_input_surface():
     assert sorted_rows(mesh.block("triangle").data).tolist() == sorted_rows(surface.triangles).tolist()
 
 
-def test_core_follows_the_local_surface_edge_length():
+@pytest.mark.parametrize("core_mesher", ["tetgen", "hxt"])
+def test_core_follows_the_local_surface_edge_length(core_mesher):
     """A tube whose wall edges grow 3x from one end to the other: the core tets away from the wall
     are about 2x shorter at the fine end than at the coarse end (under one global size bound they
     would be alike), and at both ends their edges are 1.0-1.6x the size volume_factor x the nearest
-    surface point's mean edge length (TetGen's size bounds the circumradius; median 1.27x)."""
+    surface point's mean edge length (TetGen's size bounds the circumradius; median 1.27x; HXT's
+    size is scaled to match), whichever core mesher."""
     from scipy.spatial import cKDTree
 
     surface = graded_cylinder(radius=1.0, length=4.0, fine=0.12, coarse=0.36)
-    mesh, _ = build_volume(surface, boundary_layer=3, volume_factor=0.8)
+    mesh, _ = build_volume(surface, boundary_layer=3, volume_factor=0.8, core_mesher=core_mesher)
     tets = mesh.block("tetra")
     p = mesh.points[tets.data[tets.tags == 1]]
     centre = p.mean(axis=1)
@@ -139,6 +145,44 @@ def test_tetgen_crash_and_hang_become_meshing_errors(monkeypatch):
             run_tetgen(surface.points, surface.triangles, "pYQ", timeout=60)
     with pytest.raises(MeshingError, match="did not finish"):
         run_tetgen(surface.points, surface.triangles, "pq1.1/10YQa0.000001", timeout=0.5)
+
+
+def test_hxt_core_keeps_the_surface_exactly_with_no_slivers():
+    """HXT on a bifurcation: the surface points come back first and bitwise unchanged, the boundary
+    faces are exactly the input triangles (no Steiner point on the surface), every tet is positive,
+    the mesh is conforming and fills the enclosed volume; its least dihedral angle is over 10°; it
+    has about as many tets as TetGen's core (the same size semantics)."""
+    surface = bifurcation(size=0.25)
+    nodes, tets = tetrahedralize(surface, core_mesher="hxt")
+    assert np.array_equal(nodes[:surface.n_points], surface.points)
+    bnd, over = boundary_faces([CellBlock("tetra", tets, np.ones(len(tets)))])
+    assert over == 0 and np.array_equal(sorted_rows(bnd["triangle"]), sorted_rows(surface.triangles))
+    volume = tet_volumes(nodes, tets)
+    assert (volume > 0).all()
+    assert volume.sum() == pytest.approx(signed_volume(surface.points, surface.triangles), rel=1e-12)
+    assert tet_dihedral_angles(nodes, tets).min() > 10
+    _, tetgen_tets = tetrahedralize(surface, core_mesher="tetgen")
+    assert 0.7 < len(tets) / len(tetgen_tets) < 1.3
+
+
+def test_hxt_crash_and_hang_become_meshing_errors(monkeypatch):
+    import subprocess
+    import sys
+
+    surface = cylinder(size=0.5)
+    sizes = 0.8 * mean_edge_lengths(surface.points, surface.triangles)
+    broken = surface.triangles.copy()
+    broken[0, 0] = 10**7  # a vertex id out of range
+    with pytest.raises(MeshingError, match="HXT failed"):
+        run_hxt(surface.points, broken, sizes, timeout=60)
+    run = subprocess.run
+    with monkeypatch.context() as patch:
+        patch.setattr(subprocess, "run", lambda command, **kw: run(
+            [sys.executable, "-c", "import ctypes; ctypes.string_at(0)"], **kw))
+        with pytest.raises(MeshingError, match="HXT failed .*exit code -11"):
+            run_hxt(surface.points, surface.triangles, sizes, timeout=60)
+    with pytest.raises(MeshingError, match="HXT did not finish"):
+        run_hxt(surface.points, surface.triangles, sizes / 50, timeout=0.5)
 
 
 def test_bad_input_is_refused_with_a_clear_error():

@@ -1,5 +1,5 @@
 """The whole pipeline: surface file -> checked T0 -> openings and flat caps -> centerlines -> sizing ->
-remeshed surface -> boundary layer + TetGen core -> quadratic upgrade.
+remeshed surface -> boundary layer + TetGen or HXT core -> quadratic upgrade.
 
 Each stage is a function `stage(model, options)` that fills fields of the `MeshModel` and logs
 itself; `STAGES` lists them in order with the parameter groups they read, and `run_pipeline`
@@ -36,7 +36,7 @@ from vascfem.surface import extensions as surface_extensions
 from vascfem.surface import io as surface_io
 from vascfem.surface import openings as surface_openings
 from vascfem.surface import smoothing, subdivision
-from vascfem.volume import boundary_layer, build, tetgen
+from vascfem.volume import boundary_layer, build, core
 
 OUTPUT = ParamGroup("output", "Output", (
     Param("allow_invalid", bool, False, "write the mesh even when it fails the validity gate (never the default)"),
@@ -51,7 +51,7 @@ OUTPUT = ParamGroup("output", "Output", (
 GROUPS: tuple[ParamGroup, ...] = (
     surface_io.PARAMS, surface_check.PARAMS, surface_ends.PARAMS, subdivision.PARAMS, smoothing.PARAMS,
     surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS, regions.PARAMS,
-    boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
+    boundary_layer.PARAMS, build.PARAMS, core.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
 
@@ -267,8 +267,8 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
 
 
 def add_volume(model: MeshModel, options: MeshOptions) -> None:
-    """Fill model.volume with the linear mesh: prism boundary layer + TetGen core."""
-    params = {**options.of(boundary_layer.PARAMS), **options.of(tetgen.PARAMS), **options.of(build.PARAMS)}
+    """Fill model.volume with the linear mesh: prism boundary layer + core tetrahedra (TetGen or HXT)."""
+    params = {**options.of(boundary_layer.PARAMS), **options.of(core.PARAMS), **options.of(build.PARAMS)}
     with model.stage("volume", **params) as counts:
         model.volume, report = build.build_volume(model.surface, **params)
         model.volume.facet_names = model.facet_names
@@ -311,7 +311,7 @@ STAGES: tuple[Stage, ...] = (
           runs=lambda o: o.sizing != "constant" or o.centerlines is not None),
     Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS)),
     Stage("remesh", remesh_surface, (remesher.PARAMS,)),
-    Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, tetgen.PARAMS)),
+    Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, core.PARAMS)),
     Stage("quadratic", upgrade_order, (quadratic.PARAMS,), runs=lambda o: o.order == 2),
 )
 """The stages in order; "load" makes the model from the file (`load_surface`). Constant sizing needs

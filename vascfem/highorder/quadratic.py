@@ -16,12 +16,15 @@ wall nodes on T0, every element certified valid.
    the inner surface take those curved faces; their other edges stay straight. Quad face nodes
    are the Coons centre of their four edges: x_f = Σ x_edge / 2 - Σ x_corner / 4.
 4. Certification and repair: det J of every cell is bounded by its Bézier coefficients
-   (`vascfem.highorder.jacobian`). A cell whose lower bound is not positive is relaxed: its wall
-   sources (the wall edges its curved nodes come from) are scaled by the largest fraction
-   t ∈ [0, 1] that bisection certifies valid; shared sources take the smallest fraction, the
-   cells around every changed source are certified again, and this repeats. After
-   `repair_rounds` rounds the sources of cells still invalid are made straight. A cell invalid
-   with all its sources straight is invalid in the linear mesh: VerificationError (exit 4).
+   (`vascfem.highorder.jacobian`). A cell is repaired when its lower bound is not positive or
+   its certified scaled Jacobian lower / upper (≤ min det J / max det J) is under
+   SCALED_JACOBIAN_FLOOR while it has curved nodes: its wall sources (the wall edges its curved
+   nodes come from) are scaled by the largest fraction t ∈ [0, 1] that bisection certifies valid
+   and above the floor; shared sources take the smallest fraction, the cells around every
+   changed source are certified again, and this repeats. After `repair_rounds` rounds the
+   sources of cells still to repair are made straight. A straight cell under the floor is kept
+   (the linear mesh's shape); a cell invalid with all its sources straight is invalid in the
+   linear mesh: VerificationError (exit 4).
 """
 
 from __future__ import annotations
@@ -31,11 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vascfem.highorder.jacobian import local_bounds
+from vascfem.highorder.jacobian import det3, local_bounds
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.projection import Projector
+from vascfem.geometry.topology import row_ids
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 
@@ -46,6 +50,10 @@ PARAMS = ParamGroup("quadratic", "Element order", (
 
 BISECTION_STEPS = 10
 """Bisection steps on the relaxation fraction of an invalid cell (resolution 2^-10)."""
+
+SCALED_JACOBIAN_FLOOR = 0.1
+"""Least certified min det J / max det J of a curved cell (Gmsh's HighOrderThresholdMin default).
+Without it the curving left cells down to 0.038 on cerebral_arteries (issue 17)."""
 
 REPAIR_MARGIN = 0.1
 """A relaxed cell is accepted when its det J lower bound is at least this fraction of its straight
@@ -129,21 +137,21 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
     alpha = np.ones(len(displacement))
     points = curved_points(topo, straight, source, weight, displacement, alpha)
     sources = [cell_sources(b, source, nv) for b in topo.cells]
-    bounds = [local_bounds(points[b.data], b.type, max_depth=max_depth)[:2] for b in topo.cells]
+    bounds = [cell_bounds(b, points, src, max_depth) for b, src in zip(topo.cells, sources)]
     rounds = 0
-    while any((lower <= 0).any() for lower, _ in bounds):
+    while any(to_repair(lower, upper, alpha, src).any() for (lower, upper), src in zip(bounds, sources)):
         rounds += 1
         new_alpha = alpha.copy()
-        for b, src, (lower, _) in zip(topo.cells, sources, bounds):
-            rows = np.flatnonzero(lower <= 0)
-            if rounds > repair_rounds:
-                t = np.zeros(len(rows))
-            else:
-                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
+        for b, src, (lower, upper) in zip(topo.cells, sources, bounds):
+            rows = np.flatnonzero(to_repair(lower, upper, alpha, src))
             current = np.append(alpha, 0.0)[src[rows]]  # source -1 (a straight edge) reads the appended 0
             stuck = current.max(axis=1, initial=0.0) == 0
             if stuck.any():
                 raise_invalid(b, rows[stuck], points)
+            if rounds > repair_rounds:
+                t = np.zeros(len(rows))
+            else:
+                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
             has = src[rows] >= 0
             np.minimum.at(new_alpha, src[rows][has], (t[:, None] * current)[has])
         changed = np.append(new_alpha < alpha, False)
@@ -155,6 +163,27 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
             lower[rows], upper[rows], _ = local_bounds(points[b.data[rows]], b.type, max_depth=max_depth)
             bounds[k] = (lower, upper)
     return points, alpha, bounds, rounds
+
+
+def cell_bounds(block: CellBlock, points: np.ndarray, src: np.ndarray, max_depth: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return certified (lower, upper) bounds of det J per cell: Bézier bounds (`local_bounds`) for
+    cells with a curved edge (a wall source), det[x1-x0, x2-x0, x3-x0] itself for a tetra10 without
+    one (its edge nodes are its edge midpoints: an affine map, det J constant)."""
+    if block.type != "tetra10":
+        return local_bounds(points[block.data], block.type, max_depth=max_depth)[:2]
+    curved = (src >= 0).any(axis=1)
+    lower, upper = np.empty(len(block.data)), np.empty(len(block.data))
+    x = points[block.data[~curved, :4]]
+    lower[~curved] = upper[~curved] = det3(np.swapaxes(x[:, 1:] - x[:, :1], 1, 2))
+    lower[curved], upper[curved], _ = local_bounds(points[block.data[curved]], block.type, max_depth=max_depth)
+    return lower, upper
+
+
+def to_repair(lower: np.ndarray, upper: np.ndarray, alpha: np.ndarray, src: np.ndarray) -> np.ndarray:
+    """Return per cell whether it must be relaxed: det J lower bound ≤ 0, or a certified scaled
+    Jacobian lower / upper under SCALED_JACOBIAN_FLOOR while some of its nodes are curved (α > 0)."""
+    curved = np.append(alpha, 0.0)[src].max(axis=1, initial=0.0) > 0
+    return (lower <= 0) | (curved & (lower < SCALED_JACOBIAN_FLOOR * upper))
 
 
 @dataclass
@@ -183,14 +212,18 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    pairs = np.concatenate([np.sort(b.data[:, EDGES[b.type]], axis=2).reshape(-1, 2) for b in blocks])
-    keys, edge_of = np.unique(pairs[:, 0] * nv + pairs[:, 1], return_inverse=True)
+    ends = [(b.data[:, EDGES[b.type][:, 0]], b.data[:, EDGES[b.type][:, 1]]) for b in blocks]
+    keys, edge_of = np.unique(np.concatenate([(np.minimum(u, v) * nv + np.maximum(u, v)).ravel() for u, v in ends]),
+                              return_inverse=True)
     edges = np.stack([keys // nv, keys % nv], axis=1)
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
-    faces, first, face_of = np.unique(np.sort(corners, axis=1), axis=0, return_index=True, return_inverse=True)
-    face_of = face_of.ravel()
+    sorted_corners = np.sort(corners, axis=1)
+    face_of = row_ids(sorted_corners)  # ids in lexicographic order of the rows, as np.unique(axis=0)
+    order = np.argsort(face_of, kind="stable")
+    first = order[np.r_[0, np.flatnonzero(np.diff(face_of[order])) + 1]] if len(order) else order
+    faces = sorted_corners[first]
 
     new_blocks, face_edges, e0, f0 = [], [], 0, 0
     for b in blocks:
@@ -301,13 +334,15 @@ def cell_sources(block: CellBlock, source: np.ndarray, nv: int) -> np.ndarray:
 
 def largest_valid_fraction(x_straight: np.ndarray, x_curved: np.ndarray, cell_type: str, max_depth: int) -> np.ndarray:
     """Return per cell the largest t in [0, 1] (by bisection) with straight + t (curved - straight)
-    certified valid with margin: lower bound >= REPAIR_MARGIN × the straight cell's (0 if none)."""
+    certified valid with margin: lower bound > REPAIR_MARGIN × the straight cell's (0 if none) and
+    lower ≥ SCALED_JACOBIAN_FLOOR × upper bound."""
     lo, hi = np.zeros(len(x_straight)), np.ones(len(x_straight))
     delta = x_curved - x_straight
     floor = np.maximum(REPAIR_MARGIN * local_bounds(x_straight, cell_type, max_depth=max_depth)[0], 0.0)
     for _ in range(BISECTION_STEPS):
         mid = (lo + hi) / 2
-        ok = local_bounds(x_straight + mid[:, None, None] * delta, cell_type, max_depth=max_depth)[0] > floor
+        lower, upper, _ = local_bounds(x_straight + mid[:, None, None] * delta, cell_type, max_depth=max_depth)
+        ok = (lower > floor) & (lower >= SCALED_JACOBIAN_FLOOR * upper)
         lo = np.where(ok, mid, lo)
         hi = np.where(ok, hi, mid)
     return lo

@@ -1,7 +1,7 @@
 """The linear volume mesh: prism boundary layer + core tetrahedra, with the checks that make it trusted.
 
 `build_volume` grows the layer (`vascfem.volume.boundary_layer`), fills the inner surface with the
-core mesher (`vascfem.volume.tetgen`), assembles the tagged cells and facets and checks the result:
+core mesher (`vascfem.volume.core`: TetGen or HXT), assembles the tagged cells and facets and checks the result:
 every cell positive, the mesh conforming, its boundary exactly the facets, its volume the enclosed one.
 """
 
@@ -18,12 +18,12 @@ from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, Volume
 from vascfem.options import Param, ParamGroup
 from vascfem.volume.blocks import merge_by_type
 from vascfem.volume import boundary_layer as layer_stage
-from vascfem.volume import tetgen
+from vascfem.volume import core
 from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
 from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_dihedral_angles, tet_volumes,
                                      wedge_edge_jacobians, wedge_volumes_from_jacobians)
 from vascfem.volume.prism_split import split_quads, split_wedges
-from vascfem.volume.tetgen import TETGEN_TIMEOUT, tetrahedralize
+from vascfem.volume.core import CORE_TIMEOUT, tetrahedralize
 
 PARAMS = ParamGroup("volume", "Layer cells", (
     Param("tetrahedralize_bl", bool, False, "split the prisms into tetrahedra, conformingly"),
@@ -37,18 +37,19 @@ that is not flat shifts it by about its out-of-plane offset × the layer thickne
 def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["boundary_layer"].default,
                  bl_thickness: float = layer_stage.PARAMS["bl_thickness"].default,
                  bl_ratio: float = layer_stage.PARAMS["bl_ratio"].default,
-                 volume_factor: float = tetgen.PARAMS["volume_factor"].default,
+                 volume_factor: float = core.PARAMS["volume_factor"].default,
+                 core_mesher: str = core.PARAMS["core_mesher"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
-                 timeout: float = TETGEN_TIMEOUT) -> tuple[VolumeMesh, dict]:
+                 timeout: float = CORE_TIMEOUT) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
     `tetrahedralize_bl`); facets: `triangle` (wall = the input wall triangles, caps) and `quad`
     (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
-    Parameters: the `PARAMS` of `boundary_layer`, `tetgen` and this module.
+    Parameters: the `PARAMS` of `boundary_layer`, `core` and this module.
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio)
-    tetgen.PARAMS.check(volume_factor=volume_factor)
+    core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
     report: dict = {}
@@ -66,7 +67,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
-    nodes, tets = tetrahedralize(inner, volume_factor, timeout=timeout, check=False)
+    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]
@@ -89,7 +90,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
     report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
-    report.update(layer_seconds=round(t1 - t0, 3), tetgen_seconds=round(t2 - t1, 3),
+    report.update(layer_seconds=round(t1 - t0, 3), core_seconds=round(t2 - t1, 3),
                   volume_seconds=round(time.perf_counter() - t0, 3))
     return mesh, report
 

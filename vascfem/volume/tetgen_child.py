@@ -1,4 +1,4 @@
-"""The child-process side of `vascfem.volume.build.run_tetgen`: `python -m vascfem.volume.tetgen_child FOLDER`.
+"""The child-process side of `vascfem.volume.tetgen.run_tetgen`: `python -m vascfem.volume.tetgen_child FOLDER`.
 
 Reads FOLDER/in.npz (points, triangles, switches, optional per-point sizes), hands them to TetGen
 (MeshPy's build of TetGen 1.6) as the files it reads itself — FOLDER/plc.node, plc.smesh and, with

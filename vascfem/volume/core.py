@@ -1,0 +1,76 @@
+"""The core mesher: tetrahedra filling the inner surface, the surface kept exactly, sized by it.
+
+Two meshers behind one interface (`tetrahedralize`): TetGen (`vascfem.volume.tetgen`) and Gmsh's
+HXT (`vascfem.volume.hxt`), each in a child process (`vascfem.volume.child`). Both get the same
+size per surface point, volume_factor × the mean length of its surface edges, and their output
+gets the same checks: the surface points first and unchanged, the boundary faces exactly the input
+triangles, every tet positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.errors import MeshingError
+from vascfem.geometry.topology import unique_edges
+from vascfem.model import CellBlock, Surface
+from vascfem.options import Param, ParamGroup
+from vascfem.volume import hxt, tetgen
+from vascfem.volume.boundary_layer import check_no_self_intersections
+from vascfem.volume.measures import boundary_faces, face_keys, tet_volumes
+
+PARAMS = ParamGroup("volume", "Core", (
+    Param("core_mesher", str, "tetgen", "the core tetrahedra: tetgen (TetGen 1.6, MeshPy) or hxt (Gmsh's parallel "
+          "Delaunay); both keep the inner surface exactly", choices=("tetgen", "hxt")),
+    Param("volume_factor", float, 0.8, "core size per surface point = factor × its mean surface edge length "
+          "(core edges come out ≈ 1.27 × the size: at 0.8 they match the wall)", low=0, low_open=True, metavar="F"),
+))
+
+CORE_TIMEOUT = 900.0
+"""Seconds before a core mesher run counts as hung."""
+
+NAMES = {"tetgen": "TetGen", "hxt": "HXT"}
+
+
+def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_factor"].default,
+                   core_mesher: str = PARAMS["core_mesher"].default, timeout: float = CORE_TIMEOUT,
+                   check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
+    surface points in increasing id order, tets positive; the boundary faces are exactly the input triangles.
+
+    Each surface point gets the size volume_factor × the mean length of its surface edges. Raises
+    BadInputError when the surface self-intersects (tested unless `check` is False because the
+    caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
+    or changes the surface.
+    """
+    PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
+    if check:
+        check_no_self_intersections(surface)
+    used, local = np.unique(surface.triangles, return_inverse=True)
+    tri = local.reshape(-1, 3).astype(np.int32)
+    pts = np.ascontiguousarray(surface.points[used])
+    name, sizes = NAMES[core_mesher], volume_factor * mean_edge_lengths(pts, tri)
+    if core_mesher == "tetgen":
+        nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes)
+    else:
+        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout)
+        faces = boundary_faces([CellBlock("tetra", tets, np.zeros(len(tets), dtype=np.int32))])[0]["triangle"]
+    if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
+        raise MeshingError(f"{name} changed the surface points (merged or moved them); "
+                           "check the surface for duplicate or nearly coincident points")
+    if not np.array_equal(face_keys(faces), face_keys(tri)):
+        raise MeshingError(f"{name} did not keep the surface: {len(faces)} boundary faces for {len(tri)} "
+                           "input triangles; check the surface for self-intersections and slivers")
+    vol = tet_volumes(nodes, tets)
+    if (vol < 0).all():
+        tets, vol = tets[:, [0, 2, 1, 3]], -vol
+    if (vol <= 0).any():
+        raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
+    return nodes, tets.astype(np.int64)
+
+
+def mean_edge_lengths(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return per point the mean length of its surface edges."""
+    edges, _ = unique_edges(triangles)
+    h = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    return np.bincount(edges.ravel(), np.repeat(h, 2), len(points)) / np.bincount(edges.ravel(), minlength=len(points))

@@ -1,0 +1,61 @@
+"""The Gmsh HXT core mesher (`--core-mesher hxt`): the tetrahedra inside a closed surface, the surface
+kept as it is.
+
+HXT (Marot, Pellerin, Remacle 2019: parallel Delaunay, `Mesh.Algorithm3D = 10`) runs in a child
+Python process (`vascfem.volume.hxt_child`, the same isolation as TetGen's). The surface goes in
+as one discrete surface bounding one discrete volume, its nodes tagged 1..n in point order, so
+Gmsh neither remeshes nor reparametrises it: HXT recovers the triangles as they are and inserts
+points only inside (checked after, like TetGen's output).
+
+Sizes: the same per-point size as TetGen's (volume_factor × the point's mean surface edge), times
+HXT_SIZE_SCALE, reaches HXT as a background field: a regular grid of about HXT_GRID_CELLS cells
+over the surface's bounding box whose nodes carry the size of their nearest surface point,
+interpolated trilinearly (a Gmsh "PostView" field, `Mesh.MeshSizeExtendFromBoundary = 0`). HXT's
+own sizes cannot be used: they come from the surface edges alone and ignore `Mesh.MeshSizeFactor`
+(measured: 34 500 tets on the carotid's inner surface at factors 1, 0.5 and 0.3), and a field
+over a Delaunay tetrahedralisation of the surface points took 2× as long to evaluate as the grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.volume.child import run_child
+
+HXT_SIZE_SCALE = 0.87
+"""HXT's size is an edge length, TetGen's a circumradius bound: with the size volume_factor × h, a
+core tet's mean edge came out 1.45 × the size (carotid, median) against TetGen's 1.26, so HXT gets
+1.26 / 1.45 ≈ 0.87 × the size and the same volume_factor gives the same core edges."""
+
+HXT_GRID_CELLS = 50_000
+"""Cells of the size grid (cerebral_arteries: a step of about 1.5 mm). On the carotid 20 000 and
+200 000 cells gave 74 569 and 75 079 tets; building the grid (nearest surface point of each node)
+took 0.7 and 3.3 s at load 13."""
+
+HXT_THREADS = 1
+"""HXT's threads: at load 13 on 2 cores, 1 thread meshed the carotid in 3.0 s, 2 threads in 7.4 s."""
+
+HXT_OPTIONS = {
+    "Mesh.Algorithm3D": 10,
+    "Mesh.MeshSizeExtendFromBoundary": 0,
+    "Mesh.MeshSizeFromPoints": 0,
+    "Mesh.Optimize": 1,
+    "Mesh.OptimizeThreshold": 0.3,
+}
+"""Gmsh options of every HXT run (the thread count is added per run)."""
+
+
+def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeout: float,
+            threads: int = HXT_THREADS) -> tuple[np.ndarray, np.ndarray]:
+    """Return (nodes, tets) of HXT run in a child Python process: nodes[:n] are the n input points.
+
+    `sizes`: the target edge per point (see the module docstring); `threads`: HXT's threads (0:
+    all cores). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
+    """
+    options = {**HXT_OPTIONS, "General.NumThreads": threads}
+    out = run_child("vascfem.volume.hxt_child", "HXT",
+                    dict(points=np.asarray(points, dtype=np.float64), triangles=triangles.astype(np.int32),
+                         sizes=np.asarray(sizes, dtype=np.float64), grid_cells=HXT_GRID_CELLS,
+                         option_names=np.array(list(options)), option_values=np.array(list(options.values()), float)),
+                    timeout, len(triangles))
+    return out["nodes"], out["tets"]

@@ -1,0 +1,77 @@
+"""The child-process side of `vascfem.volume.hxt.run_hxt`: `python -m vascfem.volume.hxt_child FOLDER`.
+
+Reads FOLDER/in.npz (points, triangles, a size per point, the grid cell count, Gmsh options),
+gives the triangles to Gmsh as one discrete surface (node tags 1..n in point order) and the
+volume inside it (a `geo` surface loop + volume: Gmsh does not mesh a bare discrete volume),
+sizes it by a background field (`size_grid`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
+writes FOLDER/out.npz (nodes: the input points first, then the points HXT inserted; tets,
+0-based). Imports numpy, scipy and gmsh only; a crash here cannot reach the caller.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main(folder: str) -> None:
+    """Run HXT on folder/in.npz and write folder/out.npz."""
+    from vascfem.gmsh_session import gmsh_model, gmsh_options
+
+    with np.load(Path(folder) / "in.npz") as data:
+        points, triangles, sizes = data["points"], data["triangles"], data["sizes"]
+        cells = int(data["grid_cells"])
+        options = {str(k): float(v) for k, v in zip(data["option_names"], data["option_values"])}
+    n = len(points)
+    with gmsh_model("vascfem-core") as gmsh:
+        gmsh.model.addDiscreteEntity(2, 1)
+        gmsh.model.mesh.addNodes(2, 1, np.arange(1, n + 1), points.ravel())
+        gmsh.model.mesh.addElementsByType(1, 2, [], (triangles.astype(np.int64) + 1).ravel())
+        volume = gmsh.model.geo.addVolume([gmsh.model.geo.addSurfaceLoop([1])])
+        gmsh.model.geo.synchronize()
+        view = gmsh.view.add("size")
+        gmsh.view.addListData(view, "SH", *size_grid(points, sizes, cells))
+        field = gmsh.model.mesh.field.add("PostView")
+        gmsh.model.mesh.field.setNumber(field, "ViewTag", view)
+        gmsh.model.mesh.field.setAsBackgroundMesh(field)
+        with gmsh_options(**options):
+            gmsh.model.mesh.generate(3)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        _, _, tet_nodes = gmsh.model.mesh.getElements(3, volume)
+        gmsh.view.remove(view)
+    if not len(tet_nodes) or not len(tet_nodes[0]):
+        raise RuntimeError("HXT generated no tetrahedra")
+    tags = tags.astype(np.int64)
+    order = np.concatenate([np.arange(1, n + 1), np.setdiff1d(tags, np.arange(1, n + 1))])
+    row = np.zeros(int(tags.max()) + 1, dtype=np.int64)
+    row[tags] = np.arange(len(tags))
+    rank = np.zeros(len(row), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    tets = rank[np.asarray(tet_nodes[0], dtype=np.int64).reshape(-1, 4)]
+    np.savez(Path(folder) / "out.npz", nodes=coords.reshape(-1, 3)[row[order]], tets=tets)
+
+
+HEX_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+"""Corner offsets of a grid cell in Gmsh's hexahedron order."""
+
+
+def size_grid(points: np.ndarray, sizes: np.ndarray, cells: int) -> tuple[int, np.ndarray]:
+    """Return (count, Gmsh list data "SH") of a regular grid of about `cells` hexahedra over the
+    points' bounding box, each node carrying the size of its nearest point (trilinear inside)."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    step = float(np.prod(hi - lo) / cells) ** (1 / 3)
+    dims = np.ceil((hi - lo) / step).astype(int) + 1
+    axes = [lo[k] + step * np.arange(dims[k]) for k in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    value = sizes[cKDTree(points).query(nodes)[1]].reshape(dims)
+    ijk = np.stack(np.meshgrid(*[np.arange(d - 1) for d in dims], indexing="ij"), axis=-1).reshape(-1, 1, 3)
+    corner = ijk + HEX_CORNERS  # (cells, 8, 3) grid indices
+    xyz = [axes[k][corner[..., k]] for k in range(3)]
+    data = np.concatenate([*xyz, value[corner[..., 0], corner[..., 1], corner[..., 2]]], axis=1)
+    return len(corner), data.ravel()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
