@@ -20,8 +20,9 @@ from vascfem.volume.boundary_layer import check_no_self_intersections
 from vascfem.volume.measures import boundary_faces, face_keys, tet_volumes
 
 PARAMS = ParamGroup("volume", "Core", (
-    Param("core_mesher", str, "tetgen", "the core tetrahedra: tetgen (TetGen 1.6, MeshPy) or hxt (Gmsh's parallel "
-          "Delaunay); both keep the inner surface exactly", choices=("tetgen", "hxt")),
+    Param("core_mesher", str, "hxt", "the core tetrahedra: hxt (Gmsh's Delaunay mesher: no dihedral angle under 10° "
+          "on the shared models) or tetgen (TetGen 1.6, MeshPy: slivers of 6-8° at the wall); both keep the inner "
+          "surface exactly", choices=("hxt", "tetgen")),
     Param("volume_factor", float, 0.8, "core size per surface point = factor × its mean surface edge length "
           "(core edges come out ≈ 1.27 × the size: at 0.8 they match the wall)", low=0, low_open=True, metavar="F"),
 ))
