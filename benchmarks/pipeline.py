@@ -11,6 +11,7 @@ memory is the child's maximum resident set size (GNU time). Prints a Markdown ta
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -18,7 +19,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
 STAGES = ["check", "cap", "subdivide", "centerlines", "sizing", "remesh", "volume", "quadratic"]
 
 

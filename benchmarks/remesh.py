@@ -1,6 +1,6 @@
 """Benchmark of the surface remesher on the shared models (R_c sizing from the VMTK centerlines).
 
-python benchmarks/remesh.py [MODEL ...] [--json OUT.json] [--repeat 5] [--no-vmtk] [--vmtk-python PY]
+python benchmarks/remesh.py [MODEL ...] [--json OUT.json] [--repeat 5] [--no-vmtk] [--vmtk-python PY] [--pipeline]
 
 Per model: load_model (read, check, cap), the sizing field L = R_el·R_c (edge_length_field on the
 VMTK centerlines in the data folder), then `remesh`, timed alone (wall and CPU seconds of the
@@ -13,12 +13,16 @@ once, on a small sphere, and reported separately. Quality: share f ≤ 1.2, max 
 interior vertices, edge/target per triangle, vertex distance to T0 (relative to the bounding box
 diagonal), and the Hausdorff distance T0 ↔ output relative to the local target edge length
 (sampled at T0's vertices and at the output's vertices, edge midpoints and centroids).
+With `--pipeline`, the whole `vascfem mesh` (default options, one fresh process, stage seconds from
+its log; `benchmarks/pipeline.py`) runs on the same model in the same session, right after VMTK,
+and its wall seconds are set beside VMTK's remeshing alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -26,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
 MODELS = {  # model: (surface file, centerlines file, R_el); the aorta at 0.4 as in the VMTK table of issue 4
     "abdominal_aorta": ("abdominal_aorta.stl", "abdominal_aorta_centerlines.vtp", 0.4),
     "carotid_bifurcation": ("carotid_bifurcation.stl", "carotid_bifurcation_centerlines.vtp", 0.3),
@@ -121,7 +125,7 @@ def hausdorff_relative(reference, output, target_out) -> dict:
                 t0_to_out_max=float(to_out.max()), t0_to_out_p99=float(np.percentile(to_out, 99)))
 
 
-def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1) -> dict:
+def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1, pipeline: bool = False) -> dict:
     """Return the timings and quality figures of one model."""
     from vascfem.centerlines.io import read_centerlines
     from vascfem.geometry.locator import Locator
@@ -157,6 +161,13 @@ def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1) -> dic
             target = loc.interpolate(sizing, loc.closest(vmtk_out.points))
             row.update(vmtk_seconds=timing["seconds"], vmtk_cpu=timing["cpu"], vmtk_measured=True,
                        vmtk=quality(vmtk_out, target).as_dict())
+    if pipeline:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from pipeline import run as run_mesh
+
+        summary = run_mesh(DATA / surface_file, scale)
+        row.update(pipeline_seconds=summary["wall"], pipeline_stages={s["name"]: s["seconds"] for s in summary["stages"]},
+                   pipeline_over_vmtk=summary["wall"] / row["vmtk_seconds"])
     row["speedup_vs_vmtk"] = row["vmtk_seconds"] / t_remesh
     row["speedup_vs_issue"] = VMTK_SECONDS[name] / t_remesh
     row.update(hausdorff_relative(capped, out, out.point_data["TargetEdgeLength"]))
@@ -188,6 +199,11 @@ def table(rows, startup) -> str:
             f"| {r['model']} | {r['rel']} | {r['remesh_seconds']:.2f} ({r['remesh_cpu']:.2f}) | {vmtk} "
             f"| {r['speedup_vs_vmtk']:.0f}× ({r['speedup_vs_issue']:.0f}× vs {VMTK_SECONDS[r['model']]}) | {_quality_cells(r)} | {r['vertex_distance_over_diagonal']:.1e} "
             f"| {r['t0_to_out_max']:.3f}, {r['out_to_t0_max']:.3f} |")
+    for r in rows:
+        if "pipeline_seconds" in r:
+            stages = ", ".join(f"{k} {v:.1f}" for k, v in r["pipeline_stages"].items())
+            lines += ["", f"Whole pipeline on {r['model']} (`vascfem mesh`, one process): {r['pipeline_seconds']:.1f} s = "
+                          f"{r['pipeline_over_vmtk']:.3f} × VMTK's remeshing alone ({stages})."]
     measured = [r for r in rows if r["vmtk_measured"]]
     if measured:
         lines += ["", "VMTK's output, same measures:", "",
@@ -212,11 +228,12 @@ def main(argv=None) -> int:
     parser.add_argument("--no-vmtk", action="store_true", help="do not run VMTK (use the issue's seconds)")
     parser.add_argument("--vmtk-python", default="/tmp/vmtk312/bin/python",
                         help="Python with vmtk 1.5.2 (skipped, the issue's VMTK seconds used, if it does not exist)")
+    parser.add_argument("--pipeline", action="store_true", help="also run the whole `vascfem mesh` on each model")
     args = parser.parse_args(argv)
     startup = startup_seconds()
     rows = []
     for name in args.models:
-        rows.append(run_model(name, None if args.no_vmtk else args.vmtk_python, args.repeat))
+        rows.append(run_model(name, None if args.no_vmtk else args.vmtk_python, args.repeat, args.pipeline))
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     print(table(rows, startup))
     if args.json:

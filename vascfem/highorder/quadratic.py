@@ -118,7 +118,10 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     })
     for b, (lower, upper) in zip(topo.cells, bounds):
         report[f"min_det_jacobian_{b.type}"] = float(lower.min(initial=np.inf))
-        report[f"min_scaled_jacobian_{b.type}"] = float((lower / upper).min(initial=np.inf))
+        scaled = lower / upper
+        report[f"min_scaled_jacobian_{b.type}"] = float(scaled.min(initial=np.inf))
+        report[f"scaled_jacobian_p1_{b.type}"] = float(np.percentile(scaled, 1)) if len(scaled) else np.inf
+        report[f"below_scaled_jacobian_floor_{b.type}"] = int((scaled < SCALED_JACOBIAN_FLOOR).sum())
     report["seconds"] = time.perf_counter() - t_start
     mesh = VolumeMesh(points, topo.cells, topo.facets, order=2, n_vertices=nv,
                       facet_names=dict(volume.facet_names), cell_names=dict(volume.cell_names))

@@ -1,10 +1,17 @@
 """The core mesher: tetrahedra filling the inner surface, the surface kept exactly, sized by it.
 
-Two meshers behind one interface (`tetrahedralize`): TetGen (`vascfem.volume.tetgen`) and Gmsh's
-HXT (`vascfem.volume.hxt`), each in a child process (`vascfem.volume.child`). Both get the same
-size per surface point, volume_factor × the mean length of its surface edges, and their output
-gets the same checks: the surface points first and unchanged, the boundary faces exactly the input
-triangles, every tet positive.
+Two meshers behind one interface (`tetrahedralize`): Gmsh's HXT (`vascfem.volume.hxt`, the default)
+and TetGen (`vascfem.volume.tetgen`), each in a child process (`vascfem.volume.child`). Both get
+the same size per surface point, volume_factor × the mean length of its surface edges, and their
+output gets the same checks: the surface points first and unchanged, the boundary faces exactly
+the input triangles, every tet positive.
+
+Why HXT is the default (benchmarks/README.md, core mesher; the five shared models' inner
+surfaces, 2026-12-17): no tet under 10° of dihedral angle on any model (least 14.8–15.2°, least
+radius ratio 0.25–0.30), where TetGen, which may not touch the surface (`-Y`), keeps 16–79 slivers
+per model (least 6.5–7.9°, radius ratio 0.16); the same tet counts within 4 % and the same median
+edge / size (1.29–1.30 against 1.26); no failure with either. TetGen's bulk is a little rounder
+(median radius ratio 0.89 against 0.81).
 """
 
 from __future__ import annotations
