@@ -1,1 +1,1 @@
-"""The linear volume mesh: prism boundary layer, TetGen core, the checks, cell measures and boundary faces, cell blocks."""
+"""The linear volume mesh: prism boundary layer, TetGen or HXT core, the checks, cell measures and boundary faces, cell blocks."""
