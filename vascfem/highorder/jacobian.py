@@ -12,6 +12,8 @@ reference elements, so they compare one to one with Gmsh's "minDetJac".
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
@@ -23,6 +25,10 @@ FAMILY = {"tetra": tetra, "tetra10": tetra, "wedge": wedge, "wedge18": wedge}
 
 CHUNK = 4096
 """Elements per vectorised block (bounds the memory of the (E, K, 3, 3) Jacobians)."""
+
+THREADS = min(2, os.cpu_count() or 1)
+"""Threads over the blocks (numpy releases the GIL in its array loops and GEMMs): 100 000 wedge18
+took 5.2–6.1 s wall with 2 threads against 9.1–10.3 s with one, the same CPU seconds (load 16)."""
 
 
 def det3(j: np.ndarray) -> np.ndarray:
@@ -78,9 +84,18 @@ def local_bounds(x: np.ndarray, cell_type: str, max_depth: int = 8, rtol: float 
     """
     x = np.asarray(x, dtype=float)
     lower, upper, sampled = (np.empty(len(x)) for _ in range(3))
-    for s in range(0, len(x), CHUNK):
-        part = slice(s, s + CHUNK)
+
+    def run(start: int) -> None:
+        part = slice(start, start + CHUNK)
         lower[part], upper[part], sampled[part] = _chunk_bounds(x[part], cell_type, max_depth, rtol)
+
+    starts = range(0, len(x), CHUNK)
+    if THREADS > 1 and len(starts) > 1:
+        with ThreadPoolExecutor(THREADS) as pool:
+            list(pool.map(run, starts))
+    else:
+        for start in starts:
+            run(start)
     return lower, upper, sampled
 
 

@@ -7,11 +7,12 @@ output gets the same checks: the surface points first and unchanged, the boundar
 the input triangles, every tet positive.
 
 Why HXT is the default (benchmarks/README.md, core mesher; the five shared models' inner
-surfaces, 2026-12-17): no tet under 10° of dihedral angle on any model (least 14.8–15.2°, least
-radius ratio 0.25–0.30), where TetGen, which may not touch the surface (`-Y`), keeps 16–79 slivers
-per model (least 6.5–7.9°, radius ratio 0.16); the same tet counts within 4 % and the same median
-edge / size (1.29–1.30 against 1.26); no failure with either. TetGen's bulk is a little rounder
-(median radius ratio 0.89 against 0.81).
+surfaces, 2026-12-17): no tet under 10° of dihedral angle on any model (least 14.4–15.2°, least
+radius ratio 0.25–0.30), where TetGen, which may not touch the surface (`-Y`), keeps 16–196
+slivers per model (least 6.5–7.9°, radius ratio 0.15–0.17); 3.4× fewer CPU seconds on
+cerebral_arteries (6.2 against 21.3), alike on the small models; the same tet counts within 4 %
+and median edge / size (1.29–1.30 against 1.26); no failure with either. TetGen's bulk is a little
+rounder (median radius ratio 0.89 against 0.81).
 """
 
 from __future__ import annotations
