@@ -43,7 +43,7 @@ HXT_OPTIONS = {
     "Mesh.OptimizeThreshold": 0.3,
 }
 """Gmsh options of every HXT run (the thread count is added per run): the size from the field alone
-(not the minimum with HXT's own, which would coarsen nothing but refine near the wall); HXT's
+(not its minimum with HXT's own edge-based sizes), so it is exactly the per-point one; HXT's
 optimisation on with Gmsh's default threshold (tets of quality under 0.3 improved): with it the
 least dihedral angle on the five shared models is 14.4–15.2°."""
 
