@@ -2,6 +2,7 @@
 angle under 10°, every quadratic element with a scaled Jacobian (min det J / max det J) of at least
 0.1, by our certified bounds and by Gmsh's own, on the mesh as written."""
 
+import exporters
 import gmsh
 import numpy as np
 import pytest
@@ -41,7 +42,7 @@ def test_default_mesh_meets_the_quality_floor(data_dir, tmp_path):
     core = tets.data[tets.tags == CORE_ID, :4]
     assert tet_dihedral_angles(vol.points, core).min() >= 10
     path = tmp_path / "aorta.msh"
-    model.write(path)
+    exporters.write_model(path, model)
     ratios = gmsh_scaled_jacobians(path)
     assert set(ratios) == {"Tetrahedron 10", "Prism 18"}
     for name, ratio in ratios.items():
