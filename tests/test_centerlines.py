@@ -79,6 +79,21 @@ def test_centerlines_are_deterministic_and_scale_invariant(cylinder):
     np.testing.assert_allclose(metres.radius * 1000, mm.radius, atol=1e-9)
 
 
+@pytest.mark.parametrize("offset", [1e5, 1e7])
+def test_centerlines_far_from_the_origin_are_the_same_lines_moved(cylinder, offset):
+    # scanner coordinates: Qhull stopped with a precision error before the stage moved to a local frame
+    from dataclasses import replace
+
+    capped, openings = cylinder
+    near = compute_centerlines(capped, openings)
+    shift = np.array([offset, -0.7 * offset, 0.3 * offset])
+    far = compute_centerlines(Surface(capped.points + shift, capped.triangles, capped.ids),
+                              [replace(o, center=o.center + shift) for o in openings])
+    assert far.n_lines == near.n_lines and len(far.points) == len(near.points)
+    np.testing.assert_allclose(far.points - shift, near.points, atol=1e-6 * offset ** 0.5)
+    np.testing.assert_allclose(far.radius, near.radius, atol=1e-6 * offset ** 0.5)
+
+
 def test_one_opening_is_refused(cylinder):
     capped, openings = cylinder
     with pytest.raises(BadInputError, match="single open end"):

@@ -179,11 +179,11 @@ def test_inward_open_tube_is_turned_outward_and_keeps_its_ends():
 
 
 def test_two_components_keep_the_largest():
-    big, small = icosphere(2), icosphere(1, radius=0.3, centre=(5, 0, 0))
+    big, small = icosphere(2), icosphere(1, radius=0.2, centre=(5, 0, 0))  # 4% of the area: debris
     both = Surface(np.vstack([big.points, small.points]), np.vstack([big.triangles, small.triangles + big.n_points]))
     out, report = repair_surface(both)
     assert report.counts["components_removed"] == 1
-    assert "2 separate pieces" in report.repairs[0] and "(5, " in report.repairs[0]
+    assert "2 separate pieces" in report.repairs[0] and "(5, " in report.repairs[0] and "1 small one" in report.repairs[0]
     np.testing.assert_allclose(out.points, big.points)
     assert out.n_triangles == big.n_triangles
 
@@ -234,6 +234,59 @@ def test_flap_on_an_edge_is_removed():
     np.testing.assert_array_equal(out.triangles, s.triangles)
 
 
+def closed_tube() -> Surface:
+    """Return the tube with both ends closed by fans (a closed, outward surface)."""
+    t = tube(radius=2.0, length=20.0)
+    rims = [np.arange(24), np.arange(24) + 20 * 24]
+    n = t.n_points
+    fans = [np.stack([np.roll(rims[0], -1), rims[0], np.full(24, n)], axis=1),
+            np.stack([rims[1], np.roll(rims[1], -1), np.full(24, n + 1)], axis=1)]
+    return Surface(np.vstack([t.points, t.points[rims[0]].mean(axis=0), t.points[rims[1]].mean(axis=0)]),
+                   np.vstack([t.triangles] + fans))
+
+
+@pytest.mark.parametrize("surface", ["closed", "open"])
+@pytest.mark.parametrize("height", [0.5, 8.0])
+def test_fin_on_a_tube_wall_is_removed_and_nothing_is_cut(surface, height):
+    # a tall fin left a two-point "ragged end" (IndexError); a short one a three-point, always flat one that
+    # cut the wall with a plane
+    s = closed_tube() if surface == "closed" else tube(radius=2.0, length=20.0)
+    for triangle in (305, 517, 890):  # away from the open ends
+        a, b = s.triangles[triangle, :2]
+        middle = s.points[[a, b]].mean(axis=0)
+        apex = middle + height * np.r_[middle[:2] / np.linalg.norm(middle[:2]), 0.1]
+        out, report = repair_surface(Surface(np.vstack([s.points, apex]), np.vstack([s.triangles, [[a, b, s.n_points]]])))
+        assert len(report.repairs) == 1 and "removed 1 flap" in report.repairs[0]
+        np.testing.assert_array_equal(out.triangles, s.triangles)
+
+
+def test_all_degenerate_surface_is_refused_at_the_check():
+    points = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], float)
+    with pytest.raises(BadInputError, match="no usable triangles: all 3 are degenerate"):
+        check_surface(Surface(points, [[0, 1, 2], [1, 2, 3], [0, 2, 3]]), source="flat.stl")
+    with pytest.raises(BadInputError, match="no triangles"):
+        check_surface(Surface(np.zeros((0, 3)), np.zeros((0, 3), int)))
+
+
+def _pieces(first: Surface, second: Surface) -> Surface:
+    return Surface(np.vstack([first.points, second.points]), np.vstack([first.triangles, second.triangles + first.n_points]))
+
+
+@pytest.mark.parametrize("case, words", [
+    ("apart", r"2 separate pieces.*largest \(1280 triangles, area .*another \(1280 triangles.*own file"),
+    ("crossing", r"cross each other at \d+ triangle pair\(s\), first near \("),
+    ("double export", r"cross each other at \d+ triangle pair"),
+    ("small but crossing", r"another \(80 triangles.*cross each other"),
+])
+def test_a_piece_that_is_not_small_debris_is_refused(case, words):
+    big = icosphere(3)
+    other = {"apart": icosphere(3, centre=(5, 0, 0)), "crossing": icosphere(3, centre=(1.2, 0, 0)),
+             "double export": icosphere(3, centre=(1e-3, 2e-3, 0)),
+             "small but crossing": icosphere(1, radius=0.3, centre=(1.0, 0, 0))}[case]
+    with pytest.raises(BadInputError, match=words):
+        check_surface(_pieces(big, other), source="two.stl")
+
+
 def test_membrane_on_an_edge_is_refused_with_a_place():
     s = icosphere(2)
     a, b, _ = s.triangles[0]
@@ -244,15 +297,20 @@ def test_membrane_on_an_edge_is_refused_with_a_place():
         check_surface(Surface(points, np.vstack([s.triangles, membrane])), source="m.stl")
 
 
-def test_spheres_touching_at_a_vertex_are_split_then_the_smaller_dropped():
+@pytest.mark.parametrize("radius", [0.2, 0.5])
+def test_spheres_touching_at_a_vertex_are_split_then_the_smaller_dropped_if_debris(radius):
     big = icosphere(2)
-    small = icosphere(1, radius=0.5, centre=(1.5, 0, 0))
+    small = icosphere(1, radius=radius, centre=(1 + radius, 0, 0))
     top = int(np.argmax(big.points[:, 0]))
     touch = int(np.argmin(small.points[:, 0]))
     small.points[touch] = big.points[top]
     t_small = small.triangles + big.n_points
     t_small[small.triangles == touch] = top
     s = Surface(np.vstack([big.points, small.points]), np.vstack([big.triangles, t_small]))
+    if radius > 0.22:  # 25% of the big sphere's area: not debris
+        with pytest.raises(BadInputError, match="not small debris"):
+            repair_surface(s)
+        return
     out, report = repair_surface(s)
     assert report.counts["nonmanifold_vertices"] == 1
     assert any("non-manifold vertex" in r for r in report.repairs)

@@ -37,6 +37,7 @@ from scipy.spatial import Delaunay, cKDTree
 
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import WALL_ID, Opening, Surface
+from vascfem.geometry.frame import local_origin
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
 
 SEED_GAP = 0.05
@@ -134,7 +135,8 @@ def point_normals(surface: Surface) -> np.ndarray:
 
 def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matrix]:
     """Return (Voronoi vertices (v, 3), inscribed radii (v,), graph with weights |c_i − c_j| / mean r)."""
-    points = capped.points
+    origin = local_origin(capped.points)
+    points = capped.points - origin
     normals = point_normals(capped)
     tets = Delaunay(points, qhull_options="QJ")
     simplices = tets.simplices
@@ -152,7 +154,7 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     if not keep.any():
         raise MeshingError("no Delaunay sphere of the surface points lies inside the surface: the capped surface "
                            "must be closed and consistently oriented; check it with `vascfem info`")
-    c, r = centre[keep], radius[keep]
+    c, r = centre[keep] + origin, radius[keep]
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))

@@ -6,6 +6,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from vascfem.geometry.frame import local_origin
+
 
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:
     """Return the directed half-edges (3m, 2): row 3t+k is edge (v_k, v_{k+1}) of triangle t."""
@@ -109,8 +111,11 @@ def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 def signed_volume(points: np.ndarray, triangles: np.ndarray) -> float:
-    """Return the enclosed volume V = Σ x0 · (x1 × x2) / 6 (positive for outward normals)."""
-    p = points[triangles]
+    """Return the enclosed volume V = Σ x0 · (x1 × x2) / 6 (positive for outward normals), of a closed surface.
+
+    Summed about `local_origin`: far from the origin the products would cancel to noise.
+    """
+    p = points[triangles] - local_origin(points)
     return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
 
 

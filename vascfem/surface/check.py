@@ -12,7 +12,8 @@ what was done and where:
    defect (`clip_by_plane`: crossing triangles split, no slivers, the new rim planar);
 4. flaps (triangles hanging from a non-manifold edge by one edge) -> removed; then non-manifold
    vertices (sheets that touch at a point) -> split, one copy per fan;
-5. pieces not connected to the largest (by area) -> removed;
+5. pieces not connected to the largest (by area) -> removed when they are debris (small and not
+   crossing it); a large or crossing piece is refused;
 6. inconsistent orientation -> the smaller part of each component flipped;
 7. holes in the wall -> filled with a fan; only loops that are clearly defects are holes, every
    other loop is an opening (`classify_loops`, the rules in its docstring; `fill_hole` and
@@ -87,6 +88,13 @@ FLAT_END = 0.05
 END_BEYOND = 0.02
 """... and when under this fraction of the surface points near it lie beyond its plane."""
 
+MIN_END_POINTS = 6
+"""... and when it has at least this many points: fewer (the two ends of a fin's edge and its apex,
+always coplanar) are a local defect that the flap and non-manifold steps handle, not a vessel end."""
+
+DEBRIS_AREA = 0.05
+"""A piece apart from the largest is removed as debris only under this × the largest piece's area."""
+
 
 @dataclass
 class CheckReport:
@@ -121,6 +129,8 @@ def repair_surface(surface: Surface, source: str = "", fill_hole: tuple[int, ...
     """
     report = CheckReport()
     prefix = f"{source}: " if source else ""
+    if surface.n_triangles == 0:
+        raise BadInputError(f"{prefix}the surface has no triangles; vascfem needs a triangulated lumen surface")
     s = surface.copy()
     _, _, count = edge_valence(s.triangles)
     report.counts.update(input_components=triangle_components(s.triangles)[0],
@@ -132,6 +142,10 @@ def repair_surface(surface: Surface, source: str = "", fill_hole: tuple[int, ...
                  _refuse_nonmanifold_edges, _keep_largest_component, _orient_consistently,
                  lambda s, report, prefix: _fill_holes(s, report, prefix, **chosen), _orient_outward):
         s = step(s, report, prefix)
+        if s.n_triangles == 0:
+            raise BadInputError(f"{prefix}no usable triangles: all {surface.n_triangles} are degenerate (zero area: "
+                                f"collinear or coincident points) or were removed as defects; the surface is unusable, "
+                                "export the lumen surface again")
     _verify_manifold(s, prefix)
     s = _repair_self_intersections(s, report, prefix)
     _note_near_degenerate(s, report, prefix)
@@ -258,7 +272,7 @@ def _vertex_fans(t: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     _, label = connected_components(sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m)),
                                     directed=False)
     label = label.reshape(m, 3)
-    fan_vertex = np.zeros(label.max() + 1, dtype=np.int64)
+    fan_vertex = np.zeros(label.max(initial=-1) + 1, dtype=np.int64)
     fan_vertex[label.ravel()] = t.ravel()
     return label, np.bincount(fan_vertex, minlength=n_points)
 
@@ -286,7 +300,7 @@ def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
     cuts = []
     for k in np.unique(label[defect[idx]]):  # one plane per ragged end (a handful)
         members = idx[label == k]
-        if not boundary[members].any():
+        if not boundary[members].any() or len(members) < MIN_END_POINTS:
             continue
         q = s.points[members]
         centre = q.mean(axis=0)
@@ -450,15 +464,42 @@ def _refuse_nonmanifold_edges(s: Surface, report: CheckReport, prefix: str) -> S
 
 
 def _keep_largest_component(s: Surface, report: CheckReport, prefix: str) -> Surface:
-    """Return the largest (by area) edge-connected component of s, warning about the others."""
+    """Return the largest (by area) edge-connected component of s, warning about the others.
+
+    Only debris goes: a piece under DEBRIS_AREA × the largest piece's area that does not cross it.
+    A larger piece (a second vessel, a double export) or one that crosses the largest cannot be
+    told from part of the vessel, so it is refused naming both pieces, their sizes and the crossing.
+    """
     n, label = triangle_components(s.triangles)
     report.counts["components_removed"] = n - 1
     if n <= 1:
         return s
-    keep = label == _largest(s)
+    area = np.bincount(label, weights=triangle_areas(s.points, s.triangles), minlength=n)
+    big = int(np.argmax(area))
+    pairs = self_intersections(s)
+    crossing = pairs[(label[pairs[:, 0]] == big) != (label[pairs[:, 1]] == big)] if len(pairs) else pairs
+    crossed = np.zeros(n, dtype=bool)
+    crossed[label[crossing.ravel()]] = True
+    crossed[big] = False
+    large = (area >= DEBRIS_AREA * area[big]) & (np.arange(n) != big)
+    if (large | crossed).any():
+        other = int(np.argmax(np.where(large | crossed, area, -1.0)))
+        def piece(k):
+            return (f"{int((label == k).sum())} triangles, area {area[k]:.4g}, around "
+                    f"{_at(s.points[s.triangles[label == k]])}")
+        mine = crossing[(label[crossing[:, 0]] == other) | (label[crossing[:, 1]] == other)]
+        where = (f"; they cross each other at {len(mine)} triangle pair(s), first near "
+                 f"{_at(s.points[s.triangles[mine[0]].ravel()])}" if len(mine) else "")
+        raise BadInputError(
+            f"{prefix}the surface has {n} separate pieces and one besides the largest is not small debris "
+            f"(under {100 * DEBRIS_AREA:g}% of the largest's area, not crossing it): the largest ({piece(big)}) "
+            f"and another ({piece(other)}){where}; vascfem meshes one vessel surface: give each vessel in its "
+            "own file, or remove the extra copy (a double export?) and retry")
+    keep = label == big
     report.repairs.append(f"{prefix}the surface has {n} separate pieces; kept the largest "
-                          f"({int(keep.sum())} triangles), removed {n - 1} ({int((~keep).sum())} triangles "
-                          f"around {_at(s.points[s.triangles[~keep]])})")
+                          f"({int(keep.sum())} triangles), removed {n - 1} small one(s) ({int((~keep).sum())} "
+                          f"triangles, {area[~np.isin(np.arange(n), big)].sum():.4g} in area, around "
+                          f"{_at(s.points[s.triangles[~keep]])})")
     return _subset(s, keep)
 
 

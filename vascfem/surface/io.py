@@ -59,6 +59,9 @@ def read_surface(path, scale: float = 1.0) -> Surface:
         raise BadInputError(f"{path}: some point coordinates are NaN or infinite")
     points, triangles = merge_duplicate_points(points * scale, triangles)
     keep = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) & (triangles[:, 0] != triangles[:, 2])
+    if not keep.any():
+        raise BadInputError(f"{path}: all {len(triangles)} triangles are degenerate (their corners coincide); "
+                            "the surface is unusable, export the lumen surface again")
     triangles, ids = triangles[keep], (ids[keep] if ids is not None else None)
     points, triangles = drop_unused_points(points, triangles)
     return Surface(points, triangles, ids)
