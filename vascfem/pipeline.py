@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from vascfem.centerlines import io as centerline_io
+from vascfem import guards
 from vascfem.errors import BadInputError
 from vascfem.highorder import quadratic
 from vascfem.model import MeshModel
@@ -51,7 +52,7 @@ OUTPUT = ParamGroup("output", "Output", (
 GROUPS: tuple[ParamGroup, ...] = (
     surface_io.PARAMS, surface_check.PARAMS, surface_ends.PARAMS, subdivision.PARAMS, smoothing.PARAMS,
     surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS, regions.PARAMS,
-    boundary_layer.PARAMS, build.PARAMS, core.PARAMS, quadratic.PARAMS, OUTPUT, remesher.PARAMS,
+    boundary_layer.PARAMS, build.PARAMS, core.PARAMS, quadratic.PARAMS, OUTPUT, guards.PARAMS, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
 
@@ -246,6 +247,10 @@ def _size(model: MeshModel, options: MeshOptions) -> None:
             model.warn(f"--refine region {k} {list(options.refine[k - 1])} contains no point of the surface; "
                        "it changes nothing (check its centre and radius, in mm after --scale)")
         counts.update(min=float(model.sizing.min()), median=float(np.median(model.sizing)), max=float(model.sizing.max()))
+        estimate = sizing_fields.estimate_cells(model.capped, model.sizing, options.boundary_layer,
+                                                options.tetrahedralize_bl)
+        counts.update(estimated_cells=estimate)
+        guards.check_cell_budget(estimate, options.max_cells)
 
 
 def _refine_reference(model: MeshModel, levels: int) -> None:
@@ -309,7 +314,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("cap", cap, ()),
     Stage("centerlines", add_centerlines, (centerline_io.PARAMS,),
           runs=lambda o: o.sizing != "constant" or o.centerlines is not None),
-    Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS)),
+    Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS, guards.PARAMS)),
     Stage("remesh", remesh_surface, (remesher.PARAMS,)),
     Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, core.PARAMS)),
     Stage("quadratic", upgrade_order, (quadratic.PARAMS,), runs=lambda o: o.order == 2),
@@ -340,12 +345,13 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
     elif overrides:
         options = MeshOptions.from_dict({**options.as_dict(), **overrides})
     notify = progress or (lambda name: None)
-    notify("load")
-    model = load_surface(path, options)
-    for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
-        if stage.runs(options):
-            notify(stage.name)
-            stage.run(model, options)
+    with guards.time_limit(options.timeout):
+        notify("load")
+        model = load_surface(path, options)
+        for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
+            if stage.runs(options):
+                notify(stage.name)
+                stage.run(model, options)
     return model
 
 

@@ -31,6 +31,14 @@ def run(args):
             raise BadInputError(f"{out} keeps its heavy data in {out.with_suffix('.h5')}, which is also asked "
                                 "for as a native .h5 output; give one of them another name")
     options = options_from_args(args)
+    from vascfem.guards import time_limit
+
+    with time_limit(options.timeout):  # the whole run, writes included
+        return _run(args, options, outputs)
+
+
+def _run(args, options, outputs: list[Path]):
+    """Return (summary, text) of the pipeline, verification and writes (`run` without the time limit)."""
     stages = _Progress(quiet=args.json)
     try:
         return _mesh_and_write(args, options, outputs, stages)

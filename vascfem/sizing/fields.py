@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from vascfem.errors import BadInputError
-from vascfem.geometry.topology import unique_edges
+from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.options import Param, ParamGroup
 
@@ -52,6 +52,30 @@ PARAMS = ParamGroup("sizing", "Sizing field", (
 def target_area(edge_length):
     """Return the target triangle area A = √3/4 · L² for target edge length L."""
     return np.sqrt(3.0) / 4.0 * np.asarray(edge_length, dtype=np.float64) ** 2
+
+
+CELLS_PER_REGULAR_TET = 1.08
+"""Core tetrahedra per regular tetrahedron of edge L (volume L³/(6√2)) that TetGen makes at the default
+volume factor (measured on the shared models, benchmarks/README.md: the estimate is within ±5% at the default options)."""
+
+
+def estimate_cells(capped: Surface, length: np.ndarray, n_layers: int = 0, tetrahedralize_bl: bool = False) -> int:
+    """Return the number of volume cells the sizing field asks for, before any meshing.
+
+    Core: N = c · V · Σ w_i / v(L_i) / Σ w_i with v(L) = L³/(6√2), c = CELLS_PER_REGULAR_TET and wall
+    weights w_i = A_i · L_i (the volume behind a wall patch grows with its vessel's size, and so does L);
+    plus one prism (three tets when split) per wall triangle, N_w = Σ A_i / target_area(L_i), per sublayer.
+    """
+    area = triangle_areas(capped.points, capped.triangles)
+    edge = np.asarray(length, dtype=np.float64)[capped.triangles].mean(axis=1)
+    if not (area.sum() > 0) or not np.all(edge > 0):
+        return 0
+    weight = area * edge
+    density = np.sum(weight * 6 * np.sqrt(2) / edge ** 3) / weight.sum()
+    core = CELLS_PER_REGULAR_TET * abs(signed_volume(capped.points, capped.triangles)) * density
+    wall = capped.ids == WALL_ID
+    layers = n_layers * np.sum(area[wall] / target_area(edge[wall])) * (3 if tetrahedralize_bl else 1)
+    return int(min(core + layers, 2 ** 62))
 
 
 def vampy_edge_length(distance, coarsening: float = 1.0) -> np.ndarray:

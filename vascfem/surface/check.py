@@ -325,7 +325,7 @@ def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
             f"{offset:.3g} inside it, normal {_at(normal)}")
     trimmed = len(cuts)
     report.counts["ragged_ends_trimmed"] = trimmed
-    if trimmed:
+    if trimmed and s.n_triangles:  # nothing left: repair_surface refuses it next
         s = _subset(s, triangle_components(s.triangles)[1] == _largest(s))
     return s
 
