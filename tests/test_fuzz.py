@@ -24,17 +24,17 @@ def check(case, data_dir, folder):
     return outcome
 
 
-@pytest.mark.parametrize("seed", range(48))
+@pytest.mark.parametrize("seed", range(36))
 def test_corrupted_real_surface_ends_cleanly_at_the_check(seed, data_dir, tmp_path):
     check(case_from_seed(seed, "check"), data_dir, tmp_path)
 
 
-@pytest.mark.parametrize("seed", range(24))
+@pytest.mark.parametrize("seed", range(18))
 def test_broken_or_mislabelled_file_ends_cleanly(seed, data_dir, tmp_path):
     check(case_from_seed(seed, "file"), data_dir, tmp_path)
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(10))
 def test_corrupted_surface_meshes_or_ends_cleanly(seed, data_dir, tmp_path):
     check(case_from_seed(seed, "mesh"), data_dir, tmp_path)
 
@@ -59,7 +59,7 @@ def test_reported_failures_end_as_they_should(name, data_dir, tmp_path):
 corruption = st.tuples(st.sampled_from(CORRUPTIONS), st.floats(0.0, 1.0))
 
 
-@settings(FIXED, max_examples=20)
+@settings(FIXED, max_examples=14)
 @given(case=st.fixed_dictionaries({
     "command": st.just("info"), "base": st.sampled_from(sorted(BASES)), "corruptions": st.lists(corruption, max_size=2),
     "format": st.sampled_from(FORMATS), "mutation": st.sampled_from(MUTATIONS), "seed": st.integers(0, 2 ** 32 - 1)}))

@@ -1,13 +1,47 @@
-"""Atomic file output: write to a temporary file beside the target, rename when complete."""
+"""Atomic file output: write to a temporary file beside the target, rename when complete.
+
+A process killed at any moment (kill -9) leaves at the target the previous complete file or
+nothing, and at most a temporary file named `.STEM.vascfem-PID-XXXX.SUFFIX` beside it; the next
+write to the same target removes those whose process PID is gone.
+"""
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 from vascfem.errors import BadInputError
+
+
+TEMP_PREFIX = ".{stem}.vascfem-"
+"""Temporary files are `.STEM.vascfem-PID-XXXX.SUFFIX` (hidden, named after the target and the writer)."""
+
+
+def remove_stale_temporaries(path: Path, extra_suffixes: tuple[str, ...] = ()) -> list[Path]:
+    """Remove and return the temporary files of `path` left by writers that no longer run."""
+    removed = []
+    prefix = TEMP_PREFIX.format(stem=path.stem)
+    for suffix in (path.suffix, *extra_suffixes):
+        for stray in path.parent.glob(f"{glob.escape(prefix)}*{suffix}"):
+            pid = stray.name[len(prefix):].split("-", 1)[0]
+            if pid.isdigit() and not _running(int(pid)):
+                stray.unlink(missing_ok=True)
+                removed.append(stray)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    """Return whether process `pid` exists."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 @contextmanager
@@ -24,7 +58,9 @@ def atomic_output(path, *, extra_suffixes: tuple[str, ...] = ()):
         raise BadInputError(f"cannot write {path}: folder {folder} does not exist; create it or choose another path")
     if not os.access(folder, os.W_OK):
         raise BadInputError(f"cannot write {path}: folder {folder} is not writable; choose another path")
-    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=folder)
+    remove_stale_temporaries(path, extra_suffixes)
+    fd, name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX.format(stem=path.stem)}{os.getpid()}-", suffix=path.suffix,
+                                dir=folder)
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)

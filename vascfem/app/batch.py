@@ -15,13 +15,16 @@ CASES.toml:
 Each case runs `vascfem mesh` in its own child process (Gmsh keeps global state and TetGen can
 crash), inside a Dask task, with a timeout; a failed case is retried once with the fallback
 options (FALLBACK). Every case leaves `OUT/status/NAME.json`; `OUT/summary.csv` has one row per
-case. A rerun skips the cases whose status is "ok" and whose output file exists.
+case. A rerun skips the cases whose status is "ok" and whose output file exists. A case whose
+Dask worker dies (SIGKILL, out of memory) is marked failed with that reason while the others go
+on (the scheduler does not hand it to another worker); the meshing child dies with its worker.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -75,11 +78,15 @@ def run_case(case: dict, out_dir: str, timeout: float) -> dict:
         cmd = [sys.executable, "-m", "vascfem.app.cli", "mesh", case["surface"], "-o", str(output),
                "--config", str(config), "--json"]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, preexec_fn=_die_with_parent)
         except subprocess.TimeoutExpired:
             status.update(exit_code=None, message=f"timed out after {timeout:.0f} s")
             continue
         status["exit_code"] = proc.returncode
+        if proc.returncode < 0:
+            status["message"] = (f"the meshing process was killed by {signal.Signals(-proc.returncode).name} "
+                                 "(out of memory? try a larger rel or a lower max_cells)")
+            continue
         if proc.returncode == 0:
             summary = json.loads(proc.stdout)
             status.update(status="ok", output=str(output), message="", points=summary["points"],
@@ -89,9 +96,25 @@ def run_case(case: dict, out_dir: str, timeout: float) -> dict:
         if proc.returncode == 2:
             break  # bad input: a retry with other meshing options cannot help
     status["seconds"] = round(time.perf_counter() - t0, 2)
-    with atomic_output(out / "status" / f"{case['name']}.json") as tmp:
-        tmp.write_text(json.dumps(status, indent=2))
+    write_status(out, status)
     return status
+
+
+def write_status(out: Path, status: dict) -> None:
+    """Write OUT/status/NAME.json atomically."""
+    with atomic_output(out / "status" / f"{status['name']}.json") as tmp:
+        tmp.write_text(json.dumps(status, indent=2))
+
+
+def _die_with_parent() -> None:
+    """In the meshing child: ask Linux to SIGKILL it when its parent (the Dask worker) dies, so a killed
+    worker leaves no orphan that would still write the case's output."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def is_done(case: dict, out_dir: Path) -> bool:
@@ -117,13 +140,21 @@ def run_batch(cases_file, out_dir, workers: int = 2, scheduler: str | None = Non
         if scheduler:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            import dask
+
+            with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # a dead worker fails its case
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
             client = Client(cluster)
         try:
             futures = client.map(run_case, pending, out_dir=str(out.resolve()), timeout=timeout,
                                  pure=False, key=[f"case-{c['name']}" for c in pending])
-            client.gather(futures)
+            for case, future in zip(pending, futures):
+                if future.exception() is not None:  # the worker died (SIGKILL, out of memory): its case alone fails
+                    write_status(out, {"name": case["name"], "surface": case["surface"], "status": "failed",
+                                       "attempts": 1, "exit_code": None,
+                                       "message": f"the Dask worker running it died ({type(future.exception()).__name__}: "
+                                                  f"{future.exception()}); rerun to retry"})
         finally:
             client.close()
             if not scheduler:

@@ -1,0 +1,46 @@
+"""Resource guards: the cell estimate, --max-cells refusing before heavy work, --timeout."""
+
+import pytest
+
+import vascfem.pipeline as pipeline
+from vascfem.app.cli import main
+from vascfem.errors import BadInputError
+from vascfem.guards import check_cell_budget, default_max_cells
+
+
+def test_a_sizing_asking_far_too_many_cells_is_refused_before_remeshing(data_dir, monkeypatch, tmp_path, capsys):
+    def heavy(*args, **kwargs):
+        raise AssertionError("the remesher ran")
+
+    monkeypatch.setattr(pipeline, "remesh_surface", heavy)
+    monkeypatch.setattr(pipeline, "STAGES", [(n, heavy if n == "remesh" else f) for n, f in pipeline.STAGES])
+    target = tmp_path / "out.msh"
+    code = main(["mesh", str(data_dir / "abdominal_aorta.stl"), "-o", str(target), "--sizing", "constant",
+                 "--edge-length", "0.01", "--json"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "default --max-cells" in err[0] and "--rel" in err[0]
+    assert not target.exists()
+
+
+def test_max_cells_names_itself_and_the_estimate_is_close(data_dir):
+    with pytest.raises(BadInputError, match=r"more than --max-cells allows \(1,000\)"):
+        pipeline.mesh_vessel(data_dir / "abdominal_aorta.stl", rel=0.6, max_cells=1000)
+    model = pipeline.mesh_vessel(data_dir / "abdominal_aorta.stl", rel=0.6, boundary_layer=1, order=1)
+    estimate = next(r.counts["estimated_cells"] for r in model.log if r.name == "sizing")
+    actual = sum(len(b.data) for b in model.volume.cells)
+    assert 0.7 < actual / estimate < 1.3
+
+
+def test_budget_from_memory():
+    assert default_max_cells() > 100_000
+    check_cell_budget(10, 10)
+    with pytest.raises(BadInputError, match="about 11 volume cells"):
+        check_cell_budget(11, 10)
+
+
+def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_path, capsys):
+    target = tmp_path / "out.msh"
+    code = main(["mesh", str(data_dir / "ica_tube.stl"), "-o", str(target), "--timeout", "1", "--json"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and len(err) == 1 and "--timeout 1 s" in err[0]
+    assert list(tmp_path.iterdir()) == []
