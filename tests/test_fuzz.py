@@ -73,3 +73,16 @@ def test_full_quadratic_mesh_of_a_repaired_surface_is_valid(corruptions, data_di
             "mutation": "none", "seed": 16, "options": ["--rel", "0.6"], "outputs": [".msh", ".xdmf"]}
     outcome = run_case(case, data_dir, tmp_path)
     assert outcome["exit"] == 0 and not outcome["violations"], outcome
+
+
+def test_obj_quads_read_as_the_same_surface(data_dir, tmp_path):
+    from fuzz_cases import _write_obj_quads, base_surface
+    from vascfem.geometry.topology import triangle_areas
+    from vascfem.surface.io import read_surface
+
+    s = base_surface(str(data_dir), "abdominal_aorta")
+    _write_obj_quads(tmp_path / "quads.obj", s)
+    assert sum(line.count(" ") == 4 for line in open(tmp_path / "quads.obj") if line.startswith("f ")) > s.n_triangles // 3
+    r = read_surface(tmp_path / "quads.obj")
+    assert r.n_triangles == s.n_triangles
+    assert triangle_areas(r.points, r.triangles).sum() == pytest.approx(triangle_areas(s.points, s.triangles).sum(), rel=1e-3)

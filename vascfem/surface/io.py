@@ -1,6 +1,7 @@
 """Reading and writing triangle surfaces.
 
-Formats, by suffix: STL (ASCII and binary), PLY, OBJ, OFF, VTU through meshio; VTP and legacy
+Formats, by suffix: STL (ASCII and binary), PLY, OBJ, OFF, VTU through meshio (quads and polygons
+split into triangles fanned from their first vertex); VTP and legacy
 VTK through VTK's own readers (meshio reads neither polydata flavour). On reading, coordinates
 are scaled, duplicate vertices merged (tolerance 1e-6 × mean edge length) and unused vertices
 dropped.
@@ -77,16 +78,31 @@ def _read_meshio(path: Path):
     except (Exception, SystemExit) as err:
         detail = "meshio could not parse it" if isinstance(err, SystemExit) else err
         raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({detail})") from None
-    blocks = [(i, c) for i, c in enumerate(mesh.cells) if c.type == "triangle"]
+    blocks = [(i, c) for i, c in enumerate(mesh.cells) if c.type in ("triangle", "quad") or c.type.startswith("polygon")]
     if not blocks:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), None
-    triangles = np.concatenate([c.data for _, c in blocks])
+    fans = [fan_triangles(np.asarray(c.data), mesh.points) for _, c in blocks]
+    triangles = np.concatenate(fans)
     ids = None
     for name in ("CellEntityIds", "ids", "gmsh:physical", "medit:ref"):
         if name in mesh.cell_data:
-            ids = np.concatenate([mesh.cell_data[name][i] for i, _ in blocks]).astype(np.int32)
+            ids = np.concatenate([np.repeat(mesh.cell_data[name][i], f.shape[0] // max(len(c.data), 1))
+                                  for (i, c), f in zip(blocks, fans)]).astype(np.int32)
             break
     return np.asarray(mesh.points, dtype=np.float64), triangles, ids
+
+
+def fan_triangles(polygons: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Return the triangles (0, k, k+1) of each polygon row (k vertices), polygon by polygon; a quad is
+    split along its shorter diagonal (no slivers)."""
+    k = polygons.shape[1]
+    if k == 4:
+        p = np.asarray(points, dtype=np.float64)[polygons]
+        with np.errstate(invalid="ignore", over="ignore"):
+            turn = np.linalg.norm(p[:, 1] - p[:, 3], axis=1) < np.linalg.norm(p[:, 0] - p[:, 2], axis=1)
+        polygons = np.where(turn[:, None], np.roll(polygons, -1, axis=1), polygons)
+    fans = np.stack([np.repeat(polygons[:, :1], k - 2, axis=1), polygons[:, 1:-1], polygons[:, 2:]], axis=2)
+    return fans.reshape(-1, 3)
 
 
 def _read_vtk(path: Path):
