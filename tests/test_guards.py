@@ -12,8 +12,7 @@ def test_a_sizing_asking_far_too_many_cells_is_refused_before_remeshing(data_dir
     def heavy(*args, **kwargs):
         raise AssertionError("the remesher ran")
 
-    monkeypatch.setattr(pipeline, "remesh_surface", heavy)
-    monkeypatch.setattr(pipeline, "STAGES", [(n, heavy if n == "remesh" else f) for n, f in pipeline.STAGES])
+    monkeypatch.setattr("vascfem.remesh.driver.remesh", heavy)
     target = tmp_path / "out.msh"
     code = main(["mesh", str(data_dir / "abdominal_aorta.stl"), "-o", str(target), "--sizing", "constant",
                  "--edge-length", "0.01", "--json"])
@@ -42,5 +41,5 @@ def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_pat
     target = tmp_path / "out.msh"
     code = main(["mesh", str(data_dir / "ica_tube.stl"), "-o", str(target), "--timeout", "1", "--json"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 3 and len(err) == 1 and "--timeout 1 s" in err[0]
+    assert code == 3 and len(err) == 1 and "--timeout 1 s" in err[0], err
     assert list(tmp_path.iterdir()) == []

@@ -18,7 +18,7 @@ import numpy as np
 
 from vascfem.atomic import atomic_output
 from vascfem.centerlines.compute import Centerlines
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, VascfemError
 from vascfem.options import Param, ParamGroup
 from vascfem.surface import io as surface_io
 
@@ -86,6 +86,8 @@ def _read_table(path: Path):
         except KeyError as err:
             raise BadInputError(f"{path}: missing array {err}; an .npz needs points (n,3), radius (n,), "
                                 "line (n,)") from None
+        except VascfemError:  # the --timeout
+            raise
         except Exception as err:
             raise BadInputError(f"{path}: not a readable .npz file ({err})") from None
     else:

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vascfem.errors import BadInputError, MeshingError
+from vascfem.errors import BadInputError, MeshingError, VascfemError
 from vascfem.gmsh_session import gmsh_model
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.topology import triangle_normals
@@ -73,6 +73,8 @@ def mesh_disc(uv: np.ndarray, label: str = "a cap") -> tuple[np.ndarray, np.ndar
         gmsh.model.mesh.setSizeCallback(size)
         try:
             gmsh.model.mesh.generate(2)
+        except VascfemError:  # the --timeout
+            raise
         except Exception as err:  # gmsh raises a bare Exception with its log message
             raise MeshingError(f"gmsh could not mesh {label} ({err}); the rim may self-intersect "
                                "in its plane: check the opening with `vascfem info`") from None

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vascfem.atomic import atomic_output
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, VascfemError
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
 
@@ -75,6 +75,8 @@ def _read_meshio(path: Path):
         with warnings.catch_warnings(), redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
             warnings.simplefilter("ignore")
             mesh = meshio.read(path, file_format=MESHIO_SUFFIXES[path.suffix.lower()])
+    except VascfemError:  # e.g. the --timeout, raised from a signal handler while meshio reads
+        raise
     except (Exception, SystemExit) as err:
         detail = "meshio could not parse it" if isinstance(err, SystemExit) else err
         raise BadInputError(f"{path}: not a readable {path.suffix} mesh ({detail})") from None
