@@ -48,11 +48,18 @@ REPORTED = {  # issue 16: each ended in an internal error (exit 1) or a silently
 }
 
 
-@pytest.mark.parametrize("name", list(REPORTED))
+FOUND = {  # by the long run (benchmarks/fuzz.py): (seed, kind) -> exit code
+    "PLY with flipped bytes: a triangle refers to a point the file lacks": ("info", "abdominal_aorta",
+                                                                             [("hole", 0.2276)], 2, "ply", "flip_bytes", 1027),
+}
+
+
+@pytest.mark.parametrize("name", list(REPORTED) + list(FOUND))
 def test_reported_failures_end_as_they_should(name, data_dir, tmp_path):
-    command, base, corruptions, code = REPORTED[name]
-    case = {"command": command, "base": base, "corruptions": corruptions, "format": "stl_binary",
-            "mutation": "none", "seed": 16, "options": MESH_OPTIONS}
+    command, base, corruptions, code, fmt, mutation, seed = (*REPORTED[name], "stl_binary", "none", 16) \
+        if name in REPORTED else FOUND[name]
+    case = {"command": command, "base": base, "corruptions": corruptions, "format": fmt,
+            "mutation": mutation, "seed": seed, "options": MESH_OPTIONS}
     assert check(case, data_dir, tmp_path)["exit"] == code
 
 

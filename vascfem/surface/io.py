@@ -58,6 +58,10 @@ def read_surface(path, scale: float = 1.0) -> Surface:
         raise BadInputError(f"{path}: the mesh has no triangles; vascfem needs a triangulated lumen surface")
     if not np.isfinite(points).all():
         raise BadInputError(f"{path}: some point coordinates are NaN or infinite")
+    bad = np.flatnonzero((triangles < 0).any(axis=1) | (triangles >= len(points)).any(axis=1))
+    if len(bad):
+        raise BadInputError(f"{path}: {len(bad)} triangle(s) refer to points the file does not have (triangle "
+                            f"{bad[0]}: {triangles[bad[0]].tolist()}, {len(points)} points); the file is corrupt")
     points, triangles = merge_duplicate_points(points * scale, triangles)
     keep = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) & (triangles[:, 0] != triangles[:, 2])
     if not keep.any():
