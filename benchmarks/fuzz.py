@@ -49,7 +49,7 @@ def main() -> None:
     result = {"machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
               "date": time.strftime("%Y-%m-%d"), "seconds": round(time.perf_counter() - t0, 1),
               "cases": sum(v for k, v in counts.items() if isinstance(k, tuple)),
-              "by_kind_and_exit": {f"{k[0]} exit {k[1]}": v for k, v in sorted(counts.items()) if isinstance(k, tuple)},
+              "by_kind_and_exit": {f"{k[0]} exit {k[1]}": v for k, v in sorted((k, v) for k, v in counts.items() if isinstance(k, tuple))},
               "violations": counts["violations"], "internal_errors": counts["internal errors"],
               "outputs_left_on_failure": counts["outputs left on failure"],
               "top_messages": messages.most_common(25), "violating_cases": violations}

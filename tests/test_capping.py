@@ -168,3 +168,20 @@ def test_rim_that_cannot_be_flattened_is_refused():
     caps = assign_caps(find_openings(s))
     with pytest.raises(BadInputError, match="turns .* wall triangle"):
         cap_openings(s, caps, warn=lambda message: None)
+
+
+def test_a_rim_crossing_itself_in_its_plane_is_refused_before_gmsh():
+    # found by the long fuzz run: gmsh looped forever on such a rim (a notch from missing triangles)
+    from vascfem.surface.capping import mesh_disc, polygon_crossings
+
+    angle = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    assert len(polygon_crossings(circle)) == 0
+    bow = circle.copy()
+    bow[[5, 25]] = bow[[25, 5]]
+    pairs = polygon_crossings(bow)
+    assert len(pairs) > 0 and all(5 in (i, j, i + 1, j + 1) or 25 in (i, j, i + 1, j + 1) for i, j in pairs)
+    with pytest.raises(BadInputError, match="crosses itself in its cap plane"):
+        mesh_disc(bow, label="cap 2")
+    interior, triangles = mesh_disc(circle)
+    assert len(triangles) > 38

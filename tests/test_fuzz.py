@@ -51,6 +51,8 @@ REPORTED = {  # issue 16: each ended in an internal error (exit 1) or a silently
 FOUND = {  # by the long run (benchmarks/fuzz.py): (seed, kind) -> exit code
     "PLY with flipped bytes: a triangle refers to a point the file lacks": ("info", "abdominal_aorta",
                                                                              [("hole", 0.2276)], 2, "ply", "flip_bytes", 1027),
+    "OBJ missing triangles at an end: a rim crossing itself, gmsh looped forever": (
+        "mesh", "abdominal_aorta", [("missing", 0.9008387947660869)], 2, "obj_quads", "none", 1016),
 }
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -52,13 +53,20 @@ def check_cell_budget(estimate: int, max_cells: int | None) -> None:
 _active_deadline: list[float] = []
 
 
+HARD_STOP_GRACE = 10.0
+"""Seconds past the limit after which a `hard` limit ends the process (the body is stuck in C code)."""
+
+
 @contextmanager
-def time_limit(seconds: float | None, what: str = "the run"):
+def time_limit(seconds: float | None, what: str = "the run", hard: bool = False):
     """Run the body under a wall-clock limit: MeshingError (exit 3) when it is exceeded.
 
     SIGALRM, so only in the main thread (elsewhere, e.g. a Dask worker thread, the body runs
     unlimited; batch runs each case in its own process, under its own timeout). Nested limits keep
-    the outer deadline.
+    the outer deadline. A signal handler runs only between Python bytecodes, so a call stuck in a
+    library (gmsh looping on a polygon) is not interrupted: with `hard` (the command line) a
+    watchdog thread then prints the error line and exits with code 3 HARD_STOP_GRACE s later; the
+    outputs are kill-safe (vascfem.atomic), so nothing partial is left.
     """
     if not seconds or _active_deadline or threading.current_thread() is not threading.main_thread():
         yield
@@ -70,12 +78,24 @@ def time_limit(seconds: float | None, what: str = "the run"):
                            f"{time.monotonic() - start:.0f} s, nothing written); raise --timeout or coarsen "
                            "the mesh (a larger --rel)")
 
+    def stuck():
+        sys.stderr.write(f"vascfem: error: {what} did not finish within --timeout {seconds:g} s and was stopped "
+                         "inside a library call (nothing written); raise --timeout or check the surface with "
+                         "`vascfem info`\n")
+        sys.stderr.flush()
+        os._exit(MeshingError.exit_code)
+
+    watchdog = threading.Timer(seconds + HARD_STOP_GRACE, stuck)
+    watchdog.daemon = True
     previous = signal.signal(signal.SIGALRM, expired)
     _active_deadline.append(start + seconds)
     signal.setitimer(signal.ITIMER_REAL, float(seconds))
+    if hard:
+        watchdog.start()
     try:
         yield
     finally:
+        watchdog.cancel()
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
         _active_deadline.pop()

@@ -33,7 +33,7 @@ def run(args):
     options = options_from_args(args)
     from vascfem.guards import time_limit
 
-    with time_limit(options.timeout):  # the whole run, writes included
+    with time_limit(options.timeout, hard=True):  # the whole run, writes included
         return _run(args, options, outputs)
 
 

@@ -42,6 +42,22 @@ def plane_frame(normal: np.ndarray) -> np.ndarray:
     return np.stack([e1, np.cross(n, e1), n])
 
 
+def polygon_crossings(uv: np.ndarray) -> np.ndarray:
+    """Return the (k, 2) index pairs of non-neighbouring edges (i, i+1), (j, j+1) of a closed 2-D polygon
+    that cross (strict orientation signs: touching does not count)."""
+    a, b = uv, np.roll(uv, -1, axis=0)
+    n = len(uv)
+    i, j = np.triu_indices(n, k=2)
+    keep = (j - i) % n != n - 1  # the last and the first edge are neighbours
+    i, j = i[keep], j[keep]
+
+    def side(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    cross = (side(a[i], b[i], a[j]) * side(a[i], b[i], b[j]) < 0) & (side(a[j], b[j], a[i]) * side(a[j], b[j], b[i]) < 0)
+    return np.stack([i[cross], j[cross]], axis=1)
+
+
 def mesh_disc(uv: np.ndarray, label: str = "a cap") -> tuple[np.ndarray, np.ndarray]:
     """Return (interior points (k, 2), triangles (m, 3)) of a 2-D polygon meshed by gmsh.
 
@@ -50,6 +66,12 @@ def mesh_disc(uv: np.ndarray, label: str = "a cap") -> tuple[np.ndarray, np.ndar
     names the cap in error messages.
     """
     n = len(uv)
+    crossing = polygon_crossings(uv)
+    if len(crossing):  # gmsh can loop forever on such a polygon
+        i, j = crossing[0]
+        raise BadInputError(f"the rim of {label} crosses itself in its cap plane ({len(crossing)} crossing "
+                            f"rim segment pair(s), first between rim points {i} and {j}); the vessel end is "
+                            "notched or ragged: cut it with a plane before meshing")
     edge = np.linalg.norm(np.roll(uv, -1, axis=0) - uv, axis=1)
     middle = 0.5 * (uv + np.roll(uv, -1, axis=0))
     largest = float(edge.mean())
