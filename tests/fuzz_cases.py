@@ -294,7 +294,8 @@ def run_case(case: dict, data_dir, folder: Path) -> dict:
         named = {k for k, _ in case["corruptions"]} & REPAIRED
         if named and not warnings:
             violations.append(f"{sorted(named)} repaired without a warning")
-        expected = sorted({o.name for o in outputs} | {o.with_suffix(".h5").name for o in outputs if o.suffix == ".xdmf"})
+        expected = sorted({o.name for o in outputs} | {o.with_suffix(".h5").name for o in outputs if o.suffix == ".xdmf"}
+                          | {f"{o.stem}.boundaries.json" for o in outputs})  # the boundary metadata beside each mesh
         if left != expected:
             violations.append(f"outputs {left}, expected {expected}")
         for o in outputs:

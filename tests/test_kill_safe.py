@@ -26,15 +26,15 @@ def test_kill_during_the_write_leaves_the_old_file_and_the_next_run_cleans_up(tm
                "-o", str(target), "--json", *MESH]
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        while proc.poll() is None and not _temporaries(tmp_path):
+        while proc.poll() is None and not any(t.endswith(".msh") for t in _temporaries(tmp_path)):
             time.sleep(0.0005)
         assert proc.poll() is None, "the run ended before its write could be caught"
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    (stray,) = _temporaries(tmp_path)
-    assert stray.startswith(f".out.vascfem-{proc.pid}-") and stray.endswith(".msh")
+    (stray,) = [t for t in _temporaries(tmp_path) if t.endswith(".msh")]
+    assert stray.startswith(f".out.vascfem-{proc.pid}-")
     assert target.read_bytes() == b"the previous complete mesh"
 
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
