@@ -56,7 +56,7 @@ def target_area(edge_length):
 
 CELLS_PER_REGULAR_TET = 1.08
 """Core tetrahedra per regular tetrahedron of edge L (volume L³/(6√2)) that TetGen makes at the default
-volume factor (measured on the shared models, benchmarks/README.md: the estimate is within ±5% at the default options)."""
+volume factor (measured on the shared models, benchmarks/README.md: the estimate is within ±7% at the default options, HXT or TetGen core)."""
 
 
 def estimate_cells(capped: Surface, length: np.ndarray, n_layers: int = 0, tetrahedralize_bl: bool = False) -> int:
