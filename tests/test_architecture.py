@@ -20,14 +20,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS = [
     ("vascfem.errors", "vascfem.options", "vascfem.model", "vascfem.elements", "vascfem.node_order",
-     "vascfem.atomic", "vascfem.gmsh_session"),
+     "vascfem.names", "vascfem.atomic", "vascfem.gmsh_session", "vascfem.guards"),
     ("vascfem.geometry",),
     ("vascfem.surface",),
     ("vascfem.centerlines",),
     ("vascfem.sizing",),
     ("vascfem.remesh",),
     ("vascfem.volume",),
-    ("vascfem.highorder",),
+    ("vascfem.highorder", "vascfem.boundaries"),
     ("vascfem.pipeline", "vascfem"),
     ("exporters", "verification"),
     ("vascfem.app",),
