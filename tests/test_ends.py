@@ -18,7 +18,7 @@ from vascfem.pipeline import run_pipeline
 from vascfem.surface import ends
 from vascfem.surface import io as surface_io
 from vascfem.surface.capping import cap_openings, plane_frame
-from vascfem.surface.check import _subset, repair_surface
+from vascfem.surface.check import subset, repair_surface
 from vascfem.surface.openings import assign_caps, find_openings
 
 KINDS = ("wavy", "oblique", "ragged")
@@ -37,7 +37,7 @@ def damaged(surface, opening, kind, rng):
         cut = axial > -0.8 * R + 0.35 * R * np.sin(3 * theta)
     else:
         cut = axial > -0.8 * R + 0.5 * R * rng.random(len(axial))
-    return _subset(surface, ~(cut & (np.linalg.norm(c, axis=1) < 3 * R)))
+    return subset(surface, ~(cut & (np.linalg.norm(c, axis=1) < 3 * R)))
 
 
 @pytest.fixture(scope="module")

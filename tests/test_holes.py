@@ -15,7 +15,7 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.inscribed import inscribed_radii
 from vascfem.model import Surface
 from vascfem.pipeline import MeshOptions, run_pipeline
-from vascfem.surface.check import END_RATIO, FEW_EDGES, HOLE_RATIO, _subset, repair_surface
+from vascfem.surface.check import END_RATIO, FEW_EDGES, HOLE_RATIO, subset, repair_surface
 from vascfem.surface.io import write_surface
 
 CHAMBER_R, TUBE_R, CUT_Z = 10.0, 2.0, -7.0
@@ -31,13 +31,13 @@ def chamber(size=1.0) -> Surface:
         fused, _ = occ.fuse([(3, ball)], [(3, t) for t in tubes])
         occ.intersect(fused, [(3, occ.addBox(-20, -20, CUT_Z, 40, 40, 40))])
     s = _occ_surface(build, size)
-    return _subset(s, s.ids == 1)
+    return subset(s, s.ids == 1)
 
 
 def punched(s: Surface, where, radius: float) -> Surface:
     """Return s without the triangles whose centroid lies within `radius` of the wall point nearest `where`."""
     p = s.points[np.argmin(np.linalg.norm(s.points - where, axis=1))]
-    return _subset(s, np.linalg.norm(s.points[s.triangles].mean(axis=1) - p, axis=1) > radius)
+    return subset(s, np.linalg.norm(s.points[s.triangles].mean(axis=1) - p, axis=1) > radius)
 
 
 def loop_near(report, where) -> int:
@@ -65,7 +65,7 @@ TINY, SMALL, MIDDLE = (np.array(d) * CHAMBER_R / np.linalg.norm(d) for d in ((1,
 def holed(room):
     s = punched(punched(room, SMALL, 1.3), MIDDLE, 3.2)
     k = int(np.argmin(np.linalg.norm(s.points[s.triangles].mean(axis=1) - TINY, axis=1)))
-    return _subset(s, np.arange(s.n_triangles) != k)
+    return subset(s, np.arange(s.n_triangles) != k)
 
 
 def test_inscribed_ball_is_the_vessel_radius():

@@ -16,20 +16,26 @@ def open_surface(model: dict) -> dict:
     return next(s for s in model["surfaces"] if s["stats"]["boundary_loops"] > 0 and "raw" not in s["file"])
 
 
-def gmsh_check(path):
-    """Return ({element name: (count, min of Gmsh's minDetJac)}, physical group names) of a .msh."""
+def gmsh_qualities(path, *measures: str) -> tuple[dict[str, dict[str, np.ndarray]], set[str]]:
+    """Return ({element name: {measure: Gmsh's getElementQualities per element}}, physical group names) of a .msh."""
     gmsh.initialize(["-noenv"])
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.open(str(path))
-        stats = {}
+        out = {}
         for etype, tags in zip(*gmsh.model.mesh.getElements(3)[:2]):
-            q = gmsh.model.mesh.getElementQualities(tags, "minDetJac")
-            stats[gmsh.model.mesh.getElementProperties(etype)[0]] = (len(tags), float(q.min()))
+            out[gmsh.model.mesh.getElementProperties(etype)[0]] = {
+                m: np.asarray(gmsh.model.mesh.getElementQualities(tags, m)) for m in measures}
         names = {gmsh.model.getPhysicalName(d, t) for d, t in gmsh.model.getPhysicalGroups()}
-        return stats, names
+        return out, names
     finally:
         gmsh.finalize()
+
+
+def gmsh_check(path):
+    """Return ({element name: (count, min of Gmsh's minDetJac)}, physical group names) of a .msh."""
+    qualities, names = gmsh_qualities(path, "minDetJac")
+    return {e: (len(q["minDetJac"]), float(q["minDetJac"].min())) for e, q in qualities.items()}, names
 
 
 def tet_volumes(points, tets):

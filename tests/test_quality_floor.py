@@ -3,32 +3,14 @@ angle under 10°, every quadratic element with a scaled Jacobian (min det J / ma
 0.1, by our certified bounds and by Gmsh's own, on the mesh as written."""
 
 import exporters
-import gmsh
-import numpy as np
-import pytest
 
 from vascfem.model import CORE_ID
 from vascfem.pipeline import mesh_vessel
 from vascfem.volume.measures import tet_dihedral_angles
 
-
-def gmsh_scaled_jacobians(path) -> dict[str, np.ndarray]:
-    """Return {element name: Gmsh's minDetJac / maxDetJac per element} of a .msh."""
-    gmsh.initialize(["-noenv"])
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.open(str(path))
-        out = {}
-        for etype, tags in zip(*gmsh.model.mesh.getElements(3)[:2]):
-            low = np.array(gmsh.model.mesh.getElementQualities(tags, "minDetJac"))
-            high = np.array(gmsh.model.mesh.getElementQualities(tags, "maxDetJac"))
-            out[gmsh.model.mesh.getElementProperties(etype)[0]] = low / high
-        return out
-    finally:
-        gmsh.finalize()
+from test_pipeline import gmsh_qualities
 
 
-@pytest.mark.slow
 def test_default_mesh_meets_the_quality_floor(data_dir, tmp_path):
     model = mesh_vessel(data_dir / "abdominal_aorta.stl")
     volume_log = next(s for s in model.log if s.name == "volume").counts
@@ -43,7 +25,8 @@ def test_default_mesh_meets_the_quality_floor(data_dir, tmp_path):
     assert tet_dihedral_angles(vol.points, core).min() >= 10
     path = tmp_path / "aorta.msh"
     exporters.write_model(path, model)
-    ratios = gmsh_scaled_jacobians(path)
+    qualities, _ = gmsh_qualities(path, "minDetJac", "maxDetJac")
+    ratios = {e: q["minDetJac"] / q["maxDetJac"] for e, q in qualities.items()}
     assert set(ratios) == {"Tetrahedron 10", "Prism 18"}
     for name, ratio in ratios.items():
         assert ratio.min() >= 0.1, (name, ratio.min())

@@ -87,9 +87,8 @@ class _OptionsMethods:
         return cls(**check_values(PARAMS.values(), clean, source=source)).validated()
 
     def validated(self) -> "MeshOptions":
-        """Return self after checking every value and the combinations; BadInputError names the first bad one."""
-        for name, value in self.as_dict().items():
-            setattr(self, name, PARAMS[name].checked(value))
+        """Return self after checking the values that must fit together (each value alone is checked by
+        its Param in `from_dict`); BadInputError names the first bad one."""
         sizing_fields.check_combination(self.sizing, self.edge_length, self.min_edge, self.max_edge)
         regions.check_regions(self.refine)
         return self

@@ -174,7 +174,7 @@ def _mean_edge(s: Surface) -> float:
     return float(np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean()) if s.n_triangles else 0.0
 
 
-def _subset(s: Surface, keep: np.ndarray) -> Surface:
+def subset(s: Surface, keep: np.ndarray) -> Surface:
     """Return the surface with only the triangles in `keep` and the points they use."""
     tris, ids = s.triangles[keep], s.ids[keep]
     used = np.zeros(s.n_points, dtype=bool)
@@ -190,7 +190,7 @@ def _remove_degenerate(s: Surface, report: CheckReport, prefix: str) -> Surface:
     if repeated.any():
         report.repairs.append(f"{prefix}removed {int(repeated.sum())} degenerate triangle(s) with a repeated "
                               f"vertex, first near {_at(s.points[t[repeated][0]])}")
-        s = _subset(s, ~repeated)
+        s = subset(s, ~repeated)
     zero = triangle_areas(s.points, s.triangles) < ZERO_AREA * _mean_edge(s) ** 2
     report.counts["degenerate_triangles"] = int(repeated.sum() + zero.sum())
     if zero.any():
@@ -200,7 +200,7 @@ def _remove_degenerate(s: Surface, report: CheckReport, prefix: str) -> Surface:
         points, tris, ids = collapse(s.points, s.triangles, s.ids, pairs, anchored=np.zeros(s.n_points, bool))
         report.repairs.append(f"{prefix}collapsed the shortest edge of {int(zero.sum())} zero-area triangle(s), "
                               f"first near {_at(p[0])}")
-        s = _subset(Surface(points, tris, ids, s.point_data), np.ones(len(tris), dtype=bool))
+        s = subset(Surface(points, tris, ids, s.point_data), np.ones(len(tris), dtype=bool))
     return s
 
 
@@ -234,7 +234,7 @@ def _remove_duplicates(s: Surface, report: CheckReport, prefix: str) -> Surface:
         n_copy = int((dup & ~fin[group] & ~keep).sum())
         report.repairs.append(f"{prefix}removed {n_copy} duplicated triangle(s), first near "
                               f"{_at(s.points[t[dup & ~fin[group]][0]])}")
-    return _subset(s, keep)
+    return subset(s, keep)
 
 
 def _edge_pairs(t: np.ndarray):
@@ -326,7 +326,7 @@ def _trim_ragged_ends(s: Surface, report: CheckReport, prefix: str) -> Surface:
     trimmed = len(cuts)
     report.counts["ragged_ends_trimmed"] = trimmed
     if trimmed and s.n_triangles:  # nothing left: repair_surface refuses it next
-        s = _subset(s, triangle_components(s.triangles)[1] == _largest(s))
+        s = subset(s, triangle_components(s.triangles)[1] == _largest(s))
     return s
 
 
@@ -375,7 +375,7 @@ def clip_by_plane(s: Surface, origin: np.ndarray, normal: np.ndarray, reach: flo
     segments = segments[np.linalg.norm(points[segments[:, 0]] - points[segments[:, 1]], axis=1) < short]
     pairs = np.vstack([np.stack([kept_end[near], n + np.where(near)[0]], axis=1), segments])
     points, tris, ids = collapse(points, tris, ids, pairs, anchored=np.arange(len(points)) >= n)
-    return _subset(Surface(points, tris, ids), np.ones(len(tris), dtype=bool))
+    return subset(Surface(points, tris, ids), np.ones(len(tris), dtype=bool))
 
 
 def collapse(points, triangles, ids, pairs, anchored):
@@ -422,7 +422,7 @@ def _remove_flaps(s: Surface, report: CheckReport, prefix: str) -> Surface:
             break
         where = where if where is not None else _at(s.points[s.triangles[flap]])
         removed += int(flap.sum())
-        s = _subset(s, ~flap)
+        s = subset(s, ~flap)
     report.counts["flaps_removed"] = removed
     if removed:
         report.repairs.append(f"{prefix}removed {removed} flap triangle(s) hanging from non-manifold edges "
@@ -500,7 +500,7 @@ def _keep_largest_component(s: Surface, report: CheckReport, prefix: str) -> Sur
                           f"({int(keep.sum())} triangles), removed {n - 1} small one(s) ({int((~keep).sum())} "
                           f"triangles, {area[~np.isin(np.arange(n), big)].sum():.4g} in area, around "
                           f"{_at(s.points[s.triangles[~keep]])})")
-    return _subset(s, keep)
+    return subset(s, keep)
 
 
 def orientation_flips(t: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volu
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import flattening_flips, plane_frame
-from vascfem.surface.check import _subset, clip_by_plane, wall_runs_along
+from vascfem.surface.check import subset, clip_by_plane, wall_runs_along
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 
 STRAY = 0.15
@@ -359,7 +359,7 @@ def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None)
         keep = np.ones(s.n_triangles, dtype=bool)
         for tris in caps:
             keep[tris] = False
-        opened = _subset(s, keep)
+        opened = subset(s, keep)
         cuts = []
         for rim in boundary_loops(opened.triangles):
             center, normal, radius, area = rim_geometry(opened.points, rim)
@@ -407,7 +407,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) ->
                             f"{len(tips)} rounded tip(s)); give the open lumen surface, or cut its ends with planes")
     holes = np.zeros(s.n_points, dtype=bool)
     holes[tips] = True
-    holed = _subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
+    holed = subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
     openings = find_openings(holed)
     axes = _axes(holed, openings, centerlines)
     radii = _tip_radii(holed, openings, axes)

@@ -24,7 +24,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 
 from vascfem.errors import BadInputError
 from vascfem.geometry.locator import Locator
