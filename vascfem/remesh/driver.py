@@ -13,7 +13,10 @@ flips cannot remove (≈ 76% valence 6); the subdivided coarse mesh keeps c⁻²
 L is the target edge length, read from the sizing field on T0 through the locator. Points move
 only on the reference triangles of their own entity (wall on the wall, a cap in its plane); rim
 vertices (where two entities meet) move only along the original rim polyline; edges between
-entities are never flipped. The topological passes are numba kernels over an array half-edge mesh
+entities are never flipped. Feature lines (creases of T0 sharper than `feature_angle` that cut
+the wall into patches, `vascfem.geometry.features`) are kept by the same rules: each patch is an
+entity of its own while remeshing, and the patch ids are mapped back to the entity ids at the end.
+The topological passes are numba kernels over an array half-edge mesh
 (`remesh_kernels`); projection is one batched locator query per pass.
 """
 
@@ -26,6 +29,7 @@ import numpy as np
 
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
+from vascfem.geometry.features import Patches, feature_patches
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
 from vascfem.model import Surface
@@ -41,6 +45,10 @@ MAX_ASPECT_RATIO = 10.0
 
 COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
 """A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
+
+MIN_FEATURE_PATCH = 10.0
+"""A patch cut off by creases that holds fewer target triangles than this is no patch (its creases
+are noise or too small to mesh along): on the shared models every such patch is under 10."""
 
 PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("split_ratio", float, 1.4, "split edges longer than this × the target edge L", low=1, low_open=True),
@@ -63,8 +71,10 @@ PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("min_valence", int, 4, "refuse a collapse that leaves a vertex with fewer edges", low=3),
     Param("max_valence", int, 10, "refuse a collapse that leaves a vertex with more edges", low=6),
     Param("max_triangles", int, MAX_TRIANGLES, "refuse a sizing field asking for more triangles", low=1),
+    Param("feature_angle", float, 45.0, "keep creases of T0 sharper than this dihedral angle (degrees) as feature "
+          "lines, where they cut the wall into patches (180: no feature lines)", low=0, high=180),
 ))
-"""The parameters of `remesh` (angles in radians)."""
+"""The parameters of `remesh` (angles in radians, the feature angle in degrees)."""
 
 
 @dataclass
@@ -102,6 +112,10 @@ class RemeshStats(SurfaceQuality):
     coarse_start: bool = False
     """True when the final level started from the subdivided coarse mesh, False when from T0."""
     max_distance_to_reference: float = 0.0
+    feature_edges: int = 0
+    """Edges of T0 on its feature lines."""
+    feature_patches: int = 0
+    """Patches the feature lines cut off the entities (0: no feature line)."""
 
 
 def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, RemeshStats]:
@@ -113,6 +127,8 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     p = {**PARAMS.defaults(), **PARAMS.check(**params)}
     edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
     t_start = time.perf_counter()
+    patches = _patches(reference, edge_length, p["feature_angle"])
+    reference = Surface(reference.points, reference.triangles, patches.ids)
     locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
     projector = _Projector(reference, edge_length, locator)
@@ -122,12 +138,14 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
         mesh = _Mesh.from_surface(reference, edge_length)
     history = _iterate(mesh, projector, p, cos_turn)
     surface = mesh.surface()
+    surface.ids = patches.entity[surface.ids].astype(np.int32)
     seconds = time.perf_counter() - t_start
     stats = RemeshStats(
-        **quality(surface, surface.point_data["TargetEdgeLength"], mesh.VF[: mesh.nv]).as_dict(),
+        **quality(surface, surface.point_data["TargetEdgeLength"]).as_dict(),
         seconds=seconds, iterations=len(history), operations=history,
         coarse_iterations=len(coarse_history), coarse_start=coarse_used,
-        max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()))
+        max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()),
+        feature_edges=patches.crease_edges, feature_patches=patches.extra)
     if stats.max_f > MAX_ASPECT_RATIO:
         f = frobenius_aspect_ratio(surface.points, surface.triangles)
         worst = int(np.argmax(f))
@@ -137,6 +155,14 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
             f"the worst near {where}, target edge {surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}): "
             "the target edge is too long for the vessel there; use a smaller --rel or --edge-length")
     return surface, stats
+
+
+def _patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
+    """Return T0's patches along its feature lines, each holding at least `MIN_FEATURE_PATCH`
+    target triangles (weight of a triangle: A / (√3/4·L²), L the mean target at its corners)."""
+    target = np.sqrt(3) / 4 * edge_length[reference.triangles].mean(axis=1) ** 2
+    weight = triangle_areas(reference.points, reference.triangles) / target
+    return feature_patches(reference, angle, weight, MIN_FEATURE_PATCH)
 
 
 def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:

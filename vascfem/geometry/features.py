@@ -1,0 +1,100 @@
+"""Feature lines of a surface: its sharp creases, kept as borders between patches.
+
+An edge inside one entity is a crease when its dihedral angle (the angle between the normals of its
+two triangles) exceeds a threshold. The creases that cut an entity into separate pieces are its
+feature lines: each piece (patch) gets an id of its own, so that the remesher keeps a feature line
+exactly as it keeps the rim between two entities (vertices on it move along it, where three patches
+meet they stay, no flip or collapse crosses it). A crease that ends inside a patch (an open chain, a
+lone sharp edge of noise) cuts nothing and is left smooth, and a patch lighter than `min_weight`
+(a few triangles enclosed by noisy edges) is merged back into its neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from vascfem.geometry.topology import triangle_normals, unique_edges
+from vascfem.model import Surface
+
+__all__ = ["Patches", "dihedral_angles", "feature_patches"]
+
+
+@dataclass
+class Patches:
+    """The patches of a surface cut along its feature lines."""
+
+    ids: np.ndarray
+    """(m,) patch id per triangle: the entity id for the largest patch of each entity, new ids above
+    the largest entity id for the others."""
+    entity: np.ndarray
+    """Entity id of each patch id (indexed by patch id): entity[ids] are the surface's ids."""
+    crease_edges: int
+    """Number of edges on the feature lines."""
+
+    @property
+    def extra(self) -> int:
+        """Number of patches beyond one per entity (0: no feature line)."""
+        return int(len(np.unique(self.ids)) - len(np.unique(self.entity[self.ids])))
+
+
+def dihedral_angles(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (edges (e, 2), their two triangles (e, 2), dihedral angle in degrees (e,)) of the edges
+    shared by exactly two triangles: angle = acos(n₀·n₁) of the unit triangle normals."""
+    edges, inverse = unique_edges(triangles)
+    count = np.bincount(inverse, minlength=len(edges))
+    keep = count[inverse] == 2
+    half = np.flatnonzero(keep)
+    order = half[np.argsort(inverse[half], kind="stable")]
+    pair = np.stack([order[0::2] // 3, order[1::2] // 3], axis=1)
+    n = triangle_normals(points, triangles)
+    n /= np.maximum(np.linalg.norm(n, axis=1), np.finfo(float).tiny)[:, None]
+    cos = np.einsum("ij,ij->i", n[pair[:, 0]], n[pair[:, 1]])
+    return edges[inverse[order[0::2]]], pair, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def feature_patches(surface: Surface, angle: float, weight: np.ndarray | None = None,
+                    min_weight: float = 0.0) -> Patches:
+    """Return the patches of `surface` cut along the creases sharper than `angle` degrees.
+
+    weight: per triangle (default 1); a patch whose weights sum to less than `min_weight` is merged
+    into its neighbours (its creases are dropped), repeatedly until every patch is heavy enough.
+    """
+    m = surface.n_triangles
+    weight = np.ones(m) if weight is None else np.asarray(weight, dtype=np.float64)
+    _, pair, dihedral = dihedral_angles(surface.points, surface.triangles)
+    same = surface.ids[pair[:, 0]] == surface.ids[pair[:, 1]]
+    pair, crease = pair[same], dihedral[same] > angle
+    while True:
+        link = pair[~crease]
+        graph = sp.coo_matrix((np.ones(len(link)), (link[:, 0], link[:, 1])), shape=(m, m))
+        _, label = connected_components(graph, directed=False)
+        light = np.bincount(label, weights=weight)[label] < min_weight
+        drop = crease & (light[pair[:, 0]] | light[pair[:, 1]])
+        if not drop.any():
+            break
+        crease &= ~drop
+    ids, entity = _patch_ids(surface.ids, label, weight)
+    return Patches(ids, entity, int((ids[pair[:, 0]] != ids[pair[:, 1]]).sum()))
+
+
+def _patch_ids(ids: np.ndarray, label: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (patch id per triangle, entity of each patch id) from component labels: the heaviest
+    component of each entity keeps the entity id, the others are numbered after the largest id."""
+    n = int(label.max()) + 1 if len(label) else 0
+    entity = np.zeros(n, dtype=np.int64)
+    entity[label] = ids
+    mass = np.bincount(label, weights=weight, minlength=n)
+    by_entity = np.lexsort((-mass, entity))
+    first = np.r_[True, entity[by_entity][1:] != entity[by_entity][:-1]]
+    patch = np.empty(n, dtype=np.int64)
+    patch[by_entity[first]] = entity[by_entity[first]]
+    others = np.sort(by_entity[~first])
+    top = int(ids.max()) if len(ids) else 0
+    patch[others] = top + 1 + np.arange(len(others))
+    entity_of = np.arange(top + 1 + len(others), dtype=np.int64)
+    entity_of[patch] = entity
+    return patch[label].astype(np.int32), entity_of
