@@ -2,10 +2,14 @@
 and are repaired region by region, each region named; two parts crossing far apart along the surface, and
 crossings whose repair would move points too far, are refused clearly."""
 
+import json
+
 import numpy as np
 import pytest
 
+from conftest import MODEL_IDS
 from noisy import noisy
+from test_pipeline import gmsh_check
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
@@ -52,9 +56,31 @@ def test_noisy_models_are_repaired_region_by_region(model_id, seed, data_dir, ma
     assert (moved[np.unique(boundary_edges(s.triangles))] == 0).all()
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("model_id", MODEL_IDS)
+def test_noisy_models_mesh_with_defaults(model_id, seed, data_dir, manifest, tmp_path, capsys):
+    """Each shared model with 10% vertex noise meshes with default options into a Gmsh-valid mesh, every
+    repair named. (The noise folds T0's slivers; the collapses that would remove them turned a folded
+    neighbour by more than the turn limit, and the aorta's seed 0 stopped with 6 degenerate triangles.)"""
+    s = noisy(read_surface(data_dir / f"{model_id}.stl", scale=manifest[model_id]["scale_to_mm"]), 0.1, seed)
+    path, msh = tmp_path / "noisy.stl", tmp_path / "noisy.msh"
+    write_surface(path, s)
+    assert main(["mesh", str(path), "-o", str(msh), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["verification"]["passed"]
+    remeshed = next(stage for stage in summary["stages"] if stage["name"] == "remesh")
+    assert remeshed["max_f"] < 2.0 and remeshed["feature_patches"] == 0  # noise makes no feature line
+    pairs = len(self_intersections(s))
+    if pairs:
+        assert any(f"smoothed away {pairs} small self-intersection(s)" in w for w in summary["warnings"])
+    stats, _ = gmsh_check(msh)
+    assert set(stats) == {"Tetrahedron 10", "Prism 18"}
+    assert all(min_det > 0 for _, min_det in stats.values()), stats
+
+
 def test_a_noisy_model_meshes_with_the_repair_named(data_dir, tmp_path, capsys):
-    # with default options the remesher leaves degenerate triangles on this noisy T0 (exit 3, named); the
-    # Taubin-smoothed T0 meshes
+    # the Taubin-smoothed noisy T0 meshes too, both preparations named
     path = tmp_path / "noisy_aorta.stl"
     write_surface(path, noisy(read_surface(data_dir / "abdominal_aorta.stl"), 0.1, 0))
     assert main(["mesh", str(path), "-o", str(tmp_path / "m.msh"), "--order", "1", "--boundary-layer", "1",

@@ -47,8 +47,9 @@ COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
 """A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
 
 MIN_FEATURE_PATCH = 10.0
-"""A patch cut off by creases that holds fewer target triangles than this is no patch (its creases
-are noise or too small to mesh along): on the shared models every such patch is under 10."""
+"""A patch cut off by creases that holds fewer target triangles (or fewer triangles of T0) than
+this is no patch (its creases are noise or too small to mesh along): on the shared models, clean
+or with 10% vertex noise, every such patch is under 10; the example vessel's are 57 and more."""
 
 PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("split_ratio", float, 1.4, "split edges longer than this × the target edge L", low=1, low_open=True),
@@ -158,10 +159,11 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
 
 
 def _patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
-    """Return T0's patches along its feature lines, each holding at least `MIN_FEATURE_PATCH`
-    target triangles (weight of a triangle: A / (√3/4·L²), L the mean target at its corners)."""
+    """Return T0's patches along its feature lines, each of weight at least `MIN_FEATURE_PATCH`: a
+    triangle weighs min(A / (√3/4·L²), 1), L the mean target at its corners (so a patch holds that
+    many target triangles and that many triangles of T0: two large noisy triangles are no patch)."""
     target = np.sqrt(3) / 4 * edge_length[reference.triangles].mean(axis=1) ** 2
-    weight = triangle_areas(reference.points, reference.triangles) / target
+    weight = np.minimum(triangle_areas(reference.points, reference.triangles) / target, 1.0)
     return feature_patches(reference, angle, weight, MIN_FEATURE_PATCH)
 
 

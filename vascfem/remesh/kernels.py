@@ -19,6 +19,14 @@ FREE, RIM, FIXED = 0, 1, 2
 OBTUSE_COS = -0.5
 """cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
 
+SLIVER_F = 4.0
+"""A collapse that removes a sliver (Frobenius aspect ratio f over this: an angle under about 8°) may turn
+the other triangles at the vertex by up to 90° (no fold) instead of max_normal_turn. Vertex noise
+folds T0's slivers, and the collapses that would remove them turned a folded neighbour by more than
+0.6 rad: refused at every pass, they survived to the end (the aorta with 10% noise: 6 triangles with
+f up to 75). With 4 every shared model, clean or noisy, keeps f ≤ 1.2 for ≥ 99.6% of its triangles;
+with 10 the noisy aorta kept max f 9.5 and 77% valence 6."""
+
 MAX_RING = 64
 """Largest one-ring a kernel walks; a vertex with more neighbours is left alone."""
 
@@ -280,10 +288,21 @@ def _collapse_evens_valence(a, b, h, g, VAL, T):
 
 
 @nb.njit(cache=True)
+def _sliver(P, T, h):
+    """Return whether the triangle of half-edge h has f = Σe² / (4√3·A) > SLIVER_F."""
+    t = h // 3
+    a, b, c = T[t, 0], T[t, 1], T[t, 2]
+    o0, o1, o2 = _normal(P, a, b, c)
+    e2 = _dist(P, a, b) ** 2 + _dist(P, b, c) ** 2 + _dist(P, c, a) ** 2
+    return e2 > SLIVER_F * 2.0 * np.sqrt(3.0) * np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+
+
+@nb.njit(cache=True)
 def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, cos_turn, min_valence,
                   max_valence, ratio_valence):
     """Collapse the edges shorter than ratio_lo·(L_a + L_b)/2, and those shorter than ratio_valence·L
-    whose collapse evens out the valences, that pass the checks; return the count."""
+    whose collapse evens out the valences, that pass the checks (with a turn limit of 90° for an edge
+    of a sliver, `SLIVER_F`); return the count."""
     stamp = np.zeros(1, np.int64)
     mark = np.zeros(n[0], np.int64)
     ring_a = np.empty(MAX_RING, np.int64)
@@ -300,9 +319,10 @@ def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, c
         length = _dist(P, a, b) / (0.5 * (L[a] + L[b]))
         if length >= ratio_lo and not (length < ratio_valence and _collapse_evens_valence(a, b, h, g, VAL, T)):
             continue
+        turn = 0.0 if _sliver(P, T, h) or _sliver(P, T, g) else cos_turn
         for a_, b_, h_ in ((a, b, h), (b, a, g)):
             if _collapse_ok(a_, b_, h_, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, ring_b, ratio_hi,
-                            cos_turn, min_valence, max_valence):
+                            turn, min_valence, max_valence):
                 ka = _ring(a_, VH, O, T, ring_a)
                 _collapse(a_, b_, h_, VAL, VH, VA, T, TA, O, ring_a, ka)
                 collapses += 1
