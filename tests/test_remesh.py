@@ -179,10 +179,11 @@ def test_coarse_start_raises_the_share_of_valence_6():
 
 def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
     """On a tube of radius 1, 2·L = 1.4 leaves ~4 edges around: that coarse mesh is poor, so the
-    remesh starts from T0 instead; at L = 0.5 the coarse level is used."""
+    remesh starts from T0 instead; at L = 0.45 the coarse level is used (at 0.5, 6 edges around, its
+    f ≤ 1.2 share is 97.3%, just under the 98% it needs)."""
     s = capped_cylinder()
     _, thin = remesh(s, np.full(s.n_points, 0.7))
-    _, fine = remesh(s, np.full(s.n_points, 0.5))
+    _, fine = remesh(s, np.full(s.n_points, 0.45))
     assert not thin.coarse_start and fine.coarse_start
     assert thin.max_f < 2 and thin.share_f_le_1_2 >= 0.95
 

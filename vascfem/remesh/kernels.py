@@ -20,12 +20,13 @@ OBTUSE_COS = -0.5
 """cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
 
 SLIVER_F = 4.0
-"""A collapse that removes a sliver (Frobenius aspect ratio f over this: an angle under about 8°) may turn
-the other triangles at the vertex by up to 90° (no fold) instead of max_normal_turn. Vertex noise
-folds T0's slivers, and the collapses that would remove them turned a folded neighbour by more than
-0.6 rad: refused at every pass, they survived to the end (the aorta with 10% noise: 6 triangles with
-f up to 75). With 4 every shared model, clean or noisy, keeps f ≤ 1.2 for ≥ 99.6% of its triangles;
-with 10 the noisy aorta kept max f 9.5 and 77% valence 6."""
+"""A triangle with a Frobenius aspect ratio f over this (a sliver: an angle under about 8°) whose normal
+is already more than max_normal_turn from its one-ring's (a folded sliver) has no normal of its own
+to keep: a collapse only keeps its new normal within 90° of the ring's (no fold) instead of within
+max_normal_turn of its own. (Long thin triangles that lie in the surface, as on a CAD cylinder,
+keep the strict test.) Vertex noise folds T0's slivers, and their own
+normals, turning at every move, refused the collapses that would remove them: they survived to the
+end (the aorta with 10% noise: 6 triangles with f up to 75, refused)."""
 
 MAX_RING = 64
 """Largest one-ring a kernel walks; a vertex with more neighbours is left alone."""
@@ -204,8 +205,9 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
     Refused: a FIXED, a RIM unless h is a rim edge towards a rim vertex whose two opposite vertices
     are FREE, a non-manifold result
     (link condition), an opposite vertex left with fewer than min_valence edges, b with more than
-    max_valence, a triangle normal turning by more than acos(cos_turn), an edge longer than
-    ratio_hi·L.
+    max_valence, a triangle normal turning by more than acos(cos_turn) from its own (a folded sliver,
+    `SLIVER_F`, has none to keep: its new normal must only stay within 90° of the area-weighted normal
+    of a's ring, a FREE), an edge longer than ratio_hi·L.
     """
     g = O[h]
     rim_edge = TID[h // 3] != TID[g // 3]
@@ -236,6 +238,11 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
     t0 = h // 3
     t1 = g // 3
     pos = P[b]
+    r0 = r1 = r2 = 0.0
+    for i in range(ka):
+        t = ring_a[i] // 3
+        o0, o1, o2 = _normal(P, T[t, 0], T[t, 1], T[t, 2])
+        r0, r1, r2 = r0 + o0, r1 + o1, r2 + o2
     for i in range(ka):
         e = ring_a[i]
         t = e // 3
@@ -246,7 +253,10 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
             return False
         o0, o1, o2 = _normal(P, T[t, 0], T[t, 1], T[t, 2])
         n0, n1, n2 = _normal_at(P, a, T[t, 0], T[t, 1], T[t, 2], pos)
-        if _cos(o0, o1, o2, n0, n1, n2) < cos_turn:
+        if VF[a] == FREE and _sliver(P, T, e) and _cos(o0, o1, o2, r0, r1, r2) < cos_turn:
+            if _cos(r0, r1, r2, n0, n1, n2) <= 0.0:
+                return False
+        elif _cos(o0, o1, o2, n0, n1, n2) < cos_turn:
             return False
     return True
 
@@ -289,7 +299,7 @@ def _collapse_evens_valence(a, b, h, g, VAL, T):
 
 @nb.njit(cache=True)
 def _sliver(P, T, h):
-    """Return whether the triangle of half-edge h has f = Σe² / (4√3·A) > SLIVER_F."""
+    """Return whether the triangle of half-edge h has f = Σe² / (4√3·A) = Σe² / (2√3·|n|) > SLIVER_F."""
     t = h // 3
     a, b, c = T[t, 0], T[t, 1], T[t, 2]
     o0, o1, o2 = _normal(P, a, b, c)
@@ -301,8 +311,7 @@ def _sliver(P, T, h):
 def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, cos_turn, min_valence,
                   max_valence, ratio_valence):
     """Collapse the edges shorter than ratio_lo·(L_a + L_b)/2, and those shorter than ratio_valence·L
-    whose collapse evens out the valences, that pass the checks (with a turn limit of 90° for an edge
-    of a sliver, `SLIVER_F`); return the count."""
+    whose collapse evens out the valences, that pass the checks; return the count."""
     stamp = np.zeros(1, np.int64)
     mark = np.zeros(n[0], np.int64)
     ring_a = np.empty(MAX_RING, np.int64)
@@ -319,10 +328,9 @@ def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, c
         length = _dist(P, a, b) / (0.5 * (L[a] + L[b]))
         if length >= ratio_lo and not (length < ratio_valence and _collapse_evens_valence(a, b, h, g, VAL, T)):
             continue
-        turn = 0.0 if _sliver(P, T, h) or _sliver(P, T, g) else cos_turn
         for a_, b_, h_ in ((a, b, h), (b, a, g)):
             if _collapse_ok(a_, b_, h_, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, ring_b, ratio_hi,
-                            turn, min_valence, max_valence):
+                            cos_turn, min_valence, max_valence):
                 ka = _ring(a_, VH, O, T, ring_a)
                 _collapse(a_, b_, h_, VAL, VH, VA, T, TA, O, ring_a, ka)
                 collapses += 1
