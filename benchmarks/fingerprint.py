@@ -21,7 +21,7 @@ import numpy as np
 import vascfem
 
 DATA = Path(os.environ.get("VASCFEM_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
-MODELS = {"abdominal_aorta": 1.0, "carotid_bifurcation": 1000.0}
+MODELS = {"abdominal_aorta": 1.0, "carotid_bifurcation": 1000.0, "cerebral_aneurysm": 1000.0}
 
 
 def digest(*arrays) -> str:

@@ -62,15 +62,22 @@ def test_numbering_corners_first_then_edges_then_faces(cylinder_meshes):
     assert report["points"] == nv + report["edge_nodes"] + report["face_nodes"] == len(straight.points)
     all_edges = np.unique(np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in linear.cells]), axis=1), axis=0)
     assert report["edge_nodes"] == len(all_edges)
+    edge_of = {tuple(e): nv + i for i, e in enumerate(all_edges.tolist())}  # np.unique's order: edge i is node nv + i
+    quad_faces = np.unique(np.sort(np.concatenate([b.data[:, FACES[b.type]].reshape(-1, 4) for b in linear.cells
+                                                    if b.type in FACES]), axis=1), axis=0)
+    face_of = {tuple(f): nv + len(all_edges) + i for i, f in enumerate(quad_faces.tolist())}
     for lin, quad in zip(linear.cells + linear.facets, straight.cells + straight.facets):
         assert quad.type == {"tetra": "tetra10", "wedge": "wedge18", "triangle": "triangle6", "quad": "quad9"}[lin.type]
         assert np.array_equal(quad.data[:, :lin.data.shape[1]], lin.data) and np.array_equal(quad.tags, lin.tags)
         nodes, pairs = edge_nodes(quad)
         assert ((nv <= nodes) & (nodes < nv + report["edge_nodes"])).all()
         assert np.allclose(straight.points[nodes], straight.points[pairs].mean(axis=2), atol=1e-14)
+        assert (nodes == [[edge_of[tuple(sorted(p))] for p in cell] for cell in pairs.tolist()]).all()
         if lin.type in FACES:
             face = quad.data[:, -len(FACES[lin.type]):]
             assert (face >= nv + report["edge_nodes"]).all()
+            corners = np.sort(lin.data[:, FACES[lin.type]], axis=2).tolist()
+            assert (face == [[face_of[tuple(f)] for f in cell] for cell in corners]).all()
             assert np.allclose(straight.points[face], straight.points[lin.data[:, FACES[lin.type]]].mean(axis=2))
     cell_nodes = np.unique(np.concatenate([b.data.ravel() for b in straight.cells]))
     assert np.isin(np.concatenate([b.data.ravel() for b in straight.facets]), cell_nodes).all()

@@ -222,6 +222,9 @@ def test_closest_point_on_a_curved_facet():
 def test_row_ids_match_numpy_unique():
     from vascfem.geometry.topology import row_ids
 
-    rows = np.random.default_rng(5).integers(0, 4, size=(500, 3))
-    _, inverse = np.unique(rows, axis=0, return_inverse=True)
-    assert (row_ids(rows) == inverse.ravel()).all()
+    for columns in (1, 2, 4):
+        rows = np.random.default_rng(5).integers(0, 4, size=(500, columns))
+        _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        ids, mine = row_ids(rows)
+        assert (ids == inverse.ravel()).all() and (mine == first).all()
+    assert len(row_ids(np.zeros((0, 2), dtype=np.int64))[1]) == 0

@@ -215,17 +215,14 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    ends = [(b.data[:, EDGES[b.type][:, 0]], b.data[:, EDGES[b.type][:, 1]]) for b in blocks]
-    keys, edge_of = np.unique(np.concatenate([(np.minimum(u, v) * nv + np.maximum(u, v)).ravel() for u, v in ends]),
-                              return_inverse=True)
-    edges = np.stack([keys // nv, keys % nv], axis=1)
+    ends = np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1)
+    edge_of, first_end = row_ids(ends)
+    edges = ends[first_end]
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
     sorted_corners = np.sort(corners, axis=1)
-    face_of = row_ids(sorted_corners)  # ids in lexicographic order of the rows, as np.unique(axis=0)
-    order = np.argsort(face_of, kind="stable")
-    first = order[np.r_[0, np.flatnonzero(np.diff(face_of[order])) + 1]] if len(order) else order
+    face_of, first = row_ids(sorted_corners)
     faces = sorted_corners[first]
 
     new_blocks, face_edges, e0, f0 = [], [], 0, 0

@@ -171,7 +171,7 @@ def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
     out, over = {}, 0
     for face_type, blocks in candidates.items():
         faces = np.concatenate(blocks)
-        ids = row_ids(np.sort(faces[:, : (3 if face_type.startswith("tri") else 4)], axis=1))
+        ids, _ = row_ids(np.sort(faces[:, : (3 if face_type.startswith("tri") else 4)], axis=1))
         count = np.bincount(ids)[ids]
         out[face_type] = faces[count == 1]
         over += int((count > 2).sum())
