@@ -14,6 +14,7 @@ Every write is atomic (vascfem.atomic): on any error nothing is left at the path
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import inspect
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,26 +24,34 @@ from vascfem.boundaries import model_boundaries, sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
 from vascfem.model import VolumeMesh
 
-from exporters import gmsh, hdf5, vtkhdf, vtu, xdmf
-
 
 @dataclass(frozen=True)
 class Format:
-    """A file format: its writer, its reader (None if we do not read it back) and a description."""
+    """A file format: its writer, its reader (None if we do not read it back) and a description.
+    A writer or reader named "package.function" is imported from `exporters` when it is first used:
+    vtk and h5py (4 of the 6 s of `import exporters` at load 7) load only for the formats that need them."""
 
-    write: Callable
-    read: Callable | None
+    write: Callable | str
+    read: Callable | str | None
     description: str
 
 
 FORMATS = {
-    ".msh": Format(gmsh.write, gmsh.read, "Gmsh MSH 4.1, physical groups named (option binary)"),
-    ".xdmf": Format(xdmf.write, xdmf.read, "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
-    ".h5": Format(hdf5.write, hdf5.read, "native HDF5 layout, P1 subset, units, stage log (option units)"),
-    ".vtu": Format(vtu.write, vtu.read, "VTK unstructured grid with CellEntityIds (option binary)"),
-    ".vtkhdf": Format(vtkhdf.write, vtkhdf.read, "VTKHDF unstructured grid (VTK's HDF5 layout), ids as cell data"),
+    ".msh": Format("gmsh.write", "gmsh.read", "Gmsh MSH 4.1, physical groups named (option binary)"),
+    ".xdmf": Format("xdmf.write", "xdmf.read", "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
+    ".h5": Format("hdf5.write", "hdf5.read", "native HDF5 layout, P1 subset, units, stage log (option units)"),
+    ".vtu": Format("vtu.write", "vtu.read", "VTK unstructured grid with CellEntityIds (option binary)"),
+    ".vtkhdf": Format("vtkhdf.write", "vtkhdf.read", "VTKHDF unstructured grid (VTK's HDF5 layout), ids as cell data"),
 }
 """Output suffix -> format: the one registry."""
+
+
+def _function(f: Callable | str) -> Callable:
+    """Return a Format's writer or reader, importing it from its "package.function" name."""
+    if not isinstance(f, str):
+        return f
+    package, name = f.rsplit(".", 1)
+    return getattr(importlib.import_module(f"exporters.{package}"), name)
 
 
 def _format(path, action: str) -> Format:
@@ -63,8 +72,8 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
     """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) and
     `boundaries` (`vascfem.boundaries` metadata; by default the writer computes it from the mesh) are stored where
     the format has room for them (log: .h5, .xdmf, .vtu, .vtkhdf; boundaries: .h5, .xdmf, .vtkhdf)."""
-    fmt = _format(path, "write")
-    accepted = inspect.signature(fmt.write).parameters
+    writer = _function(_format(path, "write").write)
+    accepted = inspect.signature(writer).parameters
     unknown = sorted(set(options) - set(accepted) - {"log", "boundaries"})
     if unknown:
         allowed = [p for p in accepted if p not in ("path", "mesh", "log", "boundaries")]
@@ -74,7 +83,7 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
         options["log"] = _plain_log(log)
     if "boundaries" in accepted and boundaries is not None:
         options["boundaries"] = boundaries
-    fmt.write(path, mesh, **options)
+    writer(path, mesh, **options)
 
 
 def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **options) -> None:
@@ -96,4 +105,4 @@ def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **
 def read(path) -> VolumeMesh:
     """Return the VolumeMesh in a .msh (any Gmsh mesh), .xdmf (grid "mesh" + "facet_tags"), .vtu
     or native .h5 file."""
-    return _format(path, "read").read(path)
+    return _function(_format(path, "read").read)(path)

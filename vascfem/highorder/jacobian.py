@@ -83,13 +83,26 @@ def local_bounds(x: np.ndarray, cell_type: str, max_depth: int = 8, rtol: float 
     keeps its non-positive lower bound.
     """
     x = np.asarray(x, dtype=float)
-    lower, upper, sampled = (np.empty(len(x)) for _ in range(3))
+    return _blocked_bounds(lambda part: x[part], len(x), cell_type, max_depth, rtol)
+
+
+def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, **options):
+    """Return certified (lower, upper) bounds of det J per cell; options as in `local_bounds`.
+    The node coordinates are gathered block by block (a whole mesh's would take 1.3 GB for 3 M wedge18)."""
+    points, cells = np.asarray(points, dtype=float), np.asarray(cells)
+    lower, upper, _ = _blocked_bounds(lambda part: points[cells[part]], len(cells), cell_type, **options)
+    return lower, upper
+
+
+def _blocked_bounds(gather, n: int, cell_type: str, max_depth: int = 8, rtol: float | None = None):
+    """Return local_bounds of n elements whose coordinates block `part` (a slice) are gather(part)."""
+    lower, upper, sampled = (np.empty(n) for _ in range(3))
 
     def run(start: int) -> None:
         part = slice(start, start + CHUNK)
-        lower[part], upper[part], sampled[part] = _chunk_bounds(x[part], cell_type, max_depth, rtol)
+        lower[part], upper[part], sampled[part] = _chunk_bounds(gather(part), cell_type, max_depth, rtol)
 
-    starts = range(0, len(x), CHUNK)
+    starts = range(0, n, CHUNK)
     if THREADS > 1 and len(starts) > 1:
         with ThreadPoolExecutor(THREADS) as pool:
             list(pool.map(run, starts))
@@ -122,12 +135,6 @@ def _chunk_bounds(x, cell_type, max_depth, rtol):
         coef = values @ to_bezier
         np.minimum.at(sampled, elem, values.min(axis=1))
     return settled, upper, sampled
-
-
-def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, **options):
-    """Return certified (lower, upper) bounds of det J per cell; options as in `local_bounds`."""
-    lower, upper, _ = local_bounds(np.asarray(points)[np.asarray(cells)], cell_type, **options)
-    return lower, upper
 
 
 def element_volumes(points: np.ndarray, cells: np.ndarray, cell_type: str) -> np.ndarray:

@@ -15,6 +15,8 @@ triangle basis of that degree and the line basis in t = (w + 1) / 2.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from vascfem import elements
@@ -119,6 +121,7 @@ def bezier_basis(cell_type: str, xi: np.ndarray) -> np.ndarray:
     return (tri[..., :, None] * line[..., None, :]).reshape(xi.shape[:-1] + (-1,))
 
 
+@lru_cache(maxsize=None)
 def lagrange_to_bezier(cell_type: str) -> np.ndarray:
     """Return T (K, K): Bézier coefficients of det J = T @ (det J at `sample_points`)."""
     p, q = JACOBIAN_DEGREE[cell_type]
