@@ -140,15 +140,15 @@ def row_ids(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     if not rows.size:
         return np.zeros(len(rows), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    if rows.min() < 0:
-        raise ValueError("row_ids needs non-negative integers")
+    if rows.min() < 0 or len(rows) >= 2 ** 31:
+        raise ValueError("row_ids needs non-negative integers and fewer than 2^31 rows")
     return _row_ids(rows, int(rows.max()) + 1)
 
 
 @nb.njit(cache=True)
 def _row_ids(rows, n_values):
     n, k = rows.shape
-    order, swap = np.arange(n), np.empty(n, np.int64)
+    order, swap = np.arange(n).astype(np.int32), np.empty(n, np.int32)  # 2^31 rows at most: half the memory
     count = np.empty(n_values + 1, np.int64)
     for c in range(k - 1, -1, -1):  # stable counting sort by column c, last column first
         count[:] = 0

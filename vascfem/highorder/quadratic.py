@@ -216,7 +216,7 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
     ends = np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks])
-    ends = np.stack([np.minimum(ends[:, 0], ends[:, 1]), np.maximum(ends[:, 0], ends[:, 1])], axis=1)
+    ends[:, 0], ends[:, 1] = np.minimum(ends[:, 0], ends[:, 1]), np.maximum(ends[:, 0], ends[:, 1])
     edge_of, first_end = row_ids(ends)
     edges = ends[first_end]
     quads = [b for b in blocks if b.type in FACES]

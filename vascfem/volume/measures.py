@@ -31,6 +31,10 @@ def _tet_vectors(points: np.ndarray, tets: np.ndarray):
     return x, x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]
 
 
+BLOCK = 1 << 17
+"""Cells per block of the measures that make large temporaries."""
+
+
 def tet_face_normals(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return (n, 4, 3) outward area normals of the faces opposite each vertex, |n| = 2·area."""
     f = points[tets[:, :4]][:, TET_FACES]
@@ -62,11 +66,14 @@ def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     n_k, n_l are the outward normals of the two faces meeting at edge (i, j), the faces opposite
     the other two vertices k, l. The regular tet has arccos(1/3) ≈ 70.53° at every edge.
     """
-    n = tet_face_normals(points, tets)
-    n = n / np.linalg.norm(n, axis=2, keepdims=True)
     other = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
-    cos = np.einsum("nej,nej->ne", n[:, other[:, 0]], n[:, other[:, 1]])
-    return np.degrees(np.pi - np.arccos(np.clip(cos, -1.0, 1.0)))
+    out = np.empty((len(tets), 6))
+    for s in range(0, len(tets), BLOCK):  # by blocks: the temporaries take ~550 B per tet
+        n = tet_face_normals(points, tets[s:s + BLOCK])
+        n /= np.linalg.norm(n, axis=2, keepdims=True)
+        cos = np.einsum("nej,nej->ne", n[:, other[:, 0]], n[:, other[:, 1]])
+        out[s:s + BLOCK] = np.degrees(np.pi - np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
 
 
 def wedge_corner_scaled_jacobian(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
