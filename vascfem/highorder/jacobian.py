@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from vascfem.highorder import tetra, wedge
 
@@ -28,7 +29,9 @@ CHUNK = 4096
 
 THREADS = min(2, os.cpu_count() or 1)
 """Threads over the blocks (numpy releases the GIL in its array loops and GEMMs): 100 000 wedge18
-took 5.2–6.1 s wall with 2 threads against 9.1–10.3 s with one, the same CPU seconds (load 16)."""
+took 5.2–6.1 s wall with 2 threads against 9.1–10.3 s with one, the same CPU seconds (load 16).
+Each runs its GEMMs on one BLAS thread: OpenBLAS's own threads on top of them made the quadratic
+stage of cerebral_arteries cost 4.9–5.4 s CPU against 3.0–3.6 s (load 10–12)."""
 
 
 def det3(j: np.ndarray) -> np.ndarray:
@@ -104,7 +107,7 @@ def _blocked_bounds(gather, n: int, cell_type: str, max_depth: int = 8, rtol: fl
 
     starts = range(0, n, CHUNK)
     if THREADS > 1 and len(starts) > 1:
-        with ThreadPoolExecutor(THREADS) as pool:
+        with threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(THREADS) as pool:
             list(pool.map(run, starts))
     else:
         for start in starts:
