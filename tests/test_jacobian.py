@@ -132,6 +132,26 @@ def test_bounds_bracket_dense_samples_and_agree_with_gmsh(cell_type):
     assert np.allclose(lower[valid], ours[valid], rtol=0, atol=0.02 * upper[valid].max())
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_blockwise_bounds_of_a_mesh_flag_its_inverted_cells(monkeypatch, threads):
+    """jacobian_bounds gathers a mesh's cells block by block (here blocks of 7, over 1 or 2
+    threads): the same bounds as local_bounds of all the cells at once, inverted cells flagged."""
+    import vascfem.highorder.jacobian as jacobian
+
+    monkeypatch.setattr(jacobian, "CHUNK", 7)
+    monkeypatch.setattr(jacobian, "THREADS", threads)
+    nodes, rng = wedge.NODES["wedge18"], np.random.default_rng(6)
+    x = nodes[None] + 0.02 * rng.standard_normal((40, len(nodes), 3))
+    x[::5, 15] += [0.0, 0.0, 3.0]  # face node pulled through the top: inverted
+    points, cells = x.reshape(-1, 3), np.arange(x.shape[0] * x.shape[1]).reshape(x.shape[:2])
+    lower, upper = jacobian_bounds(points, cells, "wedge18")
+    whole = local_bounds(x, "wedge18")
+    assert np.array_equal(lower, whole[0]) and np.array_equal(upper, whole[1])
+    assert (lower[::5] <= 0).all() and (lower[1::5] > 0).all()
+    dense = det_jacobian(x, "wedge18", reference_points("wedge18", 2000, rng))
+    assert (dense[::5].min(axis=1) < 0).all()
+
+
 def test_linear_wedge_det_is_not_constant():
     """A twisted wedge6: det J varies (degree 1 × 2); its bounds bracket the samples tightly."""
     x = wedge.CORNERS.copy()
