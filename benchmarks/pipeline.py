@@ -23,8 +23,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("VASCFEM_DATA", ROOT.parent / "shared" / "data"))
-MAX_CELLS = 40_000_000
-"""--max-cells of the scaling runs: the default budget (memory / 4096 B) refuses R_el 0.1 on a 23 GB machine."""
 STAGES = ["check", "ends", "cap", "subdivide", "centerlines", "sizing", "remesh", "volume", "quadratic"]
 
 
@@ -83,7 +81,7 @@ def scaling(rels: list[float], out: str | None = None) -> None:
     print(HEADER)
     runs = {}
     for rel in rels:
-        runs[rel] = run(DATA / "cerebral_arteries.stl", 1.0, "--rel", str(rel), "--max-cells", str(MAX_CELLS))
+        runs[rel] = run(DATA / "cerebral_arteries.stl", 1.0, "--rel", str(rel))
         print(row(f"cerebral_arteries R_el {rel}", runs[rel]), flush=True)
         if out:
             Path(out).write_text(json.dumps({str(r): s for r, s in runs.items()}, indent=1))

@@ -2,7 +2,9 @@
 a whole run at a time limit.
 
 The cell budget: a run of `vascfem mesh` peaks at about 2 KB of memory per volume cell above its
-~250 MB of libraries (carotid, 110k quadratic cells: 486 MB resident); BYTES_PER_CELL doubles that
+~250 MB of libraries on a small mesh (carotid, 110k quadratic cells: 486 MB resident) and at 0.64–0.73
+KB per cell at scale (cerebral_arteries, R_el 0.15 to 0.1: 3.5 GB for 4.5 M cells, 9.9 GB for 15.6 M
+cells; 0.73 KB per cell of the sizing stage's estimate); BYTES_PER_CELL doubles the large-mesh figure
 for headroom, and the default budget is the machine's physical memory over it.
 """
 
@@ -26,7 +28,7 @@ PARAMS = ParamGroup("guards", "Resource guards", (
 ))
 """Read by `vascfem.pipeline` (the cell budget after the sizing stage, the time limit around the run)."""
 
-BYTES_PER_CELL = 4096
+BYTES_PER_CELL = 1536
 """Memory allowed per volume cell when the budget comes from the machine's memory."""
 
 
