@@ -61,7 +61,7 @@ def _lookup_tags(keys: np.ndarray, facet_blocks: list[tuple[np.ndarray, np.ndarr
         return out
     fk = np.concatenate([k for k, _ in facet_blocks])
     ft = np.concatenate([t for _, t in facet_blocks])
-    inverse = row_ids(np.concatenate([fk, keys]))
+    inverse, _ = row_ids(np.concatenate([fk, keys]))
     lookup = np.zeros(inverse.max() + 1, dtype=np.int32)
     lookup[inverse[: len(fk)]] = ft
     return lookup[inverse[len(fk):]]

@@ -22,7 +22,7 @@ def layer_columns(points: np.ndarray, wall: np.ndarray, wedges: np.ndarray) -> t
     n = len(w)
     faces = np.concatenate([w[:, :3], w[:, 3:6]])
     keys = np.sort(np.concatenate([wall, faces]), axis=1)
-    face_id = row_ids(keys)
+    face_id, _ = row_ids(keys)
     wall_face, wedge_face = face_id[: len(wall)], face_id[len(wall):].reshape(2, n)
     owners = -np.ones((face_id.max() + 1, 2), dtype=np.int64)
     wedge_of = np.concatenate([np.arange(n), np.arange(n)])
