@@ -11,7 +11,9 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
 3. Seeds. For every opening, the seed is the largest inscribed sphere whose boundary passes within
-   SEED_GAP × the opening radius of the cap centre (it sits on the axis, one radius inside the cap).
+   SEED_GAP × the opening radius of the cap centre (it sits on the axis, one radius inside the cap),
+   among the vertices of the graph's large components (SEED_COMPONENT): on a staircase surface
+   (marching cubes) a few nearly coplanar cap points make isolated spheres bigger than the lumen.
    The inlet's seed is the source; every other opening is a target.
 4. Minimal paths. scipy.sparse.csgraph.dijkstra from the inlet seed; each outlet's path is backtraced
    through the predecessors and the cap centres are added as its two endpoints (inlet -> outlet).
@@ -32,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, cKDTree
 
 from vascfem.errors import BadInputError, MeshingError
@@ -42,6 +44,10 @@ from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_no
 
 SEED_GAP = 0.05
 """A seed sphere passes within this fraction of the opening radius of the cap centre."""
+
+SEED_COMPONENT = 0.01
+"""Seeds are taken only from connected components of the Voronoi graph holding at least this share
+of its vertices (a vessel pinched shut still falls into large parts, and is refused)."""
 
 DENSE_STEP = 0.1
 """Sampling step of the path before smoothing, in local radii."""
@@ -102,7 +108,10 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
             f"and {len(inlets)} inlet(s). A vessel with a single open end has no inlet -> outlet path: "
             "give the surface with all its ends open")
     centres, radii, graph = voronoi_graph(capped)
-    seeds = [_seed(centres, radii, o) for o in [inlets[0]] + outlets]
+    _, part = connected_components(graph, directed=False)
+    size = np.bincount(part)
+    large = size[part] >= SEED_COMPONENT * len(part)
+    seeds = [_seed(centres, radii, o, large) for o in [inlets[0]] + outlets]
     cost, pred = dijkstra(graph, directed=False, indices=seeds[0], return_predecessors=True)
     wall_tree = _wall_tree(capped)
     polylines, line_radii = [], []
@@ -175,9 +184,9 @@ def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a + offset, np.linalg.norm(offset, axis=1)
 
 
-def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening) -> int:
-    """Return the Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre."""
-    gap = np.linalg.norm(centres - opening.center, axis=1) - radii
+def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening, allowed: np.ndarray) -> int:
+    """Return the `allowed` Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre."""
+    gap = np.where(allowed, np.linalg.norm(centres - opening.center, axis=1) - radii, np.inf)
     near = np.flatnonzero(gap <= SEED_GAP * opening.radius)
     if len(near) == 0:
         return int(np.argmin(gap))

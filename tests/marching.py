@@ -1,0 +1,115 @@
+"""Marching-cubes surfaces of the shared models, made the way a segmentation of an image makes them.
+
+The model is capped (`vascfem.pipeline.load_model`), the closed solid is voxelised on a regular
+grid of spacing h (VTK's `vtkPolyDataToImageStencil`: scan-line inside/outside of a closed
+surface), and scikit-image's `marching_cubes` runs on the label at level 0.5 with the cubes beyond
+an axis plane a little inside each end left out: marching cubes does not close a label where it
+stops (at the array border, or at its mask), so each end stays open where the "image border" cuts
+it, a staircase rim in an axis plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.geometry.topology import boundary_loops, triangle_components
+from vascfem.model import Surface
+from vascfem.pipeline import load_model
+
+SPACING_OF_RADIUS = 0.1
+"""Default voxel spacing: this × the smallest end radius (the issue's rule)."""
+
+CROP_MARGIN = 2.0
+"""Each crop plane lies this many voxels inside the end's cap, beyond where the cap disc reaches."""
+
+
+def voxelise(surface: Surface, spacing: float, pad: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Return (label (nx, ny, nz) bool, True inside the closed surface; origin of voxel (0, 0, 0))."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
+    from vtkmodules.vtkImagingStencil import vtkImageStencil, vtkPolyDataToImageStencil
+
+    lo = surface.points.min(axis=0) - pad * spacing
+    dims = np.ceil((surface.points.max(axis=0) + pad * spacing - lo) / spacing).astype(int) + 1
+    poly = vtkPolyData()
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(np.ascontiguousarray(surface.points), deep=True))
+    poly.SetPoints(pts)
+    cells = vtkCellArray()
+    tri = surface.triangles.astype(np.int64)
+    cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(tri) + 1, 3, dtype=np.int64), deep=True),
+                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(tri.ravel()), deep=True))
+    poly.SetPolys(cells)
+    image = vtkImageData()
+    image.SetDimensions(*dims.tolist())
+    image.SetSpacing(spacing, spacing, spacing)
+    image.SetOrigin(*lo.tolist())
+    image.AllocateScalars(3, 1)  # VTK_UNSIGNED_CHAR
+    image.GetPointData().GetScalars().Fill(1)
+    stencil = vtkPolyDataToImageStencil()
+    stencil.SetInputData(poly)
+    stencil.SetOutputOrigin(*lo.tolist())
+    stencil.SetOutputSpacing(spacing, spacing, spacing)
+    stencil.SetOutputWholeExtent(0, dims[0] - 1, 0, dims[1] - 1, 0, dims[2] - 1)
+    apply = vtkImageStencil()
+    apply.SetInputData(image)
+    apply.SetStencilConnection(stencil.GetOutputPort())
+    apply.ReverseStencilOff()
+    apply.SetBackgroundValue(0)
+    apply.Update()
+    label = vtk_to_numpy(apply.GetOutput().GetPointData().GetScalars()).reshape(dims[::-1]).transpose(2, 1, 0)
+    return label.astype(bool), lo
+
+
+def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openings) -> np.ndarray:
+    """Return the marching-cubes mask (True: cube computed) that cuts every end a little inside its cap.
+
+    An end with outward normal n is cut by a plane normal to an axis a (sign s = sign n_a), CROP_MARGIN
+    voxels inside the farthest reach of its cap disc along a, at c_a - s·(r·√(1 - n_a²) + margin):
+    the cubes beyond it within a ball around the end are not computed, so the surface stops in that
+    plane as it does at the border of an image. The axis is the one closest to n for which the
+    vessel beyond the plane stays inside the ball (a tortuous vessel may run along the plane behind
+    its end). One box crop of the whole array would cut every end too, but also the parts of a
+    tortuous vessel that reach past an end: most of the ICA siphon."""
+    mask = np.ones(label.shape, dtype=bool)
+    grid = [origin[k] + spacing * np.arange(label.shape[k]) for k in range(3)]
+    for o in openings:
+        for a in np.argsort(-np.abs(o.normal)):
+            s = np.sign(o.normal[a])
+            reach = o.radius * np.sqrt(max(0.0, 1 - o.normal[a] ** 2)) + CROP_MARGIN * spacing
+            plane = o.center[a] - s * reach
+            ball = (reach + o.radius) / abs(o.normal[a]) + 3 * spacing
+            near = [np.abs(g - o.center[k]) <= ball + 2 * spacing for k, g in enumerate(grid)]
+            near[a] &= s * (grid[a] - plane) >= 0
+            box = np.ix_(*near)
+            x, y, z = np.meshgrid(*(g[n] for g, n in zip(grid, near)), indexing="ij", sparse=True)
+            distance = np.sqrt((x - o.center[0]) ** 2 + (y - o.center[1]) ** 2 + (z - o.center[2]) ** 2)
+            if not (label[box] & (distance > ball - 2 * spacing)).any():
+                mask[box] &= distance > ball
+                break
+        else:
+            raise ValueError(f"no axis plane cuts the end at {np.round(o.center, 3).tolist()} alone")
+    return mask
+
+
+def marching_cubes_surface(path, scale: float = 1.0, spacing: float | None = None) -> tuple[Surface, dict]:
+    """Return (the marching-cubes surface of the model in `path`, in its own units; facts about it).
+
+    `spacing` in mm (after `scale`); default SPACING_OF_RADIUS × the smallest end radius. Facts: spacing, grid shape, triangles,
+    boundary loops, smallest radius."""
+    from skimage.measure import marching_cubes
+
+    model = load_model(path, scale=scale)
+    smallest = min(o.radius for o in model.openings)
+    h = SPACING_OF_RADIUS * smallest if spacing is None else spacing
+    label, origin = voxelise(model.capped, h)
+    mask = open_ends_mask(label, origin, h, model.openings)
+    verts, faces, _, _ = marching_cubes(label.astype(np.float32), level=0.5, spacing=(h, h, h), mask=mask,
+                                        gradient_direction="ascent")
+    points = (verts + origin) / scale
+    surface = Surface(points.astype(np.float64), faces.astype(np.int64))
+    facts = {"spacing_mm": h, "smallest_radius_mm": smallest, "grid": list(label.shape),
+             "triangles": len(faces), "points": len(points), "ends": len(model.openings),
+             "loops": len(boundary_loops(surface.triangles)), "components": triangle_components(faces)[0]}
+    return surface, facts
