@@ -1,6 +1,7 @@
 """The prism boundary layer and the conforming prism split, on exact small cases and gmsh tubes."""
 
 import itertools
+import re
 
 import numpy as np
 import pytest
@@ -135,14 +136,40 @@ def test_first_hits_of_rays_agree_with_testing_every_triangle(tube):
 def test_thin_tube_reduces_the_layer_locally_and_reports_it():
     thin = bent_tube(radius=0.25, bend=1.0, size=0.2)
     layer = grow_boundary_layer(thin, boundary_layer=3, bl_thickness=1.0)
-    assert layer.report["bl_vertices_reduced"] > 0
-    assert 0.1 <= layer.report["bl_min_factor"] < 1.0
+    report = layer.report
+    assert report["bl_vertices_reduced"] > 0
+    assert 0.1 <= report["bl_min_factor"] < 1.0
     assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
+    assert 0 < report["bl_area_thinned"] <= 1 and report["bl_area_unusable"] == 0
+    below_half = report["bl_area_below_half"]
+    regions = report["bl_thinned_regions"]
+    assert (below_half > 0) == bool(regions)
+    assert sum(r["area_share"] for r in regions) == pytest.approx(below_half) or len(regions) == 5
+    assert all(r["min_factor"] < 0.5 and r["why"] in ("opposite wall close", "layer tangled") or
+               r["why"].startswith("rim of cap") for r in regions)
 
 
-def test_a_thickness_that_cannot_fit_is_refused(tube):
-    with pytest.raises(MeshingError, match="does not fit"):
+def test_a_thickness_that_cannot_fit_is_refused_naming_the_alternatives(tube):
+    """Everywhere the opposite wall keeps the layer under 10% of 40 edge lengths: far more than the
+    1% of the wall area allowed without a usable layer."""
+    with pytest.raises(MeshingError, match="does not fit") as refused:
         grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0)
+    message = str(refused.value)
+    for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer", "--bl-max-unusable"):
+        assert alternative in message
+    assert re.search(r"9\d\.\d% of the wall area \(\d+ wall vertices\) would keep less than 10%", message)
+
+
+def test_a_layer_below_ten_percent_is_kept_thin_where_the_limit_allows(tube):
+    """With the whole wall allowed, the same layer is grown: every prism there and valid, only thin,
+    and the report says the whole wall is below 10% and why."""
+    layer = grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0, bl_max_unusable=1.0)
+    n_wall = int((tube.ids == 1).sum())
+    assert layer.wedges.shape == (3 * n_wall, 6)
+    assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
+    report = layer.report
+    assert report["bl_area_unusable"] > 0.99 and report["bl_min_factor"] < 0.1
+    assert report["bl_thinned_regions"][0]["area_share"] > 0.99
 
 
 def test_open_inward_and_inconsistent_surfaces_are_refused(tube):

@@ -277,6 +277,8 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
         model.volume, report = build.build_volume(model.surface, **params)
         model.volume.facet_names = model.facet_names
         counts.update(report)
+    if report.get("bl_thinned_regions"):
+        model.warn(boundary_layer.describe_thinning(report))
 
 
 def upgrade_order(model: MeshModel, options: MeshOptions) -> None:

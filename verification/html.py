@@ -132,6 +132,17 @@ def render_html(report: dict, pictures=()) -> str:
     bl = report["boundary_layer"]
     out.append(f"<h2>Boundary layer</h2><p>coverage {_fmt(bl['coverage'])}; layers per wall facet {e(str(bl['layers']))}"
                f"{'; ' + e(bl['note']) if bl.get('note') else ''}</p>")
+    if bl.get("thinning"):
+        t = bl["thinning"]
+        out.append(f"<p>thinned to fit on {_fmt(t['thinned_share'])} of the wall area, below half the requested "
+                   f"thickness on {_fmt(t['below_half_share'])}, below 10% on {_fmt(t['unusable_share'])}; least "
+                   f"factor {_fmt(t['least_factor'])} at {e(str(t['least_factor_at']))}</p>")
+        if t["regions"]:
+            out.append("<table><tr><th>region below half</th><th>wall area share</th><th>least factor</th>"
+                       "<th>vertices</th><th>why</th></tr>" +
+                       "".join(f"<tr><td>{e(str(r['at']))}</td><td>{_fmt(r['area_share'])}</td><td>"
+                               f"{_fmt(r['min_factor'])}</td><td>{r['vertices']}</td><td>{e(r['why'])}</td></tr>"
+                               for r in t["regions"]) + "</table>")
     if report["stages"]:
         out.append("<h2>Stages</h2><table><tr><th>stage</th><th>seconds</th></tr>" +
                    "".join(f"<tr><td>{e(s['name'])}</td><td>{s['seconds']:.3f}</td></tr>" for s in report["stages"]) +

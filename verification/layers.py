@@ -3,6 +3,10 @@
 From each wall triangle the column of wedges is walked inward: the wedge whose triangle face is the
 current face is entered and left through its opposite triangle face, until no further wedge shares
 that face (the core). Thickness is the summed distance between successive face centroids.
+
+Where the builder thinned the layer to fit (`vascfem.volume.boundary_layer`), its record in the
+stage log says over what share of the wall and how far; `layer_thinning` carries that into the
+coverage summary (a mesh read from a file has no log: then the thinning is not known).
 """
 
 from __future__ import annotations
@@ -78,3 +82,19 @@ def layer_summary(points: np.ndarray, wall: np.ndarray, wedges: np.ndarray | Non
                "wall facet", centroid),
     ]
     return summary, metrics
+
+
+THINNING_KEYS = {"bl_area_thinned": "thinned_share", "bl_area_below_half": "below_half_share",
+                 "bl_area_unusable": "unusable_share", "bl_min_factor": "least_factor",
+                 "bl_min_factor_at": "least_factor_at", "bl_thinned_regions": "regions"}
+"""Volume-stage counts (the builder's layer report) -> names in the coverage summary."""
+
+
+def layer_thinning(log) -> dict:
+    """Return {"thinning": share of the wall area thinned, below half, below 10 %, least factor of the
+    requested thickness and where, the regions below half} from the volume stage of a stage log,
+    or {} when the log has no layer report."""
+    for record in log or []:
+        if record.name == "volume" and "bl_area_thinned" in record.counts:
+            return {"thinning": {name: record.counts[key] for key, name in THINNING_KEYS.items()}}
+    return {}

@@ -25,7 +25,7 @@ from verification.conformity import conformity_metrics
 from verification.deviation import deviation_metrics
 from verification.gates import DEFAULT_THRESHOLDS, evaluate_gates
 from vascfem.highorder.jacobian import jacobian_bounds
-from verification.layers import layer_summary
+from verification.layers import layer_summary, layer_thinning
 from verification.metric import Metric, summarize
 from verification.quality import quality_metrics
 from verification.valence import valence_metric, valence_stats
@@ -105,6 +105,7 @@ def build_report(mesh: VolumeMesh, reference: Surface | None = None, sizing=None
         notes.append("no triangular wall facets (id 1): surface deviation not measured")
     wedges = [b.data for b in mesh.cells if LINEAR.get(b.type, b.type) == "wedge"]
     layers, layer_metrics = layer_summary(points, wall, wedges[0] if wedges else None)
+    layers.update(layer_thinning(log) if wedges else {})
     metrics += layer_metrics
     volume = volume_summary(mesh, boundary, reference)
     scalars = {"layer_coverage": layers["coverage"]}

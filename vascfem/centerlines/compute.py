@@ -6,7 +6,10 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
    (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
    normal. The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
-   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points).
+   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). A
+   tetrahedron whose four vertices all lie on caps is dropped: on a flat cap it is a joggled sliver
+   whose sphere is arbitrary (on the many-pointed caps of a marching-cubes surface such spheres,
+   larger than the lumen, became the seeds and the paths left the vessel).
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
@@ -153,7 +156,9 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     with np.errstate(invalid="ignore"):
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
-    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
+    on_cap = np.zeros(len(points), dtype=bool)
+    on_cap[capped.triangles[capped.ids != WALL_ID].ravel()] = True
+    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size) & ~on_cap[simplices].all(axis=1)
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)

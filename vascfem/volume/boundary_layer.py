@@ -7,7 +7,14 @@ cap) move inside their cap plane, so the sidewall quads of the layer lie in the 
 the cap's interior vertices follow by the harmonic extension of the rim displacement, so the cap
 triangles meet the inner rim. Where the layer would tangle (non-positive prism Jacobian, inverted
 or intersecting inner surface, too close to the opposite wall) the thickness is reduced locally and
-smoothly; the report says how many vertices were reduced and by how much.
+smoothly (halved at the tangled vertices, then graded); the report says how many vertices were
+reduced, by how much, over what share of the wall area, and where (`thinned_regions`).
+
+A vertex whose layer keeps less than USABLE of the requested thickness has no usable layer (its
+prisms are still there and valid, only thin). On staircase surfaces (marching cubes) that happens
+on small patches: near rims, in folds, where walls come close. The layer is refused only when such
+vertices carry more than `bl_max_unusable` of the wall area (barycentric vertex areas); the refusal
+names what works instead (smoothing, a thinner layer, fewer sublayers).
 """
 
 from __future__ import annotations
@@ -16,13 +23,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.intersections import first_hits, self_intersections
 from vascfem.model import WALL_ID, Surface
 from vascfem.options import Param, ParamGroup
-from vascfem.geometry.topology import edge_valence, signed_volume, triangle_normals, unique_edges
+from vascfem.geometry.topology import edge_valence, signed_volume, triangle_areas, triangle_normals, unique_edges
 from vascfem.volume.measures import wedge_jacobian_lower_bound
 
 PARAMS = ParamGroup("volume", "Boundary layer", (
@@ -31,6 +39,8 @@ PARAMS = ParamGroup("volume", "Boundary layer", (
           "does not fit)", low=0, low_open=True, metavar="F"),
     Param("bl_ratio", float, 0.75, "thickness ratio of neighbouring sublayers, thinnest at the wall", low=0,
           low_open=True, metavar="Q"),
+    Param("bl_max_unusable", float, 0.01, "largest share of the wall area where the layer may keep less than "
+          "10% of the requested thickness (thinned to fit); more is refused", low=0, high=1, metavar="S"),
 ))
 
 OPPOSITE_WALL_FRACTION = 0.4
@@ -38,6 +48,13 @@ OPPOSITE_WALL_FRACTION = 0.4
 
 GRADATION = 0.3
 """Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u)."""
+
+USABLE = 0.1
+"""A layer thinned below this fraction of the requested thickness is not usable (for resolving the
+wall shear layer); the share of wall area below it is bounded by `bl_max_unusable`."""
+
+WARN_FACTOR = 0.5
+"""Regions thinned below this fraction of the requested thickness are named in a warning."""
 
 MIN_INNER_AREA_RATIO = 0.1
 """An inner-surface triangle smaller than this fraction of its wall triangle counts as tangled."""
@@ -64,15 +81,18 @@ class BoundaryLayer:
 
 def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary_layer"].default,
                         bl_thickness: float = PARAMS["bl_thickness"].default, bl_ratio: float = PARAMS["bl_ratio"].default,
-                        smoothing: int = 5, min_factor: float = 0.1, max_iterations: int = 12) -> BoundaryLayer:
+                        bl_max_unusable: float = PARAMS["bl_max_unusable"].default,
+                        smoothing: int = 5, max_iterations: int = 12) -> BoundaryLayer:
     """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
 
     Raises BadInputError for an open, inward or self-intersecting surface (the input is tested for
     crossings only when the inner surface of the layer has some: an offset of a clean surface that
-    is clean itself proves nothing is crossed), MeshingError when the layer cannot fit anywhere
-    with at least `min_factor` of the requested thickness.
+    is clean itself proves nothing is crossed), MeshingError when more than `bl_max_unusable` of the
+    wall area keeps less than USABLE of the requested thickness, or the layer is still tangled after
+    `max_iterations` halvings (2^-12 of the thickness).
     """
-    PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio)
+    PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
+                 bl_max_unusable=bl_max_unusable)
     if boundary_layer < 1:
         raise BadInputError("bad option: --boundary-layer must be >= 1 to grow a layer, got 0")
     n_layers, thickness, ratio = boundary_layer, bl_thickness, bl_ratio
@@ -104,8 +124,6 @@ def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary
     cap_tri_orig = tri[caps]
     input_checked, bad = False, np.zeros(len(verts), dtype=bool)
     for iteration in range(1, max_iterations + 1):
-        if (total / nominal).min() < min_factor:
-            break
         layer = _assemble(x, verts, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of)
         bad, crossed = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
         if crossed and not input_checked:
@@ -115,14 +133,15 @@ def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary
             break
         total[bad] *= 0.5
         total = graded(total, pe)
-    if (total / nominal).min() < min_factor or bad.any():
+    if bad.any():
         if not input_checked:
             check_no_self_intersections(surface)
-        _check_fit(total / nominal, min_factor, x[verts])
         raise MeshingError(f"boundary layer still tangled at {int(bad.sum())} wall vertices after "
-                           f"{max_iterations} reductions, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
-                           "try a smaller --bl-thickness or --boundary-layer 0")
+                           f"{max_iterations} halvings, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
+                           f"{ALTERNATIVES}, or --boundary-layer 0")
     factor = total / nominal
+    area = vertex_areas(x, wall_tri, pos, len(verts))
+    _check_fit(factor, area / area.sum(), bl_max_unusable, x[verts], pe)
     worst = int(np.argmin(factor))
     reduced = factor < 1.0 - 1e-12
     layer.report = {
@@ -138,17 +157,70 @@ def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary
         "bl_min_factor": float(factor[worst]),
         "bl_min_factor_at": np.round(x[verts[worst]], 6).tolist(),
         "bl_mean_thickness": float(total.mean()),
+        "bl_area_thinned": float(area[reduced].sum() / area.sum()),
+        "bl_area_below_half": float(area[factor < 0.5].sum() / area.sum()),
+        "bl_area_unusable": float(area[factor < USABLE].sum() / area.sum()),
+        "bl_thinned_regions": thinned_regions(factor, area / area.sum(), x[verts], pe, near_wall,
+                                              cap_of[verts], WARN_FACTOR),
     }
     return layer
 
 
-def _check_fit(factor: np.ndarray, min_factor: float, where: np.ndarray) -> None:
-    """Raise MeshingError when some vertex keeps less than min_factor of the requested thickness."""
-    worst = int(np.argmin(factor))
-    if factor[worst] < min_factor:
-        raise MeshingError(f"boundary layer does not fit: {int((factor < min_factor).sum())} wall vertices "
-                           f"keep less than {min_factor:.0%} of the requested thickness (min {factor[worst]:.3f} "
-                           f"near {np.round(where[worst], 4).tolist()}); try a smaller --bl-thickness")
+ALTERNATIVES = "try --smooth taubin (staircase or noisy surfaces), a thinner layer (--bl-thickness), or fewer sublayers (--boundary-layer)"
+"""What the refusals propose."""
+
+
+def describe_thinning(report: dict) -> str:
+    """Return the warning that names where the layer was thinned below WARN_FACTOR (from a layer report)."""
+    regions = report["bl_thinned_regions"]
+    places = "; ".join(f"{r['area_share']:.2%} of the wall near {r['at']} ({r['why']}, least {r['min_factor']:.2f})"
+                       for r in regions)
+    return (f"boundary layer thinned to fit on {report['bl_area_thinned']:.1%} of the wall area, below half the "
+            f"requested thickness on {report['bl_area_below_half']:.2%}, below {USABLE:.0%} on "
+            f"{report['bl_area_unusable']:.2%} (least {report['bl_min_factor']:.3f}); largest regions below half: {places}")
+
+
+def _check_fit(factor: np.ndarray, share: np.ndarray, max_unusable: float, where: np.ndarray, pe: np.ndarray) -> None:
+    """Raise MeshingError when the vertices keeping less than USABLE of the requested thickness carry
+    more than `max_unusable` of the wall area (`share`: each vertex's share of it)."""
+    unusable = factor < USABLE
+    if share[unusable].sum() <= max_unusable:
+        return
+    regions = thinned_regions(factor, share, where, pe, np.zeros(len(factor), dtype=bool),
+                              np.zeros(len(factor), dtype=np.int64), USABLE)
+    places = "; ".join(f"{r['area_share']:.1%} near {r['at']} (least {r['min_factor']:.3f})" for r in regions[:3])
+    raise MeshingError(f"boundary layer does not fit: {share[unusable].sum():.1%} of the wall area ({int(unusable.sum())} "
+                       f"wall vertices) would keep less than {USABLE:.0%} of the requested thickness, more than the "
+                       f"{max_unusable:.0%} allowed (--bl-max-unusable): {places}; {ALTERNATIVES}")
+
+
+def vertex_areas(x: np.ndarray, wall_tri: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
+    """Return per wall vertex its barycentric area: A_v = Σ A_t / 3 over its wall triangles."""
+    return np.bincount(pos[wall_tri].ravel(), np.repeat(triangle_areas(x, wall_tri) / 3, 3), minlength=n)
+
+
+def thinned_regions(factor: np.ndarray, share: np.ndarray, where: np.ndarray, pe: np.ndarray,
+                    near_wall: np.ndarray, rim_cap: np.ndarray, below: float, listed: int = 5) -> list[dict]:
+    """Return the edge-connected patches of wall vertices thinned below `below` × the requested
+    thickness, largest share of the wall area first (at most `listed`): share, least factor and
+    where, vertices, and why at the thinnest vertex (a cap's rim, the opposite wall close, or else
+    the layer tangled there)."""
+    thin = factor < below
+    if not thin.any():
+        return []
+    keep = thin[pe[:, 0]] & thin[pe[:, 1]]
+    n = len(factor)
+    graph = sp.coo_matrix((np.ones(int(keep.sum())), (pe[keep, 0], pe[keep, 1])), shape=(n, n))
+    _, part = connected_components(graph, directed=False)
+    out = []
+    for p in np.unique(part[thin]):
+        members = np.flatnonzero(thin & (part == p))
+        worst = members[np.argmin(factor[members])]
+        why = (f"rim of cap {rim_cap[worst]}" if rim_cap[worst] else
+               "opposite wall close" if near_wall[worst] else "layer tangled")
+        out.append({"area_share": float(share[members].sum()), "min_factor": float(factor[worst]),
+                    "at": np.round(where[worst], 4).tolist(), "vertices": int(len(members)), "why": why})
+    return sorted(out, key=lambda r: -r["area_share"])[:listed]
 
 
 def check_no_self_intersections(surface: Surface) -> None:

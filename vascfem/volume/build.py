@@ -37,6 +37,7 @@ that is not flat shifts it by about its out-of-plane offset × the layer thickne
 def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["boundary_layer"].default,
                  bl_thickness: float = layer_stage.PARAMS["bl_thickness"].default,
                  bl_ratio: float = layer_stage.PARAMS["bl_ratio"].default,
+                 bl_max_unusable: float = layer_stage.PARAMS["bl_max_unusable"].default,
                  volume_factor: float = core.PARAMS["volume_factor"].default,
                  core_mesher: str = core.PARAMS["core_mesher"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
@@ -48,13 +49,14 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module.
     """
-    layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio)
+    layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
+                             bl_max_unusable=bl_max_unusable)
     core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
     report: dict = {}
     if boundary_layer:
-        layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio)
+        layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio, bl_max_unusable)
         report.update(layer.report)
         points, inner, wedges = layer.points, layer.inner, layer.wedges
         wall_tri = layer.wall_triangles

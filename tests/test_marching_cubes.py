@@ -1,0 +1,77 @@
+"""Marching-cubes surfaces of the shared models (issue 15, item 4): staircase walls, ends open where
+the image border cuts them (`marching.py`). Each meshes with default options, is Gmsh-valid, and the
+layer's thinning is reported; a layer that would leave too much of the wall without a usable
+thickness is refused with the alternatives named, exit 3, nothing written."""
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+
+from marching import SPACING_OF_RADIUS, marching_cubes_surface
+from test_pipeline import gmsh_qualities
+from vascfem.app.cli import main
+from vascfem.surface.io import write_surface
+
+MODELS = ("carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm")
+
+
+def _mesh(argv) -> tuple[int, str, str]:
+    """Return (exit code, stdout, stderr) of the CLI."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module", params=MODELS)
+def meshed(request, tmp_path_factory, manifest, data_dir):
+    """One marching-cubes surface per model, meshed once with default options (and a JSON report)."""
+    m = manifest[request.param]
+    scale = m["scale_to_mm"]
+    surface, facts = marching_cubes_surface(data_dir / m["surfaces"][0]["file"], scale=scale)
+    folder = tmp_path_factory.mktemp(request.param)
+    path = folder / f"{request.param}_mc.stl"
+    write_surface(path, surface)
+    code, out, err = _mesh(["mesh", path, "--scale", scale, "-o", folder / "mesh.msh",
+                            "--report", folder / "report.json", "--json"])
+    return {"model": m, "facts": facts, "surface": path, "folder": folder, "code": code, "err": err,
+            "summary": json.loads(out) if code == 0 else None,
+            "report": json.loads((folder / "report.json").read_text()) if code == 0 else None}
+
+
+@pytest.mark.slow
+def test_surfaces_follow_the_spacing_rule_and_stay_open_at_every_end(meshed):
+    facts, m = meshed["facts"], meshed["model"]
+    smallest = min(loop["mean_radius_mm"] for loop in m["surfaces"][0]["stats"]["loops"])
+    assert facts["spacing_mm"] == pytest.approx(SPACING_OF_RADIUS * smallest, rel=0.05)
+    assert facts["loops"] == facts["ends"] == len(m["surfaces"][0]["stats"]["loops"])
+    assert facts["components"] == 1
+
+
+@pytest.mark.slow
+def test_marching_cubes_surfaces_mesh_with_defaults_and_gmsh_finds_them_valid(meshed):
+    assert meshed["code"] == 0, meshed["err"]
+    qualities, names = gmsh_qualities(meshed["folder"] / "mesh.msh", "minDetJac")
+    assert set(qualities) == {"Tetrahedron 10", "Prism 18"}
+    assert all((q["minDetJac"] > 0).all() for q in qualities.values())
+    assert {"wall", "inlet", "core", "boundary_layer"} <= names
+    assert meshed["report"]["passed"]
+
+
+@pytest.mark.slow
+def test_the_layer_covers_the_whole_wall_and_its_thinning_is_reported(meshed):
+    assert meshed["code"] == 0, meshed["err"]
+    layer = meshed["report"]["boundary_layer"]
+    assert layer["coverage"] == 1.0 and layer["full_coverage"] == 1.0 and layer["max_layers"] == 3
+    thinning = layer["thinning"]
+    volume = next(s for s in meshed["summary"]["stages"] if s["name"] == "volume")
+    assert thinning["thinned_share"] == volume["bl_area_thinned"]
+    assert thinning["least_factor"] == volume["bl_min_factor"]
+    assert 0 <= thinning["unusable_share"] <= thinning["below_half_share"] <= thinning["thinned_share"] <= 1
+    assert thinning["unusable_share"] <= 0.01
+    assert 0 < thinning["least_factor"] <= 1
+    named = [w for w in meshed["summary"]["warnings"] if w.startswith("boundary layer thinned")]
+    assert len(named) == (1 if thinning["regions"] else 0)
