@@ -6,8 +6,8 @@ thickness is refused with the alternatives named, exit 3, nothing written."""
 import contextlib
 import io
 import json
+import re
 
-import numpy as np
 import pytest
 
 from marching import SPACING_OF_RADIUS, marching_cubes_surface
@@ -26,18 +26,31 @@ def _mesh(argv) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
+@pytest.fixture(scope="module")
+def mc_surface(tmp_path_factory, manifest, data_dir):
+    """Return model id -> (its marching-cubes surface written to a file, facts, folder), made once."""
+    made = {}
+
+    def make(model_id):
+        if model_id not in made:
+            m = manifest[model_id]
+            surface, facts = marching_cubes_surface(data_dir / m["surfaces"][0]["file"], scale=m["scale_to_mm"])
+            folder = tmp_path_factory.mktemp(model_id)
+            path = folder / f"{model_id}_mc.stl"
+            write_surface(path, surface)
+            made[model_id] = (path, facts, folder)
+        return made[model_id]
+    return make
+
+
 @pytest.fixture(scope="module", params=MODELS)
-def meshed(request, tmp_path_factory, manifest, data_dir):
+def meshed(request, mc_surface, manifest):
     """One marching-cubes surface per model, meshed once with default options (and a JSON report)."""
     m = manifest[request.param]
-    scale = m["scale_to_mm"]
-    surface, facts = marching_cubes_surface(data_dir / m["surfaces"][0]["file"], scale=scale)
-    folder = tmp_path_factory.mktemp(request.param)
-    path = folder / f"{request.param}_mc.stl"
-    write_surface(path, surface)
-    code, out, err = _mesh(["mesh", path, "--scale", scale, "-o", folder / "mesh.msh",
+    path, facts, folder = mc_surface(request.param)
+    code, out, err = _mesh(["mesh", path, "--scale", m["scale_to_mm"], "-o", folder / "mesh.msh",
                             "--report", folder / "report.json", "--json"])
-    return {"model": m, "facts": facts, "surface": path, "folder": folder, "code": code, "err": err,
+    return {"model": m, "facts": facts, "folder": folder, "code": code, "err": err,
             "summary": json.loads(out) if code == 0 else None,
             "report": json.loads((folder / "report.json").read_text()) if code == 0 else None}
 
@@ -75,3 +88,19 @@ def test_the_layer_covers_the_whole_wall_and_its_thinning_is_reported(meshed):
     assert 0 < thinning["least_factor"] <= 1
     named = [w for w in meshed["summary"]["warnings"] if w.startswith("boundary layer thinned")]
     assert len(named) == (1 if thinning["regions"] else 0)
+
+
+@pytest.mark.slow
+def test_a_layer_leaving_over_one_percent_of_the_wall_unusable_is_refused(mc_surface, manifest):
+    """12 edge lengths of layer in the carotid: the opposite wall keeps it under 10% on about 2% of
+    the wall (at 8 edge lengths 0.3%, which is thinned and meshed): exit 3, the alternatives named,
+    nothing written."""
+    path, _, folder = mc_surface("carotid_bifurcation")
+    out = folder / "refused.msh"
+    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 12, "-o", out])
+    assert code == 3 and stdout == ""
+    assert re.search(r"boundary layer does not fit: \d\.\d% of the wall area .* more than the 1% allowed "
+                     r"\(--bl-max-unusable\)", err)
+    for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer"):
+        assert alternative in err
+    assert not [p for p in folder.iterdir() if p.name.startswith("refused")]

@@ -6,17 +6,15 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
    (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
    normal. The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
-   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). A
-   tetrahedron whose four vertices all lie on caps is dropped: on a flat cap it is a joggled sliver
-   whose sphere is arbitrary (on the many-pointed caps of a marching-cubes surface such spheres,
-   larger than the lumen, became the seeds and the paths left the vessel).
+   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). Flat
+   tetrahedra (6V / l_max³ < FLAT, four points nearly on a plane) are dropped: their circumcentre is
+   round-off. Marching cubes puts many points exactly on planes (staircase steps), where such
+   spheres came out larger than the vessel, inward, and the paths left the lumen through them.
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
 3. Seeds. For every opening, the seed is the largest inscribed sphere whose boundary passes within
-   SEED_GAP × the opening radius of the cap centre (it sits on the axis, one radius inside the cap),
-   among the vertices of the graph's large components (SEED_COMPONENT): on a staircase surface
-   (marching cubes) a few nearly coplanar cap points make isolated spheres bigger than the lumen.
+   SEED_GAP × the opening radius of the cap centre (it sits on the axis, one radius inside the cap).
    The inlet's seed is the source; every other opening is a target.
 4. Minimal paths. scipy.sparse.csgraph.dijkstra from the inlet seed; each outlet's path is backtraced
    through the predecessors and the cap centres are added as its two endpoints (inlet -> outlet).
@@ -37,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay, cKDTree
 
 from vascfem.errors import BadInputError, MeshingError
@@ -48,9 +46,8 @@ from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_no
 SEED_GAP = 0.05
 """A seed sphere passes within this fraction of the opening radius of the cap centre."""
 
-SEED_COMPONENT = 0.01
-"""Seeds are taken only from connected components of the Voronoi graph holding at least this share
-of its vertices (a vessel pinched shut still falls into large parts, and is refused)."""
+FLAT = 1e-6
+"""A tetrahedron with 6·volume / (longest edge)³ below this (regular: 0.71) has no reliable circumcentre."""
 
 DENSE_STEP = 0.1
 """Sampling step of the path before smoothing, in local radii."""
@@ -111,10 +108,7 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
             f"and {len(inlets)} inlet(s). A vessel with a single open end has no inlet -> outlet path: "
             "give the surface with all its ends open")
     centres, radii, graph = voronoi_graph(capped)
-    _, part = connected_components(graph, directed=False)
-    size = np.bincount(part)
-    large = size[part] >= SEED_COMPONENT * len(part)
-    seeds = [_seed(centres, radii, o, large) for o in [inlets[0]] + outlets]
+    seeds = [_seed(centres, radii, o) for o in [inlets[0]] + outlets]
     cost, pred = dijkstra(graph, directed=False, indices=seeds[0], return_predecessors=True)
     wall_tree = _wall_tree(capped)
     polylines, line_radii = [], []
@@ -156,9 +150,7 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     with np.errstate(invalid="ignore"):
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
-    on_cap = np.zeros(len(points), dtype=bool)
-    on_cap[capped.triangles[capped.ids != WALL_ID].ravel()] = True
-    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size) & ~on_cap[simplices].all(axis=1)
+    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size) & ~flat_tetrahedra(points[simplices])
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
@@ -172,6 +164,15 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))
+
+
+def flat_tetrahedra(tet_points: np.ndarray) -> np.ndarray:
+    """Return per tetrahedron (t, 4, 3) whether 6·|V| / l_max³ < FLAT."""
+    a = tet_points[:, 0]
+    six_v = np.abs(np.einsum("ij,ij->i", tet_points[:, 1] - a, np.cross(tet_points[:, 2] - a, tet_points[:, 3] - a)))
+    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    longest = np.max([np.linalg.norm(tet_points[:, i] - tet_points[:, j], axis=1) for i, j in pairs], axis=0)
+    return six_v < FLAT * longest ** 3
 
 
 def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,9 +190,9 @@ def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a + offset, np.linalg.norm(offset, axis=1)
 
 
-def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening, allowed: np.ndarray) -> int:
-    """Return the `allowed` Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre."""
-    gap = np.where(allowed, np.linalg.norm(centres - opening.center, axis=1) - radii, np.inf)
+def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening) -> int:
+    """Return the Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre."""
+    gap = np.linalg.norm(centres - opening.center, axis=1) - radii
     near = np.flatnonzero(gap <= SEED_GAP * opening.radius)
     if len(near) == 0:
         return int(np.argmin(gap))
