@@ -85,7 +85,7 @@ def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openin
             box = np.ix_(*near)
             x, y, z = np.meshgrid(*(g[n] for g, n in zip(grid, near)), indexing="ij", sparse=True)
             distance = np.sqrt((x - o.center[0]) ** 2 + (y - o.center[1]) ** 2 + (z - o.center[2]) ** 2)
-            if not (label[box] & (distance > ball - 2 * spacing)).any():
+            if not (label[box] & (distance > ball - 2 * spacing) & (distance <= ball)).any():
                 mask[box] &= distance > ball
                 break
         else:
