@@ -15,6 +15,8 @@ from test_pipeline import gmsh_qualities
 from vascfem.app.cli import main
 from vascfem.surface.io import write_surface
 
+pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surfaces")
+
 MODELS = ("carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm")
 
 
