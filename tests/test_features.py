@@ -10,7 +10,7 @@ from vascfem.geometry.features import dihedral_angles, feature_patches
 from vascfem.geometry.projection import closest_on_segments
 from vascfem.model import Surface
 from vascfem.pipeline import mesh_vessel, run_pipeline
-from vascfem.remesh.driver import remesh
+from vascfem.remesh.driver import CREASE_SCALE, remesh
 from vascfem.surface.io import write_surface
 from verification.boundary import boundary_faces
 from verification.deviation import reference_to_wall
@@ -75,7 +75,7 @@ def _neck(points: np.ndarray, width: float = 0.6) -> np.ndarray:
 def test_remeshed_vertices_on_the_neck_lie_on_the_crease(example):
     model = run_pipeline(example, until="sizing")
     t0 = model.capped
-    patches = feature_patches(t0, 45.0)
+    patches = feature_patches(t0, 45.0, scale=CREASE_SCALE * model.sizing)
     surface, stats = remesh(t0, model.sizing)
     assert stats.feature_patches == patches.extra >= 2  # the neck and the crotch of the bifurcation
     assert stats.feature_edges == patches.crease_edges > 20

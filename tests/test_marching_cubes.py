@@ -94,14 +94,14 @@ def test_the_layer_covers_the_whole_wall_and_its_thinning_is_reported(meshed):
 
 @pytest.mark.slow
 def test_a_layer_leaving_over_one_percent_of_the_wall_unusable_is_refused(mc_surface, manifest):
-    """12 edge lengths of layer in the carotid: the opposite wall keeps it under 10% on about 2% of
-    the wall (at 8 edge lengths 0.3%, which is thinned and meshed): exit 3, the alternatives named,
-    nothing written."""
+    """20 edge lengths of layer in the carotid: the opposite wall keeps it under 10% on about a third
+    of the wall (at 12 edge lengths 0.05%, which is thinned and meshed): exit 3, the alternatives
+    named, nothing written."""
     path, _, folder = mc_surface("carotid_bifurcation")
     out = folder / "refused.msh"
-    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 12, "-o", out])
+    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 20, "-o", out])
     assert code == 3 and stdout == ""
-    assert re.search(r"boundary layer does not fit: \d\.\d% of the wall area .* more than the 1% allowed "
+    assert re.search(r"boundary layer does not fit: \d+\.\d% of the wall area .* more than the 1% allowed "
                      r"\(--bl-max-unusable\)", err)
     for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer"):
         assert alternative in err

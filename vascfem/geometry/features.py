@@ -6,7 +6,10 @@ feature lines: each piece (patch) gets an id of its own, so that the remesher ke
 exactly as it keeps the rim between two entities (vertices on it move along it, where three patches
 meet they stay, no flip or collapse crosses it). A crease that ends inside a patch (an open chain, a
 lone sharp edge of noise) cuts nothing and is left smooth, and a patch lighter than `min_weight`
-(a few triangles enclosed by noisy edges) is merged back into its neighbours.
+(a few triangles enclosed by noisy edges) is merged back into its neighbours. Where a scale is given
+(the target edge), an edge is a crease only when the surface is also sharp at that scale: the mean
+normals of the two sides within that distance of the edge turn by more than the threshold, so the
+voxel steps of a marching-cubes surface (sharp edge by edge, smooth over a few voxels) are no creases.
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from vascfem.geometry.topology import triangle_normals, unique_edges
 from vascfem.model import Surface
 
-__all__ = ["Patches", "dihedral_angles", "feature_patches"]
+__all__ = ["Patches", "dihedral_angles", "feature_patches", "scale_dihedral"]
 
 
 @dataclass
@@ -57,17 +61,22 @@ def dihedral_angles(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarr
 
 
 def feature_patches(surface: Surface, angle: float, weight: np.ndarray | None = None,
-                    min_weight: float = 0.0) -> Patches:
+                    min_weight: float = 0.0, scale: np.ndarray | None = None) -> Patches:
     """Return the patches of `surface` cut along the creases sharper than `angle` degrees.
 
     weight: per triangle (default 1); a patch whose weights sum to less than `min_weight` is merged
     into its neighbours (its creases are dropped), repeatedly until every patch is heavy enough.
+    scale: per point (e.g. the target edge length); when given, a crease must also be sharper than
+    `angle` at that scale (`scale_dihedral`).
     """
     m = surface.n_triangles
     weight = np.ones(m) if weight is None else np.asarray(weight, dtype=np.float64)
-    _, pair, dihedral = dihedral_angles(surface.points, surface.triangles)
+    edges, pair, dihedral = dihedral_angles(surface.points, surface.triangles)
     same = surface.ids[pair[:, 0]] == surface.ids[pair[:, 1]]
-    pair, crease = pair[same], dihedral[same] > angle
+    edges, pair, crease = edges[same], pair[same], dihedral[same] > angle
+    if scale is not None and crease.any():
+        sharp = np.flatnonzero(crease)
+        crease[sharp] = scale_dihedral(surface, edges[sharp], pair[sharp], scale) > angle
     while True:
         link = pair[~crease]
         graph = sp.coo_matrix((np.ones(len(link)), (link[:, 0], link[:, 1])), shape=(m, m))
@@ -79,6 +88,28 @@ def feature_patches(surface: Surface, angle: float, weight: np.ndarray | None = 
         crease &= ~drop
     ids, entity = _patch_ids(surface.ids, label, weight)
     return Patches(ids, entity, int((ids[pair[:, 0]] != ids[pair[:, 1]]).sum()))
+
+
+def scale_dihedral(surface: Surface, edges: np.ndarray, pair: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Return the dihedral angle in degrees of each edge at its scale r = mean `scale` of its ends:
+    acos(n̄₀·n̄₁), n̄ₛ the area-weighted mean normal of the triangles whose centroids lie within r of
+    the edge's midpoint on side s (the side of the edge's own triangle s, told by the sign of
+    (c − m)·(c₀ − c₁) across the edge)."""
+    p, t = surface.points, surface.triangles
+    centroid = p[t].mean(axis=1)
+    area_normal = triangle_normals(p, t)
+    mid = p[edges].mean(axis=1)
+    r = scale[edges].mean(axis=1)
+    across = centroid[pair[:, 0]] - centroid[pair[:, 1]]
+    near = cKDTree(centroid).query_ball_point(mid, r)
+    count = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    edge = np.repeat(np.arange(len(edges)), count)
+    tri = np.fromiter((i for row in near for i in row), dtype=np.int64, count=int(count.sum()))
+    side = np.einsum("ij,ij->i", centroid[tri] - mid[edge], across[edge]) > 0
+    sums = np.zeros((len(edges), 2, 3))
+    np.add.at(sums, (edge, (~side).astype(np.int64)), area_normal[tri])
+    n = sums / np.maximum(np.linalg.norm(sums, axis=2, keepdims=True), np.finfo(float).tiny)
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n[:, 0], n[:, 1]), -1.0, 1.0)))
 
 
 def _patch_ids(ids: np.ndarray, label: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

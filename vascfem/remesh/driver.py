@@ -50,6 +50,9 @@ MIN_FEATURE_PATCH = 10.0
 """A patch cut off by creases that holds fewer target triangles (or fewer triangles of T0) than
 this is no patch (its creases are noise or too small to mesh along): on the shared models, clean
 or with 10% vertex noise, every such patch is under 10; the example vessel's are 57 and more."""
+CREASE_SCALE = 0.5
+"""A crease must be sharp over this many target edges around it: the crotch of a bifurcation is
+(36–45° over one target edge, 40–133° over half), the voxel steps of a marching-cubes surface are not."""
 
 PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("split_ratio", float, 1.4, "split edges longer than this × the target edge L", low=1, low_open=True),
@@ -161,10 +164,11 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
 def _patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
     """Return T0's patches along its feature lines, each of weight at least `MIN_FEATURE_PATCH`: a
     triangle weighs min(A / (√3/4·L²), 1), L the mean target at its corners (so a patch holds that
-    many target triangles and that many triangles of T0: two large noisy triangles are no patch)."""
+    many target triangles and that many triangles of T0: two large noisy triangles are no patch), and
+    each crease sharp over half a target edge (voxel steps are not)."""
     target = np.sqrt(3) / 4 * edge_length[reference.triangles].mean(axis=1) ** 2
     weight = np.minimum(triangle_areas(reference.points, reference.triangles) / target, 1.0)
-    return feature_patches(reference, angle, weight, MIN_FEATURE_PATCH)
+    return feature_patches(reference, angle, weight, MIN_FEATURE_PATCH, scale=CREASE_SCALE * edge_length)
 
 
 def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
