@@ -24,13 +24,13 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import h5py
-import numba
 import numpy as np
 
 from vascfem.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
+from vascfem.jit import kernel
 from vascfem.model import CellBlock, VolumeMesh
 
 from vascfem.highorder import prism_split
@@ -134,7 +134,7 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
         tmp.write_text('<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
 
 
-@numba.njit(cache=True)
+@kernel()
 def _mixed_starts(flat: np.ndarray, nodes_of_code: np.ndarray) -> np.ndarray:
     """Return the start of each record [code, nodes...] of a flat XDMF Mixed topology (a sequential
     walk: each record's length depends on its code)."""

@@ -27,6 +27,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vascfem.jit import kernel
+
 CHUNK = 16
 """Consecutive segments per pruning chunk."""
 
@@ -43,7 +45,7 @@ class TubeResult:
     closest: np.ndarray
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _segment_power(x, p0, r0, p1, r1):
     """Return (F, τ): the minimum over τ ∈ [0, 1] of |x − c(τ)|² − r(τ)² on one segment."""
     d0, d1, d2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
@@ -63,7 +65,7 @@ def _segment_power(x, p0, r0, p1, r1):
     return a0 * a0 + a1 * a1 + a2 * a2 - r * r, tau
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _ball_bound(x, centre, rho, rmax):
     """Return the lower bound max(0, |x − C| − ρ)² − R² of F over a ball of segments."""
     d = np.sqrt((x[0] - centre[0]) ** 2 + (x[1] - centre[1]) ** 2 + (x[2] - centre[2]) ** 2) - rho
@@ -71,7 +73,7 @@ def _ball_bound(x, centre, rho, rmax):
     return d * d - rmax * rmax
 
 
-@numba.njit(cache=True)
+@kernel()
 def _tube_point(xi, s, p0, r0, p1, r1, seg_c, seg_rho, seg_rmax, chunk_c, chunk_rho, chunk_rmax,
                 group_c, group_rho, group_rmax):
     """Return (F, segment, τ) at one point: the exact minimum over all segments, starting from segment s.
@@ -95,14 +97,14 @@ def _tube_point(xi, s, p0, r0, p1, r1, seg_c, seg_rho, seg_rmax, chunk_c, chunk_
     return f, s, t
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def _tube_parallel(x, start, out_f, out_s, out_t, *geometry):
     """Fill (F, segment, τ) for every point, points in parallel."""
     for i in numba.prange(len(x)):
         out_f[i], out_s[i], out_t[i] = _tube_point(x[i], start[i], *geometry)
 
 
-@numba.njit(cache=True)
+@kernel()
 def _tube_serial(x, start, out_f, out_s, out_t, *geometry):
     """Fill (F, segment, τ) for every point, one after the other."""
     for i in range(len(x)):

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
+
+from vascfem.jit import kernel
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
@@ -101,7 +102,7 @@ def first_hits(points: np.ndarray, triangles: np.ndarray, origins: np.ndarray, d
     return out
 
 
-@nb.njit(cache=True)
+@kernel()
 def _crossing_pairs(points, triangles, lo, hi, keys, owner, shape, origin, cell, out):
     """Return the number of crossing pairs (i < j) among triangles entered in the same grid cell,
     the first len(out) of them written to out; keys: the sorted cell keys (x·ny + y)·nz + z of the
@@ -132,7 +133,7 @@ def _crossing_pairs(points, triangles, lo, hi, keys, owner, shape, origin, cell,
     return found
 
 
-@nb.njit(cache=True)
+@kernel()
 def _first_hits(points, triangles, lo, hi, keys, owner, shape, origin, cell, o, d, skip, length, out):
     """Write to out[r] the first hit of ray r (see first_hits), walking the grid cells along it
     (Amanatides–Woo) and testing the triangles entered in each."""
@@ -167,7 +168,7 @@ def _first_hits(points, triangles, lo, hi, keys, owner, shape, origin, cell, o, 
         out[r] = best if best <= length[r] else np.inf
 
 
-@nb.njit(cache=True)
+@kernel()
 def _ray_triangle(o, d, a, b, c) -> float:
     """Return the parameter t > 0 where o + t·d meets triangle abc, inf when it does not (Möller–
     Trumbore; a ray closer to parallel than |det| ≤ 1e-9 |b - a||c - a| counts as missing)."""
@@ -189,7 +190,7 @@ def _ray_triangle(o, d, a, b, c) -> float:
     return np.inf
 
 
-@nb.njit(cache=True)
+@kernel()
 def _boxes_meet_here(lo, hi, i, j, origin, cell, cx, cy, cz):
     """Return whether the boxes of i and j overlap and the lower corner of their intersection lies
     in cell (cx, cy, cz) (so a pair sharing several cells is tested once)."""
@@ -203,7 +204,7 @@ def _boxes_meet_here(lo, hi, i, j, origin, cell, cx, cy, cz):
     return True
 
 
-@nb.njit(cache=True)
+@kernel()
 def _orient(a, b, c, d) -> float:
     """Return sign of det[b - a, c - a, d - a] (6 × the signed volume of the tetrahedron abcd)."""
     u0, u1, u2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
@@ -212,7 +213,7 @@ def _orient(a, b, c, d) -> float:
     return np.sign((u1 * v2 - u2 * v1) * w0 + (u2 * v0 - u0 * v2) * w1 + (u0 * v1 - u1 * v0) * w2)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _segment_crosses(p, q, a, b, c) -> bool:
     """Return whether segment pq crosses triangle abc strictly (ends on opposite sides, inside)."""
     if _orient(a, b, c, p) * _orient(a, b, c, q) >= 0:
@@ -221,7 +222,7 @@ def _segment_crosses(p, q, a, b, c) -> bool:
     return s1 != 0 and s1 == s2 and s2 == s3
 
 
-@nb.njit(cache=True)
+@kernel()
 def _pair_crosses(points, ia, ib) -> bool:
     """Return whether an edge of either triangle (vertex ids ia, ib) crosses the other.
 
@@ -250,7 +251,7 @@ def _pair_crosses(points, ia, ib) -> bool:
     return _edge_crosses(points, ia, shared_a, ib) or _edge_crosses(points, ib, shared_b, ia)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _straddles(points, u, v, v_shared, size) -> bool:
     """Return whether the vertices of v not shared with u (bits of v_shared) lie strictly on both
     sides of u's plane (closer than PLANE_TOL × size counts as on it)."""
@@ -271,7 +272,7 @@ def _straddles(points, u, v, v_shared, size) -> bool:
     return above and below
 
 
-@nb.njit(cache=True)
+@kernel()
 def _edge_crosses(points, u, u_shared, v) -> bool:
     """Return whether an edge of u through no shared vertex (bits of u_shared) crosses v."""
     for k in range(3):

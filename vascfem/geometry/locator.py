@@ -16,10 +16,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vascfem.jit import kernel
 from vascfem.model import Surface
 
 SIZE_CLASS_FACTOR = 4.0
@@ -189,7 +189,7 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
                       start, lo, dims, h, radius)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _bin_boxes(first, last, dims):
     """Return the CSR (start, owner) of the cells: box i is in every cell from first[i] to last[i]
     (a counting sort; owners in increasing order within a cell)."""
@@ -209,7 +209,7 @@ def _bin_boxes(first, last, dims):
     return start, owner
 
 
-@nb.njit(cache=True)
+@kernel()
 def _box_cells(first, last, dims, out):
     """Fill out[:k] with the flat ids of the cells from first to last; return k."""
     k = 0
@@ -221,12 +221,12 @@ def _box_cells(first, last, dims, out):
     return k
 
 
-@nb.njit(cache=True)
+@kernel()
 def _dot(x0, x1, x2, y0, y1, y2):
     return x0 * y0 + x1 * y1 + x2 * y2
 
 
-@nb.njit(cache=True)
+@kernel()
 def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Return the barycentric coordinates (u, v, w) of the closest point to p on triangle abc (Ericson 5.1.5)."""
     ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
@@ -273,7 +273,7 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     return 1.0 - v - w, v, w
 
 
-@nb.njit(cache=True)
+@kernel()
 def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, max_shell,
                   best_d2, best_tri, best_bary):
     """Update best_* in place with the closest triangle of the grid; return the queries not settled in max_shell.
@@ -326,7 +326,7 @@ def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, d
     return unresolved
 
 
-@nb.njit(cache=True)
+@kernel()
 def _closest_on_candidates(q, points, triangles, ptr, cand, best_d2, best_tri, best_bary):
     """Update best_* in place with the closest of the candidate triangles cand[ptr[i]:ptr[i+1]] of query i."""
     for i in range(len(q)):
@@ -334,7 +334,7 @@ def _closest_on_candidates(q, points, triangles, ptr, cand, best_d2, best_tri, b
             _try_triangle(q[i], points, triangles, cand[j], i, best_d2, best_tri, best_bary)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _gap(x, lo, h):
     """Return the distance from coordinate x to the interval [lo, lo + h]."""
     if x < lo:
@@ -344,7 +344,7 @@ def _gap(x, lo, h):
     return 0.0
 
 
-@nb.njit(cache=True)
+@kernel()
 def _try_triangle(p, points, triangles, t, i, best_d2, best_tri, best_bary):
     """Replace the best answer of query i by triangle t if t is closer (ties: lower triangle id)."""
     ia, ib, ic = triangles[t, 0], triangles[t, 1], triangles[t, 2]

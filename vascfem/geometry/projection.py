@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba as nb
 import numpy as np
 
 from vascfem.errors import BadInputError
+from vascfem.jit import kernel
 from vascfem.geometry.locator import Closest, Locator
 from vascfem.geometry.topology import boundary_edges, unique_edges
 from vascfem.model import WALL_ID, Surface
@@ -91,7 +91,7 @@ def _key(lo, hi) -> np.ndarray:
     return np.asarray(lo, dtype=np.int64) * 2**32 + np.asarray(hi, dtype=np.int64)
 
 
-@nb.njit(cache=True)
+@kernel()
 def closest_on_segments(q, A, B, ptr, group):
     """Return (points, segment, s) of the closest point on segments A[j]B[j], j in ptr[group[i]]:ptr[group[i]+1]."""
     out = np.empty_like(q)

@@ -10,8 +10,9 @@ place (Gauss–Seidel), so the result depends only on the input.
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
+
+from vascfem.jit import kernel
 
 FREE, RIM, FIXED = 0, 1, 2
 """Vertex kinds: inside one entity, on a rim (two entities meet), where three or more entities meet."""
@@ -32,27 +33,27 @@ MAX_RING = 64
 """Largest one-ring a kernel walks; a vertex with more neighbours is left alone."""
 
 
-@nb.njit(cache=True)
+@kernel()
 def _org(T, h):
     return T[h // 3, h % 3]
 
 
-@nb.njit(cache=True)
+@kernel()
 def _dst(T, h):
     return T[h // 3, (h % 3 + 1) % 3]
 
 
-@nb.njit(cache=True)
+@kernel()
 def _nxt(h):
     return 3 * (h // 3) + (h % 3 + 1) % 3
 
 
-@nb.njit(cache=True)
+@kernel()
 def _prv(h):
     return 3 * (h // 3) + (h % 3 + 2) % 3
 
 
-@nb.njit(cache=True)
+@kernel()
 def _ring(v, VH, O, T, out):
     """Fill out[:k] with the outgoing half-edges of v (one per incident triangle); return k (-1 if too big)."""
     h0 = VH[v]
@@ -68,7 +69,7 @@ def _ring(v, VH, O, T, out):
             return k
 
 
-@nb.njit(cache=True)
+@kernel()
 def _normal(P, a, b, c):
     """Return (x1 − x0) × (x2 − x0) of triangle (a, b, c) as three scalars."""
     u0, u1, u2 = P[b, 0] - P[a, 0], P[b, 1] - P[a, 1], P[b, 2] - P[a, 2]
@@ -76,7 +77,7 @@ def _normal(P, a, b, c):
     return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
-@nb.njit(cache=True)
+@kernel()
 def _normal_at(P, x, a, b, c, pos):
     """Return the normal of triangle (a, b, c) with vertex x moved to pos."""
     pa0, pa1, pa2 = (pos[0], pos[1], pos[2]) if a == x else (P[a, 0], P[a, 1], P[a, 2])
@@ -87,7 +88,7 @@ def _normal_at(P, x, a, b, c, pos):
     return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
-@nb.njit(cache=True)
+@kernel()
 def _cos(a0, a1, a2, b0, b1, b2):
     """Return the cosine of the angle between two vectors (−1 if either is zero)."""
     na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
@@ -97,19 +98,19 @@ def _cos(a0, a1, a2, b0, b1, b2):
     return (a0 * b0 + a1 * b1 + a2 * b2) / (na * nb_)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _dist(P, a, b):
     d0, d1, d2 = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1], P[a, 2] - P[b, 2]
     return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _twin(O, h, g):
     O[h] = g
     O[g] = h
 
 
-@nb.njit(cache=True)
+@kernel()
 def _split_shortens(P, a, b, c, d):
     """Return whether the new edges m–c and m–d (m the midpoint of ab) are shorter than ab.
 
@@ -127,7 +128,7 @@ def _split_shortens(P, a, b, c, d):
     return mc2 < 0.98 * ab2 and md2 < 0.98 * ab2
 
 
-@nb.njit(cache=True)
+@kernel()
 def split_pass(P, L, VF, VAL, VH, VA, VNEW, RT, T, TID, TA, O, n, ratio):
     """Split every edge longer than ratio·(L_a + L_b)/2 at its midpoint; return the number of splits.
 
@@ -197,7 +198,7 @@ def split_pass(P, L, VF, VAL, VH, VA, VNEW, RT, T, TID, TA, O, n, ratio):
     return splits
 
 
-@nb.njit(cache=True)
+@kernel()
 def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, ring_b, ratio_hi, cos_turn,
                  min_valence, max_valence):
     """Return whether removing a into b (along half-edge h = a→b, b keeps its place) keeps the mesh valid.
@@ -261,7 +262,7 @@ def _collapse_ok(a, b, h, P, L, VF, VAL, VH, T, TID, O, stamp, mark, ring_a, rin
     return True
 
 
-@nb.njit(cache=True)
+@kernel()
 def _collapse(a, b, h, VAL, VH, VA, T, TA, O, ring_a, ka):
     """Remove vertex a into b along half-edge h = a→b (ring_a[:ka] = outgoing half-edges of a)."""
     g = O[h]
@@ -287,7 +288,7 @@ def _collapse(a, b, h, VAL, VH, VA, T, TA, O, ring_a, ka):
     VAL[d] -= 1
 
 
-@nb.njit(cache=True)
+@kernel()
 def _collapse_evens_valence(a, b, h, g, VAL, T):
     """Return whether collapsing edge ab lowers Σ(valence − 6)² over a, b and the opposite c, d by ≥ 2."""
     c = _dst(T, _nxt(h))
@@ -297,7 +298,7 @@ def _collapse_evens_valence(a, b, h, g, VAL, T):
     return after + 2 <= before
 
 
-@nb.njit(cache=True)
+@kernel()
 def _sliver(P, T, h):
     """Return whether the triangle of half-edge h has f = Σe² / (4√3·A) = Σe² / (2√3·|n|) > SLIVER_F."""
     t = h // 3
@@ -307,7 +308,7 @@ def _sliver(P, T, h):
     return e2 > SLIVER_F * 2.0 * np.sqrt(3.0) * np.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
 
 
-@nb.njit(cache=True)
+@kernel()
 def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, cos_turn, min_valence,
                   max_valence, ratio_valence):
     """Collapse the edges shorter than ratio_lo·(L_a + L_b)/2, and those shorter than ratio_valence·L
@@ -338,7 +339,7 @@ def collapse_pass(P, L, VF, VAL, VH, VA, T, TID, TA, O, n, ratio_lo, ratio_hi, c
     return collapses
 
 
-@nb.njit(cache=True)
+@kernel()
 def _max_angle_cos(P, a, b, c):
     """Return the cosine of the largest angle of triangle (a, b, c)."""
     worst = 1.0
@@ -351,7 +352,7 @@ def _max_angle_cos(P, a, b, c):
     return worst
 
 
-@nb.njit(cache=True)
+@kernel()
 def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
     """Return the valence excess of v on the side of entity tid: valence − 6 inside an entity;
     at a rim, (triangles of tid at v) + 1 − 4, so that each side of a rim gets three triangles."""
@@ -365,7 +366,7 @@ def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
     return count - 3
 
 
-@nb.njit(cache=True)
+@kernel()
 def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
     """Return the change of Σ(excess)² over the four vertices if edge h is flipped: 4 − 2·(e_a + e_b − e_c − e_d)."""
     tid = TID[h // 3]
@@ -377,7 +378,7 @@ def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
     return 4 - 2 * (ea + eb - ec - ed)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
     """Return whether edge h may be flipped: inside one entity, no existing opposite edge, no new normal
     more than acos(cos_turn) from the pair's mean normal, no dihedral angle sharper by more than
@@ -412,7 +413,7 @@ def _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring
     return new_dihedral <= old_dihedral + max_dihedral_change
 
 
-@nb.njit(cache=True)
+@kernel()
 def _angles_before_after(h, P, T, O):
     """Return the cosines of the largest angle of the pair at edge h before and after its flip."""
     g = O[h]
@@ -425,7 +426,7 @@ def _angles_before_after(h, P, T, O):
     return old, new
 
 
-@nb.njit(cache=True)
+@kernel()
 def _flip(h, VAL, VH, T, O):
     """Flip edge h: triangles (a, b, c), (b, a, d) become (c, a, d), (d, b, c); the new edge c–d is
     half-edge 3·t0 + 2."""
@@ -454,7 +455,7 @@ def _flip(h, VAL, VH, T, O):
     VAL[d] += 1
 
 
-@nb.njit(cache=True)
+@kernel()
 def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
     """Flip edges that lower the sum of squared valence excesses (`_excess`) over their four vertices
     without making an angle over 120° (or, if use_angles, that lower the largest angle of the pair and raise that sum by at most
@@ -485,7 +486,7 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
     return flips
 
 
-@nb.njit(cache=True)
+@kernel()
 def relaxed_positions(P, L, VF, VH, VA, T, TID, O, n, step):
     """Return the points after one tangential relaxation step (Jacobi).
 
@@ -547,7 +548,7 @@ def relaxed_positions(P, L, VF, VH, VA, T, TID, O, n, step):
     return out
 
 
-@nb.njit(cache=True)
+@kernel()
 def turned_triangles(P_old, P_new, T, TA, n, cos_turn):
     """Return a mask of the alive triangles whose normal turned by more than acos(cos_turn) (or vanished);
     triangles that had no normal before are not judged."""
@@ -563,7 +564,7 @@ def turned_triangles(P_old, P_new, T, TA, n, cos_turn):
     return bad
 
 
-@nb.njit(cache=True)
+@kernel()
 def entity_range(T, TID, TA, n):
     """Return (lo, hi): the smallest and largest entity id of the alive triangles at each vertex."""
     lo = np.full(n[0], np.iinfo(np.int32).max, np.int32)

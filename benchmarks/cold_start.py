@@ -1,0 +1,114 @@
+"""Cold start: a fresh virtual environment made the way a user makes one, then `vascfem demo` twice.
+
+    python benchmarks/cold_start.py                       # new venv in a temporary folder
+    python benchmarks/cold_start.py --venv /tmp/cold1     # reuse (or create) this venv
+    python benchmarks/cold_start.py --no-warmup           # the same with VASCFEM_WARMUP=0
+    python benchmarks/cold_start.py --record              # rewrite vascfem/kernel_signatures.py
+
+The package is installed with `pip install CHECKOUT` (not editable, so the kernels' numba cache
+lands in the venv's site-packages as a user's does); the venv's numba cache is emptied first, so the
+first demo compiles every kernel. Prints per stage the first and the second (warm) demo's seconds,
+and per run the wall seconds, the CPU seconds of the whole process tree (warm-up children included)
+and the load average before and after (compilation is CPU-bound: on a loaded machine the wall time
+grows, the CPU time much less).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_venv(path: Path) -> Path:
+    """Return the bin folder of a venv at `path` with this checkout installed (non-editable)."""
+    if not (path / "bin" / "python").exists():
+        venv.create(path, with_pip=True)
+    bin_dir = path / "bin"
+    subprocess.run([bin_dir / "pip", "install", "-q", str(ROOT)], check=True)  # the dependencies
+    subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", str(ROOT)], check=True)
+    return bin_dir
+
+
+def clear_numba_cache(bin_dir: Path) -> int:
+    """Delete the numba cache files of the installed vascfem; return how many there were."""
+    site = subprocess.run([bin_dir / "python", "-c", "import vascfem, os; print(os.path.dirname(vascfem.__file__))"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    files = [p for p in Path(site).rglob("__pycache__/*") if p.suffix in (".nbi", ".nbc")]
+    for p in files:
+        p.unlink()
+    return len(files)
+
+
+def run_demo(bin_dir: Path, out: Path, env: dict) -> dict:
+    """Return the stage seconds, wall and CPU seconds (process tree) and loads of one `vascfem demo`."""
+    load0 = os.getloadavg()[0]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    done = subprocess.run([bin_dir / "vascfem", "demo", "--json", "-o", str(out)], capture_output=True, text=True,
+                          env=env, check=True)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    stages = {s["name"]: s["seconds"] for s in json.loads(done.stdout)["stages"]}
+    return {"stages": stages, "wall": wall, "cpu": cpu, "load": (load0, os.getloadavg()[0])}
+
+
+def record() -> None:
+    """Run the demo from an empty numba cache in this process and rewrite vascfem/kernel_signatures.py."""
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        os.environ["NUMBA_CACHE_DIR"] = cache  # before numba is imported: compile times, not loads
+        os.environ["VASCFEM_WARMUP"] = "0"
+        from vascfem import jit
+        from vascfem.app.example import run_demo as demo
+
+        demo(out)
+        jit.write_record()
+    print(f"wrote {jit.RECORD}: {len(jit.ENTRIES)} kernels, {sum(s for _, _, s in jit.ENTRIES):.1f} CPU s")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--venv", type=Path, help="venv folder (default: a new temporary one)")
+    p.add_argument("--no-warmup", action="store_true", help="run with VASCFEM_WARMUP=0")
+    p.add_argument("--record", action="store_true", help="rewrite vascfem/kernel_signatures.py and stop")
+    args = p.parse_args(argv)
+    if args.record:
+        record()
+        return 0
+    folder = Path(tempfile.mkdtemp(prefix="vascfem-cold-"))
+    try:
+        bin_dir = make_venv(args.venv or folder / "venv")
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV", "PYTHONPATH")}
+        env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+        if args.no_warmup:
+            env["VASCFEM_WARMUP"] = "0"
+        cleared = clear_numba_cache(bin_dir)
+        runs = [run_demo(bin_dir, folder / f"demo{k}", env) for k in (1, 2)]
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    first, warm = runs
+    print(f"cache files removed before the first run: {cleared}; warm-up {'off' if args.no_warmup else 'on'}")
+    print(f"{'stage':<12}{'first s':>9}{'warm s':>9}{'extra s':>9}")
+    for name, seconds in first["stages"].items():
+        w = warm["stages"].get(name, 0.0)
+        print(f"{name:<12}{seconds:>9.2f}{w:>9.2f}{seconds - w:>9.2f}")
+    for label, r in (("first", first), ("warm", warm)):
+        print(f"{label:<6} wall {r['wall']:6.1f} s  CPU {r['cpu']:6.1f} s  load {r['load'][0]:.2f} -> {r['load'][1]:.2f}")
+    print(f"extra  wall {first['wall'] - warm['wall']:6.1f} s  CPU {first['cpu'] - warm['cpu']:6.1f} s")
+    print(json.dumps({"first": first, "warm": warm}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
