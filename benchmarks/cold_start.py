@@ -3,6 +3,7 @@
     python benchmarks/cold_start.py                       # new venv in a temporary folder
     python benchmarks/cold_start.py --venv /tmp/cold1     # reuse (or create) this venv
     python benchmarks/cold_start.py --no-warmup           # the same with VASCFEM_WARMUP=0
+    python benchmarks/cold_start.py --checkout ../main    # another source tree (e.g. before a change)
     python benchmarks/cold_start.py --record              # rewrite vascfem/kernel_signatures.py
 
 The package is installed with `pip install CHECKOUT` (not editable, so the kernels' numba cache
@@ -30,13 +31,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_venv(path: Path) -> Path:
-    """Return the bin folder of a venv at `path` with this checkout installed (non-editable)."""
+def make_venv(path: Path, checkout: Path = ROOT) -> Path:
+    """Return the bin folder of a venv at `path` with `checkout` installed (non-editable)."""
     if not (path / "bin" / "python").exists():
         venv.create(path, with_pip=True)
     bin_dir = path / "bin"
-    subprocess.run([bin_dir / "pip", "install", "-q", str(ROOT)], check=True)  # the dependencies
-    subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", str(ROOT)], check=True)
+    subprocess.run([bin_dir / "pip", "install", "-q", str(checkout)], check=True)  # the dependencies
+    subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", str(checkout)], check=True)
     return bin_dir
 
 
@@ -80,6 +81,7 @@ def record() -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--venv", type=Path, help="venv folder (default: a new temporary one)")
+    p.add_argument("--checkout", type=Path, default=ROOT, help="source tree to install (default: this one)")
     p.add_argument("--no-warmup", action="store_true", help="run with VASCFEM_WARMUP=0")
     p.add_argument("--record", action="store_true", help="rewrite vascfem/kernel_signatures.py and stop")
     args = p.parse_args(argv)
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
         return 0
     folder = Path(tempfile.mkdtemp(prefix="vascfem-cold-"))
     try:
-        bin_dir = make_venv(args.venv or folder / "venv")
+        bin_dir = make_venv(args.venv or folder / "venv", args.checkout)
         env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV", "PYTHONPATH")}
         env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
         if args.no_warmup:

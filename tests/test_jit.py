@@ -47,10 +47,10 @@ def test_the_record_names_existing_kernels_with_their_arity():
         assert seconds >= 0
 
 
-def test_split_keeps_the_order_and_balances_the_seconds():
-    jobs = [(f"k{i}", (), s) for i, s in enumerate([4.0, 1.0, 1.0, 1.0, 1.0])]
+def test_split_keeps_modules_together_and_balances_the_seconds():
+    jobs = [("a.k0", (), 4.0), ("b.k1", (), 1.0), ("a.k2", (), 1.0), ("c.k3", (), 2.0), ("b.k4", (), 1.5)]
     runs = jit.split(jobs, 2)
-    assert [[n for n, _, _ in r] for r in runs] == [["k0"], ["k1", "k2", "k3", "k4"]]
+    assert [[n for n, _, _ in r] for r in runs] == [["a.k0", "a.k2"], ["b.k1", "c.k3", "b.k4"]]
     assert jit.split(jobs, 1) == [jobs]
     assert jit.split(jobs[:1], 2) == [jobs[:1]]
 

@@ -14,8 +14,9 @@ compiled about 30 CPU s of kernels. Two measures cut what that costs:
 - Warm-up in the background. `warm_up()` (run at the start of the pipeline) starts up to two child
   processes, `python -m vascfem.jit warm ...`, that compile the kernels the later stages need, from
   the argument types recorded in `vascfem/kernel_signatures.py`, while this process compiles and runs
-  the first stages. A kernel a child is compiling is waited for (the child prints each finished
-  name), then loaded from the cache. Nothing is started when the cache is warm, the machine has
+  the first stages. A kernel in a child's queue is waited for (the child prints each finished
+  name), then loaded from the cache; the kernels of one module go to one child, since each process
+  compiles the helpers they share for itself. Nothing is started when the cache is warm, the machine has
   one core, or `VASCFEM_WARMUP=0`. `python benchmarks/cold_start.py --record` runs the demo and
   rewrites the record (needed when a kernel's arguments change: a stale entry is compiled in vain,
   never wrong).
@@ -26,7 +27,6 @@ from __future__ import annotations
 import atexit
 import importlib
 import os
-import select
 import subprocess
 import sys
 import time
@@ -125,17 +125,17 @@ def cold_kernels() -> list[tuple[str, tuple, float]]:
 
 
 def split(jobs: list, parts: int) -> list[list]:
-    """Return `jobs` (name, args, seconds) cut into at most `parts` runs of consecutive jobs with
-    about equal total seconds (a child compiles its run in the order the pipeline needs it)."""
-    total = sum(s for _, _, s in jobs)
-    runs, run, acc = [], [], 0.0
+    """Return `jobs` (kernel, args, seconds) shared among at most `parts` runs with about equal total
+    seconds, each in the jobs' order; the kernels of one module stay in one run (they share helper
+    kernels, which every process would compile for itself)."""
+    modules: dict[str, list] = {}
     for job in jobs:
-        if run and len(runs) < parts - 1 and acc + job[2] / 2 > total * (len(runs) + 1) / parts:
-            runs.append(run)
-            run = []
-        run.append(job)
-        acc += job[2]
-    return [r for r in runs + [run] if r]
+        modules.setdefault(job[0].rpartition(".")[0], []).append(job)
+    runs: list[list] = [[] for _ in range(parts)]
+    for group in sorted(modules.values(), key=lambda g: -sum(s for _, _, s in g)):
+        min(runs, key=lambda r: sum(s for _, _, s in r)).extend(group)
+    order = {job[0]: k for k, job in enumerate(jobs)}
+    return [sorted(r, key=lambda job: order[job[0]]) for r in runs if r]
 
 
 def warm_up(workers: int | None = None) -> int:
@@ -167,23 +167,15 @@ def _stop(procs) -> None:
 
 
 def _await(name: str) -> None:
-    """Wait for the child compiling kernel `name` right now, if one is; a kernel still queued in a
-    child is left to this process (the child then finds it in the cache)."""
+    """Wait until the child that has kernel `name` in its queue reports it done (or exits)."""
     for proc, queue in _QUEUES.items():
-        if name in queue:
-            while queue and _finished(proc, queue, block=False):
-                pass
-            while queue and queue[0] == name and _finished(proc, queue, block=True):
-                pass
-            if name in queue:
-                queue.remove(name)
+        while name in queue and _finished(proc, queue):
+            pass
 
 
-def _finished(proc: subprocess.Popen, queue: list[str], block: bool) -> bool:
-    """Read one name the child reports done and drop it from its queue; return False when there is
-    none to read without waiting (block=False) or the child has exited (its queue is then dropped)."""
-    if not block and (os.name != "posix" or not select.select([proc.stdout], [], [], 0)[0]):
-        return False
+def _finished(proc: subprocess.Popen, queue: list[str]) -> bool:
+    """Read the next name the child reports done and drop it from its queue; return False when the
+    child has exited (its queue is then dropped)."""
     line = proc.stdout.readline()
     if not line:
         queue.clear()
