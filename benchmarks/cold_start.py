@@ -37,14 +37,19 @@ def make_venv(path: Path, checkout: Path = ROOT) -> Path:
         venv.create(path, with_pip=True)
     bin_dir = path / "bin"
     subprocess.run([bin_dir / "pip", "install", "-q", str(checkout)], check=True)  # the dependencies
-    subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", str(checkout)], check=True)
+    subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", "--no-cache-dir", str(checkout)],
+                   check=True)  # pip's wheel cache would install the wheel of an earlier tree of the same version
     return bin_dir
 
 
-def clear_numba_cache(bin_dir: Path) -> int:
-    """Delete the numba cache files of the installed vascfem; return how many there were."""
-    site = subprocess.run([bin_dir / "python", "-c", "import vascfem, os; print(os.path.dirname(vascfem.__file__))"],
-                          capture_output=True, text=True, check=True).stdout.strip()
+def installed(bin_dir: Path) -> Path:
+    """Return the folder of the vascfem package that the venv imports."""
+    return Path(subprocess.run([bin_dir / "python", "-c", "import vascfem, os; print(os.path.dirname(vascfem.__file__))"],
+                               capture_output=True, text=True, check=True, cwd="/").stdout.strip())
+
+
+def clear_numba_cache(site: Path) -> int:
+    """Delete the numba cache files under the installed package `site`; return how many there were."""
     files = [p for p in Path(site).rglob("__pycache__/*") if p.suffix in (".nbi", ".nbc")]
     for p in files:
         p.unlink()
@@ -95,12 +100,15 @@ def main(argv=None) -> int:
         env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
         if args.no_warmup:
             env["VASCFEM_WARMUP"] = "0"
-        cleared = clear_numba_cache(bin_dir)
+        site = installed(bin_dir)
+        cleared = clear_numba_cache(site)
+        has_jit = (site / "jit.py").exists()
         runs = [run_demo(bin_dir, folder / f"demo{k}", env) for k in (1, 2)]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     first, warm = runs
-    print(f"cache files removed before the first run: {cleared}; warm-up {'off' if args.no_warmup else 'on'}")
+    print(f"{site}: cache files removed before the first run: {cleared}; "
+          f"warm-up {'off' if args.no_warmup or not has_jit else 'on'}")
     print(f"{'stage':<12}{'first s':>9}{'warm s':>9}{'extra s':>9}")
     for name, seconds in first["stages"].items():
         w = warm["stages"].get(name, 0.0)

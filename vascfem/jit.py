@@ -12,14 +12,14 @@ compiled about 30 CPU s of kernels. Two measures cut what that costs:
   twice, for `Literal[int](0)` and for `int64` (six helpers, 2.6 of 30 CPU s on the demo). A kernel
   here compiles for the unliteral types only; the literal call uses the int64 code.
 - Warm-up in the background. `warm_up()` (run at the start of the pipeline) starts up to two child
-  processes, `python -m vascfem.jit warm ...`, that compile the kernels the later stages need, from
-  the argument types recorded in `vascfem/kernel_signatures.py`, while this process compiles and runs
-  the first stages. A kernel in a child's queue is waited for (the child prints each finished
-  name), then loaded from the cache; the kernels of one module go to one child, since each process
-  compiles the helpers they share for itself. Nothing is started when the cache is warm, the machine has
-  one core, or `VASCFEM_WARMUP=0`. `python benchmarks/cold_start.py --record` runs the demo and
-  rewrites the record (needed when a kernel's arguments change: a stale entry is compiled in vain,
-  never wrong).
+  processes, one per idle core, `python -m vascfem.jit warm ...`, that compile the kernels the
+  later stages need, from the argument types recorded in `vascfem/kernel_signatures.py`, while this
+  process compiles and runs the first stages. A kernel in a child's queue is waited for (the child
+  prints each finished name), then loaded from the cache; the kernels of one module go to one
+  child, since each process compiles the helpers they share for itself. Nothing is started when
+  the cache is warm, no core is idle, or `VASCFEM_WARMUP=0`. `python benchmarks/cold_start.py
+  --record` runs the demo and rewrites the record (needed when a kernel's arguments change: a
+  stale entry is compiled in vain, never wrong).
 """
 
 from __future__ import annotations
@@ -138,12 +138,26 @@ def split(jobs: list, parts: int) -> list[list]:
     return [sorted(r, key=lambda job: order[job[0]]) for r in runs if r]
 
 
+def idle_cores() -> int:
+    """Return the cores nobody uses now: the core count less the 1-minute load average, rounded."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # no load average on this system: assume an idle machine
+        load = 0.0
+    return max(0, round((os.cpu_count() or 1) - load))
+
+
 def warm_up(workers: int | None = None) -> int:
-    """Start child processes compiling the cold recorded kernels except the first (this process
-    compiles that one now); return how many were started."""
+    """Start child processes (at most two, at most one per idle core) compiling the cold recorded
+    kernels except the first (this process compiles that one now); return how many were started.
+
+    On a busy machine the children would only take turns with this process and cost their start-up
+    (about 1.2 CPU s each): measured with the load average at 10 on 2 cores, the first demo took 25 CPU
+    s more than a warm one with two children against 23 s without.
+    """
     if os.environ.get("VASCFEM_WARMUP", "1") == "0" or numba.config.DISABLE_JIT or _QUEUES:
         return 0
-    workers = min(2, (os.cpu_count() or 1) - 1) if workers is None else workers
+    workers = min(2, idle_cores()) if workers is None else workers
     if workers < 1:
         return 0
     jobs = cold_kernels()[1:]
