@@ -3,9 +3,10 @@ the background warm-up that spreads a cold cache's compilation over the machine'
 
 A kernel is a numba dispatcher, compiled on first use and cached on disk by numba (`__pycache__`
 next to the module when that folder is writable, as in a virtual environment; numba's user-wide
-cache otherwise; `NUMBA_CACHE_DIR` when set). Numba keys the cache on the source file's path and
-modification time, so a fresh install (or a reinstall) starts cold: the first demo of a new user
-compiled about 30 CPU s of kernels. Two measures cut what that costs:
+cache otherwise; `NUMBA_CACHE_DIR` when set). Numba 0.68 keys each entry on the SHA-256 of the
+source file, so a reinstall of the same sources keeps the cache (pip leaves the cache files), but a
+new environment, or changed sources, start cold: the first demo of a new user compiled about 30 CPU s
+of kernels. Two measures cut what that costs:
 
 - One specialisation per argument types. Numba's type inference compiles a called kernel for the
   types it meets on the way, so a helper called with a loop counter that starts at 0 was compiled
