@@ -153,8 +153,8 @@ def warm_up(workers: int | None = None) -> int:
     kernels except the first (this process compiles that one now); return how many were started.
 
     On a busy machine the children would only take turns with this process and cost their start-up
-    (about 1.2 CPU s each): measured with the load average at 10 on 2 cores, the first demo took 25 CPU
-    s more than a warm one with two children against 23 s without.
+    (about 1.2 CPU s each): on 2 cores at a load of 10–14, the first demo took 25.0 CPU s more than a
+    warm one with two children, 22.8 without (benchmarks/README.md, "Cold start").
     """
     if os.environ.get("VASCFEM_WARMUP", "1") == "0" or numba.config.DISABLE_JIT or _QUEUES:
         return 0
