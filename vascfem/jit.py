@@ -61,11 +61,12 @@ def kernel(**options):
         def compile_unliteral(sig):
             args, return_type = sigutils.normalize_signature(sig)
             args = tuple(types.unliteral(a) for a in args)
+            unliteral = args if return_type is None else return_type(*args)
             if global_compiler_lock.is_locked() or args in dispatcher.overloads:  # a callee, or compiled
-                return compile_overload(args if return_type is None else return_type(*args))
+                return compile_overload(unliteral)
             _await(name)
             start = time.process_time()
-            result = compile_overload(args if return_type is None else return_type(*args))
+            result = compile_overload(unliteral)
             ENTRIES.append((name, args, time.process_time() - start))
             return result
 
