@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from vascfem.geometry.frame import local_origin
+from vascfem.jit import kernel
 
 
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:
@@ -145,7 +145,7 @@ def row_ids(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _row_ids(rows, int(rows.max()) + 1)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _row_ids(rows, n_values):
     n, k = rows.shape
     order, swap = np.arange(n).astype(np.int32), np.empty(n, np.int32)  # 2^31 rows at most: half the memory
