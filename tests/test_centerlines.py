@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 from vascfem.surface.capping import cap_openings
 from vascfem.centerlines.io import read_centerlines, write_centerlines
-from vascfem.centerlines.compute import Centerlines, compute_centerlines, validate_centerlines
+from vascfem.centerlines.compute import Centerlines, compute_centerlines, validate_centerlines, voronoi_graph
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 from vascfem.model import Surface
@@ -63,6 +63,17 @@ def test_cylinder_centerline_is_the_axis_with_the_radius(cylinder):
     assert np.all((cl.radius[cl.lines[0]][middle] > np.cos(np.pi / 32) - 0.01) & (cl.radius[cl.lines[0]][middle] <= 1.0 + 1e-9))
     step = np.linalg.norm(np.diff(line, axis=0), axis=1)
     assert step.max() < 0.25
+
+
+@pytest.mark.parametrize("n_theta, n_z", [(24, 31), (32, 41), (40, 81)])
+def test_exact_circles_give_inner_voronoi_vertices_and_the_axis(n_theta, n_z):
+    # rings of exact circles, aligned: flat tetrahedra of cocircular points have their circumcentres anywhere
+    # on a line through the wall; without the emptiness test the 24 x 31 tube's centerline leaves the axis by 0.55
+    capped, openings = capped_vessel(open_cylinder(n_theta=n_theta, n_z=n_z), inlet_point=np.zeros(3))
+    centres, radii, _ = voronoi_graph(capped)
+    assert np.hypot(centres[:, 0], centres[:, 1]).max() < 1.0
+    line = compute_centerlines(capped, openings).points
+    assert np.hypot(line[:, 0], line[:, 1]).max() < 1e-6
 
 
 def test_centerlines_are_deterministic_and_scale_invariant(cylinder):

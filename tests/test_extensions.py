@@ -12,6 +12,7 @@ import pytest
 
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
+from vascfem.centerlines.compute import points_inside
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import boundary_loops
@@ -80,6 +81,22 @@ def test_centerlines_reach_the_new_caps(plain, extended):
         beyond = (cl.points - old.center) @ old.normal
         near_axis = np.linalg.norm(cl.points - old.center - np.outer(beyond, old.normal), axis=1) < old.radius
         assert np.count_nonzero(near_axis & (beyond > 0.5 * old.radius)) >= 10  # sampled along the extension
+    inner = np.ones(len(cl.points), dtype=bool)
+    inner[[line[i] for line in cl.lines for i in (0, -1)]] = False  # the ends lie on the caps
+    assert points_inside(extended.capped, cl.points[inner]).all()  # 12% outside on exact rings before the emptiness test
+
+
+def test_the_rings_beyond_the_transition_are_exact_circles(plain):
+    o = plain.openings[1]
+    points, _, _ = extensions.extension_tube(plain.reference, o, o.normal, F * o.radius)
+    rings = points.reshape(-1, len(o.rim), 3)
+    x = rings - o.center
+    axial = x @ o.normal
+    far = axial.mean(axis=1) > (extensions.TRANSITION * F + 0.1) * o.radius
+    assert far.sum() > 10
+    radial = np.linalg.norm(x[far] - axial[far][..., None] * o.normal, axis=2)
+    np.testing.assert_allclose(radial, o.radius, rtol=1e-12)
+    np.testing.assert_allclose(np.ptp(axial[far], axis=1), 0, atol=1e-12 * o.radius)
 
 
 def test_sizing_on_the_extension_equals_the_ends(plain, extended):

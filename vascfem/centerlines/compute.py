@@ -5,11 +5,13 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
 1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points
    (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
-   normal. The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
-   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). Flat
-   tetrahedra (6V / l_max³ < FLAT, four points nearly on a plane) are dropped: their circumcentre is
-   round-off. Marching cubes puts many points exactly on planes (staircase steps), where such
-   spheres came out larger than the vessel, inward, and the paths left the lumen through them.
+   normal, and its circumsphere is empty: no surface point lies deeper inside it than EMPTY × its radius.
+   The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
+   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). The emptiness
+   test matters on surfaces sampled in exact circles (flow extensions, synthetic tubes): four points of one
+   ring, or two pairs on two rings, are coplanar, the joggled tetrahedron they make is flat, and its
+   circumcentre lies anywhere on the line through the centre of their circle normal to its plane, far
+   outside the vessel too, where the tangent-plane test alone still passes it.
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
@@ -43,11 +45,13 @@ from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.frame import local_origin
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
 
+EMPTY = 1e-6
+"""A Delaunay sphere is empty when no surface point lies closer to its centre than (1 − EMPTY) × its radius
+(the joggle "QJ" moves points by ~1e-11 of the size; the flat tetrahedra of cocircular points contain
+surface points a whole vessel radius deep)."""
+
 SEED_GAP = 0.05
 """A seed sphere passes within this fraction of the opening radius of the cap centre."""
-
-FLAT = 1e-6
-"""A tetrahedron with 6·volume / (longest edge)³ below this (regular: 0.71) has no reliable circumcentre."""
 
 DENSE_STEP = 0.1
 """Sampling step of the path before smoothing, in local radii."""
@@ -150,7 +154,9 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     with np.errstate(invalid="ignore"):
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
-    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size) & ~flat_tetrahedra(points[simplices])
+    keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
+    nearest = cKDTree(points).query(centre[keep], k=1, workers=-1)[0]
+    keep[keep] = nearest >= (1.0 - EMPTY) * radius[keep]
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
@@ -164,15 +170,6 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))
-
-
-def flat_tetrahedra(tet_points: np.ndarray) -> np.ndarray:
-    """Return per tetrahedron (t, 4, 3) whether 6·|V| / l_max³ < FLAT."""
-    a = tet_points[:, 0]
-    six_v = np.abs(np.einsum("ij,ij->i", tet_points[:, 1] - a, np.cross(tet_points[:, 2] - a, tet_points[:, 3] - a)))
-    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    longest = np.max([np.linalg.norm(tet_points[:, i] - tet_points[:, j], axis=1) for i, j in pairs], axis=0)
-    return six_v < FLAT * longest ** 3
 
 
 def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -15,9 +15,10 @@ slope of p_i − q_i, q_i the mean of its wall neighbours off the rim, clamped t
 s = 0), and from s = TRANSITION·L on the section is the target: the circle ρ_i = R with the angles
 Φ_i spread over the circle by the rim's arc length (VMTK's transition, `flow_extension_shape =
 transition`), or the rim's own section ρ_i = r_i, Φ_i = θ_i projected on the plane ⟂ d (`preserve`).
-Rings are about one mean rim edge apart (their points moved along the wall by a small pseudo-random
-JITTER, so that no four are cocircular) and are joined quad by quad into two triangles each (the
-remesher makes the final triangles); the last ring, exact, is the new open end: the cap moves there.
+Rings are about one mean rim edge apart and are joined quad by quad into two triangles each (the
+remesher makes the final triangles); the last ring is the new open end: the cap moves there. Beyond
+the transition the rings are exact circles, on which the centerlines' Voronoi step needs its emptiness
+test (`vascfem.centerlines.compute`).
 
 An extension that crosses the vessel or an earlier extension (`vascfem.geometry.intersections`) is
 shortened to CLEARANCE·R before the far ring of its first crossing triangle (and tested again), with
@@ -55,13 +56,6 @@ CLEARANCE = 1.0
 
 MIN_KEPT = 0.5
 """An extension shortened to less than this fraction of its length is refused."""
-
-JITTER = 0.05
-"""The points of the inner rings are moved along the wall by up to this × the ring spacing (axially and
-around, pseudo-random, seed 0): on exact circles every 4 points of a ring are cocircular, and their
-Delaunay circumspheres (centres anywhere on the axis, far outside the vessel too) pass the Voronoi
-centerlines' inside test, which then run outside the vessel (measured on the carotid: 12% of the
-centerline points outside)."""
 
 PARAMS = ParamGroup("extensions", "Flow extensions", (
     Param("flow_extension_inlet", float, 0.0, "grow a tube this many radii long out of the inlet (0: none)",
@@ -209,12 +203,9 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
     s = length * np.arange(1, k + 1) / k
     xi = np.clip(s / (TRANSITION * length), 0.0, 1.0)
     w = (xi**2 * (3 - 2 * xi))[:, None]
-    h = length / k
-    jitter = JITTER * h * np.random.default_rng(0).uniform(-1.0, 1.0, (2, k, m))
-    jitter[:, -1] = 0.0
-    z = s[:, None] + a * (1 - w) + jitter[0]
+    z = s[:, None] + a * (1 - w)
     rho = (r + np.outer(s, slope)) * (1 - w) + target_r * w
-    phi = theta + (target_phi - theta) * w + jitter[1] / rho
+    phi = theta + (target_phi - theta) * w
     points = (o.center + z[..., None] * d + (rho * np.cos(phi))[..., None] * e1
               + (rho * np.sin(phi))[..., None] * e2).reshape(-1, 3)
     ids = np.vstack([rim, surface.n_points + np.arange(k * m).reshape(k, m)])
