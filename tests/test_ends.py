@@ -12,8 +12,10 @@ import pytest
 
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
+from vascfem.centerlines.compute import compute_centerlines
 from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops
+from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import ends
 from vascfem.surface import io as surface_io
@@ -22,6 +24,38 @@ from vascfem.surface.check import subset, repair_surface
 from vascfem.surface.openings import assign_caps, find_openings
 
 KINDS = ("wavy", "oblique", "ragged")
+
+
+def domed(surface, length=1.0, tilt_deg=0.0):
+    """Return the surface with each opening closed by a blob: rim point p -> c + (p − c) cos φ + a m sin φ,
+    0 < φ ≤ π/2, a = length × R, m the opening's normal tilted by tilt_deg (a hemisphere for 1, 0)."""
+    points, triangles, n = [surface.points], [surface.triangles], surface.n_points
+    for o in find_openings(surface):
+        e1, _, _ = plane_frame(o.normal)
+        m = np.cos(np.radians(tilt_deg)) * o.normal + np.sin(np.radians(tilt_deg)) * e1
+        p = surface.points[o.rim]
+        a, step = length * o.radius, np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).mean()
+        k = max(int(np.ceil(0.5 * np.pi * np.hypot(a, o.radius) / np.sqrt(2) / step)), 3)
+        phi = np.linspace(0, np.pi / 2, k + 1)[1:-1]
+        rings = o.center + (p - o.center) * np.cos(phi)[:, None, None] + (a * np.sin(phi))[:, None, None] * m
+        ids = np.vstack([o.rim, n + np.arange((k - 1) * len(p)).reshape(k - 1, len(p))])
+        apex = n + (k - 1) * len(p)
+        points += [rings.reshape(-1, 3), (o.center + a * m)[None]]
+        n = apex + 1
+        near, far = ids[:-1], ids[1:]
+        near_next, far_next = np.roll(near, -1, axis=1), np.roll(far, -1, axis=1)
+        triangles += [np.concatenate([np.stack([near_next, near, far], -1), np.stack([near_next, far, far_next], -1)],
+                                     axis=1).reshape(-1, 3),
+                      np.stack([np.roll(ids[-1], -1), ids[-1], np.full(len(p), apex)], axis=1)]
+    return Surface(np.vstack(points), np.vstack(triangles))
+
+
+def area_centroid(points):
+    """Return the area centroid of a closed polygon (the mean of its vertices moves with their spacing)."""
+    c0 = points.mean(axis=0)
+    cross = np.cross(points - c0, np.roll(points, -1, axis=0) - c0)
+    w = cross @ (cross.sum(axis=0) / np.linalg.norm(cross.sum(axis=0)))
+    return c0 + ((points + np.roll(points, -1, axis=0) - 2 * c0) / 3 * w[:, None]).sum(axis=0) / w.sum()
 
 
 def damaged(surface, opening, kind, rng):
@@ -185,6 +219,38 @@ def test_a_closed_surface_without_ends_is_refused(tmp_path, capsys):
     assert "Traceback" not in err
 
 
+DOMES = [("carotid_bifurcation", 1.0, 0.0), ("carotid_bifurcation", 0.6, 0.0), ("carotid_bifurcation", 1.5, 0.0),
+         ("carotid_bifurcation", 1.0, 15.0), ("cerebral_aneurysm", 1.0, 0.0), ("cerebral_aneurysm", 1.0, 15.0),
+         pytest.param("ica_tube", 1.0, 0.0, marks=pytest.mark.slow), pytest.param("ica_tube", 1.0, 15.0, marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("model_id, length, tilt", DOMES)
+def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, tilt, manifest, data_dir):
+    surface, _ = repair_surface(surface_io.read_surface(data_dir / f"{model_id}.stl",
+                                                        scale=manifest[model_id]["scale_to_mm"]))
+    clean = find_openings(surface)
+    opened, cuts = ends.open_ends(domed(surface, length, tilt), centerlines=compute_centerlines)
+    assert len(cuts) == len(clean) and all(c.kind == "tip cut" for c in cuts)  # the aneurysm's sac is no tip
+    assert all("at its dome's base" in c.reason for c in cuts)
+    for o in clean:
+        new = min(find_openings(opened), key=lambda q: np.linalg.norm(q.center - o.center))
+        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(surface.points[o.rim]))
+        assert offset < 0.12 * o.radius, (o.radius, offset / o.radius)  # measured: ≤ 0.11 R
+        assert abs(new.radius / o.radius - 1) < 0.06  # measured: ≤ 5.1%
+
+
+def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
+    surface, _ = repair_surface(surface_io.read_surface(data_dir / "cerebral_aneurysm.stl", scale=1000))
+    closed = domed(surface)
+    tips = closed.points[ends.rounded_tips(closed)]
+    clean = find_openings(surface)
+    sac = [t for t in tips if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
+    assert len(sac) == 1  # the geodesic tips are the 5 domes and the sac
+    opened, cuts = ends.open_ends(closed, centerlines=compute_centerlines)
+    assert len(cuts) == 5 and len(find_openings(opened)) == 5
+    assert min(np.linalg.norm(c.center - sac[0]) for c in cuts) > 10  # the sac (radius 5.7) is left closed
+
+
 @pytest.mark.slow
 def test_capped_aorta_opens_where_the_open_aorta_ends(manifest, data_dir, capsys):
     loops = next(s for s in manifest["abdominal_aorta"]["surfaces"] if s["file"] == "abdominal_aorta.stl")["stats"]["loops"]
@@ -196,8 +262,10 @@ def test_capped_aorta_opens_where_the_open_aorta_ends(manifest, data_dir, capsys
         o = min(summary["openings"], key=lambda q: np.linalg.norm(np.subtract(q["center"], loop["center"])))
         offsets.append(np.linalg.norm(np.subtract(o["center"], loop["center"])) / loop["mean_radius"])
         radii.append(o["radius"] / loop["mean_radius"])
-    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.7%, 2.4%, 1.5%
-    assert max(offsets) < 0.2, offsets  # measured: 0.08, 0.17, 0.08 R (the issue asks 0.1 R: see the report)
+    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.7%, 1.9%, 2.9%
+    # measured: 0.115, 0.129, 0.102 R. The issue asks 0.1 R; the open file's ends were cut 7-26° off the
+    # planes of the domes' inclination contours, so no cut at the domes' base lands exactly on them
+    assert max(offsets) < 0.15, offsets
     for e in summary["ends"]:
         assert 0 < e["length_removed"] <= 2 * e["radius"]
 

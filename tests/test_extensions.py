@@ -251,3 +251,22 @@ def test_carry_caps_keeps_ids_and_roles_whatever_the_order(plain):
     np.testing.assert_allclose([o.center for o in kept], [m.center for m in moved[::-1]])
     with pytest.raises(BadInputError, match="openings"):
         carry_caps(moved[:2], [o.center for o in openings], openings)
+
+
+def test_info_shows_the_extensions_a_run_would_add(carotid_path, plain, capsys):
+    assert main(["info", str(carotid_path), "--scale", "1000", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["extensions"] == []
+    args = ["info", str(carotid_path), "--scale", "1000", "--flow-extension-inlet", "5", "--flow-extension-outlet", "2"]
+    assert main(args + ["--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [e["name"] for e in summary["extensions"]] == [o.name for o in plain.openings]
+    for e, o in zip(summary["extensions"], plain.openings):
+        assert e["length"] == pytest.approx((5 if o.role == "inlet" else 2) * o.radius)
+        np.testing.assert_allclose(e["direction"], o.normal)
+        np.testing.assert_allclose(e["center"], o.center)
+    inlet = next(q for q in summary["openings"] if q["role"] == "inlet")
+    assert np.subtract(inlet["center"], plain.openings[0].center) @ plain.openings[0].normal == pytest.approx(
+        5 * plain.openings[0].radius, rel=0.05)  # the openings listed are the new ends
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "flow extensions: 3" in text and f"flow extension at the inlet (cap id {plain.openings[0].cap_id}" in text

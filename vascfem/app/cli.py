@@ -111,7 +111,7 @@ COMMANDS = {
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
-SURFACE_COMMANDS = {"info": "openings", "centerlines": "centerlines", "remesh": "remesh"}
+SURFACE_COMMANDS = {"info": "extensions", "centerlines": "centerlines", "remesh": "remesh"}
 """Subcommand -> the last pipeline stage it runs (`mesh` runs them all, see mesh_command)."""
 
 

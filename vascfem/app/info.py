@@ -1,5 +1,6 @@
 """`vascfem info`: what the surface is and what the pipeline will do with it, after the same load,
-check and openings stages `vascfem mesh` runs (`vascfem.pipeline.run_pipeline(..., until="openings")`)."""
+check, ends, openings and flow-extension stages `vascfem mesh` runs (`vascfem.pipeline.run_pipeline(...,
+until=UNTIL)`; the extensions only with their flags)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_are
 from vascfem.model import MeshModel
 from vascfem.pipeline import MeshOptions, run_pipeline
 
+UNTIL = "extensions"
+
 
 def describe_surface(path, scale: float = 1.0, inlet: int | None = None, options: MeshOptions | None = None) -> dict:
     """Return a JSON-ready summary of the surface in `path` (see `describe_model`).
@@ -20,11 +23,11 @@ def describe_surface(path, scale: float = 1.0, inlet: int | None = None, options
     """
     options = options or MeshOptions.from_dict(dict(scale=scale, inlet=inlet))
     try:
-        return describe_model(run_pipeline(path, options, until="openings"))
+        return describe_model(run_pipeline(path, options, until=UNTIL))
     except BadInputError as err:
         if options.clip_ends == "off":
             raise
-        summary = describe_model(run_pipeline(path, options, until="openings", clip_ends="off"))
+        summary = describe_model(run_pipeline(path, options, until=UNTIL, clip_ends="off"))
         summary["ends_problem"] = str(err)  # the surface as it is, and why `vascfem mesh` would stop at its ends
         return summary
 
@@ -33,7 +36,8 @@ def describe_model(model: MeshModel) -> dict:
     """Return a JSON-ready summary of a loaded model: size, units guess, quality, defects and repairs,
     topology (components, Euler characteristic, genus), each boundary loop the check found (what is done
     with it and why, its radius against the local vessel radius, the opening it became), the ends the
-    ends stage opened or cut (the caps found on a closed surface), each opening (role, centre, radius,
+    ends stage opened or cut (the caps found on a closed surface), the flow extensions grown (end, length,
+    direction; the surface described is then the extended one), each opening (role, centre, radius,
     normal, area) and the openings' boundary metadata (`vascfem.boundaries.opening_boundaries`)."""
     surface, report = model.reference, model.check
     read = model.log[0].counts
@@ -69,6 +73,9 @@ def describe_model(model: MeshModel) -> dict:
                    "wall_along": l.wall_along, "opening": _opening_of(l, model.openings)} for l in report.loops],
         "ends": [{"kind": c.kind, "center": c.center.tolist(), "normal": c.normal.tolist(), "radius": float(c.radius),
                   "cap_area": float(c.area), "length_removed": float(c.removed), "reason": c.reason} for c in model.ends],
+        "extensions": [{"name": e.name, "cap_id": int(e.cap_id), "center": e.center.tolist(),
+                        "direction": e.direction.tolist(), "radius": float(e.radius), "length": float(e.length),
+                        "asked": float(e.asked), "text": e.describe()} for e in model.extensions],
         "openings": [{"index": k, "role": o.role, "cap_id": int(o.cap_id), "center": o.center.tolist(),
                       "radius": float(o.radius), "normal": o.normal.tolist(), "area": float(o.area),
                       "rim_points": int(len(o.rim))} for k, o in enumerate(model.openings)],
@@ -121,6 +128,9 @@ def format_description(summary: dict) -> str:
         for c in summary["ends"]:
             lines.append(f"    - {c['kind']} at {vec(c['center'])}: {c['reason']}; cap radius {c['radius']:.4g}, "
                          f"area {c['cap_area']:.4g}, length removed {c['length_removed']:.4g}")
+    if summary["extensions"]:
+        lines.append(f"  flow extensions: {len(summary['extensions'])} (the openings below are their new ends)")
+        lines += [f"    - {e['text']}" for e in summary["extensions"]]
     if not summary["openings"]:
         lines.append("  openings: no openings (a closed surface); `vascfem mesh` needs the open lumen surface")
     else:

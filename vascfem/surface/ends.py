@@ -10,7 +10,14 @@ they are.
    are removed, so the openings are exactly where the caps were. A closed surface without flat
    caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
    r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
-   at each tip and the tip is cut as in 2.
+   at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
+   the tube (`dome_base`): the wall's inclination towards the vessel's axis, q = n·ν, is 0 on a tube
+   and rises about linearly over a dome (q = z / R on a hemisphere, z the height above its base), so
+   the line through the mean heights of two contours of q, extrapolated to q = 0, finds the base;
+   its plane is the plane fitted to the contours (a segmentation's image border is seldom normal to
+   the vessel). The cut is the first clean one (as in 2, the wall behind it not tested) from there
+   inward; where no dome is found, the tip is cut as in 2. A tip whose cut does not open onto a
+   tube (an aneurysm sac: `_opens_a_tube`) is left closed.
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
@@ -37,7 +44,7 @@ from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError
 from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volume, triangle_areas,
-                                       triangle_components, triangle_normals, unique_edges)
+                                       triangle_components, triangle_normals, unique_edges, vertex_normals)
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import flattening_flips, plane_frame
@@ -53,10 +60,6 @@ STEP = 0.1
 
 REFINE = 3
 """Bisections between the last position that is not clean and the first that is."""
-
-TILT_DEG = (10.0, 20.0)
-"""At a rounded tip of a closed surface, planes tilted by these angles (8 azimuths each) are tried too:
-the image border that closed the segmentation is seldom normal to the vessel."""
 
 AXIS_CHORD = 2.0
 """The cut's normal is the chord of the axis from the cut to this × R inward: the vessel's direction
@@ -75,11 +78,30 @@ TAPER = 0.07
 """... where the mean n·ν of the wall may be at most this (sin 8.6°): on the rounded tips of the capped
 aorta it reaches 0.15 about where the open aorta was cut."""
 
+DOME_LEVELS = (0.25, 0.5)
+"""On a rounded tip the wall's inclination towards the axis, q = n·ν, is 0 on the tube and rises about
+linearly from where the dome meets it (exactly, on a hemisphere: q = z / R, z the height above its base).
+The dome starts where the line through the mean heights of the contours q = 0.25 and q = 0.5 reaches 0:
+levels above the tube's own noise (|q| up to 0.15 on the capped aorta, whose wall converges before the
+dome)."""
+
+TUBE_BALL = 1.5
+"""The tube's axis is fitted to the wall within this × R of the dome's first contour."""
+
+MAX_DOME_TILT = 30.0
+"""The base plane is the plane fitted to the two contours when it is tilted less than this (degrees) from
+the tube's normal plane (the image border that closed a segmentation is seldom normal to the vessel), else
+the tube's normal plane."""
+
 FLAT_DEG = 1.0
 """Triangles of a flat cap are coplanar to this angle (degrees)."""
 
 FLAT_DISC = 0.5
 """A flat cap's area is at least this × π r² (r the mean radius of its rim): disc-like, not a sliver."""
+
+TUBE_BEHIND = (0.5, 2.0)
+"""A tip's cut opens a vessel when the wall stays ≥ [0] × its radius from the centerline over [1] radii inward
+(measured on domed shared models and the capped aorta: ≥ 0.59; behind the aneurysm sac: 0.25)."""
 
 MAX_REMOVED_AREA = 0.25
 """Opening a closed surface may remove at most this fraction of its area (a sphere has no ends)."""
@@ -169,30 +191,38 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
     plans = _plan(surface, openings, clip_length, clip_planes)
     axes = _axes(surface, openings, centerlines) if any(p[1] is None for p in plans.values()) else {}
     for center, axis, (start, plane, reason) in [(openings[k].center, axes.get(k), plans[k]) for k in sorted(plans)]:
-        surface, cut = _cut_end(surface, center, axis, start, plane, max_clip)
+        surface, cut, _ = _cut_end(surface, center, axis, start, plane, max_clip)
         cuts.append(EndCut("clipped", *cut, reason))
     return surface, cuts
 
 
 def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip: float, radius: float | None = None,
-             tilt: bool = False):
-    """Return (surface, (centre, normal, radius, area, length removed)) after cutting the end whose
-    centre was `center`: by `plane`, or at the first clean position from `start` radii (of `radius`,
-    default the opening's) along `axis`."""
+             dome: bool = False):
+    """Return (surface, (centre, normal, radius, area, length removed), tilt of a dome-base cut from the axis
+    normal in degrees or None) after cutting the end whose centre was `center`: by `plane`; with `dome`, at the base of its dome
+    (`dome_base`) or the first clean position inward from it; else (or when no base is found) at the first
+    clean position from `start` radii (of `radius`, default the opening's) along `axis`."""
     openings = find_openings(surface)
     k = int(np.argmin([np.linalg.norm(o.center - center) for o in openings]))
     o = openings[k]
     others = np.concatenate([q.rim for j, q in enumerate(openings) if j != k] or [np.zeros(0, np.int64)])
     label = f"the end at {_at(o.center)} (radius {o.radius:.3g})"
+    radius = radius or o.radius
     if plane is not None:
         found = _cut(surface, plane[0], plane[1], o.rim, others, o.radius)
         if found is None:
             raise BadInputError(f"the clip plane through {_at(plane[0])} with normal {_at(plane[1])} does not cut "
                                 f"{label} cleanly (the whole rim beyond it, one round section); move it inward")
+        tilt = None
     else:
-        found = _scan(surface, axis, radius or o.radius, o.rim, others, start, max_clip + start, label, tilt)
+        base = dome_base(surface, o.rim, axis, radius, max_clip) if dome else None
+        found = None if base is None else _first_clean(
+            surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
+        tilt = None if found is None else _tilt(base[1], _direction(axis, radius))
+        if found is None:
+            found = _scan(surface, axis, radius, o.rim, others, start, max_clip + start, label)
     surface, rim, removed = found[:3]
-    return surface, (*rim_geometry(surface.points, rim), removed)
+    return surface, (*rim_geometry(surface.points, rim), removed), tilt
 
 
 def _plan(surface: Surface, openings: list[Opening], clip_length, clip_planes) -> dict:
@@ -247,46 +277,34 @@ def fan_capped(surface: Surface, openings: list[Opening]) -> Surface:
     return Surface(np.vstack(points), np.vstack(tris), np.concatenate(ids))
 
 
-def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: float, limit: float, label: str,
-          tilt: bool = False):
-    """Return (surface, new rim, length removed) of the first clean cut from `start` radii along `axis` inward.
-
-    The first clean position is refined by REFINE bisections. With `tilt`, planes tilted by TILT_DEG
-    from the axis normal are tried too, and the cut that removes the least area is kept. Raise
-    BadInputError naming the end when every clean cut would remove more than `limit` radii.
-    """
+def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: float, limit: float, label: str):
+    """Return (surface, new rim, length removed) of the first clean cut normal to `axis` from `start` radii
+    inward; BadInputError naming the end when every clean cut would remove more than `limit` radii."""
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-    found = [f for f in (_first_clean(s, axis, arc, radius, seeds, others, start, limit, tilted)
-                         for tilted in (_tilts() if tilt else [None])) if f is not None]
-    if not found:
-        raise BadInputError(f"{label}: no clean planar cut within {limit:g} radii of the end (a cut there leaves "
-                            "several loops, a section of odd shape, or a wall that does not run along the vessel); "
-                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes")
-    return min(found, key=lambda f: f[3])[:3]
 
-
-def _tilts() -> list:
-    """Return the plane tilts tried at a rounded tip: (angle, azimuth) pairs, the untilted plane first."""
-    return [None] + [(np.radians(a), np.radians(b)) for a in TILT_DEG for b in range(0, 360, 45)]
-
-
-def _first_clean(s, axis, arc, radius, seeds, others, start, limit, tilt):
-    """Return the _cut result of the first clean position along the axis (bisected), or None within `limit`."""
     def plane(t):
         origin = _along(axis, arc, t)
         normal = origin - _along(axis, arc, t + AXIS_CHORD * radius)
-        normal /= np.linalg.norm(normal)
-        if tilt is not None:
-            frame = plane_frame(normal)
-            normal = np.cos(tilt[0]) * normal + np.sin(tilt[0]) * (np.cos(tilt[1]) * frame[0] + np.sin(tilt[1]) * frame[1])
-        return origin, normal
+        return origin, normal / np.linalg.norm(normal)
 
+    found = _first_clean(s, plane, radius, seeds, others, start, limit, arc[-1])
+    if found is None:
+        raise BadInputError(f"{label}: no clean planar cut within {limit:g} radii of the end (a cut there leaves "
+                            "several loops, a section of odd shape, or a wall that does not run along the vessel); "
+                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes")
+    return found[:3]
+
+
+def _first_clean(s, plane, radius, seeds, others, start, limit, end, taper=True):
+    """Return the _cut result of the first clean plane(t), t = start × radius, + STEP × radius, ... < end
+    (refined by REFINE bisections), or None within `limit` radii of the end."""
+    edges = unique_edges(s.triangles)[0]
     t, last = start * radius, None
-    while t < arc[-1]:
+    while t < end:
         origin, normal = plane(t)
         if float(((s.points[seeds] - origin) @ normal).max()) > limit * radius:
             return None
-        found = _cut(s, origin, normal, seeds, others, radius)
+        found = _cut(s, origin, normal, seeds, others, radius, edges, taper)
         if found is not None:
             if found[2] > limit * radius:
                 return None
@@ -294,7 +312,7 @@ def _first_clean(s, axis, arc, radius, seeds, others, start, limit, tilt):
                 lo, hi = last, t
                 for _ in range(REFINE):
                     mid = 0.5 * (lo + hi)
-                    trial = _cut(s, *plane(mid), seeds, others, radius)
+                    trial = _cut(s, *plane(mid), seeds, others, radius, edges, taper)
                     lo, hi, found = (lo, mid, trial) if trial is not None else (mid, hi, found)
             return found
         last, t = t, t + STEP * radius
@@ -306,21 +324,34 @@ def _along(axis: np.ndarray, arc: np.ndarray, t: float) -> np.ndarray:
     return np.array([np.interp(t, arc, axis[:, k]) for k in range(3)])
 
 
-def _cut(s: Surface, origin, normal, seeds, others, radius: float):
+def _direction(axis: np.ndarray, radius: float) -> np.ndarray:
+    """Return the unit direction of the vessel out of its end: the chord of `axis` (from the end inward) from
+    1 to 1 + AXIS_CHORD radii in, behind the last radius, where a provisional centerline bends towards the tip."""
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+    d = _along(axis, arc, radius) - _along(axis, arc, (1 + AXIS_CHORD) * radius)
+    return d / np.linalg.norm(d)
+
+
+def _tilt(a: np.ndarray, b: np.ndarray) -> float:
+    """Return the angle between unit vectors a and b in degrees."""
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
+
+
+def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, taper: bool = True):
     """Return (clipped surface, new rim, length removed, area removed) of the cut by the plane (origin, normal), or None
-    when the cut is not clean (module docstring, step 2)."""
+    when the cut is not clean (module docstring, step 2; without `taper`, the wall behind it is not tested)."""
     d = (s.points - origin) @ normal
     if not (d[seeds] > 0).all():
         return None
     beyond = d > 0
-    edges = unique_edges(s.triangles)[0]
+    edges = unique_edges(s.triangles)[0] if edges is None else edges
     e = edges[beyond[edges].all(axis=1)]
     _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
                                                   shape=(s.n_points, s.n_points)), directed=False)
     piece = beyond & np.isin(label, label[seeds])
     if len(others) and piece[others].any():
         return None
-    if wall_inclination(s, origin, normal, radius) > TAPER:
+    if taper and wall_inclination(s, origin, normal, radius) > TAPER:
         return None  # the wall closes behind the plane (cheap test first: the band barely changes by the cut)
     clipped = clip_by_plane(s, origin, normal, region=piece)
     tol = 1e-6 * radius
@@ -333,10 +364,79 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float):
     dist = np.linalg.norm(clipped.points[rim] - center, axis=1)
     if rim_normal @ normal < 0.99 or np.linalg.norm(center - origin) > CENTRED * r or dist.min() < ROUND * dist.max():
         return None
-    if wall_inclination(clipped, center, normal, r) > TAPER:
+    if taper and wall_inclination(clipped, center, normal, r) > TAPER:
         return None
     removed_area = triangle_areas(s.points, s.triangles).sum() - triangle_areas(clipped.points, clipped.triangles).sum()
     return clipped, rim, float(d[piece].max()), float(removed_area)
+
+
+def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_clip: float):
+    """Return (point, unit normal) of the plane where the dome beyond the provisional tip opening `rim` meets
+    the tube, or None when the wall there has no closed contours of inclination (module docstring, step 1).
+
+    With q = n·ν (n the vertex normals, ν the axis of the tube behind the dome: `_tube_axis`, fitted behind
+    the contours taken first along the provisional centerline), the contours q = Q1 and q = Q2 (DOME_LEVELS)
+    around the tip have mean heights z1, z2 along the normal of the plane fitted to both; the base is at
+    z0 = z1 − Q1 (z2 − z1) / (Q2 − Q1).
+    """
+    n = vertex_normals(s.points, s.triangles)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    near = np.linalg.norm(s.points - axis[0], axis=1) < (max_clip + 1.5) * radius
+    edges = unique_edges(s.triangles)[0]
+
+    def contours_along(nu):
+        found = [_inclination_contour(s, edges, n @ nu, level, near, rim, axis[0], nu) for level in DOME_LEVELS]
+        return None if any(c is None for c in found) else found
+
+    nu = _direction(axis, radius)  # near a tip the provisional centerline can be off the vessel by 40°
+    contours = contours_along(nu)
+    if contours is None:
+        return None
+    nu = _tube_axis(s, n, n @ nu, contours[0].mean(axis=0), radius, nu)
+    contours = contours_along(nu)
+    if contours is None:
+        return None
+    means = [c.mean(axis=0) for c in contours]
+    normal = np.linalg.svd(np.vstack([c - m for c, m in zip(contours, means)]), full_matrices=False)[2][-1]
+    normal = normal if normal @ nu > 0 else -normal
+    if _tilt(normal, nu) < MAX_DOME_TILT:
+        nu = normal
+    z1, z2 = means[0] @ nu, means[1] @ nu
+    if not z2 > z1:
+        return None
+    z0 = z1 - DOME_LEVELS[0] * (z2 - z1) / (DOME_LEVELS[1] - DOME_LEVELS[0])
+    return means[0] + (z0 - z1) * nu, nu
+
+
+def _tube_axis(s: Surface, n: np.ndarray, q: np.ndarray, junction: np.ndarray, radius: float, nu: np.ndarray):
+    """Return the unit axis (signed like ν) of the tube behind a dome: the direction most normal to the vertex
+    normals within TUBE_BALL × radius of the junction where q < DOME_LEVELS[0] / 2 (least squares: the
+    eigenvector of Σ n nᵀ with the smallest eigenvalue)."""
+    tube = (np.linalg.norm(s.points - junction, axis=1) < TUBE_BALL * radius) & (q < 0.5 * DOME_LEVELS[0])
+    axis = np.linalg.eigh(n[tube].T @ n[tube])[1][:, 0]
+    return axis if axis @ nu > 0 else -axis
+
+
+def _inclination_contour(s: Surface, edges: np.ndarray, q: np.ndarray, level: float, near: np.ndarray, rim,
+                         tip: np.ndarray, nu: np.ndarray) -> np.ndarray | None:
+    """Return the points where q = level on the border of the region q > level around the tip opening `rim`
+    (linear along the edges), or None when that border leaves `near` or does not go round the axis ν."""
+    up = near & (q > level)
+    e = edges[up[edges].all(axis=1)]
+    _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
+                                                  shape=(s.n_points, s.n_points)), directed=False)
+    at_tip = label[rim[up[rim]]]
+    if not len(at_tip):
+        return None
+    dome = up & (label == np.bincount(at_tip).argmax())
+    cross = np.vstack([edges, edges[:, ::-1]])
+    a, b = cross[dome[cross[:, 0]] & ~dome[cross[:, 1]]].T
+    if not near[b].all():
+        return None
+    points = s.points[a] + ((q[a] - level) / (q[a] - q[b]))[:, None] * (s.points[b] - s.points[a])
+    frame = plane_frame(nu)
+    azimuth = np.arctan2((points - tip) @ frame[1], (points - tip) @ frame[0])
+    return points if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
 
 
 def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float) -> float:
@@ -400,27 +500,53 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
 
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
-    """Return (s with each rounded tip cut off, one EndCut per tip); BadInputError when none is found."""
+    """Return (s with each rounded tip cut off, one EndCut per tip); BadInputError when none is found.
+
+    A tip whose cut does not open onto a tube (`_opens_a_tube`: an aneurysm sac, a bulge) is no vessel end:
+    it is left closed, and the other tips are cut again without its provisional hole.
+    """
     tips = rounded_tips(s)
-    if len(tips) < 2:
-        raise BadInputError("the surface is closed and no vessel end can be identified on it (no flat cap, "
-                            f"{len(tips)} rounded tip(s)); give the open lumen surface, or cut its ends with planes")
-    holes = np.zeros(s.n_points, dtype=bool)
-    holes[tips] = True
-    holed = subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
-    openings = find_openings(holed)
-    axes = _axes(holed, openings, centerlines)
-    radii = _tip_radii(holed, openings, axes)
-    surface, cuts = holed, []
-    for k, o in enumerate(openings):
-        surface, cut = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], tilt=True)
-        cuts.append(EndCut("tip cut", *cut, "rounded end of a closed surface cut"))
+    while True:
+        if len(tips) < 2:
+            raise BadInputError("the surface is closed and no vessel end can be identified on it (no flat cap, "
+                                f"{len(tips)} rounded tip(s) that end a tube); give the open lumen surface, or cut "
+                                "its ends with planes")
+        holes = np.zeros(s.n_points, dtype=bool)
+        holes[tips] = True
+        holed = subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
+        openings = find_openings(holed)
+        axes = _axes(holed, openings, centerlines)
+        radii = _tip_radii(holed, openings, axes)
+        surface, cuts, bulges = holed, [], []
+        for k, o in enumerate(openings):
+            try:
+                surface, cut, tilt = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
+            except BadInputError as err:
+                raise BadInputError(f"the surface is closed and no vessel end can be identified at its rounded tip "
+                                    f"near {_at(o.center)}: {err}") from None
+            where = f"at its dome's base ({tilt:.0f}° from the axis normal)" if tilt is not None else "normal to the axis"
+            cuts.append(EndCut("tip cut", *cut, f"rounded end of a closed surface cut {where}"))
+            if not _opens_a_tube(holed, axes[k], cut[0], cut[2]):
+                bulges.append(int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1))))
+        if not bulges:
+            break
+        tips = np.delete(tips, bulges)
     total_area = triangle_areas(s.points, s.triangles).sum()
     removed_area = total_area - triangle_areas(surface.points, surface.triangles).sum()
     if removed_area > MAX_REMOVED_AREA * total_area:
         raise BadInputError(f"the surface is closed and has no identifiable vessel ends: opening it at its "
                             f"{len(tips)} tips would remove {100 * removed_area / total_area:.0f}% of it")
     return surface, cuts
+
+
+def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: float) -> bool:
+    """Return whether the vessel behind a cut of radius `radius` centred at `center` is a tube: along the
+    provisional centerline, over TUBE_BEHIND[1] radii inward, the wall stays at least TUBE_BEHIND[0] × radius
+    away (behind an aneurysm sac the centerline runs through its neck, at 0.25 × the sac's radius)."""
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+    start = arc[np.argmin(np.linalg.norm(axis - center, axis=1))]
+    behind = np.array([_along(axis, arc, t) for t in np.linspace(start, start + TUBE_BEHIND[1] * radius, 20)])
+    return bool(cKDTree(s.points).query(behind)[0].min() >= TUBE_BEHIND[0] * radius)
 
 
 def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
