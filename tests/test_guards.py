@@ -1,10 +1,12 @@
 """Resource guards: the cell estimate, --max-cells refusing before heavy work, --timeout."""
 
+import time
+
 import pytest
 
 import vascfem.pipeline as pipeline
 from vascfem.app.cli import main
-from vascfem.errors import BadInputError
+from vascfem.errors import BadInputError, MeshingError
 from vascfem.guards import check_cell_budget, default_max_cells
 
 
@@ -43,3 +45,19 @@ def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 3 and len(err) == 1 and "--timeout 1 s" in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_timeout_lost_in_a_library_callback_is_raised_at_the_next_check():
+    """The signal's MeshingError is dropped when it lands in a ctypes callback (gmsh's size callback);
+    `check_deadline` (between stages, before writing) raises it again; before the deadline it is quiet."""
+    from vascfem.guards import check_deadline, time_limit
+
+    with pytest.raises(MeshingError, match="--timeout 0.2 s"):
+        with time_limit(0.2):
+            check_deadline()  # not yet
+            try:  # what ctypes does with an exception raised in a callback
+                time.sleep(1.0)
+            except MeshingError:
+                pass
+            check_deadline()
+    check_deadline()  # no limit running: nothing to raise

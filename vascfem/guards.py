@@ -52,7 +52,8 @@ def check_cell_budget(estimate: int, max_cells: int | None) -> None:
             "or raise --max-cells if the machine has the memory")
 
 
-_active_deadline: list[float] = []
+_active_deadline: list[tuple[float, object]] = []
+"""The running limit: (deadline on time.monotonic, the function that raises its error)."""
 
 
 HARD_STOP_GRACE = 10.0
@@ -75,7 +76,7 @@ def time_limit(seconds: float | None, what: str = "the run", hard: bool = False)
         return
     start = time.monotonic()
 
-    def expired(signum, frame):
+    def expired(signum=None, frame=None):
         raise MeshingError(f"{what} did not finish within --timeout {seconds:g} s (stopped after "
                            f"{time.monotonic() - start:.0f} s, nothing written); raise --timeout or coarsen "
                            "the mesh (a larger --rel)")
@@ -90,7 +91,7 @@ def time_limit(seconds: float | None, what: str = "the run", hard: bool = False)
     watchdog = threading.Timer(seconds + HARD_STOP_GRACE, stuck)
     watchdog.daemon = True
     previous = signal.signal(signal.SIGALRM, expired)
-    _active_deadline.append(start + seconds)
+    _active_deadline.append((start + seconds, expired))
     signal.setitimer(signal.ITIMER_REAL, float(seconds))
     if hard:
         watchdog.start()
@@ -101,3 +102,11 @@ def time_limit(seconds: float | None, what: str = "the run", hard: bool = False)
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
         _active_deadline.pop()
+
+
+def check_deadline() -> None:
+    """Raise the running time limit's MeshingError when its deadline has passed. The signal's own
+    raise is lost when it lands inside a library's Python callback (gmsh's size callback: ctypes
+    prints and drops it), so the pipeline also checks between stages and before writing."""
+    if _active_deadline and time.monotonic() > _active_deadline[0][0]:
+        _active_deadline[0][1]()

@@ -351,9 +351,11 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
         notify("load")
         model = load_surface(path, options)
         for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
+            guards.check_deadline()
             if stage.runs(options):
                 notify(stage.name)
                 stage.run(model, options)
+        guards.check_deadline()
     return model
 
 

@@ -57,6 +57,9 @@ def _mesh_and_write(args, options, outputs, stages) -> tuple[dict, str]:
         raise VerificationError(
             f"{failure_message(verdict.report)}. Not written to {', '.join(map(str, outputs))}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
+    from vascfem.guards import check_deadline
+
+    check_deadline()  # the verification above may have run past it
     from exporters import write_model  # vtk and h5py load only when a mesh is written
 
     stages.start("write")
