@@ -15,6 +15,7 @@ voxel steps of a marching-cubes surface (sharp edge by edge, smooth over a few v
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 import scipy.sparse as sp
@@ -104,7 +105,7 @@ def scale_dihedral(surface: Surface, edges: np.ndarray, pair: np.ndarray, scale:
     near = cKDTree(centroid).query_ball_point(mid, r)
     count = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
     edge = np.repeat(np.arange(len(edges)), count)
-    tri = np.fromiter((i for row in near for i in row), dtype=np.int64, count=int(count.sum()))
+    tri = np.fromiter(chain.from_iterable(near), dtype=np.int64, count=int(count.sum()))
     side = np.einsum("ij,ij->i", centroid[tri] - mid[edge], across[edge]) > 0
     sums = np.zeros((len(edges), 2, 3))
     np.add.at(sums, (edge, (~side).astype(np.int64)), area_normal[tri])
