@@ -64,20 +64,53 @@ def test_bad_regions_are_refused_naming_the_flag(refine, match):
         MeshOptions.from_dict({"refine": refine})
 
 
-def test_carotid_sphere_halves_the_wall_edges_with_the_quality_goals_kept(data_dir):
+def wall_edges(surface):
+    """Return (edges, lengths, midpoints) of the wall triangles' edges."""
+    e, _ = unique_edges(surface.triangles[surface.ids == 1])
+    x = surface.points[e]
+    return e, np.linalg.norm(x[:, 0] - x[:, 1], axis=1), x.mean(axis=1)
+
+
+@pytest.fixture(scope="module")
+def carotid(data_dir):
+    """Return (the carotid's centerlines, its remeshed wall edges' (midpoints, lengths) without a sphere)."""
     cl = read_centerlines(data_dir / "carotid_bifurcation_centerlines.vtp", scale=1000)
-    line = cl.points[cl.lines[0]]
-    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
-    centre, radius = line[np.searchsorted(arc, 20.0)], 4.0  # on the common carotid, 25 mm before the bifurcation
+    plain = run_pipeline(data_dir / "carotid_bifurcation.stl", scale=1000, until="remesh").surface
+    _, length, mid = wall_edges(plain)
+    return cl, mid, length
+
+
+@pytest.mark.parametrize("line, at, halves_its_surroundings", [
+    (0, 12.0, True), (0, 20.0, True), (0, 28.0, False),  # the common carotid (the bifurcation is at 45 mm)
+    (0, 60.0, False), (1, 60.0, False),  # the two branches (line 1's has the carotid sinus at 50 mm)
+])
+def test_carotid_sphere_halves_the_wall_edges_with_the_quality_goals_kept(data_dir, carotid, line, at,
+                                                                          halves_its_surroundings):
+    """A sphere of radius 4 mm, FACTOR 0.5, `at` mm along a centerline: the wall edges inside are 0.5 ± 0.05
+    of the same edges without the sphere; the remesher follows the target inside as outside (median
+    edge / target within 0.05); the median edge inside over the median outside near it is within 0.05
+    of what the target asks there, and 0.5 ± 0.05 where the field itself is even around the sphere
+    (at 28 mm and on the branches it is not: the vessel narrows or widens within the shell)."""
+    cl, plain_mid, plain_length = carotid
+    points = cl.points[cl.lines[line]]
+    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    centre, radius = points[np.searchsorted(arc, at)], 4.0
     model = run_pipeline(data_dir / "carotid_bifurcation.stl", scale=1000, until="remesh",
                          refine=[[*centre, radius, 0.5]])
     t = model.surface
-    e, _ = unique_edges(t.triangles[t.ids == 1])
-    length = np.linalg.norm(t.points[e[:, 0]] - t.points[e[:, 1]], axis=1)
-    d = np.linalg.norm(0.5 * (t.points[e[:, 0]] + t.points[e[:, 1]]) - centre, axis=1)
+    e, length, mid = wall_edges(t)
+    target = t.point_data["TargetEdgeLength"][e].mean(axis=1)
+    d = np.linalg.norm(mid - centre, axis=1)
     blend = 0.5 * np.median(model.sizing) / BLEND_GRADATION
     inside, near = d < radius, (d > radius + blend) & (d < 2 * radius + blend)
-    assert np.median(length[inside]) / np.median(length[near]) == pytest.approx(0.5, abs=0.05)
+    plain_inside = np.linalg.norm(plain_mid - centre, axis=1) < radius
+    assert np.median(length[inside]) / np.median(plain_length[plain_inside]) == pytest.approx(0.5, abs=0.05)
+    ratio = length / target
+    assert np.median(ratio[inside]) == pytest.approx(np.median(ratio[near]), abs=0.05)
+    measured = np.median(length[inside]) / np.median(length[near])
+    assert measured == pytest.approx(np.median(target[inside]) / np.median(target[near]), abs=0.05)
+    if halves_its_surroundings:
+        assert measured == pytest.approx(0.5, abs=0.05)
     edges, _ = unique_edges(model.capped.triangles)
     around = np.linalg.norm(model.capped.points[edges[:, 0]] - centre, axis=1) < radius + 2 * blend
     assert gradients(model.capped, model.sizing)[around].max() <= BLEND_GRADATION + 1e-9

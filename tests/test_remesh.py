@@ -189,7 +189,8 @@ def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
 
 
 def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
-    """R_el = 1.8 on the aneurysm asks for edges longer than the vessel is wide: needles, refused by name."""
+    """R_el = 3 on the aneurysm asks for edges longer than the vessel is wide: needles, refused by name
+    (at 1.8, since split and collapse follow the local density, the worst triangle is f = 8.6, under the limit)."""
     from vascfem.centerlines.io import read_centerlines
     from vascfem.pipeline import load_model
     from vascfem.sizing.fields import edge_length_field
@@ -197,7 +198,7 @@ def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
     scale = manifest["cerebral_aneurysm"]["scale_to_mm"]
     model = load_model(data_dir / "cerebral_aneurysm.stl", scale=scale)
     cl = read_centerlines(data_dir / "cerebral_aneurysm_centerlines.vtp", scale=scale)
-    sizing = edge_length_field(model.capped, model.openings, cl, sizing="radius", rel=1.8)
+    sizing = edge_length_field(model.capped, model.openings, cl, sizing="radius", rel=3.0)
     with pytest.raises(MeshingError, match="degenerate triangles .* use a smaller --rel"):
         remesh(model.capped, sizing)
 

@@ -4,6 +4,10 @@ projected back onto T0.
 One iteration (Botsch–Kobbelt): split edges longer than 1.4·L, collapse edges shorter than 0.8·L
 (Botsch–Kobbelt's 4/3 and 4/5 leave the median edge at ≈ 0.94·L on our models; 1.4 centres it),
 flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
+Split and collapse compare each edge with L/ρ̄, ρ̄ the local density (the mean edge/target over about
+three rings, `_local_density`): any uniform edge/target inside the 0.8–1.4 band is stable, so without
+ρ̄ a region keeps whatever its start gave it (0.90–1.14 × L inside a refinement sphere on the carotid,
+0.98 outside it); with ρ̄ the band moves until the region's mean edge/target is 1 (0.99–1.00 inside).
 Iterations stop when each kind of operation touches at most `settled_share` of the vertices
 (the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
 Two levels (`coarse_factor` c = 2): the iterations first run from T0 to the target c·L, that mesh
@@ -26,6 +30,7 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
@@ -53,6 +58,10 @@ or with 10% vertex noise, every such patch is under 10; the example vessel's are
 CREASE_SCALE = 0.5
 """A crease must be sharp over this many target edges around it: the crotch of a bifurcation is
 (36–45° over one target edge, 40–133° over half), the voxel steps of a marching-cubes surface are not."""
+
+DENSITY_STEPS = 10
+"""Neighbour averagings of the local density ρ̄ (about 3 rings around each vertex): on the carotid with a
+refinement sphere, 4 and 25 give the same edge/target inside and outside it to ±2%."""
 
 PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("split_ratio", float, 1.4, "split edges longer than this × the target edge L", low=1, low_open=True),
@@ -196,10 +205,12 @@ def _iterate(mesh: "_Mesh", projector: "_Projector", p: dict, cos_turn: float) -
     K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 1000)
     history = []
     for iteration in range(p["max_iterations"]):
-        ops = dict(split=mesh.split(p["split_ratio"]))
+        density = _local_density(mesh)
+        ops = dict(split=mesh.split(p["split_ratio"], density))
         projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
-        ops["collapse"] = K.collapse_pass(*mesh.collapse_args(), p["collapse_ratio"], p["split_ratio"], cos_turn,
-                                          p["min_valence"], p["max_valence"], p["valence_collapse_ratio"])
+        ops["collapse"] = K.collapse_pass(*mesh.collapse_args(density), p["collapse_ratio"],
+                                          p["split_ratio"], cos_turn, p["min_valence"], p["max_valence"],
+                                          p["valence_collapse_ratio"])
         mesh.compact()
         ops["flip"] = _flip_until_settled(mesh, cos_turn, p["max_dihedral_change"], p["flip_sweeps"])
         ops["flip"] += K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
@@ -298,20 +309,26 @@ class _Mesh:
         self.RT = grow(self.RT, nv, -1)
         self.T, self.TID, self.TA, self.O = grow(self.T, nt), grow(self.TID, nt), grow(self.TA, nt), grow(self.O, 3 * nt)
 
-    def split(self, ratio: float) -> int:
-        """Run the split pass (growing the arrays as needed); return the number of splits."""
+    def split(self, ratio: float, density: np.ndarray | None = None) -> int:
+        """Run the split pass at the targets L / density (growing the arrays as needed; no density: L);
+        return the number of splits. The new vertices' L is set when they are projected."""
         self.VNEW[:] = 0
         total = 0
         while True:
             self.reserve(2 * self.nv + 16, 2 * self.nt + 32)
+            n0 = self.nv
+            true_L = self.L[:n0].copy()
+            self.L[:n0] /= _padded(density, n0)
             done = K.split_pass(self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.VNEW, self.RT, self.T,
                                 self.TID, self.TA, self.O, self.nv_nt, ratio)
+            self.L[:n0] = true_L
             if done >= 0:
                 return total + done
             total += -done - 1
 
-    def collapse_args(self):
-        return (self.P, self.L, self.VF, self.VAL, self.VH, self.VA, self.T, self.TID, self.TA, self.O, self.nv_nt)
+    def collapse_args(self, density: np.ndarray | None = None):
+        """Return the collapse pass's mesh arguments, at the targets L / density (no density: L)."""
+        return (self.P, self.L[: self.nv] / _padded(density, self.nv), self.VF, self.VAL, self.VH, self.VA, self.T, self.TID, self.TA, self.O, self.nv_nt)
 
     def flip_args(self):
         return (self.P, self.VF, self.VAL, self.VH, self.T, self.TID, self.TA, self.O, self.nv_nt)
@@ -383,6 +400,28 @@ class _Projector:
                 raise MeshingError("a rim vertex lost its rim (internal error of the remesher)") from None
             mesh.P[rim] = c.points
             mesh.L[rim] = c.interpolate(self.edge_length)
+
+
+def _local_density(mesh: _Mesh) -> np.ndarray:
+    """Return ρ̄ per vertex of the compact mesh, clipped to [0.7, 1.4]: the mean
+    edge / target r_e = |e| / ((L_a + L_b)/2) of its edges, then `DENSITY_STEPS` times
+    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v)."""
+    edges, _ = unique_edges(mesh.T[: mesh.nt])
+    P, L, nv = mesh.P, mesh.L, mesh.nv
+    r = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1) / L[edges].mean(axis=1)
+    valence = np.bincount(edges.ravel(), minlength=nv).astype(np.float64)
+    rho = np.bincount(edges.ravel(), weights=np.repeat(r, 2), minlength=nv) / np.maximum(valence, 1)
+    ends = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    neighbours = sp.csr_matrix((np.ones(2 * len(edges)), ends), shape=(nv, nv))
+    for _ in range(DENSITY_STEPS):
+        rho = (rho + neighbours @ rho) / (1 + valence)
+    return np.clip(rho, 0.7, 1.4)
+
+
+def _padded(density: np.ndarray | None, n: int) -> np.ndarray:
+    """Return the density for n vertices, 1 for the vertices added since it was computed (all if None)."""
+    density = np.zeros(0) if density is None else density
+    return np.r_[density, np.ones(n - len(density))]
 
 
 def _flip_until_settled(mesh: _Mesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:
