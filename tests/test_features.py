@@ -111,3 +111,36 @@ def test_the_p2_wall_follows_the_neck(example):
             s = model.remesh_stats
             assert s.share_f_le_1_2 >= 0.995 and s.share_valence_6 >= 0.80
     assert worst[45.0] <= 0.1 < 0.3 < worst[180.0]
+
+
+def double_pyramid(n: int = 12, h: float = 0.5) -> Surface:
+    """Return two square pyramids (apex ±h over [−1, 1]²) glued at their base: the base square is one
+    crease loop of 127° between two patches, turning by 90° at its four corners; the faces meet at 37°."""
+    g = np.linspace(-1.0, 1.0, n + 1)
+    u, v = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    k = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = k[:-1, :-1].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel(), k[:-1, 1:].ravel()
+    along = (u[a] + u[c]) * (v[a] + v[c]) > 0  # split each quad along the ridge through its quadrant
+    grid = np.concatenate([np.where(along[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1)),
+                           np.where(along[:, None], np.stack([a, c, d], 1), np.stack([b, c, d], 1))])
+    z = h * (1 - np.maximum(np.abs(u), np.abs(v)))
+    p = np.concatenate([np.stack([u, v, z], 1), np.stack([u, v, -z], 1)])
+    triangles = np.concatenate([grid, grid[:, ::-1] + len(u)])
+    _, first, inverse = np.unique(np.round(p, 9), axis=0, return_index=True, return_inverse=True)
+    return Surface(p[first], inverse.ravel()[triangles])
+
+
+def test_crease_corners_stay_through_remeshing():
+    """The corners of a feature line (where it turns by more than the feature angle, or patches meet)
+    are vertices of the remeshed surface: a cube's 8 (three patches) and a double pyramid's 4 (two)."""
+    square = [[x, y, 0.0] for x in (-1.0, 1.0) for y in (-1.0, 1.0)]
+    box = [[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)]
+    for surface, expected in ((cube(8), box), (double_pyramid(), square)):
+        patches = feature_patches(surface, 45.0)
+        corners = surface.points[patches.corners]
+        assert np.array_equal(corners, np.array(expected))
+        out, stats = remesh(surface, np.full(surface.n_points, 0.17))
+        assert stats.feature_patches == patches.extra > 0
+        distance = np.linalg.norm(out.points[:, None] - corners[None], axis=2).min(axis=0)
+        assert distance.max() < 1e-12
+        assert stats.max_f < 2

@@ -39,6 +39,9 @@ class Patches:
     """Entity id of each patch id (indexed by patch id): entity[ids] are the surface's ids."""
     crease_edges: int
     """Number of edges on the feature lines."""
+    corners: np.ndarray
+    """Point indices where a feature line turns by more than the angle, or where other than two
+    feature-line edges meet: the remesher keeps them in place."""
 
     @property
     def extra(self) -> int:
@@ -88,7 +91,26 @@ def feature_patches(surface: Surface, angle: float, weight: np.ndarray | None = 
             break
         crease &= ~drop
     ids, entity = _patch_ids(surface.ids, label, weight)
-    return Patches(ids, entity, int((ids[pair[:, 0]] != ids[pair[:, 1]]).sum()))
+    line = edges[ids[pair[:, 0]] != ids[pair[:, 1]]]
+    return Patches(ids, entity, len(line), line_corners(surface.points, line, angle))
+
+
+def line_corners(points: np.ndarray, line: np.ndarray, angle: float) -> np.ndarray:
+    """Return the points of the polylines `line` (edges (k, 2)) where they turn by more than `angle`
+    degrees, acos(u·w / |u||w|) > angle for u = x − x_a, w = x_b − x (a, b its two neighbours on
+    the line), or where other than two of the edges meet."""
+    ends = np.r_[line[:, 0], line[:, 1]]
+    other = np.r_[line[:, 1], line[:, 0]]
+    order = np.argsort(ends, kind="stable")
+    ends, other = ends[order], other[order]
+    vertex, first, count = np.unique(ends, return_index=True, return_counts=True)
+    two = count == 2
+    x, a, b = points[vertex[two]], points[other[first[two]]], points[other[first[two] + 1]]
+    u, w = x - a, b - x
+    cos = np.einsum("ij,ij->i", u, w) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1),
+                                                    np.finfo(float).tiny)
+    turned = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) > angle
+    return np.sort(np.r_[vertex[~two], vertex[two][turned]]).astype(np.int64)
 
 
 def scale_dihedral(surface: Surface, edges: np.ndarray, pair: np.ndarray, scale: np.ndarray) -> np.ndarray:

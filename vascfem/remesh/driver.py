@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
@@ -145,10 +146,11 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
     projector = _Projector(reference, edge_length, locator)
-    mesh, coarse_history = _coarse_start(reference, edge_length, locator, projector, p, cos_turn)
+    corners = reference.points[patches.corners]
+    mesh, coarse_history = _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn)
     coarse_used = mesh is not None
     if not coarse_used:
-        mesh = _Mesh.from_surface(reference, edge_length)
+        mesh = _Mesh.from_surface(reference, edge_length, corners)
     history = _iterate(mesh, projector, p, cos_turn)
     surface = mesh.surface()
     surface.ids = patches.entity[surface.ids].astype(np.int32)
@@ -180,21 +182,21 @@ def _patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patch
     return feature_patches(reference, angle, weight, MIN_FEATURE_PATCH, scale=CREASE_SCALE * edge_length)
 
 
-def _coarse_start(reference, edge_length, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
+def _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn) -> tuple["_Mesh | None", list[dict]]:
     """Return (the working mesh at L from the coarse level, its iterations), or (None, ...) when the
     coarse level is off or its mesh is poor (`COARSE_MIN_SHARE`, `COARSE_MAX_F`: the coarse target
     is too long for the vessel), in which case remeshing starts from T0."""
     if p["coarse_factor"] <= 1:
         return None, []
     coarse_length = p["coarse_factor"] * edge_length
-    mesh = _Mesh.from_surface(reference, coarse_length)
+    mesh = _Mesh.from_surface(reference, coarse_length, corners)
     history = _iterate(mesh, _Projector(reference, coarse_length, locator), p, cos_turn)
     coarse = mesh.surface()
     f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
     if (f <= 1.2).mean() < COARSE_MIN_SHARE or f.max() > COARSE_MAX_F:
         return None, history
     start = loop_subdivide(coarse, 1)
-    mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"])
+    mesh = _Mesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"], corners)
     projector.project(mesh, mesh.VF[: mesh.nv] != K.FIXED)
     return mesh, history
 
@@ -268,10 +270,15 @@ class _Mesh:
         return int(self.nv_nt[1])
 
     @classmethod
-    def from_surface(cls, surface: Surface, edge_length: np.ndarray) -> "_Mesh":
-        """Return the working mesh of a closed surface, vertex kinds from the number of ids at each vertex."""
-        return cls(surface.points.copy(), edge_length.copy(), vertex_kinds(surface), surface.triangles.copy(),
-                   surface.ids.copy())
+    def from_surface(cls, surface: Surface, edge_length: np.ndarray, corners: np.ndarray | None = None) -> "_Mesh":
+        """Return the working mesh of a closed surface, vertex kinds from the number of ids at each vertex;
+        the vertex nearest each of the `corners` (points of T0's feature lines, kept by every earlier
+        pass, moved by a Loop subdivision) is put back there and FIXED."""
+        points, kinds = surface.points.copy(), vertex_kinds(surface)
+        if corners is not None and len(corners):
+            nearest = cKDTree(points).query(corners)[1]
+            points[nearest], kinds[nearest] = corners, K.FIXED
+        return cls(points, edge_length.copy(), kinds, surface.triangles.copy(), surface.ids.copy())
 
     def _connect(self):
         """Compute twins O, valences VAL and outgoing half-edges VH from T (closed manifold required)."""
