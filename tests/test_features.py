@@ -144,3 +144,60 @@ def test_crease_corners_stay_through_remeshing():
         distance = np.linalg.norm(out.points[:, None] - corners[None], axis=2).min(axis=0)
         assert distance.max() < 1e-12
         assert stats.max_f < 2
+
+
+def lens(n: int = 96, rings: int = 24, sphere: float = 1.2) -> Surface:
+    """Return two spherical caps (sphere radius `sphere`) glued at the unit circle of z = 0: a convex
+    circular crease of 2·asin(1 / sphere) = 113° between two patches."""
+    r = np.linspace(1.0, 0.0, rings + 1)[:-1]
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    rr, tt = (a.ravel() for a in np.meshgrid(r, t, indexing="ij"))
+    z = np.sqrt(sphere**2 - rr**2) - np.sqrt(sphere**2 - 1.0)
+    ring = np.arange(rings * n).reshape(rings, n)
+    nxt = np.roll(ring, -1, axis=1)
+    a, b, c, d = ring[:-1].ravel(), nxt[:-1].ravel(), nxt[1:].ravel(), ring[1:].ravel()
+    top = len(rr)  # the apex
+    cap = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1),
+                          np.stack([ring[-1], nxt[-1], np.full(n, top)], 1)])
+    half = np.r_[np.stack([rr * np.cos(tt), rr * np.sin(tt), z], 1), [[0.0, 0.0, sphere - np.sqrt(sphere**2 - 1)]]]
+    m = len(half)
+    points = np.r_[half, half * [1, 1, -1]]
+    triangles = np.concatenate([cap, cap[:, ::-1] + m])
+    _, first, inverse = np.unique(np.round(points, 9), axis=0, return_index=True, return_inverse=True)
+    return Surface(points[first], inverse.ravel()[triangles])
+
+
+def test_quadratic_nodes_of_crease_edges_lie_on_the_crease():
+    """On a lens (a convex circular crease), the node of each wall edge along the crease lies on T0's
+    crease polyline (to 1e-9) with the feature lines passed to the quadratic upgrade; projected onto
+    the wall instead, it lands on one of the two caps, off the line."""
+    from vascfem.highorder.quadratic import upgrade_to_quadratic
+    from vascfem.remesh.driver import reference_patches
+    from vascfem.volume.build import build_volume
+
+    t0 = lens()
+    size = np.full(t0.n_points, 0.2)
+    patches = reference_patches(t0, size, 45.0)
+    assert patches.extra == 1 and len(patches.corners) == 0
+    surface, _ = remesh(t0, size, patches=patches)
+    linear, _ = build_volume(surface, boundary_layer=1)
+    edges, pair, _ = dihedral_angles(t0.points, t0.triangles)
+    crease = edges[patches.ids[pair[:, 0]] != patches.ids[pair[:, 1]]]
+    a, b = t0.points[crease[:, 0]], t0.points[crease[:, 1]]
+
+    def off_line(q):
+        on, _, _ = closest_on_segments(np.ascontiguousarray(q), a, b, np.array([0, len(crease)]),
+                                       np.zeros(len(q), dtype=np.int64))
+        return np.linalg.norm(on - q, axis=1)
+
+    worst = {}
+    for features in (patches, None):
+        quad, _ = upgrade_to_quadratic(linear, t0, features=features)
+        wall = boundary_faces(quad).select("triangle6", 1)
+        e = np.unique(np.concatenate([wall[:, [0, 1, 3]], wall[:, [1, 2, 4]], wall[:, [2, 0, 5]]]), axis=0)
+        x = quad.points
+        along = (off_line(x[e[:, 0]]) < 1e-9) & (off_line(x[e[:, 1]]) < 1e-9)
+        along &= off_line(0.5 * (x[e[:, 0]] + x[e[:, 1]])) < 0.1 * np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
+        assert along.sum() >= 2 * np.pi / 0.2 / 1.4  # the crease's edges, each seen from both facets
+        worst[features is None] = off_line(x[e[along, 2]]).max()
+    assert worst[False] < 1e-9 < 1e-4 < worst[True]

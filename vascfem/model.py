@@ -161,6 +161,9 @@ class MeshModel:
     """`vascfem.surface.check.CheckReport` of T0: repairs, notes, counts."""
     remesh_stats: Any = None
     """`vascfem.remesh.driver.RemeshStats` of the remeshed surface."""
+    features: Any = None
+    """`vascfem.geometry.features.Patches` of `capped`: the feature-line patches the remesher kept
+    (the quadratic upgrade puts the nodes of edges along them onto their polylines)."""
     ends: list = field(default_factory=list)
     """`vascfem.surface.ends.EndCut` per vessel end the ends stage opened or cut."""
     extensions: list = field(default_factory=list)

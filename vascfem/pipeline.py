@@ -266,7 +266,9 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
     """Replace model.surface by the remeshed surface that follows the sizing field."""
     params = options.of(remesher.PARAMS)
     with model.stage("remesh") as counts:
-        model.surface, model.remesh_stats = remesher.remesh(model.capped, model.sizing, **params)
+        model.features = remesher.reference_patches(model.capped, model.sizing, params["feature_angle"])
+        model.surface, model.remesh_stats = remesher.remesh(model.capped, model.sizing, patches=model.features,
+                                                            **params)
         counts.update(model.remesh_stats.as_dict())
 
 
@@ -285,7 +287,7 @@ def upgrade_order(model: MeshModel, options: MeshOptions) -> None:
     """Upgrade model.volume to 10-node tets and 18-node prisms, wall nodes on T0, certified valid."""
     with model.stage("quadratic") as counts:
         names = model.volume.facet_names
-        model.volume, report = quadratic.upgrade_to_quadratic(model.volume, model.capped)
+        model.volume, report = quadratic.upgrade_to_quadratic(model.volume, model.capped, features=model.features)
         model.volume.facet_names = names
         counts.update(report)
 

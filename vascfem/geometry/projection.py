@@ -73,9 +73,8 @@ class Projector:
 
         Raises BadInputError when T0 has no such rim."""
         n = len(points)
-        key = np.zeros(n, dtype=np.int64) if self.open else _key(np.broadcast_to(lo, (n,)), np.broadcast_to(hi, (n,)))
-        group = np.searchsorted(self.keys, key)
-        missing = (group >= len(self.keys)) | (self.keys[np.minimum(group, len(self.keys) - 1)] != key)
+        group, found = self._groups(lo, hi, n)
+        missing = ~found
         if missing.any():
             k = int(np.flatnonzero(missing)[0])
             raise BadInputError(f"the reference surface has no rim between ids {int(np.broadcast_to(lo, (n,))[k])} "
@@ -84,6 +83,17 @@ class Projector:
         x = self.reference.points
         out, seg, s = closest_on_segments(np.ascontiguousarray(points, dtype=np.float64), x[a], x[b], self.ptr, group)
         return OnRim(out, a[seg], b[seg], s)
+
+
+    def has_rims(self, lo, hi) -> np.ndarray:
+        """Return whether T0 has a rim between entities lo and hi, per query (arrays of one length)."""
+        return self._groups(lo, hi, len(lo))[1]
+
+    def _groups(self, lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Return (rim group, whether it exists) of n queries between entities lo and hi."""
+        key = np.zeros(n, dtype=np.int64) if self.open else _key(np.broadcast_to(lo, (n,)), np.broadcast_to(hi, (n,)))
+        group = np.searchsorted(self.keys, key)
+        return group, (group < len(self.keys)) & (self.keys[np.minimum(group, len(self.keys) - 1)] == key)
 
 
 def _key(lo, hi) -> np.ndarray:

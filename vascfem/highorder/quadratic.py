@@ -6,8 +6,9 @@ wall nodes on T0, every element certified valid.
 2. Projection: the node of each wall edge goes to its closest point on the wall of T0 (the
    locator, restricted to id 1). A rim edge (shared by a wall facet and a cap facet) goes to its
    closest point on the rim polyline of T0 (the edges between wall triangles and that cap's
-   triangles, or T0's open boundary when T0 carries no such cap). Cap edges stay straight, in
-   their plane.
+   triangles, or T0's open boundary when T0 carries no such cap). A wall edge along a feature
+   line (between two of the remesher's patches) goes to its closest point on T0's polyline of that
+   line, so the P2 edge follows the crease. Cap edges stay straight, in their plane.
 3. Layer curving (isoparametric, Moxey et al. 2015): the displacement d of each wall edge is
    carried up its prism column (edge (a, b) of a wedge's bottom triangle -> edge (a+3, b+3) of its
    top one) into every sublayer and onto the layer's inner surface, scaled by the chord ratio
@@ -38,6 +39,8 @@ from vascfem.highorder.jacobian import det3, jacobian_bounds, local_bounds
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
+from vascfem.geometry.features import Patches
+from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
 from vascfem.geometry.topology import row_ids
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
@@ -67,10 +70,13 @@ WEDGE_COLUMN = np.array([
 
 
 def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool = True, curve_layer: bool = True,
-                         repair_rounds: int = 6, max_depth: int = 8) -> tuple[VolumeMesh, dict]:
+                         repair_rounds: int = 6, max_depth: int = 8,
+                         features: Patches | None = None) -> tuple[VolumeMesh, dict]:
     """Return (quadratic VolumeMesh, report) of the linear `volume`, wall nodes on `reference`.
 
-    `reference` is the capped T0 with ids (wall 1, caps 2, ...). `project=False` keeps every edge
+    `reference` is the capped T0 with ids (wall 1, caps 2, ...); `features`, its feature-line patches
+    (the remesher's), puts the nodes of wall edges along a feature line onto its polyline
+    (`onto_feature_lines`). `project=False` keeps every edge
     straight (an isoparametric copy of the linear mesh); `curve_layer=False` curves only the wall
     edges. `max_depth` bounds the subdivision levels of the certification. The report counts the
     new nodes, the projected and relaxed wall edges, the certified det J bounds and the timings
@@ -95,6 +101,10 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
         source[targets] = np.arange(len(targets))
         start = straight[nv + targets]
         displacement = project_to_reference(start, reference, len(wall), rim_cap) - start
+        if features is not None and features.extra:
+            on_line, line_targets = onto_feature_lines(topo, nv, wall, start[: len(wall)], reference, features)
+            displacement[on_line] = line_targets - start[on_line]
+            report["feature_line_edges"] = int(len(on_line))
         if curve_layer:
             source = propagate_columns(topo, source)
     report["projection_seconds"] = time.perf_counter() - t_project
@@ -297,6 +307,34 @@ def project_to_reference(x: np.ndarray, reference: Surface, n_wall: int, rim_cap
     if len(rim_cap):
         out[n_wall:] = projector.onto_rims(x[n_wall:], WALL_ID, rim_cap).points
     return out
+
+
+def onto_feature_lines(topo: QuadraticTopology, nv: int, wall: np.ndarray, x: np.ndarray, reference: Surface,
+                       features: Patches) -> tuple[np.ndarray, np.ndarray]:
+    """Return (positions in `wall`, targets) of the wall edges along a feature line: their nodes x go to
+    the closest point of T0's polyline between their two patches.
+
+    A wall facet's patch is that of the T0 wall triangle closest to its centroid; a wall edge is on a
+    feature line when its two facets are in two patches that T0's feature lines separate.
+    """
+    locator = Locator(reference)
+    facet_edges, facet_patch = [], []
+    for b in topo.facets:
+        is_wall = b.tags == WALL_ID
+        n, ne = N_CORNERS[LINEAR[b.type]], len(EDGES[LINEAR[b.type]])
+        corners = b.data[is_wall, :n]
+        closest = locator.closest(corner_mean(topo.points, corners), ids=np.full(len(corners), WALL_ID))
+        facet_edges.append((b.data[is_wall, n:n + ne] - nv).ravel())
+        facet_patch.append(np.repeat(features.ids[closest.triangle], ne))
+    edge, patch = np.concatenate(facet_edges), np.concatenate(facet_patch)
+    lo = np.full(len(topo.edges), np.iinfo(np.int32).max, dtype=np.int32)
+    hi = np.full(len(topo.edges), np.iinfo(np.int32).min, dtype=np.int32)
+    np.minimum.at(lo, edge, patch)
+    np.maximum.at(hi, edge, patch)
+    lo, hi = lo[wall], hi[wall]
+    patched = Projector(Surface(reference.points, reference.triangles, features.ids), locator)
+    on = np.flatnonzero((lo != hi) & patched.has_rims(lo, hi))
+    return on, patched.onto_rims(x[on], lo[on], hi[on]).points
 
 
 def propagate_columns(topo: QuadraticTopology, source: np.ndarray) -> np.ndarray:

@@ -19,7 +19,9 @@ only on the reference triangles of their own entity (wall on the wall, a cap in 
 vertices (where two entities meet) move only along the original rim polyline; edges between
 entities are never flipped. Feature lines (creases of T0 sharper than `feature_angle` that cut
 the wall into patches, `vascfem.geometry.features`) are kept by the same rules: each patch is an
-entity of its own while remeshing, and the patch ids are mapped back to the entity ids at the end.
+entity of its own while remeshing, and the patch ids are mapped back to the entity ids at the end;
+a line's corners (where it turns by more than the feature angle) are FIXED like the points where
+three patches meet.
 The topological passes are numba kernels over an array half-edge mesh
 (`remesh_kernels`); projection is one batched locator query per pass.
 """
@@ -132,16 +134,19 @@ class RemeshStats(SurfaceQuality):
     """Patches the feature lines cut off the entities (0: no feature line)."""
 
 
-def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surface, RemeshStats]:
+def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None = None,
+           **params) -> tuple[Surface, RemeshStats]:
     """Return (the remeshed surface with ids and point data "TargetEdgeLength", statistics).
 
     reference: the capped closed surface T0 (ids wall 1, caps 2, ...); edge_length: the target edge
-    length at each of its points. Parameters: `PARAMS`.
+    length at each of its points; patches: T0's feature-line patches (`reference_patches` at the
+    feature angle when None). Parameters: `PARAMS`.
     """
     p = {**PARAMS.defaults(), **PARAMS.check(**params)}
     edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
     t_start = time.perf_counter()
-    patches = _patches(reference, edge_length, p["feature_angle"])
+    if patches is None:
+        patches = reference_patches(reference, edge_length, p["feature_angle"])
     reference = Surface(reference.points, reference.triangles, patches.ids)
     locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
@@ -172,7 +177,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, **params) -> tuple[Surfa
     return surface, stats
 
 
-def _patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
+def reference_patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
     """Return T0's patches along its feature lines, each of weight at least `MIN_FEATURE_PATCH`: a
     triangle weighs min(A / (√3/4·L²), 1), L the mean target at its corners (so a patch holds that
     many target triangles and that many triangles of T0: two large noisy triangles are no patch), and
