@@ -19,6 +19,9 @@ from vascfem.pipeline import load_model
 SPACING_OF_RADIUS = 0.1
 """Default voxel spacing: this × the smallest end radius (the issue's rule)."""
 
+SLAB_VOXELS = 64_000_000
+"""Marching cubes runs on slabs of at most about this many voxels (it needs a float32 copy of its input)."""
+
 CROP_MARGIN = 2.0
 """Each crop plane lies this many voxels inside the end's cap, beyond where the cap disc reaches."""
 
@@ -93,20 +96,40 @@ def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openin
     return mask
 
 
+def slab_marching_cubes(label: np.ndarray, mask: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return (vertices from voxel (0, 0, 0), triangles) of scikit-image's marching cubes of `label` at 0.5,
+    run on slabs along the first axis that share one voxel layer: a vertex on a shared layer comes from
+    the same two voxel values in both slabs, so it is welded by its exact coordinates (in voxel units, where
+    the slab offset is an exact integer)."""
+    from skimage.measure import marching_cubes
+
+    step = max(1, SLAB_VOXELS // (label.shape[1] * label.shape[2]))
+    verts, faces, count = [], [], 0
+    for i in range(0, label.shape[0] - 1, step):
+        j = min(i + step, label.shape[0] - 1) + 1
+        if label[i:j].all() or not label[i:j].any():  # no surface in this slab
+            continue
+        v, f, _, _ = marching_cubes(label[i:j].astype(np.float32), level=0.5, mask=mask[i:j],
+                                    gradient_direction="ascent")
+        verts.append(v.astype(np.float64) + [i, 0.0, 0.0])
+        faces.append(f + count)
+        count += len(v)
+    points, index = np.unique(np.vstack(verts), axis=0, return_inverse=True)
+    triangles = index.reshape(-1)[np.vstack(faces)]
+    return h * points, triangles
+
+
 def marching_cubes_surface(path, scale: float = 1.0, spacing: float | None = None) -> tuple[Surface, dict]:
     """Return (the marching-cubes surface of the model in `path`, in its own units; facts about it).
 
     `spacing` in mm (after `scale`); default SPACING_OF_RADIUS × the smallest end radius. Facts: spacing, grid shape, triangles,
     boundary loops, smallest radius."""
-    from skimage.measure import marching_cubes
-
     model = load_model(path, scale=scale)
     smallest = min(o.radius for o in model.openings)
     h = SPACING_OF_RADIUS * smallest if spacing is None else spacing
     label, origin = voxelise(model.capped, h)
     mask = open_ends_mask(label, origin, h, model.openings)
-    verts, faces, _, _ = marching_cubes(label.astype(np.float32), level=0.5, spacing=(h, h, h), mask=mask,
-                                        gradient_direction="ascent")
+    verts, faces = slab_marching_cubes(label, mask, h)
     points = (verts + origin) / scale
     surface = Surface(points.astype(np.float64), faces.astype(np.int64))
     facts = {"spacing_mm": h, "smallest_radius_mm": smallest, "grid": list(label.shape),

@@ -106,3 +106,26 @@ def test_a_layer_leaving_over_one_percent_of_the_wall_unusable_is_refused(mc_sur
     for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer"):
         assert alternative in err
     assert not [p for p in folder.iterdir() if p.name.startswith("refused")]
+
+
+def test_slabs_give_the_one_piece_marching_cubes_surface(monkeypatch):
+    """Marching cubes on slabs (for big grids) welds to the surface of one call: same vertices, same
+    triangles, no seam left open at a slab boundary."""
+    import numpy as np
+
+    import marching
+    from skimage.measure import marching_cubes
+    from vascfem.geometry.topology import boundary_loops
+
+    x, y, z = np.meshgrid(*(np.arange(40.0),) * 3, indexing="ij")
+    label = ((x - 19.3) ** 2 / 2 + (y - 20.1) ** 2 + (z - 19.7) ** 2 < 120) | (np.hypot(y - 20, z - 20) < 5)
+    mask = np.ones(label.shape, dtype=bool)
+    mask[:, 30:, 30:] = False  # a masked corner crosses every slab boundary too
+    v, f, _, _ = marching_cubes(label.astype(np.float32), level=0.5, spacing=(0.5,) * 3, mask=mask,
+                                gradient_direction="ascent")
+    monkeypatch.setattr(marching, "SLAB_VOXELS", 7 * 40 * 40)  # 7 layers: 6 slabs share 5 layers
+    points, triangles = marching.slab_marching_cubes(label, mask, 0.5)
+    assert len(points) == len(v) and len(triangles) == len(f)
+    key = lambda p, t: {tuple(sorted(map(tuple, np.round(p[tri], 9)))) for tri in t}  # noqa: E731
+    assert key(points, triangles) == key(v.astype(np.float64), f)
+    assert len(boundary_loops(triangles)) == 2  # the tube across every slab, open at the array's two ends
