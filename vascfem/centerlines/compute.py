@@ -2,8 +2,8 @@
 
 Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
 
-1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points
-   (scipy.spatial.Delaunay, joggled: "QJ" is faster on the coplanar cap points). A tetrahedron is
+1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points (TetGen's,
+   exact predicates, through MeshPy: 0.4 s on 41k points where qhull took 2.3 s). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
    normal, and its circumsphere is empty: no surface point lies deeper inside it than EMPTY × its radius.
    The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
@@ -11,7 +11,8 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
    test matters on surfaces sampled in exact circles (flow extensions, synthetic tubes): four points of one
    ring, or two pairs on two rings, are coplanar, the joggled tetrahedron they make is flat, and its
    circumcentre lies anywhere on the line through the centre of their circle normal to its plane, far
-   outside the vessel too, where the tangent-plane test alone still passes it.
+   outside the vessel too, where the tangent-plane test alone still passes it (exact predicates keep such
+   a tetrahedron's volume positive, not its circumcentre meaningful).
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
@@ -38,16 +39,17 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import WALL_ID, Opening, Surface
+from vascfem.geometry.delaunay import delaunay
 from vascfem.geometry.frame import local_origin
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
 
 EMPTY = 1e-6
 """A Delaunay sphere is empty when no surface point lies closer to its centre than (1 − EMPTY) × its radius
-(the joggle "QJ" moves points by ~1e-11 of the size; the flat tetrahedra of cocircular points contain
+(rounding in the circumsphere is far below this; the flat tetrahedra of cocircular points contain
 surface points a whole vessel radius deep)."""
 
 SEED_GAP = 0.05
@@ -148,8 +150,7 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     origin = local_origin(capped.points)
     points = capped.points - origin
     normals = point_normals(capped)
-    tets = Delaunay(points, qhull_options="QJ")
-    simplices = tets.simplices
+    simplices, neighbours = delaunay(points)
     centre, radius = circumspheres(points[simplices])
     with np.errstate(invalid="ignore"):
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
@@ -160,7 +161,7 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
-    b = index[tets.neighbors[keep].ravel()]
+    b = index[neighbours[keep].ravel()]
     pair = b > a
     a, b = a[pair], b[pair]
     if not keep.any():

@@ -3,15 +3,17 @@
 Reads FOLDER/in.npz (points, triangles, switches, optional per-point sizes), hands them to TetGen
 (MeshPy's build of TetGen 1.6) as the files it reads itself — FOLDER/plc.node, plc.smesh and, with
 sizes, plc.mtr: TetGen's point metrics for `-m` — runs it, and writes FOLDER/out.npz (nodes, tets,
-boundary faces). Imports only numpy and meshpy, so the child starts fast; a crash here cannot
+boundary faces). Imports only numpy, meshpy and `vascfem.geometry.delaunay`, so the child starts fast; a
+crash here cannot
 reach the caller.
 """
 
 import sys
-from itertools import chain
 from pathlib import Path
 
 import numpy as np
+
+from vascfem.geometry.delaunay import meshpy_array
 
 
 def main(folder: str) -> None:
@@ -30,8 +32,8 @@ def main(folder: str) -> None:
     out = tetrahedralize(plc, Options(switches))
     if not len(out.points) or not len(out.elements):
         raise RuntimeError("TetGen generated no tetrahedra")
-    np.savez(Path(folder) / "out.npz", nodes=_array(out.points, np.float64, 3),
-             tets=_array(out.elements, np.int64, 4), faces=_array(out.faces, np.int64, 3))
+    np.savez(Path(folder) / "out.npz", nodes=meshpy_array(out.points, np.float64, 3),
+             tets=meshpy_array(out.elements, np.int64, 4), faces=meshpy_array(out.faces, np.int64, 3))
 
 
 def write_plc(base: str, points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray | None) -> None:
@@ -43,11 +45,6 @@ def write_plc(base: str, points: np.ndarray, triangles: np.ndarray, sizes: np.nd
                header=f"0 3 0 0\n{len(triangles)} 0", footer="0\n0", comments="")
     if sizes is not None:
         np.savetxt(base + ".mtr", sizes, fmt="%.17g", header=f"{len(points)} 1", comments="")
-
-
-def _array(rows, dtype, width: int) -> np.ndarray:
-    """Return a MeshPy array (a sequence of rows) as an (n, width) numpy array."""
-    return np.fromiter(chain.from_iterable(rows), dtype=dtype, count=width * len(rows)).reshape(-1, width)
 
 
 if __name__ == "__main__":
