@@ -5,7 +5,8 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
 1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points (TetGen's,
    exact predicates, through MeshPy: 0.4 s on 41k points where qhull took 2.3 s). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
-   normal, and its circumsphere is empty: no surface point lies deeper inside it than EMPTY × its radius.
+   normal, and its circumsphere is empty: no surface point lies deeper inside it than EMPTY × its radius
+   (tested only where rounding can make it fail: ILL_CONDITIONED).
    The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
    maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). The emptiness
    test matters on surfaces sampled in exact circles (flow extensions, synthetic tubes): four points of one
@@ -51,6 +52,12 @@ EMPTY = 1e-6
 """A Delaunay sphere is empty when no surface point lies closer to its centre than (1 − EMPTY) × its radius
 (rounding in the circumsphere is far below this; the flat tetrahedra of cocircular points contain
 surface points a whole vessel radius deep)."""
+
+ILL_CONDITIONED = 1e-6
+"""Only a tetrahedron flatter than this (6·volume / longest edge³) is tested for emptiness: its circumsphere
+solves a system of condition ≈ 1 / flatness, so any other is computed to ≈ 1e-10 of its size, far inside
+EMPTY, and TetGen's exact predicates make its true sphere empty (on a 4-million-triangle marching-cubes
+surface the test of every sphere, a nearest-point query that explores the whole sphere, ran for hours)."""
 
 SEED_GAP = 0.05
 """A seed sphere passes within this fraction of the opening radius of the cap centre."""
@@ -156,8 +163,9 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
     keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
-    nearest = cKDTree(points).query(centre[keep], k=1, workers=-1)[0]
-    keep[keep] = nearest >= (1.0 - EMPTY) * radius[keep]
+    doubtful = keep & (_flatness(points[simplices]) < ILL_CONDITIONED)
+    nearest = cKDTree(points).query(centre[doubtful], k=1, workers=-1)[0]
+    keep[doubtful] = nearest >= (1.0 - EMPTY) * radius[doubtful]
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
@@ -171,6 +179,14 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))
+
+
+def _flatness(tet_points: np.ndarray) -> np.ndarray:
+    """Return 6·volume / (longest edge)³ of each tetrahedron (t, 4, 3): 1/√2 for the regular one, 0 if flat."""
+    a = tet_points[:, 1:] - tet_points[:, :1]
+    volume6 = np.abs(np.einsum("ij,ij->i", np.cross(a[:, 0], a[:, 1]), a[:, 2]))
+    edges = np.concatenate([a, tet_points[:, [2, 3, 3]] - tet_points[:, [1, 1, 2]]], axis=1)
+    return volume6 / np.max(np.einsum("tej,tej->te", edges, edges), axis=1) ** 1.5
 
 
 def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
