@@ -4,14 +4,19 @@
     python benchmarks/cold_start.py --venv /tmp/cold1     # reuse (or create) this venv
     python benchmarks/cold_start.py --no-warmup           # the same with VASCFEM_WARMUP=0
     python benchmarks/cold_start.py --checkout ../main    # another source tree (e.g. before a change)
+    python benchmarks/cold_start.py --here                # this interpreter, an empty NUMBA_CACHE_DIR
     python benchmarks/cold_start.py --record              # rewrite vascfem/kernel_signatures.py
 
 The package is installed with `pip install CHECKOUT` (not editable, so the kernels' numba cache
 lands in the venv's site-packages as a user's does); the venv's numba cache is emptied first, so the
-first demo compiles every kernel. Prints per stage the first and the second (warm) demo's seconds,
-and per run the wall seconds, the CPU seconds of the whole process tree (warm-up children included)
-and the load average before and after (compilation is CPU-bound: on a loaded machine the wall time
-grows, the CPU time much less).
+first demo compiles every kernel (`--here`: no install, the interpreter running this script, a new
+empty NUMBA_CACHE_DIR; quicker, for development). Prints per stage the first and the second (warm)
+demo's seconds, and per run the wall seconds, the CPU seconds of the whole process tree (warm-up
+child included) and the load average before and after (compilation is CPU-bound: on a loaded
+machine the wall time grows, the CPU time much less). From the warm-up's trace (VASCFEM_JIT_TRACE,
+vascfem.warmup), per run: whether a child started and why, when it started and finished (seconds
+after the demo was launched), its CPU s, the main process's CPU s and its seconds waiting for the
+child, and which kernels the main process compiled itself (the rest it loaded from the cache).
 """
 
 from __future__ import annotations
@@ -56,18 +61,32 @@ def clear_numba_cache(site: Path) -> int:
     return len(files)
 
 
-def run_demo(bin_dir: Path, out: Path, env: dict) -> dict:
-    """Return the stage seconds, wall and CPU seconds (process tree) and loads of one `vascfem demo`."""
+def run_demo(command: list, out: Path, env: dict) -> dict:
+    """Return the stage seconds, wall and CPU seconds (process tree), loads and warm-up of one `vascfem demo`."""
+    trace = out.with_suffix(".trace.json")
     load0 = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    done = subprocess.run([bin_dir / "vascfem", "demo", "--json", "-o", str(out)], capture_output=True, text=True,
-                          env=env, check=True)
+    launched, start = time.time(), time.perf_counter()
+    done = subprocess.run([*command, "demo", "--json", "-o", str(out)], capture_output=True, text=True,
+                          env={**env, "VASCFEM_JIT_TRACE": str(trace)}, check=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     stages = {s["name"]: s["seconds"] for s in json.loads(done.stdout)["stages"]}
-    return {"stages": stages, "wall": wall, "cpu": cpu, "load": (load0, os.getloadavg()[0])}
+    return {"stages": stages, "wall": wall, "cpu": cpu, "load": (load0, os.getloadavg()[0]),
+            "warmup": warmup_summary(json.loads(trace.read_text()), launched) if trace.exists() else None}
+
+
+def warmup_summary(trace: dict, launched: float) -> dict:
+    """Return the warm-up's numbers from a vascfem.warmup trace, times in seconds after `launched`."""
+    def after(t):
+        return None if t is None else round(t - launched, 2)
+
+    return {"reason": trace["reason"], "child_start": after(trace["child_start"]), "child_end": after(trace["child_end"]),
+            "child_cpu": trace["child_cpu"], "child_compiled": sorted(trace["child_done"]),
+            "main_cpu": round(trace["main_cpu"], 2), "main_wait": round(sum(trace["waits"].values()), 2),
+            "waits": {k: round(v, 2) for k, v in trace["waits"].items()},
+            "main_compiled": {name: round(s, 2) for name, s, how in trace["main_entries"] if how == "compiled"}}
 
 
 def record() -> None:
@@ -88,6 +107,7 @@ def main(argv=None) -> int:
     p.add_argument("--venv", type=Path, help="venv folder (default: a new temporary one)")
     p.add_argument("--checkout", type=Path, default=ROOT, help="source tree to install (default: this one)")
     p.add_argument("--no-warmup", action="store_true", help="run with VASCFEM_WARMUP=0")
+    p.add_argument("--here", action="store_true", help="no install: this interpreter, an empty NUMBA_CACHE_DIR")
     p.add_argument("--record", action="store_true", help="rewrite vascfem/kernel_signatures.py and stop")
     args = p.parse_args(argv)
     if args.record:
@@ -95,20 +115,22 @@ def main(argv=None) -> int:
         return 0
     folder = Path(tempfile.mkdtemp(prefix="vascfem-cold-"))
     try:
-        bin_dir = make_venv(args.venv or folder / "venv", args.checkout)
         env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV", "PYTHONPATH")}
-        env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
         if args.no_warmup:
             env["VASCFEM_WARMUP"] = "0"
-        site = installed(bin_dir)
-        cleared = clear_numba_cache(site)
-        has_jit = (site / "jit.py").exists()
-        runs = [run_demo(bin_dir, folder / f"demo{k}", env) for k in (1, 2)]
+        if args.here:
+            env["NUMBA_CACHE_DIR"] = str(folder / "numba-cache")
+            command, where = [sys.executable, "-m", "vascfem.app.cli"], f"{sys.executable}, empty NUMBA_CACHE_DIR"
+        else:
+            bin_dir = make_venv(args.venv or folder / "venv", args.checkout)
+            env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+            site = installed(bin_dir)
+            command, where = [bin_dir / "vascfem"], f"{site}: cache files removed: {clear_numba_cache(site)}"
+        runs = [run_demo(command, folder / f"demo{k}", env) for k in (1, 2)]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     first, warm = runs
-    print(f"{site}: cache files removed before the first run: {cleared}; "
-          f"warm-up {'off' if args.no_warmup or not has_jit else 'on'}")
+    print(f"{where}; warm-up {'off' if args.no_warmup else 'on'}; {os.cpu_count()} cores")
     print(f"{'stage':<12}{'first s':>9}{'warm s':>9}{'extra s':>9}")
     for name, seconds in first["stages"].items():
         w = warm["stages"].get(name, 0.0)
@@ -116,6 +138,15 @@ def main(argv=None) -> int:
     for label, r in (("first", first), ("warm", warm)):
         print(f"{label:<6} wall {r['wall']:6.1f} s  CPU {r['cpu']:6.1f} s  load {r['load'][0]:.2f} -> {r['load'][1]:.2f}")
     print(f"extra  wall {first['wall'] - warm['wall']:6.1f} s  CPU {first['cpu'] - warm['cpu']:6.1f} s")
+    for label, r in (("first", first), ("warm", warm)):
+        w = r["warmup"]
+        if w is None:  # a tree before vascfem.warmup
+            continue
+        child = (f"child {w['child_start']} -> {w['child_end']} s, CPU {w['child_cpu']} s, "
+                 f"{len(w['child_compiled'])} kernels" if w["child_start"] is not None else "no child")
+        compiled = ", ".join(f"{name.rpartition('.')[2]} {s}" for name, s in w["main_compiled"].items()) or "none"
+        print(f"{label:<6} warm-up: {w['reason']}; {child}; main CPU {w['main_cpu']} s, waited {w['main_wait']} s; "
+              f"main compiled: {compiled}")
     print(json.dumps({"first": first, "warm": warm}))
     return 0
 

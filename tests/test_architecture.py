@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS = [
     ("vascfem.errors", "vascfem.options", "vascfem.model", "vascfem.elements", "vascfem.node_order",
-     "vascfem.names", "vascfem.atomic", "vascfem.gmsh_session", "vascfem.guards", "vascfem.jit",
+     "vascfem.names", "vascfem.atomic", "vascfem.gmsh_session", "vascfem.guards", "vascfem.jit", "vascfem.warmup",
      "vascfem.kernel_signatures"),
     ("vascfem.geometry",),
     ("vascfem.surface",),

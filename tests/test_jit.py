@@ -1,5 +1,6 @@
 """The kernels' compilation: one specialisation per argument types, the record the warm-up compiles
-from, and the warm-up child filling the cache that another process then loads."""
+from, and the warm-up: when it starts a child, and that each kernel is then compiled by one process
+and loaded from the cache by the other."""
 
 import inspect
 import json
@@ -7,7 +8,9 @@ import os
 import subprocess
 import sys
 
-from vascfem import jit
+import pytest
+
+from vascfem import jit, warmup
 from vascfem.kernel_signatures import SIGNATURES
 
 
@@ -47,36 +50,72 @@ def test_the_record_names_existing_kernels_with_their_arity():
         assert seconds >= 0
 
 
-def test_split_keeps_modules_together_and_balances_the_seconds():
-    jobs = [("a.k0", (), 4.0), ("b.k1", (), 1.0), ("a.k2", (), 1.0), ("c.k3", (), 2.0), ("b.k4", (), 1.5)]
-    runs = jit.split(jobs, 2)
-    assert [[n for n, _, _ in r] for r in runs] == [["a.k0", "a.k2"], ["b.k1", "c.k3", "b.k4"]]
-    assert jit.split(jobs, 1) == [jobs]
-    assert jit.split(jobs[:1], 2) == [jobs[:1]]
+TINY = ("vascfem.remesh.kernels.turned_triangles", "vascfem.geometry.projection.closest_on_segments")
+"""Two small recorded kernels (about 1 CPU s together), from different modules."""
 
 
-def test_a_warm_up_child_fills_the_cache_that_a_second_process_loads(tmp_path):
-    name = "vascfem.remesh.kernels.turned_triangles"
-    check = f"""
+def _tiny_record(folder) -> None:
+    """Write a record module `tiny_record` with the TINY kernels into `folder`."""
+    recorded = {name: (expr, seconds) for name, expr, seconds in SIGNATURES}
+    (folder / "tiny_record.py").write_text(f"SIGNATURES = {tuple((n, *recorded[n]) for n in TINY)!r}\n")
+
+
+WARM_UP = """
+import json, sys, time
+from vascfem import warmup
+warmup.RECORD = "tiny_record"
+from tiny_record import SIGNATURES
+started = warmup.start("demo")
+if started:  # let the child claim the last kernel first, as it does while this process imports the stages
+    deadline = time.time() + 120
+    while not (warmup.STATE["claims"] / SIGNATURES[-1][0]).exists() and time.time() < deadline:
+        time.sleep(0.02)
 from vascfem import jit
-print(sorted(n for n, _, _ in jit.cold_kernels()).count({name!r}))
+for name, expr, _ in SIGNATURES:
+    jit._kernel(name).compile(jit._parse(expr))
+warmup._finish()
+print(json.dumps({"started": started, "reason": warmup.STATE["reason"], "child_done": sorted(warmup.STATE["done"]),
+                  "entries": {name: loaded for name, _, _, loaded in jit.ENTRIES},
+                  "misses": {n: sum(jit.KERNELS[n].stats.cache_misses.values()) for n, _, _ in SIGNATURES}}))
 """
-    assert _python(check, tmp_path).split() == ["1"]
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    done = subprocess.run([sys.executable, "-m", "vascfem.jit", "warm", name], env=env, capture_output=True,
-                          text=True, check=True)
-    assert done.stdout.split() == [name]
-    assert _python(check, tmp_path).split() == ["0"]
-    load = f"""
-from vascfem import jit
-from vascfem.kernel_signatures import SIGNATURES
-d = jit._kernel({name!r})
-d.compile(jit._parse(dict((n, e) for n, e, _ in SIGNATURES)[{name!r}]))
-print(sum(d.stats.cache_hits.values()), sum(d.stats.cache_misses.values()))
-"""
-    assert _python(load, tmp_path).split() == ["1", "0"]
 
 
-def test_no_warm_up_when_switched_off(monkeypatch):
-    monkeypatch.setenv("VASCFEM_WARMUP", "0")
-    assert jit.warm_up() == 0
+def _warm_up_run(tmp_path, switch: str | None = None) -> dict:
+    """Return what WARM_UP reports, run by a fresh interpreter with the tiny record, its own numba
+    cache and VASCFEM_WARMUP=switch (unset for None)."""
+    env = {k: v for k, v in os.environ.items() if k != "VASCFEM_WARMUP"}
+    env.update(NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONPATH=os.pathsep.join([str(tmp_path), env.get("PYTHONPATH", "")]))
+    if switch is not None:
+        env["VASCFEM_WARMUP"] = switch
+    done = subprocess.run([sys.executable, "-c", WARM_UP], env=env, capture_output=True, text=True, check=True,
+                          cwd=tmp_path)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+@pytest.mark.skipif(warmup.usable_cores() < 2, reason="the warm-up starts a child on two cores or more")
+def test_a_cold_cache_starts_a_child_whose_kernels_the_main_process_loads_then_a_warm_one_none(tmp_path):
+    _tiny_record(tmp_path)
+    cold = _warm_up_run(tmp_path)
+    assert cold["started"] and cold["reason"].startswith("cache cold"), cold
+    assert TINY[-1] in cold["child_done"], cold  # the child starts from the last kernel
+    for name in TINY:  # each kernel compiled once, by one process: what the child did, this one loaded
+        assert cold["entries"][name] == (name in cold["child_done"]), cold
+        assert cold["misses"][name] == (name not in cold["child_done"]), cold
+    warm = _warm_up_run(tmp_path)
+    assert not warm["started"] and warm["reason"] == "cache warm", warm
+    assert all(warm["entries"].values()) and not any(warm["misses"].values()), warm
+
+
+def test_no_child_when_switched_off_on_one_core_or_for_a_command_without_remeshing(tmp_path, monkeypatch):
+    _tiny_record(tmp_path)
+    off = _warm_up_run(tmp_path, "0")
+    assert not off["started"] and off["reason"] == "VASCFEM_WARMUP=0" and off["child_done"] == [], off
+    monkeypatch.delenv("VASCFEM_WARMUP", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
+    monkeypatch.setattr(warmup, "RECORD", "vascfem.kernel_signatures")
+    assert warmup.looks_cold()
+    for command, cores, reason in (("demo", 1, "one core"), ("verify", 2, "command 'verify' does not remesh")):
+        monkeypatch.setattr(warmup, "STATE", {**warmup.STATE, "child": None, "reason": "not asked"})
+        monkeypatch.setattr(warmup, "usable_cores", lambda: cores)
+        assert not warmup.start(command)
+        assert warmup.STATE["reason"] == reason and warmup.STATE["child"] is None

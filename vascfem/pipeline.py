@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from vascfem.centerlines import io as centerline_io
-from vascfem import guards, jit
+from vascfem import guards, warmup
 from vascfem.errors import BadInputError
 from vascfem.highorder import quadratic
 from vascfem.model import MeshModel
@@ -348,7 +348,7 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
     elif overrides:
         options = MeshOptions.from_dict({**options.as_dict(), **overrides})
     notify = progress or (lambda name: None)
-    jit.warm_up()
+    warmup.start()
     with guards.time_limit(options.timeout):
         notify("load")
         model = load_surface(path, options)

@@ -16,11 +16,12 @@ import os
 import sys
 import traceback
 
-from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
+from vascfem import warmup
 from vascfem.errors import MeshingError, VascfemError
 
 
 def run_info(args):
+    from vascfem.app.flags import options_from_args
     from vascfem.app.info import describe_surface, format_description
 
     summary = describe_surface(args.surface, options=options_from_args(args))
@@ -28,6 +29,7 @@ def run_info(args):
 
 
 def run_centerlines(args):
+    from vascfem.app.flags import check_output_suffix, options_from_args
     from vascfem.centerlines.io import SUFFIXES, write_centerlines
     from vascfem.pipeline import run_pipeline
 
@@ -49,6 +51,7 @@ def run_centerlines(args):
 
 
 def run_remesh(args):
+    from vascfem.app.flags import check_output_suffix, options_from_args
     from vascfem.pipeline import run_pipeline
     from vascfem.surface.io import WRITE_SUFFIXES, write_surface
 
@@ -116,6 +119,8 @@ SURFACE_COMMANDS = {"info": "extensions", "centerlines": "centerlines", "remesh"
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vascfem.app.flags import add_surface_command
+
     parser = argparse.ArgumentParser(prog="vascfem", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (func, help_text) in COMMANDS.items():
@@ -151,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    warmup.start(next((a for a in argv if not a.startswith("-")), ""))  # before build_parser's imports
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -45,7 +45,7 @@ class TubeResult:
     closest: np.ndarray
 
 
-@kernel(inline="always")
+@kernel()
 def _segment_power(x, p0, r0, p1, r1):
     """Return (F, τ): the minimum over τ ∈ [0, 1] of |x − c(τ)|² − r(τ)² on one segment."""
     d0, d1, d2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
@@ -65,7 +65,7 @@ def _segment_power(x, p0, r0, p1, r1):
     return a0 * a0 + a1 * a1 + a2 * a2 - r * r, tau
 
 
-@kernel(inline="always")
+@kernel()
 def _ball_bound(x, centre, rho, rmax):
     """Return the lower bound max(0, |x − C| − ρ)² − R² of F over a ball of segments."""
     d = np.sqrt((x[0] - centre[0]) ** 2 + (x[1] - centre[1]) ** 2 + (x[2] - centre[2]) ** 2) - rho
