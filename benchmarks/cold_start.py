@@ -99,7 +99,7 @@ def record() -> None:
 
         demo(out)
         jit.write_record()
-    print(f"wrote {jit.RECORD}: {len(jit.ENTRIES)} kernels, {sum(s for _, _, s in jit.ENTRIES):.1f} CPU s")
+    print(f"wrote {jit.RECORD}: {len(jit.ENTRIES)} kernels, {sum(s for _, _, s, _ in jit.ENTRIES):.1f} CPU s")
 
 
 def main(argv=None) -> int:
