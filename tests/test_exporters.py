@@ -143,6 +143,92 @@ def test_gmsh_reads_our_msh(tmp_path, hybrid, tets, which, binary):
         assert names[(3, 2)] == "boundary_layer"
 
 
+def _gmsh_api_msh(path, mesh, binary):
+    """Write `mesh` as Gmsh's own writer does: the model built through the API (one discrete entity and
+    physical group per id, all nodes on volume 1, elements tagged cells first), then gmsh.write."""
+    regions, boundaries = exporters.gmsh.msh.cell_names(mesh), exporters.gmsh.msh.facet_names(mesh)
+    with gmsh_model("reference"):
+        for k in range(1, len(regions) + 1):
+            gmsh.model.addDiscreteEntity(3, k)
+        for k in range(1, len(boundaries) + 1):
+            gmsh.model.addDiscreteEntity(2, k)
+        gmsh.model.mesh.addNodes(3, 1, np.arange(1, len(mesh.points) + 1), mesh.points.ravel())
+        tag = 1
+        for dim, ids, blocks in ((3, regions, mesh.cells), (2, boundaries, mesh.facets)):
+            for b in blocks:
+                for entity, physical in enumerate(ids, 1):
+                    rows = b.data[b.tags == physical]
+                    if len(rows):
+                        gmsh.model.mesh.addElementsByType(entity, GMSH_TYPES[b.type], np.arange(tag, tag + len(rows)),
+                                                          (rows + 1).ravel())
+                        tag += len(rows)
+            for entity, (physical, name) in enumerate(ids.items(), 1):
+                gmsh.model.addPhysicalGroup(dim, [entity], physical, name)
+        for name, value in {"Mesh.MshFileVersion": 4.1, "Mesh.Binary": int(binary), "Mesh.SaveAll": 0}.items():
+            gmsh.option.setNumber(name, value)
+        gmsh.write(str(path))
+
+
+def _entity_boxes(data: bytes, binary: bool):
+    """Return (the file without its $Entities section, the (entities, 6) bounding boxes in it)."""
+    start = data.index(b"$Entities\n") + len(b"$Entities\n")
+    end = data.index(b"$EndEntities\n")
+    section, rest = data[start:end], data[:start] + data[end:]
+    if not binary:
+        lines = section.decode().splitlines()[1:]
+        return rest, np.array([[float(x) for x in line.split()[1:7]] for line in lines])
+    counts = np.frombuffer(section[:32], np.uint64)
+    record = 4 + 48 + 8 + 4 + 8  # tag, box, one physical tag, no bounding entity
+    assert counts[:2].sum() == 0 and len(section) == 32 + record * int(counts.sum()) + 1
+    boxes = [np.frombuffer(section[32 + k * record + 4: 32 + k * record + 52], np.float64) for k in range(int(counts.sum()))]
+    return rest, np.array(boxes)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize("which", ["hybrid", "tets", "hybrid_linear"])
+def test_msh_is_the_file_gmsh_writes(tmp_path, hybrid, tets, which, binary):
+    """Byte for byte Gmsh's own file of the same model, but for the last bits of the entities' bounding
+    boxes (Gmsh's differ from the nodes' exact min and max by a few ulp)."""
+    mesh = _meshes(hybrid, tets)[which]
+    exporters.write(tmp_path / "ours.msh", mesh, binary=binary)
+    _gmsh_api_msh(tmp_path / "gmsh.msh", mesh, binary)
+    ours, ours_boxes = _entity_boxes((tmp_path / "ours.msh").read_bytes(), binary)
+    theirs, their_boxes = _entity_boxes((tmp_path / "gmsh.msh").read_bytes(), binary)
+    assert ours == theirs
+    np.testing.assert_allclose(ours_boxes, their_boxes, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_gmsh_and_meshio_read_back_the_nodes_cells_and_groups_written(tmp_path, hybrid, binary):
+    import meshio
+
+    path = tmp_path / "out.msh"
+    exporters.write(path, hybrid, binary=binary)
+    by_type = {b.type: b for b in merge_by_type(hybrid.cells + hybrid.facets)}
+    rtol = 0 if binary else 1e-15  # ASCII: Gmsh's %.16g, one digit short of a round trip
+    with gmsh_model("check"):
+        gmsh.merge(str(path))
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        np.testing.assert_array_equal(tags, np.arange(1, len(hybrid.points) + 1))
+        np.testing.assert_allclose(coords.reshape(-1, 3), hybrid.points, rtol=rtol, atol=0)
+        for dim, physical in gmsh.model.getPhysicalGroups():
+            (entity,) = gmsh.model.getEntitiesForPhysicalGroup(dim, physical)
+            types, _, nodes = gmsh.model.mesh.getElements(dim, entity)
+            for t, n in zip(types, nodes):
+                block = by_type[exporters.gmsh.msh.MESHIO_TYPES[t]]
+                rows = block.data[block.tags == physical] + 1
+                np.testing.assert_array_equal(np.asarray(n).reshape(rows.shape), rows)
+    back = meshio.read(path)
+    np.testing.assert_allclose(back.points, hybrid.points, rtol=rtol, atol=0)
+    for cells, physical in zip(back.cells, back.cell_data["gmsh:physical"]):
+        block = by_type[cells.type]
+        rows = block.data[block.tags == physical[0]]
+        assert (physical == physical[0]).all() and len(cells.data) == len(rows)
+        np.testing.assert_array_equal(np.sort(cells.data, axis=1), np.sort(rows, axis=1))  # meshio reorders tet10
+    assert {n: int(t) for n, (t, _) in back.field_data.items()} == {
+        "wall": 1, "inlet": 2, "outlet_1": 3, "core": 1, "boundary_layer": 2}
+
+
 def test_msh_read_back_is_the_mesh_written(tmp_path, hybrid):
     path = tmp_path / "out.msh"
     exporters.write(path, hybrid)

@@ -1,4 +1,4 @@
-"""Gmsh MSH 4.1 (ASCII or binary) through the Gmsh API: write with physical groups and names, read back."""
+"""Gmsh MSH 4.1 (ASCII or binary): written from the arrays with physical groups and names, read back through the Gmsh API."""
 
 from exporters.gmsh.msh import read, write
 

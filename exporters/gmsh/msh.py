@@ -1,25 +1,34 @@
-"""Gmsh MSH 4.1 writer and reader, through Gmsh's own API (so Gmsh's file format is Gmsh's).
+"""Gmsh MSH 4.1 writer (numpy, the bytes Gmsh's own writer gives) and reader (through Gmsh's API).
 
 The internal node order is Gmsh's, so no permutation is applied. Each cell region id becomes one
 discrete volume entity and one physical volume (tag = id, name = core / boundary_layer / ...);
 each boundary id one discrete surface and one physical surface (wall, inlet, outlet_1, ...).
+
+The file is the one `gmsh.write` makes of that model (`Mesh.SaveAll = 0`): the test compares the
+bytes, ASCII and binary. Going through Gmsh's API instead copied every node and element into
+Gmsh's model first: 2.8 CPU s of 117 MB binary on cerebral_arteries (640 k cells), and at 15.6 M
+cells a second copy of the mesh (the process's 9.9 GB peak). Layout (Gmsh's order):
+- entities by dimension, then tag: surfaces 1..s, volumes 1..v; each with the bounding box of its
+  elements' nodes, its one physical tag and no bounding entities;
+- nodes: every node, tags 1..n in point order, on volume 1 (the other entities list no node);
+- elements: tags 1.. numbering the cells block by block and region by region, then the facets;
+  written entity by entity, in each entity by family (triangle, quad; tet, prism).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import BinaryIO, NamedTuple
 
-import gmsh
 import numpy as np
 
 from vascfem.atomic import atomic_output
-from vascfem.elements import QUADRATIC
+from vascfem.elements import LINEAR, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from vascfem.names import cell_names, facet_names
 from vascfem.volume.blocks import vertices_first
-from vascfem.gmsh_session import gmsh_model, gmsh_options
 
 GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
               "triangle6": 9, "quad9": 10, "tetra10": 11, "wedge18": 13}
@@ -27,39 +36,148 @@ GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
 
 MESHIO_TYPES = {v: k for k, v in GMSH_TYPES.items()}
 
+CHUNK = 1 << 18
+"""Rows per write of a node or element table: a bounded copy (binary: 8 bytes per number)."""
+
+
+class Entity(NamedTuple):
+    """One discrete entity of the file: dimension, entity tag, its physical group (tag, name), its element blocks."""
+
+    dim: int
+    tag: int
+    physical: int
+    name: str
+    blocks: list[tuple[int, np.ndarray, np.ndarray]]
+    """(Gmsh element type, element tags (m,), 0-based nodes (m, k)) per block, in Gmsh's family order."""
+
 
 def write(path, mesh: VolumeMesh, *, binary: bool = False) -> None:
     """Write `mesh` as Gmsh MSH 4.1 (ASCII, or binary if `binary`), physical groups named."""
-    blocks = mesh.cells + mesh.facets
-    if any((b.tags <= 0).any() for b in blocks):
+    if any((b.tags <= 0).any() for b in mesh.cells + mesh.facets):
         raise BadInputError(f"cannot write {path}: Gmsh physical groups need ids > 0; "
                             "give every cell a region id and every facet a boundary id >= 1")
-    options = {"Mesh.MshFileVersion": 4.1, "Mesh.Binary": int(binary), "Mesh.SaveAll": 0}
-    with atomic_output(path) as tmp, gmsh_model("vascfem_export"), gmsh_options(**options):
-        regions, boundaries = cell_names(mesh), facet_names(mesh)
-        volume_of = {rid: k for k, rid in enumerate(regions, 1)}
-        surface_of = {fid: k for k, fid in enumerate(boundaries, 1)}
-        for k in volume_of.values():
-            gmsh.model.addDiscreteEntity(3, k)
-        for k in surface_of.values():
-            gmsh.model.addDiscreteEntity(2, k)
-        gmsh.model.mesh.addNodes(3, 1, np.arange(1, len(mesh.points) + 1), mesh.points.ravel())
-        next_tag = 1
-        for dim, entity_of, group in ((3, volume_of, mesh.cells), (2, surface_of, mesh.facets)):
-            for b in group:
-                for tag, entity in entity_of.items():
-                    sel = b.tags == tag
-                    n = int(sel.sum())
-                    if n:
-                        gmsh.model.mesh.addElementsByType(entity, GMSH_TYPES[b.type],
-                                                          np.arange(next_tag, next_tag + n),
-                                                          (b.data[sel] + 1).ravel())
-                        next_tag += n
-        for tag, name in regions.items():
-            gmsh.model.addPhysicalGroup(3, [volume_of[tag]], tag, name)
-        for tag, name in boundaries.items():
-            gmsh.model.addPhysicalGroup(2, [surface_of[tag]], tag, name)
-        gmsh.write(str(tmp))
+    entities = msh_entities(mesh)
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        out = _Binary(f) if binary else _Ascii(f)
+        f.write(b"$MeshFormat\n4.1 %d 8\n" % binary)
+        if binary:
+            f.write(np.int32(1).tobytes() + b"\n")
+        f.write(b"$EndMeshFormat\n$PhysicalNames\n%d\n" % len(entities))
+        f.write(b"".join(b'%d %d "%s"\n' % (e.dim, e.physical, e.name.encode()) for e in entities))
+        f.write(b"$EndPhysicalNames\n$Entities\n")
+        out.numbers("QQQQ", [0, 0, sum(e.dim == 2 for e in entities), sum(e.dim == 3 for e in entities)])
+        for e in entities:
+            used = np.zeros(len(mesh.points), bool)
+            for _, _, nodes in e.blocks:
+                used[nodes] = True
+            box = mesh.points[used]
+            out.entity(e.tag, np.concatenate([box.min(axis=0), box.max(axis=0)]), e.physical)
+        out.end(b"$EndEntities\n$Nodes\n")
+        n, first_volume = len(mesh.points), next(e for e in entities if e.dim == 3)
+        out.numbers("QQQQ", [len(entities), n, 1, n])
+        for e in entities:
+            out.numbers("iiiQ", [e.dim, e.tag, 0, n if e is first_volume else 0])
+            if e is first_volume:
+                out.node_tags(n)
+                out.coordinates(mesh.points)
+        out.end(b"$EndNodes\n$Elements\n")
+        n_elements = sum(len(tags) for e in entities for _, tags, _ in e.blocks)
+        out.numbers("QQQQ", [sum(len(e.blocks) for e in entities), n_elements, 1, n_elements])
+        for e in entities:
+            for gmsh_type, tags, nodes in e.blocks:
+                out.numbers("iiiQ", [e.dim, e.tag, gmsh_type, len(tags)])
+                out.elements(tags, nodes)
+        out.end(b"$EndElements\n")
+
+
+def msh_entities(mesh: VolumeMesh) -> list[Entity]:
+    """Return the file's entities: one surface per boundary id, one volume per region id (ids
+    ascending, entity tags 1, 2, ...), their elements tagged 1.. cells first (as the layout above)."""
+    groups = [(3, cell_names(mesh), mesh.cells), (2, facet_names(mesh), mesh.facets)]
+    entities, next_tag = {}, 1
+    for dim, names, blocks in groups:
+        for k, (physical, name) in enumerate(names.items(), 1):
+            entities[dim, physical] = Entity(dim, k, physical, name, [])
+        for b in blocks:
+            for physical in names:
+                sel = np.flatnonzero(b.tags == physical)
+                if len(sel):
+                    entities[dim, physical].blocks.append((GMSH_TYPES[b.type], np.arange(next_tag, next_tag + len(sel)),
+                                                           b.data[sel]))
+                    next_tag += len(sel)
+    family = {t: GMSH_TYPES[LINEAR.get(name, name)] for name, t in GMSH_TYPES.items()}
+    for e in entities.values():
+        e.blocks.sort(key=lambda block: family[block[0]])  # stable: blocks of one family keep their order
+    return sorted(entities.values(), key=lambda e: (e.dim, e.tag))
+
+
+class _Binary:
+    """MSH 4.1 binary: little-endian int (i) and size_t (Q) headers, node and element tables as raw numbers."""
+
+    def __init__(self, f: BinaryIO):
+        self.f = f
+
+    def numbers(self, kinds: str, values) -> None:
+        self.f.write(b"".join(np.array(v, "<i4" if k == "i" else "<u8").tobytes() for k, v in zip(kinds, values)))
+
+    def entity(self, tag: int, box: np.ndarray, physical: int) -> None:
+        self.f.write(np.int32(tag).tobytes() + box.astype("<f8").tobytes() + np.uint64(1).tobytes()
+                     + np.int32(physical).tobytes() + np.uint64(0).tobytes())
+
+    def end(self, marker: bytes) -> None:
+        self.f.write(b"\n" + marker)
+
+    def node_tags(self, n: int) -> None:
+        for s in range(0, n, CHUNK):
+            self.f.write(np.arange(s + 1, min(n, s + CHUNK) + 1, dtype="<u8").tobytes())
+
+    def coordinates(self, points: np.ndarray) -> None:
+        for s in range(0, len(points), CHUNK):
+            self.f.write(np.ascontiguousarray(points[s:s + CHUNK], "<f8").tobytes())
+
+    def elements(self, tags: np.ndarray, nodes: np.ndarray) -> None:
+        for s in range(0, len(tags), CHUNK):
+            self.f.write(_element_rows(tags[s:s + CHUNK], nodes[s:s + CHUNK], "<u8").tobytes())
+
+
+class _Ascii:
+    """MSH 4.1 ASCII as Gmsh prints it: %.16g reals, one node tag per line, a space after each number of
+    an entity or element line."""
+
+    def __init__(self, f: BinaryIO):
+        self.f = f
+
+    def numbers(self, kinds: str, values) -> None:
+        self.f.write(b" ".join(b"%d" % v for v in values) + b"\n")
+
+    def entity(self, tag: int, box: np.ndarray, physical: int) -> None:
+        self.f.write(b"%d " % tag + b"".join(b"%.16g " % x for x in box.tolist()) + b"1 %d 0 \n" % physical)
+
+    def end(self, marker: bytes) -> None:
+        self.f.write(marker)
+
+    def node_tags(self, n: int) -> None:
+        for s in range(0, n, CHUNK):
+            self.f.write(b"\n".join(b"%d" % t for t in range(s + 1, min(n, s + CHUNK) + 1)) + b"\n")
+
+    def coordinates(self, points: np.ndarray) -> None:
+        for s in range(0, len(points), CHUNK):
+            block = points[s:s + CHUNK]
+            self.f.write((b"%.16g %.16g %.16g\n" * len(block)) % tuple(block.ravel().tolist()))
+
+    def elements(self, tags: np.ndarray, nodes: np.ndarray) -> None:
+        line = b"%d " * (nodes.shape[1] + 1) + b"\n"
+        for s in range(0, len(tags), CHUNK):
+            rows = _element_rows(tags[s:s + CHUNK], nodes[s:s + CHUNK])
+            self.f.write((line * len(rows)) % tuple(rows.ravel().tolist()))
+
+
+def _element_rows(tags: np.ndarray, nodes: np.ndarray, dtype=np.int64) -> np.ndarray:
+    """Return the (m, 1 + k) table of element tag then 1-based node tags."""
+    rows = np.empty((len(tags), nodes.shape[1] + 1), dtype)
+    rows[:, 0], rows[:, 1:] = tags, nodes
+    rows[:, 1:] += 1
+    return rows
 
 
 def read(path) -> VolumeMesh:
@@ -69,7 +187,9 @@ def read(path) -> VolumeMesh:
     has none); names come from the physical names."""
     if not Path(path).is_file():
         raise BadInputError(f"cannot read {path}: no such file")
-    with gmsh_model("vascfem_import"):
+    from vascfem.gmsh_session import gmsh_model
+
+    with gmsh_model("vascfem_import") as gmsh:
         try:
             gmsh.merge(str(path))
         except Exception as exc:
