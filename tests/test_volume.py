@@ -258,3 +258,37 @@ def test_closed_surface_without_caps_gets_a_layer_and_no_quads():
     mesh, _ = build_volume(sphere, boundary_layer=2)
     assert_valid_mesh(mesh, sphere, 2)
     assert [b.type for b in mesh.facets] == ["triangle"]
+
+
+@pytest.mark.parametrize("boundary_layer", [0, 2])
+def test_a_core_that_loses_a_tet_fails_the_mesh_check_and_is_named(monkeypatch, boundary_layer):
+    """build_volume leaves the core's surface test to the whole-mesh check, which must catch the loss
+    and then name the core mesher."""
+    from vascfem.volume import hxt
+
+    def lossy(*args, **kwargs):
+        nodes, tets = run_hxt(*args, **kwargs)
+        return nodes, tets[1:]
+
+    monkeypatch.setattr(hxt, "run_hxt", lossy)
+    with pytest.raises(MeshingError, match="HXT did not keep the surface"):
+        build_volume(cylinder(radius=1.0, length=2.0, size=0.4), boundary_layer=boundary_layer)
+
+
+def test_boundary_faces_are_the_faces_of_one_cell_in_table_order():
+    """Two tets sharing face (1, 2, 3) and a wedge on tet 0's face (0, 1, 2): the boundary faces are the
+    faces met once, listed face by face of the table over the cells (a plain loop gives the reference)."""
+    from vascfem.volume.measures import face_node_table
+
+    cells = [CellBlock("tetra", np.array([[0, 1, 2, 3], [4, 1, 3, 2]]), np.ones(2, dtype=np.int32)),
+             CellBlock("wedge", np.array([[0, 1, 2, 5, 6, 7]]), np.full(1, 2, dtype=np.int32))]
+    listed = [(t, tuple(b.data[i, local])) for b in cells for t, local in face_node_table(b.type) for i in range(len(b.data))]
+    seen = [tuple(sorted(f)) for _, f in listed]
+    faces, over = boundary_faces(cells)
+    assert over == 0 and set(faces) == {"triangle", "quad"}
+    for face_type in faces:
+        expected = [f for (t, f), key in zip(listed, seen) if t == face_type and seen.count(key) == 1]
+        np.testing.assert_array_equal(faces[face_type], expected)
+    assert len(faces["triangle"]) == 2 * 4 - 2 - 1 + 1 and len(faces["quad"]) == 3
+    _, over = boundary_faces(cells + [cells[0]])
+    assert over == 4 + 3  # the rows of face (1, 2, 3), now in four tets, and of (0, 1, 2), in two tets and the wedge

@@ -3,6 +3,14 @@
 `build_volume` grows the layer (`vascfem.volume.boundary_layer`), fills the inner surface with the
 core mesher (`vascfem.volume.core`: TetGen or HXT), assembles the tagged cells and facets and checks the result:
 every cell positive, the mesh conforming, its boundary exactly the facets, its volume the enclosed one.
+
+That check also proves that the core kept the inner surface, so the core's own test of it (all its
+faces hashed once more: 2.7 of 17 CPU s of checks at R_el 0.15) runs only when the check fails, to
+name the core mesher as the cause. Why it is implied: cells that are all positive, share no face
+three ways, have the facets as their boundary and the enclosed volume as theirs tile the domain
+once; the wedges (built here) fill the layer, whose inner side is the inner surface, so the
+tets fill the rest and their boundary faces are the inner surface. Without a layer the inner
+surface is the surface and the two checks are the same.
 """
 
 
@@ -69,7 +77,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
-    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False)
+    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]
@@ -91,7 +99,11 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
-    report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
+    try:
+        report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
+    except MeshingError:
+        core.check_kept_surface(core_mesher, tets, inner.triangles)
+        raise
     report.update(layer_seconds=round(t1 - t0, 3), core_seconds=round(t2 - t1, 3),
                   volume_seconds=round(time.perf_counter() - t0, 3))
     return mesh, report

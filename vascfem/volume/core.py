@@ -43,14 +43,16 @@ NAMES = {"tetgen": "TetGen", "hxt": "HXT"}
 
 def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_factor"].default,
                    core_mesher: str = PARAMS["core_mesher"].default, timeout: float = CORE_TIMEOUT,
-                   check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   check: bool = True, check_faces: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
     surface points in increasing id order, tets positive; the boundary faces are exactly the input triangles.
 
     Each surface point gets the size volume_factor × the mean length of its surface edges. Raises
     BadInputError when the surface self-intersects (tested unless `check` is False because the
     caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
-    or changes the surface.
+    moves the surface points, or does not keep the triangles (`check_kept_surface`; not tested here
+    when `check_faces` is False because the caller checks a mesh that holds these tets, as
+    `vascfem.volume.build` does).
     """
     PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
     if check:
@@ -58,24 +60,32 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     used, local = np.unique(surface.triangles, return_inverse=True)
     tri = local.reshape(-1, 3).astype(np.int32)
     pts = np.ascontiguousarray(surface.points[used])
-    name, sizes = NAMES[core_mesher], volume_factor * mean_edge_lengths(pts, tri)
+    name, sizes, faces = NAMES[core_mesher], volume_factor * mean_edge_lengths(pts, tri), None
     if core_mesher == "tetgen":
         nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes)
     else:
         nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout)
-        faces = boundary_faces([CellBlock("tetra", tets, np.zeros(len(tets), dtype=np.int32))])[0]["triangle"]
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
-    if not np.array_equal(face_keys(faces), face_keys(tri)):
-        raise MeshingError(f"{name} did not keep the surface: {len(faces)} boundary faces for {len(tri)} "
-                           "input triangles; check the surface for self-intersections and slivers")
+    if check_faces:
+        check_kept_surface(core_mesher, tets, tri, faces)
     vol = tet_volumes(nodes, tets)
     if (vol < 0).all():
         tets, vol = tets[:, [0, 2, 1, 3]], -vol
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets.astype(np.int64)
+
+
+def check_kept_surface(core_mesher: str, tets: np.ndarray, triangles: np.ndarray, faces: np.ndarray | None = None) -> None:
+    """Raise MeshingError naming the core mesher unless the boundary faces of `tets` (`faces`, or read
+    off the tets when None) are exactly `triangles`."""
+    if faces is None:
+        faces = boundary_faces([CellBlock("tetra", tets, np.zeros(len(tets), dtype=np.int32))])[0]["triangle"]
+    if not np.array_equal(face_keys(faces), face_keys(triangles)):
+        raise MeshingError(f"{NAMES[core_mesher]} did not keep the surface: {len(faces)} boundary faces for "
+                           f"{len(triangles)} input triangles; check the surface for self-intersections and slivers")
 
 
 def mean_edge_lengths(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

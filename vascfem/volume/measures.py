@@ -11,6 +11,7 @@ import numpy as np
 
 from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
 from vascfem.geometry.topology import frobenius_aspect_ratio, row_ids
+from vascfem.jit import kernel
 from vascfem.model import CellBlock
 
 TET_FACES = np.array([(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)])
@@ -170,20 +171,46 @@ def face_node_table(cell_type: str) -> list[tuple[str, np.ndarray]]:
 
 def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
     """Return ({face type: the faces that belong to one cell only, outward, all their nodes in
-    `face_node_table` order}, the number of faces shared by more than two cells)."""
-    candidates: dict[str, list[np.ndarray]] = {}
+    `face_node_table` order}, the number of faces shared by more than two cells).
+
+    Faces are listed face by face of the table, each over every cell of a block; a face is
+    identified by its sorted corners (`sorted_face_corners`, `row_ids`), and only the boundary
+    faces' full node lists are gathered."""
+    candidates: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for block in cells:
         for face_type, local in face_node_table(block.type):
-            candidates.setdefault(face_type, []).append(block.data[:, local])
+            candidates.setdefault(face_type, []).append((block.data, local))
     out, over = {}, 0
-    for face_type, blocks in candidates.items():
-        faces = np.concatenate(blocks)
-        ids, _ = row_ids(np.sort(faces[:, : (3 if face_type.startswith("tri") else 4)], axis=1))
+    for face_type, faces in candidates.items():
+        n_corners = 3 if face_type.startswith("tri") else 4
+        keys = np.concatenate([sorted_face_corners(data, local[:n_corners]) for data, local in faces])
+        ids, _ = row_ids(keys)
+        del keys
         count = np.bincount(ids)[ids]
-        out[face_type] = faces[count == 1]
         over += int((count > 2).sum())
+        once = np.split(count == 1, np.cumsum([len(data) for data, _ in faces])[:-1])
+        out[face_type] = np.concatenate([data[sel][:, local] for (data, local), sel in zip(faces, once)])
     return out, over
 
+
+def sorted_face_corners(data: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Return the (n, k) ascending node ids of the face with local corners `corners` in each cell of `data`."""
+    return _sorted_columns(data, np.asarray(corners, dtype=np.int64))
+
+
+@kernel()
+def _sorted_columns(data, columns):
+    n, k = len(data), len(columns)
+    out = np.empty((n, k), np.int64)
+    for i in range(n):
+        for a in range(k):  # insertion sort of k <= 4 values
+            v = data[i, columns[a]]
+            b = a - 1
+            while b >= 0 and out[i, b] > v:
+                out[i, b + 1] = out[i, b]
+                b -= 1
+            out[i, b + 1] = v
+    return out
 
 
 def face_keys(faces: np.ndarray) -> np.ndarray:
