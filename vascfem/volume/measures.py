@@ -66,14 +66,30 @@ def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
 
     n_k, n_l are the outward normals of the two faces meeting at edge (i, j), the faces opposite
     the other two vertices k, l. The regular tet has arccos(1/3) ≈ 70.53° at every edge.
+    One compiled pass over the tets: numpy's version made ~550 B of temporaries per tet and took
+    3.4 of the 17 CPU s of the volume checks at R_el 0.15.
     """
     other = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
-    out = np.empty((len(tets), 6))
-    for s in range(0, len(tets), BLOCK):  # by blocks: the temporaries take ~550 B per tet
-        n = tet_face_normals(points, tets[s:s + BLOCK])
-        n /= np.linalg.norm(n, axis=2, keepdims=True)
-        cos = np.einsum("nej,nej->ne", n[:, other[:, 0]], n[:, other[:, 1]])
-        out[s:s + BLOCK] = np.degrees(np.pi - np.arccos(np.clip(cos, -1.0, 1.0)))
+    return _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
+                            TET_FACES, other)
+
+
+@kernel()
+def _dihedral_angles(points, tets, faces, other):
+    out = np.empty((len(tets), len(other)))
+    normal = np.empty((4, 3))
+    for t in range(len(tets)):
+        for f in range(4):
+            a, b, c = tets[t, faces[f, 0]], tets[t, faces[f, 1]], tets[t, faces[f, 2]]
+            u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
+            v0, v1, v2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
+            n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            normal[f, 0], normal[f, 1], normal[f, 2] = n0 / length, n1 / length, n2 / length
+        for e in range(len(other)):
+            k, m = other[e, 0], other[e, 1]
+            cos = normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1] + normal[k, 2] * normal[m, 2]
+            out[t, e] = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
     return out
 
 
