@@ -118,9 +118,23 @@ def wedge_shape(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
 
 
 def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Return the signed volumes det[x1 - x0, x2 - x0, x3 - x0] / 6 of the corner tets."""
-    p = points[tets[:, :4]]
-    return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6.0
+    """Return the signed volumes det[x1 - x0, x2 - x0, x3 - x0] / 6 of the corner tets.
+
+    Compiled, with numpy's order of operations ((a × b) · c summed left to right): the (n, 4, 3)
+    gather and its differences took 1.2 CPU s per call on the 3.7 M tets of R_el 0.15."""
+    return _tet_volumes(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]))
+
+
+@kernel()
+def _tet_volumes(points, tets):
+    out = np.empty(len(tets))
+    for t in range(len(tets)):
+        i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+        a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+        b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
+        c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
+        out[t] = ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
+    return out
 
 
 def wedge_volumes(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
