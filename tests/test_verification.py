@@ -222,9 +222,13 @@ def test_closest_point_on_a_curved_facet():
 def test_row_ids_match_numpy_unique():
     from vascfem.geometry.topology import row_ids
 
-    for columns in (1, 2, 4):
-        rows = np.random.default_rng(5).integers(0, 4, size=(500, columns))
-        _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-        ids, mine = row_ids(rows)
-        assert (ids == inverse.ravel()).all() and (mine == first).all()
+    # values up to 4 pack with the row index into one sort key; up to 2^20 on 4 columns they do
+    # not (80 bits), and the radix-sort kernel orders them
+    for high in (4, 2 ** 20):
+        for columns in (1, 2, 4):
+            rows = np.random.default_rng(5).integers(0, high, size=(500, columns))
+            rows[250:] = rows[:250]  # every row twice: the first of each group is the smaller index
+            _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+            ids, mine = row_ids(rows)
+            assert (ids == inverse.ravel()).all() and (mine == first).all()
     assert len(row_ids(np.zeros((0, 2), dtype=np.int64))[1]) == 0

@@ -225,8 +225,7 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    ends = np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks])
-    ends[:, 0], ends[:, 1] = np.minimum(ends[:, 0], ends[:, 1]), np.maximum(ends[:, 0], ends[:, 1])
+    ends = edge_ends(blocks)
     edge_of, first_end = row_ids(ends)
     edges = ends[first_end]
     quads = [b for b in blocks if b.type in FACES]
@@ -238,22 +237,43 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
 
     new_blocks, face_edges, e0, f0 = [], [], 0, 0
     for b in blocks:
-        n_e = len(b.data) * len(EDGES[b.type])
-        cols = [b.data, nv + edge_of[e0:e0 + n_e].reshape(len(b.data), -1)]
-        e0 += n_e
-        if b.type in FACES:
-            n_f = len(b.data) * len(FACES[b.type])
-            cols.append(nv + len(edges) + face_of[f0:f0 + n_f].reshape(len(b.data), -1))
-            face_edges.append(cols[1][:, face_edge_positions(b.type)].reshape(-1, 4))
-            f0 += n_f
-        new_blocks.append(CellBlock(QUADRATIC[b.type], np.hstack(cols), b.tags))
+        n, nc, ne = len(b.data), b.data.shape[1], len(EDGES[b.type])
+        nf = len(FACES[b.type]) if b.type in FACES else 0
+        data = np.empty((n, nc + ne + nf), dtype=np.result_type(b.data, edge_of))
+        data[:, :nc] = b.data
+        np.add(edge_of[e0:e0 + n * ne].reshape(n, ne), nv, out=data[:, nc:nc + ne])
+        e0 += n * ne
+        if nf:
+            np.add(face_of[f0:f0 + n * nf].reshape(n, nf), nv + len(edges), out=data[:, nc + ne:])
+            face_edges.append(data[:, nc + face_edge_positions(b.type)].reshape(-1, 4))
+            f0 += n * nf
+        new_blocks.append(CellBlock(QUADRATIC[b.type], data, b.tags))
     face_edge_nodes = np.concatenate(face_edges)[first] if face_edges else np.zeros((0, 4), dtype=np.int64)
     face_corners = corners[first]
     x = volume.points
-    points = np.vstack([x, corner_mean(x, edges), corner_mean(x, face_corners)])
+    points = np.empty((nv + len(edges) + len(faces), 3), dtype=x.dtype)
+    points[:nv] = x
+    points[nv:nv + len(edges)] = corner_mean(x, edges)
+    points[nv + len(edges):] = corner_mean(x, face_corners)
     n_cells = len(volume.cells)
     return QuadraticTopology(points, edges, faces, new_blocks[:n_cells], new_blocks[n_cells:],
                              face_corners, face_edge_nodes)
+
+
+def edge_ends(blocks: list[CellBlock]) -> np.ndarray:
+    """Return the (low, high) corner pairs of the edges of every cell, block after block, cell
+    after cell, edges in EDGES order (as b.data[:, EDGES].reshape(-1, 2) sorted along axis 1,
+    without its (n, edges, 2) gather: one strided min and max per edge of the reference cell)."""
+    ends = np.empty((sum(len(b.data) * len(EDGES[b.type]) for b in blocks), 2), dtype=np.int64)
+    start = 0
+    for b in blocks:
+        n, ne = len(b.data), len(EDGES[b.type])
+        out = ends[start:start + n * ne].reshape(n, ne, 2)
+        for k, (p, q) in enumerate(EDGES[b.type]):
+            np.minimum(b.data[:, p], b.data[:, q], out=out[:, k, 0])
+            np.maximum(b.data[:, p], b.data[:, q], out=out[:, k, 1])
+        start += n * ne
+    return ends
 
 
 def corner_sum(x: np.ndarray, corners: np.ndarray) -> np.ndarray:
