@@ -152,11 +152,12 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
     sources = [cell_sources(b, source, nv) for b in topo.cells]
     bounds = [cell_bounds(b, points, src, max_depth) for b, src in zip(topo.cells, sources)]
     rounds = 0
-    while any(to_repair(lower, upper, alpha, src).any() for (lower, upper), src in zip(bounds, sources)):
+    repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
+    while any(r.any() for r in repair):
         rounds += 1
         new_alpha = alpha.copy()
-        for b, src, (lower, upper) in zip(topo.cells, sources, bounds):
-            rows = np.flatnonzero(to_repair(lower, upper, alpha, src))
+        for b, src, flagged in zip(topo.cells, sources, repair):
+            rows = np.flatnonzero(flagged)
             current = np.append(alpha, 0.0)[src[rows]]  # source -1 (a straight edge) reads the appended 0
             stuck = current.max(axis=1, initial=0.0) == 0
             if stuck.any():
@@ -169,12 +170,13 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
             np.minimum.at(new_alpha, src[rows][has], (t[:, None] * current)[has])
         changed = np.append(new_alpha < alpha, False)
         alpha = new_alpha
-        points = curved_points(topo, straight, source, weight, displacement, alpha)
+        points = curved_points(topo, straight, source, weight, displacement, alpha, points, changed[:-1])
         for k, (b, src) in enumerate(zip(topo.cells, sources)):
             rows = np.flatnonzero(changed[src].any(axis=1))
             lower, upper = (a.copy() for a in bounds[k])
             lower[rows], upper[rows] = jacobian_bounds(points, b.data[rows], b.type, max_depth=max_depth)
             bounds[k] = (lower, upper)
+        repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
     return points, alpha, bounds, rounds
 
 
@@ -195,8 +197,10 @@ def cell_bounds(block: CellBlock, points: np.ndarray, src: np.ndarray, max_depth
 def to_repair(lower: np.ndarray, upper: np.ndarray, alpha: np.ndarray, src: np.ndarray) -> np.ndarray:
     """Return per cell whether it must be relaxed: det J lower bound ≤ 0, or a certified scaled
     Jacobian lower / upper under SCALED_JACOBIAN_FLOOR while some of its nodes are curved (α > 0)."""
-    curved = np.append(alpha, 0.0)[src].max(axis=1, initial=0.0) > 0
-    return (lower <= 0) | (curved & (lower < SCALED_JACOBIAN_FLOOR * upper))
+    repair = lower <= 0
+    low = np.flatnonzero(~repair & (lower < SCALED_JACOBIAN_FLOOR * upper))
+    repair[low] = np.append(alpha, 0.0)[src[low]].max(axis=1, initial=0.0) > 0  # only they need α
+    return repair
 
 
 @dataclass
@@ -385,17 +389,26 @@ def chord_ratio(x: np.ndarray, edges: np.ndarray, source: np.ndarray, wall: np.n
 
 
 def curved_points(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
-                  displacement: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+                  displacement: np.ndarray, alpha: np.ndarray, previous: np.ndarray | None = None,
+                  changed: np.ndarray | None = None) -> np.ndarray:
     """Return the node positions: edge node i at straight + α_s · w_i · d_s (s its source), face
-    nodes at the Coons centre Σ x_edge / 2 - Σ x_corner / 4 of their curved edges."""
-    points = straight.copy()
+    nodes at the Coons centre Σ x_edge / 2 - Σ x_corner / 4 of their curved edges.
+
+    With `previous` (the positions for an earlier α) and `changed` (per source, whether its α
+    changed since), only the nodes of those sources and the faces around them are recomputed,
+    by the same operations: the result has the same bits as a full evaluation."""
     nv = len(straight) - len(topo.edges) - len(topo.faces)
-    has = np.flatnonzero(source >= 0)
+    if previous is None:
+        points, has = straight.copy(), np.flatnonzero(source >= 0)
+    else:
+        points, has = previous.copy(), np.flatnonzero(np.append(changed, False)[source])
     s = source[has]
-    points[nv + has] += (alpha[s] * weight[has])[:, None] * displacement[s]
+    points[nv + has] = straight[nv + has] + (alpha[s] * weight[has])[:, None] * displacement[s]
     if len(topo.faces):
-        points[nv + len(topo.edges):] = (corner_sum(points, topo.face_edge_nodes) / 2
-                                         - corner_sum(points, topo.face_corners) / 4)
+        faces = slice(None) if previous is None else np.flatnonzero(
+            np.isin(topo.face_edge_nodes - nv, has).any(axis=1))
+        points[nv + len(topo.edges):][faces] = (corner_sum(points, topo.face_edge_nodes[faces]) / 2
+                                                - corner_sum(points, topo.face_corners[faces]) / 4)
     return points
 
 
