@@ -82,21 +82,29 @@ def _det3_samples(jac):
     return out
 
 
-@lru_cache(maxsize=None)
-def lattice_gradients(cell_type: str) -> np.ndarray:
-    """Return (3 S, n): ∂N_a/∂ξ_j at the S points of det J's Bézier lattice, row j·S + s."""
-    family = FAMILY[cell_type]
-    grad = family.shape_grad(cell_type, family.sample_points(cell_type, family.ROOT_DOMAIN[None])[0])
+def stacked_gradients(grad: np.ndarray) -> np.ndarray:
+    """Return ∂N_a/∂ξ_j at S points, grad (S, n, 3), as the (3 S, n) matrix of row j·S + s."""
     return np.ascontiguousarray(grad.transpose(2, 0, 1).reshape(-1, grad.shape[1]))
 
 
-def det_jacobian(nodes: np.ndarray, cell_type: str) -> np.ndarray:
-    """Return det J (E, S) at the lattice points of det J's Bézier basis of elements whose node
-    coordinates are `nodes` (n, 3, E) (`node_major`); J_ij = Σ_a x_ai ∂N_a/∂ξ_j.
+@lru_cache(maxsize=None)
+def lattice_gradients(cell_type: str) -> np.ndarray:
+    """Return `stacked_gradients` at the points of det J's Bézier lattice."""
+    family = FAMILY[cell_type]
+    return stacked_gradients(family.shape_grad(cell_type, family.sample_points(cell_type, family.ROOT_DOMAIN[None])[0]))
+
+
+def det_jacobian(x: np.ndarray, cell_type: str, xi: np.ndarray) -> np.ndarray:
+    """Return det J (E, S) of elements with node coordinates x (E, n, 3) at reference points xi (S, 3)."""
+    return det_of_gradients(stacked_gradients(FAMILY[cell_type].shape_grad(cell_type, xi)), node_major(x))
+
+
+def det_of_gradients(rows: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """Return det J (E, S) from `stacked_gradients` rows (3 S, n) and node coordinates (n, 3, E)
+    (`node_major`); J_ij = Σ_a x_ai ∂N_a/∂ξ_j.
 
     One GEMM, (∂N/∂ξ_j at s) × (x_i of e), gives J_ij as (S, E) blocks contiguous in E: 2× faster
     than a stacked matmul into (E, S, 3, 3) on cerebral_arteries' wedge18 (4096 × 90 samples)."""
-    rows = lattice_gradients(cell_type)
     n, _, n_cells = nodes.shape
     jac = (rows @ nodes.reshape(n, 3 * n_cells)).reshape(3, len(rows) // 3, 3, n_cells)
     return _det3_samples(jac).T
@@ -105,7 +113,7 @@ def det_jacobian(nodes: np.ndarray, cell_type: str) -> np.ndarray:
 def bezier_coefficients(nodes: np.ndarray, cell_type: str):
     """Return (Bézier coefficients (E, K), values at the lattice (E, K)) of det J of elements
     with node coordinates `nodes` (n, 3, E)."""
-    values = det_jacobian(nodes, cell_type)
+    values = det_of_gradients(lattice_gradients(cell_type), nodes)
     return values @ FAMILY[cell_type].lagrange_to_bezier(cell_type).T, values
 
 
