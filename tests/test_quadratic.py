@@ -53,6 +53,20 @@ def cylinder_meshes():
     return linear, reference, quad, report
 
 
+def test_edge_numbering_by_packed_keys_matches_row_ids(cylinder_meshes):
+    from vascfem.highorder.quadratic import edge_ends, edge_numbering
+    from vascfem.geometry.topology import row_ids
+
+    linear = cylinder_meshes[0]
+    blocks, nv = linear.cells + linear.facets, len(linear.points)
+    ends = edge_ends(blocks)
+    assert np.array_equal(ends, np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1))
+    ids, first = row_ids(ends)
+    for vertices in (nv, 2 ** 31):  # keys of 2 × 31 bits and the index do not fit: the row_ids path
+        edge_of, edges = edge_numbering(blocks, vertices)
+        assert np.array_equal(edge_of, ids) and np.array_equal(edges, ends[first])
+
+
 def test_numbering_corners_first_then_edges_then_faces(cylinder_meshes):
     linear, reference, _, _ = cylinder_meshes
     straight, report = upgrade_to_quadratic(linear, reference, project=False)

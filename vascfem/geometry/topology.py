@@ -133,11 +133,10 @@ def row_ids(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (one id per row, the first row of each id) of a non-negative integer table: equal
     rows share an id, ids 0, 1, ... in lexicographic order of the rows (as np.unique(axis=0)).
 
-    When a row and its index fit in 63 bits together (key = the row's values as digits, then the
-    index), one SIMD sort of those keys orders the rows (numpy's quicksort of int64: 4.6 M edge ends
-    of cerebral_arteries' quadratic mesh in 0.16 s against 0.37 s). Otherwise (wider rows, larger
-    meshes) an LSD radix sort whose digits are the table's own values (one counting pass per
-    column, O(rows · columns + max value)): 10× faster than np.unique of packed keys.
+    When a row and its index fit in 63 bits together (`packed_keys`), one SIMD sort of those keys
+    orders the rows (`key_ids`). Otherwise (wider rows, larger meshes) an LSD radix sort whose
+    digits are the table's own values (one counting pass per column, O(rows · columns + max
+    value)): 10× faster than np.unique of packed keys.
     """
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     if not rows.size:
@@ -145,24 +144,46 @@ def row_ids(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if rows.min() < 0 or len(rows) >= 2 ** 31:
         raise ValueError("row_ids needs non-negative integers and fewer than 2^31 rows")
     n_values = int(rows.max()) + 1
-    value_bits, index_bits = max(1, (n_values - 1).bit_length()), max(1, (len(rows) - 1).bit_length())
-    if rows.shape[1] * value_bits + index_bits > 63:
+    bits = key_bits(n_values, len(rows), rows.shape[1])
+    if bits is None:
         return _row_ids(rows, n_values)
-    key = rows[:, 0].copy()
-    for column in rows.T[1:]:
+    ids, first, _ = key_ids(packed_keys(rows.T, np.arange(len(rows)), *bits), bits[1])
+    return ids, first
+
+
+def key_bits(n_values: int, n_rows: int, columns: int) -> tuple[int, int] | None:
+    """Return (bits per value, bits of the row index) of `packed_keys`, None when a key would take
+    more than 63 bits."""
+    value_bits, index_bits = max(1, (n_values - 1).bit_length()), max(1, (n_rows - 1).bit_length())
+    return None if columns * value_bits + index_bits > 63 else (value_bits, index_bits)
+
+
+def packed_keys(columns, index: np.ndarray, value_bits: int, index_bits: int) -> np.ndarray:
+    """Return the int64 keys (... ((c0 << v | c1) << v | c2) ...) << i | index of the value columns
+    (their order is the rows' lexicographic order, then the index's)."""
+    key = np.array(columns[0], dtype=np.int64)
+    for column in columns[1:]:
         key <<= value_bits
         key |= column
     key <<= index_bits
-    key |= np.arange(len(rows))
+    key |= index
+    return key
+
+
+def key_ids(key: np.ndarray, index_bits: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (id per key, the first index of each id, the row part of each id's key) of
+    `packed_keys` with the indices 0..n-1 (ids in the order of the rows), sorting `key` in place:
+    numpy's SIMD quicksort of int64 orders the 4.6 M edge ends of cerebral_arteries' quadratic mesh
+    in 0.1 s, 2× faster than the radix kernel."""
     key.sort()  # equal rows end up in index order: the first of each group is its smallest index
     index = key & ((1 << index_bits) - 1)
     key >>= index_bits
     new = np.empty(len(key), dtype=bool)
-    new[0] = True
+    new[:1] = True
     np.not_equal(key[1:], key[:-1], out=new[1:])
-    ids = np.empty(len(rows), dtype=np.int64)
+    ids = np.empty(len(key), dtype=np.int64)
     ids[index] = np.cumsum(new) - 1
-    return ids, index[new]
+    return ids, index[new], key[new]
 
 
 @kernel()

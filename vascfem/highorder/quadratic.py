@@ -42,7 +42,7 @@ from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.features import Patches
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
-from vascfem.geometry.topology import row_ids
+from vascfem.geometry.topology import key_bits, key_ids, packed_keys, row_ids
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 
@@ -229,9 +229,7 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    ends = edge_ends(blocks)
-    edge_of, first_end = row_ids(ends)
-    edges = ends[first_end]
+    edge_of, edges = edge_numbering(blocks, nv)
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
@@ -262,6 +260,31 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
     n_cells = len(volume.cells)
     return QuadraticTopology(points, edges, faces, new_blocks[:n_cells], new_blocks[n_cells:],
                              face_corners, face_edge_nodes)
+
+
+def edge_numbering(blocks: list[CellBlock], nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return (edge id of each edge of each cell, block after block, cell after cell, in EDGES order;
+    the (low, high) corners of each edge), ids in lexicographic order of the corner pairs (as
+    row_ids of `edge_ends`).
+
+    The pairs and their positions are packed into sortable keys straight from the cells (no
+    (instances, 2) table, and the edges come out of the sorted keys, not gathered from it) when they
+    fit in 63 bits (meshes up to about 2^20 vertices and 2^23 edge instances)."""
+    n_ends = sum(len(b.data) * len(EDGES[b.type]) for b in blocks)
+    bits = key_bits(nv, n_ends, 2)
+    if bits is None:
+        ends = edge_ends(blocks)
+        edge_of, first = row_ids(ends)
+        return edge_of, ends[first]
+    key, start = np.empty(n_ends, dtype=np.int64), 0
+    for b in blocks:
+        n, ne = len(b.data), len(EDGES[b.type])
+        for k, (p, q) in enumerate(EDGES[b.type]):
+            pair = np.minimum(b.data[:, p], b.data[:, q]), np.maximum(b.data[:, p], b.data[:, q])
+            key[start + k:start + n * ne:ne] = packed_keys(pair, np.arange(start + k, start + n * ne, ne), *bits)
+        start += n * ne
+    edge_of, _, pairs = key_ids(key, bits[1])
+    return edge_of, np.stack([pairs >> bits[0], pairs & ((1 << bits[0]) - 1)], axis=1)
 
 
 def edge_ends(blocks: list[CellBlock]) -> np.ndarray:
