@@ -273,7 +273,7 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     return 1.0 - v - w, v, w
 
 
-@kernel()
+@kernel(nogil=True)
 def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, max_shell,
                   best_d2, best_tri, best_bary):
     """Update best_* in place with the closest triangle of the grid; return the queries not settled in max_shell.
@@ -326,7 +326,7 @@ def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, d
     return unresolved
 
 
-@kernel()
+@kernel(nogil=True)
 def _closest_on_candidates(q, points, triangles, ptr, cand, best_d2, best_tri, best_bary):
     """Update best_* in place with the closest of the candidate triangles cand[ptr[i]:ptr[i+1]] of query i."""
     for i in range(len(q)):

@@ -31,6 +31,7 @@ wall nodes on T0, every element certified valid.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,15 +101,20 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
         targets = np.concatenate([wall, rim])
         source[targets] = np.arange(len(targets))
         start = straight[nv + targets]
-        displacement = project_to_reference(start, reference, len(wall), rim_cap) - start
+        # the locator's kernels release the GIL: the projection runs beside the layer's numbering
+        with ThreadPoolExecutor(1) as pool:
+            projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
+            if curve_layer:
+                source = propagate_columns(topo, source)
+            weight = chord_ratio(volume.points, topo.edges, source, targets)
+            displacement = projected.result() - start
         if features is not None and features.extra:
             on_line, line_targets = onto_feature_lines(topo, nv, wall, start[: len(wall)], reference, features)
             displacement[on_line] = line_targets - start[on_line]
             report["feature_line_edges"] = int(len(on_line))
-        if curve_layer:
-            source = propagate_columns(topo, source)
+    else:
+        weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
     report["projection_seconds"] = time.perf_counter() - t_project
-    weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
     report["curved_edges"] = int((source >= 0).sum())
     report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
 
@@ -404,11 +410,15 @@ def propagate_columns(topo: QuadraticTopology, source: np.ndarray) -> np.ndarray
 
 def chord_ratio(x: np.ndarray, edges: np.ndarray, source: np.ndarray, wall: np.ndarray) -> np.ndarray:
     """Return |edge| / |its wall edge| per edge (0 where an edge has no source)."""
-    length = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
-    has = source >= 0
+    has = np.flatnonzero(source >= 0)
     out = np.zeros(len(edges))
-    out[has] = length[has] / length[wall[source[has]]]
+    out[has] = edge_length(x, edges[has]) / edge_length(x, edges[wall[source[has]]])
     return out
+
+
+def edge_length(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Return |x[b] - x[a]| per edge (a, b)."""
+    return np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
 
 
 def curved_points(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
