@@ -209,3 +209,33 @@ def test_suite_reports_invalid_cells_per_region():
     core, layer = suite["blocks"]
     assert core["invalid"] == 0 and np.isclose(core["min_det_jacobian"], 1.0) and np.isclose(core["scaled_jacobian_min"], 1.0)
     assert layer["invalid_cells"] == [1] and np.allclose(layer["invalid_centroids"][0], [5.25, 5.25, 5.25])
+
+
+@pytest.mark.parametrize("cell_type", ["tetra10", "wedge18"])
+def test_compiled_gather_and_det_match_numpy_and_flag_the_hidden_inversion(cell_type):
+    """The coordinates gathered by the kernel are points[cells] laid out node-major, and det J at
+    the Bézier lattice equals numpy's LU determinant of J; with the hidden inversion among valid
+    perturbed cells, the mesh's bounds flag it alone."""
+    from vascfem.highorder.jacobian import FAMILY, gather_node_major, lattice_gradients, node_major
+    from vascfem.highorder.jacobian import bezier_coefficients
+
+    rng = np.random.default_rng(11)
+    family = FAMILY[cell_type]
+    ref = family.NODES[cell_type]
+    cells = 50
+    points = np.concatenate([ref + rng.normal(scale=0.02, size=ref.shape) for _ in range(cells)])
+    if cell_type == "tetra10":
+        points[-10:] = HIDDEN_INVERSION
+    conn = np.arange(len(points)).reshape(cells, -1)[rng.permutation(cells)]
+    nodes = gather_node_major(points, conn)
+    assert np.array_equal(nodes, node_major(points[conn]))
+    grad = lattice_gradients(cell_type).reshape(3, -1, len(ref)).transpose(1, 2, 0)  # (S, n, 3)
+    jac = np.einsum("eai,saj->esij", points[conn], grad)
+    coef, values = bezier_coefficients(nodes, cell_type)
+    assert values == pytest.approx(np.linalg.det(jac), rel=1e-12, abs=1e-12)
+    lower, upper = jacobian_bounds(points, conn, cell_type)
+    settled = coef.min(axis=1) > 0  # no subdivision: the bound is the root coefficients' minimum
+    assert settled.sum() >= cells - 1 and (lower[settled] == coef.min(axis=1)[settled]).all()
+    assert (lower <= values.min(axis=1)).all() and (upper == coef.max(axis=1)).all()
+    inverted = conn[:, 0] == len(points) - 10
+    assert (lower[inverted] <= 0).all() and (lower[~inverted] > 0).all()

@@ -67,6 +67,29 @@ def test_edge_numbering_by_packed_keys_matches_row_ids(cylinder_meshes):
         assert np.array_equal(edge_of, ids) and np.array_equal(edges, ends[first])
 
 
+def test_curved_points_after_a_repair_step_have_the_bits_of_a_full_evaluation(cylinder_meshes):
+    from vascfem.highorder.quadratic import (curved_points, propagate_columns, quadratic_topology, wall_edges)
+
+    linear, reference = cylinder_meshes[:2]
+    topo = quadratic_topology(linear)
+    nv = len(linear.points)
+    wall, rim, _ = wall_edges(topo, nv)
+    targets = np.concatenate([wall, rim])
+    source = np.full(len(topo.edges), -1)
+    source[targets] = np.arange(len(targets))
+    source = propagate_columns(topo, source)
+    rng = np.random.default_rng(2)
+    displacement = rng.normal(scale=0.01, size=(len(targets), 3))
+    weight = rng.uniform(0.5, 1.0, len(topo.edges))
+    alpha = np.ones(len(targets))
+    before = curved_points(topo, topo.points, source, weight, displacement, alpha)
+    changed = rng.random(len(targets)) < 0.1
+    alpha[changed] = rng.uniform(0, 1, changed.sum())
+    full = curved_points(topo, topo.points, source, weight, displacement, alpha)
+    assert not np.array_equal(full, before)
+    assert np.array_equal(curved_points(topo, topo.points, source, weight, displacement, alpha, before, changed), full)
+
+
 def test_numbering_corners_first_then_edges_then_faces(cylinder_meshes):
     linear, reference, _, _ = cylinder_meshes
     straight, report = upgrade_to_quadratic(linear, reference, project=False)
