@@ -159,7 +159,8 @@ def _blocked_bounds(gather, n: int, cell_type: str, max_depth: int = 8, rtol: fl
     starts = range(0, n, CHUNK)
     if THREADS > 1 and len(starts) > 1:
         with threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(THREADS) as pool:
-            list(pool.map(run, starts))
+            run(starts[0])  # on this thread: a cold cache compiles the kernels once, not once per worker
+            list(pool.map(run, starts[1:]))
     else:
         for start in starts:
             run(start)
