@@ -173,8 +173,8 @@ def packed_keys(columns, index: np.ndarray, value_bits: int, index_bits: int) ->
 def key_ids(key: np.ndarray, index_bits: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return (id per key, the first index of each id, the row part of each id's key) of
     `packed_keys` with the indices 0..n-1 (ids in the order of the rows), sorting `key` in place:
-    numpy's SIMD quicksort of int64 orders the 4.6 M edge ends of cerebral_arteries' quadratic mesh
-    in 0.1 s, 2× faster than the radix kernel."""
+    with numpy's SIMD quicksort of int64, row_ids of the 4.6 M edge ends of cerebral_arteries'
+    quadratic mesh takes 0.21 CPU s against the radix kernel's 0.39 s."""
     key.sort()  # equal rows end up in index order: the first of each group is its smallest index
     index = key & ((1 << index_bits) - 1)
     key >>= index_bits
