@@ -269,3 +269,22 @@ def test_centerline_fit_measures_on_a_known_polyline():
     x = np.array([[5.0, 3, 0], [12, 5, 0], [-4, 3, 0]])
     np.testing.assert_allclose(distance_to_polyline(x, line), [3, 2, 5])
     assert arc_median(line, np.array([1.0, 3.0, 100.0])) == pytest.approx(3.0, abs=0.02)
+
+
+def test_delaunay_of_points_with_duplicates_is_that_of_the_distinct_points():
+    """TetGen drops a duplicate point and renumbers the rest: given coincident points (a pinched rim),
+    the tetrahedra must still use the caller's numbering, the same as without the duplicate."""
+    from vascfem.geometry.delaunay import delaunay
+
+    rng = np.random.default_rng(3)
+    points = rng.random((200, 3))
+    with_dup = np.insert(points, 10, points[150], axis=0)  # point 10 duplicates point 151 of with_dup
+    tets, neighbours = delaunay(with_dup)
+    plain, _ = delaunay(points)
+    back = np.r_[np.arange(10), np.arange(11, 201)]  # with_dup index of each original point ...
+    back[150] = 10  # ... where a coincident pair is used by its first point
+    assert {tuple(sorted(t)) for t in tets.tolist()} == {tuple(sorted(back[t])) for t in plain.tolist()}
+    volume = np.einsum("ij,ij->i", np.cross(with_dup[tets[:, 1]] - with_dup[tets[:, 0]],
+                                            with_dup[tets[:, 2]] - with_dup[tets[:, 0]]),
+                       with_dup[tets[:, 3]] - with_dup[tets[:, 0]])
+    assert (np.abs(volume) > 0).all() and neighbours.shape == tets.shape

@@ -12,17 +12,25 @@ from vascfem.errors import MeshingError
 
 def delaunay(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return (tetrahedra (t, 4), neighbours (t, 4): the tetrahedron across each face, −1 on the hull) of
-    the Delaunay tetrahedralisation of `points` (TetGen's switches: Q quiet, z indices from 0, n neighbours)."""
+    the Delaunay tetrahedralisation of `points` (TetGen's switches: Q quiet, z indices from 0, n neighbours).
+
+    Coincident points are given to TetGen once (a tetrahedron uses the first of them): TetGen drops a
+    duplicate from its output and numbers the points after it one lower, which would scramble the tetrahedra.
+    """
     from meshpy.tet import MeshInfo, Options, tetrahedralize
 
+    distinct, first = np.unique(points, axis=0, return_index=True)
     info = MeshInfo()
-    info.set_points(points)
+    info.set_points(distinct)
     try:
         out = tetrahedralize(info, Options("Qzn"))
     except RuntimeError as err:
         raise MeshingError(f"the Delaunay tetrahedralisation of {len(points)} surface points failed ({err}); "
                            "check the surface with `vascfem info`") from None
-    return meshpy_array(out.elements, np.int64, 4), meshpy_array(out.neighbors, np.int64, 4)
+    if len(out.points) != len(distinct):
+        raise MeshingError(f"TetGen kept {len(out.points)} of {len(distinct)} distinct surface points (points "
+                           "closer than its tolerance); check the surface with `vascfem info`")
+    return first[meshpy_array(out.elements, np.int64, 4)], meshpy_array(out.neighbors, np.int64, 4)
 
 
 def meshpy_array(rows, dtype, width: int) -> np.ndarray:
