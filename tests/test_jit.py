@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -119,3 +120,18 @@ def test_no_child_when_switched_off_on_one_core_or_for_a_command_without_remeshi
         monkeypatch.setattr(warmup, "usable_cores", lambda: cores)
         assert not warmup.start(command)
         assert warmup.STATE["reason"] == reason and warmup.STATE["child"] is None
+
+
+def test_the_child_imports_the_parents_vascfem_not_one_in_the_working_folder(tmp_path):
+    """Run from inside another source tree (a decoy `vascfem` in the working folder), the warm-up child
+    must import the package the parent runs: `-m` alone would put the working folder first."""
+    from vascfem import warmup
+
+    decoy = tmp_path / "vascfem"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("raise SystemExit('the decoy vascfem was imported')\n")
+    (decoy / "jit.py").write_text("")
+    probe = warmup.child_command()[:-2] + ["-c", "import vascfem; print(vascfem.__file__)"]
+    done = subprocess.run(probe, cwd=tmp_path, env=warmup.child_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert Path(done.stdout.strip()).parent == warmup.PACKAGE

@@ -118,11 +118,24 @@ def start(command: str | None = None) -> bool:
         STATE["reason"] = "cache warm"
     else:
         STATE["claims"] = Path(tempfile.mkdtemp(prefix="vascfem-warmup-"))
-        STATE["child"] = subprocess.Popen([sys.executable, "-m", "vascfem.jit", str(STATE["claims"]), RECORD],
+        STATE["child"] = subprocess.Popen(child_command(str(STATE["claims"]), RECORD), env=child_env(),
                                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         STATE["start"], STATE["reason"] = time.time(), "cache cold"
     atexit.register(_finish)
     return STATE["child"] is not None
+
+
+def child_command(*args: str) -> list[str]:
+    """Return the child's command line: `python -P -m vascfem.jit ARGS`. -P keeps the working folder off
+    its path: from inside a source checkout, `-m` would import that tree and warm its cache, not ours."""
+    return [sys.executable, "-P", "-m", "vascfem.jit", *args]
+
+
+def child_env() -> dict[str, str]:
+    """Return the child's environment: ours, with the folder this vascfem was imported from first on
+    PYTHONPATH, so the child compiles into the cache of the package the parent runs."""
+    home = str(PACKAGE.parent)
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (home, os.environ.get("PYTHONPATH")) if p)}
 
 
 def claim(name: str, claims: Path | None = None) -> bool:
