@@ -57,6 +57,23 @@ def test_a_noisy_bump_cuts_no_patch():
     assert feature_patches(box, 30.0, min_weight=10).extra == 5  # the light bump is merged back
 
 
+def test_scale_dihedral_in_blocks_equals_one_query(monkeypatch):
+    """The ball queries run in blocks of edges (memory on staircase walls): any block size gives the
+    angles of one query over all edges."""
+    from vascfem.geometry import features
+
+    box = cube(6)
+    rng = np.random.default_rng(5)
+    box.points += 0.01 * rng.standard_normal(box.points.shape)
+    edges, pair, _ = dihedral_angles(box.points, box.triangles)
+    scale = np.full(len(box.points), 0.3)
+    whole = features.scale_dihedral(box, edges, pair, scale)
+    monkeypatch.setattr(features, "BALL_BLOCK", 7)
+    assert np.array_equal(features.scale_dihedral(box, edges, pair, scale), whole)
+    _, _, angle = dihedral_angles(box.points, box.triangles)
+    assert (whole[angle > 60] > 45).all()  # the cube's 12 × 6 crease edges still read sharp at that scale
+
+
 @pytest.fixture(scope="module")
 def example(tmp_path_factory):
     path = tmp_path_factory.mktemp("example") / "example_vessel.stl"

@@ -27,6 +27,11 @@ from vascfem.model import Surface
 
 __all__ = ["Patches", "dihedral_angles", "feature_patches", "scale_dihedral"]
 
+BALL_BLOCK = 1 << 15
+"""Edges per ball query in `scale_dihedral`: the members of one block's balls are Python lists, so a
+block bounds the memory (one query for the 2 million voxel-step edges of a marching-cubes wall took
+over 10 GB)."""
+
 
 @dataclass
 class Patches:
@@ -121,18 +126,22 @@ def scale_dihedral(surface: Surface, edges: np.ndarray, pair: np.ndarray, scale:
     p, t = surface.points, surface.triangles
     centroid = p[t].mean(axis=1)
     area_normal = triangle_normals(p, t)
-    mid = p[edges].mean(axis=1)
-    r = scale[edges].mean(axis=1)
-    across = centroid[pair[:, 0]] - centroid[pair[:, 1]]
-    near = cKDTree(centroid).query_ball_point(mid, r)
-    count = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
-    edge = np.repeat(np.arange(len(edges)), count)
-    tri = np.fromiter(chain.from_iterable(near), dtype=np.int64, count=int(count.sum()))
-    side = np.einsum("ij,ij->i", centroid[tri] - mid[edge], across[edge]) > 0
-    sums = np.zeros((len(edges), 2, 3))
-    np.add.at(sums, (edge, (~side).astype(np.int64)), area_normal[tri])
-    n = sums / np.maximum(np.linalg.norm(sums, axis=2, keepdims=True), np.finfo(float).tiny)
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n[:, 0], n[:, 1]), -1.0, 1.0)))
+    tree = cKDTree(centroid)
+    cos = np.empty(len(edges))
+    for start in range(0, len(edges), BALL_BLOCK):  # a staircase wall has millions of sharp edges
+        block = slice(start, start + BALL_BLOCK)
+        mid = p[edges[block]].mean(axis=1)
+        across = centroid[pair[block, 0]] - centroid[pair[block, 1]]
+        near = tree.query_ball_point(mid, scale[edges[block]].mean(axis=1))
+        count = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+        edge = np.repeat(np.arange(len(mid)), count)
+        tri = np.fromiter(chain.from_iterable(near), dtype=np.int64, count=int(count.sum()))
+        side = np.einsum("ij,ij->i", centroid[tri] - mid[edge], across[edge]) > 0
+        sums = np.zeros((len(mid), 2, 3))
+        np.add.at(sums, (edge, (~side).astype(np.int64)), area_normal[tri])
+        n = sums / np.maximum(np.linalg.norm(sums, axis=2, keepdims=True), np.finfo(float).tiny)
+        cos[block] = np.einsum("ij,ij->i", n[:, 0], n[:, 1])
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def _patch_ids(ids: np.ndarray, label: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
