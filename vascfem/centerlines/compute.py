@@ -10,7 +10,7 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
    The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
    maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). The emptiness
    test matters on surfaces sampled in exact circles (flow extensions, synthetic tubes): four points of one
-   ring, or two pairs on two rings, are coplanar, the joggled tetrahedron they make is flat, and its
+   ring, or two pairs on two rings, are coplanar, the tetrahedron they make is flat, and its
    circumcentre lies anywhere on the line through the centre of their circle normal to its plane, far
    outside the vessel too, where the tangent-plane test alone still passes it (exact predicates keep such
    a tetrahedron's volume positive, not its circumcentre meaningful).
