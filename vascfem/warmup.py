@@ -20,9 +20,9 @@ numba's cache folder that is at least as new as its source. The child then tests
 keys the cache on the source's SHA-256) and, finding a kernel cached, marks its index file fresh so
 that a reinstall of the same sources does not start a child on every run.
 
-Measured (benchmarks/README.md, "Cold start", 2 cores at a load of 6-11): the demo process's own CPU
-s beyond a warm run fell from 23.3 to about 11, plus about 2 s waiting for the child; the whole
-process tree pays about 2 CPU s more (the child's imports, helpers both processes compile).
+Measured (benchmarks/README.md, "Third session", idle 2 cores): the first demo after an install costs
+12.0-12.7 s more than a warm one, against 20.4 s without the child; the whole process tree pays about
+2 CPU s more (the child's imports, helpers both processes compile).
 
 `VASCFEM_JIT_TRACE=FILE` writes, at exit, what happened (`trace()`): when the child started and
 finished, its CPU s, the kernels each process compiled or loaded, and the seconds spent waiting.

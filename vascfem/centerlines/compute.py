@@ -158,12 +158,15 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     points = capped.points - origin
     normals = point_normals(capped)
     simplices, neighbours = delaunay(points)
-    centre, radius = circumspheres(points[simplices])
+    corners = points[simplices]
+    centre, radius = circumspheres(corners)
     with np.errstate(invalid="ignore"):
-        inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - points[simplices], normals[simplices]) < 0
+        inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - corners, normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
     keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
-    doubtful = keep & (_flatness(points[simplices]) < ILL_CONDITIONED)
+    doubtful = np.flatnonzero(keep)
+    doubtful = doubtful[_flatness(corners[doubtful]) < ILL_CONDITIONED]
+    del corners
     nearest = cKDTree(points).query(centre[doubtful], k=1, workers=-1)[0]
     keep[doubtful] = nearest >= (1.0 - EMPTY) * radius[doubtful]
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1

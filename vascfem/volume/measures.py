@@ -32,10 +32,6 @@ def _tet_vectors(points: np.ndarray, tets: np.ndarray):
     return x, x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]
 
 
-BLOCK = 1 << 17
-"""Cells per block of the measures that make large temporaries."""
-
-
 def tet_face_normals(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return (n, 4, 3) outward area normals of the faces opposite each vertex, |n| = 2·area."""
     f = points[tets[:, :4]][:, TET_FACES]
