@@ -6,9 +6,17 @@ surface), and scikit-image's `marching_cubes` runs on the label at level 0.5 wit
 an axis plane a little inside each end left out: marching cubes does not close a label where it
 stops (at the array border, or at its mask), so each end stays open where the "image border" cuts
 it, a staircase rim in an axis plane.
+
+With `closed`, the label is instead set to 0 beyond the same crop planes and marching cubes runs on
+the whole label (zero-padded by `voxelise`): each end is closed by a flat face in the crop plane and
+a one-voxel staircase shoulder, as a segmentation cropped by the image border is often exported.
+With `rotation`, the model is voxelised turned by it (and the surface turned back), so the image
+border is tilted against the model's own axes.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -65,8 +73,10 @@ def voxelise(surface: Surface, spacing: float, pad: int = 2) -> tuple[np.ndarray
     return label.astype(bool), lo
 
 
-def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openings) -> np.ndarray:
-    """Return the marching-cubes mask (True: cube computed) that cuts every end a little inside its cap.
+def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float,
+                   openings) -> tuple[np.ndarray, list[tuple[int, float, float]]]:
+    """Return (the marching-cubes mask (True: cube computed) that cuts every end a little inside its cap,
+    the crop plane of each end: (axis a, sign s, coordinate)).
 
     An end with outward normal n is cut by a plane normal to an axis a (sign s = sign n_a), CROP_MARGIN
     voxels inside the farthest reach of its cap disc along a, at c_a - s·(r·√(1 - n_a²) + margin):
@@ -76,6 +86,7 @@ def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openin
     its end). One box crop of the whole array would cut every end too, but also the parts of a
     tortuous vessel that reach past an end: most of the ICA siphon."""
     mask = np.ones(label.shape, dtype=bool)
+    planes = []
     grid = [origin[k] + spacing * np.arange(label.shape[k]) for k in range(3)]
     for o in openings:
         for a in np.argsort(-np.abs(o.normal)):
@@ -90,10 +101,11 @@ def open_ends_mask(label: np.ndarray, origin: np.ndarray, spacing: float, openin
             distance = np.sqrt((x - o.center[0]) ** 2 + (y - o.center[1]) ** 2 + (z - o.center[2]) ** 2)
             if not (label[box] & (distance > ball - 2 * spacing) & (distance <= ball)).any():
                 mask[box] &= distance > ball
+                planes.append((int(a), float(s), float(plane)))
                 break
         else:
             raise ValueError(f"no axis plane cuts the end at {np.round(o.center, 3).tolist()} alone")
-    return mask
+    return mask, planes
 
 
 def slab_marching_cubes(label: np.ndarray, mask: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -119,20 +131,39 @@ def slab_marching_cubes(label: np.ndarray, mask: np.ndarray, h: float) -> tuple[
     return h * points, triangles
 
 
-def marching_cubes_surface(path, scale: float = 1.0, spacing: float | None = None) -> tuple[Surface, dict]:
+def marching_cubes_surface(path, scale: float = 1.0, spacing: float | None = None, closed: bool = False,
+                           rotation: np.ndarray | None = None) -> tuple[Surface, dict]:
     """Return (the marching-cubes surface of the model in `path`, in its own units; facts about it).
 
-    `spacing` in mm (after `scale`); default SPACING_OF_RADIUS × the smallest end radius. Facts: spacing, grid shape, triangles,
-    boundary loops, smallest radius."""
+    `spacing` in mm (after `scale`); default SPACING_OF_RADIUS × the smallest end radius. `closed`: each end
+    closed by a flat face in its crop plane instead of left open there. `rotation` (3 × 3): the model is
+    voxelised turned by it, the surface turned back. Facts: spacing, grid shape, triangles, boundary loops,
+    smallest radius, and per end (in the model's order, in mm) the plane where the label was cropped:
+    "crop_faces", (point, outward unit normal); with `closed`, the plane of the flat face that closes it
+    (halfway between the last voxel layer kept and the first set to 0).
+    """
     model = load_model(path, scale=scale)
     smallest = min(o.radius for o in model.openings)
     h = SPACING_OF_RADIUS * smallest if spacing is None else spacing
-    label, origin = voxelise(model.capped, h)
-    mask = open_ends_mask(label, origin, h, model.openings)
+    turn = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    capped = Surface(model.capped.points @ turn.T, model.capped.triangles)
+    openings = [dataclasses.replace(o, center=turn @ o.center, normal=turn @ o.normal) for o in model.openings]
+    label, origin = voxelise(capped, h)
+    mask, planes = open_ends_mask(label, origin, h, openings)
+    if closed:
+        label, mask = label & mask, np.ones_like(mask)
     verts, faces = slab_marching_cubes(label, mask, h)
-    points = (verts + origin) / scale
+    points = (verts + origin) @ turn / scale
     surface = Surface(points.astype(np.float64), faces.astype(np.int64))
+    crop_faces = []
+    for o, (a, s, plane) in zip(openings, planes):
+        first = np.ceil if s > 0 else np.floor  # the first voxel layer beyond the plane
+        face = origin[a] + h * (first((plane - origin[a]) / h) - 0.5 * s)
+        point, normal = o.center.copy(), s * np.eye(3)[a]
+        point[a] = face
+        crop_faces.append((turn.T @ point, turn.T @ normal))
     facts = {"spacing_mm": h, "smallest_radius_mm": smallest, "grid": list(label.shape),
              "triangles": len(faces), "points": len(points), "ends": len(model.openings),
-             "loops": len(boundary_loops(surface.triangles)), "components": triangle_components(faces)[0]}
+             "loops": len(boundary_loops(surface.triangles)), "components": triangle_components(faces)[0],
+             "crop_faces": crop_faces}
     return surface, facts
