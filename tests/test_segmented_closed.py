@@ -6,9 +6,10 @@ plane cut it (the aneurysm's sac stays closed), and the surface must mesh with d
 
 Where the crop plane cut an end: the point where the end's axis (the line through the clean opening's
 centre along its normal: the shared ends were cut normal to the vessel) meets the plane of the flat face.
-The spacing is SPACING × the smallest end radius: that end's face is about 4 voxels in radius (80
-triangles) and marching cubes takes under a second per model; the face's own rim lies 0.90-0.98 R from its
-centre at that spacing (0.91-1.01 R at 0.2, 0.89-0.97 R at 0.3), inside the 10% asked of an opening.
+The spacing is SPACING × the smallest end radius: that end's face is about 5 voxels in radius (130
+triangles) and marching cubes takes about a second per model. The face's own rim lies inside the
+shoulder, 0.907-1.006 R from its centre on the carotid at 0.2 (0.945-0.997 R aneurysm, 0.96-0.97 R aorta),
+inside the 10% asked of an opening; at 0.25 the carotid's smallest end gives 0.895 R, at 0.3 0.893 R.
 """
 
 import contextlib
@@ -30,7 +31,7 @@ from vascfem.surface.openings import find_openings
 
 pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surfaces")
 
-SPACING = 0.25
+SPACING = 0.2
 """Voxel spacing: this × the smallest end radius."""
 
 TILT = 20.0
@@ -44,12 +45,15 @@ RADIUS = 0.10
 """... and its radius within this fraction of the clean end's."""
 
 FLAT_CAPS_MISS_THE_FACES = (
-    "flat_caps misses every end's flat face and removes marching-cubes corner facets instead. The faces are "
-    "found as flat patches (one loop, area 0.98-0.99 pi r^2) but wall_runs_along refuses them: the shoulder's "
-    "triangles at the face rim lean 45 deg (median |cos| to the face normal 0.707, 10th percentile 0.577) "
-    "against END_MAX_COS 0.5. Patches of 4-9 coplanar triangles with normals (+-1, +-1, +-1)/sqrt 3 pass "
-    "(area >= FLAT_DISC pi r^2 of their tiny rims, wall turning away) and are removed as caps: carotid 4 "
-    "'caps' of radius 0.1-0.27 R, 1-13 R from any end; aorta 6; aneurysm 35")
+    "flat_caps misses every end's flat face and removes marching-cubes corner facets instead. Each face is a "
+    "flat patch (one loop, area 0.98-0.99 pi r^2), but wall_runs_along refuses it: the shoulder's triangles at "
+    "the face's rim lean 45 deg (median |cos| to the face normal 0.707, 10th percentile 0.577; END_MAX_COS 0.5). "
+    "Patches of 4-15 coplanar triangles with normals (+-1, +-1, +-1)/sqrt 3 on the wall pass (area >= FLAT_DISC "
+    "pi r^2 of their tiny rims, the wall turning away) and are removed as caps: carotid 17, tilted carotid 7, "
+    "aorta 3, aneurysm 36, 1-18 R from the nearest end; _plan then finds their holes not planar and no clean cut "
+    "within 2 radii: BadInputError 'the end at ... (radius 0.284): no clean planar cut'. With flat_caps returning "
+    "just the faces (monkeypatched), every case passes: centres 0.02-0.20 R off, radii 0.907-1.006 R, all four "
+    "mesh with defaults, Gmsh minDetJac > 0")
 
 CASES = [pytest.param(("carotid_bifurcation", 0.0), id="carotid"),
          pytest.param(("cerebral_aneurysm", 0.0), id="aneurysm", marks=pytest.mark.slow),
@@ -128,7 +132,7 @@ def test_open_ends_opens_every_vessel_end_where_the_crop_plane_cut_it(case, clos
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=FLAT_CAPS_MISS_THE_FACES)
-@pytest.mark.parametrize("case", CASES[:2])
+@pytest.mark.parametrize("case", CASES)
 def test_closed_surfaces_mesh_with_defaults_and_gmsh_finds_them_valid(case, closed_surface, tmp_path):
     surface, _, clean, m = closed_surface(case)
     path, msh = tmp_path / "closed.stl", tmp_path / "mesh.msh"
