@@ -50,8 +50,10 @@ FLAT_CAPS_MISS_THE_FACES = (
     "the face's rim lean 45 deg (median |cos| to the face normal 0.707, 10th percentile 0.577; END_MAX_COS 0.5). "
     "Patches of 4-15 coplanar triangles with normals (+-1, +-1, +-1)/sqrt 3 on the wall pass (area >= FLAT_DISC "
     "pi r^2 of their tiny rims, the wall turning away) and are removed as caps: carotid 17, tilted carotid 7, "
-    "aorta 3, aneurysm 36, 1-18 R from the nearest end; _plan then finds their holes not planar and no clean cut "
-    "within 2 radii: BadInputError 'the end at ... (radius 0.284): no clean planar cut'. With flat_caps returning "
+    "aorta 3, aneurysm 36, 1-18 R from the nearest end. Carotid, tilted carotid, aneurysm: _plan then finds a "
+    "hole not planar and no clean cut within 2 radii, BadInputError 'the end at ... (radius 0.28-0.31): no clean "
+    "planar cut'; aorta: three tiny openings (2.5-7.4 R off, radius 0.12-0.22 R), the mesh's boundary layer "
+    "tangles there (exit 3). With flat_caps returning "
     "just the faces (monkeypatched), every case passes: centres 0.02-0.20 R off, radii 0.907-1.006 R, all four "
     "mesh with defaults, Gmsh minDetJac > 0")
 
