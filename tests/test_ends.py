@@ -219,9 +219,13 @@ def test_a_closed_surface_without_ends_is_refused(tmp_path, capsys):
     assert "Traceback" not in err
 
 
-DOMES = [("carotid_bifurcation", 1.0, 0.0), ("carotid_bifurcation", 0.6, 0.0), ("carotid_bifurcation", 1.5, 0.0),
-         ("carotid_bifurcation", 1.0, 15.0), ("cerebral_aneurysm", 1.0, 0.0), ("cerebral_aneurysm", 1.0, 15.0),
-         pytest.param("ica_tube", 1.0, 0.0, marks=pytest.mark.slow), pytest.param("ica_tube", 1.0, 15.0, marks=pytest.mark.slow)]
+DOMES = [("carotid_bifurcation", 0.3, 0.0), ("carotid_bifurcation", 0.6, 15.0), ("carotid_bifurcation", 1.0, 0.0),
+         ("carotid_bifurcation", 1.0, 25.0), ("carotid_bifurcation", 1.5, 0.0), ("cerebral_aneurysm", 0.3, 25.0),
+         ("cerebral_aneurysm", 1.0, 0.0), ("cerebral_aneurysm", 1.5, 15.0),
+         pytest.param("ica_tube", 0.3, 0.0, marks=pytest.mark.slow), pytest.param("ica_tube", 0.6, 15.0, marks=pytest.mark.slow),
+         pytest.param("ica_tube", 1.0, 25.0, marks=pytest.mark.slow), pytest.param("ica_tube", 1.5, 0.0, marks=pytest.mark.slow)]
+"""Blobs from short (0.3 R: a flat-topped end, whose geodesic tip lies on its rim) to long (1.5 R), tilted up to 25°;
+the ICA's far end bends right behind it."""
 
 
 @pytest.mark.parametrize("model_id, length, tilt", DOMES)
@@ -235,8 +239,8 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
     for o in clean:
         new = min(find_openings(opened), key=lambda q: np.linalg.norm(q.center - o.center))
         offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(surface.points[o.rim]))
-        assert offset < 0.12 * o.radius, (o.radius, offset / o.radius)  # measured: ≤ 0.11 R
-        assert abs(new.radius / o.radius - 1) < 0.06  # measured: ≤ 5.1%
+        assert offset < 0.15 * o.radius, (o.radius, offset / o.radius)  # measured: ≤ 0.14 R
+        assert abs(np.sqrt(new.area / o.area) - 1) < 0.06, (o.radius, np.sqrt(new.area / o.area))  # measured: ≤ 4.3%
 
 
 def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
@@ -252,22 +256,28 @@ def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
 
 
 @pytest.mark.slow
-def test_capped_aorta_opens_where_the_open_aorta_ends(manifest, data_dir, capsys):
-    loops = next(s for s in manifest["abdominal_aorta"]["surfaces"] if s["file"] == "abdominal_aorta.stl")["stats"]["loops"]
+def test_capped_aorta_opens_where_the_open_aorta_ends(data_dir, capsys):
     assert main(["info", str(data_dir / "abdominal_aorta_capped.stl"), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert len(summary["ends"]) == 3 and {e["kind"] for e in summary["ends"]} == {"tip cut"}
-    offsets, radii = [], []
-    for loop in loops:
-        o = min(summary["openings"], key=lambda q: np.linalg.norm(np.subtract(q["center"], loop["center"])))
-        offsets.append(np.linalg.norm(np.subtract(o["center"], loop["center"])) / loop["mean_radius"])
-        radii.append(o["radius"] / loop["mean_radius"])
-    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.7%, 1.9%, 2.9%
-    # measured: 0.115, 0.129, 0.102 R. The issue asks 0.1 R; the open file's ends were cut 7-26° off the
-    # planes of the domes' inclination contours, so no cut at the domes' base lands exactly on them
-    assert max(offsets) < 0.15, offsets
     for e in summary["ends"]:
         assert 0 < e["length_removed"] <= 2 * e["radius"]
+    # Centres are the rims' area centroids: the open file's rims (cut by hand, no sliver removal) have
+    # vertices 0.005-1.5 mm apart, which moves their vertex means 0.03-0.05 R off the centroid, and ours
+    # (39-83 points on this coarse wall) up to 0.13 R.
+    hand = surface_io.read_surface(data_dir / "abdominal_aorta.stl")
+    model = run_pipeline(data_dir / "abdominal_aorta_capped.stl", until="openings")
+    offsets, radii = [], []
+    for loop in find_openings(hand):
+        o = min(model.openings, key=lambda q: np.linalg.norm(q.center - loop.center))
+        offsets.append(np.linalg.norm(area_centroid(model.reference.points[o.rim]) - area_centroid(hand.points[loop.rim]))
+                       / loop.radius)
+        radii.append(o.radius / loop.radius)
+    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.3%, 2.2%, 2.7%
+    # measured: 0.076 (inlet), 0.123 and 0.091 R (outlets). The issue asks 0.1 R. The hand cuts are 8°, 22° and
+    # 14° off the vessels' normal planes; they lie 0.07 R beyond (inlet) and 0.08-0.09 R behind (outlets) the
+    # domes' bases found here (benchmarks/README.md, "Ends of the capped aorta")
+    assert max(offsets) < 0.13, offsets
 
 
 @pytest.mark.slow

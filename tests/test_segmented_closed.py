@@ -44,19 +44,6 @@ OFFSET = 0.5
 RADIUS = 0.10
 """... and its radius within this fraction of the clean end's."""
 
-FLAT_CAPS_MISS_THE_FACES = (
-    "flat_caps misses every end's flat face and removes marching-cubes corner facets instead. Each face is a "
-    "flat patch (one loop, area 0.98-0.99 pi r^2), but wall_runs_along refuses it: the shoulder's triangles at "
-    "the face's rim lean 45 deg (median |cos| to the face normal 0.707, 10th percentile 0.577; END_MAX_COS 0.5). "
-    "Patches of 4-15 coplanar triangles with normals (+-1, +-1, +-1)/sqrt 3 on the wall pass (area >= FLAT_DISC "
-    "pi r^2 of their tiny rims, the wall turning away) and are removed as caps: carotid 17, tilted carotid 7, "
-    "aorta 3, aneurysm 36, 1-18 R from the nearest end. Carotid, tilted carotid, aneurysm: _plan then finds a "
-    "hole not planar and no clean cut within 2 radii, BadInputError 'the end at ... (radius 0.28-0.31): no clean "
-    "planar cut'; aorta: three tiny openings (2.5-7.4 R off, radius 0.12-0.22 R), the mesh's boundary layer "
-    "tangles there (exit 3). With flat_caps returning "
-    "just the faces (monkeypatched), every case passes: centres 0.02-0.20 R off, radii 0.907-1.006 R, all four "
-    "mesh with defaults, Gmsh minDetJac > 0")
-
 CASES = [pytest.param(("carotid_bifurcation", 0.0), id="carotid"),
          pytest.param(("cerebral_aneurysm", 0.0), id="aneurysm", marks=pytest.mark.slow),
          pytest.param(("abdominal_aorta", 0.0), id="aorta"),
@@ -115,7 +102,6 @@ def test_each_end_is_closed_by_a_flat_face_in_its_crop_plane(case, closed_surfac
         assert min(tilts) > 14, tilts
 
 
-@pytest.mark.xfail(strict=True, reason=FLAT_CAPS_MISS_THE_FACES)
 @pytest.mark.parametrize("case", CASES)
 def test_open_ends_opens_every_vessel_end_where_the_crop_plane_cut_it(case, closed_surface):
     surface, facts, clean, _ = closed_surface(case)
@@ -133,7 +119,6 @@ def test_open_ends_opens_every_vessel_end_where_the_crop_plane_cut_it(case, clos
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=FLAT_CAPS_MISS_THE_FACES)
 @pytest.mark.parametrize("case", CASES)
 def test_closed_surfaces_mesh_with_defaults_and_gmsh_finds_them_valid(case, closed_surface, tmp_path):
     surface, _, clean, m = closed_surface(case)

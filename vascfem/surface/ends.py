@@ -6,18 +6,20 @@ every end a planar rim that `vascfem.surface.capping` closes cleanly; clean plan
 they are.
 
 1. A closed surface. Its flat caps (edge-connected patches whose triangles are coplanar to
-   FLAT_DEG, disc-like, bounded by one loop along which the wall turns away: `check.wall_runs_along`)
+   FLAT_DEG, disc-like, bounded by one loop, with the wall behind running along their normal)
    are removed, so the openings are exactly where the caps were. A closed surface without flat
    caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
    r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
    at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
-   the tube (`dome_base`): the wall's inclination towards the vessel's axis, q = n·ν, is 0 on a tube
-   and rises about linearly over a dome (q = z / R on a hemisphere, z the height above its base), so
-   the line through the mean heights of two contours of q, extrapolated to q = 0, finds the base;
-   its plane is the plane fitted to the contours (a segmentation's image border is seldom normal to
-   the vessel). The cut is the first clean one (as in 2, the wall behind it not tested) from there
-   inward; where no dome is found, the tip is cut as in 2. A tip whose cut does not open onto a
-   tube (an aneurysm sac: `_opens_a_tube`) is left closed.
+   the tube (`dome_base`): on an ellipsoidal dome (the hemisphere included) w = r tan θ grows linearly
+   with the height z above the base (r the radius of the section, θ the wall's angle to the axis), so
+   the line through (w, z) of two contours of the wall's inclination q = n·ν = sin θ, extrapolated to
+   w = 0, finds the base; its plane is the plane fitted to the contours (a segmentation's image
+   border is seldom normal to the vessel). The cut is the first clean one (as in 2, the wall behind
+   it not tested) from there inward; where no dome is found, the tip is cut as in 2. A geodesic tip
+   off the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional
+   axis meets the end (`_apex`) before cutting. A tip whose cut does not open onto a tube (an
+   aneurysm sac: `_opens_a_tube`) is left closed.
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
@@ -48,7 +50,7 @@ from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volu
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import flattening_flips, plane_frame
-from vascfem.surface.check import subset, clip_by_plane, wall_runs_along
+from vascfem.surface.check import subset, clip_by_plane
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 
 STRAY = 0.15
@@ -79,11 +81,19 @@ TAPER = 0.07
 aorta it reaches 0.15 about where the open aorta was cut."""
 
 DOME_LEVELS = (0.25, 0.5)
-"""On a rounded tip the wall's inclination towards the axis, q = n·ν, is 0 on the tube and rises about
-linearly from where the dome meets it (exactly, on a hemisphere: q = z / R, z the height above its base).
-The dome starts where the line through the mean heights of the contours q = 0.25 and q = 0.5 reaches 0:
-levels above the tube's own noise (|q| up to 0.15 on the capped aorta, whose wall converges before the
-dome)."""
+"""The contours of the wall's inclination q = n·ν = sin θ that locate a dome's base (`dome_base`): levels
+above the tube's own noise (|q| up to 0.15 on the capped aorta, whose wall converges before the dome)."""
+
+TIP_DEPTHS = (2.0, 3.0, 4.0)
+"""A tip's vessel radius is measured this many typical radii (2V/A) in from it (`_tip_radii`)."""
+
+APEX_FACING = 0.9
+"""A geodesic tip whose wall faces the end's direction less than this (n·ν: on the rim of a short, flat-topped
+end it faces sideways, ≤ 0.5) is moved to where the provisional axis meets the end (`_apex`)."""
+
+TUBE_AXIS_ROUNDS = 2
+"""The tube's axis and the contours are found again this many times (where the vessel bends behind its end,
+the provisional centerline's direction is off it by up to 50°)."""
 
 TUBE_BALL = 1.5
 """The tube's axis is fitted to the wall within this × R of the dome's first contour."""
@@ -96,8 +106,21 @@ the tube's normal plane."""
 FLAT_DEG = 1.0
 """Triangles of a flat cap are coplanar to this angle (degrees)."""
 
-FLAT_DISC = 0.5
-"""A flat cap's area is at least this × π r² (r the mean radius of its rim): disc-like, not a sliver."""
+CAP_BEYOND = 0.01
+"""A flat cap closes its vessel: the surface within 2 r of its centre lies behind its plane, to this × r (the
+wall near a flat facet that marching cubes leaves on it mostly rises 0.5–1.2 r beyond the facet's plane)."""
+
+CAP_DEPTH = 1.0
+"""A flat patch caps a vessel end when the wall behind it, over this × its rim's radius, ..."""
+
+CAP_TAPER = 0.2
+"""... runs along its normal: the wall's mean |n·N| there is under this (0.03–0.12 behind a marching-cubes end
+face, whose staircase shoulder leans 45° over one voxel; 0.3–0.5 around the flat facets that marching cubes
+leaves on a wall, where the wall goes on near the facet's plane)."""
+
+FLAT_DISC = 0.9
+"""A flat cap is a round disc: its area is at least this × π r², r the mean distance of its rim from its centre
+(a disc 1, an ellipse of axes 1.5 : 1 0.96; the flat facets that marching cubes leaves on a wall 0.57–0.76)."""
 
 TUBE_BEHIND = (0.5, 2.0)
 """A tip's cut opens a vessel when the wall stays ≥ [0] × its radius from the centerline over [1] radii inward
@@ -198,7 +221,7 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
 
 def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip: float, radius: float | None = None,
              dome: bool = False):
-    """Return (surface, (centre, normal, radius, area, length removed), tilt of a dome-base cut from the axis
+    """Return (surface, (centre, normal, radius, area, length removed), tilt of a dome-base cut from the tube's
     normal in degrees or None) after cutting the end whose centre was `center`: by `plane`; with `dome`, at the base of its dome
     (`dome_base`) or the first clean position inward from it; else (or when no base is found) at the first
     clean position from `start` radii (of `radius`, default the opening's) along `axis`."""
@@ -218,7 +241,7 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
         base = dome_base(surface, o.rim, axis, radius, max_clip) if dome else None
         found = None if base is None else _first_clean(
             surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
-        tilt = None if found is None else _tilt(base[1], _direction(axis, radius))
+        tilt = None if found is None else base[2]
         if found is None:
             found = _scan(surface, axis, radius, o.rim, others, start, max_clip + start, label)
     surface, rim, removed = found[:3]
@@ -371,41 +394,63 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, t
 
 
 def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_clip: float):
-    """Return (point, unit normal) of the plane where the dome beyond the provisional tip opening `rim` meets
-    the tube, or None when the wall there has no closed contours of inclination (module docstring, step 1).
+    """Return (point, unit normal, tilt from the tube's normal plane in degrees) of the plane where the dome
+    beyond the provisional tip opening `rim` meets the tube, or None when the wall there has no closed
+    contours of inclination (module docstring, step 1).
 
     With q = n·ν (n the vertex normals, ν the axis of the tube behind the dome: `_tube_axis`, fitted behind
     the contours taken first along the provisional centerline), the contours q = Q1 and q = Q2 (DOME_LEVELS)
-    around the tip have mean heights z1, z2 along the normal of the plane fitted to both; the base is at
-    z0 = z1 − Q1 (z2 − z1) / (Q2 − Q1).
+    around the tip have mean heights z1, z2 along the normal of the plane fitted to both and mean radii
+    r1, r2 about their centres. On an ellipsoidal dome with semi-axes R across and a along, r² = R² (1 − z²/a²)
+    gives w = r tan θ = −r dr/dz = (R/a)² z, so with w_k = r_k Q_k / √(1 − Q_k²) the base is at
+    z0 = z1 − w1 (z2 − z1) / (w2 − w1): exact for every such dome, the hemisphere (w = z) included.
     """
     n = vertex_normals(s.points, s.triangles)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     near = np.linalg.norm(s.points - axis[0], axis=1) < (max_clip + 1.5) * radius
-    edges = unique_edges(s.triangles)[0]
 
     def contours_along(nu):
-        found = [_inclination_contour(s, edges, n @ nu, level, near, rim, axis[0], nu) for level in DOME_LEVELS]
+        found = [_inclination_contour(s, n @ nu, level, near, rim, nu) for level in DOME_LEVELS]
         return None if any(c is None for c in found) else found
 
     nu = _direction(axis, radius)  # near a tip the provisional centerline can be off the vessel by 40°
     contours = contours_along(nu)
     if contours is None:
         return None
-    nu = _tube_axis(s, n, n @ nu, contours[0].mean(axis=0), radius, nu)
-    contours = contours_along(nu)
-    if contours is None:
-        return None
-    means = [c.mean(axis=0) for c in contours]
-    normal = np.linalg.svd(np.vstack([c - m for c, m in zip(contours, means)]), full_matrices=False)[2][-1]
+    for _ in range(TUBE_AXIS_ROUNDS):
+        nu = _tube_axis(s, n, n @ nu, _centroid(contours[0]), radius, nu)
+        contours = contours_along(nu)
+        if contours is None:
+            return None
+    means = [_centroid(c) for c in contours]
+    spread = np.vstack([np.sqrt(w)[:, None] * (p - m) for (p, w), m in zip(contours, means)])
+    normal = np.linalg.svd(spread, full_matrices=False)[2][-1]
     normal = normal if normal @ nu > 0 else -normal
-    if _tilt(normal, nu) < MAX_DOME_TILT:
+    tilt = _tilt(normal, nu)
+    if tilt < MAX_DOME_TILT:
         nu = normal
+    else:
+        tilt = 0.0
     z1, z2 = means[0] @ nu, means[1] @ nu
-    if not z2 > z1:
+    w1, w2 = (_contour_radius(c, m, nu) * q / np.sqrt(1.0 - q * q) for c, m, q in zip(contours, means, DOME_LEVELS))
+    if not (z2 > z1 and w2 > w1):
         return None
-    z0 = z1 - DOME_LEVELS[0] * (z2 - z1) / (DOME_LEVELS[1] - DOME_LEVELS[0])
-    return means[0] + (z0 - z1) * nu, nu
+    z0 = z1 - w1 * (z2 - z1) / (w2 - w1)
+    return means[0] + (z0 - z1) * nu, nu, tilt
+
+
+def _centroid(contour) -> np.ndarray:
+    """Return the centroid of a contour (segment midpoints, segment lengths): of the curve, not of its
+    points, which crowd where the mesh is fine."""
+    points, lengths = contour
+    return np.average(points, axis=0, weights=lengths)
+
+
+def _contour_radius(contour, center: np.ndarray, nu: np.ndarray) -> float:
+    """Return the mean distance of a contour (segment midpoints, lengths) from the line through `center` along ν."""
+    points, lengths = contour
+    d = points - center
+    return float(np.average(np.linalg.norm(d - np.outer(d @ nu, nu), axis=1), weights=lengths))
 
 
 def _tube_axis(s: Surface, n: np.ndarray, q: np.ndarray, junction: np.ndarray, radius: float, nu: np.ndarray):
@@ -417,35 +462,50 @@ def _tube_axis(s: Surface, n: np.ndarray, q: np.ndarray, junction: np.ndarray, r
     return axis if axis @ nu > 0 else -axis
 
 
-def _inclination_contour(s: Surface, edges: np.ndarray, q: np.ndarray, level: float, near: np.ndarray, rim,
-                         tip: np.ndarray, nu: np.ndarray) -> np.ndarray | None:
-    """Return the points where q = level on the border of the region q > level around the tip opening `rim`
-    (linear along the edges), or None when that border leaves `near` or does not go round the axis ν."""
+def _inclination_contour(s: Surface, q: np.ndarray, level: float, near: np.ndarray, rim, nu: np.ndarray):
+    """Return (segment midpoints, segment lengths) of the curve q = level (linear along the edges) that borders
+    the region q > level around the tip opening `rim`, or None when it leaves `near` or does not go round the
+    axis ν (seen from its own centroid: the tip opening may lie on the side of a short end)."""
     up = near & (q > level)
-    e = edges[up[edges].all(axis=1)]
+    e = unique_edges(s.triangles[up[s.triangles].sum(axis=1) >= 2])[0]
+    e = e[up[e].all(axis=1)]
     _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
                                                   shape=(s.n_points, s.n_points)), directed=False)
     at_tip = label[rim[up[rim]]]
     if not len(at_tip):
         return None
     dome = up & (label == np.bincount(at_tip).argmax())
-    cross = np.vstack([edges, edges[:, ::-1]])
-    a, b = cross[dome[cross[:, 0]] & ~dome[cross[:, 1]]].T
-    if not near[b].all():
+    t = s.triangles
+    inside = dome[t]
+    border = t[inside.any(axis=1) & ~inside.all(axis=1)]
+    if not len(border) or not near[border].all():
         return None
-    points = s.points[a] + ((q[a] - level) / (q[a] - q[b]))[:, None] * (s.points[b] - s.points[a])
+    ends = []
+    for a, b in ((0, 1), (1, 2), (2, 0)):  # each border triangle crosses the level on two of its edges
+        va, vb = border[:, a], border[:, b]
+        w = np.clip((q[va] - level) / np.where(q[va] == q[vb], 1.0, q[va] - q[vb]), 0.0, 1.0)
+        ends.append((dome[va] != dome[vb], s.points[va] + w[:, None] * (s.points[vb] - s.points[va])))
+    crossed = np.stack([c for c, _ in ends], axis=1)
+    points = np.stack([p for _, p in ends], axis=1)
+    first, second = np.argmax(crossed, axis=1), 2 - np.argmax(crossed[:, ::-1], axis=1)
+    rows = np.arange(len(border))
+    p, r = points[rows, first], points[rows, second]
+    mid, length = 0.5 * (p + r), np.linalg.norm(r - p, axis=1)
+    if not length.sum() > 0:
+        return None
     frame = plane_frame(nu)
-    azimuth = np.arctan2((points - tip) @ frame[1], (points - tip) @ frame[0])
-    return points if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
+    d = mid - np.average(mid, axis=0, weights=length)
+    azimuth = np.arctan2(d @ frame[1], d @ frame[0])
+    return (mid, length) if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
 
 
-def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float) -> float:
-    """Return the area-weighted mean n·ν of the wall in the band BAND × radius deep behind the plane
+def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float = BAND) -> float:
+    """Return the area-weighted mean n·ν of the wall in the band `depth` × radius deep behind the plane
     (center, normal) within 2 radii of the centre: 0 where the wall runs along ν, > 0 where it closes."""
     d = (s.points - center) @ normal
     p = s.points[s.triangles].mean(axis=1)
     dt = d[s.triangles]
-    band = (dt <= 1e-9 * radius).all(axis=1) & (dt >= -BAND * radius).all(axis=1) & \
+    band = (dt <= 1e-9 * radius).all(axis=1) & (dt >= -depth * radius).all(axis=1) & \
         (np.linalg.norm(p - center, axis=1) < 2.0 * radius)
     n = triangle_normals(s.points, s.triangles[band])
     total = np.linalg.norm(n, axis=1).sum()
@@ -480,21 +540,27 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
     m = s.n_triangles
     _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
                                     directed=False)
-    size = np.bincount(label)
+    order = np.argsort(label, kind="stable")
+    patches = np.split(order, np.cumsum(np.bincount(label))[:-1])
     caps = []
-    for k in np.flatnonzero(size >= 4):  # patches of a few triangles are voxel facets, not caps
-        tris = np.flatnonzero(label == k)
-        loops = boundary_loops(s.triangles[tris])
-        if len(loops) != 1 or len(tris) > m // 2:
+    for tris in patches:
+        if len(tris) < 4 or len(tris) > m // 2:  # patches of a few triangles are voxel facets, not caps
             continue
-        rim = loops[0]
-        p = s.points[rim]
-        radius = float(np.linalg.norm(p - p.mean(axis=0), axis=1).mean())
+        loops = boundary_loops(s.triangles[tris])
+        if len(loops) != 1:
+            continue
+        p = s.points[loops[0]]
+        center = p.mean(axis=0)
+        radius = float(np.linalg.norm(p - center, axis=1).mean())
         if triangle_areas(s.points, s.triangles[tris]).sum() < FLAT_DISC * np.pi * radius**2:
+            continue
+        normal = tn[tris].sum(axis=0) / np.linalg.norm(tn[tris].sum(axis=0))
+        near = np.linalg.norm(s.points - center, axis=1) < 2.0 * radius
+        if ((s.points[near] - center) @ normal).max() > CAP_BEYOND * radius:
             continue
         rest = np.ones(m, dtype=bool)
         rest[tris] = False
-        if wall_runs_along(Surface(s.points, s.triangles[rest]), rim[::-1]):
+        if abs(wall_inclination(Surface(s.points, s.triangles[rest]), center, normal, radius, CAP_DEPTH)) < CAP_TAPER:
             caps.append(tris)
     return caps
 
@@ -505,7 +571,9 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) ->
     A tip whose cut does not open onto a tube (`_opens_a_tube`: an aneurysm sac, a bulge) is no vessel end:
     it is left closed, and the other tips are cut again without its provisional hole.
     """
-    tips = rounded_tips(s)
+    tips, placed = rounded_tips(s), False
+    normals = vertex_normals(s.points, s.triangles)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
         if len(tips) < 2:
             raise BadInputError("the surface is closed and no vessel end can be identified on it (no flat cap, "
@@ -517,6 +585,14 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) ->
         openings = find_openings(holed)
         axes = _axes(holed, openings, centerlines)
         radii = _tip_radii(holed, openings, axes)
+        if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
+            placed, before = True, tips.copy()
+            for k, o in enumerate(openings):
+                j = int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1)))
+                if normals[tips[j]] @ _direction(axes[k], radii[k]) < APEX_FACING:
+                    tips[j] = _apex(s, normals, axes[k], radii[k])
+            if not np.array_equal(tips, before):
+                continue
         surface, cuts, bulges = holed, [], []
         for k, o in enumerate(openings):
             try:
@@ -524,9 +600,9 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) ->
             except BadInputError as err:
                 raise BadInputError(f"the surface is closed and no vessel end can be identified at its rounded tip "
                                     f"near {_at(o.center)}: {err}") from None
-            where = f"at its dome's base ({tilt:.0f}° from the axis normal)" if tilt is not None else "normal to the axis"
+            where = f"at its dome's base ({tilt:.0f}° from the vessel's normal plane)" if tilt is not None else "normal to the axis"
             cuts.append(EndCut("tip cut", *cut, f"rounded end of a closed surface cut {where}"))
-            if not _opens_a_tube(holed, axes[k], cut[0], cut[2]):
+            if not _opens_a_tube(surface, axes[k], cut[0], cut[2]):
                 bulges.append(int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1))))
         if not bulges:
             break
@@ -539,9 +615,26 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) ->
     return surface, cuts
 
 
+def _apex(s: Surface, normals: np.ndarray, axis: np.ndarray, radius: float) -> int:
+    """Return the vertex where the provisional axis (from a tip inward) meets the end: of the vertices within
+    2 radii of the axis point one radius in, beyond it along ν (`_direction`) and facing out (n·ν > ½;
+    `normals` the unit vertex normals), the one nearest the line through it along ν (on a dome its apex, on
+    a flat-topped end the middle of the top)."""
+    nu = _direction(axis, radius)
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+    d = s.points - _along(axis, arc, radius)
+    out = (np.linalg.norm(d, axis=1) < 2.0 * radius) & (d @ nu > 0) & (normals @ nu > 0.5)
+    if not out.any():
+        return int(np.argmax(d @ nu))
+    ids = np.flatnonzero(out)
+    lateral = np.linalg.norm(d[ids] - np.outer(d[ids] @ nu, nu), axis=1)
+    return int(ids[np.argmin(lateral)])
+
+
 def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: float) -> bool:
     """Return whether the vessel behind a cut of radius `radius` centred at `center` is a tube: along the
-    provisional centerline, over TUBE_BEHIND[1] radii inward, the wall stays at least TUBE_BEHIND[0] × radius
+    provisional centerline, over TUBE_BEHIND[1] radii inward, the wall of `s` (the surface after the cut: the
+    dome beyond it, 0.3 R from a short dome's base, must not count) stays at least TUBE_BEHIND[0] × radius
     away (behind an aneurysm sac the centerline runs through its neck, at 0.25 × the sac's radius)."""
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
     start = arc[np.argmin(np.linalg.norm(axis - center, axis=1))]
@@ -550,15 +643,15 @@ def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: floa
 
 
 def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
-    """Return the vessel radius near each provisional tip opening: the median distance from the axis
-    point 2 typical radii in to the wall."""
+    """Return the vessel radius near each provisional tip opening: the median of the distances to the wall
+    from the axis points TIP_DEPTHS typical radii in (one may still lie in a long dome, or at a junction)."""
     tree = cKDTree(s.points)
     typical = _typical_radius(s)
     out = []
     for k in range(len(openings)):
         axis = axes[k]
         arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-        out.append(float(tree.query(_along(axis, arc, 2.0 * typical))[0]))
+        out.append(float(np.median(tree.query(np.array([_along(axis, arc, d * typical) for d in TIP_DEPTHS]))[0])))
     return out
 
 
