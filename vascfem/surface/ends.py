@@ -6,8 +6,10 @@ every end a planar rim that `vascfem.surface.capping` closes cleanly; clean plan
 they are.
 
 1. A closed surface. Its flat caps (edge-connected patches whose triangles are coplanar to
-   FLAT_DEG, disc-like, bounded by one loop, with the wall behind running along their normal)
-   are removed, so the openings are exactly where the caps were. A closed surface without flat
+   FLAT_DEG, round discs bounded by one loop, with the surface near them behind their plane and
+   the wall behind running along their normal: a capper's caps, the end faces that marching cubes
+   makes where an image border crops a vessel, not the flat facets of a staircase wall) are
+   removed, so the openings are exactly where the caps were. A closed surface without flat
    caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
    r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
    at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
@@ -107,8 +109,9 @@ FLAT_DEG = 1.0
 """Triangles of a flat cap are coplanar to this angle (degrees)."""
 
 CAP_BEYOND = 0.01
-"""A flat cap closes its vessel: the surface within 2 r of its centre lies behind its plane, to this × r (the
-wall near a flat facet that marching cubes leaves on it mostly rises 0.5–1.2 r beyond the facet's plane)."""
+"""A flat cap closes its vessel: the surface within 2 r of its centre lies behind its plane, to this × r (r the
+radius of the disc of its area; the wall near a flat facet that marching cubes leaves on it mostly rises 0.5–1.2 r
+beyond the facet's plane)."""
 
 CAP_DEPTH = 1.0
 """A flat patch caps a vessel end when the wall behind it, over this × its rim's radius, ..."""
@@ -540,28 +543,31 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
     m = s.n_triangles
     _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
                                     directed=False)
+    area = triangle_areas(s.points, s.triangles)
+    size, patch_area = np.bincount(label), np.bincount(label, area)
+    center = np.stack([np.bincount(label, area * c) for c in s.points[s.triangles].mean(axis=1).T], axis=1)
+    center /= np.maximum(patch_area, 1e-300)[:, None]
+    normal = np.stack([np.bincount(label, n) for n in tn.T], axis=1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    radius = np.sqrt(patch_area / np.pi)  # of the disc of the patch's area
+    candidates = np.flatnonzero((size >= 4) & (size <= m // 2))  # a few triangles are voxel facets, not caps
+    near = cKDTree(s.points).query_ball_point(center[candidates], 2.0 * radius[candidates], workers=-1)
     order = np.argsort(label, kind="stable")
-    patches = np.split(order, np.cumsum(np.bincount(label))[:-1])
+    patches = np.split(order, np.cumsum(size)[:-1])
     caps = []
-    for tris in patches:
-        if len(tris) < 4 or len(tris) > m // 2:  # patches of a few triangles are voxel facets, not caps
+    for k, ball in zip(candidates, near):
+        if ((s.points[ball] - center[k]) @ normal[k]).max() > CAP_BEYOND * radius[k]:
             continue
-        loops = boundary_loops(s.triangles[tris])
+        loops = boundary_loops(s.triangles[patches[k]])
         if len(loops) != 1:
             continue
-        p = s.points[loops[0]]
-        center = p.mean(axis=0)
-        radius = float(np.linalg.norm(p - center, axis=1).mean())
-        if triangle_areas(s.points, s.triangles[tris]).sum() < FLAT_DISC * np.pi * radius**2:
-            continue
-        normal = tn[tris].sum(axis=0) / np.linalg.norm(tn[tris].sum(axis=0))
-        near = np.linalg.norm(s.points - center, axis=1) < 2.0 * radius
-        if ((s.points[near] - center) @ normal).max() > CAP_BEYOND * radius:
+        rim = s.points[loops[0]]
+        if patch_area[k] < FLAT_DISC * np.pi * np.linalg.norm(rim - rim.mean(axis=0), axis=1).mean() ** 2:
             continue
         rest = np.ones(m, dtype=bool)
-        rest[tris] = False
-        if abs(wall_inclination(Surface(s.points, s.triangles[rest]), center, normal, radius, CAP_DEPTH)) < CAP_TAPER:
-            caps.append(tris)
+        rest[patches[k]] = False
+        if abs(wall_inclination(Surface(s.points, s.triangles[rest]), center[k], normal[k], radius[k], CAP_DEPTH)) < CAP_TAPER:
+            caps.append(patches[k])
     return caps
 
 
