@@ -504,7 +504,8 @@ def _inclination_contour(s: Surface, q: np.ndarray, level: float, near: np.ndarr
 
 def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float = BAND) -> float:
     """Return the area-weighted mean n·ν of the wall in the band `depth` × radius deep behind the plane
-    (center, normal) within 2 radii of the centre: 0 where the wall runs along ν, > 0 where it closes."""
+    (center, normal) within 2 radii of the centre: 0 where the wall runs along ν, > 0 where it closes;
+    NaN when no triangle lies in the band (a plane smaller than the mesh's triangles)."""
     d = (s.points - center) @ normal
     p = s.points[s.triangles].mean(axis=1)
     dt = d[s.triangles]
@@ -512,7 +513,7 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
         (np.linalg.norm(p - center, axis=1) < 2.0 * radius)
     n = triangle_normals(s.points, s.triangles[band])
     total = np.linalg.norm(n, axis=1).sum()
-    return float((n @ normal).sum() / total) if total > 0 else 0.0
+    return float((n @ normal).sum() / total) if total > 0 else float("nan")
 
 
 def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
@@ -556,8 +557,8 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
     patches = np.split(order, np.cumsum(size)[:-1])
     caps = []
     for k, ball in zip(candidates, near):
-        if ((s.points[ball] - center[k]) @ normal[k]).max() > CAP_BEYOND * radius[k]:
-            continue
+        if not ball or ((s.points[ball] - center[k]) @ normal[k]).max() > CAP_BEYOND * radius[k]:
+            continue  # (no vertex within 2 r of its centroid: a sliver, not a disc)
         loops = boundary_loops(s.triangles[patches[k]])
         if len(loops) != 1:
             continue
