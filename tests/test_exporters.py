@@ -570,3 +570,9 @@ def test_write_model_puts_the_boundary_json_beside_and_nothing_on_failure(tmp_pa
     with pytest.raises(RuntimeError):
         exporters.write_model(tmp_path / "other.msh", model)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tube.boundaries.json", "tube.h5"]
+
+
+def test_vectors_are_written_without_negative_zeros():
+    from vascfem.boundaries import vec
+    assert vec([-0.0, 1.0, -2.5]) == "(0, 1, -2.5)"
+    assert vec(np.array([0.0, -0.0, 1e-5])) == "(0, 0, 1e-05)"

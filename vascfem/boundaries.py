@@ -125,11 +125,13 @@ def read_boundaries(path) -> dict:
     return json.loads(Path(path).read_text())
 
 
+def vec(v) -> str:
+    """Return a vector as text: (x, y, z) to 4 significant digits, −0 written 0."""
+    return "(" + ", ".join(f"{x + 0.0:.4g}" for x in v) + ")"
+
+
 def format_boundaries(metadata: dict) -> str:
     """Return one line per boundary: id, name, area, equivalent radius, normal, flow splits."""
-    def vec(v):
-        return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
-
     lines = []
     for b in metadata["boundaries"]:
         line = f"{b['id']:>3} {b['name']:<12} area {b['area']:.6g} {metadata['units']}², centroid {vec(b['centroid'])}"

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.boundaries import format_boundaries, opening_boundaries
+from vascfem.boundaries import format_boundaries, opening_boundaries, vec
 from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_areas
 from vascfem.model import MeshModel
@@ -92,9 +92,6 @@ def _opening_of(loop, openings) -> int | None:
 
 def format_description(summary: dict) -> str:
     """Return the human-readable text of `describe_surface`'s summary."""
-    def vec(v):
-        return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
-
     e = summary["edge_length"]
     lines = [
         f"{summary['file']} (scale {summary['scale']:g})",
