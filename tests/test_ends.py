@@ -198,6 +198,20 @@ def test_flat_caps_of_a_closed_surface_are_removed_where_they_were(carotid, tmp_
     assert model.reference.n_triangles == carotid.n_triangles
 
 
+def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid):
+    """A segmentation can end a vessel at the image border (a flat cap) and let the others fade out (blobs)."""
+    clean = assign_caps(find_openings(carotid))
+    closed = domed(cap_openings(carotid, clean[:1], warn=lambda m: None))
+    opened, cuts = ends.open_ends(closed, centerlines=compute_centerlines)
+    assert sorted(c.kind for c in cuts) == ["cap removed", "tip cut", "tip cut"]
+    openings = find_openings(opened)
+    assert len(openings) == 3
+    for k, o in enumerate(clean):
+        new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
+        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(carotid.points[o.rim]))
+        assert offset < (1e-6 if k == 0 else 0.15) * o.radius, (k, offset / o.radius)
+
+
 def test_a_closed_surface_without_ends_is_refused(tmp_path, capsys):
     import gmsh
     gmsh.initialize(["-noenv"])

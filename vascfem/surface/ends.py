@@ -9,10 +9,11 @@ they are.
    FLAT_DEG, round discs bounded by one loop, with the surface near them behind their plane and
    the wall behind running along their normal: a capper's caps, the end faces that marching cubes
    makes where an image border crops a vessel, not the flat facets of a staircase wall) are
-   removed, so the openings are exactly where the caps were. A closed surface without flat
-   caps ends in rounded tips: the tips are the local maxima (over a ball of one vessel radius,
-   r = 2V/A) of the geodesic distance from the farthest point of the surface; a small hole is made
-   at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
+   removed, so the openings are exactly where the caps were. The other ends are rounded tips:
+   the local maxima (over a ball of one vessel radius, r = 2V/A) of the geodesic distance from the
+   farthest point of the surface, away from every flat cap (a segmentation can end some vessels at
+   the image border and let others fade out inside it); a small hole is made at each tip (the
+   provisional openings for the centerlines). Each tip is cut where its dome meets
    the tube (`dome_base`): on an ellipsoidal dome (the hemisphere included) w = r tan θ grows linearly
    with the height z above the base (r the radius of the section, θ the wall's angle to the axis), so
    the line through (w, z) of two contours of the wall's inclination q = n·ν = sin θ, extrapolated to
@@ -128,6 +129,10 @@ FLAT_DISC = 0.9
 TUBE_BEHIND = (0.5, 2.0)
 """A tip's cut opens a vessel when the wall stays ≥ [0] × its radius from the centerline over [1] radii inward
 (measured on domed shared models and the capped aorta: ≥ 0.59; behind the aneurysm sac: 0.25)."""
+
+CAP_TIP = 1.5
+"""A rounded tip within this × a flat cap's radius of its centre is that cap's end (on a flat-capped end the
+geodesic tip lies on the cap's rim); the other tips are rounded ends of their own."""
 
 MAX_REMOVED_AREA = 0.25
 """Opening a closed surface may remove at most this fraction of its area (a sphere has no ends)."""
@@ -517,19 +522,37 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
 
 
 def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its ends open, one EndCut per end) for a closed surface (module docstring, step 1)."""
+    """Return (s with its ends open, one EndCut per end) for a closed surface (module docstring, step 1): its
+    flat caps removed, and its rounded tips (those away from every flat cap) cut."""
     caps = flat_caps(s)
+    tips = rounded_tips(s)
     if caps:
-        keep = np.ones(s.n_triangles, dtype=bool)
-        for tris in caps:
-            keep[tris] = False
-        opened = subset(s, keep)
-        cuts = []
-        for rim in boundary_loops(opened.triangles):
-            center, normal, radius, area = rim_geometry(opened.points, rim)
-            cuts.append(EndCut("cap removed", center, normal, radius, area, 0.0, "flat cap of a closed surface removed"))
-        return opened, cuts
-    return _cut_tips(s, max_clip, centerlines)
+        centers, radii = zip(*(_disc(s.points[boundary_loops(s.triangles[c])[0]]) for c in caps))
+        far = np.all([np.linalg.norm(s.points[tips] - c, axis=1) > CAP_TIP * r for c, r in zip(centers, radii)], axis=0)
+        tips = tips[far]
+    return _cut_tips(s, max_clip, centerlines, tips, caps)
+
+
+def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
+    """Return the EndCut of the opening `rim` left by a removed flat cap."""
+    return EndCut("cap removed", *rim_geometry(points, rim), 0.0, "flat cap of a closed surface removed")
+
+
+def _disc(rim_points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Return (mean, mean distance from it) of a rim's points."""
+    center = rim_points.mean(axis=0)
+    return center, float(np.linalg.norm(rim_points - center, axis=1).mean())
+
+
+def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
+    """Return s without its flat caps' triangles and the triangles round each tip vertex (the tips' provisional
+    openings)."""
+    keep = np.ones(s.n_triangles, dtype=bool)
+    for tris in caps:
+        keep[tris] = False
+    holes = np.zeros(s.n_points, dtype=bool)
+    holes[tips] = True
+    return subset(s, keep & ~holes[s.triangles].any(axis=1))
 
 
 def flat_caps(s: Surface) -> list[np.ndarray]:
@@ -572,36 +595,43 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
     return caps
 
 
-def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
-    """Return (s with each rounded tip cut off, one EndCut per tip); BadInputError when none is found.
+def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
+              caps: list[np.ndarray]) -> tuple[Surface, list[EndCut]]:
+    """Return (s with its flat `caps` removed and each rounded tip cut off, one EndCut per end); BadInputError
+    when fewer than two ends are found.
 
     A tip whose cut does not open onto a tube (`_opens_a_tube`: an aneurysm sac, a bulge) is no vessel end:
     it is left closed, and the other tips are cut again without its provisional hole.
     """
-    tips, placed = rounded_tips(s), False
+    placed = False
+    cap_centers = [s.points[boundary_loops(s.triangles[c])[0]].mean(axis=0) for c in caps]
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
-        if len(tips) < 2:
-            raise BadInputError("the surface is closed and no vessel end can be identified on it (no flat cap, "
-                                f"{len(tips)} rounded tip(s) that end a tube); give the open lumen surface, or cut "
-                                "its ends with planes")
-        holes = np.zeros(s.n_points, dtype=bool)
-        holes[tips] = True
-        holed = subset(s, ~holes[s.triangles].any(axis=1))  # a one-ring hole at each tip: provisional openings
+        if len(tips) + len(caps) < 2:
+            raise BadInputError("the surface is closed and no vessel end can be identified on it "
+                                f"({len(caps)} flat cap(s), {len(tips)} rounded tip(s) that end a tube); give the "
+                                "open lumen surface, or cut its ends with planes")
+        holed = _holed(s, caps, tips)  # a one-ring hole at each tip: provisional openings
+        if not len(tips):
+            return holed, [_cap_removed(holed.points, rim) for rim in boundary_loops(holed.triangles)]
         openings = find_openings(holed)
         axes = _axes(holed, openings, centerlines)
         radii = _tip_radii(holed, openings, axes)
+        capped = [min((np.linalg.norm(o.center - c) for c in cap_centers), default=np.inf) < o.radius for o in openings]
+        ends_at_tips = [k for k in range(len(openings)) if not capped[k]]
         if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
             placed, before = True, tips.copy()
-            for k, o in enumerate(openings):
-                j = int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1)))
+            for k in ends_at_tips:
+                j = int(np.argmin(np.linalg.norm(s.points[tips] - openings[k].center, axis=1)))
                 if normals[tips[j]] @ _direction(axes[k], radii[k]) < APEX_FACING:
                     tips[j] = _apex(s, normals, axes[k], radii[k])
             if not np.array_equal(tips, before):
                 continue
-        surface, cuts, bulges = holed, [], []
-        for k, o in enumerate(openings):
+        surface, bulges = holed, []
+        cuts = [_cap_removed(holed.points, openings[k].rim) for k in range(len(openings)) if capped[k]]
+        for k in ends_at_tips:
+            o = openings[k]
             try:
                 surface, cut, tilt = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
             except BadInputError as err:
