@@ -706,11 +706,15 @@ def rounded_tips(s: Surface) -> np.ndarray:
     start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
     first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
     f = dijkstra(graph, directed=False, indices=first)
-    tree = cKDTree(s.points)
-    near = tree.query_ball_point(s.points, _typical_radius(s), workers=-1)
-    top = np.array([f[i] >= f[n].max() for i, n in enumerate(near)])
-    tips = np.r_[first, np.flatnonzero(top)]
-    return np.unique(tips)
+    r = _typical_radius(s)
+    # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there
+    ring = np.full(s.n_points, -np.inf)
+    np.maximum.at(ring, edges[:, 0], f[edges[:, 1]])
+    np.maximum.at(ring, edges[:, 1], f[edges[:, 0]])
+    candidates = np.flatnonzero((f >= ring) | np.isin(np.arange(s.n_points), edges[length >= r]))
+    near = cKDTree(s.points).query_ball_point(s.points[candidates], r, workers=-1)
+    top = candidates[[f[i] >= f[n].max() for i, n in zip(candidates, near)]]
+    return np.unique(np.r_[first, top])
 
 
 def _at(p) -> str:
