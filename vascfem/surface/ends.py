@@ -524,13 +524,7 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
 def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
     """Return (s with its ends open, one EndCut per end) for a closed surface (module docstring, step 1): its
     flat caps removed, and its rounded tips (those away from every flat cap) cut."""
-    caps = flat_caps(s)
-    tips = rounded_tips(s)
-    if caps:
-        centers, radii = zip(*(_disc(s.points[boundary_loops(s.triangles[c])[0]]) for c in caps))
-        far = np.all([np.linalg.norm(s.points[tips] - c, axis=1) > CAP_TIP * r for c, r in zip(centers, radii)], axis=0)
-        tips = tips[far]
-    return _cut_tips(s, max_clip, centerlines, tips, caps)
+    return _cut_tips(s, max_clip, centerlines, rounded_tips(s), flat_caps(s))
 
 
 def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
@@ -597,14 +591,15 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
               caps: list[np.ndarray]) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its flat `caps` removed and each rounded tip cut off, one EndCut per end); BadInputError
-    when fewer than two ends are found.
+    """Return (s with its flat `caps` removed and each rounded tip away from them (CAP_TIP) cut off, one EndCut
+    per end); BadInputError when fewer than two ends are found.
 
     A tip whose cut does not open onto a tube (`_opens_a_tube`: an aneurysm sac, a bulge) is no vessel end:
     it is left closed, and the other tips are cut again without its provisional hole.
     """
     placed = False
-    cap_centers = [s.points[boundary_loops(s.triangles[c])[0]].mean(axis=0) for c in caps]
+    discs = [_disc(s.points[boundary_loops(s.triangles[c])[0]]) for c in caps]
+    tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs) for t in tips]]
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
@@ -618,7 +613,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
         openings = find_openings(holed)
         axes = _axes(holed, openings, centerlines)
         radii = _tip_radii(holed, openings, axes)
-        capped = [min((np.linalg.norm(o.center - c) for c in cap_centers), default=np.inf) < o.radius for o in openings]
+        capped = [min((np.linalg.norm(o.center - c) for c, _ in discs), default=np.inf) < o.radius for o in openings]
         ends_at_tips = [k for k in range(len(openings)) if not capped[k]]
         if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
             placed, before = True, tips.copy()
