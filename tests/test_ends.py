@@ -198,10 +198,16 @@ def test_flat_caps_of_a_closed_surface_are_removed_where_they_were(carotid, tmp_
     assert model.reference.n_triangles == carotid.n_triangles
 
 
-def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid):
+def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid, tmp_path, capsys):
     """A segmentation can end a vessel at the image border (a flat cap) and let the others fade out (blobs)."""
     clean = assign_caps(find_openings(carotid))
     closed = domed(cap_openings(carotid, clean[:1], warn=lambda m: None))
+    path, msh = tmp_path / "mixed.stl", tmp_path / "mixed.msh"
+    surface_io.write_surface(path, closed)
+    assert main(["mesh", str(path), "-o", str(msh), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["verification"]["passed"]
+    stats, names = gmsh_check(msh)
+    assert all(min_det > 0 for _, min_det in stats.values()) and names >= {"inlet", "outlet_1", "outlet_2"}
     opened, cuts = ends.open_ends(closed, centerlines=compute_centerlines)
     assert sorted(c.kind for c in cuts) == ["cap removed", "tip cut", "tip cut"]
     openings = find_openings(opened)
