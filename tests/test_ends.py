@@ -263,6 +263,28 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
         assert abs(np.sqrt(new.area / o.area) - 1) < 0.06, (o.radius, np.sqrt(new.area / o.area))  # measured: ≤ 4.3%
 
 
+@pytest.mark.parametrize("length", [0.3, 1.0])
+def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
+    """The tip search tests its ball only at edge-neighbour maxima: the same tips as testing every vertex."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+    from vascfem.geometry.topology import unique_edges
+
+    s = domed(carotid, length)
+    edges = unique_edges(s.triangles)[0]
+    length_ = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((length_, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
+    start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
+    first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
+    f = dijkstra(graph, directed=False, indices=first)
+    near = cKDTree(s.points).query_ball_point(s.points, ends._typical_radius(s))
+    every = np.flatnonzero([f[i] >= f[n].max() for i, n in enumerate(near)])
+    tips = ends.rounded_tips(s)
+    np.testing.assert_array_equal(tips, np.unique(np.r_[first, every]))
+    assert len(tips) == 3
+
+
 def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
     surface, _ = repair_surface(surface_io.read_surface(data_dir / "cerebral_aneurysm.stl", scale=1000))
     closed = domed(surface)

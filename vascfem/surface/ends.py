@@ -532,12 +532,6 @@ def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
     return EndCut("cap removed", *rim_geometry(points, rim), 0.0, "flat cap of a closed surface removed")
 
 
-def _disc(rim_points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Return (mean, mean distance from it) of a rim's points."""
-    center = rim_points.mean(axis=0)
-    return center, float(np.linalg.norm(rim_points - center, axis=1).mean())
-
-
 def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
     """Return s without its flat caps' triangles and the triangles round each tip vertex (the tips' provisional
     openings)."""
@@ -579,8 +573,7 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
         loops = boundary_loops(s.triangles[patches[k]])
         if len(loops) != 1:
             continue
-        rim = s.points[loops[0]]
-        if patch_area[k] < FLAT_DISC * np.pi * np.linalg.norm(rim - rim.mean(axis=0), axis=1).mean() ** 2:
+        if patch_area[k] < FLAT_DISC * np.pi * rim_geometry(s.points, loops[0])[2] ** 2:
             continue
         rest = np.ones(m, dtype=bool)
         rest[patches[k]] = False
@@ -598,7 +591,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     it is left closed, and the other tips are cut again without its provisional hole.
     """
     placed = False
-    discs = [_disc(s.points[boundary_loops(s.triangles[c])[0]]) for c in caps]
+    discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]  # (centre, radius)
     tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs) for t in tips]]
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
@@ -706,7 +699,9 @@ def rounded_tips(s: Surface) -> np.ndarray:
     ring = np.full(s.n_points, -np.inf)
     np.maximum.at(ring, edges[:, 0], f[edges[:, 1]])
     np.maximum.at(ring, edges[:, 1], f[edges[:, 0]])
-    candidates = np.flatnonzero((f >= ring) | np.isin(np.arange(s.n_points), edges[length >= r]))
+    long = np.zeros(s.n_points, dtype=bool)
+    long[edges[length >= r]] = True
+    candidates = np.flatnonzero((f >= ring) | long)
     near = cKDTree(s.points).query_ball_point(s.points[candidates], r, workers=-1)
     top = candidates[[f[i] >= f[n].max() for i, n in zip(candidates, near)]]
     return np.unique(np.r_[first, top])
