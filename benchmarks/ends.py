@@ -1,0 +1,112 @@
+"""Closed surfaces opened by the ends stage (issue 14): the capped aorta, rounded tips, closed marching cubes.
+
+    python benchmarks/ends.py [aorta] [domes] [closed[:SPACING]]   (default: all three; SPACING × the smallest
+                                                                    end radius, default 0.2)
+
+aorta:  offsets of the capped aorta's new openings from the hand-cut ones of `abdominal_aorta.stl`, in R, by
+        area centroid and by vertex mean, and the radius ratios.
+domes:  `tests/test_ends.py::domed` blobs 0.3–1.5 R long, tilted 0/15/25°, on the carotid, the aneurysm and the
+        ICA: surfaces refused, ends left closed (no opening within 1 R), area-centroid offsets of the others
+        (max / mean, R), area-equivalent radius error (max).
+closed: closed marching-cubes surfaces (`tests/marching.py`, closed=True; the carotid also with the border turned
+        20°): ends, kinds, CPU s of `open_ends`, area-centroid offset from where the crop plane cut each end and
+        area-equivalent radius ratio.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from marching import marching_cubes_surface  # noqa: E402
+from test_ends import area_centroid, domed  # noqa: E402
+
+from vascfem.centerlines.compute import compute_centerlines  # noqa: E402
+from vascfem.errors import BadInputError  # noqa: E402
+from vascfem.model import Surface  # noqa: E402
+from vascfem.pipeline import load_model, run_pipeline  # noqa: E402
+from vascfem.surface.check import repair_surface  # noqa: E402
+from vascfem.surface.ends import open_ends  # noqa: E402
+from vascfem.surface.io import read_surface  # noqa: E402
+from vascfem.surface.openings import find_openings  # noqa: E402
+
+DATA = Path(os.environ.get("VASCFEM_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+SCALES = {"ica_tube": 1.0, "carotid_bifurcation": 1000.0, "cerebral_aneurysm": 1000.0, "abdominal_aorta": 1.0}
+
+
+def aorta() -> None:
+    hand = read_surface(DATA / "abdominal_aorta.stl")
+    model = run_pipeline(DATA / "abdominal_aorta_capped.stl", until="openings")
+    print("| end (R) | area-centroid offset / R | vertex-mean offset / R | radius ratio |\n|---|---|---|---|")
+    for loop in find_openings(hand):
+        o = min(model.openings, key=lambda q: np.linalg.norm(q.center - loop.center))
+        by_area = np.linalg.norm(area_centroid(model.reference.points[o.rim]) - area_centroid(hand.points[loop.rim]))
+        by_mean = np.linalg.norm(o.center - loop.center)
+        print(f"| {loop.radius:.2f} | {by_area / loop.radius:.3f} | {by_mean / loop.radius:.3f} | {o.radius / loop.radius:.3f} |")
+
+
+def domes() -> None:
+    refused, lost, offsets, radius_errors = 0, 0, [], []
+    for model_id in ("carotid_bifurcation", "cerebral_aneurysm", "ica_tube"):
+        surface, _ = repair_surface(read_surface(DATA / f"{model_id}.stl", scale=SCALES[model_id]))
+        clean = find_openings(surface)
+        for length in (0.3, 0.6, 1.0, 1.5):
+            for tilt in (0.0, 15.0, 25.0):
+                try:
+                    opened, _ = open_ends(domed(surface, length, tilt), centerlines=compute_centerlines)
+                except BadInputError:
+                    refused += 1
+                    continue
+                openings = find_openings(opened)
+                for o in clean:
+                    new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
+                    offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(surface.points[o.rim]))
+                    if offset > o.radius:  # the nearest opening is another end's: this one was left closed
+                        lost += 1
+                        continue
+                    offsets.append(offset / o.radius)
+                    radius_errors.append(abs(np.sqrt(new.area / o.area) - 1))
+    print(f"| surfaces | refused | ends left closed | offset max / mean (R) | equivalent-radius error max |\n"
+          f"|---|---|---|---|---|\n| 36 | {refused} | {lost} | {max(offsets):.3f} / {np.mean(offsets):.3f} | "
+          f"{100 * max(radius_errors):.1f}% |")
+
+
+def closed(spacing: float) -> None:
+    from test_segmented_closed import TILT, _turn, where_the_crop_cuts
+
+    print("| model | triangles | ends | open_ends CPU s | offset / R | radius ratio |\n|---|---|---|---|---|---|")
+    for model_id, tilt in (("carotid_bifurcation", 0.0), ("carotid_bifurcation", TILT), ("abdominal_aorta", 0.0),
+                           ("cerebral_aneurysm", 0.0)):
+        scale = SCALES[model_id]
+        path = DATA / f"{model_id}.stl"
+        clean = load_model(path, scale=scale).openings
+        surface, facts = marching_cubes_surface(path, scale=scale, closed=True, rotation=_turn(tilt),
+                                                spacing=spacing * min(o.radius for o in clean))
+        s = Surface(surface.points * scale, surface.triangles)
+        start = time.process_time()
+        opened, cuts = open_ends(s, centerlines=compute_centerlines)
+        seconds = time.process_time() - start
+        openings = find_openings(opened)
+        rows = []
+        for o, face in zip(clean, facts["crop_faces"]):
+            expected = where_the_crop_cuts(o, face)
+            q = min(openings, key=lambda q: np.linalg.norm(q.center - expected))
+            rows.append((np.linalg.norm(area_centroid(opened.points[q.rim]) - expected) / o.radius, np.sqrt(q.area / o.area)))
+        kinds = ", ".join(sorted({c.kind for c in cuts}))
+        name = model_id + (f", border turned {tilt:g}°" if tilt else "")
+        print(f"| {name} | {s.n_triangles:,} | {len(cuts)} ({kinds}) | {seconds:.1f} | "
+              f"{', '.join(f'{a:.3f}' for a, _ in rows)} | {', '.join(f'{b:.3f}' for _, b in rows)} |")
+
+
+if __name__ == "__main__":
+    parts = sys.argv[1:] or ["aorta", "domes", "closed"]
+    for part in parts:
+        name, _, value = part.partition(":")
+        print(f"\n### {part}\n")
+        {"aorta": aorta, "domes": domes}.get(name, lambda: closed(float(value or 0.2)))()
