@@ -198,6 +198,21 @@ def test_flat_caps_of_a_closed_surface_are_removed_where_they_were(carotid, tmp_
     assert model.reference.n_triangles == carotid.n_triangles
 
 
+@pytest.mark.parametrize("capped", [0, 1, 2])
+def test_a_flat_cap_on_an_open_surface_is_removed_where_it_was(carotid, tmp_path, capped):
+    """One end closed by a capper (or the image border), the others cut open: the capped end is an end too."""
+    openings = assign_caps(find_openings(carotid))
+    path = tmp_path / "partly_capped.stl"
+    surface_io.write_surface(path, cap_openings(carotid, openings[capped:capped + 1], warn=lambda m: None))
+    model = run_pipeline(path, until="openings")
+    assert [c.kind for c in model.ends] == ["cap removed"]
+    assert np.linalg.norm(model.ends[0].center - openings[capped].center) < 1e-6 * openings[capped].radius
+    assert model.reference.n_triangles == carotid.n_triangles
+    for o in openings:  # the same openings, the inlet the same
+        new = min(model.openings, key=lambda q: np.linalg.norm(q.center - o.center))
+        assert np.linalg.norm(new.center - o.center) < 1e-6 * o.radius and new.role == o.role
+
+
 def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid, tmp_path, capsys):
     """A segmentation can end a vessel at the image border (a flat cap) and let the others fade out (blobs)."""
     clean = assign_caps(find_openings(carotid))

@@ -5,11 +5,13 @@ the image border) or end in ragged, oblique or wavy rims that no flat cap closes
 every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
 they are.
 
-1. A closed surface. Its flat caps (edge-connected patches whose triangles are coplanar to
+1. Capped ends. The flat caps of a surface (edge-connected patches whose triangles are coplanar to
    FLAT_DEG, round discs bounded by one loop, with the surface near them behind their plane and
    the wall behind running along their normal: a capper's caps, the end faces that marching cubes
    makes where an image border crops a vessel, not the flat facets of a staircase wall) are
-   removed, so the openings are exactly where the caps were. The other ends are rounded tips:
+   removed, so the openings are exactly where the caps were; on an open surface too (a segmentation
+   cropped by the image border at some ends and cut by hand at the others). The other ends of a
+   closed surface are rounded tips:
    the local maxima (over a ball of one vessel radius, r = 2V/A) of the geodesic distance from the
    farthest point of the surface, away from every flat cap (a segmentation can end some vessels at
    the image border and let others fade out inside it); a small hole is made at each tip (the
@@ -179,7 +181,7 @@ class EndCut:
     """What was done at one vessel end, and the opening it left."""
 
     kind: str
-    """"cap removed" (a flat cap of a closed surface), "tip cut" (a rounded closed end), "clipped" (an open end)."""
+    """"cap removed" (a flat cap), "tip cut" (a rounded closed end), "clipped" (an open end)."""
     center: np.ndarray
     normal: np.ndarray
     """Outward unit normal of the new opening."""
@@ -215,9 +217,7 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
     PARAMS.check(clip_ends=clip_ends, clip_length=clip_length, max_clip=max_clip, clip_planes=clip_planes)
     if clip_ends == "off":
         return surface, []
-    cuts: list[EndCut] = []
-    if not boundary_loops(surface.triangles):
-        surface, cuts = _open_closed(surface, max_clip, centerlines)
+    surface, cuts = _open_capped(surface, max_clip, centerlines)
     openings = find_openings(surface)
     plans = _plan(surface, openings, clip_length, clip_planes)
     axes = _axes(surface, openings, centerlines) if any(p[1] is None for p in plans.values()) else {}
@@ -521,15 +521,21 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
     return float((n @ normal).sum() / total) if total > 0 else float("nan")
 
 
-def _open_closed(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its ends open, one EndCut per end) for a closed surface (module docstring, step 1): its
-    flat caps removed, and its rounded tips (those away from every flat cap) cut."""
-    return _cut_tips(s, max_clip, centerlines, rounded_tips(s), flat_caps(s))
+def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
+    """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): the flat caps
+    removed, and on a closed surface its rounded tips (those away from every flat cap) cut. An open surface can
+    have flat caps too: a segmentation cropped by the image border at some ends and cut by hand at the others,
+    or a capper run on some ends."""
+    caps = flat_caps(s)
+    if not boundary_loops(s.triangles):
+        return _cut_tips(s, max_clip, centerlines, rounded_tips(s), caps)
+    rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
+    return _holed(s, caps, np.zeros(0, dtype=np.int64)), [_cap_removed(s.points, rim) for rim in rims]
 
 
 def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
     """Return the EndCut of the opening `rim` left by a removed flat cap."""
-    return EndCut("cap removed", *rim_geometry(points, rim), 0.0, "flat cap of a closed surface removed")
+    return EndCut("cap removed", *rim_geometry(points, rim), 0.0, "flat cap removed")
 
 
 def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
@@ -544,7 +550,7 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
 
 
 def flat_caps(s: Surface) -> list[np.ndarray]:
-    """Return the triangle indices of each flat cap of a closed surface (module docstring, step 1)."""
+    """Return the triangle indices of each flat cap of a surface (module docstring, step 1)."""
     tn = triangle_normals(s.points, s.triangles)
     unit = tn / np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-300)
     _, inverse, count = edge_valence(s.triangles)
