@@ -507,16 +507,19 @@ def _inclination_contour(s: Surface, q: np.ndarray, level: float, near: np.ndarr
     return (mid, length) if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
 
 
-def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float = BAND) -> float:
+def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float = BAND,
+                     skip: np.ndarray | None = None) -> float:
     """Return the area-weighted mean n·ν of the wall in the band `depth` × radius deep behind the plane
-    (center, normal) within 2 radii of the centre: 0 where the wall runs along ν, > 0 where it closes;
-    NaN when no triangle lies in the band (a plane smaller than the mesh's triangles)."""
+    (center, normal) within 2 radii of the centre, triangles `skip` left out: 0 where the wall runs along ν,
+    > 0 where it closes; NaN when no triangle lies in the band (a plane smaller than the mesh's triangles)."""
     d = (s.points - center) @ normal
-    p = s.points[s.triangles].mean(axis=1)
-    dt = d[s.triangles]
-    band = (dt <= 1e-9 * radius).all(axis=1) & (dt >= -depth * radius).all(axis=1) & \
-        (np.linalg.norm(p - center, axis=1) < 2.0 * radius)
-    n = triangle_normals(s.points, s.triangles[band])
+    in_band = (d <= 1e-9 * radius) & (d >= -depth * radius)
+    band = np.flatnonzero(in_band[s.triangles].all(axis=1))
+    if skip is not None:
+        band = np.setdiff1d(band, skip, assume_unique=True)
+    tris = s.triangles[band]
+    tris = tris[np.linalg.norm(s.points[tris].mean(axis=1) - center, axis=1) < 2.0 * radius]
+    n = triangle_normals(s.points, tris)
     total = np.linalg.norm(n, axis=1).sum()
     return float((n @ normal).sum() / total) if total > 0 else float("nan")
 
@@ -581,9 +584,7 @@ def flat_caps(s: Surface) -> list[np.ndarray]:
             continue
         if patch_area[k] < FLAT_DISC * np.pi * rim_geometry(s.points, loops[0])[2] ** 2:
             continue
-        rest = np.ones(m, dtype=bool)
-        rest[patches[k]] = False
-        if abs(wall_inclination(Surface(s.points, s.triangles[rest]), center[k], normal[k], radius[k], CAP_DEPTH)) < CAP_TAPER:
+        if abs(wall_inclination(s, center[k], normal[k], radius[k], CAP_DEPTH, skip=patches[k])) < CAP_TAPER:
             caps.append(patches[k])
     return caps
 
