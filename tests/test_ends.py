@@ -26,11 +26,13 @@ from vascfem.surface.openings import assign_caps, find_openings
 KINDS = ("wavy", "oblique", "ragged")
 
 
-def domed(surface, length=1.0, tilt_deg=0.0):
-    """Return the surface with each opening closed by a blob: rim point p -> c + (p − c) cos φ + a m sin φ,
-    0 < φ ≤ π/2, a = length × R, m the opening's normal tilted by tilt_deg (a hemisphere for 1, 0)."""
+def domed(surface, length=1.0, tilt_deg=0.0, which=None):
+    """Return the surface with each opening (those numbered `which`, default all) closed by a blob: rim point
+    p -> c + (p − c) cos φ + a m sin φ, 0 < φ ≤ π/2, a = length × R, m the opening's normal tilted by tilt_deg
+    (a hemisphere for 1, 0)."""
     points, triangles, n = [surface.points], [surface.triangles], surface.n_points
-    for o in find_openings(surface):
+    openings = find_openings(surface)
+    for o in (openings if which is None else [openings[k] for k in which]):
         e1, _, _ = plane_frame(o.normal)
         m = np.cos(np.radians(tilt_deg)) * o.normal + np.sin(np.radians(tilt_deg)) * e1
         p = surface.points[o.rim]
@@ -211,6 +213,25 @@ def test_a_flat_cap_on_an_open_surface_is_removed_where_it_was(carotid, tmp_path
     for o in openings:  # the same openings, the inlet the same
         new = min(model.openings, key=lambda q: np.linalg.norm(q.center - o.center))
         assert np.linalg.norm(new.center - o.center) < 1e-6 * o.radius and new.role == o.role
+
+
+@pytest.mark.parametrize("left_open", [0, 1])
+def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, left_open):
+    """A segmentation exported closed and cut open by hand at one end: it cannot be meshed as it is, so its
+    rounded ends are cut as on a closed surface; with two ends open, a rounded end is left as wall (a stub)."""
+    clean = find_openings(carotid)
+    blobs = [k for k in range(3) if k != left_open]
+    opened, cuts = ends.open_ends(domed(carotid, which=blobs), centerlines=compute_centerlines)
+    assert [c.kind for c in cuts] == ["tip cut", "tip cut"]
+    openings = find_openings(opened)
+    assert len(openings) == 3
+    for o in clean:
+        new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
+        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(carotid.points[o.rim]))
+        assert offset < 0.15 * o.radius
+    stub = domed(carotid, which=blobs[:1])
+    kept, none = ends.open_ends(stub, centerlines=compute_centerlines)
+    assert none == [] and kept.n_triangles == stub.n_triangles
 
 
 def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid, tmp_path, capsys):

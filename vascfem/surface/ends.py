@@ -11,7 +11,7 @@ they are.
    makes where an image border crops a vessel, not the flat facets of a staircase wall) are
    removed, so the openings are exactly where the caps were; on an open surface too (a segmentation
    cropped by the image border at some ends and cut by hand at the others). The other ends of a
-   closed surface are rounded tips:
+   closed surface (or of one open at a single end) are rounded tips:
    the local maxima (over a ball of one vessel radius, r = 2V/A) of the geodesic distance from the
    farthest point of the surface, away from every flat cap (a segmentation can end some vessels at
    the image border and let others fade out inside it); a small hole is made at each tip (the
@@ -525,15 +525,19 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
 
 
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): the flat caps
-    removed, and on a closed surface its rounded tips (those away from every flat cap) cut. An open surface can
-    have flat caps too: a segmentation cropped by the image border at some ends and cut by hand at the others,
-    or a capper run on some ends."""
-    caps = flat_caps(s)
-    if not boundary_loops(s.triangles):
-        return _cut_tips(s, max_clip, centerlines, rounded_tips(s), caps)
-    rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
-    return _holed(s, caps, np.zeros(0, dtype=np.int64)), [_cap_removed(s.points, rim) for rim in rims]
+    """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): its flat caps
+    removed, and its rounded tips (those away from every flat cap and open end) cut when s is closed or has
+    fewer than two ends open or capped.
+
+    An open surface can have closed ends too: a capper run on some ends, a segmentation cropped by the image
+    border at some ends and cut by hand at the others. A flat cap always marks an end; a rounded end on a
+    surface already cut open at two ends or more is left as wall (a side-branch stub closed on purpose, an
+    aneurysm sac, which would also cost a centerline computation to tell apart)."""
+    caps, rims = flat_caps(s), boundary_loops(s.triangles)
+    if len(rims) + len(caps) >= 2 and rims:
+        cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
+        return _holed(s, caps, np.zeros(0, dtype=np.int64)), [_cap_removed(s.points, rim) for rim in cap_rims]
+    return _cut_tips(s, max_clip, centerlines, rounded_tips(s, find_openings(s)), caps)
 
 
 def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
@@ -599,22 +603,24 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     """
     placed = False
     discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]  # (centre, radius)
-    tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs) for t in tips]]
+    open_ends = [(o.center, o.radius) for o in find_openings(s)]
+    tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs + open_ends) for t in tips]]
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
-        if len(tips) + len(caps) < 2:
-            raise BadInputError("the surface is closed and no vessel end can be identified on it "
-                                f"({len(caps)} flat cap(s), {len(tips)} rounded tip(s) that end a tube); give the "
-                                "open lumen surface, or cut its ends with planes")
+        if len(tips) + len(caps) + len(open_ends) < 2:
+            raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and no "
+                                f"other vessel end can be identified on it ({len(caps)} flat cap(s), {len(tips)} "
+                                "rounded tip(s) that end a tube); give the open lumen surface, or cut its ends with "
+                                "planes")
         holed = _holed(s, caps, tips)  # a one-ring hole at each tip: provisional openings
-        if not len(tips):
-            return holed, [_cap_removed(holed.points, rim) for rim in boundary_loops(holed.triangles)]
         openings = find_openings(holed)
+        capped = [_near(o, discs) for o in openings]
+        ends_at_tips = [k for k, o in enumerate(openings) if not capped[k] and not _near(o, open_ends, 1e-6)]
+        if not ends_at_tips:
+            return holed, [_cap_removed(holed.points, o.rim) for k, o in enumerate(openings) if capped[k]]
         axes = _axes(holed, openings, centerlines)
-        radii = _tip_radii(holed, openings, axes)
-        capped = [min((np.linalg.norm(o.center - c) for c, _ in discs), default=np.inf) < o.radius for o in openings]
-        ends_at_tips = [k for k in range(len(openings)) if not capped[k]]
+        radii = _tip_radii(holed, openings, axes, [o for o in openings if _near(o, open_ends, 1e-6)])
         if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
             placed, before = True, tips.copy()
             for k in ends_at_tips:
@@ -627,15 +633,19 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
         cuts = [_cap_removed(holed.points, openings[k].rim) for k in range(len(openings)) if capped[k]]
         for k in ends_at_tips:
             o = openings[k]
+            tip = int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1)))
             try:
                 surface, cut, tilt = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
             except BadInputError as err:
-                raise BadInputError(f"the surface is closed and no vessel end can be identified at its rounded tip "
+                if open_ends:  # a surface cut open by hand: a closed end left uncut is wall (a sac, a stub)
+                    bulges.append(tip)
+                    continue
+                raise BadInputError(f"no vessel end can be identified at the rounded tip of the closed surface "
                                     f"near {_at(o.center)}: {err}") from None
             where = f"at its dome's base ({tilt:.0f}° from the vessel's normal plane)" if tilt is not None else "normal to the axis"
-            cuts.append(EndCut("tip cut", *cut, f"rounded end of a closed surface cut {where}"))
+            cuts.append(EndCut("tip cut", *cut, f"rounded closed end cut {where}"))
             if not _opens_a_tube(surface, axes[k], cut[0], cut[2]):
-                bulges.append(int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1))))
+                bulges.append(tip)
         if not bulges:
             break
         tips = np.delete(tips, bulges)
@@ -645,6 +655,11 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
         raise BadInputError(f"the surface is closed and has no identifiable vessel ends: opening it at its "
                             f"{len(tips)} tips would remove {100 * removed_area / total_area:.0f}% of it")
     return surface, cuts
+
+
+def _near(o: Opening, ends: list[tuple[np.ndarray, float]], within: float = 1.0) -> bool:
+    """Return whether the opening's centre lies within `within` × its radius of one of the `ends` (centre, radius)."""
+    return min((np.linalg.norm(o.center - c) for c, _ in ends), default=np.inf) < within * o.radius
 
 
 def _apex(s: Surface, normals: np.ndarray, axis: np.ndarray, radius: float) -> int:
@@ -674,11 +689,11 @@ def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: floa
     return bool(cKDTree(s.points).query(behind)[0].min() >= TUBE_BEHIND[0] * radius)
 
 
-def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
+def _tip_radii(s: Surface, openings: list[Opening], axes: dict, fans: list[Opening]) -> list[float]:
     """Return the vessel radius near each provisional tip opening: the median of the distances to the wall
     from the axis points TIP_DEPTHS typical radii in (one may still lie in a long dome, or at a junction)."""
     tree = cKDTree(s.points)
-    typical = _typical_radius(s)
+    typical = _typical_radius(s, fans)
     out = []
     for k in range(len(openings)):
         axis = axes[k]
@@ -687,21 +702,23 @@ def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
     return out
 
 
-def _typical_radius(s: Surface) -> float:
-    """Return r = 2V/A, the radius of a long tube with the surface's volume V and area A."""
-    return 2.0 * abs(signed_volume(s.points, s.triangles)) / triangle_areas(s.points, s.triangles).sum()
+def _typical_radius(s: Surface, fans: list[Opening] = ()) -> float:
+    """Return r = 2V/A, the radius of a long tube with the surface's volume V and area A; V with the
+    openings `fans` (the ends cut open by hand) closed by fans."""
+    closed = fan_capped(s, fans) if fans else s
+    return 2.0 * abs(signed_volume(closed.points, closed.triangles)) / triangle_areas(s.points, s.triangles).sum()
 
 
-def rounded_tips(s: Surface) -> np.ndarray:
-    """Return the vertex ids of the rounded tips of a closed surface: the local maxima of the geodesic
-    distance from its farthest point over a ball of one typical radius (2V/A)."""
+def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
+    """Return the vertex ids of the rounded tips of a closed surface (or one open at `fans`, its only open end):
+    the local maxima of the geodesic distance from its farthest point over a ball of one typical radius (2V/A)."""
     edges = unique_edges(s.triangles)[0]
     length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
     graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
     start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
     first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
     f = dijkstra(graph, directed=False, indices=first)
-    r = _typical_radius(s)
+    r = _typical_radius(s, fans)
     # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there
     ring = np.full(s.n_points, -np.inf)
     np.maximum.at(ring, edges[:, 0], f[edges[:, 1]])
