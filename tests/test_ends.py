@@ -366,3 +366,15 @@ def test_capped_aorta_meshes_with_defaults_and_is_gmsh_valid(data_dir, tmp_path,
     stats, names = gmsh_check(msh)
     assert all(min_det > 0 for _, min_det in stats.values()), stats
     assert names == {"wall", "inlet", "outlet_1", "outlet_2", "core", "boundary_layer"}
+
+
+def test_ends_cut_open_take_flow_extensions(data_dir):
+    """The cuts leave rim points whose neighbours all lie on the rim (ear triangles): their wall direction is
+    undefined, and the extension's points had come out NaN (then 'two moved ends are nearest to the same
+    opening')."""
+    model = run_pipeline(data_dir / "abdominal_aorta_capped.stl", until="extensions", flow_extension_outlet=5.0)
+    assert np.isfinite(model.reference.points).all()
+    assert len(model.extensions) == 2 and len(model.openings) == 3
+    for e in model.extensions:
+        moved = next(q for q in model.openings if q.cap_id == e.cap_id).center - e.center
+        assert abs(moved @ e.direction - 5.0 * e.radius) < 0.05 * 5.0 * e.radius

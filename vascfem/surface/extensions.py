@@ -189,7 +189,9 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
     r, theta = np.hypot(x, y), np.arctan2(y, x)
     u = np.stack([np.cos(theta), np.sin(theta)], axis=1) @ np.stack([e1, e2])
     t = p - _inward_neighbours(surface, rim)
-    slope = np.clip((t * u).sum(axis=1) / np.maximum(t @ d, 1e-12 * np.linalg.norm(t, axis=1)), -MAX_SLOPE, MAX_SLOPE)
+    along = np.maximum(t @ d, 1e-12 * np.linalg.norm(t, axis=1))
+    # a rim point whose neighbours all lie on the rim (an ear triangle a cut left) has no wall direction: slope 0
+    slope = np.clip(np.divide((t * u).sum(axis=1), along, out=np.zeros(m), where=along > 0), -MAX_SLOPE, MAX_SLOPE)
     if shape == "preserve":
         target_r, target_phi = r, theta
     else:
