@@ -234,6 +234,22 @@ def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, l
     assert none == [] and kept.n_triangles == stub.n_triangles
 
 
+def test_a_lone_hole_in_a_closed_surface_is_flagged_and_fill_hole_closes_it(carotid, tmp_path):
+    """A closed segmentation with a hole in its wall: the hole is the only loop, so the check keeps it (the
+    largest loop is never filled unless asked), but says it may be a hole; filled, it is wall, not a cap."""
+    from test_holes import punched
+
+    openings = assign_caps(find_openings(carotid))
+    path = tmp_path / "holed.stl"
+    surface_io.write_surface(path, punched(cap_openings(carotid, openings, warn=lambda m: None),
+                                           carotid.points.mean(axis=0), 0.6))
+    model = run_pipeline(path, until="openings")
+    (loop,) = model.check.loops
+    assert loop.unsure and not loop.wall_along and any("--fill-hole 0" in w for w in model.warnings)
+    model = run_pipeline(path, until="openings", fill_hole=[0])
+    assert [c.kind for c in model.ends] == ["cap removed"] * 3 and len(model.openings) == 3
+
+
 def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid, tmp_path, capsys):
     """A segmentation can end a vessel at the image border (a flat cap) and let the others fade out (blobs)."""
     clean = assign_caps(find_openings(carotid))

@@ -142,7 +142,9 @@ def open_ends(model: MeshModel, options: MeshOptions) -> None:
 
     params = options.of(surface_ends.PARAMS)
     with model.stage("ends", **params) as counts:
-        surface, model.ends = surface_ends.open_ends(model.reference, **params, centerlines=compute_centerlines)
+        filled = [loop.center for loop in model.check.loops if loop.action == "hole"]
+        surface, model.ends = surface_ends.open_ends(model.reference, **params, centerlines=compute_centerlines,
+                                                     filled=filled)
         for cut in model.ends:
             model.warn(f"{model.source}: {cut.describe()}")
         counts.update(ends_changed=len(model.ends), removed=[round(c.removed, 4) for c in model.ends])

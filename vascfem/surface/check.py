@@ -602,7 +602,8 @@ def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_openin
     `fill_hole`; a loop of at most FEW_EDGES edges is a hole; one of at least END_RATIO × the local
     vessel radius along which the wall runs is a vessel end (an opening); the largest loop (K = 0) is
     an opening; a loop under HOLE_RATIO × the local vessel radius is a hole; every other loop is an
-    opening that is `unsure` (warned), as is the largest when it is under HOLE_RATIO.
+    opening that is `unsure` (warned), as is the largest when it is under HOLE_RATIO, or under END_RATIO with
+    the wall across it (a lone hole in a closed segmentation's wall, whose ends the ends stage opens).
     The local vessel radius is measured at the rim itself, so a short stump on a chamber gets its own
     radius, and a hole in the wall that of the vessel around it.
     """
@@ -627,7 +628,8 @@ def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_openin
         elif ratio >= END_RATIO and along:
             action, reason = "opening", f"a vessel end: at least {END_RATIO:g} × the local vessel radius, the wall runs along it"
         elif k == 0:
-            action, reason, unsure = "opening", "the largest loop: never filled unless asked", ratio < HOLE_RATIO
+            action, reason = "opening", "the largest loop: never filled unless asked"
+            unsure = ratio < HOLE_RATIO or (ratio < END_RATIO and not along)  # small, the wall across it: a hole?
         elif ratio < HOLE_RATIO:
             action, reason = "hole", f"a defect: under {HOLE_RATIO:g} × the local vessel radius"
         else:

@@ -207,17 +207,18 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
               clip_length: float | None = PARAMS["clip_length"].default,
               max_clip: float = PARAMS["max_clip"].default,
               clip_planes: ClipPlanes | None = PARAMS["clip_planes"].default,
-              centerlines: CenterlinesOf | None = None) -> tuple[Surface, list[EndCut]]:
+              centerlines: CenterlinesOf | None = None, filled=()) -> tuple[Surface, list[EndCut]]:
     """Return (surface with every end open and planar-cut where needed, one EndCut per end changed).
 
     `centerlines` computes the provisional axes (the centerline stage's `compute_centerlines`; the
-    surface stage may not import it). BadInputError names an end that no clean cut within
-    `max_clip` radii opens, and a closed surface without identifiable ends.
+    surface stage may not import it). `filled`: the centres (rim vertex means) of the holes the check
+    stage closed with fans, which are flat but no caps. BadInputError names an end that no clean cut
+    within `max_clip` radii opens, and a closed surface without identifiable ends.
     """
     PARAMS.check(clip_ends=clip_ends, clip_length=clip_length, max_clip=max_clip, clip_planes=clip_planes)
     if clip_ends == "off":
         return surface, []
-    surface, cuts = _open_capped(surface, max_clip, centerlines)
+    surface, cuts = _open_capped(surface, max_clip, centerlines, np.reshape(np.asarray(filled, dtype=float), (-1, 3)))
     openings = find_openings(surface)
     plans = _plan(surface, openings, clip_length, clip_planes)
     axes = _axes(surface, openings, centerlines) if any(p[1] is None for p in plans.values()) else {}
@@ -524,7 +525,8 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
     return float((n @ normal).sum() / total) if total > 0 else float("nan")
 
 
-def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None) -> tuple[Surface, list[EndCut]]:
+def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
+                 filled: np.ndarray) -> tuple[Surface, list[EndCut]]:
     """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): its flat caps
     removed, and its rounded tips (those away from every flat cap and open end) cut when s is closed or has
     fewer than two ends open or capped.
@@ -532,12 +534,20 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None)
     An open surface can have closed ends too: a capper run on some ends, a segmentation cropped by the image
     border at some ends and cut by hand at the others. A flat cap always marks an end; a rounded end on a
     surface already cut open at two ends or more is left as wall (a side-branch stub closed on purpose, an
-    aneurysm sac, which would also cost a centerline computation to tell apart)."""
-    caps, rims = flat_caps(s), boundary_loops(s.triangles)
+    aneurysm sac, which would also cost a centerline computation to tell apart). The flat fans that closed
+    the holes centred at `filled` are wall."""
+    caps = [c for c in flat_caps(s) if not _is_filled(s, c, filled)]
+    rims = boundary_loops(s.triangles)
     if len(rims) + len(caps) >= 2 and rims:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
         return _holed(s, caps, np.zeros(0, dtype=np.int64)), [_cap_removed(s.points, rim) for rim in cap_rims]
     return _cut_tips(s, max_clip, centerlines, rounded_tips(s, find_openings(s)), caps)
+
+
+def _is_filled(s: Surface, cap: np.ndarray, filled: np.ndarray) -> bool:
+    """Return whether the flat patch `cap` is the fan that closed a hole centred at one of `filled`."""
+    center, _, radius, _ = rim_geometry(s.points, boundary_loops(s.triangles[cap])[0])
+    return bool(len(filled)) and float(np.linalg.norm(filled - center, axis=1).min()) < 1e-6 * radius
 
 
 def _cap_removed(points: np.ndarray, rim: np.ndarray) -> EndCut:
