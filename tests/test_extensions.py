@@ -20,7 +20,7 @@ from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
-from vascfem.surface.openings import carry_caps
+from vascfem.surface.openings import assign_caps, carry_caps, find_openings
 
 F = 5.0
 FAST = dict(rel=0.5, boundary_layer=1, order=1)
@@ -270,3 +270,60 @@ def test_info_shows_the_extensions_a_run_would_add(carotid_path, plain, capsys):
     assert main(args) == 0
     text = capsys.readouterr().out
     assert "flow extensions: 3" in text and f"flow extension at the inlet (cap id {plain.openings[0].cap_id}" in text
+
+
+def eared_tube() -> tuple[Surface, int]:
+    """Return (a straight open tube along x with an ear at its end x = 10, the ear's vertex): one triangle over a
+    rim edge whose third vertex has no other triangle, as two rim points of the ICA's inlet."""
+    tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)])
+    last = np.arange(len(tube.points) - 24, len(tube.points))
+    b, bn = last[0], last[1]
+    ear = len(tube.points)
+    points = np.vstack([tube.points, 0.5 * (tube.points[b] + tube.points[bn]) + [0.05, 0, 0]])
+    return Surface(points, np.vstack([tube.triangles, [b, bn, ear]])), ear
+
+
+def test_a_rim_point_on_an_ear_gets_the_slope_of_its_rim_neighbours():
+    """Its wall direction t = p − q is 0 (no neighbour off the rim): 0/0 put NaN points into the ICA's inlet tube."""
+    surface, ear = eared_tube()
+    o = next(q for q in find_openings(surface) if ear in q.rim)
+    points, _, _ = extensions.extension_tube(surface, o, o.normal, 2 * o.radius)
+    assert np.isfinite(points).all()
+    grown, moved, made = extensions.extend_ends(surface, assign_caps(find_openings(surface)), 2.0, 2.0)
+    assert len(made) == 2 and all(e.length == e.asked for e in made) and len(self_intersections(grown)) == 0
+    new = next(q for q in moved if np.linalg.norm(q.center - o.center) < 3 * o.radius)
+    np.testing.assert_allclose(new.center, o.center + 2 * o.radius * o.normal, atol=1e-9)
+
+
+def test_the_new_rim_of_an_unevenly_sampled_end_is_centred_on_the_axis():
+    """Angles spread by the old rim's arc length put the mean of the new rim (the opening's centre) off the circle's
+    centre where the old rim's points crowd on one side (the aneurysm's outlets: 0.2 R)."""
+    tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)], n_theta=32)
+    y, z = tube.points[:, 1], tube.points[:, 2]
+    phi = np.arctan2(z, y)
+    phi = phi + 0.6 * np.sin(phi)  # the points crowd towards φ = π on every ring
+    tube.points[:, 1], tube.points[:, 2] = np.cos(phi), np.sin(phi)
+    openings = assign_caps(find_openings(tube))
+    o = openings[0]
+    assert np.linalg.norm(o.center[1:]) > 0.1  # the old rim's mean lies off the axis
+    grown, moved, _ = extensions.extend_ends(tube, openings, 3.0, 3.0)
+    new = next(q for q in moved if q.cap_id == o.cap_id)
+    np.testing.assert_allclose(new.center, o.center + 3 * o.radius * o.normal, atol=1e-9)
+    r = np.linalg.norm(grown.points[new.rim] - new.center, axis=1)
+    assert np.ptp(r) < 1e-9 * r.mean()
+
+
+def test_a_short_extension_of_an_oblique_end_does_not_fold_back():
+    """Along a direction oblique to the end, the rim's points ahead (a_i > 0) fall back to the plane ⟂ d over the
+    transition; over 0.25 R of a one-radius extension they ran backwards (dz/ds < 0) and the tube crossed itself."""
+    tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)])
+    o = next(q for q in find_openings(tube) if q.center[0] > 5)
+    tilt = np.radians(20)
+    d = np.cos(tilt) * o.normal + np.sin(tilt) * np.array([0, 1.0, 0])
+    points, triangles, ring_s = extensions.extension_tube(tube, o, d, 1.0 * o.radius)
+    rings = points.reshape(-1, len(o.rim), 3)
+    z = np.vstack([(tube.points[o.rim] - o.center) @ d, (rings - o.center) @ d])
+    assert (np.diff(z, axis=0) > 0).all()  # every curve runs out along d
+    grown = Surface(np.vstack([tube.points, points]), np.vstack([tube.triangles, triangles]))
+    assert len(self_intersections(grown)) == 0
+    np.testing.assert_allclose(np.ptp(z[-1]), 0, atol=1e-12)  # the last ring is still planar ⟂ d

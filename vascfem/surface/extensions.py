@@ -8,13 +8,16 @@ its centerline over the last AXIS_CHORD radii. In cylindrical coordinates about 
 (0 ≤ s ≤ L) on its curve is
 
     z = s + a_i·(1 − w),  ρ = (r_i + σ_i·s)·(1 − w) + ρ_i·w,  φ = θ_i + (Φ_i − θ_i)·w,
-    w = smoothstep(s / (TRANSITION·L)) = x²(3 − 2x),
+    w = smoothstep(s / T) = x²(3 − 2x),  T = min(L, max(TRANSITION·L, UNFOLD·max_i a_i)),
 
 so every curve leaves the rim along d + σ_i·u_i, the wall's own direction there (σ_i = the radial
 slope of p_i − q_i, q_i the mean of its wall neighbours off the rim, clamped to ±MAX_SLOPE; w' = 0 at
-s = 0), and from s = TRANSITION·L on the section is the target: the circle ρ_i = R with the angles
-Φ_i spread over the circle by the rim's arc length (VMTK's transition, `flow_extension_shape =
-transition`), or the rim's own section ρ_i = r_i, Φ_i = θ_i projected on the plane ⟂ d (`preserve`).
+s = 0), and from s = T on the section is the target: the circle ρ_i = R with the angles Φ_i spread
+evenly over the circle (VMTK's transition, `flow_extension_shape = transition`; the new rim is a regular
+polygon, so the opening's centre, the mean of its rim points, is the circle's centre: spread by the rim's
+arc length, as VMTK spreads them, the unevenly sampled rims of the aneurysm put that mean up to 0.2 R off
+the axis and the rim radii about it 38% apart), or the rim's own section ρ_i = r_i, Φ_i = θ_i projected
+on the plane ⟂ d (`preserve`).
 Rings are about one mean rim edge apart and are joined quad by quad into two triangles each (the
 remesher makes the final triangles); the last ring is the new open end: the cap moves there. Beyond
 the transition the rings are exact circles, on which the centerlines' Voronoi step needs its emptiness
@@ -44,6 +47,12 @@ from vascfem.surface.openings import carry_caps, find_openings
 
 TRANSITION = 0.25
 """The section turns into its target over this fraction of the extension's length (VMTK's TransitionRatio)."""
+
+UNFOLD = 3.0
+"""The transition is at least this × the largest axial offset a_i of the rim ahead of its centre: z = s + a_i·(1 − w)
+rises along d while a_i·max w' = 1.5 a_i / T < 1, so T ≥ 3 max a_i keeps dz/ds ≥ ½. An end oblique to d (the
+centerline direction is 18.7° off the aorta's outlet_1 normal: a_i up to 0.33 R) folds back over the 0.25 R of a
+one-radius extension's TRANSITION and crosses itself."""
 
 MAX_SLOPE = 0.5
 """The wall's radial slope at the rim is clamped to ±this (27°): a flaring or closing rim does not throw the tube."""
@@ -188,22 +197,17 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
     a, x, y = rel @ d, rel @ e1, rel @ e2
     r, theta = np.hypot(x, y), np.arctan2(y, x)
     u = np.stack([np.cos(theta), np.sin(theta)], axis=1) @ np.stack([e1, e2])
-    t = p - _inward_neighbours(surface, rim)
-    along = np.maximum(t @ d, 1e-12 * np.linalg.norm(t, axis=1))
-    # a rim point whose neighbours all lie on the rim (an ear triangle a cut left) has no wall direction: slope 0
-    slope = np.clip(np.divide((t * u).sum(axis=1), along, out=np.zeros(m), where=along > 0), -MAX_SLOPE, MAX_SLOPE)
+    slope = wall_slopes(surface, rim, u, d)
     if shape == "preserve":
         target_r, target_phi = r, theta
     else:
         turn = np.angle(np.exp(1j * np.diff(np.r_[theta, theta[0]]))).sum()
-        step = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
-        fraction = np.r_[0.0, np.cumsum(step)[:-1]] / step.sum()
-        spread = np.sign(turn) * 2 * np.pi * fraction
+        spread = np.sign(turn) * 2 * np.pi * np.arange(m) / m
         offset = np.angle(np.exp(1j * (theta - spread)).mean())
         target_r, target_phi = np.full(m, o.radius), theta + np.angle(np.exp(1j * (spread + offset - theta)))
     k = max(int(np.ceil(length / step_length(p))), 2)
     s = length * np.arange(1, k + 1) / k
-    xi = np.clip(s / (TRANSITION * length), 0.0, 1.0)
+    xi = np.clip(s / min(length, max(TRANSITION * length, UNFOLD * a.max())), 0.0, 1.0)
     w = (xi**2 * (3 - 2 * xi))[:, None]
     z = s[:, None] + a * (1 - w)
     rho = (r + np.outer(s, slope)) * (1 - w) + target_r * w
@@ -221,6 +225,23 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
 def step_length(p: np.ndarray) -> float:
     """Return the mean edge length of the closed polygon p."""
     return float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).mean())
+
+
+def wall_slopes(surface: Surface, rim: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Return per rim point the wall's radial slope σ = (t·u)/(t·d) clamped to ±MAX_SLOPE, t = p − q (q the mean
+    of its wall neighbours off the rim, u its outward radial direction, d the axis).
+
+    A rim point with no wall neighbour off the rim (an ear: its only triangle has two rim edges, like two points
+    of the ICA's inlet) has t = 0; it takes the slope interpolated between its rim neighbours (0/0 there would put
+    NaN points into the tube).
+    """
+    t = surface.points[rim] - _inward_neighbours(surface, rim)
+    ear = ~np.linalg.norm(t, axis=1).astype(bool)
+    if ear.all():
+        return np.zeros(len(rim))
+    t, u = t[~ear], u[~ear]
+    slope = np.clip((t * u).sum(axis=1) / np.maximum(t @ d, 1e-12 * np.linalg.norm(t, axis=1)), -MAX_SLOPE, MAX_SLOPE)
+    return np.interp(np.arange(len(rim)), np.flatnonzero(~ear), slope, period=len(rim))
 
 
 def _inward_neighbours(surface: Surface, rim: np.ndarray) -> np.ndarray:
