@@ -15,7 +15,7 @@ from vascfem.app.cli import main
 from vascfem.centerlines.compute import points_inside
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
-from vascfem.geometry.topology import boundary_loops
+from vascfem.geometry.topology import boundary_loops, edge_valence
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
@@ -89,7 +89,7 @@ def test_centerlines_reach_the_new_caps(plain, extended):
 def test_the_rings_beyond_the_transition_are_exact_circles(plain):
     o = plain.openings[1]
     points, _, _ = extensions.extension_tube(plain.reference, o, o.normal, F * o.radius)
-    rings = points.reshape(-1, len(o.rim), 3)
+    rings = points.reshape(-1, extensions.ring_size(len(o.rim)), 3)
     x = rings - o.center
     axial = x @ o.normal
     far = axial.mean(axis=1) > (extensions.TRANSITION * F + 0.1) * o.radius
@@ -115,15 +115,15 @@ def test_sizing_on_the_extension_equals_the_ends(plain, extended):
 def test_the_extension_leaves_the_rim_along_the_wall(plain):
     surface, o = plain.reference, plain.openings[0]
     points, triangles, _ = extensions.extension_tube(surface, o, o.normal, F * o.radius)
-    m = len(o.rim)
-    first = points[:m] - surface.points[o.rim]
+    n = extensions.ring_size(len(o.rim))
+    first = points[:n:n // len(o.rim)] - surface.points[o.rim]  # the first ring's points off the rim's
     wall = surface.points[o.rim] - extensions._inward_neighbours(surface, o.rim)
     u = np.cross(o.normal, np.cross(surface.points[o.rim] - o.center, o.normal))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     wall = (wall @ o.normal)[:, None] * o.normal + (wall * u).sum(axis=1)[:, None] * u  # in the plane (n, u)
     cos = (first * wall).sum(axis=1) / np.linalg.norm(first, axis=1) / np.linalg.norm(wall, axis=1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 15
-    last = points[-m:] - (o.center + F * o.radius * o.normal)
+    last = points[-n:] - (o.center + F * o.radius * o.normal)
     assert np.abs(last @ o.normal).max() < 1e-9 * o.radius
     assert np.linalg.norm(last, axis=1) == pytest.approx(o.radius, rel=1e-9)
     grown = Surface(np.vstack([surface.points, points]), np.vstack([surface.triangles, triangles]))
@@ -135,9 +135,30 @@ def test_preserve_shape_keeps_the_ends_section(plain):
     points, _, _ = extensions.extension_tube(surface, o, o.normal, F * o.radius, shape="preserve")
     rim = surface.points[o.rim] - o.center
     section = rim - np.outer(rim @ o.normal, o.normal)
-    last = points[-len(o.rim):] - o.center
-    np.testing.assert_allclose(last - np.outer(last @ o.normal, o.normal), section, atol=1e-9 * o.radius)
+    n = extensions.ring_size(len(o.rim))
+    last = points[-n:] - o.center
+    np.testing.assert_allclose(last[::n // len(o.rim)] - np.outer(last[::n // len(o.rim)] @ o.normal, o.normal), section,
+                               atol=1e-9 * o.radius)
     assert np.abs(np.linalg.norm(section, axis=1) - o.radius).max() > 1e-3 * o.radius  # not the circle
+
+
+def test_a_coarse_rim_gets_rings_fine_enough_for_a_round_cap():
+    """The remeshed cap's rim lies on the last ring's chords: on a rim of 12 points 1 − cos(π/12) = 3.4% inside the
+    circle, the spread the arteries' smallest outlets had; each rim edge is split on the rings to MIN_RING points."""
+    tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)], n_theta=10)
+    o = next(q for q in find_openings(tube) if q.center[0] > 5)
+    points, triangles, ring_s = extensions.extension_tube(tube, o, o.normal, 3 * o.radius)
+    n = extensions.ring_size(10)
+    assert n == 30 and len(points) % n == 0 and len(ring_s) == len(triangles)
+    last = points[-n:] - (o.center + 3 * o.radius * o.normal)
+    assert np.linalg.norm(last, axis=1) == pytest.approx(o.radius, rel=1e-12)
+    assert 1 - np.cos(np.pi / n) < 0.01  # the chords' midpoints stay within 1% of the circle
+    grown = Surface(np.vstack([tube.points, points]), np.vstack([tube.triangles, triangles]))
+    assert len(boundary_loops(grown.triangles)) == 2 and len(self_intersections(grown)) == 0
+    _, _, count = edge_valence(grown.triangles)
+    assert count.max() == 2  # manifold: the fans join each rim edge to its three ring edges
+    half = np.vstack([grown.triangles[:, [0, 1]], grown.triangles[:, [1, 2]], grown.triangles[:, [2, 0]]])
+    assert len(np.unique(half, axis=0)) == len(half)  # oriented like the wall: no edge twice the same way
 
 
 def test_centerline_direction_is_followed(tmp_path):
@@ -321,7 +342,8 @@ def test_a_short_extension_of_an_oblique_end_does_not_fold_back():
     tilt = np.radians(20)
     d = np.cos(tilt) * o.normal + np.sin(tilt) * np.array([0, 1.0, 0])
     points, triangles, ring_s = extensions.extension_tube(tube, o, d, 1.0 * o.radius)
-    rings = points.reshape(-1, len(o.rim), 3)
+    n = extensions.ring_size(len(o.rim))
+    rings = points.reshape(-1, n, 3)[:, ::n // len(o.rim)]
     z = np.vstack([(tube.points[o.rim] - o.center) @ d, (rings - o.center) @ d])
     assert (np.diff(z, axis=0) > 0).all()  # every curve runs out along d
     grown = Surface(np.vstack([tube.points, points]), np.vstack([tube.triangles, triangles]))

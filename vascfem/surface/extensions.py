@@ -18,15 +18,17 @@ polygon, so the opening's centre, the mean of its rim points, is the circle's ce
 arc length, as VMTK spreads them, the unevenly sampled rims of the aneurysm put that mean up to 0.2 R off
 the axis and the rim radii about it 38% apart), or the rim's own section ρ_i = r_i, Φ_i = θ_i projected
 on the plane ⟂ d (`preserve`).
-Rings are about one mean rim edge apart and are joined quad by quad into two triangles each (the
-remesher makes the final triangles); the last ring is the new open end: the cap moves there. Beyond
+Rings are about one mean rim edge apart, with q points per rim edge (at least MIN_RING in all: the
+first ring joins each rim edge by a fan of q + 1 triangles), and are joined quad by quad into two
+triangles each (the remesher makes the final triangles); the last ring is the new open end: the cap moves there. Beyond
 the transition the rings are exact circles, on which the centerlines' Voronoi step needs its emptiness
 test (`vascfem.centerlines.compute`).
 
 An extension that crosses the vessel or an earlier extension (`vascfem.geometry.intersections`) is
 shortened to CLEARANCE·R before the far ring of its first crossing triangle (and tested again), with
-a warning; when that leaves less than
-MIN_KEPT of the length asked for, it is refused (BadInputError naming the end).
+a warning; when that leaves less than MIN_KEPT of the length asked for, it is refused (BadInputError naming
+the end; an extension whose first crossing is with itself folds at the rim, where its direction is far from
+the end's normal: the centerline direction of the ICA's inlet is 46° off it).
 """
 
 from __future__ import annotations
@@ -53,6 +55,10 @@ UNFOLD = 3.0
 rises along d while a_i·max w' = 1.5 a_i / T < 1, so T ≥ 3 max a_i keeps dz/ds ≥ ½. An end oblique to d (the
 centerline direction is 18.7° off the aorta's outlet_1 normal: a_i up to 0.33 R) folds back over the 0.25 R of a
 one-radius extension's TRANSITION and crosses itself."""
+
+MIN_RING = 24
+"""The rings have at least this many points: the remeshed cap's rim lies on the last ring's chords, up to
+1 − cos(π/n) inside the circle (3.4% on the 12 points of the arteries' smallest outlets; 0.9% at 24)."""
 
 MAX_SLOPE = 0.5
 """The wall's radial slope at the rim is clamped to ±this (27°): a flaring or closing rim does not throw the tube."""
@@ -176,13 +182,19 @@ def _extend(surface: Surface, o: Opening, d: np.ndarray, length: float, shape: s
         new = pairs[(pairs >= surface.n_triangles).any(axis=1)]
         if not len(new):
             return grown, length
-        hit = float(ring_s[new.max(axis=1) - surface.n_triangles].min())
+        far = ring_s[new.max(axis=1) - surface.n_triangles]
+        hit = float(far.min())
         length = hit - CLEARANCE * o.radius
         if length < MIN_KEPT * asked:
-            raise BadInputError(
-                f"the flow extension at the {o.name} (cap id {o.cap_id}, centre {_at(o.center)}, radius "
-                f"{o.radius:.4g}) runs into the vessel {hit:.4g} mm ({hit / o.radius:.2f} R) out, before half of "
-                f"its {asked:.4g} mm; give that end a shorter extension or flow_extension_direction = centerline")
+            name = (f"the flow extension at the {o.name} (cap id {o.cap_id}, centre {_at(o.center)}, radius "
+                    f"{o.radius:.4g})")
+            where = f"{hit:.4g} mm ({hit / o.radius:.2f} R) out, before half of its {asked:.4g} mm"
+            if new[np.argmin(far)].min() >= surface.n_triangles:  # both triangles are the tube's: it folds
+                raise BadInputError(
+                    f"{name} crosses itself {where}: its direction is {np.degrees(np.arccos(np.clip(d @ o.normal, -1, 1))):.0f}° "
+                    "from the end's normal, more than the tube can turn at the rim; use flow_extension_direction = normal")
+            raise BadInputError(f"{name} runs into the vessel {where}; give that end a shorter extension or "
+                                "flow_extension_direction = centerline")
 
 
 def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
@@ -190,22 +202,26 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
     """Return (new points, triangles over the surface's points followed by them, the ring parameter s
     of each triangle's far ring) of the extension of opening `o` by `length` along unit d (module docstring)."""
     rim = o.rim
-    p = surface.points[rim]
     m = len(rim)
+    q = ring_size(m) // m
+    n = q * m
     e1, e2, _ = plane_frame(d)
+    f = np.arange(n) / q  # where each ring point starts on the rim, in rim edges: q per edge
+    lo, frac = np.arange(n) // q, (f - np.arange(n) // q)[:, None]
+    p = surface.points[rim][lo] * (1 - frac) + surface.points[np.roll(rim, -1)][lo] * frac
     rel = p - o.center
     a, x, y = rel @ d, rel @ e1, rel @ e2
     r, theta = np.hypot(x, y), np.arctan2(y, x)
     u = np.stack([np.cos(theta), np.sin(theta)], axis=1) @ np.stack([e1, e2])
-    slope = wall_slopes(surface, rim, u, d)
+    slope = np.interp(f, np.arange(m), wall_slopes(surface, rim, u[::q], d), period=m)
     if shape == "preserve":
         target_r, target_phi = r, theta
     else:
         turn = np.angle(np.exp(1j * np.diff(np.r_[theta, theta[0]]))).sum()
-        spread = np.sign(turn) * 2 * np.pi * np.arange(m) / m
+        spread = np.sign(turn) * 2 * np.pi * np.arange(n) / n
         offset = np.angle(np.exp(1j * (theta - spread)).mean())
-        target_r, target_phi = np.full(m, o.radius), theta + np.angle(np.exp(1j * (spread + offset - theta)))
-    k = max(int(np.ceil(length / step_length(p))), 2)
+        target_r, target_phi = np.full(n, o.radius), theta + np.angle(np.exp(1j * (spread + offset - theta)))
+    k = max(int(np.ceil(length / step_length(surface.points[rim]))), 2)
     s = length * np.arange(1, k + 1) / k
     xi = np.clip(s / min(length, max(TRANSITION * length, UNFOLD * a.max())), 0.0, 1.0)
     w = (xi**2 * (3 - 2 * xi))[:, None]
@@ -214,12 +230,21 @@ def extension_tube(surface: Surface, o: Opening, d: np.ndarray, length: float,
     phi = theta + (target_phi - theta) * w
     points = (o.center + z[..., None] * d + (rho * np.cos(phi))[..., None] * e1
               + (rho * np.sin(phi))[..., None] * e2).reshape(-1, 3)
-    ids = np.vstack([rim, surface.n_points + np.arange(k * m).reshape(k, m)])
-    near, far = ids[:-1], ids[1:]
+    rings = surface.n_points + np.arange(k * n).reshape(k, n)
+    rim_next, first = np.roll(rim, -1), rings[0]
+    join = np.vstack([np.stack([rim_next, rim, first[::q]], axis=-1),  # per rim edge, a fan from its end point
+                      np.stack([rim_next[np.arange(n) // q], first, np.roll(first, -1)], axis=-1)])
+    near, far = rings[:-1], rings[1:]
     near_next, far_next = np.roll(near, -1, axis=1), np.roll(far, -1, axis=1)
-    triangles = np.concatenate([np.stack([near_next, near, far], axis=-1),
-                                np.stack([near_next, far, far_next], axis=-1)], axis=1).reshape(-1, 3)
-    return points, triangles, np.repeat(s, 2 * m)
+    strips = np.concatenate([np.stack([near_next, near, far], axis=-1),
+                             np.stack([near_next, far, far_next], axis=-1)], axis=1).reshape(-1, 3)
+    return points, np.vstack([join, strips]), np.r_[np.full(len(join), s[0]), np.repeat(s[1:], 2 * n)]
+
+
+def ring_size(m: int) -> int:
+    """Return the number of points on each ring of the extension of a rim of m points: q·m, q the least integer
+    with q·m ≥ MIN_RING (q points per rim edge, the rim's edges split evenly on the first ring)."""
+    return m * -(-MIN_RING // m)
 
 
 def step_length(p: np.ndarray) -> float:
