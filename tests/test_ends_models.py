@@ -16,6 +16,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from test_ends import damaged
 from test_pipeline import gmsh_check
@@ -24,6 +25,7 @@ from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import boundary_loops, triangle_components
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
+from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
 from vascfem.surface.check import repair_surface, subset
 from vascfem.surface.openings import find_openings
@@ -78,9 +80,11 @@ def test_every_end_is_extended_F_radii_out_to_a_round_cap(models, model_id, F, d
         if shape == "transition":
             r = np.linalg.norm(rim, axis=1)
             assert np.ptp(r) / r.mean() <= 0.02, old.name  # 0 now; 0.07 (ICA) to 0.41 (aneurysm) spread by arc length
-        else:  # the end's own section, moved out along d
+        else:  # the end's own section, moved out along d (its edges split where the rim has under MIN_RING points)
             section = surface.points[old.rim] - old.center
-            np.testing.assert_allclose(rim, section - np.outer(section @ d, d), atol=1e-9 * old.radius)
+            section -= np.outer(section @ d, d)
+            assert len(rim) == extensions.ring_size(len(old.rim))
+            assert cKDTree(rim).query(section)[0].max() < 1e-9 * old.radius, old.name
         assert any(f"flow extension at the {old.name} " in w for w in model.warnings)
     assert len(self_intersections(surface)) == 0
 
@@ -176,9 +180,11 @@ def write_damaged_end(repaired, model_id, end, kind, path):
     return clean[end]
 
 
-LIMIT_RADIUS = ("ends.py, _cut_end: the max_clip limit and the STEP scale use the damaged rim's radius (o.radius: "
-                "the mean distance of the oblique rim from its vertex mean, 1.09-1.12 R), so a cut up to 2.2 R of the "
-                "vessel's radius is accepted; they should use the vessel's radius behind the end")
+LIMIT_RADIUS = ("ends.py, _cut_end -> _scan: max_clip is counted in the damaged rim's radius (o.radius, the mean distance "
+                "of the 30°-oblique rim from its vertex mean: 1.12 R on the aneurysm's outlet_4, 1.09 R on the arteries' "
+                "outlet_7), so the first clean plane (2.19 / 2.16 R in; the rim's deepest point is 1.97 R in) is accepted "
+                "with 2.00 / 2.11 R removed, and its own warning says 2.03 / 2.06 R (of the new cap's radius); count "
+                "the limit in the vessel's radius behind the end")
 
 CUTS = [("cerebral_aneurysm", 0, "wavy"), ("cerebral_aneurysm", 1, "ragged"), ("cerebral_aneurysm", 2, "oblique"),
         pytest.param("cerebral_aneurysm", 4, "oblique", marks=pytest.mark.xfail(strict=True, reason=LIMIT_RADIUS)),
