@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 from test_ends import damaged
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
+from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import boundary_loops, triangle_components
 from vascfem.model import Surface
@@ -180,19 +181,10 @@ def write_damaged_end(repaired, model_id, end, kind, path):
     return clean[end]
 
 
-LIMIT_RADIUS = ("ends.py, _cut_end -> _scan: max_clip is counted in the damaged rim's radius (o.radius, the mean distance "
-                "of the 30°-oblique rim from its vertex mean: 1.12 R on the aneurysm's outlet_4, 1.09 R on the arteries' "
-                "outlet_7), so the first clean plane (2.19 / 2.16 R in; the rim's deepest point is 1.97 R in) is accepted "
-                "with 2.00 / 2.11 R removed, and its own warning says 2.03 / 2.06 R (of the new cap's radius); count "
-                "the limit in the vessel's radius behind the end")
-
 CUTS = [("cerebral_aneurysm", 0, "wavy"), ("cerebral_aneurysm", 1, "ragged"), ("cerebral_aneurysm", 2, "oblique"),
-        pytest.param("cerebral_aneurysm", 4, "oblique", marks=pytest.mark.xfail(strict=True, reason=LIMIT_RADIUS)),
         ("abdominal_aorta", 0, "wavy"), ("abdominal_aorta", 1, "ragged"), ("abdominal_aorta", 2, "oblique"),
         ("ica_tube", 1, "wavy"), ("ica_tube", 1, "ragged"),
-        ("cerebral_arteries", 1, "wavy"), ("cerebral_arteries", 4, "ragged"),
-        pytest.param("cerebral_arteries", 7, "oblique", marks=[pytest.mark.slow,
-                                                               pytest.mark.xfail(strict=True, reason=LIMIT_RADIUS)])]
+        ("cerebral_arteries", 1, "wavy"), ("cerebral_arteries", 4, "ragged")]
 """The arteries' outlet 1 (R 0.96) is 7.5 R from the next end, its outlet 4 (R 0.60) 8.7 R."""
 
 
@@ -209,6 +201,21 @@ def test_a_damaged_end_is_cut_planar_within_two_radii(repaired, model_id, end, k
     assert np.abs((model.reference.points[new.rim] - new.center) @ new.normal).max() < 1e-6 * R
     assert abs(new.radius / R - 1) < 0.1 and np.linalg.norm(new.center - o.center) < 2.5 * R
     assert len(model.openings) == len(repaired(model_id)[1])
+
+
+@pytest.mark.parametrize("model_id, end", [("cerebral_aneurysm", 4),
+                                           pytest.param("cerebral_arteries", 7, marks=pytest.mark.slow)])
+def test_an_end_whose_first_clean_cut_lies_past_two_radii_is_refused_naming_it(repaired, model_id, end, tmp_path):
+    """30° oblique damage reaching 1.97 R in: the first clean plane is 2.16-2.19 R in. The limit counts in the
+    radius of the section left (the vessel's), not in the damaged rim's (1.09-1.12 R), which had let 2.0-2.1 R
+    through; --max-clip lets the user allow it."""
+    path = tmp_path / "oblique.stl"
+    o = write_damaged_end(repaired, model_id, end, "oblique", path)
+    with pytest.raises(BadInputError, match=r"the end at \(.*no clean planar cut within 2 radii"):
+        run_pipeline(path, until="openings")
+    model = run_pipeline(path, until="openings", max_clip=2.5)
+    (cut,) = model.ends
+    assert 2 * cut.radius < cut.removed <= 2.5 * cut.radius and abs(cut.radius / o.radius - 1) < 0.1
 
 
 @pytest.mark.parametrize("model_id, end", [("abdominal_aorta", 0), ("ica_tube", 1), ("cerebral_arteries", 1)])

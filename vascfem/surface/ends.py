@@ -238,7 +238,7 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
     k = int(np.argmin([np.linalg.norm(o.center - center) for o in openings]))
     o = openings[k]
     others = np.concatenate([q.rim for j, q in enumerate(openings) if j != k] or [np.zeros(0, np.int64)])
-    label = f"the end at {_at(o.center)} (radius {o.radius:.3g})"
+    label = f"the end at {_at(o.center)} (rim radius {o.radius:.3g})"
     radius = radius or o.radius
     if plane is not None:
         found = _cut(surface, plane[0], plane[1], o.rim, others, o.radius)
@@ -329,7 +329,8 @@ def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: flo
 
 def _first_clean(s, plane, radius, seeds, others, start, limit, end, taper=True):
     """Return the _cut result of the first clean plane(t), t = start × radius, + STEP × radius, ... < end
-    (refined by REFINE bisections), or None within `limit` radii of the end."""
+    (refined by REFINE bisections), or None when it removes more than `limit` × the radius of the section it
+    leaves (the vessel's local radius: a damaged rim's own radius is larger)."""
     edges = unique_edges(s.triangles)[0]
     t, last = start * radius, None
     while t < end:
@@ -338,7 +339,7 @@ def _first_clean(s, plane, radius, seeds, others, start, limit, end, taper=True)
             return None
         found = _cut(s, origin, normal, seeds, others, radius, edges, taper)
         if found is not None:
-            if found[2] > limit * radius:
+            if found[2] > limit * rim_geometry(found[0].points, found[1])[2]:
                 return None
             if last is not None:
                 lo, hi = last, t
