@@ -34,15 +34,12 @@ CROP_MARGIN = 2.0
 """Each crop plane lies this many voxels inside the end's cap, beyond where the cap disc reaches."""
 
 
-def voxelise(surface: Surface, spacing: float, pad: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Return (label (nx, ny, nz) bool, True inside the closed surface; origin of voxel (0, 0, 0))."""
-    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+def to_vtk(surface: Surface):
+    """Return the triangles of `surface` as a vtkPolyData."""
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
     from vtkmodules.vtkCommonCore import vtkPoints
-    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
-    from vtkmodules.vtkImagingStencil import vtkImageStencil, vtkPolyDataToImageStencil
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
 
-    lo = surface.points.min(axis=0) - pad * spacing
-    dims = np.ceil((surface.points.max(axis=0) + pad * spacing - lo) / spacing).astype(int) + 1
     poly = vtkPolyData()
     pts = vtkPoints()
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(surface.points), deep=True))
@@ -52,6 +49,26 @@ def voxelise(surface: Surface, spacing: float, pad: int = 2) -> tuple[np.ndarray
     cells.SetData(numpy_to_vtkIdTypeArray(np.arange(0, 3 * len(tri) + 1, 3, dtype=np.int64), deep=True),
                   numpy_to_vtkIdTypeArray(np.ascontiguousarray(tri.ravel()), deep=True))
     poly.SetPolys(cells)
+    return poly
+
+
+def from_vtk(poly) -> Surface:
+    """Return the triangles of a vtkPolyData as a Surface."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    triangles = vtk_to_numpy(poly.GetPolys().GetConnectivityArray()).reshape(-1, 3)
+    return Surface(vtk_to_numpy(poly.GetPoints().GetData()).astype(np.float64), triangles.astype(np.int64))
+
+
+def voxelise(surface: Surface, spacing: float, pad: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Return (label (nx, ny, nz) bool, True inside the closed surface; origin of voxel (0, 0, 0))."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkImagingStencil import vtkImageStencil, vtkPolyDataToImageStencil
+
+    lo = surface.points.min(axis=0) - pad * spacing
+    dims = np.ceil((surface.points.max(axis=0) + pad * spacing - lo) / spacing).astype(int) + 1
+    poly = to_vtk(surface)
     image = vtkImageData()
     image.SetDimensions(*dims.tolist())
     image.SetSpacing(spacing, spacing, spacing)
@@ -167,3 +184,56 @@ def marching_cubes_surface(path, scale: float = 1.0, spacing: float | None = Non
              "loops": len(boundary_loops(surface.triangles)), "components": triangle_components(faces)[0],
              "crop_faces": crop_faces}
     return surface, facts
+
+
+def closed_segmentation(path, scale: float, spacing: float, rotation: np.ndarray | None = None):
+    """Return (the closed marching-cubes surface of the model in `path` in mm, its facts, the clean model's
+    openings in mm): `marching_cubes_surface` with `closed`, the voxels `spacing` × the smallest end radius."""
+    clean = load_model(path, scale=scale).openings
+    surface, facts = marching_cubes_surface(path, scale=scale, closed=True, rotation=rotation,
+                                            spacing=spacing * min(o.radius for o in clean))
+    return Surface(surface.points * scale, surface.triangles), facts, clean
+
+
+def where_the_crop_cuts(opening, face) -> np.ndarray:
+    """Return the point where the end's axis (through the clean opening's centre, along its normal: the shared
+    ends were cut normal to the vessel) meets the plane (point, normal) of the flat face that closes it."""
+    point, normal = face
+    return opening.center + ((point - opening.center) @ normal) / (opening.normal @ normal) * opening.normal
+
+
+SLICER_ITERATIONS = 20
+"""3D Slicer's windowed-sinc iterations for a closed-surface export (vtkBinaryLabelmapToClosedSurfaceConversionRule)."""
+
+
+def slicer_export(surface: Surface, smoothing: float = 0.5, decimation: float = 0.0) -> Surface:
+    """Return a closed marching-cubes surface post-processed as 3D Slicer exports a segment's closed surface
+    (vtkBinaryLabelmapToClosedSurfaceConversionRule, the same VTK filters with Slicer's settings): first,
+    when `decimation` > 0, vtkDecimatePro removes that fraction of the triangles (feature angle 60°, no
+    splitting, topology kept, maximum error 1); then vtkWindowedSincPolyDataFilter smooths it, SLICER_ITERATIONS
+    iterations with pass band 10^(−4 × smoothing) (Slicer's default smoothing factor 0.5: 0.01), boundary and
+    feature-edge smoothing off, coordinates normalised. The staircase goes, and the crop faces' sharp
+    shoulders round off: no flat face bounded by a crease is left at the ends."""
+    from vtkmodules.vtkFiltersCore import vtkDecimatePro, vtkWindowedSincPolyDataFilter
+
+    poly = to_vtk(surface)
+    if decimation > 0:
+        decimate = vtkDecimatePro()
+        decimate.SetInputData(poly)
+        decimate.SetFeatureAngle(60)
+        decimate.SplittingOff()
+        decimate.PreserveTopologyOn()
+        decimate.SetMaximumError(1)
+        decimate.SetTargetReduction(decimation)
+        decimate.Update()
+        poly = decimate.GetOutput()
+    smooth = vtkWindowedSincPolyDataFilter()
+    smooth.SetInputData(poly)
+    smooth.SetNumberOfIterations(SLICER_ITERATIONS)
+    smooth.SetPassBand(10.0 ** (-4.0 * smoothing))
+    smooth.BoundarySmoothingOff()
+    smooth.FeatureEdgeSmoothingOff()
+    smooth.NonManifoldSmoothingOn()
+    smooth.NormalizeCoordinatesOn()
+    smooth.Update()
+    return from_vtk(smooth.GetOutput())

@@ -18,13 +18,12 @@ import io
 import numpy as np
 import pytest
 
-from marching import marching_cubes_surface
+from marching import closed_segmentation, where_the_crop_cuts
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
 from vascfem.centerlines.compute import compute_centerlines
 from vascfem.geometry.topology import boundary_loops, triangle_components
 from vascfem.model import Surface
-from vascfem.pipeline import load_model
 from vascfem.surface.ends import open_ends
 from vascfem.surface.io import write_surface
 from vascfem.surface.openings import find_openings
@@ -65,20 +64,10 @@ def closed_surface(manifest, data_dir):
         if case not in made:
             model_id, tilt = case
             m = manifest[model_id]
-            path = data_dir / m["surfaces"][0]["file"]
-            clean = load_model(path, scale=m["scale_to_mm"]).openings
-            surface, facts = marching_cubes_surface(path, scale=m["scale_to_mm"], closed=True, rotation=_turn(tilt),
-                                                    spacing=SPACING * min(o.radius for o in clean))
-            made[case] = (Surface(surface.points * m["scale_to_mm"], surface.triangles), facts, clean, m)
+            made[case] = (*closed_segmentation(data_dir / m["surfaces"][0]["file"], m["scale_to_mm"], SPACING,
+                                               rotation=_turn(tilt)), m)
         return made[case]
     return make
-
-
-def where_the_crop_cuts(opening, face) -> np.ndarray:
-    """Return the point where the end's axis (through the clean opening's centre, along its normal) meets
-    the plane (point, normal) of the flat face that closes it."""
-    point, normal = face
-    return opening.center + ((point - opening.center) @ normal) / (opening.normal @ normal) * opening.normal
 
 
 def _tilt(opening, face) -> float:

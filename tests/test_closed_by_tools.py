@@ -1,0 +1,296 @@
+"""Closed vessel surfaces as users' tools export them (issue 14, item 2): `open_ends` must open every end
+where the tool closed it, and the surface must mesh with default options.
+
+1. Capper caps (`caps.py`: VMTK's vmtksurfacecapper styles, made without VMTK) on the open shared models:
+   each end must open within OFFSET_CAP × R of the clean opening (the rims' area centroids), its radius
+   within RADIUS_CAP. `caps.simple_capped` gives the same triangles as VMTK's simple capper on the
+   aneurysm (170 of 170) and `open_ends` the same results on every VMTK-capped shared model as on ours.
+2. Segmentations as 3D Slicer exports them (`marching.slicer_export`: the closed marching-cubes surface of
+   test_segmented_closed.py, decimated and windowed-sinc smoothed with Slicer's VTK filters and settings):
+   each vessel end must open within OFFSET_SEG × R of where the crop plane cut it (`where_the_crop_cuts`),
+   its radius within RADIUS_SEG; the aneurysm's sac stays closed.
+
+The cases that fail on the code of this commit are strict xfails whose reason gives the diagnosis (which
+end, which step of `vascfem.surface.ends`, the numbers measured).
+"""
+
+import contextlib
+import io
+
+import numpy as np
+import pytest
+
+from caps import BULGE, centerpoint_capped, simple_capped, smooth_capped, warped
+from marching import closed_segmentation, slicer_export, where_the_crop_cuts
+from test_ends import area_centroid
+from test_pipeline import gmsh_check
+from vascfem.app.cli import main
+from vascfem.centerlines.compute import compute_centerlines
+from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_components, triangle_normals
+from vascfem.model import Surface
+from vascfem.surface import ends
+from vascfem.surface import io as surface_io
+from vascfem.surface.check import repair_surface
+from vascfem.surface.openings import find_openings
+
+OFFSET_CAP, RADIUS_CAP = 0.1, 0.05
+"""A capped end opens within this × R of the clean opening, its disc radius √(A/π) within this fraction."""
+
+OFFSET_SEG, RADIUS_SEG = 0.5, 0.10
+"""A segmented end opens within this × R of where the crop plane cut it, its radius within this fraction
+(as test_segmented_closed.py asks of the unsmoothed segmentations)."""
+
+SADDLE = 0.08
+"""The not-quite-planar rims: each rim bent into a saddle straying this × R from its plane (`caps.warped`)."""
+
+STYLES = {"simple": simple_capped, "centerpoint": centerpoint_capped, "smooth": smooth_capped,
+          "saddle-fan": lambda s: centerpoint_capped(warped(s, SADDLE))}
+
+FLAT_CAPS_TOO_STRICT = (
+    "flat_caps: a capper's cap on a rim that strays ≥ 0.007 R from its plane has neighbouring triangles more "
+    "than FLAT_DEG = 1° apart (9-82% of its triangle pairs, up to 3-85°), so the cap is not found (only rims "
+    "straying ≤ 0.002 R are); the end is taken for a rounded tip")
+
+XFAIL_CAPS = {
+    ("simple", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
+        "; rounded_tips puts 2 tips on the rim of end 2 (R 1.41, at 0.93 and 0.94 R from its centre: the slivers make "
+        "the geodesic distance flat across the cap), their one-ring holes are two provisional openings of one end, "
+        "and _scan finds no clean cut (each reaches the other hole): BadInputError 'no clean planar cut within 2 "
+        "radii' at the tip near (-4.42, 16.08, 1.348), radius 0.734. VMTK's simple caps: the same error"),
+    ("simple", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
+        " (strays 0.020 and 0.018 R); both ends are 'tip cut' at the dome_base of a flat end: 0.089 and "
+        "0.134 R from the clean openings (VMTK's simple caps: 0.093, 0.137)"),
+    ("centerpoint", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
+        "; worse, flat_caps takes coplanar sectors of the fans of ends 0-2 (10-15 triangles, 0.26-0.33 of the "
+        "end's area, centres 0.67-0.83 R off) for flat caps (FLAT_DISC measures a sector's roundness about the "
+        "mean of its rim points, which sits near its arc), removes them, and their holes touch the tips' holes: "
+        "find_openings raises 'two open ends touch at vertex 8563' (VMTK's centerpoint caps: the same)"),
+    ("centerpoint", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
+        "; flat_caps takes 4 sectors of end 0's fan (10-23 triangles, 0.07-0.24 of its area) for flat caps, "
+        "the provisional opening there is a sector's hole of radius 0.311, and no clean cut is found within 2 of "
+        "those radii: BadInputError at the tip near (36.29, 32.69, 26.06) (VMTK's centerpoint caps: the same)"),
+    ("saddle-fan", "abdominal_aorta"): FLAT_CAPS_TOO_STRICT + (
+        "; all 3 ends 'tip cut' at their dome_base: 0.179, 0.147, 0.106 R from the clean openings"),
+    ("saddle-fan", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
+        "; BadInputError 'no clean planar cut within 2 radii' at the tip near (-6.114, 12.21, 0.7368), radius 0.872"),
+    ("saddle-fan", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
+        "; fan sectors taken for flat caps as with centerpoint: BadInputError at the tip near (37.07, 32.97, "
+        "25.39), radius 0.284"),
+}
+"""The failures of the code of this commit (measured with scratch runs; see the module docstring)."""
+
+EXPECTED_KIND = {"simple": "cap removed", "centerpoint": "cap removed", "smooth": "tip cut"}
+"""The branch of `open_ends` that must open each end: a capper's flat caps are removed, exactly where the ends were
+(a saddle fan may be removed or cut: it is no flat cap, and cutting it as a tip opens the end close enough)."""
+
+CAP_MODELS = ["carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm", "ica_tube"]
+
+CAP_CASES = [pytest.param(style, model_id, id=f"{style}-{model_id}",
+                          marks=[pytest.mark.xfail(strict=True, reason=XFAIL_CAPS[style, model_id])]
+                          if (style, model_id) in XFAIL_CAPS else [])
+             for style in STYLES for model_id in CAP_MODELS]
+CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_arteries", marks=[pytest.mark.slow, mark])
+              for style, mark in [
+                  ("simple", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
+                      ": 6 of 9 ends 'tip cut', 0.14-0.60 R from the clean openings (VMTK's simple caps: the same "
+                      "numbers)"))),
+                  ("centerpoint", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
+                      ": 5 of 9 ends 'tip cut'; end 5 (R 0.52, its rim strays 0.054 R) opens 1.16 R off with a "
+                      "radius 1.19 × its own (VMTK's centerpoint caps: the same)"))),
+                  ("smooth", pytest.mark.xfail(strict=True, reason=(
+                      "every end 'tip cut'; end 5 (R 0.52) opens 2.16 R off with radius 1.28 × its own, ends 2-4 "
+                      "and 8 0.12-0.27 R off: dome_base puts the base too deep on these small, short-dome vessels")))]]
+"""cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
+
+
+@pytest.fixture(scope="module")
+def clean(manifest, data_dir):
+    """Return model id -> the open shared model in mm, repaired as the pipeline reads it, made once."""
+    made = {}
+
+    def make(model_id):
+        if model_id not in made:
+            path = data_dir / manifest[model_id]["surfaces"][0]["file"]
+            made[model_id] = as_read(surface_io.read_surface(path, scale=manifest[model_id]["scale_to_mm"]))
+        return made[model_id]
+    return make
+
+
+def as_read(surface: Surface) -> Surface:
+    """Return the surface repaired as `vascfem mesh` reads it (vtkDecimatePro leaves a few double-sided fins at 80%)."""
+    return repair_surface(surface)[0]
+
+
+def _closed_one_piece(surface: Surface) -> bool:
+    """Return whether the surface is closed, manifold and one piece."""
+    return (not boundary_loops(surface.triangles) and set(edge_valence(surface.triangles)[2].tolist()) == {2}
+            and triangle_components(surface.triangles)[0] == 1)
+
+
+def test_the_capper_styles_close_every_end_as_vmtk_does(clean):
+    """simple: no new points, n − 2 triangles per rim of n; centerpoint: one new point and n triangles per rim;
+    smooth: a cap BULGE × R high; saddle-fan: the rim strays SADDLE × R from its plane and the fan is not flat."""
+    surface = clean("carotid_bifurcation")
+    openings = find_openings(surface)
+    rims = sum(len(o.rim) for o in openings)
+    closed = {name: make(surface) for name, make in STYLES.items()}
+    assert all(_closed_one_piece(s) for s in closed.values())
+    assert closed["simple"].n_points == surface.n_points
+    assert closed["simple"].n_triangles - surface.n_triangles == rims - 2 * len(openings)
+    assert closed["centerpoint"].n_points - surface.n_points == len(openings)
+    assert closed["centerpoint"].n_triangles - surface.n_triangles == rims
+    for o in openings:
+        height = (closed["smooth"].points - o.center) @ o.normal
+        near = np.linalg.norm(closed["smooth"].points - o.center, axis=1) < 1.5 * o.radius
+        assert height[near].max() == pytest.approx(BULGE * o.radius, rel=1e-6)
+    bent = warped(surface, SADDLE)
+    fan = closed["saddle-fan"]
+    for o in find_openings(bent):
+        stray = np.abs((bent.points[o.rim] - o.center) @ o.normal).max() / o.radius
+        assert 0.8 * SADDLE < stray < 1.2 * SADDLE  # (about the bent rim's own centre and plane)
+        tris = fan.triangles[np.isin(fan.triangles, o.rim).sum(axis=1) == 2]  # the fan's triangles
+        n = triangle_normals(fan.points, tris)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        assert np.degrees(np.arccos((n @ o.normal).min())) > 5 * ends.FLAT_DEG
+
+
+@pytest.mark.parametrize("style, model_id", CAP_CASES)
+def test_open_ends_opens_capper_caps_where_the_ends_were(style, model_id, clean):
+    surface = clean(model_id)
+    openings = find_openings(surface)
+    opened, cuts = ends.open_ends(as_read(STYLES[style](surface)), centerlines=compute_centerlines)
+    new = find_openings(opened)
+    assert len(cuts) == len(new) == len(openings)
+    if style in EXPECTED_KIND:
+        assert {c.kind for c in cuts} == {EXPECTED_KIND[style]}
+    matched = set()
+    for o in openings:
+        k = int(np.argmin([np.linalg.norm(q.center - o.center) for q in new]))
+        matched.add(k)
+        offset = np.linalg.norm(area_centroid(opened.points[new[k].rim]) - area_centroid(surface.points[o.rim]))
+        assert offset < OFFSET_CAP * o.radius, (o.radius, offset / o.radius)
+        assert abs(np.sqrt(new[k].area / o.area) - 1) < RADIUS_CAP, (o.radius, np.sqrt(new[k].area / o.area))
+    assert len(matched) == len(openings)
+
+
+def _mesh_is_gmsh_valid(surface: Surface, n_ends: int, tmp_path) -> None:
+    """Mesh `surface` (mm) with `vascfem mesh` and default options; assert the run passes verification and every
+    element of the .msh has a positive minDetJac by Gmsh, with one named cap per end."""
+    path, msh = tmp_path / "closed.stl", tmp_path / "mesh.msh"
+    surface_io.write_surface(path, surface)
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        code = main(["mesh", str(path), "-o", str(msh)])
+    assert code == 0, err.getvalue()
+    stats, names = gmsh_check(msh)
+    assert set(stats) == {"Tetrahedron 10", "Prism 18"}
+    assert all(min_det > 0 for _, min_det in stats.values()), stats
+    assert names == {"wall", "inlet", "core", "boundary_layer"} | {f"outlet_{k}" for k in range(1, n_ends)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("style, model_id", [(style, model_id) for style in STYLES for model_id in CAP_MODELS
+                                             if (style, model_id) not in XFAIL_CAPS])
+def test_capper_capped_surfaces_mesh_with_defaults_and_are_gmsh_valid(style, model_id, clean, tmp_path):
+    surface = clean(model_id)
+    _mesh_is_gmsh_valid(STYLES[style](surface), len(find_openings(surface)), tmp_path)
+
+
+SEG_SPACING = 0.2
+"""Voxel spacing of the segmentations: this × the smallest end radius (as test_segmented_closed.py)."""
+
+SEG_CASES = {  # (smoothing factor, decimation): Slicer's default is (0.5, 0); its slider's usual range 0.3-0.7
+    "smooth0.5": (0.5, 0.0), "smooth0.3": (0.3, 0.0), "smooth0.7": (0.7, 0.0),
+    "smooth0.5-decimated50%": (0.5, 0.5), "smooth0.5-decimated80%": (0.5, 0.8)}
+
+INLET_TAKEN_FOR_A_SAC = (
+    "_opens_a_tube: the inlet (R 7.69) is cut at its dome_base, about 0.2 R from where the crop plane cut it, but the "
+    "provisional centerline at the cut still bends towards the off-centre tip hole: the wall lies {d} × the cut's "
+    "radius ({r} mm) from it there, under TUBE_BEHIND[0] = 0.5 (0.52-0.56 a little further in), so the inlet is "
+    "taken for a bulge and left closed: 2 openings of 3")
+
+SAC_REFUSED = (
+    "_cut_tips: the aneurysm's sac is a geodesic tip (14.8 R from the nearest end); dome_base finds no dome "
+    "there and the fallback _scan no clean cut within 2 radii, and that BadInputError ('no clean planar cut' at "
+    "the tip near (14.1, 7.15, 4.4), radius {r}) ends open_ends before _opens_a_tube could leave the sac closed "
+    "as a bulge (the 5 vessel ends were cut 0.21-0.32 R from where the crop planes cut them)")
+
+XFAIL_SEG = {
+    ("abdominal_aorta", "smooth0.5"): INLET_TAKEN_FOR_A_SAC.format(d=0.496, r=7.88),
+    ("abdominal_aorta", "smooth0.3"): INLET_TAKEN_FOR_A_SAC.format(d=0.495, r=7.93),
+    ("abdominal_aorta", "smooth0.5-decimated50%"): (
+        "outlet 1 (R 4.41) is cut at its dome_base found 0.45 R in (20.8° tilted) and opens 0.501 R from where "
+        "the crop plane cut it: just past OFFSET_SEG on a wall decimated to 7344 triangles"),
+    ("abdominal_aorta", "smooth0.5-decimated80%"): (
+        "dome_base on a wall decimated to 2936 triangles: the outlets open 0.61 and 0.58 R from where the crop "
+        "planes cut them"),
+    ("carotid_bifurcation", "smooth0.5-decimated80%"): (
+        "outlet 1 (R 1.35): dome_base finds no closed contours of inclination on the dome decimated to 10334 "
+        "triangles, and the fallback _scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
+        "0.51 R"),
+    ("cerebral_aneurysm", "smooth0.5"): SAC_REFUSED.format(r=0.195),
+    ("cerebral_aneurysm", "smooth0.7"): SAC_REFUSED.format(r=0.137),
+    ("cerebral_aneurysm", "smooth0.5-decimated80%"): (
+        "dome_base on a wall decimated to 31200 triangles: ends 2-4 open 0.57-0.70 R from where the crop "
+        "planes cut them"),
+}
+
+
+def _seg_param(model_id, name):
+    marks = [pytest.mark.slow] if model_id == "cerebral_aneurysm" else []  # 156k triangles: 3-18 CPU s per case
+    if (model_id, name) in XFAIL_SEG:
+        marks.append(pytest.mark.xfail(strict=True, reason=XFAIL_SEG[model_id, name]))
+    return pytest.param(model_id, name, id=f"{model_id}-{name}", marks=marks)
+
+
+SEG_MODELS = ["carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm"]
+
+
+@pytest.fixture(scope="module")
+def segmentation(manifest, data_dir):
+    """Return model id -> (closed marching-cubes surface in mm, facts, clean openings in mm), made once."""
+    made = {}
+
+    def make(model_id):
+        if model_id not in made:
+            m = manifest[model_id]
+            made[model_id] = closed_segmentation(data_dir / m["surfaces"][0]["file"], m["scale_to_mm"], SEG_SPACING)
+        return made[model_id]
+    return make
+
+
+def test_slicer_export_rounds_the_crop_faces_shoulders(segmentation):
+    """The input is the class: closed and one piece once repaired, and no flat face bounded by a crease is left at an end (the
+    flat faces of the marching cubes are removed as flat caps; of the export, none is found)."""
+    surface, _, clean_openings = segmentation("carotid_bifurcation")
+    assert len(ends.flat_caps(surface)) == len(clean_openings)
+    for name, (smoothing, decimation) in SEG_CASES.items():
+        exported = as_read(slicer_export(surface, smoothing, decimation))
+        assert _closed_one_piece(exported), name
+        assert exported.n_triangles == pytest.approx((1 - decimation) * surface.n_triangles, rel=0.01), name
+        assert ends.flat_caps(exported) == [], name
+
+
+@pytest.mark.parametrize("model_id, name", [_seg_param(m, name) for m in SEG_MODELS for name in SEG_CASES])
+def test_open_ends_opens_slicer_exports_where_the_crop_planes_cut(model_id, name, segmentation):
+    surface, facts, clean_openings = segmentation(model_id)
+    opened, cuts = ends.open_ends(as_read(slicer_export(surface, *SEG_CASES[name])), centerlines=compute_centerlines)
+    new = find_openings(opened)
+    assert len(cuts) == len(new) == len(clean_openings)  # the aneurysm's sac stays closed
+    assert {c.kind for c in cuts} == {"tip cut"}
+    matched = set()
+    for o, face in zip(clean_openings, facts["crop_faces"]):
+        expected = where_the_crop_cuts(o, face)
+        k = int(np.argmin([np.linalg.norm(q.center - expected) for q in new]))
+        matched.add(k)
+        assert np.linalg.norm(new[k].center - expected) < OFFSET_SEG * o.radius, (o.radius, k)
+        assert abs(new[k].radius / o.radius - 1) < RADIUS_SEG, (o.radius, k)
+    assert len(matched) == len(clean_openings)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model_id, name", [(m, name) for m in SEG_MODELS for name in SEG_CASES
+                                            if (m, name) not in XFAIL_SEG])
+def test_slicer_exports_mesh_with_defaults_and_are_gmsh_valid(model_id, name, segmentation, tmp_path):
+    surface, _, clean_openings = segmentation(model_id)
+    _mesh_is_gmsh_valid(slicer_export(surface, *SEG_CASES[name]), len(clean_openings), tmp_path)
