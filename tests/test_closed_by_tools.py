@@ -89,17 +89,21 @@ CAP_CASES = [pytest.param(style, model_id, id=f"{style}-{model_id}",
                           marks=[pytest.mark.xfail(strict=True, reason=XFAIL_CAPS[style, model_id])]
                           if (style, model_id) in XFAIL_CAPS else [])
              for style in STYLES for model_id in CAP_MODELS]
+SMALL_TIP_RADIUS = (
+    "; _tip_radii measures a tip's radius TIP_DEPTHS = 2-4 × the surface's typical radius (2V/A = 1.80 mm) in: on "
+    "end 5 (R 0.52) that is 7-14 of its own radii, past its junction, and gives 1.05 mm, twice its radius; with "
+    "it dome_base finds no dome and the fallback _scan cuts on twice the vessel's scale")
 CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_arteries", marks=[pytest.mark.slow, mark])
               for style, mark in [
                   ("simple", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
                       ": 6 of 9 ends 'tip cut', 0.14-0.60 R from the clean openings (VMTK's simple caps: the same "
                       "numbers)"))),
                   ("centerpoint", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
-                      ": 5 of 9 ends 'tip cut'; end 5 (R 0.52, its rim strays 0.054 R) opens 1.16 R off with a "
-                      "radius 1.19 × its own (VMTK's centerpoint caps: the same)"))),
+                      ": 5 of 9 ends 'tip cut'; end 5 (its rim strays 0.054 R) opens 1.16 R off with a radius "
+                      "1.19 × its own (VMTK's centerpoint caps: the same)") + SMALL_TIP_RADIUS)),
                   ("smooth", pytest.mark.xfail(strict=True, reason=(
-                      "every end 'tip cut'; end 5 (R 0.52) opens 2.16 R off with radius 1.28 × its own, ends 2-4 "
-                      "and 8 0.12-0.27 R off: dome_base puts the base too deep on these small, short-dome vessels")))]]
+                      "every end 'tip cut'; end 5 opens 2.16 R off with radius 1.28 × its own (VMTK's smooth caps: "
+                      "2.16 R), ends 2-4 and 8 0.12-0.27 R off (VMTK's: 0.03-0.13 R)") + SMALL_TIP_RADIUS))]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
 
