@@ -3,8 +3,12 @@ where the tool closed it, and the surface must mesh with default options.
 
 1. Capper caps (`caps.py`: VMTK's vmtksurfacecapper styles, made without VMTK) on the open shared models:
    each end must open within OFFSET_CAP × R of the clean opening (the rims' area centroids), its radius
-   within RADIUS_CAP. `caps.simple_capped` gives the same triangles as VMTK's simple capper on the
-   aneurysm (170 of 170) and `open_ends` the same results on every VMTK-capped shared model as on ours.
+   within RADIUS_CAP. Compared in scratch with the shared models capped by VMTK 1.5.2 itself: `caps.simple_capped`
+   gives VMTK's simple triangles (170 of 170 on the aneurysm), and `open_ends` gives the same openings or the
+   same error on VMTK's simple and centerpoint caps as on ours, on all five models, and on the saddle fans
+   but for the ICA (VMTK's: 0.64 R off, ours: refused). VMTK's smooth caps are 0.44 R high on the aorta
+   and 0.55-0.67 R on the others, near our BULGE-high ellipsoid (within 0.04 R), yet its aorta inlet opens
+   0.138 R off where ours opens 0.005 R off: that VMTK case is not reproduced here.
 2. Segmentations as 3D Slicer exports them (`marching.slicer_export`: the closed marching-cubes surface of
    test_segmented_closed.py, decimated and windowed-sinc smoothed with Slicer's VTK filters and settings):
    each vessel end must open within OFFSET_SEG × R of where the crop plane cut it (`where_the_crop_cuts`),
@@ -58,8 +62,8 @@ XFAIL_CAPS = {
         "and _scan finds no clean cut (each reaches the other hole): BadInputError 'no clean planar cut within 2 "
         "radii' at the tip near (-4.42, 16.08, 1.348), radius 0.734. VMTK's simple caps: the same error"),
     ("simple", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
-        " (strays 0.020 and 0.018 R); both ends are 'tip cut' at the dome_base of a flat end: 0.089 and "
-        "0.134 R from the clean openings (VMTK's simple caps: 0.093, 0.137)"),
+        " (strays 0.020 and 0.018 R); both ends are 'tip cut' at the dome_base of a flat end: 0.093 and "
+        "0.137 R from the clean openings (VMTK's simple caps: the same)"),
     ("centerpoint", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
         "; worse, flat_caps takes coplanar sectors of the fans of ends 0-2 (10-15 triangles, 0.26-0.33 of the "
         "end's area, centres 0.67-0.83 R off) for flat caps (FLAT_DISC measures a sector's roundness about the "
