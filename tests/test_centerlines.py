@@ -10,6 +10,7 @@ from vascfem.centerlines.io import read_centerlines, write_centerlines
 from vascfem.centerlines.compute import Centerlines, compute_centerlines, validate_centerlines, voronoi_graph
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
+from vascfem.surface.check import subset
 from vascfem.model import Surface
 from vascfem.surface.openings import assign_caps, find_openings
 from vascfem.surface.io import read_surface, write_surface
@@ -250,7 +251,19 @@ def test_cli_writes_centerlines(tmp_path, capsys):
     np.testing.assert_allclose(np.median(cl.radius), 2.0, rtol=0.02)
 
 
-def test_cli_refuses_a_surface_with_one_opening(tmp_path, capsys):
+def test_cli_refuses_a_surface_with_one_opening_and_no_other_end(tmp_path, capsys):
+    from test_check import icosphere
+    sphere = icosphere(3, radius=5.0)
+    cup = subset(sphere, sphere.points[sphere.triangles].mean(axis=1)[:, 2] < 4.0)
+    write_surface(tmp_path / "cup.stl", cup)
+    code = main(["centerlines", str(tmp_path / "cup.stl"), "-o", str(tmp_path / "cl.vtp")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "open at one end only" in err and not (tmp_path / "cl.vtp").exists()
+
+
+def test_cli_opens_the_blind_end_of_a_surface_with_one_opening(tmp_path, capsys):
+    """A tube closed at one end by a cone: its tip is cut as a closed surface's, and the line runs to it."""
     tube = open_cylinder(n_z=11)
     closed_end = np.flatnonzero(np.isclose(tube.points[:, 2], 10.0))
     apex = len(tube.points)
@@ -260,8 +273,9 @@ def test_cli_refuses_a_surface_with_one_opening(tmp_path, capsys):
     write_surface(tmp_path / "blind.stl", surface)
     code = main(["centerlines", str(tmp_path / "blind.stl"), "-o", str(tmp_path / "cl.vtp")])
     err = capsys.readouterr().err
-    assert code == 2, err
-    assert "open end" in err and not (tmp_path / "cl.vtp").exists()
+    assert code == 0, err
+    cl = read_centerlines(tmp_path / "cl.vtp")
+    assert cl.n_lines == 1 and np.ptp(cl.points[:, 2]) > 8.0
 
 
 def test_centerline_fit_measures_on_a_known_polyline():

@@ -50,42 +50,24 @@ SADDLE = 0.08
 STYLES = {"simple": simple_capped, "centerpoint": centerpoint_capped, "smooth": smooth_capped,
           "saddle-fan": lambda s: centerpoint_capped(warped(s, SADDLE))}
 
-FLAT_CAPS_TOO_STRICT = (
-    "flat_caps: a capper's cap on a rim that strays ≥ 0.007 R from its plane has neighbouring triangles more "
-    "than FLAT_DEG = 1° apart (9-82% of its triangle pairs, up to 3-85°), so the cap is not found (only rims "
-    "straying ≤ 0.002 R are); the end is taken for a rounded tip")
+SADDLE_CUT = (
+    "a fan on a rim bent into a saddle ±0.08 R off its plane is cut off by a plane behind its lowest points "
+    "(`_cut_near_cap`), and that opening lies {o} R from the rim's centre: the saddle's own stray, past OFFSET_CAP")
 
 XFAIL_CAPS = {
-    ("simple", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
-        "; rounded_tips puts 2 tips on the rim of end 2 (R 1.41, at 0.93 and 0.94 R from its centre: the slivers make "
-        "the geodesic distance flat across the cap), their one-ring holes are two provisional openings of one end, "
-        "and _scan finds no clean cut (each reaches the other hole): BadInputError 'no clean planar cut within 2 "
-        "radii' at the tip near (-4.42, 16.08, 1.348), radius 0.734. VMTK's simple caps: the same error"),
-    ("simple", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
-        " (strays 0.020 and 0.018 R); both ends are 'tip cut' at the dome_base of a flat end: 0.093 and "
-        "0.137 R from the clean openings (VMTK's simple caps: the same)"),
-    ("centerpoint", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
-        "; worse, flat_caps takes coplanar sectors of the fans of ends 0-2 (10-15 triangles, 0.26-0.33 of the "
-        "end's area, centres 0.67-0.83 R off) for flat caps (FLAT_DISC measures a sector's roundness about the "
-        "mean of its rim points, which sits near its arc), removes them, and their holes touch the tips' holes: "
-        "find_openings raises 'two open ends touch at vertex 8563' (VMTK's centerpoint caps: the same)"),
-    ("centerpoint", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
-        "; flat_caps takes 4 sectors of end 0's fan (10-23 triangles, 0.07-0.24 of its area) for flat caps, "
-        "the provisional opening there is a sector's hole of radius 0.311, and no clean cut is found within 2 of "
-        "those radii: BadInputError at the tip near (36.29, 32.69, 26.06) (VMTK's centerpoint caps: the same)"),
-    ("saddle-fan", "abdominal_aorta"): FLAT_CAPS_TOO_STRICT + (
-        "; all 3 ends 'tip cut' at their dome_base: 0.179, 0.147, 0.106 R from the clean openings"),
-    ("saddle-fan", "cerebral_aneurysm"): FLAT_CAPS_TOO_STRICT + (
-        "; BadInputError 'no clean planar cut within 2 radii' at the tip near (-6.114, 12.21, 0.7368), radius 0.872"),
-    ("saddle-fan", "ica_tube"): FLAT_CAPS_TOO_STRICT + (
-        "; fan sectors taken for flat caps as with centerpoint: BadInputError at the tip near (37.07, 32.97, "
-        "25.39), radius 0.284"),
+    ("saddle-fan", "abdominal_aorta"): (
+        "the aorta's saddle fans (R 4.4-7.7) are not found as nearly flat caps (no seed of SEED_AREA grows into a "
+        "whole fan in CAP_ROUNDS), so all 3 ends are 'tip cut' at their dome_base: 0.18, 0.20, 0.14 R from the "
+        "clean openings"),
+    ("saddle-fan", "cerebral_aneurysm"): SADDLE_CUT.format(o="0.054-0.106"),
+    ("saddle-fan", "ica_tube"): SADDLE_CUT.format(o="0.078 and 0.104"),
 }
 """The failures of the code of this commit (measured with scratch runs; see the module docstring)."""
 
 EXPECTED_KIND = {"simple": "cap removed", "centerpoint": "cap removed", "smooth": "tip cut"}
 """The branch of `open_ends` that must open each end: a capper's flat caps are removed, exactly where the ends were
-(a saddle fan may be removed or cut: it is no flat cap, and cutting it as a tip opens the end close enough)."""
+or, on a rim that strays from its plane, by a plane just behind them (a saddle fan may be removed or cut: it is no
+flat cap, and cutting it as a tip opens the end close enough)."""
 
 CAP_MODELS = ["carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm", "ica_tube"]
 
@@ -97,17 +79,12 @@ SMALL_TIP_RADIUS = (
     "; _tip_radii measures a tip's radius TIP_DEPTHS = 2-4 × the surface's typical radius (2V/A = 1.80 mm) in: on "
     "end 5 (R 0.52) that is 7-14 of its own radii, past its junction, and gives 1.05 mm, twice its radius; with "
     "it dome_base finds no dome and the fallback _scan cuts on twice the vessel's scale")
-CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_arteries", marks=[pytest.mark.slow, mark])
+CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_arteries", marks=[pytest.mark.slow, *mark])
               for style, mark in [
-                  ("simple", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
-                      ": 6 of 9 ends 'tip cut', 0.14-0.60 R from the clean openings (VMTK's simple caps: the same "
-                      "numbers)"))),
-                  ("centerpoint", pytest.mark.xfail(strict=True, reason=FLAT_CAPS_TOO_STRICT + (
-                      ": 5 of 9 ends 'tip cut'; end 5 (its rim strays 0.054 R) opens 1.16 R off with a radius "
-                      "1.19 × its own (VMTK's centerpoint caps: the same)") + SMALL_TIP_RADIUS)),
-                  ("smooth", pytest.mark.xfail(strict=True, reason=(
+                  ("simple", []), ("centerpoint", []),
+                  ("smooth", [pytest.mark.xfail(strict=True, reason=(
                       "every end 'tip cut'; end 5 opens 2.16 R off with radius 1.28 × its own (VMTK's smooth caps: "
-                      "2.16 R), ends 2-4 and 8 0.12-0.27 R off (VMTK's: 0.03-0.13 R)") + SMALL_TIP_RADIUS))]]
+                      "2.16 R), ends 2-4 and 8 0.12-0.27 R off (VMTK's: 0.03-0.13 R)") + SMALL_TIP_RADIUS)])]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
 
@@ -211,21 +188,7 @@ SEG_CASES = {  # (smoothing factor, decimation): Slicer's default is (0.5, 0); i
     "smooth0.5": (0.5, 0.0), "smooth0.3": (0.3, 0.0), "smooth0.7": (0.7, 0.0),
     "smooth0.5-decimated50%": (0.5, 0.5), "smooth0.5-decimated80%": (0.5, 0.8)}
 
-INLET_TAKEN_FOR_A_SAC = (
-    "_opens_a_tube: the inlet (R 7.69) is cut at its dome_base, about 0.2 R from where the crop plane cut it, but the "
-    "provisional centerline at the cut still bends towards the off-centre tip hole: the wall lies {d} × the cut's "
-    "radius ({r} mm) from it there, under TUBE_BEHIND[0] = 0.5 (0.52-0.56 a little further in), so the inlet is "
-    "taken for a bulge and left closed: 2 openings of 3")
-
-SAC_REFUSED = (
-    "_cut_tips: the aneurysm's sac is a geodesic tip (14.8 R from the nearest end); dome_base finds no dome "
-    "there and the fallback _scan no clean cut within 2 radii, and that BadInputError ('no clean planar cut' at "
-    "the tip near (14.1, 7.15, 4.4), radius {r}) ends open_ends before _opens_a_tube could leave the sac closed "
-    "as a bulge (the 5 vessel ends were cut 0.21-0.32 R from where the crop planes cut them)")
-
 XFAIL_SEG = {
-    ("abdominal_aorta", "smooth0.5"): INLET_TAKEN_FOR_A_SAC.format(d=0.496, r=7.88),
-    ("abdominal_aorta", "smooth0.3"): INLET_TAKEN_FOR_A_SAC.format(d=0.495, r=7.93),
     ("abdominal_aorta", "smooth0.5-decimated50%"): (
         "outlet 1 (R 4.41) is cut at its dome_base found 0.45 R in (20.8° tilted) and opens 0.501 R from where "
         "the crop plane cut it: just past OFFSET_SEG on a wall decimated to 7344 triangles"),
@@ -236,8 +199,6 @@ XFAIL_SEG = {
         "outlet 1 (R 1.35): dome_base finds no closed contours of inclination on the dome decimated to 10334 "
         "triangles, and the fallback _scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
         "0.51 R"),
-    ("cerebral_aneurysm", "smooth0.5"): SAC_REFUSED.format(r=0.195),
-    ("cerebral_aneurysm", "smooth0.7"): SAC_REFUSED.format(r=0.137),
     ("cerebral_aneurysm", "smooth0.5-decimated80%"): (
         "dome_base on a wall decimated to 31200 triangles: ends 2-4 open 0.57-0.70 R from where the crop "
         "planes cut them"),
@@ -285,7 +246,8 @@ def test_open_ends_opens_slicer_exports_where_the_crop_planes_cut(model_id, name
     opened, cuts = ends.open_ends(as_read(slicer_export(surface, *SEG_CASES[name])), centerlines=compute_centerlines)
     new = find_openings(opened)
     assert len(cuts) == len(new) == len(clean_openings)  # the aneurysm's sac stays closed
-    assert {c.kind for c in cuts} == {"tip cut"}
+    # an end face whose smoothed shoulder still turns within a ring or two is cut off as a nearly flat cap
+    assert {c.kind for c in cuts} <= {"tip cut", "cap removed"}
     matched = set()
     for o, face in zip(clean_openings, facts["crop_faces"]):
         expected = where_the_crop_cuts(o, face)

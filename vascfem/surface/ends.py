@@ -5,12 +5,16 @@ the image border) or end in ragged, oblique or wavy rims that no flat cap closes
 every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
 they are.
 
-1. Capped ends. The flat caps of a surface (edge-connected patches whose triangles are coplanar to
-   FLAT_DEG, round discs bounded by one loop, with the surface near them behind their plane and
-   the wall behind running along their normal: a capper's caps, the end faces that marching cubes
-   makes where an image border crops a vessel, not the flat facets of a staircase wall) are
-   removed, so the openings are exactly where the caps were; on an open surface too (a segmentation
-   cropped by the image border at some ends and cut by hand at the others). The other ends of a
+1. Capped ends. The flat caps of a surface (edge-connected patches whose corners lie within CAP_FLAT × r
+   of a plane, grown from coplanar seeds, round discs bounded by one loop, with the surface near them behind
+   their plane and the wall behind running along their normal: a capper's caps, the end faces that
+   marching cubes makes where an image border crops a vessel, not the flat facets of a staircase wall)
+   are removed, so the openings are exactly where the caps were; on an open surface too (a segmentation
+   cropped by the image border at some ends and cut by hand at the others). A cap on a rim that strays
+   from its plane (a capper's cap on a real, hand-cut rim: slivers and fan triangles that face anywhere,
+   so the cap cannot be told from the wall triangle by triangle) is cut off by the first clean plane
+   parallel to it, just behind it (as in 2), when a geodesic tip lies on it and the wall turns away at its
+   rim (not the flat top of a short rounded end). The other ends of a
    closed surface (or of one open at a single end) are rounded tips:
    the local maxima (over a ball of one vessel radius, r = 2V/A) of the geodesic distance from the
    farthest point of the surface, away from every flat cap (a segmentation can end some vessels at
@@ -109,12 +113,41 @@ the tube's normal plane (the image border that closed a segmentation is seldom n
 the tube's normal plane."""
 
 FLAT_DEG = 1.0
-"""Triangles of a flat cap are coplanar to this angle (degrees)."""
+"""A flat cap is grown from a patch of triangles coplanar to this angle (degrees) ..."""
 
-CAP_BEYOND = 0.01
-"""A flat cap closes its vessel: the surface within 2 r of its centre lies behind its plane, to this × r (r the
-radius of the disc of its area; the wall near a flat facet that marching cubes leaves on it mostly rises 0.5–1.2 r
-beyond the facet's plane)."""
+SEED_AREA = 4.0
+"""... of at least this many median triangles' area (a large triangle of a capper's cap: one of a fan on an end
+of R/e = 10 edges has about 5-10; the largest of the aneurysm's ear-cut caps 6-10)."""
+
+CAP_FLAT = 0.15
+"""A flat cap's corners lie within this × r of its plane (r the radius of the disc of its area; capper caps on
+real rims stray up to 0.07 r; the same bound as STRAY, so its opening can be capped as it is), and the surface
+within 2 r of its centre lies behind that plane to this × r (the wall near a flat facet that marching cubes
+leaves on a staircase wall mostly rises 0.5–1.2 r beyond the facet's plane)."""
+
+CAP_FACING = 0.87
+"""A triangle grows a cap when its normal is within 30° of the cap's (cos 30°: not the 45° shoulder of a
+marching-cubes end face) ..."""
+
+CAP_ROUNDS = 3
+"""... in at most this many rounds of growing and fitting the plane again (more let patches of a smooth wall grow
+into false caps)."""
+
+NEAR_CREASE = 0.2
+"""... and the wall turns away at the rim of its end: the mean n·N of the triangles just outside is under this
+(VMTK's simple and centerpoint caps on the aneurysm and the ICA: -0.05 to 0.03; the end faces of a Slicer-style
+export of the aneurysm, whose shoulders smoothing rounded: 0.13-0.56, above this cut as rounded tips (at 0.22 the
+cut just behind the face left a necked rim that tangled the boundary layer); the flat top of a 0.3 R rounded end:
+about 0.9)."""
+
+NEAR_TIP = 1.2
+"""A nearly flat cap ends the vessel: a geodesic tip of the surface (`rounded_tips`) lies within this × its radius
+of its centre (on a capped end the tip lies on the cap or its rim)."""
+
+CREASE = 10.0
+"""A cap is flat (removed as it is) when the wall's first vertices behind its rim lie deeper than this × the
+cap's own spread about its plane (a capper's flat cap: spread ~1e-7 r, first vertices ≥ 0.002 r deep; a rim
+that strays 0.02-0.07 r: first vertices 0.02-0.1 r deep); else it is cut off by a plane (`_cut_near_cap`)."""
 
 CAP_DEPTH = 1.0
 """A flat patch caps a vessel end when the wall behind it, over this × its rim's radius, ..."""
@@ -537,12 +570,66 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
     surface already cut open at two ends or more is left as wall (a side-branch stub closed on purpose, an
     aneurysm sac, which would also cost a centerline computation to tell apart). The flat fans that closed
     the holes centred at `filled` are wall."""
-    caps = [c for c in flat_caps(s) if not _is_filled(s, c, filled)]
-    rims = boundary_loops(s.triangles)
-    if len(rims) + len(caps) >= 2 and rims:
+    cut_open = len(boundary_loops(s.triangles))  # ends cut open by hand
+    caps, near = _caps(s)
+    triangles = s.triangles
+    near = [q for q in near if min((np.linalg.norm(q[0] - p) for p in filled), default=np.inf) > q[2]]
+    near_cuts, original = [], s.points
+    for center, normal, radius, seeds in near:  # cut off one by one; a cut keeps the points away from it
+        distance, ids = cKDTree(s.points).query(original[seeds])
+        cut = _cut_near_cap(s, (center, normal, radius, ids[distance < 1e-9 * radius]), max_clip)
+        if cut is not None:
+            s = cut[0]
+            near_cuts.append(cut[1])
+    if near_cuts:  # the flat caps' triangles in the cut surface: those with every corner a cap's corner
+        tree = cKDTree(s.points)
+        caps = [_renumbered(s, original[np.unique(triangles[c])], tree) for c in caps]
+    caps = [c for c in caps if not _is_filled(s, c, filled)]
+    if cut_open and cut_open + len(near_cuts) + len(caps) >= 2:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
-        return _holed(s, caps, np.zeros(0, dtype=np.int64)), [_cap_removed(s.points, rim) for rim in cap_rims]
-    return _cut_tips(s, max_clip, centerlines, rounded_tips(s, find_openings(s)), caps)
+        return _holed(s, caps, np.zeros(0, dtype=np.int64)), near_cuts + [_cap_removed(s.points, rim) for rim in cap_rims]
+    opened, cuts = _cut_tips(s, max_clip, centerlines, rounded_tips(s, find_openings(s)), caps)
+    return opened, near_cuts + cuts
+
+
+def _renumbered(s: Surface, corners: np.ndarray, tree) -> np.ndarray:
+    """Return the triangles of s (`tree` over its points) whose corners all lie at the points `corners` (a flat cap's
+    corners before cuts away from it)."""
+    at = np.zeros(s.n_points, dtype=bool)
+    at[tree.query(corners)[1]] = True
+    return np.flatnonzero(at[s.triangles].all(axis=1))
+
+
+def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, EndCut] | None:
+    """Return (s with the nearly flat cap (centre, normal, radius, vertex ids) cut off by the first clean plane
+    parallel to the cap from its centre inward (module docstring, step 2), its EndCut), or None when no clean
+    cut within `max_clip` radii removes it."""
+    center, normal, radius, seeds = cap
+    others = np.concatenate(boundary_loops(s.triangles) or [np.zeros(0, dtype=np.int64)])
+    # the cap's plane from the triangles of its end that face along it (the wall's face sideways): their vector
+    # areas sum to about the rim's, whatever the triangulation (the patch of slivers it was grown from tilts)
+    tn = triangle_normals(s.points, s.triangles)
+    region = _beyond(s, np.flatnonzero(np.isin(s.triangles, seeds).all(axis=1)), tn, 0.5 * np.linalg.norm(tn, axis=1),
+                     s.points[s.triangles].mean(axis=1), unique_edges(s.triangles)[0])
+    unit = tn[region] / np.maximum(np.linalg.norm(tn[region], axis=1, keepdims=True), 1e-300)
+    facing = region[unit @ normal >= CAP_FACING]
+    normal = tn[facing].sum(axis=0) / np.linalg.norm(tn[facing].sum(axis=0))
+    center = s.points[s.triangles[facing]].mean(axis=1).T @ np.linalg.norm(tn[facing], axis=1) / np.linalg.norm(tn[facing], axis=1).sum()
+    seeds = np.union1d(seeds, s.triangles[facing])  # the whole cap beyond the cut; its wall was tested (`_caps`)
+    found = _first_clean(s, lambda t: (center - t * normal, normal), radius, seeds, others, 0.0, max_clip, np.inf,
+                         taper=False)
+    if found is None:
+        return None
+    surface, rim, removed = found[:3]
+    loop = np.zeros(s.n_points, dtype=bool)
+    loop[boundary_loops(s.triangles[region])[0]] = True
+    outside = np.setdiff1d(np.flatnonzero(loop[s.triangles].any(axis=1)), region)
+    if len(outside) and (tn[outside] @ normal).sum() / np.linalg.norm(tn[outside], axis=1).sum() >= NEAR_CREASE:
+        return None  # no crease: the wall goes on facing along the cap (the top of a short rounded end)
+    stray = float(np.abs((s.points[seeds] - center) @ normal).max()) / radius
+    return surface, EndCut("cap removed", *rim_geometry(surface.points, rim), removed,
+                           f"flat cap (its corners stray up to {stray:.2f} R from its plane) cut off by a plane "
+                           "just behind it")
 
 
 def _is_filled(s: Surface, cap: np.ndarray, filled: np.ndarray) -> bool:
@@ -569,39 +656,150 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
 
 def flat_caps(s: Surface) -> list[np.ndarray]:
     """Return the triangle indices of each flat cap of a surface (module docstring, step 1)."""
+    return _caps(s)[0]
+
+
+def _caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
+    """Return (the triangle indices of each flat cap, (centre, normal, radius, vertex ids) of each nearly flat one).
+
+    Seeds are the patches coplanar to FLAT_DEG of at least SEED_AREA median triangles, largest first; each is
+    grown to the cap it lies in (`_grown_cap`). The cap is the region beyond its plane less CAP_FLAT × r (r the
+    radius of the disc of the seed's area), grown over edges from the seed's corners; it is kept when it is a
+    round disc (area ≥ FLAT_DISC π r², r the mean distance of its rim from its area centroid), the surface within
+    2 r lies behind its plane (to CAP_FLAT × r) and the wall behind it runs along its normal (`wall_inclination` <
+    CAP_TAPER over CAP_DEPTH r). It is flat when the grown patch is that whole region and the wall falls away at
+    its rim (CREASE: every triangle across the rim has its far corner deeper than CREASE × the patch's own
+    spread); else (a capper's cap on a rim that strays from its plane, whose triangles are slivers that face
+    anywhere) it is nearly flat, and is cut off by a plane just behind it (`_cut_near_cap`), when a geodesic tip
+    (`rounded_tips`) lies within NEAR_TIP × r of its centre (a patch of a smooth wall is no end; seeds farther
+    than twice the typical radius from every tip are not examined further).
+    """
     tn = triangle_normals(s.points, s.triangles)
-    unit = tn / np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-300)
+    area = 0.5 * np.linalg.norm(tn, axis=1)
+    unit = tn / np.maximum(2.0 * area, 1e-300)[:, None]
     _, inverse, count = edge_valence(s.triangles)
     half = np.where(count[inverse] == 2)[0]
     half = half[np.argsort(inverse[half], kind="stable")]
     ta, tb = half[0::2] // 3, half[1::2] // 3
-    flat = np.einsum("ij,ij->i", unit[ta], unit[tb]) > np.cos(np.radians(FLAT_DEG))
     m = s.n_triangles
+    adjacency = sp.coo_matrix((np.ones(len(ta)), (ta, tb)), shape=(m, m)).tocsr()
+    flat = np.einsum("ij,ij->i", unit[ta], unit[tb]) > np.cos(np.radians(FLAT_DEG))
     _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
                                     directed=False)
-    area = triangle_areas(s.points, s.triangles)
-    size, patch_area = np.bincount(label), np.bincount(label, area)
-    center = np.stack([np.bincount(label, area * c) for c in s.points[s.triangles].mean(axis=1).T], axis=1)
-    center /= np.maximum(patch_area, 1e-300)[:, None]
-    normal = np.stack([np.bincount(label, n) for n in tn.T], axis=1)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    radius = np.sqrt(patch_area / np.pi)  # of the disc of the patch's area
-    candidates = np.flatnonzero((size >= 4) & (size <= m // 2))  # a few triangles are voxel facets, not caps
-    near = cKDTree(s.points).query_ball_point(center[candidates], 2.0 * radius[candidates], workers=-1)
+    patch_area = np.bincount(label, area)
     order = np.argsort(label, kind="stable")
-    patches = np.split(order, np.cumsum(size)[:-1])
-    caps = []
-    for k, ball in zip(candidates, near):
-        if not ball or ((s.points[ball] - center[k]) @ normal[k]).max() > CAP_BEYOND * radius[k]:
-            continue  # (no vertex within 2 r of its centroid: a sliver, not a disc)
-        loops = boundary_loops(s.triangles[patches[k]])
-        if len(loops) != 1:
+    patches = np.split(order, np.cumsum(np.bincount(label))[:-1])
+    seeds = np.flatnonzero(patch_area >= SEED_AREA * np.median(area))
+    centroids = s.points[s.triangles].mean(axis=1)
+    tree, points = cKDTree(centroids), cKDTree(s.points)
+    edges = unique_edges(s.triangles)[0]
+    tips = None  # the geodesic tips, found when a seed is not a flat cap: nearly flat caps lie at them
+    claimed = np.zeros(m, dtype=bool)
+    caps, near = [], []
+    for k in seeds[np.argsort(-patch_area[seeds], kind="stable")]:
+        if claimed[patches[k]].any() or patch_area[k] > 0.5 * area.sum():
             continue
-        if patch_area[k] < FLAT_DISC * np.pi * rim_geometry(s.points, loops[0])[2] ** 2:
+        grown = _grown_cap(s, patches[k], tn, unit, area, centroids, tree, adjacency)
+        claimed[grown] = True
+        exact = len(boundary_loops(s.triangles[grown])) == 1 and _creased(s, grown, edges)
+        if not exact:
+            if tips is None:
+                tips = cKDTree(s.points[rounded_tips(s, find_openings(s))])
+                reach = 2.0 * _typical_radius(s, find_openings(s))
+            if tips.query(centroids[grown].mean(axis=0))[0] > reach:
+                continue
+        cap = grown if exact else _beyond(s, grown, tn, area, centroids, edges)
+        disc = _end_disc(s, cap, tn, area, centroids, points)
+        if disc is None:
             continue
-        if abs(wall_inclination(s, center[k], normal[k], radius[k], CAP_DEPTH, skip=patches[k])) < CAP_TAPER:
-            caps.append(patches[k])
-    return caps
+        claimed[cap] = True
+        if exact:
+            caps.append(grown)
+        elif tips.query(disc[0])[0] < NEAR_TIP * disc[2]:
+            near.append((*disc, np.unique(s.triangles[grown])))
+    return caps, near
+
+
+def _beyond(s: Surface, patch: np.ndarray, tn, area, centroids, edges) -> np.ndarray:
+    """Return the triangles of the region beyond the patch's plane less CAP_FLAT × r (r the radius of the disc of
+    its area), edge-connected to its corners: the whole end that a nearly flat patch lies on."""
+    a = area[patch].sum()
+    normal = tn[patch].sum(axis=0) / np.linalg.norm(tn[patch].sum(axis=0))
+    center = (area[patch, None] * centroids[patch]).sum(axis=0) / a
+    beyond = (s.points - center) @ normal > -CAP_FLAT * np.sqrt(a / np.pi)
+    e = edges[beyond[edges].all(axis=1)]
+    _, part = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
+                                                 shape=(s.n_points, s.n_points)), directed=False)
+    region = beyond & np.isin(part, part[s.triangles[patch[0], 0]])
+    return np.flatnonzero(region[s.triangles].all(axis=1))
+
+
+def _end_disc(s: Surface, cap: np.ndarray, tn, area, centroids, points) -> tuple | None:
+    """Return (area centroid, unit normal, radius) of the patch `cap` when it closes a vessel end as a flat cap
+    does (`_caps`: one loop, a round disc, the surface near it behind its plane, the wall behind running along
+    its normal), else None."""
+    loops = boundary_loops(s.triangles[cap])
+    if len(loops) != 1 or len(cap) > s.n_triangles // 2:
+        return None
+    a = area[cap].sum()
+    normal = tn[cap].sum(axis=0) / np.linalg.norm(tn[cap].sum(axis=0))
+    center = (area[cap, None] * centroids[cap]).sum(axis=0) / a
+    r = float(np.linalg.norm(s.points[loops[0]] - center, axis=1).mean())
+    if a < FLAT_DISC * np.pi * r ** 2:
+        return None
+    ball = points.query_ball_point(center, 2.0 * r)
+    if ((s.points[ball] - center) @ normal).max() > CAP_FLAT * r:
+        return None
+    if abs(wall_inclination(s, center, normal, r, CAP_DEPTH, skip=cap)) >= CAP_TAPER:
+        return None
+    return center, normal, r
+
+
+def _creased(s: Surface, cap: np.ndarray, edges: np.ndarray) -> bool:
+    """Return whether the wall falls away at the rim of the patch `cap`: every vertex joined by an edge to its
+    rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
+    tn = triangle_normals(s.points, s.triangles[cap])
+    normal = tn.sum(axis=0) / np.linalg.norm(tn.sum(axis=0))
+    corners = np.zeros(s.n_points, dtype=bool)
+    corners[s.triangles[cap]] = True
+    rim = np.zeros(s.n_points, dtype=bool)
+    rim[boundary_loops(s.triangles[cap])[0]] = True
+    mean = s.points[corners].mean(axis=0)
+    d = (s.points - mean) @ normal
+    spread = np.abs(d[corners]).max()
+    out = np.r_[edges[rim[edges[:, 0]] & ~corners[edges[:, 1]], 1], edges[rim[edges[:, 1]] & ~corners[edges[:, 0]], 0]]
+    return bool(len(out)) and float((-d[out]).min()) > CREASE * spread
+
+
+def _grown_cap(s: Surface, seed: np.ndarray, tn, unit, area, centroids, tree, adjacency) -> np.ndarray:
+    """Return the triangles of the flat cap that the coplanar patch `seed` lies in, grown CAP_ROUNDS times: the
+    plane is the patch's (n the unit sum of its vector areas, which for any triangulation of a loop is the loop's
+    own vector area: slivers do not tilt it; through its area centroid), and the cap the triangles edge-connected
+    to the seed that face along n (n_t·n ≥ CAP_FACING) with every corner within CAP_FLAT × r of the plane (r the
+    radius of the disc of the patch's area), plus the triangles within that distance whose corners are all the
+    cap's (slivers of a capper's cap on a rim that strays from its plane face anywhere); until it stops growing."""
+    cap = seed
+    for _ in range(CAP_ROUNDS):
+        before = len(cap)
+        a = area[cap].sum()
+        normal = tn[cap].sum(axis=0)
+        normal /= np.linalg.norm(normal)
+        center = (area[cap, None] * centroids[cap]).sum(axis=0) / a
+        r = np.sqrt(a / np.pi)
+        local = np.asarray(tree.query_ball_point(center, 3.0 * r), dtype=np.int64)
+        d = np.abs((s.points[s.triangles[local]] - center) @ normal).max(axis=1)
+        near = local[d <= CAP_FLAT * r]
+        facing = near[unit[near] @ normal >= CAP_FACING]
+        sub = adjacency[facing][:, facing]
+        _, label = connected_components(sub, directed=False)
+        start = np.isin(facing, cap)
+        grown = facing[np.isin(label, label[start])] if start.any() else cap
+        corners = np.zeros(s.n_points, dtype=bool)
+        corners[s.triangles[grown]] = True
+        cap = np.union1d(grown, near[corners[s.triangles[near]].all(axis=1)])
+        if len(cap) == before:
+            break
+    return cap
 
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
@@ -663,8 +861,9 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     total_area = triangle_areas(s.points, s.triangles).sum()
     removed_area = total_area - triangle_areas(surface.points, surface.triangles).sum()
     if removed_area > MAX_REMOVED_AREA * total_area:
-        raise BadInputError(f"the surface is closed and has no identifiable vessel ends: opening it at its "
-                            f"{len(tips)} tips would remove {100 * removed_area / total_area:.0f}% of it")
+        raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and has no "
+                            f"other identifiable vessel ends: opening it at its {len(tips)} tips would remove "
+                            f"{100 * removed_area / total_area:.0f}% of it")
     return surface, cuts
 
 
