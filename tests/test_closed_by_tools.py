@@ -173,9 +173,14 @@ def _mesh_is_gmsh_valid(surface: Surface, n_ends: int, tmp_path) -> None:
     assert names == {"wall", "inlet", "core", "boundary_layer"} | {f"outlet_{k}" for k in range(1, n_ends)}
 
 
+MESHED_CAPS = [("simple", "cerebral_aneurysm"), ("centerpoint", "ica_tube"), ("centerpoint", "abdominal_aorta"),
+               ("smooth", "carotid_bifurcation"), ("saddle-fan", "carotid_bifurcation")]
+"""One full mesh per way an end is opened (a nearly flat cap cut off, a flat cap removed, a dome cut, a saddle
+fan), on the models where it happens: every style on every model would take most of the CI's half hour."""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("style, model_id", [(style, model_id) for style in STYLES for model_id in CAP_MODELS
-                                             if (style, model_id) not in XFAIL_CAPS])
+@pytest.mark.parametrize("style, model_id", MESHED_CAPS)
 def test_capper_capped_surfaces_mesh_with_defaults_and_are_gmsh_valid(style, model_id, clean, tmp_path):
     surface = clean(model_id)
     _mesh_is_gmsh_valid(STYLES[style](surface), len(find_openings(surface)), tmp_path)
@@ -260,7 +265,8 @@ def test_open_ends_opens_slicer_exports_where_the_crop_planes_cut(model_id, name
 
 @pytest.mark.slow
 @pytest.mark.parametrize("model_id, name", [(m, name) for m in SEG_MODELS for name in SEG_CASES
-                                            if (m, name) not in XFAIL_SEG])
+                                            if (m, name) not in XFAIL_SEG and (m == "carotid_bifurcation"
+                                                                               or name == "smooth0.5-decimated50%")])
 def test_slicer_exports_mesh_with_defaults_and_are_gmsh_valid(model_id, name, segmentation, tmp_path):
     surface, _, clean_openings = segmentation(model_id)
     _mesh_is_gmsh_valid(slicer_export(surface, *SEG_CASES[name]), len(clean_openings), tmp_path)
