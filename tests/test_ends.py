@@ -318,18 +318,10 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
 @pytest.mark.parametrize("length", [0.3, 1.0])
 def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
     """The tip search tests its ball only at edge-neighbour maxima: the same tips as testing every vertex."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
-    from vascfem.geometry.topology import unique_edges
 
     s = domed(carotid, length)
-    edges = unique_edges(s.triangles)[0]
-    length_ = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
-    graph = sp.coo_matrix((length_, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
-    start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
-    first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
-    f = dijkstra(graph, directed=False, indices=first)
+    _, _, first, f = ends.far_end_distance(s)
     near = cKDTree(s.points).query_ball_point(s.points, ends._typical_radius(s))
     every = np.flatnonzero([f[i] >= f[n].max() for i, n in enumerate(near)])
     tips = ends.rounded_tips(s)

@@ -919,15 +919,21 @@ def _typical_radius(s: Surface, fans: list[Opening] = ()) -> float:
     return 2.0 * abs(signed_volume(closed.points, closed.triangles)) / triangle_areas(s.points, s.triangles).sum()
 
 
-def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
-    """Return the vertex ids of the rounded tips of a closed surface (or one open at `fans`, its only open end):
-    the local maxima of the geodesic distance from its farthest point over a ball of one typical radius (2V/A)."""
+def far_end_distance(s: Surface) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """Return (edges, their lengths, the far end, the geodesic distance along edges of every vertex from it): the
+    far end is the vertex geodesically farthest from the point farthest from the centroid."""
     edges = unique_edges(s.triangles)[0]
     length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
     graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
     start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
     first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
-    f = dijkstra(graph, directed=False, indices=first)
+    return edges, length, first, dijkstra(graph, directed=False, indices=first)
+
+
+def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
+    """Return the vertex ids of the rounded tips of a closed surface (or one open at `fans`, its only open end):
+    the local maxima of the geodesic distance from its farthest point over a ball of one typical radius (2V/A)."""
+    edges, length, first, f = far_end_distance(s)
     r = _typical_radius(s, fans)
     # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there
     ring = np.full(s.n_points, -np.inf)
