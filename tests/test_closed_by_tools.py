@@ -26,7 +26,7 @@ import pytest
 
 from caps import BULGE, centerpoint_capped, simple_capped, smooth_capped, warped
 from marching import closed_segmentation, slicer_export, where_the_crop_cuts
-from test_ends import area_centroid
+from test_ends import area_centroid, opened_ends
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
 from vascfem.centerlines.compute import compute_centerlines
@@ -144,6 +144,7 @@ def test_open_ends_opens_capper_caps_where_the_ends_were(style, model_id, clean)
     surface = clean(model_id)
     openings = find_openings(surface)
     opened, cuts = ends.open_ends(as_read(STYLES[style](surface)), centerlines=compute_centerlines)
+    cuts = opened_ends(cuts, openings)  # the aneurysm's sac is left closed
     new = find_openings(opened)
     assert len(cuts) == len(new) == len(openings)
     if style in EXPECTED_KIND:
@@ -249,6 +250,7 @@ def test_slicer_export_rounds_the_crop_faces_shoulders(segmentation):
 def test_open_ends_opens_slicer_exports_where_the_crop_planes_cut(model_id, name, segmentation):
     surface, facts, clean_openings = segmentation(model_id)
     opened, cuts = ends.open_ends(as_read(slicer_export(surface, *SEG_CASES[name])), centerlines=compute_centerlines)
+    cuts = opened_ends(cuts, clean_openings)
     new = find_openings(opened)
     assert len(cuts) == len(new) == len(clean_openings)  # the aneurysm's sac stays closed
     # an end face whose smoothed shoulder still turns within a ring or two is cut off as a nearly flat cap

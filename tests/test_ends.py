@@ -52,6 +52,16 @@ def domed(surface, length=1.0, tilt_deg=0.0, which=None):
     return Surface(np.vstack(points), np.vstack(triangles))
 
 
+def opened_ends(cuts, clean):
+    """Return the EndCuts that opened an end; assert that each end left closed (an aneurysm sac, a bulge) lies
+    farther than 3 radii from every clean opening `clean` (no vessel end was left closed)."""
+    for c in cuts:
+        if c.kind == "left closed":
+            assert not c.area and "left as wall" in c.reason
+            assert min(np.linalg.norm(c.center - o.center) / o.radius for o in clean) > 3, c.describe()
+    return [c for c in cuts if c.kind != "left closed"]
+
+
 def area_centroid(points):
     """Return the area centroid of a closed polygon (the mean of its vertices moves with their spacing)."""
     c0 = points.mean(axis=0)
@@ -306,6 +316,7 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
                                                         scale=manifest[model_id]["scale_to_mm"]))
     clean = find_openings(surface)
     opened, cuts = ends.open_ends(domed(surface, length, tilt), centerlines=compute_centerlines)
+    cuts = opened_ends(cuts, clean)
     assert len(cuts) == len(clean) and all(c.kind == "tip cut" for c in cuts)  # the aneurysm's sac is no tip
     assert all("at its dome's base" in c.reason for c in cuts)
     for o in clean:
@@ -337,8 +348,11 @@ def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
     sac = [t for t in tips if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
     assert len(sac) == 1  # the geodesic tips are the 5 domes and the sac
     opened, cuts = ends.open_ends(closed, centerlines=compute_centerlines)
-    assert len(cuts) == 5 and len(find_openings(opened)) == 5
-    assert min(np.linalg.norm(c.center - sac[0]) for c in cuts) > 10  # the sac (radius 5.7) is left closed
+    left = [c for c in cuts if c.kind == "left closed"]
+    assert len(opened_ends(cuts, clean)) == 5 and len(find_openings(opened)) == 5
+    assert len(left) == 1 and np.linalg.norm(left[0].center - sac[0]) < 1e-9  # the sac (radius 5.7) is reported...
+    assert min(np.linalg.norm(c.center - sac[0]) for c in cuts if c.kind != "left closed") > 10  # ...and left closed
+    assert "opens no tube" in left[0].reason or "no clean planar cut" in left[0].reason
 
 
 @pytest.mark.slow

@@ -70,6 +70,37 @@ def triangle_adjacency(triangles: np.ndarray) -> sp.csr_matrix:
     return adj
 
 
+def point_adjacency(triangles: np.ndarray, n_points: int) -> sp.csr_matrix:
+    """Return the symmetric sparse (n, n) matrix linking the points joined by an edge."""
+    edges, _ = unique_edges(triangles)
+    ones = np.ones(2 * len(edges))
+    return sp.csr_matrix((ones, (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                         shape=(n_points, n_points))
+
+
+def neighbours(adjacency: sp.csr_matrix, ids: np.ndarray) -> np.ndarray:
+    """Return the column indices of the rows `ids` of a CSR matrix (with repeats): the points joined to `ids`."""
+    ids = np.asarray(ids, dtype=np.int64)
+    start = adjacency.indptr[ids]
+    count = adjacency.indptr[ids + 1] - start
+    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    return adjacency.indices[np.repeat(start, count) + offset]
+
+
+def flood(adjacency: sp.csr_matrix, seeds: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """Return the bool mask of the `allowed` points reachable from the allowed `seeds` through allowed points
+    (breadth first: the work grows with the region, not with the mesh)."""
+    reached = np.zeros(adjacency.shape[0], dtype=bool)
+    front = np.unique(np.asarray(seeds, dtype=np.int64))
+    front = front[allowed[front]]
+    reached[front] = True
+    while len(front):
+        near = np.unique(neighbours(adjacency, front))
+        front = near[allowed[near] & ~reached[near]]
+        reached[front] = True
+    return reached
+
+
 def triangle_components(triangles: np.ndarray) -> tuple[int, np.ndarray]:
     """Return (number of edge-connected components, component label per triangle)."""
     if len(triangles) == 0:

@@ -54,8 +54,9 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError
-from vascfem.geometry.topology import (boundary_loops, edge_valence, signed_volume, triangle_areas,
-                                       triangle_components, triangle_normals, unique_edges, vertex_normals)
+from vascfem.geometry.topology import (boundary_loops, flood, neighbours, point_adjacency,
+                                       signed_volume, triangle_adjacency, triangle_areas, triangle_components,
+                                       triangle_normals, unique_edges, vertex_normals)
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import flattening_flips, plane_frame
@@ -94,7 +95,7 @@ DOME_LEVELS = (0.25, 0.5)
 above the tube's own noise (|q| up to 0.15 on the capped aorta, whose wall converges before the dome)."""
 
 TIP_DEPTHS = (2.0, 3.0, 4.0)
-"""A tip's vessel radius is measured this many typical radii (2V/A) in from it (`_tip_radii`)."""
+"""A tip's vessel radius is measured this many of its own radii in from it (`_tip_radii`)."""
 
 APEX_FACING = 0.9
 """A geodesic tip whose wall faces the end's direction less than this (n·ν: on the rim of a short, flat-topped
@@ -214,7 +215,8 @@ class EndCut:
     """What was done at one vessel end, and the opening it left."""
 
     kind: str
-    """"cap removed" (a flat cap), "tip cut" (a rounded closed end), "clipped" (an open end)."""
+    """"cap removed" (a flat cap), "tip cut" (a rounded closed end), "clipped" (an open end), "left closed" (a
+    rounded end that opens no vessel, left as wall: no opening, area 0)."""
     center: np.ndarray
     normal: np.ndarray
     """Outward unit normal of the new opening."""
@@ -228,6 +230,8 @@ class EndCut:
     def describe(self) -> str:
         """Return one line for warnings and `vascfem info`."""
         at = ", ".join(f"{v:.4g}" for v in self.center)
+        if not self.area:
+            return f"{self.kind} at ({at}): {self.reason}"
         cut = f"; removed {self.removed:.3g} mm ({self.removed / self.radius:.2f} R) of vessel" if self.removed else ""
         return f"{self.kind} at ({at}): {self.reason}{cut}; new cap radius {self.radius:.3g}, area {self.area:.4g}"
 
@@ -608,9 +612,9 @@ def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, End
     others = np.concatenate(boundary_loops(s.triangles) or [np.zeros(0, dtype=np.int64)])
     # the cap's plane from the triangles of its end that face along it (the wall's face sideways): their vector
     # areas sum to about the rim's, whatever the triangulation (the patch of slivers it was grown from tilts)
-    tn = triangle_normals(s.points, s.triangles)
-    region = _beyond(s, np.flatnonzero(np.isin(s.triangles, seeds).all(axis=1)), tn, 0.5 * np.linalg.norm(tn, axis=1),
-                     s.points[s.triangles].mean(axis=1), unique_edges(s.triangles)[0])
+    f = _Facets.of(s)
+    tn = f.tn
+    region = _beyond(s, np.flatnonzero(np.isin(s.triangles, seeds).all(axis=1)), f)
     unit = tn[region] / np.maximum(np.linalg.norm(tn[region], axis=1, keepdims=True), 1e-300)
     facing = region[unit @ normal >= CAP_FACING]
     normal = tn[facing].sum(axis=0) / np.linalg.norm(tn[facing].sum(axis=0))
@@ -654,6 +658,30 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
     return subset(s, keep & ~holes[s.triangles].any(axis=1))
 
 
+@dataclass
+class _Facets:
+    """What the cap search measures of a surface once: per triangle its vector area tn (twice its area along its
+    normal), area, unit normal and centroid; KD-trees of the centroids and of the points; the point adjacency
+    (`graph`) and the triangle adjacency (triangles sharing an edge)."""
+
+    tn: np.ndarray
+    area: np.ndarray
+    unit: np.ndarray
+    centroids: np.ndarray
+    tree: cKDTree
+    points: cKDTree
+    graph: sp.csr_matrix
+    adjacency: sp.csr_matrix
+
+    @classmethod
+    def of(cls, s: Surface) -> "_Facets":
+        tn = triangle_normals(s.points, s.triangles)
+        area = 0.5 * np.linalg.norm(tn, axis=1)
+        centroids = s.points[s.triangles].mean(axis=1)
+        return cls(tn, area, tn / np.maximum(2.0 * area, 1e-300)[:, None], centroids, cKDTree(centroids),
+                   cKDTree(s.points), point_adjacency(s.triangles, s.n_points), triangle_adjacency(s.triangles))
+
+
 def flat_caps(s: Surface) -> list[np.ndarray]:
     """Return the triangle indices of each flat cap of a surface (module docstring, step 1)."""
     return _caps(s)[0]
@@ -674,42 +702,38 @@ def _caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
     (`rounded_tips`) lies within NEAR_TIP × r of its centre (a patch of a smooth wall is no end; seeds farther
     than twice the typical radius from every tip are not examined further).
     """
-    tn = triangle_normals(s.points, s.triangles)
-    area = 0.5 * np.linalg.norm(tn, axis=1)
-    unit = tn / np.maximum(2.0 * area, 1e-300)[:, None]
-    _, inverse, count = edge_valence(s.triangles)
-    half = np.where(count[inverse] == 2)[0]
-    half = half[np.argsort(inverse[half], kind="stable")]
-    ta, tb = half[0::2] // 3, half[1::2] // 3
+    f = _Facets.of(s)
+    ta, tb = sp.triu(f.adjacency).nonzero()
     m = s.n_triangles
-    adjacency = sp.coo_matrix((np.ones(len(ta)), (ta, tb)), shape=(m, m)).tocsr()
-    flat = np.einsum("ij,ij->i", unit[ta], unit[tb]) > np.cos(np.radians(FLAT_DEG))
+    flat = np.einsum("ij,ij->i", f.unit[ta], f.unit[tb]) > np.cos(np.radians(FLAT_DEG))
     _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
                                     directed=False)
-    patch_area = np.bincount(label, area)
+    patch_area = np.bincount(label, f.area)
     order = np.argsort(label, kind="stable")
     patches = np.split(order, np.cumsum(np.bincount(label))[:-1])
-    seeds = np.flatnonzero(patch_area >= SEED_AREA * np.median(area))
-    centroids = s.points[s.triangles].mean(axis=1)
-    tree, points = cKDTree(centroids), cKDTree(s.points)
-    edges = unique_edges(s.triangles)[0]
+    seeds = np.flatnonzero(patch_area >= SEED_AREA * np.median(f.area))
     tips = None  # the geodesic tips, found when a seed is not a flat cap: nearly flat caps lie at them
     claimed = np.zeros(m, dtype=bool)
     caps, near = [], []
     for k in seeds[np.argsort(-patch_area[seeds], kind="stable")]:
-        if claimed[patches[k]].any() or patch_area[k] > 0.5 * area.sum():
+        if claimed[patches[k]].any() or patch_area[k] > 0.5 * f.area.sum():
             continue
-        grown = _grown_cap(s, patches[k], tn, unit, area, centroids, tree, adjacency)
+        grown = _grown_cap(s, patches[k], f)
         claimed[grown] = True
-        exact = len(boundary_loops(s.triangles[grown])) == 1 and _creased(s, grown, edges)
+        loops = boundary_loops(s.triangles[grown])
+        exact = len(loops) == 1 and _creased(s, grown, loops[0], f.graph)
         if not exact:
-            if tips is None:
-                tips = cKDTree(s.points[rounded_tips(s, find_openings(s))])
-                reach = 2.0 * _typical_radius(s, find_openings(s))
-            if tips.query(centroids[grown].mean(axis=0))[0] > reach:
+            if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as in `_cut_tips`)
+                openings = find_openings(s)
+                found = rounded_tips(s, openings)
+                found = found[[all(np.linalg.norm(s.points[t] - o.center) > CAP_TIP * o.radius for o in openings)
+                               for t in found]]
+                tips = cKDTree(s.points[found].reshape(-1, 3))
+                reach = 2.0 * _typical_radius(s, openings)
+            if tips.query(f.centroids[grown].mean(axis=0))[0] > reach:
                 continue
-        cap = grown if exact else _beyond(s, grown, tn, area, centroids, edges)
-        disc = _end_disc(s, cap, tn, area, centroids, points)
+        cap = grown if exact else _beyond(s, grown, f, 2.0 * reach)
+        disc = _end_disc(s, cap, f)
         if disc is None:
             continue
         claimed[cap] = True
@@ -720,34 +744,46 @@ def _caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
     return caps, near
 
 
-def _beyond(s: Surface, patch: np.ndarray, tn, area, centroids, edges) -> np.ndarray:
+def _beyond(s: Surface, patch: np.ndarray, f: _Facets, within: float = np.inf) -> np.ndarray:
     """Return the triangles of the region beyond the patch's plane less CAP_FLAT × r (r the radius of the disc of
-    its area), edge-connected to its corners: the whole end that a nearly flat patch lies on."""
-    a = area[patch].sum()
-    normal = tn[patch].sum(axis=0) / np.linalg.norm(tn[patch].sum(axis=0))
-    center = (area[patch, None] * centroids[patch]).sum(axis=0) / a
-    beyond = (s.points - center) @ normal > -CAP_FLAT * np.sqrt(a / np.pi)
-    e = edges[beyond[edges].all(axis=1)]
-    _, part = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
-                                                 shape=(s.n_points, s.n_points)), directed=False)
-    region = beyond & np.isin(part, part[s.triangles[patch[0], 0]])
-    return np.flatnonzero(region[s.triangles].all(axis=1))
+    its area), edge-connected to its corners: the whole end a nearly flat patch lies on; none when that region
+    reaches farther than `within` from the patch's centre (no end: a plane through a marching-cubes staircase
+    facet cuts a whole side off a vessel)."""
+    a = f.area[patch].sum()
+    normal = f.tn[patch].sum(axis=0) / np.linalg.norm(f.tn[patch].sum(axis=0))
+    center = (f.area[patch, None] * f.centroids[patch]).sum(axis=0) / a
+    depth = -CAP_FLAT * np.sqrt(a / np.pi)
+    if np.isinf(within):
+        inside = (s.points - center) @ normal > depth
+        candidates = np.arange(s.n_triangles)
+    else:
+        ball = np.asarray(f.points.query_ball_point(center, within), dtype=np.int64)
+        inside = np.zeros(s.n_points, dtype=bool)
+        inside[ball[(s.points[ball] - center) @ normal > depth]] = True
+        candidates = np.asarray(f.tree.query_ball_point(center, within), dtype=np.int64)
+    region = flood(f.graph, s.triangles[patch[0]], inside)
+    if not np.isinf(within):
+        out = np.unique(neighbours(f.graph, np.flatnonzero(region)))
+        out = out[~inside[out]]
+        if ((s.points[out] - center) @ normal > depth).any():  # the region goes on past the ball
+            return np.zeros(0, dtype=np.int64)
+    return candidates[region[s.triangles[candidates]].all(axis=1)]
 
 
-def _end_disc(s: Surface, cap: np.ndarray, tn, area, centroids, points) -> tuple | None:
+def _end_disc(s: Surface, cap: np.ndarray, f: _Facets) -> tuple | None:
     """Return (area centroid, unit normal, radius) of the patch `cap` when it closes a vessel end as a flat cap
     does (`_caps`: one loop, a round disc, the surface near it behind its plane, the wall behind running along
     its normal), else None."""
     loops = boundary_loops(s.triangles[cap])
     if len(loops) != 1 or len(cap) > s.n_triangles // 2:
         return None
-    a = area[cap].sum()
-    normal = tn[cap].sum(axis=0) / np.linalg.norm(tn[cap].sum(axis=0))
-    center = (area[cap, None] * centroids[cap]).sum(axis=0) / a
+    a = f.area[cap].sum()
+    normal = f.tn[cap].sum(axis=0) / np.linalg.norm(f.tn[cap].sum(axis=0))
+    center = (f.area[cap, None] * f.centroids[cap]).sum(axis=0) / a
     r = float(np.linalg.norm(s.points[loops[0]] - center, axis=1).mean())
     if a < FLAT_DISC * np.pi * r ** 2:
         return None
-    ball = points.query_ball_point(center, 2.0 * r)
+    ball = f.points.query_ball_point(center, 2.0 * r)
     if ((s.points[ball] - center) @ normal).max() > CAP_FLAT * r:
         return None
     if abs(wall_inclination(s, center, normal, r, CAP_DEPTH, skip=cap)) >= CAP_TAPER:
@@ -755,23 +791,19 @@ def _end_disc(s: Surface, cap: np.ndarray, tn, area, centroids, points) -> tuple
     return center, normal, r
 
 
-def _creased(s: Surface, cap: np.ndarray, edges: np.ndarray) -> bool:
-    """Return whether the wall falls away at the rim of the patch `cap`: every vertex joined by an edge to its
-    rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
+def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, graph: sp.csr_matrix) -> bool:
+    """Return whether the wall falls away at the rim (its loop) of the patch `cap`: every vertex joined by an edge
+    (`graph`) to the rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
     tn = triangle_normals(s.points, s.triangles[cap])
     normal = tn.sum(axis=0) / np.linalg.norm(tn.sum(axis=0))
-    corners = np.zeros(s.n_points, dtype=bool)
-    corners[s.triangles[cap]] = True
-    rim = np.zeros(s.n_points, dtype=bool)
-    rim[boundary_loops(s.triangles[cap])[0]] = True
+    corners = np.unique(s.triangles[cap])
     mean = s.points[corners].mean(axis=0)
-    d = (s.points - mean) @ normal
-    spread = np.abs(d[corners]).max()
-    out = np.r_[edges[rim[edges[:, 0]] & ~corners[edges[:, 1]], 1], edges[rim[edges[:, 1]] & ~corners[edges[:, 0]], 0]]
-    return bool(len(out)) and float((-d[out]).min()) > CREASE * spread
+    spread = np.abs((s.points[corners] - mean) @ normal).max()
+    out = np.setdiff1d(neighbours(graph, rim), corners)
+    return bool(len(out)) and float(-((s.points[out] - mean) @ normal).max()) > CREASE * spread
 
 
-def _grown_cap(s: Surface, seed: np.ndarray, tn, unit, area, centroids, tree, adjacency) -> np.ndarray:
+def _grown_cap(s: Surface, seed: np.ndarray, f: _Facets) -> np.ndarray:
     """Return the triangles of the flat cap that the coplanar patch `seed` lies in, grown CAP_ROUNDS times: the
     plane is the patch's (n the unit sum of its vector areas, which for any triangulation of a loop is the loop's
     own vector area: slivers do not tilt it; through its area centroid), and the cap the triangles edge-connected
@@ -781,19 +813,17 @@ def _grown_cap(s: Surface, seed: np.ndarray, tn, unit, area, centroids, tree, ad
     cap = seed
     for _ in range(CAP_ROUNDS):
         before = len(cap)
-        a = area[cap].sum()
-        normal = tn[cap].sum(axis=0)
+        a = f.area[cap].sum()
+        normal = f.tn[cap].sum(axis=0)
         normal /= np.linalg.norm(normal)
-        center = (area[cap, None] * centroids[cap]).sum(axis=0) / a
+        center = (f.area[cap, None] * f.centroids[cap]).sum(axis=0) / a
         r = np.sqrt(a / np.pi)
-        local = np.asarray(tree.query_ball_point(center, 3.0 * r), dtype=np.int64)
+        local = np.asarray(f.tree.query_ball_point(center, 3.0 * r), dtype=np.int64)
         d = np.abs((s.points[s.triangles[local]] - center) @ normal).max(axis=1)
         near = local[d <= CAP_FLAT * r]
-        facing = near[unit[near] @ normal >= CAP_FACING]
-        sub = adjacency[facing][:, facing]
-        _, label = connected_components(sub, directed=False)
-        start = np.isin(facing, cap)
-        grown = facing[np.isin(label, label[start])] if start.any() else cap
+        facing = np.zeros(s.n_triangles, dtype=bool)
+        facing[near[f.unit[near] @ normal >= CAP_FACING]] = True
+        grown = np.flatnonzero(flood(f.adjacency, cap, facing)) if facing[cap].any() else cap
         corners = np.zeros(s.n_points, dtype=bool)
         corners[s.triangles[grown]] = True
         cap = np.union1d(grown, near[corners[s.triangles[near]].all(axis=1)])
@@ -807,29 +837,32 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     """Return (s with its flat `caps` removed and each rounded tip away from them (CAP_TIP) cut off, one EndCut
     per end); BadInputError when fewer than two ends are found.
 
-    A tip whose cut does not open onto a tube (`_opens_a_tube`: an aneurysm sac, a bulge) is no vessel end:
-    it is left closed, and the other tips are cut again without its provisional hole.
+    A tip that no clean cut within `max_clip` radii opens, or whose cut does not open onto a tube
+    (`_opens_a_tube`: an aneurysm sac, a bulge), is no vessel end: it is left closed (an EndCut "left closed"),
+    and the other tips are cut again without its provisional hole.
     """
-    placed = False
+    placed, left = False, []
     discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]  # (centre, radius)
     open_ends = [(o.center, o.radius) for o in find_openings(s)]
     tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs + open_ends) for t in tips]]
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
-        if len(tips) + len(caps) + len(open_ends) < 2:
-            raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and no "
-                                f"other vessel end can be identified on it ({len(caps)} flat cap(s), {len(tips)} "
-                                "rounded tip(s) that end a tube); give the open lumen surface, or cut its ends with "
-                                "planes")
+        found = len(tips) + len(caps) + len(open_ends)
+        if found < 2:
+            raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and "
+                                f"{'no' if not found else 'no other'} vessel end can be identified on it "
+                                f"({len(caps)} flat cap(s), {len(tips)} rounded tip(s) that end a tube, {len(left)} "
+                                "rounded end(s) left closed that open no vessel); give the open lumen surface, or cut "
+                                "its ends with planes")
         holed = _holed(s, caps, tips)  # a one-ring hole at each tip: provisional openings
         openings = find_openings(holed)
         capped = [_near(o, discs) for o in openings]
         ends_at_tips = [k for k, o in enumerate(openings) if not capped[k] and not _near(o, open_ends, 1e-6)]
         if not ends_at_tips:
-            return holed, [_cap_removed(holed.points, o.rim) for k, o in enumerate(openings) if capped[k]]
+            return holed, [_cap_removed(holed.points, o.rim) for k, o in enumerate(openings) if capped[k]] + left
         axes = _axes(holed, openings, centerlines)
-        radii = _tip_radii(holed, openings, axes, [o for o in openings if _near(o, open_ends, 1e-6)])
+        radii = _tip_radii(holed, openings, axes)
         if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
             placed, before = True, tips.copy()
             for k in ends_at_tips:
@@ -845,26 +878,27 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
             tip = int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1)))
             try:
                 surface, cut, tilt = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
-            except BadInputError as err:
-                if open_ends:  # a surface cut open by hand: a closed end left uncut is wall (a sac, a stub)
-                    bulges.append(tip)
-                    continue
-                raise BadInputError(f"no vessel end can be identified at the rounded tip of the closed surface "
-                                    f"near {_at(o.center)}: {err}") from None
+            except BadInputError:
+                bulges.append((tip, k, f"no clean planar cut within {max_clip:g} radii of it"))
+                continue
             where = f"at its dome's base ({tilt:.0f}° from the vessel's normal plane)" if tilt is not None else "normal to the axis"
             cuts.append(EndCut("tip cut", *cut, f"rounded closed end cut {where}"))
             if not _opens_a_tube(surface, axes[k], cut[0], cut[2]):
-                bulges.append(tip)
+                bulges.append((tip, k, f"its cut (radius {cut[2]:.3g}) opens no tube: the wall behind comes within "
+                                       f"{TUBE_BEHIND[0]:g} × that radius of the centerline"))
         if not bulges:
             break
-        tips = np.delete(tips, bulges)
+        left += [EndCut("left closed", s.points[tips[j]], _direction(axes[k], radii[k]), radii[k], 0.0, 0.0,
+                        f"rounded closed end left as wall, {why} (an aneurysm sac or a bulge; if it is a vessel end, "
+                        "cut it by hand or give its plane in clip_planes)") for j, k, why in bulges]
+        tips = np.delete(tips, [j for j, _, _ in bulges])
     total_area = triangle_areas(s.points, s.triangles).sum()
     removed_area = total_area - triangle_areas(surface.points, surface.triangles).sum()
     if removed_area > MAX_REMOVED_AREA * total_area:
         raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and has no "
                             f"other identifiable vessel ends: opening it at its {len(tips)} tips would remove "
                             f"{100 * removed_area / total_area:.0f}% of it")
-    return surface, cuts
+    return surface, cuts + left
 
 
 def _near(o: Opening, ends: list[tuple[np.ndarray, float]], within: float = 1.0) -> bool:
@@ -899,16 +933,18 @@ def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: floa
     return bool(cKDTree(s.points).query(behind)[0].min() >= TUBE_BEHIND[0] * radius)
 
 
-def _tip_radii(s: Surface, openings: list[Opening], axes: dict, fans: list[Opening]) -> list[float]:
-    """Return the vessel radius near each provisional tip opening: the median of the distances to the wall
-    from the axis points TIP_DEPTHS typical radii in (one may still lie in a long dome, or at a junction)."""
+def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
+    """Return the vessel radius near each provisional tip opening: the median of the distances ρ to the wall from
+    the axis points where the depth t from the tip first reaches d × ρ(t), d in TIP_DEPTHS (the vessel's own radii:
+    a small branch ends many of them from its junction; one such point may still lie in a long dome)."""
     tree = cKDTree(s.points)
-    typical = _typical_radius(s, fans)
     out = []
     for k in range(len(openings)):
         axis = axes[k]
-        arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-        out.append(float(np.median(tree.query(np.array([_along(axis, arc, d * typical) for d in TIP_DEPTHS]))[0])))
+        depth = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
+        rho = tree.query(axis)[0]
+        at = [int(np.argmax(depth >= d * rho)) if (depth >= d * rho).any() else len(axis) - 1 for d in TIP_DEPTHS]
+        out.append(float(np.median(rho[at])))
     return out
 
 

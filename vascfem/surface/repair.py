@@ -22,7 +22,7 @@ from scipy.sparse.csgraph import connected_components
 
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
-from vascfem.geometry.topology import boundary_edges, umbrella_operator, unique_edges
+from vascfem.geometry.topology import boundary_edges, point_adjacency, umbrella_operator, unique_edges
 from vascfem.model import Surface
 
 REPAIR_RINGS = 1
@@ -52,13 +52,6 @@ class Repair(NamedTuple):
     points: int
     max_displacement: float
     local_edge: float
-
-
-def _adjacency(triangles: np.ndarray, n_points: int) -> sp.csr_matrix:
-    edges, _ = unique_edges(triangles)
-    ones = np.ones(2 * len(edges))
-    return sp.csr_matrix((ones, (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                         shape=(n_points, n_points))
 
 
 def _grow(adjacency: sp.csr_matrix, mask: np.ndarray, rings: int) -> np.ndarray:
@@ -91,7 +84,7 @@ def repair_self_intersections(surface: Surface, pairs: np.ndarray, prefix: str =
     """Return (surface with the small crossings `pairs` smoothed away, one Repair per region); BadInputError
     when parts far apart along the surface cross, or when the repair would move a point too far."""
     t, p0, n = surface.triangles, surface.points, surface.n_points
-    adjacency = _adjacency(t, n)
+    adjacency = point_adjacency(t, n)
     _refuse_far_pairs(surface, adjacency, pairs, prefix)
     free = np.ones(n, dtype=bool)
     free[boundary_edges(t).ravel()] = False
