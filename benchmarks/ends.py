@@ -1,7 +1,7 @@
 """Closed surfaces opened by the ends stage (issue 14): the capped aorta, rounded tips, closed marching cubes.
 
-    python benchmarks/ends.py [aorta] [domes] [closed[:SPACING]]   (default: all three; SPACING × the smallest
-                                                                    end radius, default 0.2)
+    python benchmarks/ends.py [aorta] [domes] [closed[:SPACING]] [open[:SPACING]]   (default: the first three;
+                                        SPACING × the smallest end radius, default 0.2 closed, 0.1 open)
 
 aorta:  offsets of the capped aorta's new openings from the hand-cut ones of `abdominal_aorta.stl`, in R, by
         area centroid and by vertex mean, and the radius ratios.
@@ -11,6 +11,8 @@ domes:  `tests/test_ends.py::domed` blobs 0.3–1.5 R long, tilted 0/15/25°, on
 closed: closed marching-cubes surfaces (`tests/marching.py`, closed=True; the carotid also with the border turned
         20°): ends, kinds, CPU s of `open_ends`, area-centroid offset from where the crop plane cut each end and
         area-equivalent radius ratio.
+open:   the open marching-cubes surfaces of tests/test_marching_cubes.py (ends open where the image border cuts
+        them, staircase walls): CPU s of `open_ends`, which looks for flat caps on every seed of the staircase.
 """
 
 from __future__ import annotations
@@ -104,9 +106,25 @@ def closed(spacing: float) -> None:
               f"{', '.join(f'{a:.3f}' for a, _ in rows)} | {', '.join(f'{b:.3f}' for _, b in rows)} |")
 
 
+def open_mc(spacing: float) -> None:
+    print("| model | triangles | open_ends CPU s | ends changed |\n|---|---|---|---|")
+    for model_id in ("carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm"):
+        scale = SCALES[model_id]
+        path = DATA / f"{model_id}.stl"
+        clean = load_model(path, scale=scale).openings
+        surface, _ = marching_cubes_surface(path, scale=scale, spacing=spacing * min(o.radius for o in clean))
+        s = Surface(surface.points * scale, surface.triangles)
+        start = time.process_time()
+        _, cuts = open_ends(s, centerlines=compute_centerlines)
+        print(f"| {model_id} | {s.n_triangles:,} | {time.process_time() - start:.1f} | {len(cuts)} |", flush=True)
+
+
 if __name__ == "__main__":
     parts = sys.argv[1:] or ["aorta", "domes", "closed"]
     for part in parts:
         name, _, value = part.partition(":")
         print(f"\n### {part}\n")
-        {"aorta": aorta, "domes": domes}.get(name, lambda: closed(float(value or 0.2)))()
+        if name == "open":
+            open_mc(float(value or 0.1))
+        else:
+            {"aorta": aorta, "domes": domes}.get(name, lambda: closed(float(value or 0.2)))()

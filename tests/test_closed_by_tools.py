@@ -75,16 +75,13 @@ CAP_CASES = [pytest.param(style, model_id, id=f"{style}-{model_id}",
                           marks=[pytest.mark.xfail(strict=True, reason=XFAIL_CAPS[style, model_id])]
                           if (style, model_id) in XFAIL_CAPS else [])
              for style in STYLES for model_id in CAP_MODELS]
-SMALL_TIP_RADIUS = (
-    "; _tip_radii measures a tip's radius TIP_DEPTHS = 2-4 × the surface's typical radius (2V/A = 1.80 mm) in: on "
-    "end 5 (R 0.52) that is 7-14 of its own radii, past its junction, and gives 1.05 mm, twice its radius; with "
-    "it dome_base finds no dome and the fallback _scan cuts on twice the vessel's scale")
 CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_arteries", marks=[pytest.mark.slow, *mark])
               for style, mark in [
                   ("simple", []), ("centerpoint", []),
                   ("smooth", [pytest.mark.xfail(strict=True, reason=(
-                      "every end 'tip cut'; end 5 opens 2.16 R off with radius 1.28 × its own (VMTK's smooth caps: "
-                      "2.16 R), ends 2-4 and 8 0.12-0.27 R off (VMTK's: 0.03-0.13 R)") + SMALL_TIP_RADIUS)])]]
+                      "every end 'tip cut' at its dome's base, behind the clean opening: ends 2-5 and 8 (R 0.45-0.83, "
+                      "1.6-3 mean edges per radius) 0.12-0.32 R in, radii within 5.5% (VMTK's smooth caps: 0.03-0.13 R, "
+                      "and end 5 2.16 R); before _tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
 
@@ -157,6 +154,28 @@ def test_open_ends_opens_capper_caps_where_the_ends_were(style, model_id, clean)
         assert offset < OFFSET_CAP * o.radius, (o.radius, offset / o.radius)
         assert abs(np.sqrt(new[k].area / o.area) - 1) < RADIUS_CAP, (o.radius, np.sqrt(new[k].area / o.area))
     assert len(matched) == len(openings)
+
+
+@pytest.mark.slow
+def test_a_tips_radius_is_its_own_vessels_on_small_branches(clean, monkeypatch):
+    """On the arteries (end radii 0.45-2.77 mm, typical radius 2V/A 1.8 mm) each smooth-capped end's radius is measured
+    its own radii in (`_tip_radii`), not the typical radius's: it lies within 0.7-1.15 × the clean end's radius
+    (measured 0.78-1.02; at 2-4 typical radii in, end 5 (R 0.52) measured 2.0 ×, past its junction)."""
+    surface = clean("cerebral_arteries")
+    openings = find_openings(surface)
+    measured = []
+
+    def logged(s, tips, axes):
+        radii = tip_radii(s, tips, axes)
+        measured.extend((min(openings, key=lambda o: np.linalg.norm(o.center - q.center)), r) for q, r in zip(tips, radii))
+        return radii
+
+    tip_radii = ends._tip_radii
+    monkeypatch.setattr(ends, "_tip_radii", logged)
+    ends.open_ends(as_read(smooth_capped(surface)), centerlines=compute_centerlines)
+    assert {id(o) for o, _ in measured} == {id(o) for o in openings}
+    ratios = [r / o.radius for o, r in measured]
+    assert 0.7 < min(ratios) and max(ratios) < 1.15, ratios
 
 
 def _mesh_is_gmsh_valid(surface: Surface, n_ends: int, tmp_path) -> None:

@@ -355,6 +355,20 @@ def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
     assert "opens no tube" in left[0].reason or "no clean planar cut" in left[0].reason
 
 
+def test_info_lists_the_sac_left_closed_apart_from_the_ends_it_opened(data_dir, tmp_path, capsys):
+    surface, _ = repair_surface(surface_io.read_surface(data_dir / "cerebral_aneurysm.stl", scale=1000))
+    path = tmp_path / "closed.stl"
+    surface_io.write_surface(path, domed(surface))
+    assert main(["info", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    left = [e for e in summary["ends"] if e["kind"] == "left closed"]
+    assert len(left) == 1 and left[0]["cap_area"] == 0 and left[0]["length_removed"] == 0
+    assert len(summary["ends"]) == 6 and len(summary["openings"]) == 5
+    assert main(["info", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "ends opened or cut: 5" in text and text.count("left closed at") == 1 and "left as wall" in text
+
+
 @pytest.mark.slow
 def test_capped_aorta_opens_where_the_open_aorta_ends(data_dir, capsys):
     assert main(["info", str(data_dir / "abdominal_aorta_capped.stl"), "--json"]) == 0

@@ -17,6 +17,9 @@ from vascfem.surface.io import write_surface
 
 pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surfaces")
 
+pytestmark = pytest.mark.xdist_group("marching_cubes")
+"""One worker meshes each surface once (the module's fixtures; with `--dist loadgroup`, pyproject's addopts)."""
+
 MODELS = ("carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm")
 
 

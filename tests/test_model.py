@@ -36,3 +36,31 @@ def test_stage_log_records_name_params_and_counts():
     rec = model.log[-1]
     assert (rec.name, rec.params, rec.counts["triangles"]) == ("noop", {"alpha": 1}, 4)
     assert rec.seconds >= 0
+
+
+def test_flood_reaches_what_connected_components_join_and_works_locally():
+    """flood (breadth first over `neighbours`) gives the component of the seeds among the allowed points, as
+    connected_components over the edges inside them does; neighbours lists each row's columns."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from vascfem.geometry.topology import flood, neighbours, point_adjacency
+
+    rng = np.random.default_rng(3)
+    n = 400
+    triangles = rng.integers(0, n, size=(900, 3))
+    triangles = triangles[(triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2])
+                          & (triangles[:, 0] != triangles[:, 2])]
+    graph = point_adjacency(triangles, n)
+    assert (graph != graph.T).nnz == 0
+    rows = np.array([5, 17, 5])
+    expected = np.concatenate([graph.indices[graph.indptr[r]:graph.indptr[r + 1]] for r in rows])
+    np.testing.assert_array_equal(neighbours(graph, rows), expected)
+    for _ in range(5):
+        allowed = rng.random(n) < 0.6
+        seeds = rng.choice(np.flatnonzero(allowed), 3, replace=False)
+        inside = sp.diags(allowed.astype(float))
+        _, label = connected_components(inside @ graph @ inside, directed=False)
+        want = allowed & np.isin(label, label[seeds])
+        np.testing.assert_array_equal(flood(graph, seeds, allowed), want)
+    assert not flood(graph, np.array([0]), np.zeros(n, dtype=bool)).any()  # a seed not allowed reaches nothing

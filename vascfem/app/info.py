@@ -121,10 +121,14 @@ def format_description(summary: dict) -> str:
     if summary.get("ends_problem"):
         lines.append(f"  ends: {summary['ends_problem']}")
     if summary["ends"]:
-        lines.append(f"  ends opened or cut: {len(summary['ends'])}")
-        for c in summary["ends"]:
+        opened = [c for c in summary["ends"] if c["cap_area"]]
+        lines.append(f"  ends opened or cut: {len(opened)}")
+        for c in opened:
             lines.append(f"    - {c['kind']} at {vec(c['center'])}: {c['reason']}; cap radius {c['radius']:.4g}, "
                          f"area {c['cap_area']:.4g}, length removed {c['length_removed']:.4g}")
+        for c in summary["ends"]:
+            if not c["cap_area"]:
+                lines.append(f"  {c['kind']} at {vec(c['center'])} (vessel radius {c['radius']:.4g}): {c['reason']}")
     if summary["extensions"]:
         lines.append(f"  flow extensions: {len(summary['extensions'])} (the openings below are their new ends)")
         lines += [f"    - {e['text']}" for e in summary["extensions"]]

@@ -27,8 +27,9 @@ they are.
    border is seldom normal to the vessel). The cut is the first clean one (as in 2, the wall behind
    it not tested) from there inward; where no dome is found, the tip is cut as in 2. A geodesic tip
    off the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional
-   axis meets the end (`_apex`) before cutting. A tip whose cut does not open onto a tube (an
-   aneurysm sac: `_opens_a_tube`) is left closed.
+   axis meets the end (`_apex`) before cutting. A tip that no clean cut within `max_clip` radii opens,
+   or whose cut does not open onto a tube (an aneurysm sac: `_opens_a_tube`), is left closed as wall
+   and reported (an EndCut "left closed", named in a warning and by `vascfem info`).
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
@@ -620,16 +621,16 @@ def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, End
     normal = tn[facing].sum(axis=0) / np.linalg.norm(tn[facing].sum(axis=0))
     center = s.points[s.triangles[facing]].mean(axis=1).T @ np.linalg.norm(tn[facing], axis=1) / np.linalg.norm(tn[facing], axis=1).sum()
     seeds = np.union1d(seeds, s.triangles[facing])  # the whole cap beyond the cut; its wall was tested (`_caps`)
-    found = _first_clean(s, lambda t: (center - t * normal, normal), radius, seeds, others, 0.0, max_clip, np.inf,
-                         taper=False)
-    if found is None:
-        return None
-    surface, rim, removed = found[:3]
     loop = np.zeros(s.n_points, dtype=bool)
     loop[boundary_loops(s.triangles[region])[0]] = True
     outside = np.setdiff1d(np.flatnonzero(loop[s.triangles].any(axis=1)), region)
     if len(outside) and (tn[outside] @ normal).sum() / np.linalg.norm(tn[outside], axis=1).sum() >= NEAR_CREASE:
         return None  # no crease: the wall goes on facing along the cap (the top of a short rounded end)
+    found = _first_clean(s, lambda t: (center - t * normal, normal), radius, seeds, others, 0.0, max_clip, np.inf,
+                         taper=False)
+    if found is None:
+        return None
+    surface, rim, removed = found[:3]
     stray = float(np.abs((s.points[seeds] - center) @ normal).max()) / radius
     return surface, EndCut("cap removed", *rim_geometry(surface.points, rim), removed,
                            f"flat cap (its corners stray up to {stray:.2f} R from its plane) cut off by a plane "
@@ -699,8 +700,9 @@ def _caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
     its rim (CREASE: every triangle across the rim has its far corner deeper than CREASE × the patch's own
     spread); else (a capper's cap on a rim that strays from its plane, whose triangles are slivers that face
     anywhere) it is nearly flat, and is cut off by a plane just behind it (`_cut_near_cap`), when a geodesic tip
-    (`rounded_tips`) lies within NEAR_TIP × r of its centre (a patch of a smooth wall is no end; seeds farther
-    than twice the typical radius from every tip are not examined further).
+    (`rounded_tips`, not those at ends cut open) lies within NEAR_TIP × r of its centre (a patch of a smooth wall
+    is no end; seeds farther than twice the typical radius from every tip are not examined further, and the region
+    beyond a seed's plane is looked for within twice that distance: an end's is smaller).
     """
     f = _Facets.of(s)
     ta, tb = sp.triu(f.adjacency).nonzero()
