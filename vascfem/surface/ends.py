@@ -756,17 +756,20 @@ def _beyond(s: Surface, patch: np.ndarray, f: _Facets, within: float = np.inf) -
     center = (f.area[patch, None] * f.centroids[patch]).sum(axis=0) / a
     depth = -CAP_FLAT * np.sqrt(a / np.pi)
     if np.isinf(within):
-        inside = (s.points - center) @ normal > depth
+        ids = np.arange(s.n_points)
         candidates = np.arange(s.n_triangles)
     else:
-        ball = np.asarray(f.points.query_ball_point(center, within), dtype=np.int64)
-        inside = np.zeros(s.n_points, dtype=bool)
-        inside[ball[(s.points[ball] - center) @ normal > depth]] = True
+        ids = np.sort(np.asarray(f.points.query_ball_point(center, within), dtype=np.int64))
         candidates = np.asarray(f.tree.query_ball_point(center, within), dtype=np.int64)
-    region = flood(f.graph, s.triangles[patch[0]], inside)
+    ids = ids[(s.points[ids] - center) @ normal > depth]
+    _, label = connected_components(f.graph[ids][:, ids], directed=False)
+    start = np.searchsorted(ids, s.triangles[patch[0]])
+    start = start[(start < len(ids)) & (ids[np.minimum(start, len(ids) - 1)] == s.triangles[patch[0]])]
+    region = np.zeros(s.n_points, dtype=bool)
+    region[ids[np.isin(label, label[start])]] = True
     if not np.isinf(within):
-        out = np.unique(neighbours(f.graph, np.flatnonzero(region)))
-        out = out[~inside[out]]
+        out = np.unique(f.graph[np.flatnonzero(region)].indices)
+        out = out[~region[out]]
         if ((s.points[out] - center) @ normal > depth).any():  # the region goes on past the ball
             return np.zeros(0, dtype=np.int64)
     return candidates[region[s.triangles[candidates]].all(axis=1)]
