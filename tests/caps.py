@@ -8,7 +8,7 @@ apply to a lumen):
 - `simple_capped`: the rim polygon triangulated with no interior points (VMTK's `simple`: an ear
   cut, long slivers across the cap, aspect ratios in the thousands on the aorta).
 - `centerpoint_capped`: a fan from the rim's centre (VMTK's `centerpoint`; vascfem's own provisional
-  fan, `ends.fan_capped`, is the same cap: VMTK's centre is the mean of the rim points too).
+  fan, `capping.fan_capped`, is the same cap: VMTK's centre is the mean of the rim points too).
 - `smooth_capped`: a curved cap bulging out of the end, tangent to the wall at the rim (VMTK's
   `smooth`, 8 rings, constraint 1: 0.44-0.67 R high on the shared models). Here the ellipsoidal dome
   of `test_ends.domed`, `BULGE` radii high.
@@ -26,7 +26,7 @@ import numpy as np
 from test_ends import domed
 from vascfem.model import Surface
 from vascfem.surface.capping import plane_frame
-from vascfem.surface.ends import fan_capped
+from vascfem.surface.capping import fan_capped
 from vascfem.surface.openings import assign_caps, find_openings
 
 BULGE = 0.6

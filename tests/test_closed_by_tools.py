@@ -32,7 +32,7 @@ from vascfem.app.cli import main
 from vascfem.centerlines.compute import compute_centerlines
 from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_components, triangle_normals
 from vascfem.model import Surface
-from vascfem.surface import ends
+from vascfem.surface import closed_ends, ends
 from vascfem.surface import io as surface_io
 from vascfem.surface.check import repair_surface
 from vascfem.surface.openings import find_openings
@@ -133,7 +133,7 @@ def test_the_capper_styles_close_every_end_as_vmtk_does(clean):
         tris = fan.triangles[np.isin(fan.triangles, o.rim).sum(axis=1) == 2]  # the fan's triangles
         n = triangle_normals(fan.points, tris)
         n /= np.linalg.norm(n, axis=1, keepdims=True)
-        assert np.degrees(np.arccos((n @ o.normal).min())) > 5 * ends.FLAT_DEG
+        assert np.degrees(np.arccos((n @ o.normal).min())) > 5 * closed_ends.FLAT_DEG
 
 
 @pytest.mark.parametrize("style, model_id", CAP_CASES)
@@ -257,12 +257,12 @@ def test_slicer_export_rounds_the_crop_faces_shoulders(segmentation):
     """The input is the class: closed and one piece once repaired, and no flat face bounded by a crease is left at an end (the
     flat faces of the marching cubes are removed as flat caps; of the export, none is found)."""
     surface, _, clean_openings = segmentation("carotid_bifurcation")
-    assert len(ends.flat_caps(surface)) == len(clean_openings)
+    assert len(closed_ends.flat_caps(surface)) == len(clean_openings)
     for name, (smoothing, decimation) in SEG_CASES.items():
         exported = as_read(slicer_export(surface, smoothing, decimation))
         assert _closed_one_piece(exported), name
         assert exported.n_triangles == pytest.approx((1 - decimation) * surface.n_triangles, rel=0.01), name
-        assert ends.flat_caps(exported) == [], name
+        assert closed_ends.flat_caps(exported) == [], name
 
 
 @pytest.mark.parametrize("model_id, name", [_seg_param(m, name) for m in SEG_MODELS for name in SEG_CASES])

@@ -17,7 +17,7 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
-from vascfem.surface import ends
+from vascfem.surface import closed_ends, ends
 from vascfem.surface import io as surface_io
 from vascfem.surface.capping import cap_openings, plane_frame
 from vascfem.surface.check import subset, repair_surface
@@ -332,10 +332,10 @@ def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
     from scipy.spatial import cKDTree
 
     s = domed(carotid, length)
-    _, _, first, f = ends.far_end_distance(s)
-    near = cKDTree(s.points).query_ball_point(s.points, ends._typical_radius(s))
+    _, _, first, f = closed_ends.far_end_distance(s)
+    near = cKDTree(s.points).query_ball_point(s.points, closed_ends.typical_radius(s))
     every = np.flatnonzero([f[i] >= f[n].max() for i, n in enumerate(near)])
-    tips = ends.rounded_tips(s)
+    tips = closed_ends.rounded_tips(s)
     np.testing.assert_array_equal(tips, np.unique(np.r_[first, every]))
     assert len(tips) == 3
 
@@ -343,7 +343,7 @@ def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
 def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
     surface, _ = repair_surface(surface_io.read_surface(data_dir / "cerebral_aneurysm.stl", scale=1000))
     closed = domed(surface)
-    tips = closed.points[ends.rounded_tips(closed)]
+    tips = closed.points[closed_ends.rounded_tips(closed)]
     clean = find_openings(surface)
     sac = [t for t in tips if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
     assert len(sac) == 1  # the geodesic tips are the 5 domes and the sac

@@ -186,3 +186,14 @@ def _check_wall_not_flipped(before: np.ndarray, after: np.ndarray, triangles: np
             f"over (first: triangle {t} at {np.round(before[triangles[t]].mean(axis=0), 3).tolist()}); "
             "the vessel ends are not cut planar: cut them with a plane before meshing")
 
+
+def fan_capped(surface: Surface, openings: list[Opening]) -> Surface:
+    """Return the surface closed by one fan per opening from its centre (fan ids = cap ids): a provisional
+    closed surface for the centerlines of ends that cannot be capped flat."""
+    points, tris, ids = [surface.points], [surface.triangles], [surface.ids]
+    n = surface.n_points
+    for k, o in enumerate(openings):
+        points.append(o.center[None])
+        tris.append(np.stack([np.roll(o.rim, -1), o.rim, np.full(len(o.rim), n + k)], axis=1))
+        ids.append(np.full(len(o.rim), o.cap_id))
+    return Surface(np.vstack(points), np.vstack(tris), np.concatenate(ids))

@@ -5,21 +5,15 @@ the image border) or end in ragged, oblique or wavy rims that no flat cap closes
 every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
 they are.
 
-1. Capped ends. The flat caps of a surface (edge-connected patches whose corners lie within CAP_FLAT × r
-   of a plane, grown from coplanar seeds, round discs bounded by one loop, with the surface near them behind
-   their plane and the wall behind running along their normal: a capper's caps, the end faces that
-   marching cubes makes where an image border crops a vessel, not the flat facets of a staircase wall)
-   are removed, so the openings are exactly where the caps were; on an open surface too (a segmentation
-   cropped by the image border at some ends and cut by hand at the others). A cap on a rim that strays
-   from its plane (a capper's cap on a real, hand-cut rim: slivers and fan triangles that face anywhere,
-   so the cap cannot be told from the wall triangle by triangle) is cut off by the first clean plane
-   parallel to it, just behind it (as in 2), when a geodesic tip lies on it and the wall turns away at its
-   rim (not the flat top of a short rounded end). The other ends of a
-   closed surface (or of one open at a single end) are rounded tips:
-   the local maxima (over a ball of one vessel radius, r = 2V/A) of the geodesic distance from the
-   farthest point of the surface, away from every flat cap (a segmentation can end some vessels at
-   the image border and let others fade out inside it); a small hole is made at each tip (the
-   provisional openings for the centerlines). Each tip is cut where its dome meets
+1. Capped ends. The flat caps of a surface (`vascfem.surface.closed_ends`: a capper's caps, the end faces
+   that marching cubes makes where an image border crops a vessel) are removed, so the openings are
+   exactly where the caps were; on an open surface too (a segmentation cropped by the image border at
+   some ends and cut by hand at the others). A nearly flat cap (a capper's cap on a rim that strays from
+   its plane) is cut off by the first clean plane parallel to it, just behind it (as in 2), when the wall
+   turns away at its rim (not the flat top of a short rounded end). The other ends of a closed surface
+   (or of one open at a single end) are its rounded tips (`closed_ends.rounded_tips`) away from every flat
+   cap (a segmentation can end some vessels at the image border and let others fade out inside it); a
+   small hole is made at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
    the tube (`dome_base`): on an ellipsoidal dome (the hemisphere included) w = r tan θ grows linearly
    with the height z above the base (r the radius of the section, θ the wall's angle to the axis), so
    the line through (w, z) of two contours of the wall's inclination q = n·ν = sin θ, extrapolated to
@@ -51,16 +45,17 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError
-from vascfem.geometry.topology import (boundary_loops, flood, neighbours, point_adjacency,
-                                       signed_volume, triangle_adjacency, triangle_areas, triangle_components,
-                                       triangle_normals, unique_edges, vertex_normals)
+from vascfem.geometry.topology import (boundary_loops, triangle_areas, triangle_components,
+                                       unique_edges, vertex_normals)
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
-from vascfem.surface.capping import flattening_flips, plane_frame
+from vascfem.surface.capping import fan_capped, flattening_flips, plane_frame
+from vascfem.surface.closed_ends import (CAP_FACING, CAP_TIP, Facets, end_region, find_caps, rounded_tips,
+                                         wall_inclination)
 from vascfem.surface.check import subset, clip_by_plane
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 
@@ -114,27 +109,6 @@ MAX_DOME_TILT = 30.0
 the tube's normal plane (the image border that closed a segmentation is seldom normal to the vessel), else
 the tube's normal plane."""
 
-FLAT_DEG = 1.0
-"""A flat cap is grown from a patch of triangles coplanar to this angle (degrees) ..."""
-
-SEED_AREA = 4.0
-"""... of at least this many median triangles' area (a large triangle of a capper's cap: one of a fan on an end
-of R/e = 10 edges has about 5-10; the largest of the aneurysm's ear-cut caps 6-10)."""
-
-CAP_FLAT = 0.15
-"""A flat cap's corners lie within this × r of its plane (r the radius of the disc of its area; capper caps on
-real rims stray up to 0.07 r; the same bound as STRAY, so its opening can be capped as it is), and the surface
-within 2 r of its centre lies behind that plane to this × r (the wall near a flat facet that marching cubes
-leaves on a staircase wall mostly rises 0.5–1.2 r beyond the facet's plane)."""
-
-CAP_FACING = 0.87
-"""A triangle grows a cap when its normal is within 30° of the cap's (cos 30°: not the 45° shoulder of a
-marching-cubes end face) ..."""
-
-CAP_ROUNDS = 3
-"""... in at most this many rounds of growing and fitting the plane again (more let patches of a smooth wall grow
-into false caps)."""
-
 NEAR_CREASE = 0.2
 """... and the wall turns away at the rim of its end: the mean n·N of the triangles just outside is under this
 (VMTK's simple and centerpoint caps on the aneurysm and the ICA: -0.05 to 0.03; the end faces of a Slicer-style
@@ -142,34 +116,9 @@ export of the aneurysm, whose shoulders smoothing rounded: 0.13-0.56, above this
 cut just behind the face left a necked rim that tangled the boundary layer); the flat top of a 0.3 R rounded end:
 about 0.9)."""
 
-NEAR_TIP = 1.2
-"""A nearly flat cap ends the vessel: a geodesic tip of the surface (`rounded_tips`) lies within this × its radius
-of its centre (on a capped end the tip lies on the cap or its rim)."""
-
-CREASE = 10.0
-"""A cap is flat (removed as it is) when the wall's first vertices behind its rim lie deeper than this × the
-cap's own spread about its plane (a capper's flat cap: spread ~1e-7 r, first vertices ≥ 0.002 r deep; a rim
-that strays 0.02-0.07 r: first vertices 0.02-0.1 r deep); else it is cut off by a plane (`_cut_near_cap`)."""
-
-CAP_DEPTH = 1.0
-"""A flat patch caps a vessel end when the wall behind it, over this × its rim's radius, ..."""
-
-CAP_TAPER = 0.2
-"""... runs along its normal: the wall's mean |n·N| there is under this (0.03–0.12 behind a marching-cubes end
-face, whose staircase shoulder leans 45° over one voxel; 0.3–0.5 around the flat facets that marching cubes
-leaves on a wall, where the wall goes on near the facet's plane)."""
-
-FLAT_DISC = 0.9
-"""A flat cap is a round disc: its area is at least this × π r², r the mean distance of its rim from its centre
-(a disc 1, an ellipse of axes 1.5 : 1 0.96; the flat facets that marching cubes leaves on a wall 0.57–0.76)."""
-
 TUBE_BEHIND = (0.5, 2.0)
 """A tip's cut opens a vessel when the wall stays ≥ [0] × its radius from the centerline over [1] radii inward
 (measured on domed shared models and the capped aorta: ≥ 0.59; behind the aneurysm sac: 0.25)."""
-
-CAP_TIP = 1.5
-"""A rounded tip within this × a flat cap's radius of its centre is that cap's end (on a flat-capped end the
-geodesic tip lies on the cap's rim); the other tips are rounded ends of their own."""
 
 MAX_REMOVED_AREA = 0.25
 """Opening a closed surface may remove at most this fraction of its area (a sphere has no ends)."""
@@ -335,18 +284,6 @@ def _axes(surface: Surface, openings: list[Opening], centerlines: CenterlinesOf 
     return axes
 
 
-def fan_capped(surface: Surface, openings: list[Opening]) -> Surface:
-    """Return the surface closed by one fan per opening from its centre (fan ids = cap ids): a provisional
-    closed surface for the centerlines of ends that cannot be capped flat."""
-    points, tris, ids = [surface.points], [surface.triangles], [surface.ids]
-    n = surface.n_points
-    for k, o in enumerate(openings):
-        points.append(o.center[None])
-        tris.append(np.stack([np.roll(o.rim, -1), o.rim, np.full(len(o.rim), n + k)], axis=1))
-        ids.append(np.full(len(o.rim), o.cap_id))
-    return Surface(np.vstack(points), np.vstack(tris), np.concatenate(ids))
-
-
 def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: float, limit: float, label: str):
     """Return (surface, new rim, length removed) of the first clean cut normal to `axis` from `start` radii
     inward; BadInputError naming the end when every clean cut would remove more than `limit` radii."""
@@ -422,7 +359,7 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, t
     piece = beyond & np.isin(label, label[seeds])
     if len(others) and piece[others].any():
         return None
-    if taper and wall_inclination(s, origin, normal, radius) > TAPER:
+    if taper and wall_inclination(s, origin, normal, radius, BAND) > TAPER:
         return None  # the wall closes behind the plane (cheap test first: the band barely changes by the cut)
     clipped = clip_by_plane(s, origin, normal, region=piece)
     tol = 1e-6 * radius
@@ -435,7 +372,7 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, t
     dist = np.linalg.norm(clipped.points[rim] - center, axis=1)
     if rim_normal @ normal < 0.99 or np.linalg.norm(center - origin) > CENTRED * r or dist.min() < ROUND * dist.max():
         return None
-    if taper and wall_inclination(clipped, center, normal, r) > TAPER:
+    if taper and wall_inclination(clipped, center, normal, r, BAND) > TAPER:
         return None
     removed_area = triangle_areas(s.points, s.triangles).sum() - triangle_areas(clipped.points, clipped.triangles).sum()
     return clipped, rim, float(d[piece].max()), float(removed_area)
@@ -547,23 +484,6 @@ def _inclination_contour(s: Surface, q: np.ndarray, level: float, near: np.ndarr
     return (mid, length) if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
 
 
-def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float = BAND,
-                     skip: np.ndarray | None = None) -> float:
-    """Return the area-weighted mean n·ν of the wall in the band `depth` × radius deep behind the plane
-    (center, normal) within 2 radii of the centre, triangles `skip` left out: 0 where the wall runs along ν,
-    > 0 where it closes; NaN when no triangle lies in the band (a plane smaller than the mesh's triangles)."""
-    d = (s.points - center) @ normal
-    in_band = (d <= 1e-9 * radius) & (d >= -depth * radius)
-    band = np.flatnonzero(in_band[s.triangles].all(axis=1))
-    if skip is not None:
-        band = np.setdiff1d(band, skip, assume_unique=True)
-    tris = s.triangles[band]
-    tris = tris[np.linalg.norm(s.points[tris].mean(axis=1) - center, axis=1) < 2.0 * radius]
-    n = triangle_normals(s.points, tris)
-    total = np.linalg.norm(n, axis=1).sum()
-    return float((n @ normal).sum() / total) if total > 0 else float("nan")
-
-
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
                  filled: np.ndarray) -> tuple[Surface, list[EndCut]]:
     """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): its flat caps
@@ -576,7 +496,7 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
     aneurysm sac, which would also cost a centerline computation to tell apart). The flat fans that closed
     the holes centred at `filled` are wall."""
     cut_open = len(boundary_loops(s.triangles))  # ends cut open by hand
-    caps, near = _caps(s)
+    caps, near = find_caps(s)
     triangles = s.triangles
     near = [q for q in near if min((np.linalg.norm(q[0] - p) for p in filled), default=np.inf) > q[2]]
     near_cuts, original = [], s.points
@@ -613,14 +533,14 @@ def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, End
     others = np.concatenate(boundary_loops(s.triangles) or [np.zeros(0, dtype=np.int64)])
     # the cap's plane from the triangles of its end that face along it (the wall's face sideways): their vector
     # areas sum to about the rim's, whatever the triangulation (the patch of slivers it was grown from tilts)
-    f = _Facets.of(s)
+    f = Facets.of(s)
     tn = f.tn
-    region = _beyond(s, np.flatnonzero(np.isin(s.triangles, seeds).all(axis=1)), f)
+    region = end_region(s, np.flatnonzero(np.isin(s.triangles, seeds).all(axis=1)), f)
     unit = tn[region] / np.maximum(np.linalg.norm(tn[region], axis=1, keepdims=True), 1e-300)
     facing = region[unit @ normal >= CAP_FACING]
     normal = tn[facing].sum(axis=0) / np.linalg.norm(tn[facing].sum(axis=0))
     center = s.points[s.triangles[facing]].mean(axis=1).T @ np.linalg.norm(tn[facing], axis=1) / np.linalg.norm(tn[facing], axis=1).sum()
-    seeds = np.union1d(seeds, s.triangles[facing])  # the whole cap beyond the cut; its wall was tested (`_caps`)
+    seeds = np.union1d(seeds, s.triangles[facing])  # the whole cap beyond the cut; its wall was tested (`find_caps`)
     loop = np.zeros(s.n_points, dtype=bool)
     loop[boundary_loops(s.triangles[region])[0]] = True
     outside = np.setdiff1d(np.flatnonzero(loop[s.triangles].any(axis=1)), region)
@@ -657,184 +577,6 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
     holes = np.zeros(s.n_points, dtype=bool)
     holes[tips] = True
     return subset(s, keep & ~holes[s.triangles].any(axis=1))
-
-
-@dataclass
-class _Facets:
-    """What the cap search measures of a surface once: per triangle its vector area tn (twice its area along its
-    normal), area, unit normal and centroid; KD-trees of the centroids and of the points; the point adjacency
-    (`graph`) and the triangle adjacency (triangles sharing an edge)."""
-
-    tn: np.ndarray
-    area: np.ndarray
-    unit: np.ndarray
-    centroids: np.ndarray
-    tree: cKDTree
-    points: cKDTree
-    graph: sp.csr_matrix
-    adjacency: sp.csr_matrix
-
-    @classmethod
-    def of(cls, s: Surface) -> "_Facets":
-        tn = triangle_normals(s.points, s.triangles)
-        area = 0.5 * np.linalg.norm(tn, axis=1)
-        centroids = s.points[s.triangles].mean(axis=1)
-        return cls(tn, area, tn / np.maximum(2.0 * area, 1e-300)[:, None], centroids, cKDTree(centroids),
-                   cKDTree(s.points), point_adjacency(s.triangles, s.n_points), triangle_adjacency(s.triangles))
-
-
-def flat_caps(s: Surface) -> list[np.ndarray]:
-    """Return the triangle indices of each flat cap of a surface (module docstring, step 1)."""
-    return _caps(s)[0]
-
-
-def _caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
-    """Return (the triangle indices of each flat cap, (centre, normal, radius, vertex ids) of each nearly flat one).
-
-    Seeds are the patches coplanar to FLAT_DEG of at least SEED_AREA median triangles, largest first; each is
-    grown to the cap it lies in (`_grown_cap`). The cap is the region beyond its plane less CAP_FLAT × r (r the
-    radius of the disc of the seed's area), grown over edges from the seed's corners; it is kept when it is a
-    round disc (area ≥ FLAT_DISC π r², r the mean distance of its rim from its area centroid), the surface within
-    2 r lies behind its plane (to CAP_FLAT × r) and the wall behind it runs along its normal (`wall_inclination` <
-    CAP_TAPER over CAP_DEPTH r). It is flat when the grown patch is that whole region and the wall falls away at
-    its rim (CREASE: every triangle across the rim has its far corner deeper than CREASE × the patch's own
-    spread); else (a capper's cap on a rim that strays from its plane, whose triangles are slivers that face
-    anywhere) it is nearly flat, and is cut off by a plane just behind it (`_cut_near_cap`), when a geodesic tip
-    (`rounded_tips`, not those at ends cut open) lies within NEAR_TIP × r of its centre (a patch of a smooth wall
-    is no end; seeds farther than twice the typical radius from every tip are not examined further, and the region
-    beyond a seed's plane is looked for within twice that distance: an end's is smaller).
-    """
-    f = _Facets.of(s)
-    ta, tb = sp.triu(f.adjacency).nonzero()
-    m = s.n_triangles
-    flat = np.einsum("ij,ij->i", f.unit[ta], f.unit[tb]) > np.cos(np.radians(FLAT_DEG))
-    _, label = connected_components(sp.coo_matrix((np.ones(flat.sum()), (ta[flat], tb[flat])), shape=(m, m)),
-                                    directed=False)
-    patch_area = np.bincount(label, f.area)
-    order = np.argsort(label, kind="stable")
-    patches = np.split(order, np.cumsum(np.bincount(label))[:-1])
-    seeds = np.flatnonzero(patch_area >= SEED_AREA * np.median(f.area))
-    tips = None  # the geodesic tips, found when a seed is not a flat cap: nearly flat caps lie at them
-    claimed = np.zeros(m, dtype=bool)
-    caps, near = [], []
-    for k in seeds[np.argsort(-patch_area[seeds], kind="stable")]:
-        if claimed[patches[k]].any() or patch_area[k] > 0.5 * f.area.sum():
-            continue
-        grown = _grown_cap(s, patches[k], f)
-        claimed[grown] = True
-        loops = boundary_loops(s.triangles[grown])
-        exact = len(loops) == 1 and _creased(s, grown, loops[0], f.graph)
-        if not exact:
-            if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as in `_cut_tips`)
-                openings = find_openings(s)
-                found = rounded_tips(s, openings)
-                found = found[[all(np.linalg.norm(s.points[t] - o.center) > CAP_TIP * o.radius for o in openings)
-                               for t in found]]
-                tips = cKDTree(s.points[found].reshape(-1, 3))
-                reach = 2.0 * _typical_radius(s, openings)
-            if tips.query(f.centroids[grown].mean(axis=0))[0] > reach:
-                continue
-        cap = grown if exact else _beyond(s, grown, f, 2.0 * reach)
-        disc = _end_disc(s, cap, f)
-        if disc is None:
-            continue
-        claimed[cap] = True
-        if exact:
-            caps.append(grown)
-        elif tips.query(disc[0])[0] < NEAR_TIP * disc[2]:
-            near.append((*disc, np.unique(s.triangles[grown])))
-    return caps, near
-
-
-def _beyond(s: Surface, patch: np.ndarray, f: _Facets, within: float = np.inf) -> np.ndarray:
-    """Return the triangles of the region beyond the patch's plane less CAP_FLAT × r (r the radius of the disc of
-    its area), edge-connected to its corners: the whole end a nearly flat patch lies on; none when that region
-    reaches farther than `within` from the patch's centre (no end: a plane through a marching-cubes staircase
-    facet cuts a whole side off a vessel)."""
-    a = f.area[patch].sum()
-    normal = f.tn[patch].sum(axis=0) / np.linalg.norm(f.tn[patch].sum(axis=0))
-    center = (f.area[patch, None] * f.centroids[patch]).sum(axis=0) / a
-    depth = -CAP_FLAT * np.sqrt(a / np.pi)
-    if np.isinf(within):
-        ids = np.arange(s.n_points)
-        candidates = np.arange(s.n_triangles)
-    else:
-        ids = np.sort(np.asarray(f.points.query_ball_point(center, within), dtype=np.int64))
-        candidates = np.asarray(f.tree.query_ball_point(center, within), dtype=np.int64)
-    ids = ids[(s.points[ids] - center) @ normal > depth]
-    _, label = connected_components(f.graph[ids][:, ids], directed=False)
-    start = np.searchsorted(ids, s.triangles[patch[0]])
-    start = start[(start < len(ids)) & (ids[np.minimum(start, len(ids) - 1)] == s.triangles[patch[0]])]
-    region = np.zeros(s.n_points, dtype=bool)
-    region[ids[np.isin(label, label[start])]] = True
-    if not np.isinf(within):
-        out = np.unique(f.graph[np.flatnonzero(region)].indices)
-        out = out[~region[out]]
-        if ((s.points[out] - center) @ normal > depth).any():  # the region goes on past the ball
-            return np.zeros(0, dtype=np.int64)
-    return candidates[region[s.triangles[candidates]].all(axis=1)]
-
-
-def _end_disc(s: Surface, cap: np.ndarray, f: _Facets) -> tuple | None:
-    """Return (area centroid, unit normal, radius) of the patch `cap` when it closes a vessel end as a flat cap
-    does (`_caps`: one loop, a round disc, the surface near it behind its plane, the wall behind running along
-    its normal), else None."""
-    loops = boundary_loops(s.triangles[cap])
-    if len(loops) != 1 or len(cap) > s.n_triangles // 2:
-        return None
-    a = f.area[cap].sum()
-    normal = f.tn[cap].sum(axis=0) / np.linalg.norm(f.tn[cap].sum(axis=0))
-    center = (f.area[cap, None] * f.centroids[cap]).sum(axis=0) / a
-    r = float(np.linalg.norm(s.points[loops[0]] - center, axis=1).mean())
-    if a < FLAT_DISC * np.pi * r ** 2:
-        return None
-    ball = f.points.query_ball_point(center, 2.0 * r)
-    if ((s.points[ball] - center) @ normal).max() > CAP_FLAT * r:
-        return None
-    if abs(wall_inclination(s, center, normal, r, CAP_DEPTH, skip=cap)) >= CAP_TAPER:
-        return None
-    return center, normal, r
-
-
-def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, graph: sp.csr_matrix) -> bool:
-    """Return whether the wall falls away at the rim (its loop) of the patch `cap`: every vertex joined by an edge
-    (`graph`) to the rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
-    tn = triangle_normals(s.points, s.triangles[cap])
-    normal = tn.sum(axis=0) / np.linalg.norm(tn.sum(axis=0))
-    corners = np.unique(s.triangles[cap])
-    mean = s.points[corners].mean(axis=0)
-    spread = np.abs((s.points[corners] - mean) @ normal).max()
-    out = np.setdiff1d(neighbours(graph, rim), corners)
-    return bool(len(out)) and float(-((s.points[out] - mean) @ normal).max()) > CREASE * spread
-
-
-def _grown_cap(s: Surface, seed: np.ndarray, f: _Facets) -> np.ndarray:
-    """Return the triangles of the flat cap that the coplanar patch `seed` lies in, grown CAP_ROUNDS times: the
-    plane is the patch's (n the unit sum of its vector areas, which for any triangulation of a loop is the loop's
-    own vector area: slivers do not tilt it; through its area centroid), and the cap the triangles edge-connected
-    to the seed that face along n (n_t·n ≥ CAP_FACING) with every corner within CAP_FLAT × r of the plane (r the
-    radius of the disc of the patch's area), plus the triangles within that distance whose corners are all the
-    cap's (slivers of a capper's cap on a rim that strays from its plane face anywhere); until it stops growing."""
-    cap = seed
-    for _ in range(CAP_ROUNDS):
-        before = len(cap)
-        a = f.area[cap].sum()
-        normal = f.tn[cap].sum(axis=0)
-        normal /= np.linalg.norm(normal)
-        center = (f.area[cap, None] * f.centroids[cap]).sum(axis=0) / a
-        r = np.sqrt(a / np.pi)
-        local = np.asarray(f.tree.query_ball_point(center, 3.0 * r), dtype=np.int64)
-        d = np.abs((s.points[s.triangles[local]] - center) @ normal).max(axis=1)
-        near = local[d <= CAP_FLAT * r]
-        facing = np.zeros(s.n_triangles, dtype=bool)
-        facing[near[f.unit[near] @ normal >= CAP_FACING]] = True
-        grown = np.flatnonzero(flood(f.adjacency, cap, facing)) if facing[cap].any() else cap
-        corners = np.zeros(s.n_points, dtype=bool)
-        corners[s.triangles[grown]] = True
-        cap = np.union1d(grown, near[corners[s.triangles[near]].all(axis=1)])
-        if len(cap) == before:
-            break
-    return cap
 
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
@@ -951,41 +693,6 @@ def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
         at = [int(np.argmax(depth >= d * rho)) if (depth >= d * rho).any() else len(axis) - 1 for d in TIP_DEPTHS]
         out.append(float(np.median(rho[at])))
     return out
-
-
-def _typical_radius(s: Surface, fans: list[Opening] = ()) -> float:
-    """Return r = 2V/A, the radius of a long tube with the surface's volume V and area A; V with the
-    openings `fans` (the ends cut open by hand) closed by fans."""
-    closed = fan_capped(s, fans) if fans else s
-    return 2.0 * abs(signed_volume(closed.points, closed.triangles)) / triangle_areas(s.points, s.triangles).sum()
-
-
-def far_end_distance(s: Surface) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
-    """Return (edges, their lengths, the far end, the geodesic distance along edges of every vertex from it): the
-    far end is the vertex geodesically farthest from the point farthest from the centroid."""
-    edges = unique_edges(s.triangles)[0]
-    length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
-    graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
-    start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
-    first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
-    return edges, length, first, dijkstra(graph, directed=False, indices=first)
-
-
-def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
-    """Return the vertex ids of the rounded tips of a closed surface (or one open at `fans`, its only open end):
-    the local maxima of the geodesic distance from its farthest point over a ball of one typical radius (2V/A)."""
-    edges, length, first, f = far_end_distance(s)
-    r = _typical_radius(s, fans)
-    # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there
-    ring = np.full(s.n_points, -np.inf)
-    np.maximum.at(ring, edges[:, 0], f[edges[:, 1]])
-    np.maximum.at(ring, edges[:, 1], f[edges[:, 0]])
-    long = np.zeros(s.n_points, dtype=bool)
-    long[edges[length >= r]] = True
-    candidates = np.flatnonzero((f >= ring) | long)
-    near = cKDTree(s.points).query_ball_point(s.points[candidates], r, workers=-1)
-    top = candidates[[f[i] >= f[n].max() for i, n in zip(candidates, near)]]
-    return np.unique(np.r_[first, top])
 
 
 def _at(p) -> str:

@@ -44,7 +44,7 @@ from vascfem.geometry.topology import unique_edges
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import plane_frame
-from vascfem.surface.ends import fan_capped
+from vascfem.surface.capping import fan_capped
 from vascfem.surface.openings import carry_caps, find_openings
 
 TRANSITION = 0.25
