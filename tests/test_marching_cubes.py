@@ -18,7 +18,7 @@ from vascfem.surface.io import write_surface
 pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surfaces")
 
 pytestmark = pytest.mark.xdist_group("marching_cubes")
-"""One worker meshes each surface once (the module's fixtures; with `--dist loadgroup`, pyproject's addopts)."""
+"""One worker meshes each surface once (the module's fixtures; `--dist loadgroup`, the README's test command)."""
 
 MODELS = ("carotid_bifurcation", "abdominal_aorta", "cerebral_aneurysm")
 

@@ -138,7 +138,7 @@ def find_caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
         grown = _grown_cap(s, patches[k], f)
         claimed[grown] = True
         loops = boundary_loops(s.triangles[grown])
-        exact = len(loops) == 1 and _creased(s, grown, loops[0], f.graph)
+        exact = len(loops) == 1 and _creased(s, grown, loops[0], f)
         if not exact:
             if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as in `vascfem.surface.ends`)
                 openings = find_openings(s)
@@ -206,20 +206,20 @@ def _end_disc(s: Surface, cap: np.ndarray, f: Facets) -> tuple | None:
     ball = f.points.query_ball_point(center, 2.0 * r)
     if ((s.points[ball] - center) @ normal).max() > CAP_FLAT * r:
         return None
-    if abs(wall_inclination(s, center, normal, r, CAP_DEPTH, skip=cap)) >= CAP_TAPER:
+    if abs(wall_inclination(s, center, normal, r, CAP_DEPTH, skip=cap, centroids=f.tree)) >= CAP_TAPER:
         return None
     return center, normal, r
 
 
-def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, graph: sp.csr_matrix) -> bool:
+def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, f: Facets) -> bool:
     """Return whether the wall falls away at the rim (its loop) of the patch `cap`: every vertex joined by an edge
-    (`graph`) to the rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
-    tn = triangle_normals(s.points, s.triangles[cap])
-    normal = tn.sum(axis=0) / np.linalg.norm(tn.sum(axis=0))
+    to the rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
+    normal = f.tn[cap].sum(axis=0) / np.linalg.norm(f.tn[cap].sum(axis=0))
     corners = np.unique(s.triangles[cap])
     mean = s.points[corners].mean(axis=0)
     spread = np.abs((s.points[corners] - mean) @ normal).max()
-    out = np.setdiff1d(neighbours(graph, rim), corners)
+    out = neighbours(f.graph, rim)
+    out = out[np.searchsorted(corners, out) == np.searchsorted(corners, out, side="right")]  # not a corner
     return bool(len(out)) and float(-((s.points[out] - mean) @ normal).max()) > CREASE * spread
 
 
@@ -253,13 +253,19 @@ def _grown_cap(s: Surface, seed: np.ndarray, f: Facets) -> np.ndarray:
 
 
 def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float,
-                     skip: np.ndarray | None = None) -> float:
+                     skip: np.ndarray | None = None, centroids: cKDTree | None = None) -> float:
     """Return the area-weighted mean n·ν of the wall in the band `depth` × radius deep behind the plane
     (center, normal) within 2 radii of the centre, triangles `skip` left out: 0 where the wall runs along ν,
-    > 0 where it closes; NaN when no triangle lies in the band (a plane smaller than the mesh's triangles)."""
-    d = (s.points - center) @ normal
-    in_band = (d <= 1e-9 * radius) & (d >= -depth * radius)
-    band = np.flatnonzero(in_band[s.triangles].all(axis=1))
+    > 0 where it closes; NaN when no triangle lies in the band (a plane smaller than the mesh's triangles).
+    `centroids`, a tree of the triangles' centroids, makes the work local (many calls on a large surface)."""
+    if centroids is None:
+        d = (s.points - center) @ normal
+        in_band = (d <= 1e-9 * radius) & (d >= -depth * radius)
+        band = np.flatnonzero(in_band[s.triangles].all(axis=1))
+    else:
+        near = np.sort(np.asarray(centroids.query_ball_point(center, 2.0 * radius), dtype=np.int64))
+        d = (s.points[s.triangles[near]] - center) @ normal
+        band = near[((d <= 1e-9 * radius) & (d >= -depth * radius)).all(axis=1)]
     if skip is not None:
         band = np.setdiff1d(band, skip, assume_unique=True)
     tris = s.triangles[band]
