@@ -140,7 +140,7 @@ def find_caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
         loops = boundary_loops(s.triangles[grown])
         exact = len(loops) == 1 and _creased(s, grown, loops[0], f)
         if not exact:
-            if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as in `vascfem.surface.ends`)
+            if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as the cut drops them)
                 openings = find_openings(s)
                 found = rounded_tips(s, openings)
                 found = found[[all(np.linalg.norm(s.points[t] - o.center) > CAP_TIP * o.radius for o in openings)
