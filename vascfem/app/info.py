@@ -121,13 +121,13 @@ def format_description(summary: dict) -> str:
     if summary.get("ends_problem"):
         lines.append(f"  ends: {summary['ends_problem']}")
     if summary["ends"]:
-        opened = [c for c in summary["ends"] if c["cap_area"]]
+        opened = [c for c in summary["ends"] if c["kind"] != "left closed"]
         lines.append(f"  ends opened or cut: {len(opened)}")
         for c in opened:
             lines.append(f"    - {c['kind']} at {vec(c['center'])}: {c['reason']}; cap radius {c['radius']:.4g}, "
                          f"area {c['cap_area']:.4g}, length removed {c['length_removed']:.4g}")
         for c in summary["ends"]:
-            if not c["cap_area"]:
+            if c["kind"] == "left closed":
                 lines.append(f"  {c['kind']} at {vec(c['center'])} (vessel radius {c['radius']:.4g}): {c['reason']}")
     if summary["extensions"]:
         lines.append(f"  flow extensions: {len(summary['extensions'])} (the openings below are their new ends)")

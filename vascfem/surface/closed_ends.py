@@ -51,7 +51,7 @@ into false caps)."""
 CREASE = 10.0
 """A cap is flat (removed as it is) when the wall's first vertices behind its rim lie deeper than this × the
 cap's own spread about its plane (a capper's flat cap: spread ~1e-7 r, first vertices ≥ 0.002 r deep; a rim
-that strays 0.02-0.07 r: first vertices 0.02-0.1 r deep); else it is cut off by a plane (`_cut_near_cap`)."""
+that strays 0.02-0.07 r: first vertices 0.02-0.1 r deep); else it is cut off by a plane (`ends._cut_near_cap`)."""
 
 CAP_DEPTH = 1.0
 """A flat patch caps a vessel end when the wall behind it, over this × its rim's radius, ..."""
@@ -99,7 +99,7 @@ class Facets:
 
 
 def flat_caps(s: Surface) -> list[np.ndarray]:
-    """Return the triangle indices of each flat cap of a surface (module docstring, step 1)."""
+    """Return the triangle indices of each flat cap of a surface (module docstring, "Flat caps")."""
     return find_caps(s)[0]
 
 
@@ -114,8 +114,8 @@ def find_caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
     CAP_TAPER over CAP_DEPTH r). It is flat when the grown patch is that whole region and the wall falls away at
     its rim (CREASE: every triangle across the rim has its far corner deeper than CREASE × the patch's own
     spread); else (a capper's cap on a rim that strays from its plane, whose triangles are slivers that face
-    anywhere) it is nearly flat, and is cut off by a plane just behind it (`vascfem.surface.ends`), when a geodesic tip
-    (`rounded_tips`, not those at ends cut open) lies within NEAR_TIP × r of its centre (a patch of a smooth wall
+    anywhere) it is nearly flat, and is cut off by a plane just behind it (`ends._cut_near_cap`) when a geodesic
+    tip (`rounded_tips`, not those at ends cut open) lies within NEAR_TIP × r of its centre (a patch of a smooth wall
     is no end; seeds farther than twice the typical radius from every tip are not examined further, and the region
     beyond a seed's plane is looked for within twice that distance: an end's is smaller).
     """
@@ -140,11 +140,9 @@ def find_caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
         loops = boundary_loops(s.triangles[grown])
         exact = len(loops) == 1 and _creased(s, grown, loops[0], f)
         if not exact:
-            if tips is None:  # the tips of closed ends: not those at the ends cut open (CAP_TIP, as the cut drops them)
+            if tips is None:  # the tips of closed ends: not those at the ends cut open
                 openings = find_openings(s)
-                found = rounded_tips(s, openings)
-                found = found[[all(np.linalg.norm(s.points[t] - o.center) > CAP_TIP * o.radius for o in openings)
-                               for t in found]]
+                found = tips_away(s, rounded_tips(s, openings), [(o.center, o.radius) for o in openings])
                 tips = cKDTree(s.points[found].reshape(-1, 3))
                 reach = 2.0 * typical_radius(s, openings)
             if tips.query(f.centroids[grown].mean(axis=0))[0] > reach:
@@ -178,10 +176,11 @@ def end_region(s: Surface, patch: np.ndarray, f: Facets, within: float = np.inf)
         candidates = np.asarray(f.tree.query_ball_point(center, within), dtype=np.int64)
     ids = ids[(s.points[ids] - center) @ normal > depth]
     _, label = connected_components(f.graph[ids][:, ids], directed=False)
-    start = np.searchsorted(ids, s.triangles[patch[0]])
-    start = start[(start < len(ids)) & (ids[np.minimum(start, len(ids) - 1)] == s.triangles[patch[0]])]
+    at = np.full(s.n_points, -1)
+    at[ids] = np.arange(len(ids))  # the position of each point among ids
+    start = at[s.triangles[patch[0]]]
     region = np.zeros(s.n_points, dtype=bool)
-    region[ids[np.isin(label, label[start])]] = True
+    region[ids[np.isin(label, label[start[start >= 0]])]] = True
     if not np.isinf(within):
         out = np.unique(f.graph[np.flatnonzero(region)].indices)
         out = out[~region[out]]
@@ -219,7 +218,7 @@ def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, f: Facets) -> bool:
     mean = s.points[corners].mean(axis=0)
     spread = np.abs((s.points[corners] - mean) @ normal).max()
     out = neighbours(f.graph, rim)
-    out = out[np.searchsorted(corners, out) == np.searchsorted(corners, out, side="right")]  # not a corner
+    out = out[np.isin(out, corners, invert=True)]
     return bool(len(out)) and float(-((s.points[out] - mean) @ normal).max()) > CREASE * spread
 
 
@@ -301,6 +300,12 @@ def far_end_distance(s: Surface) -> tuple[np.ndarray, np.ndarray, int, np.ndarra
     start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))
     first = int(np.argmax(dijkstra(graph, directed=False, indices=start)))
     return edges, length, first, dijkstra(graph, directed=False, indices=first)
+
+
+def tips_away(s: Surface, tips: np.ndarray, ends: list[tuple[np.ndarray, float]]) -> np.ndarray:
+    """Return the tips farther than CAP_TIP × r from every end (centre, radius r): the tips of other ends (a flat
+    cap's or an opening's own tip lies on its rim)."""
+    return tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in ends) for t in tips]]
 
 
 def typical_radius(s: Surface, fans: list[Opening] = ()) -> float:

@@ -54,7 +54,7 @@ from vascfem.geometry.topology import (boundary_loops, triangle_areas, triangle_
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import fan_capped, flattening_flips, plane_frame
-from vascfem.surface.closed_ends import (CAP_FACING, CAP_TIP, Facets, end_region, find_caps, rounded_tips,
+from vascfem.surface.closed_ends import (CAP_FACING, Facets, end_region, find_caps, rounded_tips, tips_away,
                                          wall_inclination)
 from vascfem.surface.check import subset, clip_by_plane
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
@@ -180,7 +180,7 @@ class EndCut:
     def describe(self) -> str:
         """Return one line for warnings and `vascfem info`."""
         at = ", ".join(f"{v:.4g}" for v in self.center)
-        if not self.area:
+        if self.kind == "left closed":
             return f"{self.kind} at ({at}): {self.reason}"
         cut = f"; removed {self.removed:.3g} mm ({self.removed / self.radius:.2f} R) of vessel" if self.removed else ""
         return f"{self.kind} at ({at}): {self.reason}{cut}; new cap radius {self.radius:.3g}, area {self.area:.4g}"
@@ -581,7 +581,7 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
               caps: list[np.ndarray]) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its flat `caps` removed and each rounded tip away from them (CAP_TIP) cut off, one EndCut
+    """Return (s with its flat `caps` removed and each rounded tip away from them (`tips_away`) cut off, one EndCut
     per end); BadInputError when fewer than two ends are found.
 
     A tip that no clean cut within `max_clip` radii opens, or whose cut does not open onto a tube
@@ -591,7 +591,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     placed, left = False, []
     discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]  # (centre, radius)
     open_ends = [(o.center, o.radius) for o in find_openings(s)]
-    tips = tips[[all(np.linalg.norm(s.points[t] - c) > CAP_TIP * r for c, r in discs + open_ends) for t in tips]]
+    tips = tips_away(s, tips, discs + open_ends)
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
