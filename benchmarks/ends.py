@@ -3,8 +3,8 @@
     python benchmarks/ends.py [aorta] [domes] [closed[:SPACING]] [open[:SPACING]]   (default: the first three;
                                         SPACING × the smallest end radius, default 0.2 closed, 0.1 open)
 
-aorta:  offsets of the capped aorta's new openings from the hand-cut ones of `abdominal_aorta.stl`, in R, by
-        area centroid and by vertex mean, and the radius ratios.
+aorta:  offsets of the capped aorta's new openings (area centroids) from the hand-cut ones of `abdominal_aorta.stl`,
+        in R: from their area centroids and from the manifest's centres; vertex means; radius ratios.
 domes:  `tests/test_ends.py::domed` blobs 0.3–1.5 R long, tilted 0/15/25°, on the carotid, the aneurysm and the
         ICA: surfaces refused, ends left closed (no opening within 1 R), area-centroid offsets of the others
         (max / mean, R), area-equivalent radius error (max).
@@ -17,6 +17,7 @@ open:   the open marching-cubes surfaces of tests/test_marching_cubes.py (ends o
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -44,13 +45,20 @@ SCALES = {"ica_tube": 1.0, "carotid_bifurcation": 1000.0, "cerebral_aneurysm": 1
 
 def aorta() -> None:
     hand = read_surface(DATA / "abdominal_aorta.stl")
+    manifest = json.loads((DATA / "manifest.json").read_text())
+    loops = next(m for m in manifest["models"] if m["id"] == "abdominal_aorta")["surfaces"][0]["stats"]["loops"]
     model = run_pipeline(DATA / "abdominal_aorta_capped.stl", until="openings")
-    print("| end (R) | area-centroid offset / R | vertex-mean offset / R | radius ratio |\n|---|---|---|---|")
+    print("| end (R) | offset from the hand rim's area centroid / R | from the manifest's centre / R | "
+          "vertex-mean offset / R | radius ratio |\n|---|---|---|---|---|")
     for loop in find_openings(hand):
         o = min(model.openings, key=lambda q: np.linalg.norm(q.center - loop.center))
-        by_area = np.linalg.norm(area_centroid(model.reference.points[o.rim]) - area_centroid(hand.points[loop.rim]))
+        ours = area_centroid(model.reference.points[o.rim])
+        by_area = np.linalg.norm(ours - area_centroid(hand.points[loop.rim]))
+        listed = min(loops, key=lambda m: np.linalg.norm(np.array(m["center"]) - loop.center))
+        by_manifest = np.linalg.norm(ours - np.array(listed["center"]))
         by_mean = np.linalg.norm(o.center - loop.center)
-        print(f"| {loop.radius:.2f} | {by_area / loop.radius:.3f} | {by_mean / loop.radius:.3f} | {o.radius / loop.radius:.3f} |")
+        print(f"| {loop.radius:.2f} | {by_area / loop.radius:.3f} | {by_manifest / loop.radius:.3f} | "
+              f"{by_mean / loop.radius:.3f} | {o.radius / loop.radius:.3f} |")
 
 
 def domes() -> None:

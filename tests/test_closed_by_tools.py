@@ -2,7 +2,8 @@
 where the tool closed it, and the surface must mesh with default options.
 
 1. Capper caps (`caps.py`: VMTK's vmtksurfacecapper styles, made without VMTK) on the open shared models:
-   each end must open within OFFSET_CAP × R of the clean opening (the rims' area centroids), its radius
+   each end must open within OFFSET_CAP × R of the clean opening (the rims' area centroids; a smooth cap's tip,
+   of the vessel between the clean rim and its first full section: `test_ends.off_the_vessel`), its radius
    within RADIUS_CAP. Compared in scratch with the shared models capped by VMTK 1.5.2 itself: `caps.simple_capped`
    gives VMTK's simple triangles (170 of 170 on the aneurysm), and `open_ends` gives the same openings or the
    same error on VMTK's simple and centerpoint caps as on ours, on all five models, and on the saddle fans
@@ -26,7 +27,7 @@ import pytest
 
 from caps import BULGE, centerpoint_capped, simple_capped, smooth_capped, warped
 from marching import closed_segmentation, slicer_export, where_the_crop_cuts
-from test_ends import area_centroid, opened_ends
+from test_ends import area_centroid, off_the_vessel, opened_ends
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
 from vascfem.centerlines.compute import compute_centerlines
@@ -150,8 +151,11 @@ def test_open_ends_opens_capper_caps_where_the_ends_were(style, model_id, clean)
     for o in openings:
         k = int(np.argmin([np.linalg.norm(q.center - o.center) for q in new]))
         matched.add(k)
-        offset = np.linalg.norm(area_centroid(opened.points[new[k].rim]) - area_centroid(surface.points[o.rim]))
-        assert offset < OFFSET_CAP * o.radius, (o.radius, offset / o.radius)
+        ours = area_centroid(opened.points[new[k].rim])
+        # a tip is cut at its dome's base or behind it, where the section is full; a cap is removed where it was
+        offset = (off_the_vessel(surface, o, ours) if EXPECTED_KIND.get(style) == "tip cut" else
+                  np.linalg.norm(ours - area_centroid(surface.points[o.rim])) / o.radius)
+        assert offset < OFFSET_CAP, (o.radius, offset)
         assert abs(np.sqrt(new[k].area / o.area) - 1) < RADIUS_CAP, (o.radius, np.sqrt(new[k].area / o.area))
     assert len(matched) == len(openings)
 

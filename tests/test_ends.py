@@ -70,6 +70,44 @@ def area_centroid(points):
     return c0 + ((points + np.roll(points, -1, axis=0) - 2 * c0) / 3 * w[:, None]).sum(axis=0) / w.sum()
 
 
+def section(surface, origin, normal, within):
+    """Return (area-equivalent radius, area centroid) of the section of `surface` by the plane (origin, normal),
+    from the segments within `within` of origin (its own slicer: the test's reference for `ends._cut`)."""
+    x, t = surface.points, surface.triangles
+    below = (x - origin) @ normal < 0
+    t = t[below[t].any(axis=1) & ~below[t].all(axis=1)]
+    a, b = t, np.roll(t, -1, axis=1)
+    crossed = below[a] != below[b]
+    d = (x - origin) @ normal
+    w = d[a] / np.where(crossed, d[a] - d[b], 1.0)
+    points = x[a] + w[..., None] * (x[b] - x[a])
+    rows = np.arange(len(t))
+    seg = np.stack([points[rows, np.argmax(crossed, axis=1)], points[rows, 2 - np.argmax(crossed[:, ::-1], axis=1)]], 1)
+    m = np.cross(x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]])
+    flip = np.einsum("ij,ij->i", seg[:, 1] - seg[:, 0], np.cross(normal, m)) < 0
+    seg[flip] = seg[flip][:, ::-1]  # every segment runs the same way round the section
+    seg = seg[np.linalg.norm(seg.mean(axis=1) - origin, axis=1) < within]
+    c0 = seg.reshape(-1, 3).mean(axis=0)
+    area = np.cross(seg[:, 0] - c0, seg[:, 1] - c0) @ normal / 2
+    return np.sqrt(abs(area.sum()) / np.pi), ((seg[:, 0] + seg[:, 1] + c0) / 3 * area[:, None]).sum(axis=0) / area.sum()
+
+
+def off_the_vessel(surface, opening, point):
+    """Return the distance, in R, of `point` from the stretch of the clean vessel an end may be cut on: the
+    segment from the rim's area centroid to the centroid of its first full section (radius ends.FULL × the
+    line fitted over ends.TUBE_FIT radii in, at most ends.SHOULDER radii in: `ends._past_shoulder`)."""
+    n, R = opening.normal / np.linalg.norm(opening.normal), opening.radius
+    rim = area_centroid(surface.points[opening.rim])
+    depths = np.arange(0.01, ends.TUBE_FIT[1] + 1e-9, 0.01)
+    sections = [section(surface, rim - t * R * n, n, 1.6 * R) for t in depths]
+    rho = np.array([r for r, _ in sections])
+    fit = depths >= ends.TUBE_FIT[0]
+    full = (rho >= ends.FULL * np.polyval(np.polyfit(depths[fit], rho[fit], 1), depths)) | (depths >= ends.SHOULDER)
+    end = sections[int(np.argmax(full))][1]
+    u = np.clip((point - rim) @ (end - rim) / max((end - rim) @ (end - rim), 1e-300), 0.0, 1.0)
+    return float(np.linalg.norm(point - rim - u * (end - rim)) / R)
+
+
 def damaged(surface, opening, kind, rng):
     """Return the surface with the triangles near `opening` beyond a tilted plane / a wavy surface / a
     random band removed (whole triangles: the rim left is jagged)."""
@@ -237,8 +275,7 @@ def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, l
     assert len(openings) == 3
     for o in clean:
         new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
-        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(carotid.points[o.rim]))
-        assert offset < 0.15 * o.radius
+        assert off_the_vessel(carotid, o, area_centroid(opened.points[new.rim])) < 0.15
     stub = domed(carotid, which=blobs[:1])
     kept, none = ends.open_ends(stub, centerlines=compute_centerlines)
     assert none == [] and kept.n_triangles == stub.n_triangles
@@ -276,8 +313,10 @@ def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(car
     assert len(openings) == 3
     for k, o in enumerate(clean):
         new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
-        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(carotid.points[o.rim]))
-        assert offset < (1e-6 if k == 0 else 0.15) * o.radius, (k, offset / o.radius)
+        if k == 0:  # the flat cap: removed where it was
+            assert np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(carotid.points[o.rim])) < 1e-6
+        else:
+            assert off_the_vessel(carotid, o, area_centroid(opened.points[new.rim])) < 0.15, k
 
 
 def test_a_closed_surface_without_ends_is_refused(tmp_path, capsys):
@@ -318,11 +357,12 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
     opened, cuts = ends.open_ends(domed(surface, length, tilt), centerlines=compute_centerlines)
     cuts = opened_ends(cuts, clean)
     assert len(cuts) == len(clean) and all(c.kind == "tip cut" for c in cuts)  # the aneurysm's sac is no tip
-    assert all("at its dome's base" in c.reason for c in cuts)
+    assert all("dome's base" in c.reason for c in cuts)
     for o in clean:
         new = min(find_openings(opened), key=lambda q: np.linalg.norm(q.center - o.center))
-        offset = np.linalg.norm(area_centroid(opened.points[new.rim]) - area_centroid(surface.points[o.rim]))
-        assert offset < 0.15 * o.radius, (o.radius, offset / o.radius)  # measured: ≤ 0.14 R
+        # the clean ends narrow 1-3% over their last 0.1-0.3 R: a cut lands at the rim or where the vessel is full
+        offset = off_the_vessel(surface, o, area_centroid(opened.points[new.rim]))
+        assert offset < 0.15, (o.radius, offset)  # measured: ≤ 0.07 R (0.32 R from the rim)
         assert abs(np.sqrt(new.area / o.area) - 1) < 0.06, (o.radius, np.sqrt(new.area / o.area))  # measured: ≤ 4.3%
 
 
@@ -370,28 +410,28 @@ def test_info_lists_the_sac_left_closed_apart_from_the_ends_it_opened(data_dir, 
 
 
 @pytest.mark.slow
-def test_capped_aorta_opens_where_the_open_aorta_ends(data_dir, capsys):
+def test_capped_aorta_opens_where_the_open_aorta_ends(data_dir, manifest, capsys):
     assert main(["info", str(data_dir / "abdominal_aorta_capped.stl"), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert len(summary["ends"]) == 3 and {e["kind"] for e in summary["ends"]} == {"tip cut"}
     for e in summary["ends"]:
         assert 0 < e["length_removed"] <= 2 * e["radius"]
-    # Centres are the rims' area centroids: the open file's rims (cut by hand, no sliver removal) have
-    # vertices 0.005-1.5 mm apart, which moves their vertex means 0.03-0.05 R off the centroid, and ours
-    # (39-83 points on this coarse wall) up to 0.13 R.
+    # Centres: the manifest's (the hand rims' vertex means) and the hand rims' area centroids, against our rims'
+    # area centroids (ours have 39-83 points on this coarse wall, whose vertex mean moves up to 0.13 R).
     hand = surface_io.read_surface(data_dir / "abdominal_aorta.stl")
     model = run_pipeline(data_dir / "abdominal_aorta_capped.stl", until="openings")
     offsets, radii = [], []
-    for loop in find_openings(hand):
-        o = min(model.openings, key=lambda q: np.linalg.norm(q.center - loop.center))
-        offsets.append(np.linalg.norm(area_centroid(model.reference.points[o.rim]) - area_centroid(hand.points[loop.rim]))
-                       / loop.radius)
-        radii.append(o.radius / loop.radius)
-    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.3%, 2.2%, 2.7%
-    # measured: 0.076 (inlet), 0.123 and 0.091 R (outlets). The issue asks 0.1 R. The hand cuts are 8°, 22° and
-    # 14° off the vessels' normal planes; they lie 0.07 R beyond (inlet) and 0.08-0.09 R behind (outlets) the
-    # domes' bases found here (benchmarks/README.md, "Ends of the capped aorta")
-    assert max(offsets) < 0.13, offsets
+    for loop in manifest["abdominal_aorta"]["surfaces"][0]["stats"]["loops"]:
+        center, radius = np.array(loop["center"]), loop["mean_radius"]
+        o = min(model.openings, key=lambda q: np.linalg.norm(q.center - center))
+        h = min(find_openings(hand), key=lambda q: np.linalg.norm(q.center - center))
+        ours = area_centroid(model.reference.points[o.rim])
+        offsets += [np.linalg.norm(ours - center) / radius, np.linalg.norm(ours - area_centroid(hand.points[h.rim])) / radius]
+        radii.append(np.sqrt(o.area / np.pi) / loop["equiv_radius_from_area"])
+    assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.6%, 1.3%, 1.1%
+    # measured: 0.069 / 0.076 (inlet), 0.065 / 0.062 and 0.087 / 0.053 R (outlets); the outlets' cuts lie 0.15-0.2 R
+    # behind their domes' bases, where the sections are full (at the bases: 0.088 / 0.091 and 0.150 / 0.123 R)
+    assert max(offsets) < 0.1, offsets
 
 
 @pytest.mark.slow

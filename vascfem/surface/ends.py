@@ -19,7 +19,9 @@ they are.
    the line through (w, z) of two contours of the wall's inclination q = n·ν = sin θ, extrapolated to
    w = 0, finds the base; its plane is the plane fitted to the contours (a segmentation's image
    border is seldom normal to the vessel). The cut is the first clean one (as in 2, the wall behind
-   it not tested) from there inward; where no dome is found, the tip is cut as in 2. A geodesic tip
+   it not tested) from there inward, moved further in, up to SHOULDER × R, while its section is not full
+   (`_past_shoulder`: a real segmentation's end narrows over a shoulder before its dome, which the
+   contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip
    off the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional
    axis meets the end (`_apex`) before cutting. A tip that no clean cut within `max_clip` radii opens,
    or whose cut does not open onto a tube (an aneurysm sac: `_opens_a_tube`), is left closed as wall
@@ -83,8 +85,8 @@ BAND = 0.25
 """The wall direction is measured on the band this × R deep behind the cut."""
 
 TAPER = 0.07
-"""... where the mean n·ν of the wall may be at most this (sin 8.6°): on the rounded tips of the capped
-aorta it reaches 0.15 about where the open aorta was cut."""
+"""... where the mean n·ν of the wall may be at most this (sin 4°): on the rounded tips of the capped
+aorta it reaches 0.15 (sin 8.6°) about where the open aorta was cut."""
 
 DOME_LEVELS = (0.25, 0.5)
 """The contours of the wall's inclination q = n·ν = sin θ that locate a dome's base (`dome_base`): levels
@@ -108,6 +110,17 @@ MAX_DOME_TILT = 30.0
 """The base plane is the plane fitted to the two contours when it is tilted less than this (degrees) from
 the tube's normal plane (the image border that closed a segmentation is seldom normal to the vessel), else
 the tube's normal plane."""
+
+SHOULDER = 0.3
+"""A dome's cut moves at most this × R further in, past the shoulder before the dome (`_past_shoulder`)."""
+
+FULL = 0.995
+"""... to where the section is full: its area-equivalent radius this × the tube's (the capped aorta's outlets
+narrow 2-3% over the 0.2-0.4 R before their domes, where the wall's inclination is below the dome's contours;
+a cap on that shoulder is 3-5% small in area, and so is the flow split by area)."""
+
+TUBE_FIT = (0.5, 1.5)
+"""The tube's radius there is the line fitted to the section radii over these radii behind the dome's base."""
 
 NEAR_CREASE = 0.2
 """... and the wall turns away at the rim of its end: the mean n·N of the triangles just outside is under this
@@ -217,31 +230,34 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
 
 def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip: float, radius: float | None = None,
              dome: bool = False):
-    """Return (surface, (centre, normal, radius, area, length removed), tilt of a dome-base cut from the tube's
-    normal in degrees or None) after cutting the end whose centre was `center`: by `plane`; with `dome`, at the base of its dome
-    (`dome_base`) or the first clean position inward from it; else (or when no base is found) at the first
-    clean position from `start` radii (of `radius`, default the opening's) along `axis`."""
+    """Return (surface, (centre, normal, radius, area, length removed), where a dome's cut lies (text) or None) after
+    cutting the end whose centre was `center`: by `plane`; with `dome`, at the base of its dome (`dome_base`) or the
+    first clean position inward from it, past the shoulder behind it (`_past_shoulder`); else (or when no base is
+    found) at the first clean position from `start` radii (of `radius`, default the opening's) along `axis`."""
     openings = find_openings(surface)
     k = int(np.argmin([np.linalg.norm(o.center - center) for o in openings]))
     o = openings[k]
     others = np.concatenate([q.rim for j, q in enumerate(openings) if j != k] or [np.zeros(0, np.int64)])
     label = f"the end at {_at(o.center)} (rim radius {o.radius:.3g})"
     radius = radius or o.radius
+    where = None
     if plane is not None:
         found = _cut(surface, plane[0], plane[1], o.rim, others, o.radius)
         if found is None:
             raise BadInputError(f"the clip plane through {_at(plane[0])} with normal {_at(plane[1])} does not cut "
                                 f"{label} cleanly (the whole rim beyond it, one round section); move it inward")
-        tilt = None
     else:
         base = dome_base(surface, o.rim, axis, radius, max_clip) if dome else None
         found = None if base is None else _first_clean(
             surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
-        tilt = None if found is None else base[2]
+        if found is not None:
+            found, behind = _past_shoulder(surface, base, radius, o.rim, others, found)
+            where = (f"{behind:.2f} R behind its dome's base, where its section is full" if behind else
+                     "at its dome's base") + f" ({base[2]:.0f}° from the vessel's normal plane)"
         if found is None:
             found = _scan(surface, axis, radius, o.rim, others, start, max_clip + start, label)
     surface, rim, removed = found[:3]
-    return surface, (*rim_geometry(surface.points, rim), removed), tilt
+    return surface, (*rim_geometry(surface.points, rim), removed), where
 
 
 def _plan(surface: Surface, openings: list[Opening], clip_length, clip_planes) -> dict:
@@ -422,6 +438,46 @@ def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_
         return None
     z0 = z1 - w1 * (z2 - z1) / (w2 - w1)
     return means[0] + (z0 - z1) * nu, nu, tilt
+
+
+def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
+    """Return (cut, how far behind `found` in radii) of the clean cut parallel to the dome's base, from the cut `found` there up to SHOULDER × radius further
+    in, where the section becomes full: its area-equivalent radius ρ = √(A/π) reaches FULL × ρ_tube(t), the line
+    fitted to ρ over TUBE_FIT radii behind the base (the crossing interpolated between positions STEP / 2 apart);
+    `found` when the section is full there already, or nowhere (a junction or a stenosis behind).
+
+    A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is below
+    the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
+    edges = unique_edges(s.triangles)[0]
+    origin, normal = base[0], base[1]
+
+    def section(t):
+        cut = _cut(s, origin - t * radius * normal, normal, seeds, others, radius, edges, taper=False)
+        return None if cut is None else (cut, np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
+
+    behind = [(t, c[1]) for t in np.linspace(*TUBE_FIT, 5) if (c := section(t)) is not None]
+    if len(behind) < 3:
+        return found, 0.0
+    tube = np.polyfit(*np.array(behind).T, 1)
+
+    def deficit(t, rho):  # < 0 while the section is not full
+        return rho / (FULL * np.polyval(tube, t)) - 1.0
+
+    start = t = float((origin - found[0].points[found[1]].mean(axis=0)) @ normal) / radius
+    last = (t, deficit(t, np.sqrt(rim_geometry(found[0].points, found[1])[3] / np.pi)))
+    while last[1] < 0 and last[0] < SHOULDER:
+        t = last[0] + STEP / 2
+        c = section(t)
+        if c is None:  # not clean here: no crossing to interpolate from
+            last = (t, -np.inf)
+            continue
+        d = deficit(t, c[1])
+        if d >= 0:
+            at = last[0] + (t - last[0]) * last[1] / (last[1] - d) if np.isfinite(last[1]) else t
+            between = section(at) if at < t else None
+            return (c[0], t - start) if between is None else (between[0], at - start)
+        last = (t, d)
+    return found, 0.0
 
 
 def _centroid(contour) -> np.ndarray:
@@ -624,12 +680,11 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
             o = openings[k]
             tip = int(np.argmin(np.linalg.norm(s.points[tips] - o.center, axis=1)))
             try:
-                surface, cut, tilt = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
+                surface, cut, where = _cut_end(surface, o.center, axes[k], 0.0, None, max_clip, radius=radii[k], dome=True)
             except BadInputError:
                 bulges.append((tip, k, f"no clean planar cut within {max_clip:g} radii of it"))
                 continue
-            where = f"at its dome's base ({tilt:.0f}° from the vessel's normal plane)" if tilt is not None else "normal to the axis"
-            cuts.append(EndCut("tip cut", *cut, f"rounded closed end cut {where}"))
+            cuts.append(EndCut("tip cut", *cut, f"rounded closed end cut {where or 'normal to the axis'}"))
             if not _opens_a_tube(surface, axes[k], cut[0], cut[2]):
                 bulges.append((tip, k, f"its cut (radius {cut[2]:.3g}) opens no tube: the wall behind comes within "
                                        f"{TUBE_BEHIND[0]:g} × that radius of the centerline"))
