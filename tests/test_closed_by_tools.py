@@ -222,14 +222,14 @@ XFAIL_SEG = {
         "outlet 1 (R 4.41) is cut at its dome_base found 0.45 R in (20.8° tilted) and opens 0.501 R from where "
         "the crop plane cut it: just past OFFSET_SEG on a wall decimated to 7344 triangles"),
     ("abdominal_aorta", "smooth0.5-decimated80%"): (
-        "dome_base on a wall decimated to 2936 triangles: the outlets open 0.61 and 0.58 R from where the crop "
-        "planes cut them"),
+        "dome_base on a wall decimated to 2936 triangles: the outlets open 0.76 and 0.57 R from where the crop "
+        "planes cut them (outlet 1 0.61 R at its dome's base, before the cut moved 0.10 R in past the shoulder)"),
     ("carotid_bifurcation", "smooth0.5-decimated80%"): (
         "outlet 1 (R 1.35): dome_base finds no closed contours of inclination on the dome decimated to 10334 "
         "triangles, and the fallback _scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
         "0.51 R"),
     ("cerebral_aneurysm", "smooth0.5-decimated80%"): (
-        "dome_base on a wall decimated to 31200 triangles: ends 2-4 open 0.57-0.70 R from where the crop "
+        "dome_base on a wall decimated to 31200 triangles: ends 3-5 open 0.55-0.69 R from where the crop "
         "planes cut them"),
 }
 
