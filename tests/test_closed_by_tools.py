@@ -80,9 +80,10 @@ CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_art
               for style, mark in [
                   ("simple", []), ("centerpoint", []),
                   ("smooth", [pytest.mark.xfail(strict=True, reason=(
-                      "every end 'tip cut' at its dome's base, behind the clean opening: ends 2-5 and 8 (R 0.45-0.83, "
-                      "1.6-3 mean edges per radius) 0.12-0.32 R in, radii within 5.5% (VMTK's smooth caps: 0.03-0.13 R, "
-                      "and end 5 2.16 R); before _tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
+                      "every end 'tip cut' at or behind its dome's base; on ends of 1.6-3 mean edges per radius, end 8 "
+                      "(R 0.45) opens 0.14 R off the clean vessel (0.44 R behind its rim) and end 4 (R 0.59) 0.10 R, and "
+                      "the radii of ends 5 and 8 are 5.5% and 6.6% large (VMTK's smooth caps: 0.03-0.13 R, and end 5 "
+                      "2.16 R); before _tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
 
