@@ -366,6 +366,45 @@ def test_domes_on_shared_models_are_cut_where_the_ends_were(model_id, length, ti
         assert abs(np.sqrt(new.area / o.area) - 1) < 0.06, (o.radius, np.sqrt(new.area / o.area))  # measured: ≤ 4.3%
 
 
+def shouldered_tube(radius=2.0, length=6.0, shoulder=0.3, narrowing=0.025, dome=0.8, n=48):
+    """Return a tube of `radius` open at z = 0 whose far end narrows by the fraction `narrowing` over a cosine
+    shoulder, r = R (1 − narrowing (1 − cos πx) / 2), then closes by an ellipsoidal dome (lengths in R; rings
+    about one edge apart, each turned half a step)."""
+    h = 2 * np.pi * radius / n
+    z = np.arange(0.0, (length + shoulder) * radius, h)
+    r = radius * (1 - 0.5 * narrowing * (1 - np.cos(np.pi * np.clip((z - length * radius) / (shoulder * radius), 0, 1))))
+    base, top = (length + shoulder) * radius, radius * (1 - narrowing)
+    phi = np.linspace(0, np.pi / 2, int(np.ceil(0.5 * np.pi * np.hypot(dome * radius, top) / np.sqrt(2) / h)) + 1)[:-1]
+    z, r = np.r_[z, base + dome * radius * np.sin(phi)], np.r_[r, top * np.cos(phi)]
+    theta = 2 * np.pi * (np.arange(n)[None, :] + 0.5 * np.arange(len(z))[:, None]) / n
+    points = np.c_[(r[:, None] * np.cos(theta)).ravel(), (r[:, None] * np.sin(theta)).ravel(), np.repeat(z, n)]
+    a = np.arange(len(z) - 1)[:, None] * n + np.arange(n)[None, :]
+    a1 = np.arange(len(z) - 1)[:, None] * n + (np.arange(n)[None, :] + 1) % n
+    last = (len(z) - 1) * n + np.arange(n)
+    triangles = np.vstack([np.c_[a.ravel(), a1.ravel(), (a + n).ravel()], np.c_[a1.ravel(), (a1 + n).ravel(), (a + n).ravel()],
+                           np.c_[last, np.roll(last, -1), np.full(n, len(points))]])
+    return Surface(np.vstack([points, [0.0, 0.0, base + dome * radius]]), triangles)
+
+
+@pytest.mark.parametrize("narrowing", [0.0, 0.025])
+def test_a_dome_after_a_shoulder_is_cut_where_the_section_is_full(narrowing):
+    """A segmentation's end narrows over a shoulder before its dome (the capped aorta's outlets 2-3% over 0.2-0.4 R),
+    which the inclination contours do not see: the cut moves in from the dome's base to where the section's radius
+    is ends.FULL × the tube's; without a shoulder it stays at the base."""
+    R = 2.0
+    opened, cuts = ends.open_ends(shouldered_tube(R, narrowing=narrowing), centerlines=compute_centerlines)
+    (cut,) = cuts
+    (new,) = [o for o in find_openings(opened) if o.center[2] > R]
+    z = new.center[2] / R
+    if narrowing:  # r(z) = FULL R at 6 + 0.3 arccos(1 − 2 (1 − FULL) / narrowing) / π
+        full = 6.0 + 0.3 * np.arccos(1 - 2 * (1 - ends.FULL) / narrowing) / np.pi
+        assert "behind its dome's base, where its section is full" in cut.reason
+        assert abs(z - full) < 0.05, (z, full)  # measured: 0.025 R further in (the 48-gon's sections)
+        assert np.sqrt(new.area / np.pi) > 0.99 * R  # at the dome's base: 0.975 R
+    else:
+        assert "at its dome's base" in cut.reason and abs(z - 6.3) < 0.05, z
+
+
 @pytest.mark.parametrize("length", [0.3, 1.0])
 def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
     """The tip search tests its ball only at edge-neighbour maxima: the same tips as testing every vertex."""
