@@ -441,19 +441,20 @@ def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_
 
 
 def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
-    """Return (cut, how far behind `found` in radii) of the clean cut parallel to the dome's base, from the cut `found` there up to SHOULDER × radius further
-    in, where the section becomes full: its area-equivalent radius ρ = √(A/π) reaches FULL × ρ_tube(t), the line
-    fitted to ρ over TUBE_FIT radii behind the base (the crossing interpolated between positions STEP / 2 apart);
-    `found` when the section is full there already, or nowhere (a junction or a stenosis behind).
+    """Return (cut, how far it lies behind `found`, in radii): the cut `found` at the dome's base moved in, parallel
+    to the base, to where its section is full, at most SHOULDER × radius behind the base; `found` as it is when
+    its section is full already, or is nowhere (a junction or a stenosis behind).
 
-    A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is below
-    the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
+    Full: the area-equivalent radius ρ = √(A/π) is at least FULL × ρ_tube(t), the line fitted to ρ over TUBE_FIT
+    radii behind the base; the crossing is interpolated between positions STEP / 2 apart. A segmentation's
+    rounded end narrows over a shoulder before its dome, where the wall's inclination is below the dome's
+    contours; an ellipsoidal dome has none, and its base section is the tube's."""
     edges = unique_edges(s.triangles)[0]
     origin, normal = base[0], base[1]
 
-    def section(t):
+    def section(t):  # (cut, ρ) of the clean cut t radii behind the base, or None
         cut = _cut(s, origin - t * radius * normal, normal, seeds, others, radius, edges, taper=False)
-        return None if cut is None else (cut, np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
+        return None if cut is None else (cut, _rho(cut))
 
     behind = [(t, c[1]) for t in np.linspace(*TUBE_FIT, 5) if (c := section(t)) is not None]
     if len(behind) < 3:
@@ -463,8 +464,8 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
     def deficit(t, rho):  # < 0 while the section is not full
         return rho / (FULL * np.polyval(tube, t)) - 1.0
 
-    start = t = float((origin - found[0].points[found[1]].mean(axis=0)) @ normal) / radius
-    last = (t, deficit(t, np.sqrt(rim_geometry(found[0].points, found[1])[3] / np.pi)))
+    start = float((origin - found[0].points[found[1][0]]) @ normal) / radius
+    last = (start, deficit(start, _rho(found)))
     while last[1] < 0 and last[0] < SHOULDER:
         t = last[0] + STEP / 2
         c = section(t)
@@ -478,6 +479,11 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
             return (c[0], t - start) if between is None else (between[0], at - start)
         last = (t, d)
     return found, 0.0
+
+
+def _rho(cut) -> float:
+    """Return the area-equivalent radius √(A/π) of the new rim of a `_cut` result."""
+    return float(np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
 
 
 def _centroid(contour) -> np.ndarray:
