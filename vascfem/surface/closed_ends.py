@@ -137,8 +137,7 @@ def find_caps(s: Surface) -> tuple[list[np.ndarray], list[tuple]]:
             continue
         grown = _grown_cap(s, patches[k], f)
         claimed[grown] = True
-        loops = boundary_loops(s.triangles[grown])
-        exact = len(loops) == 1 and _creased(s, grown, loops[0], f)
+        exact = _creased(s, grown, f) and len(boundary_loops(s.triangles[grown])) == 1
         if not exact:
             if tips is None:  # the tips of closed ends: not those at the ends cut open
                 openings = find_openings(s)
@@ -210,14 +209,15 @@ def _end_disc(s: Surface, cap: np.ndarray, f: Facets) -> tuple | None:
     return center, normal, r
 
 
-def _creased(s: Surface, cap: np.ndarray, rim: np.ndarray, f: Facets) -> bool:
-    """Return whether the wall falls away at the rim (its loop) of the patch `cap`: every vertex joined by an edge
-    to the rim from outside lies deeper behind its plane than CREASE × the patch's own spread about it."""
+def _creased(s: Surface, cap: np.ndarray, f: Facets) -> bool:
+    """Return whether the wall falls away at the rim of the patch `cap`: every vertex joined by an edge to the rim
+    from outside (a neighbour of its corners that is none of them) lies deeper behind its plane than CREASE × the
+    patch's own spread about it."""
     normal = f.tn[cap].sum(axis=0) / np.linalg.norm(f.tn[cap].sum(axis=0))
     corners = np.unique(s.triangles[cap])
     mean = s.points[corners].mean(axis=0)
     spread = np.abs((s.points[corners] - mean) @ normal).max()
-    out = neighbours(f.graph, rim)
+    out = neighbours(f.graph, corners)
     out = out[np.isin(out, corners, invert=True)]
     return bool(len(out)) and float(-((s.points[out] - mean) @ normal).max()) > CREASE * spread
 
