@@ -442,41 +442,40 @@ def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_
 
 def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
     """Return (cut, how far it lies behind `found`, in radii): the cut `found` at the dome's base moved in, parallel
-    to the base, to where its section is full, at most SHOULDER × radius behind the base; `found` as it is when
-    its section is full already, or is nowhere (a junction or a stenosis behind).
+    to the base, to the first clean cut from where its section is full, at most SHOULDER × radius behind the base;
+    `found` as it is when its section is full already, or is nowhere (a junction or a stenosis behind).
 
-    Full: the area-equivalent radius ρ = √(A/π) is at least FULL × ρ_tube(t), the line fitted to ρ over TUBE_FIT
-    radii behind the base; the crossing is interpolated between positions STEP / 2 apart. A segmentation's
-    rounded end narrows over a shoulder before its dome, where the wall's inclination is below the dome's
-    contours; an ellipsoidal dome has none, and its base section is the tube's."""
-    edges = unique_edges(s.triangles)[0]
+    Full: the area-equivalent radius ρ = √(A/π) of the section (`_section_radius`) is at least FULL × ρ_tube(t), the
+    line fitted to ρ over TUBE_FIT radii behind the base; the crossing is interpolated between positions STEP / 2
+    apart. A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is
+    below the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
     origin, normal = base[0], base[1]
+    near = np.flatnonzero((np.linalg.norm(s.points - origin, axis=1) < (TUBE_FIT[1] + 1.5) * radius)[s.triangles].any(axis=1))
 
-    def section(t):  # (cut, ρ) of the clean cut t radii behind the base, or None
-        cut = _cut(s, origin - t * radius * normal, normal, seeds, others, radius, edges, taper=False)
-        return None if cut is None else (cut, _rho(cut))
+    def rho(t):  # the section radius t radii behind the base, or None
+        return _section_radius(s, s.triangles[near], origin - t * radius * normal, normal, radius)
 
-    behind = [(t, c[1]) for t in np.linspace(*TUBE_FIT, 5) if (c := section(t)) is not None]
+    behind = [(t, r) for t in np.linspace(*TUBE_FIT, 5) if (r := rho(t)) is not None]
     if len(behind) < 3:
         return found, 0.0
     tube = np.polyfit(*np.array(behind).T, 1)
 
-    def deficit(t, rho):  # < 0 while the section is not full
-        return rho / (FULL * np.polyval(tube, t)) - 1.0
+    def deficit(t, r):  # < 0 while the section is not full
+        return r / (FULL * np.polyval(tube, t)) - 1.0
 
     start = float((origin - found[0].points[found[1][0]]) @ normal) / radius
     last = (start, deficit(start, _rho(found)))
     while last[1] < 0 and last[0] < SHOULDER:
         t = last[0] + STEP / 2
-        c = section(t)
-        if c is None:  # not clean here: no crossing to interpolate from
-            last = (t, -np.inf)
-            continue
-        d = deficit(t, c[1])
+        r = rho(t)
+        d = -np.inf if r is None else deficit(t, r)
         if d >= 0:
             at = last[0] + (t - last[0]) * last[1] / (last[1] - d) if np.isfinite(last[1]) else t
-            between = section(at) if at < t else None
-            return (c[0], t - start) if between is None else (between[0], at - start)
+            cut = _first_clean(s, lambda u: (origin - u * normal, normal), radius, seeds, others, at, np.inf,
+                               (SHOULDER + STEP) * radius, taper=False)
+            if cut is None:
+                break
+            return cut, float((origin - cut[0].points[cut[1][0]]) @ normal) / radius - start
         last = (t, d)
     return found, 0.0
 
@@ -484,6 +483,45 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
 def _rho(cut) -> float:
     """Return the area-equivalent radius √(A/π) of the new rim of a `_cut` result."""
     return float(np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
+
+
+def _section_radius(s: Surface, triangles: np.ndarray, origin: np.ndarray, normal: np.ndarray,
+                    radius: float) -> float | None:
+    """Return the area-equivalent radius √(A/π) of the loop in which the plane (origin, normal) cuts `triangles`
+    (of s) whose area centroid lies nearest `origin`, within `radius` of it; None when none does. The segments
+    are chained into loops through the edges they cross; A = ½ Σ ((p0 − o) × (p1 − o))·N over a loop's segments,
+    each run the way the wall's normal turns round N."""
+    d = (s.points - origin) @ normal
+    below = d < 0
+    t = triangles[below[triangles].any(axis=1) & ~below[triangles].all(axis=1)]
+    if not len(t):
+        return None
+    a, b = t, np.roll(t, -1, axis=1)
+    crossed = below[a] != below[b]
+    rows = np.arange(len(t))
+    two = [np.argmax(crossed, axis=1), 2 - np.argmax(crossed[:, ::-1], axis=1)]  # the two edges each crosses
+    ea = np.stack([a[rows, k] for k in two], axis=1)
+    eb = np.stack([b[rows, k] for k in two], axis=1)
+    w = d[ea] / (d[ea] - d[eb])
+    p = s.points[ea] + w[..., None] * (s.points[eb] - s.points[ea])
+    wall = np.cross(s.points[t[:, 1]] - s.points[t[:, 0]], s.points[t[:, 2]] - s.points[t[:, 0]])
+    flip = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(normal, wall)) < 0
+    p[flip] = p[flip][:, ::-1]
+    keys, node = np.unique(np.sort(np.stack([ea, eb], axis=-1), axis=-1).reshape(-1, 2), axis=0, return_inverse=True)
+    node = node.reshape(-1, 2)
+    n_loops, loop = connected_components(sp.coo_matrix((np.ones(len(t)), (node[:, 0], node[:, 1])),
+                                                       shape=(len(keys), len(keys))), directed=False)
+    degree = np.bincount(node.ravel(), minlength=len(keys))
+    closed = np.bincount(loop, degree != 2, minlength=n_loops) == 0  # open chains end at a hole's rim
+    seg = loop[node[:, 0]]
+    area = np.cross(p[:, 0] - origin, p[:, 1] - origin) @ normal / 2
+    total = np.bincount(seg, area, minlength=n_loops)
+    moment = np.stack([np.bincount(seg, area * c, minlength=n_loops)
+                       for c in ((p[:, 0] + p[:, 1] + origin) / 3).T], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        off = np.linalg.norm(moment / total[:, None] - origin, axis=1)
+    ok = np.flatnonzero(closed & (total > 0) & (off < radius))
+    return None if not len(ok) else float(np.sqrt(total[ok[np.argmin(off[ok])]] / np.pi))
 
 
 def _centroid(contour) -> np.ndarray:
