@@ -386,6 +386,22 @@ def shouldered_tube(radius=2.0, length=6.0, shoulder=0.3, narrowing=0.025, dome=
     return Surface(np.vstack([points, [0.0, 0.0, base + dome * radius]]), triangles)
 
 
+def test_section_radius_reads_the_loop_nearest_the_plane_point():
+    """Two tubes (R 2 and 1) side by side: the plane's loop nearest its point, an ellipse when tilted."""
+    n = 48
+    polygon = np.sqrt(n * np.sin(2 * np.pi / n) / (2 * np.pi))  # a regular n-gon's area-equivalent radius / R
+    big, small = shouldered_tube(2.0, narrowing=0.0, n=n), shouldered_tube(1.0, narrowing=0.0, n=n)
+    both = Surface(np.vstack([big.points, small.points + [10.0, 0.0, 0.0]]),
+                   np.vstack([big.triangles, small.triangles + big.n_points]))
+    z = np.array([0.0, 0.0, 1.0])
+    assert ends._section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), z, 2.0) == pytest.approx(2 * polygon, rel=1e-3)
+    assert ends._section_radius(both, both.triangles, np.array([10.0, 0.0, 3.0]), z, 1.0) == pytest.approx(polygon, rel=1e-3)
+    tilted = np.array([np.sin(0.5), 0.0, np.cos(0.5)])
+    assert ends._section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), tilted, 2.0) == pytest.approx(
+        2 * polygon / np.sqrt(np.cos(0.5)), rel=0.01)
+    assert ends._section_radius(both, both.triangles, np.array([5.0, 0.0, 5.0]), z, 2.0) is None  # no loop near
+
+
 @pytest.mark.parametrize("narrowing", [0.0, 0.025])
 def test_a_dome_after_a_shoulder_is_cut_where_the_section_is_full(narrowing):
     """A segmentation's end narrows over a shoulder before its dome (the capped aorta's outlets 2-3% over 0.2-0.4 R),
