@@ -81,8 +81,8 @@ CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_art
                   ("simple", []), ("centerpoint", []),
                   ("smooth", [pytest.mark.xfail(strict=True, reason=(
                       "every end 'tip cut' at or behind its dome's base; on ends of 1.6-3 mean edges per radius, end 8 "
-                      "(R 0.45) opens 0.14 R off the clean vessel (0.44 R behind its rim) and end 4 (R 0.59) 0.10 R, and "
-                      "the radii of ends 5 and 8 are 5.5% and 6.6% large (VMTK's smooth caps: 0.03-0.13 R, and end 5 "
+                      "(R 0.45) opens 0.16 R off the clean vessel (0.47 R behind its rim) and end 4 (R 0.59) 0.10 R, and "
+                      "the radii of ends 5 and 8 are 5.5% and 7.0% large (VMTK's smooth caps: 0.03-0.13 R, and end 5 "
                       "2.16 R); before _tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
@@ -223,8 +223,8 @@ XFAIL_SEG = {
         "outlet 1 (R 4.41) is cut at its dome_base found 0.45 R in (20.8° tilted) and opens 0.501 R from where "
         "the crop plane cut it: just past OFFSET_SEG on a wall decimated to 7344 triangles"),
     ("abdominal_aorta", "smooth0.5-decimated80%"): (
-        "dome_base on a wall decimated to 2936 triangles: the outlets open 0.76 and 0.57 R from where the crop "
-        "planes cut them (outlet 1 0.61 R at its dome's base, before the cut moved 0.10 R in past the shoulder)"),
+        "dome_base on a wall decimated to 2936 triangles: the outlets open 0.88 and 0.57 R from where the crop "
+        "planes cut them (outlet 1 0.61 R at its dome's base; past the shoulder the first clean cut lies 0.13 R in)"),
     ("carotid_bifurcation", "smooth0.5-decimated80%"): (
         "outlet 1 (R 1.35): dome_base finds no closed contours of inclination on the dome decimated to 10334 "
         "triangles, and the fallback _scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
