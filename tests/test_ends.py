@@ -17,7 +17,7 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
-from vascfem.surface import closed_ends, ends
+from vascfem.surface import closed_ends, domes, ends
 from vascfem.surface import io as surface_io
 from vascfem.surface.capping import cap_openings, plane_frame
 from vascfem.surface.check import subset, repair_surface
@@ -394,12 +394,12 @@ def test_section_radius_reads_the_loop_nearest_the_plane_point():
     both = Surface(np.vstack([big.points, small.points + [10.0, 0.0, 0.0]]),
                    np.vstack([big.triangles, small.triangles + big.n_points]))
     z = np.array([0.0, 0.0, 1.0])
-    assert ends._section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), z, 2.0) == pytest.approx(2 * polygon, rel=1e-3)
-    assert ends._section_radius(both, both.triangles, np.array([10.0, 0.0, 3.0]), z, 1.0) == pytest.approx(polygon, rel=1e-3)
+    assert domes.section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), z, 2.0) == pytest.approx(2 * polygon, rel=1e-3)
+    assert domes.section_radius(both, both.triangles, np.array([10.0, 0.0, 3.0]), z, 1.0) == pytest.approx(polygon, rel=1e-3)
     tilted = np.array([np.sin(0.5), 0.0, np.cos(0.5)])
-    assert ends._section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), tilted, 2.0) == pytest.approx(
+    assert domes.section_radius(both, both.triangles, np.array([0.0, 0.0, 5.0]), tilted, 2.0) == pytest.approx(
         2 * polygon / np.sqrt(np.cos(0.5)), rel=0.01)
-    assert ends._section_radius(both, both.triangles, np.array([5.0, 0.0, 5.0]), z, 2.0) is None  # no loop near
+    assert domes.section_radius(both, both.triangles, np.array([5.0, 0.0, 5.0]), z, 2.0) is None  # no loop near
 
 
 @pytest.mark.parametrize("narrowing", [0.0, 0.025])

@@ -5,27 +5,24 @@ the image border) or end in ragged, oblique or wavy rims that no flat cap closes
 every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
 they are.
 
-1. Capped ends. The flat caps of a surface (`vascfem.surface.closed_ends`: a capper's caps, the end faces
-   that marching cubes makes where an image border crops a vessel) are removed, so the openings are
-   exactly where the caps were; on an open surface too (a segmentation cropped by the image border at
-   some ends and cut by hand at the others). A nearly flat cap (a capper's cap on a rim that strays from
-   its plane) is cut off by the first clean plane parallel to it, just behind it (as in 2), when the wall
-   turns away at its rim (not the flat top of a short rounded end). The other ends of a closed surface
-   (or of one open at a single end) are its rounded tips (`closed_ends.rounded_tips`) away from every flat
-   cap (a segmentation can end some vessels at the image border and let others fade out inside it); a
-   small hole is made at each tip (the provisional openings for the centerlines). Each tip is cut where its dome meets
-   the tube (`dome_base`): on an ellipsoidal dome (the hemisphere included) w = r tan θ grows linearly
-   with the height z above the base (r the radius of the section, θ the wall's angle to the axis), so
-   the line through (w, z) of two contours of the wall's inclination q = n·ν = sin θ, extrapolated to
-   w = 0, finds the base; its plane is the plane fitted to the contours (a segmentation's image
-   border is seldom normal to the vessel). The cut is the first clean one (as in 2, the wall behind
-   it not tested) from there inward, moved further in, up to SHOULDER × R, while its section is not full
-   (`_past_shoulder`: a real segmentation's end narrows over a shoulder before its dome, which the
-   contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip
-   off the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional
-   axis meets the end (`_apex`) before cutting. A tip that no clean cut within `max_clip` radii opens,
-   or whose cut does not open onto a tube (an aneurysm sac: `_opens_a_tube`), is left closed as wall
-   and reported (an EndCut "left closed", named in a warning and by `vascfem info`).
+1. Capped ends. The flat caps of a surface (`vascfem.surface.closed_ends`: a capper's caps, the end faces that
+   marching cubes makes where an image border crops a vessel) are removed, so the openings are exactly where
+   the caps were; on an open surface too (a segmentation cropped by the image border at some ends and cut by
+   hand at the others). A nearly flat cap (a capper's cap on a rim that strays from its plane) is cut off by
+   the first clean plane parallel to it, just behind it (as in 2), when the wall turns away at its rim (not
+   the flat top of a short rounded end). The other ends of a closed surface (or of one open at a single end)
+   are its rounded tips (`closed_ends.rounded_tips`) away from every flat cap (a segmentation can end some
+   vessels at the image border and let others fade out inside it); a small hole is made at each tip (the
+   provisional openings for the centerlines). Each tip is cut where its dome meets the tube
+   (`domes.dome_base`: two contours of the wall's inclination extrapolated to the tube, in the plane fitted to
+   them: a segmentation's image border is seldom normal to the vessel). The cut is the first clean one (as in
+   2, the wall behind it not tested) from there inward, moved further in, up to SHOULDER × R, while its
+   section is not full (`_past_shoulder`: a real segmentation's end narrows over a shoulder before its dome,
+   which the contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip off the
+   end's apex (on the rim of a short, flat-topped end) is moved to where the provisional axis meets the end
+   (`_apex`) before cutting. A tip that no clean cut within `max_clip` radii opens, or whose cut does not open
+   onto a tube (an aneurysm sac: `_opens_a_tube`), is left closed as wall and reported (an EndCut "left
+   closed", named in a warning and by `vascfem info`).
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
@@ -55,10 +52,11 @@ from vascfem.geometry.topology import (boundary_loops, triangle_areas, triangle_
                                        unique_edges, vertex_normals)
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
-from vascfem.surface.capping import fan_capped, flattening_flips, plane_frame
+from vascfem.surface.capping import fan_capped, flattening_flips
 from vascfem.surface.closed_ends import (CAP_FACING, Facets, end_region, find_caps, rounded_tips, tips_away,
                                          wall_inclination)
 from vascfem.surface.check import subset, clip_by_plane
+from vascfem.surface.domes import dome_base, section_radius
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 
 STRAY = 0.15
@@ -88,28 +86,12 @@ TAPER = 0.07
 """... where the mean n·ν of the wall may be at most this (sin 4°): on the rounded tips of the capped
 aorta it reaches 0.15 (sin 8.6°) about where the open aorta was cut."""
 
-DOME_LEVELS = (0.25, 0.5)
-"""The contours of the wall's inclination q = n·ν = sin θ that locate a dome's base (`dome_base`): levels
-above the tube's own noise (|q| up to 0.15 on the capped aorta, whose wall converges before the dome)."""
-
 TIP_DEPTHS = (2.0, 3.0, 4.0)
 """A tip's vessel radius is measured this many of its own radii in from it (`_tip_radii`)."""
 
 APEX_FACING = 0.9
 """A geodesic tip whose wall faces the end's direction less than this (n·ν: on the rim of a short, flat-topped
 end it faces sideways, ≤ 0.5) is moved to where the provisional axis meets the end (`_apex`)."""
-
-TUBE_AXIS_ROUNDS = 2
-"""The tube's axis and the contours are found again this many times (where the vessel bends behind its end,
-the provisional centerline's direction is off it by up to 50°)."""
-
-TUBE_BALL = 1.5
-"""The tube's axis is fitted to the wall within this × R of the dome's first contour."""
-
-MAX_DOME_TILT = 30.0
-"""The base plane is the plane fitted to the two contours when it is tilted less than this (degrees) from
-the tube's normal plane (the image border that closed a segmentation is seldom normal to the vessel), else
-the tube's normal plane."""
 
 SHOULDER = 0.3
 """A dome's cut moves at most this × R further in, past the shoulder before the dome (`_past_shoulder`)."""
@@ -247,7 +229,7 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
             raise BadInputError(f"the clip plane through {_at(plane[0])} with normal {_at(plane[1])} does not cut "
                                 f"{label} cleanly (the whole rim beyond it, one round section); move it inward")
     else:
-        base = dome_base(surface, o.rim, axis, radius, max_clip) if dome else None
+        base = dome_base(surface, o.rim, axis[0], _direction(axis, radius), radius, max_clip + 1.5) if dome else None
         found = None if base is None else _first_clean(
             surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
         if found is not None:
@@ -356,11 +338,6 @@ def _direction(axis: np.ndarray, radius: float) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-def _tilt(a: np.ndarray, b: np.ndarray) -> float:
-    """Return the angle between unit vectors a and b in degrees."""
-    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
-
-
 def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, taper: bool = True):
     """Return (clipped surface, new rim, length removed, area removed) of the cut by the plane (origin, normal), or None
     when the cut is not clean (module docstring, step 2; without `taper`, the wall behind it is not tested)."""
@@ -394,58 +371,12 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, t
     return clipped, rim, float(d[piece].max()), float(removed_area)
 
 
-def dome_base(s: Surface, rim: np.ndarray, axis: np.ndarray, radius: float, max_clip: float):
-    """Return (point, unit normal, tilt from the tube's normal plane in degrees) of the plane where the dome
-    beyond the provisional tip opening `rim` meets the tube, or None when the wall there has no closed
-    contours of inclination (module docstring, step 1).
-
-    With q = n·ν (n the vertex normals, ν the axis of the tube behind the dome: `_tube_axis`, fitted behind
-    the contours taken first along the provisional centerline), the contours q = Q1 and q = Q2 (DOME_LEVELS)
-    around the tip have mean heights z1, z2 along the normal of the plane fitted to both and mean radii
-    r1, r2 about their centres. On an ellipsoidal dome with semi-axes R across and a along, r² = R² (1 − z²/a²)
-    gives w = r tan θ = −r dr/dz = (R/a)² z, so with w_k = r_k Q_k / √(1 − Q_k²) the base is at
-    z0 = z1 − w1 (z2 − z1) / (w2 − w1): exact for every such dome, the hemisphere (w = z) included.
-    """
-    n = vertex_normals(s.points, s.triangles)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    near = np.linalg.norm(s.points - axis[0], axis=1) < (max_clip + 1.5) * radius
-
-    def contours_along(nu):
-        found = [_inclination_contour(s, n @ nu, level, near, rim, nu) for level in DOME_LEVELS]
-        return None if any(c is None for c in found) else found
-
-    nu = _direction(axis, radius)  # near a tip the provisional centerline can be off the vessel by 40°
-    contours = contours_along(nu)
-    if contours is None:
-        return None
-    for _ in range(TUBE_AXIS_ROUNDS):
-        nu = _tube_axis(s, n, n @ nu, _centroid(contours[0]), radius, nu)
-        contours = contours_along(nu)
-        if contours is None:
-            return None
-    means = [_centroid(c) for c in contours]
-    spread = np.vstack([np.sqrt(w)[:, None] * (p - m) for (p, w), m in zip(contours, means)])
-    normal = np.linalg.svd(spread, full_matrices=False)[2][-1]
-    normal = normal if normal @ nu > 0 else -normal
-    tilt = _tilt(normal, nu)
-    if tilt < MAX_DOME_TILT:
-        nu = normal
-    else:
-        tilt = 0.0
-    z1, z2 = means[0] @ nu, means[1] @ nu
-    w1, w2 = (_contour_radius(c, m, nu) * q / np.sqrt(1.0 - q * q) for c, m, q in zip(contours, means, DOME_LEVELS))
-    if not (z2 > z1 and w2 > w1):
-        return None
-    z0 = z1 - w1 * (z2 - z1) / (w2 - w1)
-    return means[0] + (z0 - z1) * nu, nu, tilt
-
-
 def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
     """Return (cut, how far it lies behind `found`, in radii): the cut `found` at the dome's base moved in, parallel
     to the base, to the first clean cut from where its section is full, at most SHOULDER × radius behind the base;
     `found` as it is when its section is full already, or is nowhere (a junction or a stenosis behind).
 
-    Full: the area-equivalent radius ρ = √(A/π) of the section (`_section_radius`) is at least FULL × ρ_tube(t), the
+    Full: the area-equivalent radius ρ = √(A/π) of the section (`domes.section_radius`) is at least FULL × ρ_tube(t), the
     line fitted to ρ over TUBE_FIT radii behind the base; the crossing is interpolated between positions STEP / 2
     apart. A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is
     below the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
@@ -453,7 +384,7 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
     near = np.flatnonzero((np.linalg.norm(s.points - origin, axis=1) < (TUBE_FIT[1] + 1.5) * radius)[s.triangles].any(axis=1))
 
     def rho(t):  # the section radius t radii behind the base, or None
-        return _section_radius(s, s.triangles[near], origin - t * radius * normal, normal, radius)
+        return section_radius(s, s.triangles[near], origin - t * radius * normal, normal, radius)
 
     behind = [(t, r) for t in np.linspace(*TUBE_FIT, 5) if (r := rho(t)) is not None]
     if len(behind) < 3:
@@ -483,105 +414,6 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
 def _rho(cut) -> float:
     """Return the area-equivalent radius √(A/π) of the new rim of a `_cut` result."""
     return float(np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
-
-
-def _section_radius(s: Surface, triangles: np.ndarray, origin: np.ndarray, normal: np.ndarray,
-                    radius: float) -> float | None:
-    """Return the area-equivalent radius √(A/π) of the loop in which the plane (origin, normal) cuts `triangles`
-    (of s) whose area centroid lies nearest `origin`, within `radius` of it; None when none does. The segments
-    are chained into loops through the edges they cross; A = ½ Σ ((p0 − o) × (p1 − o))·N over a loop's segments,
-    each run the way the wall's normal turns round N."""
-    d = (s.points - origin) @ normal
-    below = d < 0
-    t = triangles[below[triangles].any(axis=1) & ~below[triangles].all(axis=1)]
-    if not len(t):
-        return None
-    a, b = t, np.roll(t, -1, axis=1)
-    crossed = below[a] != below[b]
-    rows = np.arange(len(t))
-    two = [np.argmax(crossed, axis=1), 2 - np.argmax(crossed[:, ::-1], axis=1)]  # the two edges each crosses
-    ea = np.stack([a[rows, k] for k in two], axis=1)
-    eb = np.stack([b[rows, k] for k in two], axis=1)
-    w = d[ea] / (d[ea] - d[eb])
-    p = s.points[ea] + w[..., None] * (s.points[eb] - s.points[ea])
-    wall = np.cross(s.points[t[:, 1]] - s.points[t[:, 0]], s.points[t[:, 2]] - s.points[t[:, 0]])
-    flip = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(normal, wall)) < 0
-    p[flip] = p[flip][:, ::-1]
-    keys, node = np.unique(np.sort(np.stack([ea, eb], axis=-1), axis=-1).reshape(-1, 2), axis=0, return_inverse=True)
-    node = node.reshape(-1, 2)
-    n_loops, loop = connected_components(sp.coo_matrix((np.ones(len(t)), (node[:, 0], node[:, 1])),
-                                                       shape=(len(keys), len(keys))), directed=False)
-    degree = np.bincount(node.ravel(), minlength=len(keys))
-    closed = np.bincount(loop, degree != 2, minlength=n_loops) == 0  # open chains end at a hole's rim
-    seg = loop[node[:, 0]]
-    area = np.cross(p[:, 0] - origin, p[:, 1] - origin) @ normal / 2
-    total = np.bincount(seg, area, minlength=n_loops)
-    moment = np.stack([np.bincount(seg, area * c, minlength=n_loops)
-                       for c in ((p[:, 0] + p[:, 1] + origin) / 3).T], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        off = np.linalg.norm(moment / total[:, None] - origin, axis=1)
-    ok = np.flatnonzero(closed & (total > 0) & (off < radius))
-    return None if not len(ok) else float(np.sqrt(total[ok[np.argmin(off[ok])]] / np.pi))
-
-
-def _centroid(contour) -> np.ndarray:
-    """Return the centroid of a contour (segment midpoints, segment lengths): of the curve, not of its
-    points, which crowd where the mesh is fine."""
-    points, lengths = contour
-    return np.average(points, axis=0, weights=lengths)
-
-
-def _contour_radius(contour, center: np.ndarray, nu: np.ndarray) -> float:
-    """Return the mean distance of a contour (segment midpoints, lengths) from the line through `center` along ν."""
-    points, lengths = contour
-    d = points - center
-    return float(np.average(np.linalg.norm(d - np.outer(d @ nu, nu), axis=1), weights=lengths))
-
-
-def _tube_axis(s: Surface, n: np.ndarray, q: np.ndarray, junction: np.ndarray, radius: float, nu: np.ndarray):
-    """Return the unit axis (signed like ν) of the tube behind a dome: the direction most normal to the vertex
-    normals within TUBE_BALL × radius of the junction where q < DOME_LEVELS[0] / 2 (least squares: the
-    eigenvector of Σ n nᵀ with the smallest eigenvalue)."""
-    tube = (np.linalg.norm(s.points - junction, axis=1) < TUBE_BALL * radius) & (q < 0.5 * DOME_LEVELS[0])
-    axis = np.linalg.eigh(n[tube].T @ n[tube])[1][:, 0]
-    return axis if axis @ nu > 0 else -axis
-
-
-def _inclination_contour(s: Surface, q: np.ndarray, level: float, near: np.ndarray, rim, nu: np.ndarray):
-    """Return (segment midpoints, segment lengths) of the curve q = level (linear along the edges) that borders
-    the region q > level around the tip opening `rim`, or None when it leaves `near` or does not go round the
-    axis ν (seen from its own centroid: the tip opening may lie on the side of a short end)."""
-    up = near & (q > level)
-    e = unique_edges(s.triangles[up[s.triangles].sum(axis=1) >= 2])[0]
-    e = e[up[e].all(axis=1)]
-    _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
-                                                  shape=(s.n_points, s.n_points)), directed=False)
-    at_tip = label[rim[up[rim]]]
-    if not len(at_tip):
-        return None
-    dome = up & (label == np.bincount(at_tip).argmax())
-    t = s.triangles
-    inside = dome[t]
-    border = t[inside.any(axis=1) & ~inside.all(axis=1)]
-    if not len(border) or not near[border].all():
-        return None
-    ends = []
-    for a, b in ((0, 1), (1, 2), (2, 0)):  # each border triangle crosses the level on two of its edges
-        va, vb = border[:, a], border[:, b]
-        w = np.clip((q[va] - level) / np.where(q[va] == q[vb], 1.0, q[va] - q[vb]), 0.0, 1.0)
-        ends.append((dome[va] != dome[vb], s.points[va] + w[:, None] * (s.points[vb] - s.points[va])))
-    crossed = np.stack([c for c, _ in ends], axis=1)
-    points = np.stack([p for _, p in ends], axis=1)
-    first, second = np.argmax(crossed, axis=1), 2 - np.argmax(crossed[:, ::-1], axis=1)
-    rows = np.arange(len(border))
-    p, r = points[rows, first], points[rows, second]
-    mid, length = 0.5 * (p + r), np.linalg.norm(r - p, axis=1)
-    if not length.sum() > 0:
-        return None
-    frame = plane_frame(nu)
-    d = mid - np.average(mid, axis=0, weights=length)
-    azimuth = np.arctan2(d @ frame[1], d @ frame[0])
-    return (mid, length) if len(np.unique(np.floor(4 * (azimuth / np.pi + 1)))) >= 8 else None
 
 
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
