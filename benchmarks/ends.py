@@ -1,10 +1,12 @@
 """Closed surfaces opened by the ends stage (issue 14): the capped aorta, rounded tips, closed marching cubes.
 
-    python benchmarks/ends.py [aorta] [domes] [closed[:SPACING]] [open[:SPACING]]   (default: the first three;
+    python benchmarks/ends.py [aorta] [full] [domes] [closed[:SPACING]] [open[:SPACING]]   (default: aorta domes closed;
                                         SPACING × the smallest end radius, default 0.2 closed, 0.1 open)
 
 aorta:  offsets of the capped aorta's new openings (area centroids) from the hand-cut ones of `abdominal_aorta.stl`,
         in R: from their area centroids and from the manifest's centres; vertex means; radius ratios.
+full:   the capped aorta's offsets for other values of ends.FULL (`_past_shoulder`), and the depth behind each clean
+        shared end of its first full section (`tests/test_ends.py::full_section`).
 domes:  `tests/test_ends.py::domed` blobs 0.3–1.5 R long, tilted 0/15/25°, on the carotid, the aneurysm and the
         ICA: surfaces refused, ends left closed (no opening within 1 R), area-centroid offsets of the others
         (max / mean, R), area-equivalent radius error (max).
@@ -28,13 +30,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from marching import marching_cubes_surface  # noqa: E402
-from test_ends import area_centroid, domed  # noqa: E402
+from test_ends import area_centroid, domed, full_section  # noqa: E402
 
 from vascfem.centerlines.compute import compute_centerlines  # noqa: E402
 from vascfem.errors import BadInputError  # noqa: E402
 from vascfem.model import Surface  # noqa: E402
 from vascfem.pipeline import load_model, run_pipeline  # noqa: E402
 from vascfem.surface.check import repair_surface  # noqa: E402
+from vascfem.surface import ends  # noqa: E402
 from vascfem.surface.ends import open_ends  # noqa: E402
 from vascfem.surface.io import read_surface  # noqa: E402
 from vascfem.surface.openings import find_openings  # noqa: E402
@@ -44,21 +47,44 @@ SCALES = {"ica_tube": 1.0, "carotid_bifurcation": 1000.0, "cerebral_aneurysm": 1
 
 
 def aorta() -> None:
+    print("| end (R) | offset from the hand rim's area centroid / R | from the manifest's centre / R | "
+          "vertex-mean offset / R | radius ratio |\n|---|---|---|---|---|")
+    for radius, by_area, by_manifest, by_mean, ratio in _aorta_offsets():
+        print(f"| {radius:.2f} | {by_area:.3f} | {by_manifest:.3f} | {by_mean:.3f} | {ratio:.3f} |")
+
+
+def _aorta_offsets() -> list[tuple]:
+    """Return per end of `abdominal_aorta.stl` (radius, offsets in R of the capped file's new opening from the hand
+    rim's area centroid, from the manifest's centre, by vertex means; the radius ratio)."""
     hand = read_surface(DATA / "abdominal_aorta.stl")
     manifest = json.loads((DATA / "manifest.json").read_text())
     loops = next(m for m in manifest["models"] if m["id"] == "abdominal_aorta")["surfaces"][0]["stats"]["loops"]
     model = run_pipeline(DATA / "abdominal_aorta_capped.stl", until="openings")
-    print("| end (R) | offset from the hand rim's area centroid / R | from the manifest's centre / R | "
-          "vertex-mean offset / R | radius ratio |\n|---|---|---|---|---|")
+    rows = []
     for loop in find_openings(hand):
         o = min(model.openings, key=lambda q: np.linalg.norm(q.center - loop.center))
         ours = area_centroid(model.reference.points[o.rim])
-        by_area = np.linalg.norm(ours - area_centroid(hand.points[loop.rim]))
         listed = min(loops, key=lambda m: np.linalg.norm(np.array(m["center"]) - loop.center))
-        by_manifest = np.linalg.norm(ours - np.array(listed["center"]))
-        by_mean = np.linalg.norm(o.center - loop.center)
-        print(f"| {loop.radius:.2f} | {by_area / loop.radius:.3f} | {by_manifest / loop.radius:.3f} | "
-              f"{by_mean / loop.radius:.3f} | {o.radius / loop.radius:.3f} |")
+        rows.append((loop.radius, *(np.linalg.norm(ours - c) / loop.radius for c in (
+            area_centroid(hand.points[loop.rim]), np.array(listed["center"]))),
+            np.linalg.norm(o.center - loop.center) / loop.radius, o.radius / loop.radius))
+    return rows
+
+
+def full() -> None:
+    """The capped aorta's offsets for other values of ends.FULL, and where each clean shared end becomes full."""
+    print("| FULL | " + " | ".join(f"R {r:.2f}: from the hand centroid / the manifest" for r, *_ in _aorta_offsets())
+          + " |\n|---|---|---|---|")
+    kept = ends.FULL
+    for value in (0.99, 0.9925, 0.994, 0.995, 0.996, 0.997, 0.9975):
+        ends.FULL = value
+        print(f"| {value} | " + " | ".join(f"{a:.3f} / {m:.3f}" for _, a, m, _, _ in _aorta_offsets()) + " |")
+    ends.FULL = kept
+    print("\n| model | depth of the first full section behind each clean end (R) |\n|---|---|")
+    for model_id in ("carotid_bifurcation", "cerebral_aneurysm", "ica_tube", "abdominal_aorta"):
+        surface, _ = repair_surface(read_surface(DATA / f"{model_id}.stl", scale=SCALES[model_id]))
+        print(f"| {model_id} | " + ", ".join(f"R {o.radius:.2f}: {full_section(surface, o)[0]:.2f}"
+                                             for o in find_openings(surface)) + " |")
 
 
 def domes() -> None:
@@ -135,4 +161,4 @@ if __name__ == "__main__":
         if name == "open":
             open_mc(float(value or 0.1))
         else:
-            {"aorta": aorta, "domes": domes}.get(name, lambda: closed(float(value or 0.2)))()
+            {"aorta": aorta, "domes": domes, "full": full}.get(name, lambda: closed(float(value or 0.2)))()

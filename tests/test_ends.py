@@ -92,10 +92,9 @@ def section(surface, origin, normal, within):
     return np.sqrt(abs(area.sum()) / np.pi), ((seg[:, 0] + seg[:, 1] + c0) / 3 * area[:, None]).sum(axis=0) / area.sum()
 
 
-def off_the_vessel(surface, opening, point):
-    """Return the distance, in R, of `point` from the stretch of the clean vessel an end may be cut on: the
-    segment from the rim's area centroid to the centroid of its first full section (radius ends.FULL × the
-    line fitted over ends.TUBE_FIT radii in, at most ends.SHOULDER radii in: `ends._past_shoulder`)."""
+def full_section(surface, opening):
+    """Return (depth in R, area centroid) of the clean vessel's first full section behind `opening`: radius at least
+    ends.FULL × the line fitted over ends.TUBE_FIT radii in, at most ends.SHOULDER radii in (`ends._past_shoulder`)."""
     n, R = opening.normal / np.linalg.norm(opening.normal), opening.radius
     rim = area_centroid(surface.points[opening.rim])
     depths = np.arange(0.01, ends.TUBE_FIT[1] + 1e-9, 0.01)
@@ -103,9 +102,17 @@ def off_the_vessel(surface, opening, point):
     rho = np.array([r for r, _ in sections])
     fit = depths >= ends.TUBE_FIT[0]
     full = (rho >= ends.FULL * np.polyval(np.polyfit(depths[fit], rho[fit], 1), depths)) | (depths >= ends.SHOULDER)
-    end = sections[int(np.argmax(full))][1]
+    k = int(np.argmax(full))
+    return float(depths[k]), sections[k][1]
+
+
+def off_the_vessel(surface, opening, point):
+    """Return the distance, in R, of `point` from the stretch of the clean vessel an end may be cut on: the
+    segment from the rim's area centroid to the centroid of its first full section (`full_section`)."""
+    rim = area_centroid(surface.points[opening.rim])
+    end = full_section(surface, opening)[1]
     u = np.clip((point - rim) @ (end - rim) / max((end - rim) @ (end - rim), 1e-300), 0.0, 1.0)
-    return float(np.linalg.norm(point - rim - u * (end - rim)) / R)
+    return float(np.linalg.norm(point - rim - u * (end - rim)) / opening.radius)
 
 
 def damaged(surface, opening, kind, rng):
@@ -415,7 +422,7 @@ def test_a_dome_after_a_shoulder_is_cut_where_the_section_is_full(narrowing):
     if narrowing:  # r(z) = FULL R at 6 + 0.3 arccos(1 − 2 (1 − FULL) / narrowing) / π
         full = 6.0 + 0.3 * np.arccos(1 - 2 * (1 - ends.FULL) / narrowing) / np.pi
         assert "behind its dome's base, where its section is full" in cut.reason
-        assert abs(z - full) < 0.05, (z, full)  # measured: 0.025 R further in (the 48-gon's sections)
+        assert abs(z - full) < 0.05, (z, full)  # measured: 0.02 R further in (the 48-gon's sections)
         assert np.sqrt(new.area / np.pi) > 0.99 * R  # at the dome's base: 0.975 R
     else:
         assert "at its dome's base" in cut.reason and abs(z - 6.3) < 0.05, z

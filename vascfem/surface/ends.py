@@ -233,7 +233,7 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
         found = None if base is None else _first_clean(
             surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
         if found is not None:
-            found, behind = _past_shoulder(surface, base, radius, o.rim, others, found)
+            found, behind = _past_shoulder(surface, base, radius, o.rim, others, found, max_clip)
             where = (f"{behind:.2f} R behind its dome's base, where its section is full" if behind else
                      "at its dome's base") + f" ({base[2]:.0f}° from the vessel's normal plane)"
         if found is None:
@@ -371,20 +371,22 @@ def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, t
     return clipped, rim, float(d[piece].max()), float(removed_area)
 
 
-def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
+def _past_shoulder(s: Surface, base, radius: float, seeds, others, found, max_clip: float):
     """Return (cut, how far it lies behind `found`, in radii): the cut `found` at the dome's base moved in, parallel
-    to the base, to the first clean cut from where its section is full, at most SHOULDER × radius behind the base;
-    `found` as it is when its section is full already, or is nowhere (a junction or a stenosis behind).
+    to the base, to the first clean cut from where its section is full, at most SHOULDER × radius behind the base
+    and removing at most `max_clip` radii; `found` as it is when its section is full already, or is nowhere (a
+    junction or a stenosis behind).
 
-    Full: the area-equivalent radius ρ = √(A/π) of the section (`domes.section_radius`) is at least FULL × ρ_tube(t), the
-    line fitted to ρ over TUBE_FIT radii behind the base; the crossing is interpolated between positions STEP / 2
-    apart. A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is
+    Full: the area-equivalent radius ρ = √(A/π) of the section (`domes.section_radius`) is at least FULL × ρ_tube(t),
+    the line fitted to ρ over TUBE_FIT radii behind the base; the crossing is interpolated between positions
+    STEP / 2 apart. A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is
     below the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
     origin, normal = base[0], base[1]
-    near = np.flatnonzero((np.linalg.norm(s.points - origin, axis=1) < (TUBE_FIT[1] + 1.5) * radius)[s.triangles].any(axis=1))
+    near = (np.linalg.norm(s.points - origin, axis=1) < (TUBE_FIT[1] + 1.5) * radius)[s.triangles].any(axis=1)
+    triangles = s.triangles[near]
 
     def rho(t):  # the section radius t radii behind the base, or None
-        return section_radius(s, s.triangles[near], origin - t * radius * normal, normal, radius)
+        return section_radius(s, triangles, origin - t * radius * normal, normal, radius)
 
     behind = [(t, r) for t in np.linspace(*TUBE_FIT, 5) if (r := rho(t)) is not None]
     if len(behind) < 3:
@@ -394,26 +396,23 @@ def _past_shoulder(s: Surface, base, radius: float, seeds, others, found):
     def deficit(t, r):  # < 0 while the section is not full
         return r / (FULL * np.polyval(tube, t)) - 1.0
 
-    start = float((origin - found[0].points[found[1][0]]) @ normal) / radius
-    last = (start, deficit(start, _rho(found)))
-    while last[1] < 0 and last[0] < SHOULDER:
-        t = last[0] + STEP / 2
+    def depth(cut):  # how far behind the base a cut lies, in radii
+        return float((origin - cut[0].points[cut[1][0]]) @ normal) / radius
+
+    t = start = depth(found)
+    last = -np.inf
+    while t < SHOULDER:
         r = rho(t)
         d = -np.inf if r is None else deficit(t, r)
         if d >= 0:
-            at = last[0] + (t - last[0]) * last[1] / (last[1] - d) if np.isfinite(last[1]) else t
-            cut = _first_clean(s, lambda u: (origin - u * normal, normal), radius, seeds, others, at, np.inf,
-                               (SHOULDER + STEP) * radius, taper=False)
-            if cut is None:
+            if t == start:
                 break
-            return cut, float((origin - cut[0].points[cut[1][0]]) @ normal) / radius - start
-        last = (t, d)
+            at = t - STEP / 2 * (1 + last / (d - last)) if np.isfinite(last) else t
+            cut = _first_clean(s, lambda u: (origin - u * normal, normal), radius, seeds, others, at, max_clip,
+                               (SHOULDER + STEP) * radius, taper=False)
+            return (found, 0.0) if cut is None else (cut, depth(cut) - start)
+        last, t = d, t + STEP / 2
     return found, 0.0
-
-
-def _rho(cut) -> float:
-    """Return the area-equivalent radius √(A/π) of the new rim of a `_cut` result."""
-    return float(np.sqrt(rim_geometry(cut[0].points, cut[1])[3] / np.pi))
 
 
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
