@@ -491,7 +491,7 @@ def test_capped_aorta_opens_where_the_open_aorta_ends(data_dir, manifest, capsys
         offsets += [np.linalg.norm(ours - center) / radius, np.linalg.norm(ours - area_centroid(hand.points[h.rim])) / radius]
         radii.append(np.sqrt(o.area / np.pi) / loop["equiv_radius_from_area"])
     assert max(abs(r - 1) for r in radii) < 0.05, radii  # measured: 1.6%, 1.3%, 1.2%
-    # measured: 0.069 / 0.076 (inlet), 0.060 / 0.058 and 0.086 / 0.052 R (outlets); the outlets' cuts lie 0.15-0.2 R
+    # measured: 0.069 / 0.076 (inlet), 0.060 / 0.058 and 0.086 / 0.052 R (outlets); the outlets' cuts lie 0.15, 0.11 R
     # behind their domes' bases, where the sections are full (at the bases: 0.088 / 0.091 and 0.150 / 0.123 R)
     assert max(offsets) < 0.1, offsets
 
