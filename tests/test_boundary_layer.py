@@ -11,7 +11,7 @@ from vascfem.volume.boundary_layer import (
     grow_boundary_layer,
     layer_fractions,
 )
-from vascfem.errors import BadInputError, MeshingError
+from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.geometry.intersections import first_hits
 from vascfem.model import CellBlock, Surface
 from vascfem.volume.prism_split import split_quads, split_wedges
@@ -140,7 +140,8 @@ def test_thin_tube_reduces_the_layer_locally_and_reports_it():
     assert report["bl_vertices_reduced"] > 0
     assert 0.1 <= report["bl_min_factor"] < 1.0
     assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
-    assert 0 < report["bl_area_thinned"] <= 1 and report["bl_area_unusable"] == 0
+    assert 0 < report["bl_area_share_thinned"] <= 1 and report["bl_area_share_none"] == 0
+    assert report["bl_area_share_full"] + report["bl_area_share_thinned"] + report["bl_area_share_none"] == pytest.approx(1)
     below_half = report["bl_area_below_half"]
     regions = report["bl_thinned_regions"]
     assert (below_half > 0) == bool(regions)
@@ -149,27 +150,29 @@ def test_thin_tube_reduces_the_layer_locally_and_reports_it():
                r["why"].startswith("rim of cap") for r in regions)
 
 
-def test_a_thickness_that_cannot_fit_is_refused_naming_the_alternatives(tube):
-    """Everywhere the opposite wall keeps the layer under 10% of 40 edge lengths: far more than the
-    1% of the wall area allowed without a usable layer."""
-    with pytest.raises(MeshingError, match="does not fit") as refused:
-        grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0)
-    message = str(refused.value)
-    for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer", "--bl-max-unusable"):
-        assert alternative in message
-    assert re.search(r"9\d\.\d% of the wall area \(\d+ wall vertices\) would keep less than 10%", message)
-
-
-def test_a_layer_below_ten_percent_is_kept_thin_where_the_limit_allows(tube):
-    """With the whole wall allowed, the same layer is grown: every prism there and valid, only thin,
-    and the report says the whole wall is below 10% and why."""
-    layer = grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0, bl_max_unusable=1.0)
+def test_a_thickness_that_cannot_fit_is_grown_as_a_film_and_reported(tube):
+    """Everywhere the opposite wall keeps a layer of 40 edge lengths under 10%: the layer is still
+    grown (every prism there and valid, only thin) and the whole wall is reported as without a
+    usable layer, and why."""
+    layer = grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0)
     n_wall = int((tube.ids == 1).sum())
     assert layer.wedges.shape == (3 * n_wall, 6)
     assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
     report = layer.report
-    assert report["bl_area_unusable"] > 0.99 and report["bl_min_factor"] < 0.1
+    assert report["bl_area_share_none"] > 0.99 and report["bl_min_factor"] < 0.1
+    assert report["bl_area_share_full"] == 0
     assert report["bl_thinned_regions"][0]["area_share"] > 0.99
+    assert report["bl_vertices_reduced_by_opposite_wall"] > 0.9 * len(np.unique(tube.triangles[tube.ids == 1]))
+
+
+def test_the_coverage_gate_refuses_a_layer_below_it_naming_the_alternatives(tube):
+    with pytest.raises(VerificationError, match="less than --layer-coverage-min 0.5") as refused:
+        grow_boundary_layer(tube, boundary_layer=3, bl_thickness=40.0, layer_coverage_min=0.5)
+    message = str(refused.value)
+    for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer"):
+        assert alternative in message
+    assert re.search(r"covers \d\.\d\d% of the wall area with a usable layer", message)
+    assert grow_boundary_layer(tube, boundary_layer=3, layer_coverage_min=1.0).report["bl_area_share_full"] == 1.0
 
 
 def test_open_inward_and_inconsistent_surfaces_are_refused(tube):

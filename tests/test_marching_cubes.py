@@ -86,26 +86,36 @@ def test_the_layer_covers_the_whole_wall_and_its_thinning_is_reported(meshed):
     assert layer["coverage"] == 1.0 and layer["full_coverage"] == 1.0 and layer["max_layers"] == 3
     thinning = layer["thinning"]
     volume = next(s for s in meshed["summary"]["stages"] if s["name"] == "volume")
-    assert thinning["thinned_share"] == volume["bl_area_thinned"]
+    assert thinning["thinned_share"] == volume["bl_area_share_thinned"]
+    assert thinning["none_share"] == volume["bl_area_share_none"]
     assert thinning["least_factor"] == volume["bl_min_factor"]
-    assert 0 <= thinning["unusable_share"] <= thinning["below_half_share"] <= thinning["thinned_share"] <= 1
-    assert thinning["unusable_share"] <= 0.01
+    assert thinning["full_share"] + thinning["thinned_share"] + thinning["none_share"] == pytest.approx(1)
+    assert 0 <= thinning["none_share"] <= thinning["below_half_share"] <= 1 - thinning["full_share"]
+    assert thinning["none_share"] <= 0.01
     assert 0 < thinning["least_factor"] <= 1
-    named = [w for w in meshed["summary"]["warnings"] if w.startswith("boundary layer thinned")]
+    named = [w for w in meshed["summary"]["warnings"] if w.startswith("boundary layer: full on")]
     assert len(named) == (1 if thinning["regions"] else 0)
 
 
 @pytest.mark.slow
-def test_a_layer_leaving_over_one_percent_of_the_wall_unusable_is_refused(mc_surface, manifest):
+def test_a_layer_that_does_not_fit_is_meshed_thin_and_refused_only_by_the_coverage_gate(mc_surface, manifest):
     """20 edge lengths of layer in the carotid: the opposite wall keeps it under 10% on about a third
-    of the wall (at 12 edge lengths 0.05%, which is thinned and meshed): exit 3, the alternatives
-    named, nothing written."""
+    of the wall. Meshed, with that share reported and named in a warning; with --layer-coverage-min
+    0.9: exit 4, the alternatives named, nothing written."""
     path, _, folder = mc_surface("carotid_bifurcation")
-    out = folder / "refused.msh"
-    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 20, "-o", out])
-    assert code == 3 and stdout == ""
-    assert re.search(r"boundary layer does not fit: \d+\.\d% of the wall area .* more than the 1% allowed "
-                     r"\(--bl-max-unusable\)", err)
+    out = folder / "thick.msh"
+    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 20, "-o", out, "--json"])
+    assert code == 0, err
+    volume = next(s for s in json.loads(stdout)["stages"] if s["name"] == "volume")
+    assert 0.1 < volume["bl_area_share_none"] < 0.9
+    assert any(f"ended (under 10% of the requested thickness) on {100 * volume['bl_area_share_none']:.2f}%" in w
+               for w in json.loads(stdout)["warnings"])
+    refused = folder / "refused.msh"
+    code, stdout, err = _mesh(["mesh", path, "--scale", 1000, "--bl-thickness", 20, "-o", refused,
+                               "--layer-coverage-min", 0.9])
+    assert code == 4 and stdout == ""
+    assert re.search(r"boundary layer covers \d+\.\d\d% of the wall area with a usable layer .* less than "
+                     r"--layer-coverage-min 0.9", err)
     for alternative in ("--smooth taubin", "--bl-thickness", "--boundary-layer"):
         assert alternative in err
     assert not [p for p in folder.iterdir() if p.name.startswith("refused")]

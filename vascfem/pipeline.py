@@ -281,7 +281,7 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
         model.volume, report = build.build_volume(model.surface, **params)
         model.volume.facet_names = model.facet_names
         counts.update(report)
-    if report.get("bl_thinned_regions"):
+    if report.get("bl_thinned_regions") or report.get("bl_wall_vertices_moved"):
         model.warn(boundary_layer.describe_thinning(report))
 
 

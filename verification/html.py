@@ -134,9 +134,12 @@ def render_html(report: dict, pictures=()) -> str:
                f"{'; ' + e(bl['note']) if bl.get('note') else ''}</p>")
     if bl.get("thinning"):
         t = bl["thinning"]
-        out.append(f"<p>thinned to fit on {_fmt(t['thinned_share'])} of the wall area, below half the requested "
-                   f"thickness on {_fmt(t['below_half_share'])}, below 10% on {_fmt(t['unusable_share'])}; least "
-                   f"factor {_fmt(t['least_factor'])} at {e(str(t['least_factor_at']))}</p>")
+        moved = (f"; the wall was unfolded at {t['wall_vertices_moved']} vertices so the layer could grow"
+                 if t.get("wall_vertices_moved") else "")
+        out.append(f"<p>full layer on {_fmt(t['full_share'])} of the wall area, thinned to fit on "
+                   f"{_fmt(t['thinned_share'])}, ended (under 10% of the requested thickness) on "
+                   f"{_fmt(t['none_share'])}; below half on {_fmt(t['below_half_share'])}; least factor "
+                   f"{_fmt(t['least_factor'])} at {e(str(t['least_factor_at']))}{e(moved)}</p>")
         if t["regions"]:
             out.append("<table><tr><th>region below half</th><th>wall area share</th><th>least factor</th>"
                        "<th>vertices</th><th>why</th></tr>" +

@@ -84,9 +84,10 @@ def layer_summary(points: np.ndarray, wall: np.ndarray, wedges: np.ndarray | Non
     return summary, metrics
 
 
-THINNING_KEYS = {"bl_area_thinned": "thinned_share", "bl_area_below_half": "below_half_share",
-                 "bl_area_unusable": "unusable_share", "bl_min_factor": "least_factor",
-                 "bl_min_factor_at": "least_factor_at", "bl_thinned_regions": "regions"}
+THINNING_KEYS = {"bl_area_share_full": "full_share", "bl_area_share_thinned": "thinned_share",
+                 "bl_area_share_none": "none_share", "bl_area_below_half": "below_half_share",
+                 "bl_min_factor": "least_factor", "bl_min_factor_at": "least_factor_at",
+                 "bl_thinned_regions": "regions", "bl_wall_vertices_moved": "wall_vertices_moved"}
 """Volume-stage counts (the builder's layer report) -> names in the coverage summary."""
 
 
@@ -95,6 +96,6 @@ def layer_thinning(log) -> dict:
     requested thickness and where, the regions below half} from the volume stage of a stage log,
     or {} when the log has no layer report."""
     for record in log or []:
-        if record.name == "volume" and "bl_area_thinned" in record.counts:
-            return {"thinning": {name: record.counts[key] for key, name in THINNING_KEYS.items()}}
+        if record.name == "volume" and "bl_area_share_none" in record.counts:
+            return {"thinning": {name: record.counts.get(key) for key, name in THINNING_KEYS.items()}}
     return {}

@@ -1,6 +1,7 @@
 """The prismatic boundary layer: N sublayers of wedges grown inward from the wall triangles.
 
-Every wall vertex v gets N copies x_v + s_k·T_v·d_v (k = 1..N) along the smoothed inward normal d_v,
+Every wall vertex v gets N copies x_v + s_k·T_v·d_v (k = 1..N) along the smoothed inward normal d_v
+(replaced, where it is nearly tangent to an incident triangle, by the direction that sees them all best),
 with total thickness T_v = thickness × (mean incident wall edge length) and cumulative fractions s_k
 of a geometric series thinnest at the wall: t_k ∝ q^(N-1-k), k = 0 at the wall. Rim vertices (wall ∩
 cap) move inside their cap plane, so the sidewall quads of the layer lie in the cap and carry its id;
@@ -10,11 +11,16 @@ or intersecting inner surface, too close to the opposite wall) the thickness is 
 smoothly (halved at the tangled vertices, then graded); the report says how many vertices were
 reduced, by how much, over what share of the wall area, and where (`thinned_regions`).
 
-A vertex whose layer keeps less than USABLE of the requested thickness has no usable layer (its
-prisms are still there and valid, only thin). On staircase surfaces (marching cubes) that happens
-on small patches: near rims, in folds, where walls come close. The layer is refused only when such
-vertices carry more than `bl_max_unusable` of the wall area (barycentric vertex areas); the refusal
-names what works instead (smoothing, a thinner layer, fewer sublayers).
+The layer is never refused for a valid surface. A vertex whose layer keeps less than USABLE of the
+requested thickness has no usable layer: its prisms are still there and certified valid, only a
+film (the layer ends there without a step, so the mesh stays conforming with tets and prisms
+only). On staircase surfaces (marching cubes) and coarse meshes of sharp creases that happens on
+small patches: near rims, in folds, where walls come close. The report gives the shares of the
+wall area (barycentric vertex areas) with the full layer, a thinned one and none
+(`bl_area_share_full|thinned|none`); `layer_coverage_min` is a gate for users who would rather be
+told than get a mesh with less layer. Where the wall is folded so that no direction sees all the
+triangles at a vertex (no thinning helps), the vertex is moved towards its neighbours and the
+move is reported (`unfold`).
 """
 
 from __future__ import annotations
@@ -24,9 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+from scipy.optimize import nnls
 from scipy.sparse.linalg import spsolve
 
-from vascfem.errors import BadInputError, MeshingError
+from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.geometry.intersections import first_hits, self_intersections
 from vascfem.model import WALL_ID, Surface
 from vascfem.options import Param, ParamGroup
@@ -39,22 +46,35 @@ PARAMS = ParamGroup("volume", "Boundary layer", (
           "does not fit)", low=0, low_open=True, metavar="F"),
     Param("bl_ratio", float, 0.75, "thickness ratio of neighbouring sublayers, thinnest at the wall", low=0,
           low_open=True, metavar="Q"),
-    Param("bl_max_unusable", float, 0.01, "largest share of the wall area where the layer may keep less than "
-          "10% of the requested thickness (thinned to fit); more is refused", low=0, high=1, metavar="S"),
+    Param("layer_coverage_min", float, None, "refuse (exit 4) a mesh whose boundary layer is usable (at least 10% of "
+          "the requested thickness) on less than this share of the wall area", low=0, high=1, none="no gate",
+          metavar="F"),
 ))
 
 OPPOSITE_WALL_FRACTION = 0.4
 """The layer may fill at most this fraction of the distance to the opposite wall along d_v."""
 
 GRADATION = 0.3
-"""Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u)."""
+"""Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u), or by SLOPE."""
+
+SLOPE = 0.1
+"""... or by at most this × the edge between them (T_v ≤ T_u + s·|uv|): with the ratio bound alone a
+vertex thinned to 1/32 spreads its thinning over 13 rings (46% of the example vessel's wall at R_el 0.7);
+with the slope the layer is back to its 0.25·L within about 3 edges."""
 
 USABLE = 0.1
 """A layer thinned below this fraction of the requested thickness is not usable (for resolving the
-wall shear layer); the share of wall area below it is bounded by `bl_max_unusable`."""
+wall shear layer): the wall area under it is reported as having no layer (`bl_area_share_none`)."""
+
+MAX_UNFOLDS = 3
+"""Moves of the wall vertices where the layer stays tangled after every halving (`unfold`)."""
 
 WARN_FACTOR = 0.5
 """Regions thinned below this fraction of the requested thickness are named in a warning."""
+
+MIN_MARGIN = 0.2
+"""A layer direction closer than this (cosine) to tangent to an incident wall triangle is replaced by
+the direction that sees the star best (`visible_directions`)."""
 
 MIN_INNER_AREA_RATIO = 0.1
 """An inner-surface triangle smaller than this fraction of its wall triangle counts as tangled."""
@@ -77,26 +97,54 @@ class BoundaryLayer:
     """(N·rim edges, 4) sidewall quads at the caps, outward."""
     quad_ids: np.ndarray
     report: dict
+    thickness_factor: np.ndarray | None = None
+    """Per wall vertex (in np.unique(wall_triangles) order): layer thickness / requested thickness."""
 
 
 def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary_layer"].default,
                         bl_thickness: float = PARAMS["bl_thickness"].default, bl_ratio: float = PARAMS["bl_ratio"].default,
-                        bl_max_unusable: float = PARAMS["bl_max_unusable"].default,
+                        layer_coverage_min: float | None = PARAMS["layer_coverage_min"].default,
                         smoothing: int = 5, max_iterations: int = 12) -> BoundaryLayer:
     """Return the boundary layer of the closed, outward surface (wall id 1, flat caps 2, 3, ...).
 
+    The layer always completes: where it tangles it is thinned; where no thinning untangles it
+    within `max_iterations` halvings (2^-12 of the thickness), the wall is folded there, so those
+    wall vertices are moved towards their neighbours (`unfold`, at most MAX_UNFOLDS times, named
+    in the report) and the layer is grown again. The report gives the shares of the wall area with
+    the full layer, a thinned one and none usable (under USABLE of the requested thickness).
     Raises BadInputError for an open, inward or self-intersecting surface (the input is tested for
     crossings only when the inner surface of the layer has some: an offset of a clean surface that
-    is clean itself proves nothing is crossed), MeshingError when more than `bl_max_unusable` of the
-    wall area keeps less than USABLE of the requested thickness, or the layer is still tangled after
-    `max_iterations` halvings (2^-12 of the thickness).
+    is clean itself proves nothing is crossed), VerificationError when the share of the wall with a
+    usable layer is below `layer_coverage_min` (a gate the user sets), MeshingError when unfolding
+    does not untangle the layer.
     """
     PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
-                 bl_max_unusable=bl_max_unusable)
+                 layer_coverage_min=layer_coverage_min)
     if boundary_layer < 1:
         raise BadInputError("bad option: --boundary-layer must be >= 1 to grow a layer, got 0")
-    n_layers, thickness, ratio = boundary_layer, bl_thickness, bl_ratio
     check_closed(surface)
+    start = surface.points
+    for attempt in range(MAX_UNFOLDS + 1):
+        layer, stuck = _grow(surface, boundary_layer, bl_thickness, bl_ratio, smoothing, max_iterations)
+        if layer is not None:
+            break
+        if attempt == MAX_UNFOLDS:
+            raise MeshingError(f"boundary layer still tangled at {len(stuck)} wall vertices after {max_iterations} "
+                               f"halvings and {MAX_UNFOLDS} unfolding moves of the wall there, e.g. near "
+                               f"{np.round(surface.points[stuck[0]], 4).tolist()}; {ALTERNATIVES}, or --boundary-layer 0")
+        surface = unfold(surface, stuck)
+    shift = np.linalg.norm(surface.points - start, axis=1)
+    moved = np.flatnonzero(shift > 0)
+    layer.report.update(bl_wall_vertices_moved=int(len(moved)), bl_wall_max_move=float(shift.max(initial=0.0)),
+                        bl_wall_moved_at=np.round(start[np.argmax(shift)], 4).tolist() if len(moved) else None)
+    _check_coverage(layer.report, layer_coverage_min)
+    return layer
+
+
+def _grow(surface: Surface, n_layers: int, thickness: float, ratio: float, smoothing: int,
+          max_iterations: int) -> tuple[BoundaryLayer | None, np.ndarray]:
+    """Return (the layer with its report, no vertex), or (None, the wall vertices still tangled after
+    `max_iterations` halvings)."""
     x, tri, ids = surface.points, surface.triangles, surface.ids
     wall = ids == WALL_ID
     wall_tri = tri[wall]
@@ -112,17 +160,19 @@ def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary
 
     edges, _ = unique_edges(wall_tri)
     pe = pos[edges]
+    length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
     d = smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, smoothing)
+    d, redirected = visible_directions(x, wall_tri, pos, d, rim, rim_normal)
     h = mean_edge_length(x, edges, pe, len(verts))
     nominal = thickness * h
     reach = first_hits(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
     near_wall = OPPOSITE_WALL_FRACTION * reach < nominal
-    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe)
+    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe, length)
 
     fractions = layer_fractions(n_layers, ratio)
     caps = ~wall
     cap_tri_orig = tri[caps]
-    input_checked, bad = False, np.zeros(len(verts), dtype=bool)
+    input_checked = False
     for iteration in range(1, max_iterations + 1):
         layer = _assemble(x, verts, wall_tri, cap_tri_orig, ids[caps], d, total, fractions, cap_of)
         bad, crossed = tangled_vertices(layer, x, wall_tri, cap_tri_orig, pos, cap_of[verts])
@@ -132,38 +182,68 @@ def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary
         if not bad.any():
             break
         total[bad] *= 0.5
-        total = graded(total, pe)
+        total = graded(total, pe, length)
     if bad.any():
         if not input_checked:
             check_no_self_intersections(surface)
-        raise MeshingError(f"boundary layer still tangled at {int(bad.sum())} wall vertices after "
-                           f"{max_iterations} halvings, e.g. near {np.round(x[verts[bad][0]], 4).tolist()}; "
-                           f"{ALTERNATIVES}, or --boundary-layer 0")
+        return None, verts[bad]
     factor = total / nominal
-    area = vertex_areas(x, wall_tri, pos, len(verts))
-    _check_fit(factor, area / area.sum(), bl_max_unusable, x[verts], pe)
+    share = vertex_areas(x, wall_tri, pos, len(verts))
+    share /= share.sum()
     worst = int(np.argmin(factor))
     reduced = factor < 1.0 - 1e-12
+    none = factor < USABLE
     layer.report = {
         "bl_layers": int(n_layers),
         "bl_thickness_fraction": float(thickness),
         "bl_ratio": float(ratio),
         "bl_first_layer_fraction": float(fractions[0]),
         "bl_iterations": iteration,
+        "bl_area_share_full": float(share[~reduced].sum()),
+        "bl_area_share_thinned": float(share[reduced & ~none].sum()),
+        "bl_area_share_none": float(share[none].sum()),
+        "bl_area_below_half": float(share[factor < 0.5].sum()),
         "bl_vertices_reduced": int(reduced.sum()),
         "bl_vertices_reduced_by_opposite_wall": int(near_wall.sum()),
+        "bl_vertices_redirected": int(len(redirected)),
         "bl_vertices_below_half": int((factor < 0.5).sum()),
         "bl_triangles_reduced": int(reduced[pos[wall_tri]].any(axis=1).sum()),
         "bl_min_factor": float(factor[worst]),
         "bl_min_factor_at": np.round(x[verts[worst]], 6).tolist(),
         "bl_mean_thickness": float(total.mean()),
-        "bl_area_thinned": float(area[reduced].sum() / area.sum()),
-        "bl_area_below_half": float(area[factor < 0.5].sum() / area.sum()),
-        "bl_area_unusable": float(area[factor < USABLE].sum() / area.sum()),
-        "bl_thinned_regions": thinned_regions(factor, area / area.sum(), x[verts], pe, near_wall,
-                                              cap_of[verts], WARN_FACTOR),
+        "bl_thinned_regions": thinned_regions(factor, share, x[verts], pe, near_wall, cap_of[verts], WARN_FACTOR),
     }
-    return layer
+    layer.thickness_factor = factor
+    return layer, verts[:0]
+
+
+def unfold(surface: Surface, stuck: np.ndarray) -> Surface:
+    """Return the surface with the stuck wall vertices off the rims moved halfway to the centroid of
+    their neighbours, x_v <- (x_v + mean_u x_u) / 2: a wall folded at a vertex (its triangles seen
+    from no one direction) is what no thinning of the layer untangles. MeshingError when every stuck
+    vertex is on a rim (they stay in their cap's plane)."""
+    stuck = stuck[rim_caps(surface)[stuck] == 0]
+    if not len(stuck):
+        raise MeshingError("boundary layer tangled only at cap rims, where the wall cannot be moved; "
+                           f"{ALTERNATIVES}, or --boundary-layer 0")
+    edges, _ = unique_edges(surface.triangles[surface.ids == WALL_ID])
+    n = surface.n_points
+    adj = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    ring = adj[stuck]
+    centroid = (ring @ surface.points) / np.asarray(ring.sum(axis=1))
+    points = surface.points.copy()
+    points[stuck] = 0.5 * (points[stuck] + centroid)
+    return Surface(points, surface.triangles, surface.ids)
+
+
+def _check_coverage(report: dict, minimum: float | None) -> None:
+    """Raise VerificationError when the wall area with a usable layer is below `minimum` (None: no gate)."""
+    coverage = 1.0 - report["bl_area_share_none"]
+    if minimum is None or coverage >= minimum:
+        return
+    raise VerificationError(f"boundary layer covers {coverage:.2%} of the wall area with a usable layer (at least "
+                            f"{USABLE:.0%} of the requested thickness), less than --layer-coverage-min {minimum:g}; "
+                            f"thinnest near {np.round(report['bl_min_factor_at'], 4).tolist()}; {ALTERNATIVES}")
 
 
 ALTERNATIVES = "try --smooth taubin (staircase or noisy surfaces), a thinner layer (--bl-thickness), or fewer sublayers (--boundary-layer)"
@@ -175,23 +255,13 @@ def describe_thinning(report: dict) -> str:
     regions = report["bl_thinned_regions"]
     places = "; ".join(f"{r['area_share']:.2%} of the wall near {r['at']} ({r['why']}, least {r['min_factor']:.2f})"
                        for r in regions)
-    return (f"boundary layer thinned to fit on {report['bl_area_thinned']:.1%} of the wall area, below half the "
-            f"requested thickness on {report['bl_area_below_half']:.2%}, below {USABLE:.0%} on "
-            f"{report['bl_area_unusable']:.2%} (least {report['bl_min_factor']:.3f}); largest regions below half: {places}")
-
-
-def _check_fit(factor: np.ndarray, share: np.ndarray, max_unusable: float, where: np.ndarray, pe: np.ndarray) -> None:
-    """Raise MeshingError when the vertices keeping less than USABLE of the requested thickness carry
-    more than `max_unusable` of the wall area (`share`: each vertex's share of it)."""
-    unusable = factor < USABLE
-    if share[unusable].sum() <= max_unusable:
-        return
-    regions = thinned_regions(factor, share, where, pe, np.zeros(len(factor), dtype=bool),
-                              np.zeros(len(factor), dtype=np.int64), USABLE)
-    places = "; ".join(f"{r['area_share']:.1%} near {r['at']} (least {r['min_factor']:.3f})" for r in regions[:3])
-    raise MeshingError(f"boundary layer does not fit: {share[unusable].sum():.1%} of the wall area ({int(unusable.sum())} "
-                       f"wall vertices) would keep less than {USABLE:.0%} of the requested thickness, more than the "
-                       f"{max_unusable:.0%} allowed (--bl-max-unusable): {places}; {ALTERNATIVES}")
+    moved = (f"; the wall was folded at {report['bl_wall_vertices_moved']} vertices, moved by up to "
+             f"{report['bl_wall_max_move']:.3g} (near {report['bl_wall_moved_at']}) so the layer could grow"
+             if report.get("bl_wall_vertices_moved") else "")
+    return (f"boundary layer: full on {report['bl_area_share_full']:.1%} of the wall area, thinned to fit on "
+            f"{report['bl_area_share_thinned']:.1%}, ended (under {USABLE:.0%} of the requested thickness) on "
+            f"{report['bl_area_share_none']:.2%}; below half on {report['bl_area_below_half']:.2%} (least "
+            f"{report['bl_min_factor']:.3f}); largest regions below half: {places}{moved}")
 
 
 def vertex_areas(x: np.ndarray, wall_tri: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
@@ -296,6 +366,47 @@ def smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, iterat
     return d
 
 
+def visible_directions(x, wall_tri, pos, d, rim, rim_normal) -> tuple[np.ndarray, np.ndarray]:
+    """Return (directions, the wall vertices whose direction was replaced): where the smoothed direction
+    d_v is within MIN_MARGIN of tangent to an incident triangle (min_t d_v·n_t < MIN_MARGIN, n_t the unit
+    inward normals), d_v becomes the direction that sees every incident triangle best,
+    argmax_|d|=1 min_t d·n_t: the point of the convex hull of the n_t nearest the origin, normalised
+    (in the cap plane at the rim). A prism whose corners' directions all see its triangle is positive
+    once thin enough; smoothing across a crease or a fold leaves directions that no thinning helps."""
+    n = -triangle_normals(x, wall_tri)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    corner = pos[wall_tri].ravel()
+    tri_of = np.repeat(np.arange(len(wall_tri)), 3)
+    margin = np.full(len(d), np.inf)
+    np.minimum.at(margin, corner, np.einsum("ij,ij->i", d[corner], n[tri_of]))
+    low = np.flatnonzero(margin < MIN_MARGIN)
+    if len(low) == 0:
+        return d, low
+    plane = np.zeros((len(d), 3))
+    plane[rim] = rim_normal
+    star = sp.csr_matrix((tri_of + 1, (corner, np.arange(len(corner)))), shape=(len(d), len(corner)))
+    d = d.copy()
+    changed = []
+    for v in low:
+        normals = n[star[v].data - 1]
+        normals = normals - np.outer(normals @ plane[v], plane[v])
+        best = _nearest_hull_point(normals)
+        length = np.linalg.norm(best)
+        if length > 1e-12 and (normals @ best).min() / length > margin[v]:
+            d[v] = best / length
+            changed.append(v)
+    return d, np.array(changed, dtype=np.int64)
+
+
+def _nearest_hull_point(p: np.ndarray) -> np.ndarray:
+    """Return the point of the convex hull of the rows of p nearest the origin: min |p^T λ| over
+    λ ≥ 0, Σλ = 1 (non-negative least squares with the sum as a heavily weighted row)."""
+    weight = 1e3
+    a = np.vstack([p.T, np.full(len(p), weight)])
+    lam, _ = nnls(a, np.array([0.0, 0.0, 0.0, weight]))
+    return p.T @ (lam / lam.sum())
+
+
 def _sum_at(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Return the (n, 3) sums of the rows of values per index (np.add.at, by bincount)."""
     return np.stack([np.bincount(index, values[:, k], n) for k in range(3)], axis=1)
@@ -320,13 +431,15 @@ def mean_edge_length(x, edges, pe, n) -> np.ndarray:
     return total / np.bincount(pe.ravel(), minlength=n)
 
 
-def graded(total: np.ndarray, pe: np.ndarray, max_sweeps: int = 50) -> np.ndarray:
-    """Return total reduced until no neighbour is more than (1 + GRADATION) times thicker."""
+def graded(total: np.ndarray, pe: np.ndarray, length: np.ndarray, max_sweeps: int = 50) -> np.ndarray:
+    """Return total reduced until it grows by at most max((1 + GRADATION)·T_u, T_u + SLOPE·|uv|) from
+    any neighbour u: the ratio bound keeps thick layers smooth, the slope bound lets a layer thinned
+    to a film at one vertex recover its thickness within a few edges."""
     total = total.copy()
     for _ in range(max_sweeps):
         limit = total.copy()
-        np.minimum.at(limit, pe[:, 0], (1 + GRADATION) * total[pe[:, 1]])
-        np.minimum.at(limit, pe[:, 1], (1 + GRADATION) * total[pe[:, 0]])
+        np.minimum.at(limit, pe[:, 0], np.maximum((1 + GRADATION) * total[pe[:, 1]], total[pe[:, 1]] + SLOPE * length))
+        np.minimum.at(limit, pe[:, 1], np.maximum((1 + GRADATION) * total[pe[:, 0]], total[pe[:, 0]] + SLOPE * length))
         if np.array_equal(limit, total):
             break
         total = limit

@@ -45,7 +45,7 @@ that is not flat shifts it by about its out-of-plane offset × the layer thickne
 def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["boundary_layer"].default,
                  bl_thickness: float = layer_stage.PARAMS["bl_thickness"].default,
                  bl_ratio: float = layer_stage.PARAMS["bl_ratio"].default,
-                 bl_max_unusable: float = layer_stage.PARAMS["bl_max_unusable"].default,
+                 layer_coverage_min: float | None = layer_stage.PARAMS["layer_coverage_min"].default,
                  volume_factor: float = core.PARAMS["volume_factor"].default,
                  core_mesher: str = core.PARAMS["core_mesher"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
@@ -58,13 +58,13 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module.
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
-                             bl_max_unusable=bl_max_unusable)
+                             layer_coverage_min=layer_coverage_min)
     core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
     report: dict = {}
     if boundary_layer:
-        layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio, bl_max_unusable)
+        layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min)
         report.update(layer.report)
         points, inner, wedges = layer.points, layer.inner, layer.wedges
         wall_tri = layer.wall_triangles
@@ -100,7 +100,9 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
     try:
-        report.update(check_volume_mesh(mesh, signed_volume(surface.points, surface.triangles)))
+        # the layer's first points are the surface's (moved where the wall was unfolded, caps in plane)
+        enclosed = signed_volume(points[:surface.n_points], surface.triangles)
+        report.update(check_volume_mesh(mesh, enclosed))
     except MeshingError:
         core.check_kept_surface(core_mesher, tets, inner.triangles)
         raise
