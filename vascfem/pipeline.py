@@ -158,12 +158,20 @@ def smooth(model: MeshModel, options: MeshOptions) -> None:
     with model.stage("smooth", **params) as counts:
         model.reference, result = smoothing.smooth_surface(model.reference, **params)
         model.surface = model.reference
+        back = result.pull_back
         counts.update(max_displacement=result.max_displacement, max_deviation=result.max_deviation,
-                      volume_change=result.volume_change)
+                      volume_change=result.volume_change, crossings_undone=back.crossings,
+                      pulled_back=back.pulled_back, pulled_back_at=np.round(back.centres, 4).tolist())
+    undone = ""
+    if back.crossings:
+        places = "; ".join(f"{n} at {np.round(c, 4).tolist()} (keeping at least {k:.0%} of their displacement)"
+                           for c, n, k in zip(back.centres[:5], back.sizes, back.least_kept))
+        undone = (f"; the {back.crossings} crossing triangle pair(s) it made undone by pulling {back.pulled_back} "
+                  f"vertices back towards their start: {places}{'; ...' if len(back.sizes) > 5 else ''}")
     model.warn(f"smoothed T0 ({options.smooth}, {options.smooth_iterations} iterations, open ends fixed): largest "
                f"displacement {result.max_displacement:.3g} ({result.max_displacement / result.mean_edge:.2f} × the "
                f"mean edge) at {np.round(result.where, 4).tolist()}, largest distance from the surface before "
-               f"{result.max_deviation:.3g}, volume change {100 * result.volume_change:+.2g}%")
+               f"{result.max_deviation:.3g}, volume change {100 * result.volume_change:+.2g}%{undone}")
 
 
 def find_openings(model: MeshModel, options: MeshOptions) -> None:
