@@ -292,6 +292,31 @@ def test_boundary_layer_of_a_tube_with_three_prism_layers(tmp_path):
     assert report["mesh"]["volume"] == pytest.approx(np.pi * RADIUS**2 * 2.0, rel=2e-3)
 
 
+def test_layer_height_picture_shows_where_the_layer_was_thinned(tmp_path):
+    """The HTML report's wall coloured by layer height: the exact tube with its layer thinned to a
+    quarter on one side (x > 0) has a quarter of the height there, the full one on the other side,
+    and the picture is in the report."""
+    from verification.pictures import layer_view, wall_layer_height
+    from verification.tube_mesh import quadratic_tube
+
+    mesh = quadratic_tube(radius=RADIUS, length=2.0, edge=0.3, n_layers=3, thickness=0.25)
+    wall = np.unique(mesh.facets[1].data[mesh.facets[1].tags == 1])
+    inner = np.setdiff1d(np.unique(mesh.block("wedge18").data), wall)
+    side = inner[mesh.points[inner, 0] > 0]
+    radial = mesh.points[side, :2] / np.linalg.norm(mesh.points[side, :2], axis=1, keepdims=True)
+    depth = RADIUS - np.linalg.norm(mesh.points[side, :2], axis=1)
+    mesh.points[side, :2] += 0.75 * depth[:, None] * radial  # each layer node 3/4 of the way back to the wall
+    corners, ids, height = wall_layer_height(mesh)
+    x = mesh.points[corners[ids == 1, :3], 0]
+    thin, thick = height[(x > 1e-9).all(axis=1)], height[(x < -1e-9).all(axis=1)]
+    assert len(thin) and len(thick)
+    assert np.median(thin) == pytest.approx(0.25 * np.median(thick), rel=0.05)
+    html = tmp_path / "r.html"
+    write_report(html, build_report(mesh), mesh=mesh)
+    assert "alt='layer height'" in html.read_text()
+    assert layer_view(quadratic_tube(radius=RADIUS, length=2.0, edge=0.3, n_layers=0)) is None
+
+
 def test_verify_json_on_stdout_and_scale(meshes, capsys):
     """`--json` without a file prints the report; `--scale 2` scales MESH and T0 alike (volume × 8,
     relative deviation unchanged)."""

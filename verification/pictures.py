@@ -4,7 +4,9 @@
    Lambert shading), tilted so the caps show, from the front and the back: the wall in grey, each cap in its own colour, with the worst elements marked
    through the wall (magenta rings) and labelled with their values: the smallest scaled Jacobian,
    the smallest tet dihedral angle, the largest wall deviation from T0.
-2. A cut through the mesh by a plane normal to the inlet, one inlet radius inside it: the corner
+2. The wall coloured by the boundary layer's height over each facet (thickness / local edge), from
+   the same two sides: where the layer was thinned to fit or ended shows dark.
+3. A cut through the mesh by a plane normal to the inlet, one inlet radius inside it: the corner
    cells crossing the plane, boundary layer and core in their colours, cell edges drawn, so the
    prism layer can be seen and measured against the core.
 """
@@ -54,17 +56,20 @@ def _frame(points: np.ndarray) -> np.ndarray:
     return axes * np.array([1.0, 1.0, np.sign(np.linalg.det(axes))])[:, None]
 
 
-def _boundary_polygons(mesh: VolumeMesh):
-    """Return (corner polygons (m, 4, 3) with triangles repeating their last corner, facet ids)."""
+def _boundary_corners(mesh: VolumeMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Return (corner point indices (m, 4) of the boundary faces, triangles repeating their last corner; facet ids)."""
     boundary = boundary_faces(mesh)
-    polys, ids = [], []
+    corners, ids = [], []
     for face_type, faces in boundary.faces.items():
-        corners = faces[:, :3] if face_type.startswith("tri") else faces[:, :4]
-        if corners.shape[1] == 3:
-            corners = corners[:, [0, 1, 2, 2]]
-        polys.append(mesh.points[corners])
+        c = faces[:, :3] if face_type.startswith("tri") else faces[:, :4]
+        corners.append(c[:, [0, 1, 2, 2]] if c.shape[1] == 3 else c)
         ids.append(boundary.tags[face_type])
-    return np.concatenate(polys), np.concatenate(ids)
+    return np.concatenate(corners), np.concatenate(ids)
+
+
+def _unit_normals(polys: np.ndarray) -> np.ndarray:
+    normal = np.cross(polys[:, 2] - polys[:, 0], polys[:, 3] - polys[:, 1])
+    return normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
 
 
 def view_frames(points: np.ndarray) -> list[np.ndarray]:
@@ -82,25 +87,18 @@ def view_frames(points: np.ndarray) -> list[np.ndarray]:
 
 def boundary_view(mesh: VolumeMesh, report: dict, names: dict[int, str]) -> str:
     """Return the boundary view (module doc, 1), front and back, as a PNG data URI."""
-    from matplotlib.collections import PolyCollection
     from matplotlib.patches import Patch
 
-    polys, ids = _boundary_polygons(mesh)
-    normal = np.cross(polys[:, 2] - polys[:, 0], polys[:, 3] - polys[:, 1])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    corners, ids = _boundary_corners(mesh)
+    polys = mesh.points[corners]
+    normal = _unit_normals(polys)
     cap_ids = sorted(set(ids.tolist()) - {WALL_ID})
     base = np.tile(WALL_COLOUR, (len(ids), 1))
     for k, i in enumerate(cap_ids):
         base[ids == i] = matplotlib_rgb(CAP_COLOURS[k % len(CAP_COLOURS)])
     worst = worst_items(report)
-    fig, panels = plt.subplots(1, 2, figsize=(11, 5.2))
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=0.9, wspace=0.02)
-    for ax, frame, side in zip(panels, view_frames(polys.reshape(-1, 3)), ("front", "back")):
-        uvw = polys @ frame.T
-        shade = 0.35 + 0.65 * np.abs(normal @ frame[2])
-        order = np.argsort(uvw[:, :, 2].mean(axis=1))
-        ax.add_collection(PolyCollection(uvw[order, :, :2], facecolors=base[order] * shade[order, None],
-                                         edgecolors="none", antialiased=False))
+    fig, panels = _two_views(polys, normal, base)
+    for ax, frame in zip(panels, view_frames(polys.reshape(-1, 3))):
         for k, item in enumerate(worst):
             u, v = (np.asarray(item["location"]) @ frame.T)[:2]
             ax.plot(u, v, "o", ms=16, mfc="none", mec=MARK, mew=3, zorder=5)
@@ -108,14 +106,66 @@ def boundary_view(mesh: VolumeMesh, report: dict, names: dict[int, str]) -> str:
                         xytext=(0.02, 0.97 - 0.08 * k), textcoords="axes fraction", fontsize=7.5, va="top",
                         zorder=6, bbox=dict(boxstyle="round", fc="white", ec=MARK, alpha=0.9),
                         arrowprops=dict(arrowstyle="-", color=MARK, lw=1))
-        ax.set_title(side, fontsize=9)
-        ax.set_aspect("equal")
-        ax.autoscale_view()
-        ax.axis("off")
     panels[1].legend(handles=[Patch(color=WALL_COLOUR, label=f"{WALL_ID} {names.get(WALL_ID, 'wall')}")] +
                      [Patch(color=CAP_COLOURS[k % len(CAP_COLOURS)], label=f"{i} {names.get(i, '')}")
                       for k, i in enumerate(cap_ids)], loc="lower right", fontsize=8, title="boundary id")
     fig.suptitle("boundary by id; the worst elements marked in magenta (seen through the wall)", fontsize=10)
+    return png_uri(fig)
+
+
+def _two_views(polys: np.ndarray, normal: np.ndarray, colours: np.ndarray):
+    """Return (figure, its two axes) with the polygons painted front and back (`view_frames`):
+    orthographic, painter's order by depth, Lambert shading of `colours` (m, 3)."""
+    from matplotlib.collections import PolyCollection
+
+    fig, panels = plt.subplots(1, 2, figsize=(11, 5.2))
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=0.9, wspace=0.02)
+    for ax, frame, side in zip(panels, view_frames(polys.reshape(-1, 3)), ("front", "back")):
+        uvw = polys @ frame.T
+        shade = 0.35 + 0.65 * np.abs(normal @ frame[2])
+        order = np.argsort(uvw[:, :, 2].mean(axis=1))
+        ax.add_collection(PolyCollection(uvw[order, :, :2], facecolors=colours[order] * shade[order, None],
+                                         edgecolors="none", antialiased=False))
+        ax.set_title(side, fontsize=9)
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.axis("off")
+    return fig, panels
+
+
+def wall_layer_height(mesh: VolumeMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Return (boundary face corners (m, 4), their facet ids, the layer height over each wall face:
+    layer thickness / the face's mean edge), or None without prisms."""
+    from verification.layers import layer_columns
+
+    wedges = [b.data[:, :6] for b in mesh.cells if b.type.startswith("wedge")]
+    if not wedges:
+        return None
+    corners, ids = _boundary_corners(mesh)
+    wall = corners[ids == WALL_ID, :3]
+    _, thickness = layer_columns(mesh.points, wall, np.concatenate(wedges))
+    x = mesh.points[wall]
+    return corners, ids, thickness / np.linalg.norm(x - np.roll(x, -1, axis=1), axis=2).mean(axis=1)
+
+
+def layer_view(mesh: VolumeMesh) -> str | None:
+    """Return the wall coloured by `wall_layer_height` (caps grey), front and back, as a PNG data URI;
+    None without prisms."""
+    from matplotlib import cm
+    from matplotlib.colors import Normalize
+
+    heights = wall_layer_height(mesh)
+    if heights is None:
+        return None
+    corners, ids, height = heights
+    polys = mesh.points[corners]
+    colours = np.tile(WALL_COLOUR, (len(ids), 1))
+    scale = Normalize(0.0, max(float(height.max()), 1e-12))
+    colours[ids == WALL_ID] = cm.viridis(scale(height))[:, :3]
+    fig, panels = _two_views(polys, _unit_normals(polys), colours)
+    fig.colorbar(cm.ScalarMappable(norm=scale, cmap="viridis"), ax=panels, shrink=0.6, pad=0.01,
+                 label="layer thickness / local wall edge")
+    fig.suptitle("boundary layer height over the wall (dark: thinned to fit or ended; caps grey)", fontsize=10)
     return png_uri(fig)
 
 
@@ -215,6 +265,10 @@ def mesh_pictures(mesh: VolumeMesh, report: dict) -> list[tuple[str, str, str]]:
     marks = "; ".join(f"{w['label']} {w['value']:.4g} ({w['items']} #{w['index']})" for w in worst_items(report))
     out = [("mesh view", "boundary coloured by id; magenta rings: " + (marks or "no element metrics"),
             boundary_view(mesh, report, names))]
+    height = layer_view(mesh)
+    if height:
+        out.append(("layer height", "the wall coloured by the boundary layer's thickness over each wall facet / its "
+                    "mean edge: where the layer was thinned to fit (darker) or ended (dark blue)", height))
     cut = layer_cut(mesh, inlet)
     if cut:
         out.append(("layer cut", "section of the cells by a plane normal to the inlet, one inlet radius in: "
