@@ -8,11 +8,16 @@ import pytest
 
 from vascfem.volume.boundary_layer import (
     check_closed,
+    describe_thinning,
     grow_boundary_layer,
     layer_fractions,
+    rim_caps,
+    unfold,
+    visible_directions,
 )
 from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.geometry.intersections import first_hits
+from vascfem.geometry.topology import triangle_normals
 from vascfem.model import CellBlock, Surface
 from vascfem.volume.prism_split import split_quads, split_wedges
 from vascfem.volume.measures import boundary_faces, tet_volumes, wedge_jacobian_lower_bound, wedge_volumes
@@ -163,6 +168,56 @@ def test_a_thickness_that_cannot_fit_is_grown_as_a_film_and_reported(tube):
     assert report["bl_area_share_full"] == 0
     assert report["bl_thinned_regions"][0]["area_share"] > 0.99
     assert report["bl_vertices_reduced_by_opposite_wall"] > 0.9 * len(np.unique(tube.triangles[tube.ids == 1]))
+
+
+def test_a_direction_tangent_to_its_star_is_replaced_by_the_one_that_sees_it_best():
+    """The apex of a hexagonal pyramid (ring of radius 1, √3 below it): a smoothed direction tangent
+    to two of its triangles becomes the axis, whose margin is the sine of the faces' half-angle,
+    apothem / slant height = cos 30° / √(cos² 30° + 3); a direction already seeing every triangle
+    well is kept."""
+    ring = np.array([[np.cos(a), np.sin(a), -np.sqrt(3.0)] for a in np.arange(6) * np.pi / 3])
+    x = np.concatenate([[[0.0, 0.0, 0.0]], ring])
+    tri = np.array([[0, k % 6 + 1, (k + 1) % 6 + 1] for k in range(6)])  # outward normals point up and out
+    pos = np.arange(7)
+    inward = -triangle_normals(x, tri)
+    inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+    d = np.tile([0.0, 0.0, -1.0], (7, 1))
+    d[0] = np.cross(inward[0], inward[3]) / np.linalg.norm(np.cross(inward[0], inward[3]))
+    out, changed = visible_directions(x, tri, pos, d, np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    assert 0 in changed
+    np.testing.assert_allclose(out[0], [0.0, 0.0, -1.0], atol=1e-6)
+    apothem = np.cos(np.pi / 6)
+    assert (inward @ out[0]).min() == pytest.approx(apothem / np.sqrt(apothem**2 + 3), abs=1e-6)
+    kept, changed = visible_directions(x, tri, pos, out, np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    assert 0 not in changed and np.array_equal(kept[0], out[0])
+
+
+def test_where_thinning_is_not_enough_the_wall_is_unfolded_and_the_move_reported(monkeypatch):
+    """With a single halving allowed, a layer of one edge length in a thin bent tube stays tangled:
+    the wall vertices there are moved towards their neighbours (only those, off the rims) until it
+    grows; the prisms are valid, the move is reported, and the volume mesh is built on the moved wall."""
+    import functools
+
+    from vascfem.volume import build
+
+    thin = bent_tube(radius=0.25, bend=1.0, size=0.2)
+    layer = grow_boundary_layer(thin, boundary_layer=3, bl_thickness=1.0, max_iterations=1)
+    report = layer.report
+    moved = np.flatnonzero(np.linalg.norm(layer.points[:thin.n_points] - thin.points, axis=1) > 0)
+    on_wall = np.unique(thin.triangles[thin.ids == 1])
+    cap_interior = np.setdiff1d(np.unique(thin.triangles[thin.ids != 1]), on_wall)
+    wall_moved = np.setdiff1d(moved, cap_interior)
+    assert report["bl_wall_vertices_moved"] == len(wall_moved) > 0
+    assert (rim_caps(thin)[wall_moved] == 0).all()
+    assert 0 < report["bl_wall_max_move"] < 0.2  # under one edge
+    assert (wedge_jacobian_lower_bound(layer.points, layer.wedges) > 0).all()
+    assert "the wall was folded at" in describe_thinning(report)
+    assert grow_boundary_layer(thin, boundary_layer=3, bl_thickness=1.0).report["bl_wall_vertices_moved"] == 0
+    with pytest.raises(MeshingError, match="only at cap rims"):
+        unfold(thin, np.flatnonzero(rim_caps(thin) == 2))
+    monkeypatch.setattr(build, "grow_boundary_layer", functools.partial(grow_boundary_layer, max_iterations=1))
+    mesh, built = build.build_volume(thin, boundary_layer=3, bl_thickness=1.0)
+    assert built["bl_wall_vertices_moved"] == len(wall_moved) and built["volume_rel_error"] < 1e-9
 
 
 def test_the_coverage_gate_refuses_a_layer_below_it_naming_the_alternatives(tube):

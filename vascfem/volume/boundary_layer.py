@@ -222,11 +222,12 @@ def unfold(surface: Surface, stuck: np.ndarray) -> Surface:
     their neighbours, x_v <- (x_v + mean_u x_u) / 2: a wall folded at a vertex (its triangles seen
     from no one direction) is what no thinning of the layer untangles. MeshingError when every stuck
     vertex is on a rim (they stay in their cap's plane)."""
-    stuck = stuck[rim_caps(surface)[stuck] == 0]
+    wall = surface.triangles[surface.ids == WALL_ID]
+    stuck = stuck[np.isin(stuck, wall) & (rim_caps(surface)[stuck] == 0)]
     if not len(stuck):
         raise MeshingError("boundary layer tangled only at cap rims, where the wall cannot be moved; "
                            f"{ALTERNATIVES}, or --boundary-layer 0")
-    edges, _ = unique_edges(surface.triangles[surface.ids == WALL_ID])
+    edges, _ = unique_edges(wall)
     n = surface.n_points
     adj = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
     ring = adj[stuck]
