@@ -4,7 +4,7 @@
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
-    write("out.vtkhdf", mesh)                   VTKHDF (VTK's HDF5 layout), the same grid as the .vtu
+    write("out.vtkhdf", mesh)                   VTKHDF (VTK's HDF5 layout), profile "fenics" (DOLFINx) or "hybrid" (the .vtu's grid)
     write_model("out.msh", model)               a MeshModel's volume, its stage log, and NAME.boundaries.json beside
     read("out.msh" | ".xdmf" | ".h5" | ".vtu" | ".vtkhdf")  back to a VolumeMesh (corner vertices first)
 
@@ -41,7 +41,8 @@ FORMATS = {
     ".xdmf": Format("xdmf.write", "xdmf.read", "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
     ".h5": Format("hdf5.write", "hdf5.read", "native HDF5 layout, P1 subset, units, stage log (option units)"),
     ".vtu": Format("vtu.write", "vtu.read", "VTK unstructured grid with CellEntityIds (option binary)"),
-    ".vtkhdf": Format("vtkhdf.write", "vtkhdf.read", "VTKHDF unstructured grid (VTK's HDF5 layout), ids as cell data"),
+    ".vtkhdf": Format("vtkhdf.write", "vtkhdf.read",
+                      "VTKHDF unstructured grid (VTK's HDF5 layout) (option profile='fenics'|'hybrid')"),
 }
 """Output suffix -> format: the one registry."""
 

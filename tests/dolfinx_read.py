@@ -1,37 +1,56 @@
-"""Run by /usr/bin/python3 (Debian's DOLFINx) from test_exporters: read our XDMF, print JSON."""
+"""Run by a DOLFINx Python (`dolfinx_env.dolfinx_python()`: 0.11 or Debian's 0.5) from the tests: read our
+mesh with DOLFINx's own reader and print JSON.
+
+    python dolfinx_read.py MESH.xdmf      XDMFFile: mesh, facet tags, cell tags (volume, areas, region volumes)
+    python dolfinx_read.py MESH.vtkhdf    dolfinx.io.vtkhdf.read_mesh (≥ 0.10): the mesh only (no tags there)
+"""
 
 import json
 import sys
+
+from mpi4py import MPI  # before dolfinx: the 0.11 wheel finds its MPI library through mpi4py
 
 import basix
 import dolfinx
 import numpy as np
 import ufl
-from dolfinx.io import XDMFFile
-from mpi4py import MPI
 
-with XDMFFile(MPI.COMM_WORLD, sys.argv[1], "r") as f:
-    mesh = f.read_mesh(name="mesh")
-    mesh.topology.create_connectivity(2, 3)
-    facet_tags = f.read_meshtags(mesh, name="facet_tags")
-    cell_tags = f.read_meshtags(mesh, name="mesh")
+path = sys.argv[1]
+facet_tags = cell_tags = None
+if path.endswith(".vtkhdf"):
+    from dolfinx.io import vtkhdf
+
+    mesh = vtkhdf.read_mesh(MPI.COMM_WORLD, path)
+else:
+    with dolfinx.io.XDMFFile(MPI.COMM_WORLD, path, "r") as f:
+        mesh = f.read_mesh(name="mesh")
+        mesh.topology.create_connectivity(2, 3)
+        facet_tags = f.read_meshtags(mesh, name="facet_tags")
+        cell_tags = f.read_meshtags(mesh, name="mesh")
 one = dolfinx.fem.Constant(mesh, 1.0)
+cmap = mesh.geometry.cmaps[0] if hasattr(mesh.geometry, "cmaps") else mesh.geometry.cmap
 
 
 def integral(measure):
     return float(dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * measure)))
 
 
-ds = ufl.Measure("ds", domain=mesh, subdomain_data=facet_tags)
-dx = ufl.Measure("dx", domain=mesh, subdomain_data=cell_tags)
-points = {name: basix.create_element(basix.ElementFamily.P, cell, 2).points.tolist()
-          for name, cell in (("tet10", basix.CellType.tetrahedron), ("tri6", basix.CellType.triangle))}
-print(json.dumps({
+result = {
+    "dolfinx": dolfinx.__version__,
+    "cell_type": mesh.topology.cell_type.name,
     "volume": integral(ufl.dx(domain=mesh)),
-    "areas": {int(i): integral(ds(int(i))) for i in np.unique(facet_tags.values)},
-    "region_volumes": {int(i): integral(dx(int(i))) for i in np.unique(cell_tags.values)},
     "n_cells": mesh.topology.index_map(3).size_global,
-    "degree": mesh.geometry.cmap.degree,
-    "basix_tet10_points": points["tet10"],
-    "basix_tri6_points": points["tri6"],
-}))
+    "degree": cmap.degree,
+}
+if facet_tags is not None:
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=facet_tags)
+    dx = ufl.Measure("dx", domain=mesh, subdomain_data=cell_tags)
+    points = {name: basix.create_element(basix.ElementFamily.P, cell, 2).points.tolist()
+              for name, cell in (("tet10", basix.CellType.tetrahedron), ("tri6", basix.CellType.triangle))}
+    result.update({
+        "areas": {int(i): integral(ds(int(i))) for i in np.unique(facet_tags.values)},
+        "region_volumes": {int(i): integral(dx(int(i))) for i in np.unique(cell_tags.values)},
+        "basix_tet10_points": points["tet10"],
+        "basix_tri6_points": points["tri6"],
+    })
+print(json.dumps(result))

@@ -1,7 +1,6 @@
 """Every writer checked by the format's own reader (Gmsh, VTK, h5py, meshio, DOLFINx), not ours."""
 
 import json
-import shutil
 import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 import vtk
 from vtk.util.numpy_support import vtk_to_numpy
+from dolfinx_env import SKIP_REASON, dolfinx_python
 from xdmf_grids import meshio_grids
 
 import exporters
@@ -27,7 +27,6 @@ from verification.tube_mesh import quadratic_tube
 
 R, L, H = 1.0, 2.0, 0.35
 VOLUME, WALL, CAP = np.pi * R**2 * L, 2 * np.pi * R * L, np.pi * R**2
-SYSTEM_PYTHON = shutil.which("python3", path="/usr/bin")
 
 
 @pytest.fixture(scope="module")
@@ -426,12 +425,13 @@ def test_prism_split_is_conforming_valid_and_keeps_the_domain(tmp_path, hybrid):
 
 
 def test_dolfinx_reads_fenics_xdmf_and_facet_tags(tmp_path, hybrid):
-    if SYSTEM_PYTHON is None or subprocess.run([SYSTEM_PYTHON, "-c", "import dolfinx"], capture_output=True).returncode:
-        pytest.skip("dolfinx is not importable by /usr/bin/python3 (Debian: apt-get install python3-dolfinx)")
+    python = dolfinx_python()  # the current DOLFINx where there is one (dolfinx_env), else Debian's 0.5
+    if python is None:
+        pytest.skip(SKIP_REASON)
     path = tmp_path / "out.xdmf"
     exporters.write(path, hybrid, split_prisms=True)
     script = Path(__file__).with_name("dolfinx_read.py")
-    out = subprocess.run([SYSTEM_PYTHON, str(script), str(path)], capture_output=True, text=True, timeout=600,
+    out = subprocess.run([python, str(script), str(path)], capture_output=True, text=True, timeout=600,
                          cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
@@ -540,7 +540,7 @@ def test_failure_inside_the_xdmf_writer_removes_the_h5_too(tmp_path, tets, monke
 @pytest.mark.parametrize("which", ["hybrid", "tets", "hybrid_linear"])
 def test_vtkhdf_read_back_by_vtk_is_the_mesh_written(tmp_path, hybrid, tets, which):
     mesh = _meshes(hybrid, tets)[which]
-    exporters.write(tmp_path / "m.vtkhdf", mesh)
+    exporters.write(tmp_path / "m.vtkhdf", mesh, profile="hybrid")  # the fenics profile: test_dolfinx
     back = exporters.read(tmp_path / "m.vtkhdf")  # through vtk.vtkHDFReader
     np.testing.assert_array_equal(back.points, mesh.points)
     assert back.n_vertices == mesh.n_vertices and back.facet_names == {1: "wall", 2: "inlet", 3: "outlet_1"}

@@ -1,10 +1,10 @@
 """Solver coupling on the carotid bifurcation (R_el 0.5, one prism layer): the boundary metadata
-against DOLFINx's and Gmsh's own integration, the .vtkhdf through VTK's vtkHDFReader, probe points
-located by VTK inside the mesh, and the DOLFINx Stokes example's mass balance."""
+against DOLFINx's and Gmsh's own integration, the default (fenics) .vtkhdf through VTK's vtkHDFReader
+and DOLFINx's, probe points located by VTK inside the mesh, and the DOLFINx Stokes example's mass
+balance and pressure drop. DOLFINx runs in its own Python (dolfinx_env: 0.11 where there is one)."""
 
 import fcntl
 import json
-import shutil
 import subprocess
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -14,26 +14,22 @@ import h5py
 import numpy as np
 import pytest
 import vtk
+from dolfinx_env import SKIP_REASON, dolfinx_python, dolfinx_version
 from vtk.util.numpy_support import vtk_to_numpy
 
 from vascfem.app.cli import build_parser, main
 from vascfem.gmsh_session import gmsh_model
 
 ROOT = Path(__file__).resolve().parents[1]
-SYSTEM_PYTHON = shutil.which("python3", path="/usr/bin")
 PROBES = 4
-
-
-def _has_dolfinx() -> bool:
-    return SYSTEM_PYTHON is not None and not subprocess.run(
-        [SYSTEM_PYTHON, "-c", "import dolfinx"], capture_output=True).returncode
 
 
 @pytest.fixture(scope="module")
 def carotid(data_dir, tmp_path_factory):
     """The carotid meshed once for every xdist worker (a file lock in the shared temp folder):
     .msh, FEniCS .xdmf, .vtkhdf and native .h5, with the summary of `vascfem mesh --json`."""
-    shared = tmp_path_factory.getbasetemp().parent / "carotid_r05"
+    base = tmp_path_factory.getbasetemp()  # pytest-N/popen-gwK under xdist: share pytest-N, this run's only
+    shared = (base.parent if base.name.startswith("popen-gw") else base) / "carotid_r05"
     shared.mkdir(exist_ok=True)
     summary_path = shared / "summary.json"
     with open(shared / "lock", "w") as lock:
@@ -102,9 +98,9 @@ def test_areas_equal_gmsh_and_dolfinx_integration(carotid):
     assert set(gmsh_areas) == set(ours)
     for i, area in ours.items():
         assert area == pytest.approx(gmsh_areas[i], rel=1e-5)
-    if not _has_dolfinx():
-        pytest.skip("dolfinx is not importable by /usr/bin/python3 (Debian: apt-get install python3-dolfinx)")
-    out = subprocess.run([SYSTEM_PYTHON, str(Path(__file__).with_name("dolfinx_read.py")), str(folder / "car.xdmf")],
+    if dolfinx_python() is None:
+        pytest.skip(SKIP_REASON)
+    out = subprocess.run([dolfinx_python(), str(Path(__file__).with_name("dolfinx_read.py")), str(folder / "car.xdmf")],
                          capture_output=True, text=True, timeout=600, cwd=folder)
     assert out.returncode == 0, out.stderr[-2000:]
     dolfinx_areas = json.loads(out.stdout.strip().splitlines()[-1])["areas"]
@@ -119,7 +115,7 @@ def _vtk_reference_rule(vtk_type: int):
     t, w = (t + 1) / 2, w / 2
     a, b, c = (x.ravel() for x in np.meshgrid(t, t, t, indexing="ij"))
     wa, wb, wc = (x.ravel() for x in np.meshgrid(w, w, w, indexing="ij"))
-    if vtk_type == 24:
+    if vtk_type in (24, 71):
         points = np.stack([a, b * (1 - a), c * (1 - a) * (1 - b)], 1)
         return points, wa * wb * wc * (1 - a) ** 2 * (1 - b)
     return np.stack([a, b * (1 - a), c], 1), wa * wb * wc * (1 - a)
@@ -127,7 +123,8 @@ def _vtk_reference_rule(vtk_type: int):
 
 def _vtk_volume(grid, vtk_type: int) -> float:
     """Return Σ ∫ det J over the cells of this type, with VTK's own shape-function derivatives."""
-    cls, n = {24: (vtk.vtkQuadraticTetra, 10), 32: (vtk.vtkBiQuadraticQuadraticWedge, 18)}[vtk_type]
+    cls, n = {24: (vtk.vtkQuadraticTetra, 10), 71: (vtk.vtkQuadraticTetra, 10),  # 71: Lagrange, same nodes
+              32: (vtk.vtkBiQuadraticQuadraticWedge, 18)}[vtk_type]
     points, weights = _vtk_reference_rule(vtk_type)
     derivs = []
     for p in points:
@@ -153,18 +150,14 @@ def _read_vtkhdf(path: Path):
 
 def test_vtk_reads_the_vtkhdf_with_counts_types_volume_of_the_msh(carotid):
     folder, summary = carotid
-    grid = _read_vtkhdf(folder / "car.vtkhdf")
+    grid = _read_vtkhdf(folder / "car.vtkhdf")  # the fenics profile: the split mesh as Lagrange tets (71)
     types, counts = np.unique(vtk_to_numpy(grid.GetCellTypes()), return_counts=True)
-    expected = {24: "tetra10", 32: "wedge18", 22: "triangle6", 28: "quad9"}
-    sizes = {**summary["cells"], **summary["facets"]}
-    assert dict(zip(types.tolist(), counts.tolist())) == {t: sizes[name] for t, name in expected.items()}
+    cells = summary["cells"]
+    assert dict(zip(types.tolist(), counts.tolist())) == {71: cells["tetra10"] + 3 * cells["wedge18"]}
     _, msh_volume = _gmsh_facet_areas_and_volume(folder / "car.msh")
-    volume = _vtk_volume(grid, 24) + _vtk_volume(grid, 32)
-    assert volume == pytest.approx(msh_volume, rel=1e-10)
+    assert _vtk_volume(grid, 71) == pytest.approx(msh_volume, rel=1e-10)
     cd, fd = grid.GetCellData(), grid.GetFieldData()
-    entity, region = (vtk_to_numpy(cd.GetArray(n)) for n in ("CellEntityIds", "RegionIds"))
-    is_cell = np.isin(vtk_to_numpy(grid.GetCellTypes()), [24, 32])
-    assert set(np.unique(entity[~is_cell])) == {1, 2, 3, 4} and set(np.unique(region[is_cell])) == {1, 2}
+    assert cd.GetArray("CellEntityIds") is None and set(np.unique(vtk_to_numpy(cd.GetArray("RegionIds")))) == {1, 2}
     names = fd.GetAbstractArray("FacetNames")
     assert {names.GetValue(i) for i in range(names.GetNumberOfValues())} == {"1=wall", "2=inlet", "3=outlet_1", "4=outlet_2"}
     boundaries = json.loads(fd.GetAbstractArray("Boundaries").GetValue(0))
@@ -180,8 +173,7 @@ def test_probe_points_lie_inside_the_mesh(carotid):
     grid = _read_vtkhdf(folder / "car.vtkhdf")
     solid = vtk.vtkExtractCellsByType()
     solid.SetInputData(grid)
-    solid.AddCellType(24)
-    solid.AddCellType(32)
+    solid.AddCellType(71)
     solid.Update()
     locator = vtk.vtkCellLocator()
     locator.SetDataSet(solid.GetOutput())
@@ -190,19 +182,42 @@ def test_probe_points_lie_inside_the_mesh(carotid):
     assert min(found) >= 0
 
 
-@pytest.mark.skipif(not _has_dolfinx(), reason="needs DOLFINx for /usr/bin/python3 (Debian python3-dolfinx)")
+def _dolfinx_json(*args, cwd) -> dict:
+    """Run a script in the DOLFINx Python (skip where there is none); return its last line's JSON."""
+    if dolfinx_python() is None:
+        pytest.skip(SKIP_REASON)
+    out = subprocess.run([dolfinx_python(), *map(str, args)], capture_output=True, text=True, timeout=900, cwd=cwd)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_dolfinx_reads_the_default_vtkhdf_as_the_split_mesh_of_the_xdmf(carotid):
+    folder, summary = carotid
+    if dolfinx_python() is not None and dolfinx_version() < (0, 10):
+        pytest.skip(f"DOLFINx {dolfinx_version()} has no dolfinx.io.vtkhdf.read_mesh (0.10 on)")
+    script = Path(__file__).with_name("dolfinx_read.py")
+    vtkhdf = _dolfinx_json(script, folder / "car.vtkhdf", cwd=folder)
+    xdmf = _dolfinx_json(script, folder / "car.xdmf", cwd=folder)
+    cells = summary["cells"]
+    assert vtkhdf["cell_type"] == "tetrahedron" and vtkhdf["degree"] == 2
+    assert vtkhdf["n_cells"] == xdmf["n_cells"] == cells["tetra10"] + 3 * cells["wedge18"]
+    assert vtkhdf["volume"] == pytest.approx(xdmf["volume"], rel=1e-12)
+    assert set(xdmf["areas"]) == {"1", "2", "3", "4"} and set(xdmf["region_volumes"]) == {"1", "2"}
+
+
 def test_dolfinx_stokes_example_conserves_mass(carotid):
     folder, summary = carotid
-    out = subprocess.run([SYSTEM_PYTHON, str(ROOT / "examples" / "dolfinx_stokes.py"), str(folder / "car.xdmf"),
-                          "--flow", "6000", "--json", "-o", str(folder / "velocity.pvd")],
-                         capture_output=True, text=True, timeout=900, cwd=folder)
-    assert out.returncode == 0, out.stderr[-2000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert set(result["outflows"]) == {"outlet_1", "outlet_2"}
-    assert sum(result["outflows"].values()) == pytest.approx(result["inflow"], rel=1e-6)
+    result = _dolfinx_json(ROOT / "examples" / "dolfinx_stokes.py", folder / "car.xdmf", "--flow", "6000", "--json",
+                           "-o", folder / "velocity.pvd", cwd=folder)
+    assert list(result)[:3] == ["pressure_drop", "outlet_flows", "cells"]
+    assert set(result["outlet_flows"]) == {"outlet_1", "outlet_2"}
+    assert result["cells"] == summary["cells"]["tetra10"] + 3 * summary["cells"]["wedge18"]
+    assert sum(result["outlet_flows"].values()) == pytest.approx(result["inflow"], rel=1e-6)
     assert abs(result["mass_balance"]) < 1e-6 and abs(result["wall_flux"]) < 1e-6 * result["inflow"]
     assert result["inflow"] == pytest.approx(6000, rel=0.05)  # the parabola on the equivalent radius
-    assert all(0 < s < 1 for s in result["split"].values()) and result["pressure_drop"] > 0
+    assert all(0 < s < 1 for s in result["split"].values())
+    # 394.8 Pa on DOLFINx 0.11 and 0.5 alike (2026-12-24, 27 002 tet10); a band, not a pin: the mesher moves
+    assert result["pressure_drop"] == pytest.approx(394.8, rel=0.05)
     assert (folder / "velocity.pvd").is_file()
 
 

@@ -43,6 +43,9 @@ OUTPUT = ParamGroup("output", "Output", (
     Param("allow_invalid", bool, False, "write the mesh even when it fails the validity gate (never the default)"),
     Param("xdmf_profile", str, "fenics", "`.xdmf` output: fenics = all-tet10 (prisms split) + Triangle_6 facet tags "
           "for DOLFINx; hybrid = Mixed tet10 + wedge18", choices=("fenics", "hybrid")),
+    Param("vtkhdf_profile", str, "fenics", "`.vtkhdf` output: fenics = all-tet10 (prisms split) as VTK Lagrange "
+          "cells, no facets, for `dolfinx.io.vtkhdf.read_mesh`; hybrid = tet10 + wedge18 + facets with ids for "
+          "ParaView", choices=("fenics", "hybrid")),
     Param("ascii", bool, False, "write `.msh` as ASCII instead of binary"),
     Param("probes", int, 0, "probe points per centerline, inside the lumen, written to NAME.boundaries.json",
           low=0, metavar="N"),
