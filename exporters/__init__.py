@@ -1,7 +1,8 @@
 """Solver exports: one folder per format, chosen by the output suffix from one registry.
 
     write("out.msh", mesh)                      Gmsh MSH 4.1 (binary=True for binary)
-    write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid")
+    write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid");
+                                                layout="split": out.xdmf + out_facets.xdmf, as meshio reads them
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
     write("out.vtkhdf", mesh)                   VTKHDF (VTK's HDF5 layout), profile "fenics" (DOLFINx) or "hybrid" (the .vtu's grid)
@@ -38,7 +39,7 @@ class Format:
 
 FORMATS = {
     ".msh": Format("gmsh.write", "gmsh.read", "Gmsh MSH 4.1, physical groups named (option binary)"),
-    ".xdmf": Format("xdmf.write", "xdmf.read", "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms)"),
+    ".xdmf": Format("xdmf.write", "xdmf.read", "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms, layout='one'|'split')"),
     ".h5": Format("hdf5.write", "hdf5.read", "native HDF5 layout, P1 subset, units, stage log (option units)"),
     ".vtu": Format("vtu.write", "vtu.read", "VTK unstructured grid with CellEntityIds (option binary)"),
     ".vtkhdf": Format("vtkhdf.write", "vtkhdf.read",

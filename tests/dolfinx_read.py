@@ -2,6 +2,7 @@
 mesh with DOLFINx's own reader and print JSON.
 
     python dolfinx_read.py MESH.xdmf      XDMFFile: mesh, facet tags, cell tags (volume, areas, region volumes)
+    python dolfinx_read.py MESH.xdmf FACETS.xdmf     the same, the facet tags from their own file (split layout)
     python dolfinx_read.py MESH.vtkhdf    dolfinx.io.vtkhdf.read_mesh (≥ 0.10): the mesh only (no tags there)
 """
 
@@ -25,8 +26,9 @@ else:
     with dolfinx.io.XDMFFile(MPI.COMM_WORLD, path, "r") as f:
         mesh = f.read_mesh(name="mesh")
         mesh.topology.create_connectivity(2, 3)
-        facet_tags = f.read_meshtags(mesh, name="facet_tags")
         cell_tags = f.read_meshtags(mesh, name="mesh")
+    with dolfinx.io.XDMFFile(MPI.COMM_WORLD, sys.argv[2] if len(sys.argv) > 2 else path, "r") as f:
+        facet_tags = f.read_meshtags(mesh, name="facet_tags")
 one = dolfinx.fem.Constant(mesh, 1.0)
 cmap = mesh.geometry.cmaps[0] if hasattr(mesh.geometry, "cmaps") else mesh.geometry.cmap
 

@@ -289,8 +289,8 @@ def test_vtk_reads_our_vtu(tmp_path, hybrid, tets, which):
     facet_tags = np.concatenate([b.tags for b in mesh.facets])
     np.testing.assert_array_equal(ids[~solid], facet_tags)
     assert (ids[solid] == 0).all() and set(regions[solid]) == set(np.concatenate([b.tags for b in mesh.cells]))
-    names = grid.GetFieldData().GetAbstractArray("FacetNames")
-    assert [names.GetValue(i) for i in range(names.GetNumberOfValues())] == ["1=wall", "2=inlet", "3=outlet_1"]
+    names = grid.GetFieldData().GetArray("FacetNames")  # UTF-8 JSON in a UInt8 array (meshio reads no strings)
+    assert json.loads(vtk_to_numpy(names).tobytes()) == {"1": "wall", "2": "inlet", "3": "outlet_1"}
     back = exporters.read(path)
     np.testing.assert_allclose(back.points, mesh.points)
     for a, b in zip(merge_by_type(back.cells + back.facets), merge_by_type(mesh.cells + mesh.facets)):

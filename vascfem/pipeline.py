@@ -43,6 +43,9 @@ OUTPUT = ParamGroup("output", "Output", (
     Param("allow_invalid", bool, False, "write the mesh even when it fails the validity gate (never the default)"),
     Param("xdmf_profile", str, "fenics", "`.xdmf` output: fenics = all-tet10 (prisms split) + Triangle_6 facet tags "
           "for DOLFINx; hybrid = Mixed tet10 + wedge18", choices=("fenics", "hybrid")),
+    Param("xdmf_layout", str, "one", "`.xdmf` output: one = NAME.xdmf with grids mesh + facet_tags (one DOLFINx "
+          "XDMFFile); split = NAME.xdmf (mesh) + NAME_facets.xdmf (facet tags), each with its .h5, one grid per "
+          "file as meshio reads it", choices=("one", "split")),
     Param("vtkhdf_profile", str, "fenics", "`.vtkhdf` output: fenics = all-tet10 (prisms split) as VTK Lagrange "
           "cells, no facets, for `dolfinx.io.vtkhdf.read_mesh`; hybrid = tet10 + wedge18 + facets with ids for "
           "ParaView", choices=("fenics", "hybrid")),

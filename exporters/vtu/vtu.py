@@ -2,8 +2,14 @@
 
 One grid holds the volume cells and the boundary facets, VMTK-style: `CellEntityIds` is the
 boundary id on facets and 0 on volume cells; `RegionIds` is the region id on volume cells and 0
-on facets. Field data: `FacetNames` / `RegionNames` ("id=name" strings), `NumberOfVertices`,
-`ElementOrder`, and `StageLog` (JSON) when a log is given. Node order: `node_order` "vtk" row.
+on facets. Node order: `node_order` "vtk" row.
+
+Field data: `NumberOfVertices`, `ElementOrder` (Int32), and three text arrays, `FacetNames`,
+`RegionNames` ({"id": "name"}) and `StageLog` (the stage log, when one is given). Text is UTF-8
+JSON stored as a UInt8 array, one byte per tuple: `json.loads(bytes(array))` (numpy / meshio) or
+`json.loads(vtk_to_numpy(array).tobytes())` (VTK). Not VTK string arrays: meshio 5.3.5 refuses the
+whole file on one ("Illegal data type 'String'"); a UInt8 array every VTU reader takes. `read`
+also takes the "id=name" string arrays of our earlier .vtu files and of the .vtkhdf.
 """
 
 from __future__ import annotations
@@ -37,11 +43,11 @@ def _int_array(name, values):
     return arr
 
 
-def _string_array(name, strings):
-    arr = vtk.vtkStringArray()
+def _text_array(name, value):
+    """Return `value` as JSON in a UInt8 field-data array (UTF-8 bytes, one per tuple)."""
+    arr = numpy_to_vtk(np.frombuffer(json.dumps(value, default=str).encode("utf-8"), dtype=np.uint8).copy(),
+                       deep=1, array_type=vtk.VTK_UNSIGNED_CHAR)
     arr.SetName(name)
-    for s in strings:
-        arr.InsertNextValue(s)
     return arr
 
 
@@ -87,12 +93,12 @@ def to_grid(mesh: VolumeMesh, log=None) -> vtk.vtkUnstructuredGrid:
     grid.GetCellData().AddArray(_int_array("CellEntityIds", arrays["CellEntityIds"]))
     grid.GetCellData().AddArray(_int_array("RegionIds", arrays["RegionIds"]))
     fd = grid.GetFieldData()
-    for name, strings in name_strings(mesh).items():
-        fd.AddArray(_string_array(name, strings))
+    fd.AddArray(_text_array("FacetNames", {str(k): v for k, v in facet_names(mesh).items()}))
+    fd.AddArray(_text_array("RegionNames", {str(k): v for k, v in cell_names(mesh).items()}))
     fd.AddArray(_int_array("NumberOfVertices", [mesh.n_vertices]))
     fd.AddArray(_int_array("ElementOrder", [mesh.order]))
     if log is not None:
-        fd.AddArray(_string_array("StageLog", [json.dumps(log, default=str)]))
+        fd.AddArray(_text_array("StageLog", log))
     return grid
 
 
@@ -113,9 +119,12 @@ def write(path, mesh: VolumeMesh, *, log=None, binary: bool = True) -> None:
 
 
 def _names(fd, name) -> dict[int, str]:
+    """Return {id: name} from a field-data array: UTF-8 JSON bytes (ours) or "id=name" strings."""
     arr = fd.GetAbstractArray(name)
     if arr is None:
         return {}
+    if isinstance(arr, vtk.vtkUnsignedCharArray):
+        return {int(k): v for k, v in json.loads(vtk_to_numpy(arr).tobytes()).items()}
     pairs = [arr.GetValue(i).split("=", 1) for i in range(arr.GetNumberOfValues())]
     return {int(k): v for k, v in pairs}
 

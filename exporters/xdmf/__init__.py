@@ -1,5 +1,5 @@
 """XDMF 3 + HDF5: the FEniCS profile (DOLFINx-ready, all tetrahedra) and the hybrid profile (Mixed)."""
 
-from exporters.xdmf.xdmf import PROFILES, read, write
+from exporters.xdmf.xdmf import LAYOUTS, PROFILES, facets_path, read, write
 
-__all__ = ["PROFILES", "read", "write"]
+__all__ = ["LAYOUTS", "PROFILES", "facets_path", "read", "write"]

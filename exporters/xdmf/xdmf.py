@@ -10,11 +10,22 @@ Profiles (option `profile`):
   tri6 + quad9 (36, 35) in grid "facet_tags" (linear: 6, 8 / 4, 5).
 Default "fenics"; a mesh with wedges is then refused (the message names split_prisms=True and
 profile='hybrid'), never silently changed. Id names, the boundary metadata (`vascfem.boundaries`:
-areas, centroids, normals, flow splits) and the stage log (if given) are JSON in <Information>
-elements of the Domain and in attributes of the .h5 root.
+areas, centroids, normals, flow splits) and the stage log (if given) are JSON in attributes of the
+.h5 root and, in the one-file layout, in <Information> elements of the Domain.
+
+Layouts (option `layout`):
+- "one" (default): NAME.xdmf holds both grids, NAME.h5 their data; one `XDMFFile` gives DOLFINx
+  `read_mesh(name="mesh")` and `read_meshtags(mesh, name="facet_tags")`.
+- "split": NAME.xdmf (grid "mesh", data in NAME.h5) and NAME_facets.xdmf (grid "facet_tags", data
+  in NAME_facets.h5, the points repeated), the two-file layout of meshio-based FEniCS scripts.
+  meshio 5.3.5 reads an XDMF file only when its Domain holds exactly one element, a Grid, so each
+  Domain holds its Grid alone; the names go in the Grid as meshio's field data (an <Information>
+  of <map key="wall" dim="2">1</map> entries), the rest stays in the .h5 attributes. Each file
+  has its own .h5 because DOLFINx reads the datasets of X.xdmf from X.h5 whatever file its
+  DataItems name (XDMFFile opens `get_hdf5_filename(X.xdmf)`, then reads only the dataset path).
 
 HDF5 datasets: /mesh/geometry (n, 3) float64, /mesh/topology, /mesh/cell_tags,
-/facets/topology, /facets/facet_tags.
+/facets/topology, /facets/facet_tags (split: /mesh/geometry and /facets/... in NAME_facets.h5).
 """
 
 from __future__ import annotations
@@ -22,6 +33,7 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import h5py
 import numpy as np
@@ -48,6 +60,17 @@ XDMF_CODES = {"triangle": 4, "quad": 5, "tetra": 6, "wedge": 8,
 
 PROFILES = ("fenics", "hybrid")
 
+LAYOUTS = ("one", "split")
+
+FACETS_SUFFIX = "_facets"
+"""The split layout's facet file: NAME_facets.xdmf beside NAME.xdmf."""
+
+
+def facets_path(path) -> Path:
+    """Return the facet-tag file of the split layout beside `path` (NAME.xdmf -> NAME_facets.xdmf)."""
+    path = Path(path)
+    return path.with_name(path.stem + FACETS_SUFFIX + path.suffix)
+
 
 def _merged(blocks: list[CellBlock]) -> CellBlock:
     """Return one block of all cells of a single type (fenics profile), or raise."""
@@ -66,7 +89,7 @@ def _mixed(blocks: list[CellBlock]) -> tuple[np.ndarray, int, np.ndarray]:
 
 
 def _grid(domain, name, h5name, n_points, topology_attrib, topology_path, topology_shape, tags_path, n_cells):
-    """Append a uniform Grid (topology, the shared geometry, one cell attribute) to `domain`."""
+    """Append a uniform Grid (topology, the shared geometry, one cell attribute) to `domain`; return it."""
     grid = ET.SubElement(domain, "Grid", Name=name, GridType="Uniform")
     topo = ET.SubElement(grid, "Topology", **topology_attrib)
     ET.SubElement(topo, "DataItem", Dimensions=" ".join(map(str, topology_shape)), NumberType="Int",
@@ -77,13 +100,72 @@ def _grid(domain, name, h5name, n_points, topology_attrib, topology_path, topolo
     attr = ET.SubElement(grid, "Attribute", Name=tags_path.rsplit("/", 1)[1], AttributeType="Scalar", Center="Cell")
     ET.SubElement(attr, "DataItem", Dimensions=str(n_cells), NumberType="Int", Precision="4",
                   Format="HDF").text = f"{h5name}:{tags_path}"
+    return grid
 
 
-def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: bool = False, log=None,
-          boundaries=None) -> None:
-    """Write `mesh` as .xdmf + .h5 in the "fenics" or "hybrid" profile (see the module doc), with the
-    `boundaries` metadata (default `mesh_boundaries(mesh)`, taken before any prism split)."""
+def _meshio_names(grid, names: dict[int, str], dim: int) -> None:
+    """Append the names to `grid` as meshio's XDMF field data ({name: [id, dim]}, as from Gmsh)."""
+    entries = "".join(f'<map key="{escape(v, {chr(34): "&quot;"})}" dim="{dim}">{k}</map>' for k, v in names.items())
+    ET.SubElement(grid, "Information", Name="Information", Value=str(len(names))).text = f"<main>{entries}</main>"
+
+
+def _topologies(mesh: VolumeMesh, profile: str) -> dict[str, tuple]:
+    """Return {"mesh" | "facets": (topology array, Topology attributes, tags)} in VTK order."""
+    out = {}
+    for group, blocks in (("mesh", mesh.cells), ("facets", mesh.facets)):
+        if profile == "fenics":
+            b = _merged(blocks)
+            topology = to_format(b.data, b.type, "vtk")
+            attrib = {"TopologyType": XDMF_NAMES[b.type], "NumberOfElements": str(len(topology)),
+                      "NodesPerElement": str(N_NODES[b.type])}
+            tags = b.tags
+        else:
+            topology, n_cells, tags = _mixed(blocks)
+            attrib = {"TopologyType": "Mixed", "NumberOfElements": str(n_cells)}
+        out[group] = (topology.astype(np.int64), attrib, tags.astype(np.int32))
+    return out
+
+
+def _write_file(tmp: Path, final: Path, mesh: VolumeMesh, topologies: dict, groups, info: dict, log, one: bool):
+    """Write the .xdmf `tmp` and its .h5 (named after `final`) with the grids of `groups`
+    ("mesh" -> grid "mesh", "facets" -> grid "facet_tags"); the info as Domain <Information>
+    when `one` (one-file layout), else the names as meshio field data in each Grid."""
+    h5name = final.with_suffix(".h5").name
+    root = ET.Element("Xdmf", Version="3.0")
+    domain = ET.SubElement(root, "Domain")
+    with h5py.File(tmp.with_suffix(".h5"), "w") as h5:
+        h5["/mesh/geometry"] = mesh.points
+        for group in groups:
+            topology, attrib, tags = topologies[group]
+            grid_name, tags_name = ("mesh", "cell_tags") if group == "mesh" else ("facet_tags", "facet_tags")
+            h5[f"/{group}/topology"] = topology
+            h5[f"/{group}/{tags_name}"] = tags
+            grid = _grid(domain, grid_name, h5name, len(mesh.points), attrib, f"/{group}/topology",
+                         topology.shape, f"/{group}/{tags_name}", len(tags))
+            if not one:
+                _meshio_names(grid, info["cell_names"] if group == "mesh" else info["facet_names"],
+                              3 if group == "mesh" else 2)
+        for key, value in info.items():
+            h5.attrs[key] = json.dumps(value)
+        if log is not None:
+            h5.attrs["stage_log"] = json.dumps(log, default=str)
+    if one:
+        for key, value in info.items():
+            ET.SubElement(domain, "Information", Name=key, Value=json.dumps(value))
+        if log is not None:
+            ET.SubElement(domain, "Information", Name="stage_log").text = json.dumps(log, default=str)
+    ET.indent(root)
+    tmp.write_text('<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
+
+
+def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: bool = False, layout: str = "one",
+          log=None, boundaries=None) -> None:
+    """Write `mesh` as .xdmf + .h5 in the "fenics" or "hybrid" profile and the "one" or "split"
+    layout (see the module doc), with the `boundaries` metadata (default `mesh_boundaries(mesh)`,
+    taken before any prism split). Split: on any failure neither file pair is left."""
     path = Path(path)
+    if layout not in LAYOUTS:
+        raise BadInputError(f"unknown XDMF layout {layout!r}; choose one of {LAYOUTS}")
     boundaries = boundaries if boundaries is not None else mesh_boundaries(mesh)
     has_wedges = any(b.type in ("wedge", "wedge18") for b in mesh.cells)
     if profile not in (None,) + PROFILES:
@@ -98,40 +180,26 @@ def write(path, mesh: VolumeMesh, *, profile: str | None = None, split_prisms: b
         if not split_prisms:
             raise BadInputError(f"{path}: profile='fenics' needs an all-tetrahedral mesh; pass split_prisms=True")
         mesh = prism_split.split_prisms(mesh)
-    h5name = path.with_suffix(".h5").name
-    root = ET.Element("Xdmf", Version="3.0")
-    domain = ET.SubElement(root, "Domain")
     info = {"facet_names": facet_names(mesh), "cell_names": cell_names(mesh), "n_vertices": mesh.n_vertices,
             "order": mesh.order, "profile": profile, "node_order": "vtk",
             "boundaries": boundaries}
-    with atomic_output(path, extra_suffixes=(".h5",)) as tmp:
-        with h5py.File(tmp.with_suffix(".h5"), "w") as h5:
-            h5["/mesh/geometry"] = mesh.points
-            for group, name, blocks in (("mesh", "cell_tags", mesh.cells), ("facets", "facet_tags", mesh.facets)):
-                grid_name = "mesh" if group == "mesh" else "facet_tags"
-                if profile == "fenics":
-                    b = _merged(blocks)
-                    topology = to_format(b.data, b.type, "vtk")
-                    attrib = {"TopologyType": XDMF_NAMES[b.type], "NumberOfElements": str(len(topology)),
-                              "NodesPerElement": str(N_NODES[b.type])}
-                    n_cells, tags = len(topology), b.tags
-                else:
-                    topology, n_cells, tags = _mixed(blocks)
-                    attrib = {"TopologyType": "Mixed", "NumberOfElements": str(n_cells)}
-                h5[f"/{group}/topology"] = topology.astype(np.int64)
-                h5[f"/{group}/{name}"] = tags.astype(np.int32)
-                _grid(domain, grid_name, h5name, len(mesh.points), attrib, f"/{group}/topology",
-                      topology.shape, f"/{group}/{name}", n_cells)
-            for key, value in info.items():
-                h5.attrs[key] = json.dumps(value)
-            if log is not None:
-                h5.attrs["stage_log"] = json.dumps(log, default=str)
-        for key, value in info.items():
-            ET.SubElement(domain, "Information", Name=key, Value=json.dumps(value))
-        if log is not None:
-            ET.SubElement(domain, "Information", Name="stage_log").text = json.dumps(log, default=str)
-        ET.indent(root)
-        tmp.write_text('<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n")
+    topologies = _topologies(mesh, profile)
+    if layout == "one":
+        with atomic_output(path, extra_suffixes=(".h5",)) as tmp:
+            _write_file(tmp, path, mesh, topologies, ("mesh", "facets"), info, log, one=True)
+        return
+    facets, facets_written = facets_path(path), False
+    try:
+        with atomic_output(path, extra_suffixes=(".h5",)) as tmp:
+            with atomic_output(facets, extra_suffixes=(".h5",)) as facets_tmp:
+                _write_file(tmp, path, mesh, topologies, ("mesh",), info, log, one=False)
+                _write_file(facets_tmp, facets, mesh, topologies, ("facets",), info, None, one=False)
+            facets_written = True
+    except BaseException:
+        if facets_written:
+            for stray in (facets, facets.with_suffix(".h5")):
+                stray.unlink(missing_ok=True)
+        raise
 
 
 @kernel()
@@ -187,20 +255,41 @@ def _blocks(grid, folder: Path) -> list[CellBlock]:
     return out
 
 
+def _h5_info(grid, folder: Path) -> dict:
+    """Return our metadata (names, n_vertices) from the attributes of the .h5 root that a Grid's
+    geometry names (where the split layout keeps it); {} for an XDMF of another tool."""
+    item = grid.find("Geometry").find("DataItem")
+    if item.get("Format") != "HDF":
+        return {}
+    with h5py.File(folder / item.text.strip().split(":", 1)[0], "r") as h5:
+        return {k: json.loads(h5.attrs[k]) for k in ("facet_names", "cell_names", "n_vertices") if k in h5.attrs}
+
+
 def read(path) -> VolumeMesh:
-    """Return the volume mesh of an .xdmf we wrote (either profile), or of any XDMF with a grid
-    "mesh" (and optionally "facet_tags") in the cell types we write."""
+    """Return the volume mesh of an .xdmf we wrote (either profile, either layout: the split
+    layout's facets are read from NAME_facets.xdmf beside), or of any XDMF with a grid "mesh"
+    (and optionally "facet_tags") in the cell types we write."""
     path = Path(path)
     if not path.is_file():
         raise BadInputError(f"cannot read {path}: no such file")
     try:
         domain = ET.parse(path).getroot().find("Domain")
         grids = {g.get("Name"): g for g in domain.findall("Grid")}
+        if "mesh" not in grids and path.stem.endswith(FACETS_SUFFIX):
+            raise BadInputError(f"{path} holds only the facet tags of a split XDMF; read "
+                                f"{path.with_name(path.stem[:-len(FACETS_SUFFIX)] + path.suffix)} instead")
         info = {i.get("Name"): json.loads(i.get("Value")) for i in domain.findall("Information") if i.get("Value")}
+        if not info:
+            info = _h5_info(grids["mesh"], path.parent)
         points = _data(grids["mesh"].find("Geometry").find("DataItem"), path.parent).reshape(-1, 3)
         cells = _blocks(grids["mesh"], path.parent)
-        facets = _blocks(grids["facet_tags"], path.parent) if "facet_tags" in grids else []
-    except (ET.ParseError, KeyError, OSError, AttributeError) as exc:
+        facets = []
+        if "facet_tags" in grids:
+            facets = _blocks(grids["facet_tags"], path.parent)
+        elif facets_path(path).is_file():
+            facet_grids = ET.parse(facets_path(path)).getroot().find("Domain").findall("Grid")
+            facets = _blocks(next(g for g in facet_grids if g.get("Name") == "facet_tags"), path.parent)
+    except (ET.ParseError, KeyError, OSError, AttributeError, StopIteration) as exc:
         raise BadInputError(f"cannot read {path} as XDMF with a grid named 'mesh': {exc!r}") from exc
     order = 2 if any(b.type in QUADRATIC.values() for b in cells) else 1
     n_vertices = info.get("n_vertices")

@@ -97,6 +97,12 @@ def run_verify(args):
     return run(args)
 
 
+def run_convert(args):
+    from vascfem.app.convert_command import run
+
+    return run(args)
+
+
 def run_demo(args):
     from vascfem.app.example import run_demo as demo
 
@@ -111,6 +117,8 @@ COMMANDS = {
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
     "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
     "verify": (run_verify, "verify a volume mesh: Jacobians, quality, deviation from T0; JSON + HTML report"),
+    "convert": (run_convert, "convert a volume mesh between .msh .xdmf .h5 .vtu .vtkhdf through vascfem's own "
+                             "reader and writers (prism18 node order kept, unlike meshio)"),
     "demo": (run_demo, "run the whole pipeline on the built-in example vessel"),
 }
 
@@ -150,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
             from vascfem.app.verify_command import add_options as add_verify_options
 
             add_verify_options(p)
+        if name == "convert":
+            from vascfem.app.convert_command import add_options as add_convert_options
+
+            add_convert_options(p)
         if name == "demo":
             p.add_argument("-o", "--output", default="vascfem-demo", help="output folder (default vascfem-demo)")
     return parser

@@ -120,7 +120,8 @@ def writer_options(out: Path, options, mesh) -> dict:
     suffix = out.suffix.lower()
     if suffix == ".xdmf":
         has_prisms = any(b.type.startswith("wedge") for b in mesh.cells)
-        return {"profile": options.xdmf_profile, "split_prisms": has_prisms and options.xdmf_profile == "fenics"}
+        return {"profile": options.xdmf_profile, "split_prisms": has_prisms and options.xdmf_profile == "fenics",
+                "layout": options.xdmf_layout}
     if suffix == ".vtkhdf":
         return {"profile": options.vtkhdf_profile}
     if suffix == ".msh":
