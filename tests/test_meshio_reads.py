@@ -284,6 +284,16 @@ def _gmsh_jacobians(path) -> dict[str, np.ndarray]:
     return out
 
 
+def _gmsh_min_det(path, element: str) -> np.ndarray:
+    """Return Gmsh's minDetJac of every element of the named type ("Prism 18") in the file."""
+    with gmsh_model("min-det"):
+        gmsh.merge(str(path))
+        for t in gmsh.model.mesh.getElementTypes():
+            if gmsh.model.mesh.getElementProperties(t)[0] == element:
+                return gmsh.model.mesh.getElementQualities(gmsh.model.mesh.getElementsByType(t)[0], "minDetJac")
+    raise AssertionError(f"no {element} in {path}")
+
+
 def test_convert_msh_vtu_msh_keeps_every_jacobian(tmp_path, meshes):
     exporters.write(tmp_path / "a.msh", meshes["hybrid"])
     assert main(["convert", str(tmp_path / "a.msh"), str(tmp_path / "b.vtu")]) == 0
@@ -297,8 +307,8 @@ def test_convert_msh_vtu_msh_keeps_every_jacobian(tmp_path, meshes):
     assert back.facet_names == meshes["hybrid"].facet_names
 
 
-def test_meshio_msh_to_vtu_scrambles_prism18_which_convert_does_not(tmp_path, meshes):
-    """The README's measured claim (meshio issue #1517): meshio passes Gmsh's prism18 order into VTK's."""
+def test_meshio_scrambles_prism18_between_msh_and_vtu_which_convert_does_not(tmp_path, meshes):
+    """The README's measured claim (meshio issue #1517): meshio passes Gmsh's prism18 order into VTK's and back."""
     exporters.write(tmp_path / "a.msh", meshes["hybrid"])
     meshio.write(tmp_path / "meshio.vtu", meshio.read(tmp_path / "a.msh"))
     assert main(["convert", str(tmp_path / "a.msh"), str(tmp_path / "ours.vtu")]) == 0
@@ -314,6 +324,11 @@ def test_meshio_msh_to_vtu_scrambles_prism18_which_convert_does_not(tmp_path, me
         volumes[name] = vtk_to_numpy(sizes.GetOutput().GetCellData().GetArray("Volume"))[wedges]
     assert volumes["ours"].min() > 0 and (volumes["meshio"] < 0).any()
     assert volumes["meshio"].sum() < 0.5 * volumes["ours"].sum()
+    # and back, VTK's order into Gmsh's; MSH 2.2, as meshio's 4.1 writer wants gmsh:dim_tags for mixed cells
+    back = meshio.read(tmp_path / "ours.vtu")
+    meshio.write(tmp_path / "meshio.msh", meshio.Mesh(back.points, back.cells), file_format="gmsh22", binary=False)
+    assert (_gmsh_min_det(tmp_path / "meshio.msh", "Prism 18") < 0).all()
+    assert (_gmsh_min_det(tmp_path / "a.msh", "Prism 18") > 0).all()
 
 
 def test_convert_carries_the_boundary_json_and_splits_prisms_for_fenics_xdmf(tmp_path, meshes, capsys):
