@@ -58,9 +58,11 @@ GRADATION = 0.3
 """Neighbouring vertices' thicknesses differ by at most this factor (T_v ≤ (1 + g)·T_u), or by SLOPE."""
 
 SLOPE = 0.1
-"""... or by at most this × the edge between them (T_v ≤ T_u + s·|uv|): with the ratio bound alone a
-vertex thinned to 1/32 spreads its thinning over 13 rings (46% of the example vessel's wall at R_el 0.7);
-with the slope the layer is back to its 0.25·L within about 3 edges."""
+"""... or, around a vertex halved because its layer tangled, by at most this × the edge between them
+(T_v ≤ T_u + s·|uv|): with the ratio bound alone a vertex halved to 1/32 spreads its thinning over 13
+rings (46% of the example vessel's wall at R_el 0.7 below half), with the slope 6%. The thinning by
+the opposite wall keeps the ratio alone: its ramps are long and gentle (the slope there lowered the
+least prism scaled Jacobian of cerebral_arteries at the defaults from 0.72 to 0.60)."""
 
 USABLE = 0.1
 """A layer thinned below this fraction of the requested thickness is not usable (for resolving the
@@ -160,14 +162,14 @@ def _grow(surface: Surface, n_layers: int, thickness: float, ratio: float, smoot
 
     edges, _ = unique_edges(wall_tri)
     pe = pos[edges]
-    length = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+    step = SLOPE * np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
     d = smoothed_inward_normals(x, wall_tri, verts, pos, pe, rim, rim_normal, smoothing)
     d, redirected = visible_directions(x, wall_tri, pos, d, rim, rim_normal)
     h = mean_edge_length(x, edges, pe, len(verts))
     nominal = thickness * h
     reach = first_hits(x, wall_tri, x[verts], d, verts, nominal / OPPOSITE_WALL_FRACTION)
     near_wall = OPPOSITE_WALL_FRACTION * reach < nominal
-    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe, length)
+    total = graded(np.where(near_wall, OPPOSITE_WALL_FRACTION * reach, nominal), pe)
 
     fractions = layer_fractions(n_layers, ratio)
     caps = ~wall
@@ -182,7 +184,7 @@ def _grow(surface: Surface, n_layers: int, thickness: float, ratio: float, smoot
         if not bad.any():
             break
         total[bad] *= 0.5
-        total = graded(total, pe, length)
+        total = graded(total, pe, step)
     if bad.any():
         if not input_checked:
             check_no_self_intersections(surface)
@@ -432,15 +434,16 @@ def mean_edge_length(x, edges, pe, n) -> np.ndarray:
     return total / np.bincount(pe.ravel(), minlength=n)
 
 
-def graded(total: np.ndarray, pe: np.ndarray, length: np.ndarray, max_sweeps: int = 50) -> np.ndarray:
-    """Return total reduced until it grows by at most max((1 + GRADATION)·T_u, T_u + SLOPE·|uv|) from
-    any neighbour u: the ratio bound keeps thick layers smooth, the slope bound lets a layer thinned
-    to a film at one vertex recover its thickness within a few edges."""
+def graded(total: np.ndarray, pe: np.ndarray, step: np.ndarray | None = None, max_sweeps: int = 50) -> np.ndarray:
+    """Return total reduced until it grows by at most (1 + GRADATION)·T_u from any neighbour u, or
+    (with `step`, per edge) by at most max((1 + GRADATION)·T_u, T_u + step): the ratio keeps thick
+    layers smooth, the step lets a layer halved to a film at one vertex recover within a few edges."""
     total = total.copy()
     for _ in range(max_sweeps):
         limit = total.copy()
-        np.minimum.at(limit, pe[:, 0], np.maximum((1 + GRADATION) * total[pe[:, 1]], total[pe[:, 1]] + SLOPE * length))
-        np.minimum.at(limit, pe[:, 1], np.maximum((1 + GRADATION) * total[pe[:, 0]], total[pe[:, 0]] + SLOPE * length))
+        for a, b in ((0, 1), (1, 0)):
+            grown = (1 + GRADATION) * total[pe[:, b]]
+            np.minimum.at(limit, pe[:, a], grown if step is None else np.maximum(grown, total[pe[:, b]] + step))
         if np.array_equal(limit, total):
             break
         total = limit
