@@ -1,0 +1,152 @@
+"""Issue 28's class, tested on a corpus and not on one sample (part 5): label maps of the shared models at
+CT / MR voxels (anisotropic, 0.5–1 mm) through marching cubes, open at the image border, closed (the label
+padded), an end rounded inside the image, small holes punched (`marching.CORPUS`). A CI-sized selection
+meshes at the defaults and with --smooth taubin: exit 0, Gmsh finds every element valid (minDetJac > 0),
+the layer's coverage reported; the smoothed walls have no crossing. `benchmarks/corpus.py` sweeps the
+whole corpus across R_el."""
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+
+from marching import CORPUS, HOLE_VOXELS, corpus_surface
+from test_pipeline import gmsh_qualities
+from vascfem.app.cli import main
+from vascfem.geometry.intersections import self_intersections
+from vascfem.pipeline import run_pipeline
+from vascfem.surface.check import repair_surface
+from vascfem.surface.io import write_surface
+
+pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surfaces")
+
+pytestmark = pytest.mark.xdist_group("corpus")
+"""One worker makes and meshes each surface once (the module's fixtures; `--dist loadgroup`)."""
+
+MESHED = ("aorta_ct", "carotid_cta_closed", "aorta_ct_holes", "carotid_cta_rounded")
+"""The CI selection: open (CT voxels), closed (CTA voxels), holes punched, an end rounded inside the image."""
+
+SHAPED = MESHED + ("ica_mra_holes", "aneurysm_mra_rounded")
+"""The cases whose making is tested here (the rest are made by `benchmarks/corpus.py`)."""
+
+XFAIL = {}
+"""(case, smoothing) -> the error it gives today, for the runs that fail only in the layer or the remesher."""
+
+
+def _mesh(argv) -> tuple[int, str, str]:
+    """Return (exit code, stdout, stderr) of the CLI."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def case_file(tmp_path_factory, data_dir):
+    """Return case name -> (its surface written to a file, facts, folder), each made once."""
+    made = {}
+
+    def make(name):
+        if name not in made:
+            surface, facts = corpus_surface(name, data_dir)
+            folder = tmp_path_factory.mktemp(name)
+            path = folder / f"{name}.stl"
+            write_surface(path, surface)
+            made[name] = (path, facts, folder, surface)
+        return made[name]
+    return make
+
+
+def _runs():
+    for name in MESHED:
+        for smooth in ("none", "taubin"):
+            reason = XFAIL.get((name, smooth))
+            marks = [pytest.mark.xfail(strict=False, reason=reason)] if reason else []
+            yield pytest.param(name, smooth, marks=marks, id=f"{name}-{smooth}")
+
+
+@pytest.fixture(scope="module")
+def meshed(case_file):
+    """Return (case, smoothing) -> the CLI's run at the defaults: exit code, stderr, --json summary, mesh path."""
+    runs = {}
+
+    def run(name, smooth):
+        if (name, smooth) not in runs:
+            path, facts, folder, _ = case_file(name)
+            out = folder / f"{smooth}.msh"
+            argv = ["mesh", path, "-o", out, "--json", "--smooth", smooth]
+            for k in facts["hole_loops"]:
+                argv += ["--fill-hole", k]
+            code, stdout, err = _mesh(argv)
+            runs[name, smooth] = {"code": code, "err": err, "mesh": out, "facts": facts,
+                                  "summary": json.loads(stdout) if code == 0 else None}
+        return runs[name, smooth]
+    return run
+
+
+@pytest.mark.parametrize("name", SHAPED)
+def test_each_corpus_case_is_one_staircase_piece_open_where_it_says(name, case_file):
+    """Voxels as named (per axis), one component; open: a loop per end; closed: none; a rounded end closed
+    inside the image; each punched hole one loop more."""
+    _, facts, _, surface = case_file(name)
+    _, voxel, closed, rounded, holes = CORPUS[name]
+    assert facts["voxel_mm"] == pytest.approx(voxel) and facts["spacing_mm"] == max(voxel)
+    assert facts["components"] == 1
+    assert len(facts["holes"]) == len(facts["hole_loops"]) == holes
+    assert facts["loops"] == (0 if closed else facts["ends"] - len(rounded)) + holes
+    assert len(facts["end_radii_mm"]) == facts["ends"]
+    assert all(r == pytest.approx(HOLE_VOXELS * max(voxel)) for _, r in facts["holes"])
+    assert len(self_intersections(surface)) == 0
+
+
+@pytest.mark.parametrize("name", [n for n in SHAPED if CORPUS[n][4]])
+def test_the_holes_named_are_filled(name, case_file):
+    _, facts, _, surface = case_file(name)
+    _, report = repair_surface(surface, fill_hole=tuple(facts["hole_loops"]))
+    assert report.counts["holes_filled"] == len(facts["holes"])
+    assert [loop.index for loop in report.loops if loop.action == "hole"] == facts["hole_loops"]
+
+
+@pytest.mark.xfail(strict=False, reason="the check keeps a drop-out a voxel in radius on a staircase wall as an "
+                   "'unsure' opening: the inscribed ball at its rim reads the vessel 2-3 times too narrow (loops "
+                   "of 9-10 edges at 0.39-0.58 x the local vessel radius, HOLE_RATIO 0.2; carotid_cta_holes: 7-13 "
+                   "edges at 0.64-0.85 x), and the ends stage then refuses them: 'no clean planar cut within 2 "
+                   "radii of the end'")
+def test_the_check_fills_the_punched_holes_by_itself(case_file):
+    _, facts, _, surface = case_file("aorta_ct_holes")
+    _, report = repair_surface(surface)
+    assert report.counts["holes_filled"] == len(facts["holes"])
+
+
+@pytest.mark.parametrize("name", MESHED)
+def test_smoothing_the_staircase_makes_no_crossing(name, case_file):
+    """Taubin and Laplace on the corpus walls: no crossing left (those they make are pulled back, reported)."""
+    path, facts, _, _ = case_file(name)
+    for smooth in ("taubin", "laplace"):
+        model = run_pipeline(path, smooth=smooth, fill_hole=tuple(facts["hole_loops"]), until="openings")
+        assert len(self_intersections(model.reference)) == 0
+        counts = next(r for r in model.log if r.name == "smooth").counts
+        assert counts["pulled_back"] >= 0 and len(counts["pulled_back_at"]) <= counts["pulled_back"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, smooth", list(_runs()))
+def test_corpus_meshes_at_the_defaults_gmsh_valid_with_the_layer_coverage_reported(name, smooth, meshed):
+    run = meshed(name, smooth)
+    assert run["code"] == 0, run["err"]
+    qualities, names = gmsh_qualities(run["mesh"], "minDetJac")
+    assert set(qualities) == {"Tetrahedron 10", "Prism 18"}
+    assert all((q["minDetJac"] > 0).all() for q in qualities.values())
+    assert {"wall", "inlet", "core", "boundary_layer"} <= names
+    volume = next(s for s in run["summary"]["stages"] if s["name"] == "volume")
+    if "bl_area_share_full" in volume:
+        shares = [volume[f"bl_area_share_{k}"] for k in ("full", "thinned", "none")]
+        assert all(0 <= s <= 1 for s in shares) and sum(shares) == pytest.approx(1)
+    else:
+        assert 0 <= volume["bl_area_unusable"] <= volume["bl_area_thinned"] <= 1
+    stages = [s["name"] for s in run["summary"]["stages"]]
+    assert ("smooth" in stages) == (smooth != "none")
+    holes = len(run["facts"]["holes"])
+    assert any(f"filled {holes} hole(s) in the wall" in w for w in run["summary"]["warnings"]) == (holes > 0)
