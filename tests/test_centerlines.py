@@ -68,13 +68,83 @@ def test_cylinder_centerline_is_the_axis_with_the_radius(cylinder):
 
 @pytest.mark.parametrize("n_theta, n_z", [(24, 31), (32, 41), (40, 81)])
 def test_exact_circles_give_inner_voronoi_vertices_and_the_axis(n_theta, n_z):
-    # rings of exact circles, aligned: flat tetrahedra of cocircular points have their circumcentres anywhere
-    # on a line through the wall; without the emptiness test the 24 x 31 tube's centerline leaves the axis by 0.55
+    # rings of exact circles in the planes z = const: with TetGen's Delaunay their floating-point circumcentres
+    # were as good as exact ones; the tilted tube below is the hard case (with qhull's, the 24 x 31 tube's line left
+    # the axis by 0.55)
     capped, openings = capped_vessel(open_cylinder(n_theta=n_theta, n_z=n_z), inlet_point=np.zeros(3))
     centres, radii, _ = voronoi_graph(capped)
     assert np.hypot(centres[:, 0], centres[:, 1]).max() < 1.0
     line = compute_centerlines(capped, openings).points
     assert np.hypot(line[:, 0], line[:, 1]).max() < 1e-6
+
+
+def tilted(surface: Surface, base=(12.3, -4.1, 7.7), angles=(0.7, -0.4, 1.1)) -> tuple[Surface, np.ndarray, np.ndarray]:
+    """Return (the surface turned by the rotation of `angles` (x, y, z, radians) and moved to `base`, base, the image
+    of the z axis): rings of exact circles whose points rounding leaves only nearly coplanar."""
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_euler("xyz", angles).as_matrix()
+    return Surface(surface.points @ turn.T + base, surface.triangles), np.asarray(base, float), turn[:, 2]
+
+
+@pytest.mark.parametrize("n_theta, n_z", [(24, 31), (40, 81)])
+def test_flat_tetrahedra_of_a_tilted_tube_of_exact_circles_have_empty_inner_spheres(n_theta, n_z):
+    """The tetrahedra of four cocircular points are flat but for rounding; their floating-point circumcentres put
+    340 of the 24 x 31 tube's spheres up to 0.9 of their radius deep in surface points and 8 R off the axis, and left
+    no path from the inlet to the outlet. Exact, each is the empty sphere of TetGen's Delaunay test."""
+    from vascfem.centerlines.compute import ILL_CONDITIONED, circumspheres
+    from vascfem.geometry.delaunay import delaunay
+
+    tube, base, axis = tilted(open_cylinder(n_theta=n_theta, n_z=n_z))
+    capped, openings = capped_vessel(tube, inlet_point=base)
+    tets = capped.points[delaunay(capped.points)[0]]
+    a = tets[:, 1:] - tets[:, :1]
+    edges = np.concatenate([a, tets[:, [2, 3, 3]] - tets[:, [1, 1, 2]]], axis=1)
+    six_v = np.abs(np.einsum("ij,ij->i", np.cross(a[:, 0], a[:, 1]), a[:, 2]))
+    flat = six_v < ILL_CONDITIONED * np.linalg.norm(edges, axis=2).max(axis=1) ** 3
+    assert flat.sum() > 100  # the tetrahedra whose circumcentres are computed exactly
+    centre, radius = circumspheres(tets[flat])
+    depth = 1 - cKDTree(capped.points).query(centre)[0] / radius
+    assert depth.max() < 1e-12
+    centres, radii, _ = voronoi_graph(capped)
+    assert (1 - cKDTree(capped.points).query(centres)[0] / radii).max() < 1e-12
+
+    def off_axis(x):
+        return np.linalg.norm((x - base) - np.outer((x - base) @ axis, axis), axis=1)
+
+    assert off_axis(centres).max() < 1.02  # none beyond the poles at the rims' corners
+    cl = compute_centerlines(capped, openings)
+    assert off_axis(cl.points).max() < 1e-9
+    np.testing.assert_allclose(cl.radius, np.cos(np.pi / n_theta), rtol=0.01)
+
+
+def test_exact_circumcentres_are_the_rational_ones():
+    """`_exact_offsets` is the formula in Python's integers: equal to it in Fractions rounded once, at any coordinate
+    exponent (a point at 1e-300 beside ones at 250), NaN for exactly coplanar corners."""
+    from fractions import Fraction
+    from vascfem.centerlines.compute import _exact_offsets
+
+    rng = np.random.default_rng(7)
+    angle = 2 * np.pi * rng.random((300, 4))
+    z = 0.3 * rng.integers(0, 2, (300, 4))  # four points on one ring: exactly coplanar in z
+    tets = 1.7 * np.stack([np.cos(angle), np.sin(angle), z], axis=-1) + [3.0, -1e-17, 250.0]
+    tets[:3, 0, 1] = 1e-300
+
+    def rational(p):
+        a = [[Fraction(float(x)) for x in q] for q in p]
+        u, v, w = ([a[k][j] - a[0][j] for j in range(3)] for k in (1, 2, 3))
+        cross = lambda p, q: [p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]]
+        dot = lambda p, q: sum(x * y for x, y in zip(p, q))
+        det = 2 * dot(u, cross(v, w))
+        if det == 0:
+            return [np.nan] * 3
+        num = [dot(u, u) * c1 + dot(v, v) * c2 + dot(w, w) * c3
+               for c1, c2, c3 in zip(cross(v, w), cross(w, u), cross(u, v))]
+        return [float(n / det) for n in num]
+
+    expected = np.array([rational(p) for p in tets])
+    assert np.isnan(expected).any() and not np.isnan(expected).all()
+    np.testing.assert_array_equal(_exact_offsets(tets), expected)
 
 
 def test_centerlines_are_deterministic_and_scale_invariant(cylinder):

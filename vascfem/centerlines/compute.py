@@ -5,15 +5,17 @@ Method (after VMTK's vtkvmtkPolyDataCenterlines, REFERENCE.md §3):
 1. Internal Voronoi diagram. Delaunay tetrahedralisation of the capped surface's points (TetGen's,
    exact predicates, through MeshPy: 0.4 s on 41k points where qhull took 2.3 s). A tetrahedron is
    kept when its circumcentre lies on the inner side of the tangent planes of all four vertices, (c − x_v)·n_v < 0 with n_v the outward area-weighted point
-   normal, and its circumsphere is empty: no surface point lies deeper inside it than EMPTY × its radius
-   (tested only where rounding can make it fail: ILL_CONDITIONED).
-   The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
-   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points). The emptiness
-   test matters on surfaces sampled in exact circles (flow extensions, synthetic tubes): four points of one
-   ring, or two pairs on two rings, are coplanar, the tetrahedron they make is flat, and its
-   circumcentre lies anywhere on the line through the centre of their circle normal to its plane, far
-   outside the vessel too, where the tangent-plane test alone still passes it (exact predicates keep such
-   a tetrahedron's volume positive, not its circumcentre meaningful).
+   normal. The kept circumcentres are the Voronoi vertices; their circumradius is the radius of the
+   maximal inscribed sphere there (an empty Delaunay sphere touching four surface points: TetGen's exact
+   predicates make every tetrahedron's circumsphere empty). A flat tetrahedron's circumcentre is computed
+   exactly (ILL_CONDITIONED): on surfaces sampled in exact circles (flow extensions, synthetic tubes) four
+   points of one ring, or two pairs on two rings, are cocircular and, but for rounding, coplanar; their
+   circumcentre lies on the line through the centre of their circle normal to its plane, where only the
+   rounding of the coordinates places it, and the floating-point formula (condition ≈ 1 / flatness) puts it
+   anywhere on that line: on a tilted tube of exact circles, spheres with surface points 0.9 of their radius
+   deep, centres up to 10 R off the axis, out of the vessel where the tangent-plane test still passes them,
+   and no path from the inlet to the outlet. Computed exactly, each is the empty sphere TetGen's Delaunay
+   test saw (none deeper than 1e-13 of its radius), its centre between the wall and the axis.
 2. Graph. Two Voronoi vertices are joined when their tetrahedra share a face; the edge weight is
    |c_i − c_j| / ((r_i + r_j)/2), the discrete form of the eikonal |∇T| = 1/R, so minimal paths keep to
    the middle of the lumen where the inscribed spheres are largest.
@@ -48,16 +50,12 @@ from vascfem.geometry.delaunay import delaunay
 from vascfem.geometry.frame import local_origin
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
 
-EMPTY = 1e-6
-"""A Delaunay sphere is empty when no surface point lies closer to its centre than (1 − EMPTY) × its radius
-(rounding in the circumsphere is far below this; the flat tetrahedra of cocircular points contain
-surface points a whole vessel radius deep)."""
-
 ILL_CONDITIONED = 1e-6
-"""Only a tetrahedron flatter than this (6·volume / longest edge³) is tested for emptiness: its circumsphere
-solves a system of condition ≈ 1 / flatness, so any other is computed to ≈ 1e-10 of its size, far inside
-EMPTY, and TetGen's exact predicates make its true sphere empty (on a 4-million-triangle marching-cubes
-surface the test of every sphere, a nearest-point query that explores the whole sphere, ran for hours)."""
+"""A tetrahedron flatter than this (6·volume / longest edge³; 1/√2 regular) gets its circumcentre in exact
+arithmetic: the floating-point formula solves a system of condition ≈ 1 / flatness, so any other is within
+≈ 1e-10 of its size (the spheres of the carotid with 5 R flow extensions: at most 6e-12 of their radius deep in
+surface points). The flat ones are 0.1% of the tetrahedra of a marching-cubes carotid, 4% of the extended
+carotid's; about 5 µs each."""
 
 SEED_GAP = 0.05
 """A seed sphere passes within this fraction of the opening radius of the cap centre."""
@@ -164,11 +162,7 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
         inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - corners, normals[simplices]) < 0
     size = np.linalg.norm(np.ptp(points, axis=0))
     keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
-    doubtful = np.flatnonzero(keep)
-    doubtful = doubtful[_flatness(corners[doubtful]) < ILL_CONDITIONED]
     del corners
-    nearest = cKDTree(points).query(centre[doubtful], k=1, workers=-1)[0]
-    keep[doubtful] = nearest >= (1.0 - EMPTY) * radius[doubtful]
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
@@ -184,27 +178,55 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))
 
 
-def _flatness(tet_points: np.ndarray) -> np.ndarray:
-    """Return 6·volume / (longest edge)³ of each tetrahedron (t, 4, 3): 1/√2 for the regular one, 0 if flat."""
-    a = tet_points[:, 1:] - tet_points[:, :1]
-    volume6 = np.abs(np.einsum("ij,ij->i", np.cross(a[:, 0], a[:, 1]), a[:, 2]))
-    edges = np.concatenate([a, tet_points[:, [2, 3, 3]] - tet_points[:, [1, 1, 2]]], axis=1)
-    return volume6 / np.max(np.einsum("tej,tej->te", edges, edges), axis=1) ** 1.5
-
-
 def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return the circumcentres and circumradii of tetrahedra (t, 4, 3).
+    """Return the circumcentres and circumradii of tetrahedra (t, 4, 3): in floating point, exactly for flat ones.
 
-    c = a + (|u|²(v×w) + |v|²(w×u) + |w|²(u×v)) / (2 u·(v×w)) with u, v, w = b−a, c−a, d−a.
+    c = a + (|u|²(v×w) + |v|²(w×u) + |w|²(u×v)) / (2 u·(v×w)) with u, v, w = b−a, c−a, d−a, in floating
+    point; for a tetrahedron flatter than ILL_CONDITIONED (|u·(v×w)| < ILL_CONDITIONED · longest edge³), in exact
+    arithmetic (`_exact_offsets`).
     """
     a = tet_points[:, 0]
     u, v, w = (tet_points[:, k] - a for k in (1, 2, 3))
     vw, wu, uv = np.cross(v, w), np.cross(w, u), np.cross(u, v)
     det = 2.0 * np.einsum("ij,ij->i", u, vw)
-    num = (u * u).sum(1)[:, None] * vw + (v * v).sum(1)[:, None] * wu + (w * w).sum(1)[:, None] * uv
+    uu, vv, ww = (u * u).sum(1), (v * v).sum(1), (w * w).sum(1)
+    num = uu[:, None] * vw + vv[:, None] * wu + ww[:, None] * uv
     with np.errstate(divide="ignore", invalid="ignore"):
         offset = num / det[:, None]
+    longest = np.max([uu, vv, ww, ((v - u) ** 2).sum(1), ((w - u) ** 2).sum(1), ((w - v) ** 2).sum(1)], axis=0)
+    ill = np.flatnonzero(0.5 * np.abs(det) < ILL_CONDITIONED * longest ** 1.5)
+    offset[ill] = _exact_offsets(tet_points[ill])
     return a + offset, np.linalg.norm(offset, axis=1)
+
+
+def _exact_offsets(tet_points: np.ndarray) -> np.ndarray:
+    """Return c − a of each tetrahedron (t, 4, 3) computed exactly from its floating-point corners and rounded once
+    (NaN where the corners are exactly coplanar).
+
+    Each coordinate is m·2^e (m an integer of 53 bits, `np.frexp`); times 2^−e_min of its tetrahedron the corners
+    are integers, the formula of `circumspheres` is evaluated in Python's integers, and its one division,
+    num / (det·2^−e_min), is Python's correctly rounded integer division.
+    """
+    mantissa, exponent = np.frexp(tet_points)
+    exponent = exponent - 53
+    low = exponent.min(axis=(1, 2))
+    x = (mantissa * 2.0 ** 53).astype(np.int64).astype(object) << (exponent - low[:, None, None]).astype(object)
+    u, v, w = (x[:, k] - x[:, 0] for k in (1, 2, 3))
+    vw, wu, uv = _cross(v, w), _cross(w, u), _cross(u, v)
+    det = 2 * (u * vw).sum(axis=1)
+    num = (u * u).sum(axis=1)[:, None] * vw + (v * v).sum(axis=1)[:, None] * wu + (w * w).sum(axis=1)[:, None] * uv
+    flat = det == 0
+    below = np.array([1 << max(-int(k), 0) for k in low], dtype=object)  # 2^−e_min, and 2^e_min when e_min > 0
+    above = np.array([1 << max(int(k), 0) for k in low], dtype=object)
+    offset = (np.where(flat[:, None], 0, num * above[:, None]) / np.where(flat, 1, det * below)[:, None]).astype(float)
+    offset[flat] = np.nan
+    return offset.reshape(-1, 3)
+
+
+def _cross(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Return the row-wise cross product of (t, 3) object arrays (np.cross wants numbers)."""
+    return np.stack([p[:, 1] * q[:, 2] - p[:, 2] * q[:, 1], p[:, 2] * q[:, 0] - p[:, 0] * q[:, 2],
+                     p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]], axis=1)
 
 
 def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening) -> int:
