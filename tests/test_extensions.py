@@ -9,10 +9,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
-from vascfem.centerlines.compute import points_inside
+from vascfem.centerlines.compute import points_inside, voronoi_graph
+from vascfem.centerlines.io import read_centerlines
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import boundary_loops, edge_valence
@@ -21,6 +23,7 @@ from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
 from vascfem.surface.openings import assign_caps, carry_caps, find_openings
+from verification.centerline_fit import arc_median, distance_to_polyline
 
 F = 5.0
 FAST = dict(rel=0.5, boundary_layer=1, order=1)
@@ -57,14 +60,26 @@ def test_new_caps_lie_F_radii_out_along_the_old_normals_with_the_old_ids_and_nam
                    and f"{F * o.radius:.4g} mm" in w for w in extended.warnings)
 
 
-def test_new_caps_of_the_remeshed_surface_are_circles(plain, extended):
+def test_new_caps_of_the_remeshed_surface_are_circles_F_radii_out(plain, extended):
+    """The remeshed rims lie on the chords of the last ring, 1 − cos(π/n) inside its circle at most: 0.24-0.40%
+    apart on the carotid's 32- and 36-point rings of MIN_RING = 24, 0.05-0.09% on the 64- and 72-point ones."""
     surface = extended.surface
     for old, new in zip(plain.openings, extended.openings):
-        loops = boundary_loops(surface.triangles[surface.ids == new.cap_id])
+        cap = surface.triangles[surface.ids == new.cap_id]
+        loops = boundary_loops(cap)
         assert len(loops) == 1
-        r = np.linalg.norm(surface.points[loops[0]] - new.center, axis=1)
-        assert np.ptp(r) / r.mean() <= 0.02, new.name
-        assert r.mean() == pytest.approx(old.radius, rel=0.02)
+        centre = cap_centroid(surface.points, cap)
+        r = np.linalg.norm(surface.points[loops[0]] - centre, axis=1)
+        assert np.ptp(r) / r.mean() <= 0.005, new.name
+        assert r.mean() == pytest.approx(old.radius, rel=0.005)
+        assert np.linalg.norm(centre - (old.center + F * old.radius * old.normal)) < 0.05 * F * old.radius, new.name
+
+
+def cap_centroid(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return the area-weighted centroid of the triangles (a flat disc's centre, however its rim is sampled)."""
+    p = points[triangles]
+    area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    return (area[:, None] * p.mean(axis=1)).sum(axis=0) / area.sum()
 
 
 def test_no_self_intersection(extended):
@@ -83,7 +98,46 @@ def test_centerlines_reach_the_new_caps(plain, extended):
         assert np.count_nonzero(near_axis & (beyond > 0.5 * old.radius)) >= 10  # sampled along the extension
     inner = np.ones(len(cl.points), dtype=bool)
     inner[[line[i] for line in cl.lines for i in (0, -1)]] = False  # the ends lie on the caps
-    assert points_inside(extended.capped, cl.points[inner]).all()  # 12% outside on exact rings before the emptiness test
+    assert points_inside(extended.capped, cl.points[inner]).all()
+
+
+def test_every_voronoi_sphere_of_the_extended_carotid_is_empty(extended):
+    """The exact rings make 4% of the tetrahedra flat: 468 of their floating-point circumspheres had surface points up
+    to 0.21 of their radius inside, and the emptiness test that dropped those kept 19 less than its 1e-6 deep."""
+    centres, radii, _ = voronoi_graph(extended.capped)
+    depth = 1 - cKDTree(extended.capped.points).query(centres)[0] / radii
+    assert depth.max() < 1e-9
+    assert points_inside(extended.capped, centres).all()
+
+
+def test_centerlines_of_the_extended_carotid_follow_the_extensions_axes_and_vmtks_lines(data_dir, extended):
+    """Along each extension past its transition the line is the axis, its radius the circle's (less the chords'
+    1 − cos(π/n)); in the vessel it is the plain surface's line, as close to VMTK's as
+    `test_computed_centerlines_follow_vmtks` asks."""
+    cl = extended.centerlines
+    for e in extended.extensions:
+        new = next(o for o in extended.openings if o.cap_id == e.cap_id)
+        line = min(cl.lines, key=lambda k: np.linalg.norm(cl.points[k[-1]] - new.center))
+        x = cl.points[line] - e.center
+        s = x @ e.direction
+        lateral = np.linalg.norm(x - np.outer(s, e.direction), axis=1)
+        on = (s > 0.5 * e.length) & (s < e.length - e.radius) & (lateral < 2 * e.radius)
+        assert on.sum() >= 5, e.name
+        assert lateral[on].max() < 1e-3 * e.radius, e.name
+        np.testing.assert_allclose(cl.radius[line][on], e.radius, rtol=0.01)
+    vmtk = read_centerlines(data_dir / "carotid_bifurcation_centerlines.vtp", scale=1000)
+    inlet = next(e for e in extended.extensions if e.name == "inlet")
+    for line in cl.lines:
+        x, r = cl.points[line], cl.radius[line]
+        outlet = min(extended.extensions, key=lambda e: np.linalg.norm(e.center + e.length * e.direction - x[-1]))
+        arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))]
+        inside = (arc > inlet.length + inlet.radius) & (arc < arc[-1] - outlet.length - outlet.radius)  # the old vessel
+        end = x[inside][-1]
+        match = min(vmtk.lines, key=lambda v: np.linalg.norm(vmtk.points[v[-1]] - end))
+        v, vr = vmtk.points[match], vmtk.radius[match]
+        local = vr[cKDTree(v).query(x[inside])[1]]
+        assert np.mean(distance_to_polyline(x[inside], v) / local) < 0.15
+        assert arc_median(x[inside], r[inside]) / arc_median(v, vr) == pytest.approx(1, abs=0.10)
 
 
 def test_the_rings_beyond_the_transition_are_exact_circles(plain):
@@ -144,15 +198,16 @@ def test_preserve_shape_keeps_the_ends_section(plain):
 
 def test_a_coarse_rim_gets_rings_fine_enough_for_a_round_cap():
     """The remeshed cap's rim lies on the last ring's chords: on a rim of 12 points 1 − cos(π/12) = 3.4% inside the
-    circle, the spread the arteries' smallest outlets had; each rim edge is split on the rings to MIN_RING points."""
+    circle, the spread the arteries' smallest outlets had; each rim edge is split on the rings to MIN_RING points,
+    whose chords stay within 0.15% of the circle."""
     tube = tube_along(np.c_[np.linspace(0, 10, 51), np.zeros(51)], n_theta=10)
     o = next(q for q in find_openings(tube) if q.center[0] > 5)
     points, triangles, ring_s = extensions.extension_tube(tube, o, o.normal, 3 * o.radius)
     n = extensions.ring_size(10)
-    assert n == 30 and len(points) % n == 0 and len(ring_s) == len(triangles)
+    assert n == 70 and len(points) % n == 0 and len(ring_s) == len(triangles)
     last = points[-n:] - (o.center + 3 * o.radius * o.normal)
     assert np.linalg.norm(last, axis=1) == pytest.approx(o.radius, rel=1e-12)
-    assert 1 - np.cos(np.pi / n) < 0.01  # the chords' midpoints stay within 1% of the circle
+    assert 1 - np.cos(np.pi / n) < 0.0015  # the chords' midpoints stay within 0.15% of the circle
     grown = Surface(np.vstack([tube.points, points]), np.vstack([tube.triangles, triangles]))
     assert len(boundary_loops(grown.triangles)) == 2 and len(self_intersections(grown)) == 0
     _, _, count = edge_valence(grown.triangles)
@@ -252,7 +307,12 @@ def test_an_extension_that_would_hit_the_vessel_early_is_refused_naming_the_end(
 
 
 @pytest.mark.slow
-def test_extended_carotid_with_defaults_is_a_valid_msh(carotid_path, tmp_path, capsys):
+def test_extended_carotid_with_defaults_is_a_valid_msh_with_round_caps_F_radii_out(carotid_path, plain, tmp_path,
+                                                                                   capsys):
+    """The caps' rims in the file, corner and midside nodes, are circles to 0.5% (0.08-0.13%; 0.35-0.47% with
+    MIN_RING = 24), centred F R out along the ends' normals; Gmsh finds every element's Jacobian positive."""
+    import meshio
+
     msh = tmp_path / "extended.msh"
     code = main(["mesh", str(carotid_path), "--scale", "1000", "--flow-extension-inlet", str(F),
                  "--flow-extension-outlet", str(F), "-o", str(msh), "--json"])
@@ -262,6 +322,17 @@ def test_extended_carotid_with_defaults_is_a_valid_msh(carotid_path, tmp_path, c
     assert set(stats) == {"Tetrahedron 10", "Prism 18"}
     assert all(min_det > 0 for _, min_det in stats.values()), stats
     assert names == {"wall", "inlet", "outlet_1", "outlet_2", "core", "boundary_layer"}
+    mesh = meshio.read(msh)
+    facets = [(block.data, tags) for block, tags in zip(mesh.cells, mesh.cell_data["gmsh:physical"])
+              if block.dim == 2]
+    nodes = {k: np.unique(np.concatenate([data[tags == k].ravel() for data, tags in facets])) for k in (1, 2, 3, 4)}
+    caps = {b["id"]: b for b in summary["boundaries"]["boundaries"] if b["role"] != "wall"}
+    for o in plain.openings:
+        rim = mesh.points[np.intersect1d(nodes[o.cap_id], nodes[1])]  # the cap's nodes on the wall
+        centre = np.array(caps[o.cap_id]["centroid"])
+        r = np.linalg.norm(rim - centre, axis=1)
+        assert len(rim) >= 12 and np.ptp(r) / r.mean() <= 0.005, o.name
+        assert np.linalg.norm(centre - (o.center + F * o.radius * o.normal)) < 0.05 * F * o.radius, o.name
 
 
 def test_carry_caps_keeps_ids_and_roles_whatever_the_order(plain):

@@ -156,6 +156,9 @@ class MeshModel:
     """`vascfem.centerlines.compute.Centerlines`, or None (constant sizing needs none)."""
     sizing: np.ndarray | None = None
     """Target edge length per point of `capped`."""
+    size_field: Any = None
+    """The external size field h(x) the sizing stage read (`--size-field`, `vascfem adapt`), or None;
+    the core follows it inside."""
     volume: VolumeMesh | None = None
     check: Any = None
     """`vascfem.surface.check.CheckReport` of T0: repairs, notes, counts."""

@@ -29,6 +29,7 @@ from vascfem.highorder import quadratic
 from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
+from vascfem.sizing import external as size_field
 from vascfem.sizing import fields as sizing_fields
 from vascfem.sizing import regions
 from vascfem.surface import check as surface_check
@@ -58,7 +59,7 @@ OUTPUT = ParamGroup("output", "Output", (
 GROUPS: tuple[ParamGroup, ...] = (
     surface_io.PARAMS, surface_check.PARAMS, surface_ends.PARAMS, subdivision.PARAMS, smoothing.PARAMS,
     surface_openings.PARAMS, surface_extensions.PARAMS, centerline_io.PARAMS, sizing_fields.PARAMS, regions.PARAMS,
-    boundary_layer.PARAMS, build.PARAMS, core.PARAMS, quadratic.PARAMS, OUTPUT, guards.PARAMS, remesher.PARAMS,
+    size_field.PARAMS, boundary_layer.PARAMS, build.PARAMS, core.PARAMS, quadratic.PARAMS, OUTPUT, guards.PARAMS, remesher.PARAMS,
 )
 """Every parameter group, in the order of the help, the README table and `MeshOptions`."""
 
@@ -256,6 +257,9 @@ def _size(model: MeshModel, options: MeshOptions) -> None:
     params = options.of(sizing_fields.PARAMS)
     with model.stage("sizing", **params, refine=options.refine) as counts:
         field = sizing_fields.edge_length_field(model.capped, model.openings, model.centerlines, **params)
+        if options.size_field is not None:
+            field = _with_size_field(model, options, field)
+            counts.update(size_field=str(options.size_field), size_field_mode=options.size_field_mode)
         model.sizing = regions.refined_field(model.capped, field, options.refine, options.gradation)
         counts.update(refined=int((model.sizing < field).sum()))
         for k in regions.regions_missing(model.capped, options.refine):
@@ -266,6 +270,16 @@ def _size(model: MeshModel, options: MeshOptions) -> None:
                                                 options.tetrahedralize_bl)
         counts.update(estimated_cells=estimate)
         guards.check_cell_budget(estimate, options.max_cells)
+
+
+def _with_size_field(model: MeshModel, options: MeshOptions, tube: np.ndarray) -> np.ndarray:
+    """Return the wall target with the external size field (`vascfem.sizing.external`) read onto
+    model.size_field and combined with the tube target `tube` by options.size_field_mode."""
+    if model.size_field is None:  # read once (the field is computed again after an automatic subdivision)
+        model.size_field = options.size_field.field(options.size_field_name)
+    h = size_field.evaluate_on(model.capped, model.size_field, str(options.size_field))
+    return size_field.combined_field(model.capped, tube, h, options.size_field_mode, options.min_edge,
+                                     options.max_edge, options.gradation)
 
 
 def _refine_reference(model: MeshModel, levels: int) -> None:
@@ -292,11 +306,24 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.volume with the linear mesh: prism boundary layer + core tetrahedra (TetGen or HXT)."""
     params = {**options.of(boundary_layer.PARAMS), **options.of(core.PARAMS), **options.of(build.PARAMS)}
     with model.stage("volume", **params) as counts:
-        model.volume, report = build.build_volume(model.surface, **params)
+        model.volume, report = build.build_volume(model.surface, **params, core_size=_core_size(model, options))
         model.volume.facet_names = model.facet_names
         counts.update(report)
     if report.get("bl_thinned_regions") or report.get("bl_wall_vertices_moved"):
         model.warn(boundary_layer.describe_thinning(report))
+
+
+def _core_size(model: MeshModel, options: MeshOptions) -> core.CoreSize | None:
+    """Return the external size field for the core inside (None without one), clamped like the wall's."""
+    if model.size_field is None:
+        return None
+    field, low, high = model.size_field, options.min_edge, options.max_edge
+
+    def h(x):
+        value = np.asarray(field(x), dtype=np.float64).reshape(-1)
+        return value if low is None and high is None else np.clip(value, low, high)
+
+    return core.CoreSize(h, options.size_field_mode, options.gradation)
 
 
 def upgrade_order(model: MeshModel, options: MeshOptions) -> None:
@@ -333,7 +360,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("cap", cap, ()),
     Stage("centerlines", add_centerlines, (centerline_io.PARAMS,),
           runs=lambda o: o.sizing != "constant" or o.centerlines is not None),
-    Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS, guards.PARAMS)),
+    Stage("sizing", add_sizing, (sizing_fields.PARAMS, regions.PARAMS, size_field.PARAMS, guards.PARAMS)),
     Stage("remesh", remesh_surface, (remesher.PARAMS,)),
     Stage("volume", add_volume, (boundary_layer.PARAMS, build.PARAMS, core.PARAMS)),
     Stage("quadratic", upgrade_order, (quadratic.PARAMS,), runs=lambda o: o.order == 2),

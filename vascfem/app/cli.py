@@ -76,6 +76,12 @@ def run_mesh(args):
     return run(args)
 
 
+def run_adapt(args):
+    from vascfem.app.adapt_command import run
+
+    return run(args)
+
+
 def run_batch(args):
     from vascfem.app.batch import run_batch as batch
 
@@ -115,6 +121,7 @@ COMMANDS = {
     "centerlines": (run_centerlines, "compute the centerlines of a vessel surface; write a VMTK-compatible .vtp"),
     "remesh": (run_remesh, "remesh a vessel surface to the sizing field; write the capped surface with ids"),
     "mesh": (run_mesh, "the whole pipeline: surface -> verified quadratic volume mesh"),
+    "adapt": (run_adapt, "mesh the surface again, sized by the Hessian of a solution on an earlier mesh of it"),
     "batch": (run_batch, "mesh a population of vessels listed in CASES.toml on Dask"),
     "verify": (run_verify, "verify a volume mesh: Jacobians, quality, deviation from T0; JSON + HTML report"),
     "convert": (run_convert, "convert a volume mesh between .msh .xdmf .h5 .vtu .vtkhdf through vascfem's own "
@@ -148,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
             from vascfem.app.mesh_command import add_options
 
             add_options(p)
+        if name == "adapt":
+            from vascfem.app.adapt_command import add_options as add_adapt_options
+
+            add_adapt_options(p)
         if name == "batch":
             p.add_argument("cases", help="CASES.toml: [defaults] and [[case]] entries (see vascfem.app.batch)")
             p.add_argument("-o", "--output", default="vascfem-batch", help="output folder (default vascfem-batch)")

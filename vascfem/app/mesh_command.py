@@ -23,8 +23,10 @@ def add_options(p: argparse.ArgumentParser) -> None:
     add_surface_command(p, STAGE_NAMES[-1], GROUPS)
 
 
-def run(args):
-    """Run the pipeline on args.surface and write args.output; return (summary, text)."""
+def run(args, mesh=mesh_vessel):
+    """Run the pipeline on args.surface and write args.output; return (summary, text).
+
+    `mesh(surface, options, progress=...)` makes the MeshModel (`vascfem adapt` gives its own)."""
     outputs = [check_output_suffix(o, OUTPUT_SUFFIXES, "meshes") for o in args.output]
     for out in outputs:
         if out.suffix.lower() == ".xdmf" and out.with_suffix(".h5") in outputs:
@@ -34,20 +36,20 @@ def run(args):
     from vascfem.guards import time_limit
 
     with time_limit(options.timeout, hard=True):  # the whole run, writes included
-        return _run(args, options, outputs)
+        return _run(args, options, outputs, mesh)
 
 
-def _run(args, options, outputs: list[Path]):
+def _run(args, options, outputs: list[Path], mesh=mesh_vessel):
     """Return (summary, text) of the pipeline, verification and writes (`run` without the time limit)."""
     stages = _Progress(quiet=args.json)
     try:
-        return _mesh_and_write(args, options, outputs, stages)
+        return _mesh_and_write(args, options, outputs, stages, mesh)
     finally:
         stages.stop()
 
 
-def _mesh_and_write(args, options, outputs, stages) -> tuple[dict, str]:
-    model = mesh_vessel(args.surface, options, progress=stages.start)
+def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[dict, str]:
+    model = mesh(args.surface, options, progress=stages.start)
     stages.start("verify")
     verdict = verify(model, args.report, str(args.surface))
     if not verdict.passed and not options.allow_invalid:

@@ -141,9 +141,13 @@ def _fill_caps(capped: Surface, openings: list[Opening], length: np.ndarray) -> 
 
 def limit_gradation(surface: Surface, length: np.ndarray, gradation: float) -> np.ndarray:
     """Return L'_i = min_j (L_j + g·d_ij), d along surface edges: the largest field ≤ L with |∇L'| ≤ g."""
-    n = surface.n_points
-    edges, _ = unique_edges(surface.triangles)
-    d = np.linalg.norm(surface.points[edges[:, 0]] - surface.points[edges[:, 1]], axis=1) + 1e-300
+    return limit_gradation_on_edges(surface.points, unique_edges(surface.triangles)[0], length, gradation)
+
+
+def limit_gradation_on_edges(points: np.ndarray, edges: np.ndarray, length: np.ndarray, gradation: float) -> np.ndarray:
+    """Return L'_i = min_j (L_j + g·d_ij), d the shortest path along `edges` (m, 2) between `points`."""
+    n = len(points)
+    d = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1) + 1e-300
     rows = np.concatenate([edges[:, 0], edges[:, 1], np.full(n, n)])
     cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(n)])
     weight = np.concatenate([d, d, length / gradation])

@@ -21,8 +21,8 @@ on the plane ⟂ d (`preserve`).
 Rings are about one mean rim edge apart, with q points per rim edge (at least MIN_RING in all: the
 first ring joins each rim edge by a fan of q + 1 triangles), and are joined quad by quad into two
 triangles each (the remesher makes the final triangles); the last ring is the new open end: the cap moves there. Beyond
-the transition the rings are exact circles, on which the centerlines' Voronoi step needs its emptiness
-test (`vascfem.centerlines.compute`).
+the transition the rings are exact circles, whose flat tetrahedra (four cocircular points) the centerlines'
+Voronoi step gives exact circumcentres (`vascfem.centerlines.compute`).
 
 An extension that crosses the vessel or an earlier extension (`vascfem.geometry.intersections`) is
 shortened to CLEARANCE·R before the far ring of its first crossing triangle (and tested again), with
@@ -56,9 +56,10 @@ rises along d while a_i·max w' = 1.5 a_i / T < 1, so T ≥ 3 max a_i keeps dz/d
 centerline direction is 18.7° off the aorta's outlet_1 normal: a_i up to 0.33 R) folds back over the 0.25 R of a
 one-radius extension's TRANSITION and crosses itself."""
 
-MIN_RING = 24
+MIN_RING = 64
 """The rings have at least this many points: the remeshed cap's rim lies on the last ring's chords, up to
-1 − cos(π/n) inside the circle (3.4% on the 12 points of the arteries' smallest outlets; 0.9% at 24)."""
+1 − cos(π/n) inside the circle (3.4% on the 12 points of the arteries' smallest outlets; 0.9% at 24, where the
+carotid's 5 R caps in the .msh, midside nodes too, were 0.35-0.47% from round; 0.12% at 64: 0.08-0.13%)."""
 
 MAX_SLOPE = 0.5
 """The wall's radial slope at the rim is clamped to ±this (27°): a flaring or closing rim does not throw the tube."""

@@ -49,13 +49,14 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                  volume_factor: float = core.PARAMS["volume_factor"].default,
                  core_mesher: str = core.PARAMS["core_mesher"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
-                 timeout: float = CORE_TIMEOUT) -> tuple[VolumeMesh, dict]:
+                 timeout: float = CORE_TIMEOUT, core_size: core.CoreSize | None = None) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
     `tetrahedralize_bl`); facets: `triangle` (wall = the input wall triangles, caps) and `quad`
     (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
-    Parameters: the `PARAMS` of `boundary_layer`, `core` and this module.
+    Parameters: the `PARAMS` of `boundary_layer`, `core` and this module; `core_size`: an external
+    size for the core inside (`vascfem.volume.core.CoreSize`).
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
                              layer_coverage_min=layer_coverage_min)
@@ -77,7 +78,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
-    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False)
+    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False,
+                                 core_size=core_size)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]

@@ -13,9 +13,16 @@ slivers per model (least 6.5–7.9°, radius ratio 0.15–0.17); 3.4× fewer CPU
 cerebral_arteries (6.2 against 21.3), alike on the small models; the same tet counts within 4 %
 and median edge / size (1.29–1.30 against 1.26); no failure with either. TetGen's bulk is a little
 rounder (median radius ratio 0.89 against 0.81).
+
+An external size field (`CoreSize`: h(x), a target edge length, e.g. `--size-field` or `vascfem adapt`'s)
+sizes the core inside too: HXT's background grid nodes get volume_factor × h(node) (`min`: the smaller
+of that and their nearest surface point's size; `replace`: that alone), graded at the gradation limit
+over the grid; TetGen gets h as the point metric of every node of a first mesh and refines it (`-r`).
 """
 
 from __future__ import annotations
+
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -41,13 +48,25 @@ CORE_TIMEOUT = 900.0
 NAMES = {"tetgen": "TetGen", "hxt": "HXT"}
 
 
+class CoreSize(NamedTuple):
+    """A target edge length h(x) for the core: `h` takes (n, 3) points and gives n lengths, NaN where it
+    has none (there the surface sizes the core); `mode` min or replace (see the module docstring);
+    `gradation` the largest growth of the size per unit length (None: not limited)."""
+
+    h: Callable[[np.ndarray], np.ndarray]
+    mode: str = "min"
+    gradation: float | None = None
+
+
 def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_factor"].default,
                    core_mesher: str = PARAMS["core_mesher"].default, timeout: float = CORE_TIMEOUT,
-                   check: bool = True, check_faces: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   check: bool = True, check_faces: bool = True,
+                   core_size: CoreSize | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
     surface points in increasing id order, tets positive; the boundary faces are exactly the input triangles.
 
-    Each surface point gets the size volume_factor × the mean length of its surface edges. Raises
+    Each surface point gets the size volume_factor × the mean length of its surface edges; with
+    `core_size` the inside follows volume_factor × h(x) too (see the module docstring). Raises
     BadInputError when the surface self-intersects (tested unless `check` is False because the
     caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
     moves the surface points, or does not keep the triangles (`check_kept_surface`; not tested here
@@ -62,9 +81,11 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     pts = np.ascontiguousarray(surface.points[used])
     name, sizes, faces = NAMES[core_mesher], volume_factor * mean_edge_lengths(pts, tri), None
     if core_mesher == "tetgen":
-        nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes)
+        nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes,
+                                               size_at=_scaled(core_size, volume_factor))
     else:
-        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout)
+        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout,
+                                  size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE))
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -76,6 +97,14 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets.astype(np.int64)
+
+
+def _scaled(core_size: CoreSize | None, factor: float):
+    """Return None, or (x -> factor × h(x), mode, gradation × factor): the mesher's size from the target edge."""
+    if core_size is None:
+        return None
+    gradation = None if core_size.gradation is None else factor * core_size.gradation
+    return (lambda x: factor * np.asarray(core_size.h(x), dtype=np.float64).reshape(-1)), core_size.mode, gradation
 
 
 def check_kept_surface(core_mesher: str, tets: np.ndarray, triangles: np.ndarray, faces: np.ndarray | None = None) -> None:

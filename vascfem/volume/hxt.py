@@ -9,8 +9,8 @@ points only inside (checked after, like TetGen's output).
 
 Sizes: the same per-point size as TetGen's (volume_factor × the point's mean surface edge), times
 HXT_SIZE_SCALE, reaches HXT as a background field: a regular grid of about HXT_GRID_CELLS cells
-over the surface's bounding box whose nodes carry the size of their nearest surface point,
-interpolated trilinearly (a Gmsh "PostView" field, `Mesh.MeshSizeExtendFromBoundary = 0`). HXT's
+over the surface's bounding box whose nodes carry the size of their nearest surface point (or,
+with an external size field, its size at the node: `size_grid`), interpolated trilinearly (a Gmsh "PostView" field, `Mesh.MeshSizeExtendFromBoundary = 0`). HXT's
 own sizes cannot be used: they come from the surface edges alone and ignore `Mesh.MeshSizeFactor`
 (measured: 34 500 tets on the carotid's inner surface at factors 1, 0.5 and 0.3), and a field
 over a Delaunay tetrahedralisation of the surface points took 2× as long to evaluate as the grid.
@@ -49,16 +49,59 @@ least dihedral angle on the five shared models is 14.4–15.2°."""
 
 
 def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeout: float,
-            threads: int = HXT_THREADS) -> tuple[np.ndarray, np.ndarray]:
+            threads: int = HXT_THREADS, size_at=None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of HXT run in a child Python process: nodes[:n] are the n input points.
 
-    `sizes`: the target edge per point (see the module docstring); `threads`: HXT's threads (0:
-    all cores). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
+    `sizes`: the target edge per point (see the module docstring); `size_at`: None, or (h, mode,
+    gradation) of an external size (`vascfem.volume.core._scaled`, `size_grid`); `threads`: HXT's
+    threads (0: all cores). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
     """
     options = {**HXT_OPTIONS, "General.NumThreads": threads}
+    points = np.asarray(points, dtype=np.float64)
+    axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
     out = run_child("vascfem.volume.hxt_child", "HXT",
-                    dict(points=np.asarray(points, dtype=np.float64), triangles=triangles.astype(np.int32),
-                         sizes=np.asarray(sizes, dtype=np.float64), grid_cells=HXT_GRID_CELLS,
+                    dict(points=points, triangles=triangles.astype(np.int32), grid_values=values,
+                         **{f"grid_axis_{k}": axes[k] for k in range(3)},
                          option_names=np.array(list(options)), option_values=np.array(list(options.values()), float)),
                     timeout, len(triangles))
     return out["nodes"], out["tets"]
+
+
+def size_grid(points: np.ndarray, sizes: np.ndarray, cells: int, size_at=None) -> tuple[list[np.ndarray], np.ndarray]:
+    """Return (axes, node values) of a regular grid of about `cells` cells over the points' bounding box.
+
+    A node carries the size of its nearest point; with `size_at` = (h, mode, gradation) and h(node)
+    finite, h(node) instead (`replace`) or the smaller of the two (`min`), then graded: the largest
+    field under it whose growth between neighbouring nodes is at most gradation × their distance."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    step = float(np.prod(hi - lo) / cells) ** (1 / 3)
+    dims = np.ceil((hi - lo) / step).astype(int) + 1
+    axes = [lo[k] + step * np.arange(dims[k]) for k in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    value = sizes[cKDTree(points).query(nodes)[1]]
+    if size_at is not None:
+        h, mode, gradation = size_at
+        given = np.asarray(h(nodes), dtype=np.float64)
+        ok = np.isfinite(given) & (given > 0)
+        value[ok] = given[ok] if mode == "replace" else np.minimum(value[ok], given[ok])
+        if gradation is not None:
+            value = _graded_grid(value.reshape(dims), step, gradation).ravel()
+    return axes, value.reshape(dims)
+
+
+def _graded_grid(value: np.ndarray, step: float, gradation: float) -> np.ndarray:
+    """Return the largest grid field ≤ value whose neighbours (6-connected) differ by at most gradation × step."""
+    out = value.copy()
+    for _ in range(sum(value.shape)):  # a sweep moves the limit one node along each axis
+        before = out.copy()
+        for axis in range(3):
+            for sl_a, sl_b in ((slice(1, None), slice(None, -1)), (slice(None, -1), slice(1, None))):
+                a = [slice(None)] * 3
+                b = [slice(None)] * 3
+                a[axis], b[axis] = sl_a, sl_b
+                out[tuple(a)] = np.minimum(out[tuple(a)], out[tuple(b)] + gradation * step)
+        if np.array_equal(out, before):
+            break
+    return out

@@ -1,9 +1,9 @@
 """The child-process side of `vascfem.volume.hxt.run_hxt`: `python -m vascfem.volume.hxt_child FOLDER`.
 
-Reads FOLDER/in.npz (points, triangles, a size per point, the grid cell count, Gmsh options),
+Reads FOLDER/in.npz (points, triangles, the size grid's axes and node values, Gmsh options),
 gives the triangles to Gmsh as one discrete surface (node tags 1..n in point order) and the
 volume inside it (a `geo` surface loop + volume: Gmsh does not mesh a bare discrete volume),
-sizes it by a background field (`size_grid`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
+sizes it by a background field (the grid, `list_data`; built by `vascfem.volume.hxt.size_grid`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
 writes FOLDER/out.npz (nodes: the input points first, then the points HXT inserted; tets,
 0-based). Imports numpy, scipy and gmsh only; a crash here cannot reach the caller.
 """
@@ -19,8 +19,8 @@ def main(folder: str) -> None:
     from vascfem.gmsh_session import gmsh_model, gmsh_options
 
     with np.load(Path(folder) / "in.npz") as data:
-        points, triangles, sizes = data["points"], data["triangles"], data["sizes"]
-        cells = int(data["grid_cells"])
+        points, triangles = data["points"], data["triangles"]
+        axes, values = [data[f"grid_axis_{k}"] for k in range(3)], data["grid_values"]
         options = {str(k): float(v) for k, v in zip(data["option_names"], data["option_values"])}
     n = len(points)
     with gmsh_model("vascfem-core") as gmsh:
@@ -30,7 +30,7 @@ def main(folder: str) -> None:
         volume = gmsh.model.geo.addVolume([gmsh.model.geo.addSurfaceLoop([1])])
         gmsh.model.geo.synchronize()
         view = gmsh.view.add("size")
-        gmsh.view.addListData(view, "SH", *size_grid(points, sizes, cells))
+        gmsh.view.addListData(view, "SH", *list_data(axes, values))
         field = gmsh.model.mesh.field.add("PostView")
         gmsh.model.mesh.field.setNumber(field, "ViewTag", view)
         gmsh.model.mesh.field.setAsBackgroundMesh(field)
@@ -55,21 +55,14 @@ HEX_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (
 """Corner offsets of a grid cell in Gmsh's hexahedron order."""
 
 
-def size_grid(points: np.ndarray, sizes: np.ndarray, cells: int) -> tuple[int, np.ndarray]:
-    """Return (count, Gmsh list data "SH") of a regular grid of about `cells` hexahedra over the
-    points' bounding box, each node carrying the size of its nearest point (trilinear inside)."""
-    from scipy.spatial import cKDTree
-
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    step = float(np.prod(hi - lo) / cells) ** (1 / 3)
-    dims = np.ceil((hi - lo) / step).astype(int) + 1
-    axes = [lo[k] + step * np.arange(dims[k]) for k in range(3)]
-    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    value = sizes[cKDTree(points).query(nodes)[1]].reshape(dims)
+def list_data(axes: list[np.ndarray], values: np.ndarray) -> tuple[int, np.ndarray]:
+    """Return (count, Gmsh list data "SH") of the regular grid with these axes and node values
+    (shape (len(axes[0]), len(axes[1]), len(axes[2]))): one hexahedron per grid cell, trilinear inside."""
+    dims = values.shape
     ijk = np.stack(np.meshgrid(*[np.arange(d - 1) for d in dims], indexing="ij"), axis=-1).reshape(-1, 1, 3)
     corner = ijk + HEX_CORNERS  # (cells, 8, 3) grid indices
     xyz = [axes[k][corner[..., k]] for k in range(3)]
-    data = np.concatenate([*xyz, value[corner[..., 0], corner[..., 1], corner[..., 2]]], axis=1)
+    data = np.concatenate([*xyz, values[corner[..., 0], corner[..., 1], corner[..., 2]]], axis=1)
     return len(corner), data.ravel()
 
 

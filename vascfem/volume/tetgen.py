@@ -29,17 +29,34 @@ TETGEN_SWITCHES = "pq1.414/10o/165YT1e-8m"
 
 
 def run_tetgen(points: np.ndarray, triangles: np.ndarray, switches: str, timeout: float,
-               sizes: np.ndarray | None = None):
+               sizes: np.ndarray | None = None, size_at=None):
     """Return (nodes, tets, boundary faces) of TetGen run in a child Python process.
 
     `sizes`: one per point, TetGen's point metrics (the `m` switch uses them). The arrays travel
     through .npz files in a temporary folder (`vascfem.volume.child.run_child`); a crash, a hang
     past `timeout` or a TetGen exception in the child becomes a MeshingError here, naming where
-    TetGen found the surface crossing itself.
+    TetGen found the surface crossing itself. `size_at`: None, or (h, mode, gradation) of an
+    external size (`vascfem.volume.core._scaled`): the first mesh is refined (`-r`, the surface kept)
+    with the metric h(node) at its inner nodes (`replace`), or the smaller of h(node) and the size
+    of the nearest surface point (`min`); TetGen interpolates it linearly, so no gradation is added.
     """
     arrays = {} if sizes is None else {"sizes": np.asarray(sizes, dtype=np.float64)}
     out = run_child("vascfem.volume.tetgen_child", "TetGen",
                     dict(points=points, triangles=triangles.astype(np.int32), switches=switches, **arrays),
+                    timeout, len(triangles), where=lambda log: _tetgen_crossings(log, points))
+    if size_at is None or sizes is None:
+        return out["nodes"], out["tets"], out["faces"]
+    from scipy.spatial import cKDTree
+
+    nodes, h, mode = out["nodes"], size_at[0], size_at[1]
+    inner = nodes[len(points):]
+    metric = np.concatenate([sizes, np.asarray(sizes)[cKDTree(points).query(inner)[1]]])
+    given = np.concatenate([np.full(len(points), np.nan), np.asarray(h(inner), dtype=np.float64)])
+    ok = np.isfinite(given) & (given > 0)
+    metric[ok] = given[ok] if mode == "replace" else np.minimum(metric[ok], given[ok])
+    out = run_child("vascfem.volume.tetgen_child", "TetGen",
+                    dict(points=nodes, triangles=out["faces"].astype(np.int32), tets=out["tets"],
+                         switches="r" + switches.lstrip("p"), sizes=metric),
                     timeout, len(triangles), where=lambda log: _tetgen_crossings(log, points))
     return out["nodes"], out["tets"], out["faces"]
 
