@@ -14,15 +14,17 @@ import sys
 from pathlib import Path
 
 from vascfem.pipeline import GROUPS
+from vascfem.sizing.adapt import PARAMS as ADAPT
 
 ROOT = Path(__file__).resolve().parents[2]
 SECTIONS = ("options", "layout")
 
 
 def options_table() -> str:
-    """Return the markdown table of every declared parameter: flag / TOML key, default, valid values, meaning."""
+    """Return the markdown table of every declared parameter: flag / TOML key, default, valid values, meaning
+    (`vascfem adapt`'s own too, their TOML keys in an [adapt] table)."""
     rows = ["| option (CLI / TOML key) | default | valid | meaning |", "|---|---|---|---|"]
-    for group in sorted(GROUPS, key=lambda g: g.advanced):
+    for group in sorted(GROUPS + (ADAPT,), key=lambda g: g.advanced):
         rows.append(f"| **{group.title}** | | | |")
         for p in group:
             valid = p.range_text() if p.type is not bool else "flag"

@@ -45,7 +45,7 @@ RETRY_ABOVE = 0.1
 
 HESSIANS = ("magnitude", "components")
 
-PARAMS = ParamGroup("adapt", "Adaptation (vascfem adapt)", (
+PARAMS = ParamGroup("adapt", "Adaptation (`vascfem adapt` only; TOML: an [adapt] table beside the [mesh] one)", (
     Param("solution", str, (), "a solution on an earlier vascfem mesh of this surface: point data of a .vtu "
           ".vtkhdf .xdmf (DOLFINx write_function) or native .h5 (/point_data/NAME) file; repeat with one --field "
           "each (or one --field for all)", multiple=True, path=True, metavar="SOL", none="none"),
