@@ -1,6 +1,6 @@
 """Solver exports: one folder per format, chosen by the output suffix from one registry.
 
-    write("out.msh", mesh)                      Gmsh MSH 4.1 (binary=True for binary)
+    write("out.msh", mesh)                      Gmsh MSH 4.1 (binary=True for binary; version="2.2": MSH 2.2 ASCII)
     write("out.xdmf", mesh, split_prisms=True)  XDMF + .h5, FEniCS profile (or profile="hybrid");
                                                 layout="split": out.xdmf + out_facets.xdmf, as meshio reads them
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
@@ -38,7 +38,7 @@ class Format:
 
 
 FORMATS = {
-    ".msh": Format("gmsh.write", "gmsh.read", "Gmsh MSH 4.1, physical groups named (option binary)"),
+    ".msh": Format("gmsh.write", "gmsh.read", "Gmsh MSH 4.1 or 2.2, physical groups named (options binary, version)"),
     ".xdmf": Format("xdmf.write", "xdmf.read", "XDMF 3 + .h5 (options profile='fenics'|'hybrid', split_prisms, layout='one'|'split')"),
     ".h5": Format("hdf5.write", "hdf5.read", "native HDF5 layout, P1 subset, units, stage log (option units)"),
     ".vtu": Format("vtu.write", "vtu.read", "VTK unstructured grid with CellEntityIds (option binary)"),

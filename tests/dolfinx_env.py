@@ -46,3 +46,11 @@ def dolfinx_version() -> tuple[int, ...] | None:
     """Return (major, minor) of the DOLFINx `dolfinx_python()` runs, or None."""
     python = dolfinx_python()
     return _version(python) if python else None
+
+
+@functools.cache
+def dolfinx_imports(module: str) -> bool:
+    """Return whether the DOLFINx Python imports `module` (e.g. gmsh, for dolfinx.io.gmsh)."""
+    python = dolfinx_python()
+    return python is not None and not subprocess.run([python, "-c", f"import {module}"], capture_output=True,
+                                                     timeout=120).returncode

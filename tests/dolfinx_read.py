@@ -4,6 +4,8 @@ mesh with DOLFINx's own reader and print JSON.
     python dolfinx_read.py MESH.xdmf      XDMFFile: mesh, facet tags, cell tags (volume, areas, region volumes)
     python dolfinx_read.py MESH.xdmf FACETS.xdmf     the same, the facet tags from their own file (split layout)
     python dolfinx_read.py MESH.vtkhdf    dolfinx.io.vtkhdf.read_mesh (≥ 0.10): the mesh only (no tags there)
+    python dolfinx_read.py MESH.msh       dolfinx.io.gmsh.read_from_msh (≥ 0.10, needs the gmsh module): cell
+                                          types and counts; on a one-type mesh its tags, volume and areas too
 """
 
 import json
@@ -18,10 +20,26 @@ import ufl
 
 path = sys.argv[1]
 facet_tags = cell_tags = None
+extra = {}
 if path.endswith(".vtkhdf"):
     from dolfinx.io import vtkhdf
 
     mesh = vtkhdf.read_mesh(MPI.COMM_WORLD, path)
+elif path.endswith(".msh"):
+    from dolfinx.io import gmsh as gmshio
+
+    data = gmshio.read_from_msh(path, MPI.COMM_WORLD, 0, gdim=3)
+    mesh, facet_tags, cell_tags = data.mesh, data.facet_tags, data.cell_tags
+    topology = mesh.topology
+    extra = {"cells_per_type": {t.name: m.size_global for t, m in zip(topology.entity_types[3], topology.index_maps(3))},
+             "degrees": [c.degree for c in mesh.geometry.cmaps],
+             "physical_groups": {name: [g.dim, g.tag] for name, g in data.physical_groups.items()},
+             "tags": cell_tags is not None and facet_tags is not None}
+    if len(topology.entity_types[3]) > 1:  # mixed: forms on it are not this script's business
+        print(json.dumps(extra))
+        sys.exit(0)
+    if facet_tags is not None:
+        topology.create_connectivity(2, 3)
 else:
     with dolfinx.io.XDMFFile(MPI.COMM_WORLD, path, "r") as f:
         mesh = f.read_mesh(name="mesh")
@@ -38,6 +56,7 @@ def integral(measure):
 
 
 result = {
+    **extra,
     "dolfinx": dolfinx.__version__,
     "cell_type": mesh.topology.cell_type.name,
     "volume": integral(ufl.dx(domain=mesh)),

@@ -1,6 +1,7 @@
 """DOLFINx reads what we write, in DOLFINx's own Python (`dolfinx_env`: the 0.11 wheel where a Python 3.12
 venv has it, else Debian's 0.5; skipped where neither is): the fenics `.vtkhdf` through
-`dolfinx.io.vtkhdf.read_mesh`, and `examples/dolfinx_stokes.py` on straight tubes against Poiseuille.
+`dolfinx.io.vtkhdf.read_mesh`, the `.msh` through `dolfinx.io.gmsh.read_from_msh`, and
+`examples/dolfinx_stokes.py` on straight tubes against Poiseuille.
 The profiles of `.vtkhdf` are checked by h5py and VTK here too. The carotid cases are in test_solver_coupling."""
 
 import json
@@ -11,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 import vtk
-from dolfinx_env import SKIP_REASON, dolfinx_python, dolfinx_version
+from dolfinx_env import SKIP_REASON, dolfinx_imports, dolfinx_python, dolfinx_version
 
 import exporters
 from exporters.vtu.vtu import cell_types
@@ -113,6 +114,22 @@ def test_dolfinx_vtkhdf_reader_takes_the_fenics_file_at_degree_2(tmp_path, hybri
     assert vtkhdf["n_cells"] == xdmf["n_cells"] == len(split_prisms(hybrid).block("tetra10").data)
     assert vtkhdf["volume"] == pytest.approx(xdmf["volume"], rel=1e-12)
     assert vtkhdf["volume"] == pytest.approx(VOLUME, rel=1e-4)
+
+
+def test_dolfinx_gmsh_reader_takes_the_mixed_msh_without_tags_and_the_all_tet_msh_with_them(tmp_path, hybrid):
+    if dolfinx_python() is not None and (dolfinx_version() < (0, 10) or not dolfinx_imports("gmsh")):
+        pytest.skip("needs DOLFINx >= 0.10 with the gmsh module in its Python (pip install gmsh), as .ci/run installs")
+    exporters.write(tmp_path / "hybrid.msh", hybrid)
+    exporters.write(tmp_path / "tets.msh", split_prisms(hybrid))  # = vascfem mesh --tetrahedralize-bl
+    script = ROOT / "tests" / "dolfinx_read.py"
+    mixed = _run_dolfinx(script, tmp_path / "hybrid.msh", cwd=tmp_path)
+    assert mixed["cells_per_type"] == {"prism": len(hybrid.block("wedge18").data),
+                                       "tetrahedron": len(hybrid.block("tetra10").data)}
+    assert mixed["degrees"] == [2, 2] and mixed["tags"] is False  # DOLFINx 0.11 gives no tags on a mixed mesh
+    assert set(mixed["physical_groups"]) == {"wall", "inlet", "outlet_1", "core", "boundary_layer"}
+    tets = _run_dolfinx(script, tmp_path / "tets.msh", cwd=tmp_path)
+    assert tets["tags"] and tets["degree"] == 2 and set(tets["areas"]) == {"1", "2", "3"}
+    assert tets["volume"] == pytest.approx(VOLUME, rel=1e-4) and tets["areas"]["1"] == pytest.approx(4 * np.pi * R, rel=1e-4)
 
 
 # --- the Stokes example ----------------------------------------------------------------------

@@ -142,7 +142,7 @@ def test_gmsh_reads_our_msh(tmp_path, hybrid, tets, which, binary):
         assert names[(3, 2)] == "boundary_layer"
 
 
-def _gmsh_api_msh(path, mesh, binary):
+def _gmsh_api_msh(path, mesh, binary, version=4.1):
     """Write `mesh` as Gmsh's own writer does: the model built through the API (one discrete entity and
     physical group per id, all nodes on volume 1, elements tagged cells first), then gmsh.write."""
     regions, boundaries = exporters.gmsh.msh.cell_names(mesh), exporters.gmsh.msh.facet_names(mesh)
@@ -163,7 +163,7 @@ def _gmsh_api_msh(path, mesh, binary):
                         tag += len(rows)
             for entity, (physical, name) in enumerate(ids.items(), 1):
                 gmsh.model.addPhysicalGroup(dim, [entity], physical, name)
-        for name, value in {"Mesh.MshFileVersion": 4.1, "Mesh.Binary": int(binary), "Mesh.SaveAll": 0}.items():
+        for name, value in {"Mesh.MshFileVersion": version, "Mesh.Binary": int(binary), "Mesh.SaveAll": 0}.items():
             gmsh.option.setNumber(name, value)
         gmsh.write(str(path))
 
@@ -195,6 +195,38 @@ def test_msh_is_the_file_gmsh_writes(tmp_path, hybrid, tets, which, binary):
     theirs, their_boxes = _entity_boxes((tmp_path / "gmsh.msh").read_bytes(), binary)
     assert ours == theirs
     np.testing.assert_allclose(ours_boxes, their_boxes, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("which", ["hybrid", "tets", "hybrid_linear"])
+def test_msh22_is_the_file_gmsh_writes_and_meshio_reads(tmp_path, hybrid, tets, which):
+    """MSH 2.2 ASCII (for OpenFOAM's gmshToFoam, FreeFEM): byte for byte Gmsh's own 2.2 file of the same
+    model; meshio's MSH 2.2 reader gets the nodes, the cells and the physical ids, ours the names."""
+    import meshio
+    mesh = _meshes(hybrid, tets)[which]
+    exporters.write(tmp_path / "ours.msh", mesh, version="2.2")
+    _gmsh_api_msh(tmp_path / "gmsh.msh", mesh, False, version=2.2)
+    assert (tmp_path / "ours.msh").read_bytes() == (tmp_path / "gmsh.msh").read_bytes()
+    theirs = meshio.read(tmp_path / "ours.msh")
+    np.testing.assert_allclose(theirs.points, mesh.points, rtol=0, atol=1e-15)  # Gmsh's %.16g: 1 ulp
+    counts = {}
+    for block in theirs.cells:
+        counts[block.type] = counts.get(block.type, 0) + len(block.data)
+    assert counts == _counts(mesh)
+    ids = set(np.concatenate(theirs.cell_data["gmsh:physical"]).tolist())
+    assert ids == {int(t) for b in mesh.cells + mesh.facets for t in np.unique(b.tags)}
+    assert exporters.read(tmp_path / "ours.msh").facet_names == {1: "wall", 2: "inlet", 3: "outlet_1"}
+
+
+def test_msh_version_and_binary_22_are_bad_input_and_nothing_written(tmp_path, tets):
+    with pytest.raises(BadInputError, match="unknown MSH version '3'; choose one of 4.1, 2.2"):
+        exporters.write(tmp_path / "out.msh", tets, version="3")
+    with pytest.raises(BadInputError, match="MSH 2.2 is written as ASCII only"):
+        exporters.write(tmp_path / "out.msh", tets, version="2.2", binary=True)
+    assert not list(tmp_path.iterdir())
+    from vascfem import MeshOptions
+    from vascfem.app.mesh_command import writer_options
+    assert writer_options(Path("m.msh"), MeshOptions(msh_version="2.2"), tets) == {"binary": False, "version": "2.2"}
+    assert writer_options(Path("m.msh"), MeshOptions(), tets) == {"binary": True, "version": "4.1"}
 
 
 @pytest.mark.parametrize("binary", [False, True])

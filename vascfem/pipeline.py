@@ -51,6 +51,8 @@ OUTPUT = ParamGroup("output", "Output", (
           "cells, no facets, for `dolfinx.io.vtkhdf.read_mesh`; hybrid = tet10 + wedge18 + facets with ids for "
           "ParaView", choices=("fenics", "hybrid")),
     Param("ascii", bool, False, "write `.msh` as ASCII instead of binary"),
+    Param("msh_version", str, "4.1", "`.msh` output: 4.1 (binary unless --ascii) or 2.2 (always ASCII: for readers "
+          "that know no other, FreeFEM's gmshload3, older tools)", choices=("4.1", "2.2")),
     Param("probes", int, 0, "probe points per centerline, inside the lumen, written to NAME.boundaries.json",
           low=0, metavar="N"),
 ))

@@ -1,4 +1,4 @@
-"""Gmsh MSH 4.1 writer (numpy, the bytes Gmsh's own writer gives) and reader (through Gmsh's API).
+"""Gmsh MSH 4.1 and 2.2 writer (numpy, the bytes Gmsh's own writer gives) and reader (through Gmsh's API).
 
 The internal node order is Gmsh's, so no permutation is applied. Each cell region id becomes one
 discrete volume entity and one physical volume (tag = id, name = core / boundary_layer / ...);
@@ -13,6 +13,10 @@ cells a second copy of the mesh (the process's 9.9 GB peak). Layout (Gmsh's orde
 - nodes: every node, tags 1..n in point order, on volume 1 (the other entities list no node);
 - elements: tags 1.. numbering the cells block by block and region by region, then the facets;
   written entity by entity, in each entity by family (triangle, quad; tet, prism).
+
+MSH 2.2 (`version="2.2"`, ASCII only) is for the readers that know no other: FreeFEM's gmshload3 (it
+crashes on 4.1), older tools. Gmsh's layout again: $PhysicalNames, every node, then the elements
+numbered 1.. by dimension (facets first), then family, then entity, each `tag type 2 physical entity nodes...`.
 """
 
 from __future__ import annotations
@@ -36,6 +40,11 @@ GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
 
 MESHIO_TYPES = {v: k for k, v in GMSH_TYPES.items()}
 
+FAMILY = {t: GMSH_TYPES[LINEAR.get(name, name)] for name, t in GMSH_TYPES.items()}
+"""Gmsh element type -> the type of its linear family (the order Gmsh writes blocks in: triangle, quad; tet, prism)."""
+
+VERSIONS = ("4.1", "2.2")
+
 CHUNK = 1 << 18
 """Rows per write of a node or element table: a bounded copy (binary: 8 bytes per number)."""
 
@@ -51,12 +60,21 @@ class Entity(NamedTuple):
     """(Gmsh element type, element tags (m,), 0-based nodes (m, k)) per block, in Gmsh's family order."""
 
 
-def write(path, mesh: VolumeMesh, *, binary: bool = False) -> None:
-    """Write `mesh` as Gmsh MSH 4.1 (ASCII, or binary if `binary`), physical groups named."""
+def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1") -> None:
+    """Write `mesh` as Gmsh MSH 4.1 (ASCII, or binary if `binary`) or MSH 2.2 (ASCII), physical groups named."""
+    if version not in VERSIONS:
+        raise BadInputError(f"cannot write {path}: unknown MSH version {version!r}; choose one of {', '.join(VERSIONS)}")
+    if version == "2.2" and binary:
+        raise BadInputError(f"cannot write {path}: MSH 2.2 is written as ASCII only (the readers that need 2.2 "
+                            "read ASCII); pass binary=False, or version='4.1' for binary")
     if any((b.tags <= 0).any() for b in mesh.cells + mesh.facets):
         raise BadInputError(f"cannot write {path}: Gmsh physical groups need ids > 0; "
                             "give every cell a region id and every facet a boundary id >= 1")
     entities = msh_entities(mesh)
+    if version == "2.2":
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+            _write_22(f, mesh, entities)
+        return
     with atomic_output(path) as tmp, open(tmp, "wb") as f:
         out = _Binary(f) if binary else _Ascii(f)
         f.write(b"$MeshFormat\n4.1 %d 8\n" % binary)
@@ -90,6 +108,32 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False) -> None:
         out.end(b"$EndElements\n")
 
 
+def _write_22(f: BinaryIO, mesh: VolumeMesh, entities: list[Entity]) -> None:
+    """Write the MSH 2.2 ASCII file of `mesh` (module doc) to `f`."""
+    f.write(b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$PhysicalNames\n%d\n" % len(entities))
+    f.write(b"".join(b'%d %d "%s"\n' % (e.dim, e.physical, e.name.encode()) for e in entities))
+    f.write(b"$EndPhysicalNames\n$Nodes\n%d\n" % len(mesh.points))
+    for s in range(0, len(mesh.points), CHUNK):
+        block = mesh.points[s:s + CHUNK]
+        rows = np.column_stack([np.arange(s + 1, s + 1 + len(block)), block])  # %d prints the float tags exactly
+        f.write((b"%d %.16g %.16g %.16g\n" * len(block)) % tuple(rows.ravel().tolist()))
+    n_elements = sum(len(tags) for e in entities for _, tags, _ in e.blocks)
+    f.write(b"$EndNodes\n$Elements\n%d\n" % n_elements)
+    blocks = sorted(((e, t, nodes) for e in entities for t, _, nodes in e.blocks),
+                    key=lambda block: (block[0].dim, FAMILY[block[1]]))  # stable: entities in tag order
+    number = 1
+    for e, gmsh_type, nodes in blocks:
+        for s in range(0, len(nodes), CHUNK):
+            part = nodes[s:s + CHUNK]
+            rows = np.empty((len(part), 5 + part.shape[1]), np.int64)
+            rows[:, 0] = np.arange(number, number + len(part))
+            rows[:, 1:5] = gmsh_type, 2, e.physical, e.tag
+            rows[:, 5:] = part + 1
+            f.write(((b"%d " * (rows.shape[1] - 1) + b"%d\n") * len(rows)) % tuple(rows.ravel().tolist()))
+            number += len(part)
+    f.write(b"$EndElements\n")
+
+
 def msh_entities(mesh: VolumeMesh) -> list[Entity]:
     """Return the file's entities: one surface per boundary id, one volume per region id (ids
     ascending, entity tags 1, 2, ...), their elements tagged 1.. cells first (as the layout above)."""
@@ -105,9 +149,8 @@ def msh_entities(mesh: VolumeMesh) -> list[Entity]:
                     entities[dim, physical].blocks.append((GMSH_TYPES[b.type], np.arange(next_tag, next_tag + len(sel)),
                                                            b.data[sel]))
                     next_tag += len(sel)
-    family = {t: GMSH_TYPES[LINEAR.get(name, name)] for name, t in GMSH_TYPES.items()}
     for e in entities.values():
-        e.blocks.sort(key=lambda block: family[block[0]])  # stable: blocks of one family keep their order
+        e.blocks.sort(key=lambda block: FAMILY[block[0]])  # stable: blocks of one family keep their order
     return sorted(entities.values(), key=lambda e: (e.dim, e.tag))
 
 

@@ -127,7 +127,7 @@ def writer_options(out: Path, options, mesh) -> dict:
     if suffix == ".vtkhdf":
         return {"profile": options.vtkhdf_profile}
     if suffix == ".msh":
-        return {"binary": not options.ascii}
+        return {"binary": not options.ascii and options.msh_version == "4.1", "version": options.msh_version}
     return {}
 
 
