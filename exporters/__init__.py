@@ -6,6 +6,7 @@
     write("out.h5", mesh, log=model.log)        native HDF5 layout (README)
     write("out.vtu", mesh)                      VTU with CellEntityIds
     write("out.vtkhdf", mesh)                   VTKHDF (VTK's HDF5 layout), profile "fenics" (DOLFINx) or "hybrid" (the .vtu's grid)
+    write("DIR/mesh-complete", mesh)            svMultiPhysics mesh-complete folder (tets; the layer split)
     write_model("out.msh", model)               a MeshModel's volume, its stage log, and NAME.boundaries.json beside
     read("out.msh" | ".xdmf" | ".h5" | ".vtu" | ".vtkhdf")  back to a VolumeMesh (corner vertices first)
 
@@ -44,8 +45,10 @@ FORMATS = {
     ".vtu": Format("vtu.write", "vtu.read", "VTK unstructured grid with CellEntityIds (option binary)"),
     ".vtkhdf": Format("vtkhdf.write", "vtkhdf.read",
                       "VTKHDF unstructured grid (VTK's HDF5 layout) (option profile='fenics'|'hybrid')"),
+    "mesh-complete": Format("svmp.write", None, "svMultiPhysics mesh-complete folder: tet4/tet10 .vtu (prisms split), "
+                            "a file per face, Int32 GlobalNodeID/GlobalElementID"),
 }
-"""Output suffix -> format: the one registry."""
+"""Output suffix (or, for a folder format, the folder's name) -> format: the one registry."""
 
 
 def _function(f: Callable | str) -> Callable:
@@ -56,8 +59,13 @@ def _function(f: Callable | str) -> Callable:
     return getattr(importlib.import_module(f"exporters.{package}"), name)
 
 
+def _key(path) -> str:
+    """Return the registry key of a path: the name of a folder format (mesh-complete), else its suffix."""
+    return Path(path).name if Path(path).name in FORMATS else Path(path).suffix.lower()
+
+
 def _format(path, action: str) -> Format:
-    suffix = Path(path).suffix.lower()
+    suffix = _key(path)
     if suffix not in FORMATS or (action == "read" and FORMATS[suffix].read is None):
         known = [s for s, f in FORMATS.items() if action == "write" or f.read]
         raise BadInputError(f"cannot {action} {path}: unknown mesh suffix {suffix or '(none)'!r}; "
@@ -79,7 +87,7 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
     unknown = sorted(set(options) - set(accepted) - {"log", "boundaries"})
     if unknown:
         allowed = [p for p in accepted if p not in ("path", "mesh", "log", "boundaries")]
-        raise BadInputError(f"option {', '.join(unknown)} does not apply to {Path(path).suffix} output; "
+        raise BadInputError(f"option {', '.join(unknown)} does not apply to {_key(path)} output; "
                             f"its options are: {', '.join(allowed) or 'none'}")
     if "log" in accepted and log is not None:
         options["log"] = _plain_log(log)

@@ -15,17 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from vascfem.app.flags import FORMAT_PARAMS, format_of
 from vascfem.errors import BadInputError
-from vascfem.options import ParamGroup
-from vascfem.pipeline import OUTPUT
-
-FORMAT_PARAMS = ParamGroup("output", "Output", tuple(p for p in OUTPUT if p.name not in ("allow_invalid", "probes")))
-"""The output parameters that choose how a format is written (not whether, nor what else is written)."""
-
-
-def format_of(param: str) -> str:
-    """Return the output suffix a FORMAT_PARAMS parameter applies to (xdmf_layout -> .xdmf, ascii -> .msh)."""
-    return ".msh" if param == "ascii" else "." + param.split("_", 1)[0]
 
 
 def add_options(p: argparse.ArgumentParser) -> None:

@@ -11,7 +11,16 @@ import argparse
 from pathlib import Path
 
 from vascfem.errors import BadInputError
-from vascfem.pipeline import GROUPS, MeshOptions, groups_until
+from vascfem.options import ParamGroup
+from vascfem.pipeline import GROUPS, OUTPUT, MeshOptions, groups_until
+
+FORMAT_PARAMS = ParamGroup("output", "Output", tuple(p for p in OUTPUT if p.name not in ("allow_invalid", "probes")))
+"""The output parameters that choose how a format is written (not whether, nor what else is written)."""
+
+
+def format_of(param: str) -> str:
+    """Return the output suffix a FORMAT_PARAMS parameter applies to (xdmf_layout -> .xdmf, ascii -> .msh)."""
+    return ".msh" if param == "ascii" else "." + param.split("_", 1)[0]
 
 
 def add_param_flags(p: argparse.ArgumentParser, groups) -> None:
@@ -50,11 +59,13 @@ def options_from_args(args) -> MeshOptions:
     return MeshOptions.from_dict(given)
 
 
-def check_output_suffix(path, suffixes, what: str) -> Path:
-    """Return the output path; BadInputError when its suffix is not one of `suffixes` or its folder is missing."""
+def check_output_suffix(path, suffixes, what: str, folders: tuple[str, ...] = ()) -> Path:
+    """Return the output path; BadInputError when its suffix is not one of `suffixes` (nor its name one of
+    `folders`, the folder outputs such as mesh-complete) or its folder is missing."""
     path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise BadInputError(f"{path}: cannot write {what} as '{path.suffix}'; use one of {', '.join(suffixes)}")
+    if path.suffix.lower() not in suffixes and path.name not in folders:
+        raise BadInputError(f"{path}: cannot write {what} as '{path.suffix}'; use one of {', '.join(suffixes)}"
+                            + "".join(f" or a folder named {f}" for f in folders))
     if not path.parent.is_dir():
         raise BadInputError(f"{path}: folder {path.parent} does not exist; create it first")
     return path

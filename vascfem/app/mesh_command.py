@@ -7,18 +7,21 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-from vascfem.app.flags import add_surface_command, check_output_suffix, options_from_args
+from vascfem.app.flags import FORMAT_PARAMS, add_surface_command, check_output_suffix, format_of, options_from_args
 from vascfem.boundaries import format_boundaries, model_boundaries
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
 
 OUTPUT_SUFFIXES = (".msh", ".xdmf", ".h5", ".vtu", ".vtkhdf")
+OUTPUT_FOLDERS = ("mesh-complete",)
+"""Outputs that are folders, named by their folder (svMultiPhysics' DIR/mesh-complete)."""
 
 
 def add_options(p: argparse.ArgumentParser) -> None:
     """Add SURFACE, -o, --config, --report and one flag per parameter of every stage (`vascfem.pipeline.GROUPS`)."""
     p.add_argument("-o", "--output", required=True, action="append",
-                   help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)}); repeat for several formats")
+                   help=f"output mesh ({' '.join(OUTPUT_SUFFIXES)}, or DIR/mesh-complete for svMultiPhysics); "
+                        "repeat for several formats")
     p.add_argument("--report", help="also write the verification report (.html or .json)")
     add_surface_command(p, STAGE_NAMES[-1], GROUPS)
 
@@ -27,7 +30,8 @@ def run(args, mesh=mesh_vessel):
     """Run the pipeline on args.surface and write args.output; return (summary, text).
 
     `mesh(surface, options, progress=...)` makes the MeshModel (`vascfem adapt` gives its own)."""
-    outputs = [check_output_suffix(o, OUTPUT_SUFFIXES, "meshes") for o in args.output]
+    outputs = [check_output_suffix(o, OUTPUT_SUFFIXES, "meshes", OUTPUT_FOLDERS) for o in args.output]
+    check_format_flags(args, outputs)
     for out in outputs:
         if out.suffix.lower() == ".xdmf" and out.with_suffix(".h5") in outputs:
             raise BadInputError(f"{out} keeps its heavy data in {out.with_suffix('.h5')}, which is also asked "
@@ -37,6 +41,17 @@ def run(args, mesh=mesh_vessel):
 
     with time_limit(options.timeout, hard=True):  # the whole run, writes included
         return _run(args, options, outputs, mesh)
+
+
+def check_format_flags(args, outputs: list[Path]) -> None:
+    """BadInputError when a flag of a file format (--ascii, --xdmf-profile, ...) is given and no output has
+    that format: an option that would be silently ignored (a mesh-complete folder takes none)."""
+    kinds = {o.name if o.name in OUTPUT_FOLDERS else o.suffix.lower() for o in outputs}
+    stray = [p for p in FORMAT_PARAMS if getattr(args, p.name, None) is not None and format_of(p.name) not in kinds]
+    if stray:
+        raise BadInputError("; ".join(f"{p.flag} applies to {format_of(p.name)} output, which no -o asks for"
+                                      for p in stray) + f" (outputs: {', '.join(sorted(kinds))}; "
+                            "mesh-complete takes no options); drop the flag or add such an output")
 
 
 def _run(args, options, outputs: list[Path], mesh=mesh_vessel):
