@@ -119,14 +119,46 @@ def test_size_field_flags_reach_the_options():
     assert (str(options.size_field), options.size_field_name, options.size_field_mode) == ("h.vtu", "size", "replace")
 
 
-def test_a_field_that_halves_h_in_a_sphere_halves_the_wall_and_core_edges(carotid, centerlines, tmp_path):
+def test_cells_are_met_by_the_scale_and_too_few_are_refused():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(0, 10, (2000, 3))
+    tets = Delaunay(points).simplices
+    p = points[tets]
+    volume = np.abs(np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0])) / 6
+    count = adapt.CountModel(volume, tets, np.zeros(0), np.zeros((0, 3, 1), dtype=np.int64), np.zeros((0, 3, 1)), 0)
+    lam = 1 + 100 * np.exp(-np.sum((points - 5) ** 2, axis=1))
+    low, high = np.full(len(points), 0.05), np.full(len(points), 2.0)
+    size = adapt.size_for_cells(lam, 20000, count, low, high, lambda h: h, 2 / 7)
+    assert size.estimated_cells == pytest.approx(20000, rel=1e-3)
+    assert size.h[np.argmax(lam)] < size.h[np.argmin(lam)]
+    assert adapt.size_for_error(lam, 0.01, low, high, lambda h: h, count).h.max() <= 2.0
+    with pytest.raises(BadInputError, match="too few for this vessel"):
+        adapt.size_for_cells(lam, 100, count, low, high, lambda h: h, 2 / 7)
+
+
+def test_adapt_takes_its_options_from_flags_and_an_adapt_table(tmp_path):
+    from vascfem.app.adapt_command import adapt_options
+
+    config = tmp_path / "c.toml"
+    config.write_text("[mesh]\nrel = 0.5\n[adapt]\ncells = 5000\nhessian = 'components'\n")
+    args = build_parser().parse_args(["adapt", "s.stl", "--solution", "a.vtu", "--field", "u", "-o", "m.vtu",
+                                      "--config", str(config), "--adapt-norm", "3"])
+    assert options_from_args(args).rel == 0.5
+    params = adapt_options(args)
+    assert (params["solution"], params["field"], params["cells"], params["hessian"], params["adapt_norm"]) == (
+        ("a.vtu",), ("u",), 5000, "components", 3.0)
+
+
+@pytest.mark.parametrize("mesher", ["hxt", "tetgen"])
+def test_a_field_that_halves_h_in_a_sphere_halves_the_wall_and_core_edges(carotid, centerlines, tmp_path, mesher):
     cl, inlet = centerlines.centerlines, centerlines.openings[0].center
     centre = cl.points[np.argmin(np.abs(np.linalg.norm(cl.points - inlet, axis=1) - 15))]  # on the common carotid
     lo, hi = centerlines.capped.points.min(axis=0) - 3, centerlines.capped.points.max(axis=0) + 3
     grid = np.stack(np.meshgrid(*[np.arange(lo[k], hi[k] + 1.5, 1.5) for k in range(3)], indexing="ij"), -1).reshape(-1, 3)
     h = np.where(np.linalg.norm(grid - centre, axis=1) <= SPHERE_R, 0.6, 1.2)
     _grid_vtu(tmp_path / "h.vtu", grid, Delaunay(grid).simplices, {"h": h})
-    model = mesh_vessel(carotid, scale=1000, size_field=str(tmp_path / "h.vtu"), size_field_mode="replace")
+    model = mesh_vessel(carotid, scale=1000, size_field=str(tmp_path / "h.vtu"), size_field_mode="replace",
+                        core_mesher=mesher)
     s = model.surface
     length, r = _edges_by_distance(s.points, unique_edges(s.triangles[s.ids == WALL_ID])[0], centre)
     wall = np.median(length[r < 0.7 * SPHERE_R]) / np.median(length[r > SPHERE_R + 3])
@@ -135,7 +167,7 @@ def test_a_field_that_halves_h_in_a_sphere_halves_the_wall_and_core_edges(caroti
     edges = np.unique(np.sort(tets[:, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]].reshape(-1, 2), axis=1), axis=0)
     length, r = _edges_by_distance(model.volume.points, edges, centre)
     core = np.median(length[r < 0.7 * SPHERE_R]) / np.median(length[r > SPHERE_R + 3])
-    print(f"median edge inside / outside the sphere: wall {wall:.3f}, core {core:.3f}")
+    print(f"{mesher}: median edge inside / outside the sphere: wall {wall:.3f}, core {core:.3f}")
     assert wall == pytest.approx(0.5, abs=0.05) and core == pytest.approx(0.5, abs=0.05)
     assert any(b.type == "wedge18" and len(b.data) for b in model.volume.cells)
     assert model.log[-1].name == "quadratic"  # certified det J > 0, or it raises
@@ -158,19 +190,84 @@ def first_mesh(carotid, centerlines, tmp_path_factory):
     """The first mesh's VTU, its cell count, the jet's distance function and the solution VTU on it."""
     folder = tmp_path_factory.mktemp("adapt")
     first = folder / "first.vtu"
-    assert main(["mesh", str(carotid), "--scale", "1000", "--rel", str(REL), "-o", str(first)]) == 0
+    assert main(["mesh", str(carotid), "--scale", "1000", "--rel", str(REL), "-o", str(first), "-o",
+                 str(folder / "first.h5"), "-o", str(folder / "first.vtkhdf")]) == 0
     grid = _read(first)
     points = vtk_to_numpy(grid.GetPoints().GetData())
     cl = centerlines.centerlines
     line = cl.points[cl.lines[0]]
     distance = _jet_distance(line[len(line) // 4: len(line) // 2])
-    velocity = np.zeros_like(points)
-    velocity[:, 2] = 1.0 + 0.01 * points[:, 0] + 3 * np.exp(-(distance(points) / JET_SIGMA) ** 2)
+
+    def velocity_at(x):
+        u = np.zeros_like(x)
+        u[:, 2] = 1.0 + 0.01 * x[:, 0] + 3 * np.exp(-(distance(x) / JET_SIGMA) ** 2)
+        return u
+
+    velocity = velocity_at(points)
     _add_arrays(grid, {"velocity": velocity})
     _write(folder / "sol.vtu", grid)
     cells = grid.GetNumberOfCells() - sum(1 for i in range(grid.GetNumberOfCells()) if grid.GetCell(i).GetCellDimension() < 3)
     return {"folder": folder, "first": first, "sol": folder / "sol.vtu", "cells": cells, "distance": distance,
-            "grid": grid, "points": points, "velocity": velocity}
+            "grid": grid, "points": points, "velocity": velocity, "velocity_at": velocity_at}
+
+
+def _dolfinx_xdmf(path, points, tets10, name, values):
+    """Write an XDMF + .h5 as DOLFINx's XDMFFile.write_mesh + write_function do (a P2 mesh, a vector on its nodes)."""
+    import h5py
+
+    with h5py.File(path.with_suffix(".h5"), "w") as f:
+        f["Mesh/mesh/geometry"] = points
+        f["Mesh/mesh/topology"] = tets10
+        f[f"Function/{name}/0"] = values
+    h5 = path.with_suffix(".h5").name
+    path.write_text(f"""<?xml version="1.0"?>
+<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>
+<Xdmf Version="3.0" xmlns:xi="http://www.w3.org/2001/XInclude">
+  <Domain>
+    <Grid Name="mesh" GridType="Uniform">
+      <Topology TopologyType="Tetrahedron_10" NumberOfElements="{len(tets10)}" NodesPerElement="10">
+        <DataItem Dimensions="{len(tets10)} 10" NumberType="Int" Format="HDF">{h5}:/Mesh/mesh/topology</DataItem>
+      </Topology>
+      <Geometry GeometryType="XYZ">
+        <DataItem Dimensions="{len(points)} 3" Format="HDF">{h5}:/Mesh/mesh/geometry</DataItem>
+      </Geometry>
+    </Grid>
+    <Grid Name="{name}" GridType="Collection" CollectionType="Temporal">
+      <Grid Name="{name}" GridType="Uniform">
+        <xi:include xpointer="xpointer(/Xdmf/Domain/Grid[@GridType='Uniform'][1]/*[self::Topology or self::Geometry])" />
+        <Time Value="0" />
+        <Attribute Name="{name}" AttributeType="Vector" Center="Node">
+          <DataItem Dimensions="{len(points)} 3" Format="HDF">{h5}:/Function/{name}/0</DataItem>
+        </Attribute>
+      </Grid>
+    </Grid>
+  </Domain>
+</Xdmf>
+""")
+
+
+def test_solutions_are_read_from_vtkhdf_native_h5_and_dolfinx_xdmf(first_mesh):
+    import h5py
+
+    from vascfem.sizing.point_data import read_point_field
+
+    folder, at = first_mesh["folder"], first_mesh["velocity_at"]
+    with h5py.File(folder / "first.vtkhdf", "a") as f:
+        f["VTKHDF/PointData/velocity"] = at(f["VTKHDF/Points"][()])
+    with h5py.File(folder / "first.h5", "a") as f:
+        f["point_data/velocity"] = at(f["points"][()])
+        tets10 = f["cells/tetra10/connectivity"][()]
+        points = f["points"][()]
+    _dolfinx_xdmf(folder / "sol.xdmf", points, tets10, "u", at(points))
+    reference = read_point_field(first_mesh["sol"], "velocity")
+    for path, name in ((folder / "first.vtkhdf", "velocity"), (folder / "first.h5", "velocity"), (folder / "sol.xdmf", "u")):
+        data = read_point_field(path, name)
+        assert data.values.shape == (len(data.points), 3) and data.tets is not None and len(data.tets)
+        assert np.allclose(data.values, at(data.points))
+        assert np.allclose(SizeField(data.points, np.linalg.norm(data.values, axis=1), data.tets)(reference.points[:500]),
+                           np.linalg.norm(reference.values[:500], axis=1), rtol=0.05)
+    with pytest.raises(BadInputError, match="no point data named 'p'; it has u"):
+        read_point_field(folder / "sol.xdmf", "p")
 
 
 def _jet_ratio(path, distance):

@@ -29,8 +29,9 @@ CORNER_TETS = {
 }
 """Corner count of a volume cell (VTK and Gmsh corner order) -> the tetrahedra of its corners."""
 
-VTK_CORNERS = {10: 4, 24: 4, 14: 5, 27: 5, 13: 6, 26: 6, 32: 6, 12: 8, 25: 8, 29: 8}
-"""VTK cell type id of a volume cell -> its corner count (tetra, pyramid, wedge, hexahedron; linear and quadratic)."""
+VTK_CORNERS = {10: 4, 24: 4, 71: 4, 14: 5, 27: 5, 74: 5, 13: 6, 26: 6, 32: 6, 73: 6, 12: 8, 25: 8, 29: 8, 72: 8}
+"""VTK cell type id of a volume cell -> its corner count (tetra, pyramid, wedge, hexahedron; linear, quadratic
+and Lagrange: the corners come first in each)."""
 
 XDMF_CORNERS = {"tetrahedron": 4, "tetrahedron_10": 4, "tet_10": 4, "pyramid": 5, "wedge": 6, "wedge_15": 6,
                 "wedge_18": 6, "hexahedron": 8, "hexahedron_20": 8, "hexahedron_27": 8}
