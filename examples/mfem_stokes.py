@@ -22,7 +22,7 @@ preconditioner diag(GS(A), diag(M_p / μ)⁻¹): one symmetric Gauss–Seidel sw
 and Jacobi on the P1 pressure mass matrix M_p / μ, which is spectrally equivalent to the Schur complement
 (Elman, Silvester & Wathen). All of it ships with the PyMFEM wheel (serial MFEM: no hypre, no
 UMFPack); the iterations grow with the mesh (measured: ~220 on the test tube, 524 on the carotid at
-R_el 0.5, 46-70 s on 2 shared cores). Prints the pressure drop (mean inlet pressure − area-weighted
+R_el 0.5, 26-70 s on 2 shared cores). Prints the pressure drop (mean inlet pressure − area-weighted
 mean outlet pressure), each outlet's flow and the mass balance; `--json` prints one line
 {"pressure_drop": Pa, "outlet_flows": {name: Q}, "cells": n, ...}. Units as the DOLFINx example's.
 """
@@ -155,35 +155,42 @@ def solve(mesh, meta: dict, flow: float, mu: float, viscous: str = "symmetric", 
     return u, p, info
 
 
-def boundary_integrals(mesh, space, ids, integrator) -> dict[int, mfem.LinearForm]:
-    """Return per boundary id the assembled boundary linear form of `integrator()` on `space`."""
-    forms = {}
-    for i in ids:
-        lf = mfem.LinearForm(space)
-        lf.marker = marker(mesh, [i])  # MFEM keeps a pointer to the marker: it must live as long as the form
-        lf.AddBoundaryIntegrator(integrator(), lf.marker)
-        lf.Assemble()
-        forms[i] = lf
-    return forms
+BOUNDARY_ORDER = 8
+"""Extra quadrature order of the boundary integrals (order = 1 + 8 = 9): u·n |J| on a curved quad9 cap face of
+a prism is of degree 5 in each direction, beyond MFEM's default rule for it (with that rule the outflows of a
+tube with prisms missed the inflow by 1e-6 relative, without prisms by 1e-14; with this one by 1e-14 both)."""
+
+
+def boundary_integral(mesh, ones, boundary_id: int, integrator) -> float:
+    """Return ∫ f ds over one boundary id: the boundary linear form of `integrator` on the P1 space applied
+    to the constant 1 (`ones`), with a quadrature of order 1 + BOUNDARY_ORDER."""
+    lf = mfem.LinearForm(ones.FESpace())
+    selected = marker(mesh, [boundary_id])  # MFEM keeps pointers to the marker and the integrator's coefficient
+    lf.AddBoundaryIntegrator(integrator, selected)
+    lf.Assemble()
+    return lf(ones)
 
 
 def boundary_results(mesh, meta: dict, u, p) -> dict:
     """Return per boundary id its flow ∫ u·n ds and mean pressure ∫ p ds / ∫ ds, and the summary.
-    The flow's sign follows our outward normals: MFEM's boundary-element normal is flipped where it
+    The flow's sign follows our outward normals: MFEM's boundary-element normal is flipped where ∫ n ds
     points against the boundary's outward normal in NAME.boundaries.json."""
-    ids = [b["id"] for b in meta["boundaries"]]
-    one = mfem.ConstantCoefficient(1.0)
-    flux_forms = boundary_integrals(mesh, u.FESpace(), ids, lambda: mfem.VectorBoundaryFluxLFIntegrator(one))
-    scalar_forms = boundary_integrals(mesh, p.FESpace(), ids, lambda: mfem.BoundaryLFIntegrator(one))
     ones = mfem.GridFunction(p.FESpace())
     ones.Assign(1.0)
+    velocity, pressure, one = mfem.VectorGridFunctionCoefficient(u), mfem.GridFunctionCoefficient(p), mfem.ConstantCoefficient(1.0)
+    axes = [mfem.VectorConstantCoefficient(mfem.Vector([float(k == j) for j in range(3)])) for k in range(3)]
+
+    def integral(i, coefficient, normal=False):
+        kind = mfem.BoundaryNormalLFIntegrator if normal else mfem.BoundaryLFIntegrator
+        return boundary_integral(mesh, ones, i, kind(coefficient, 1, BOUNDARY_ORDER))
+
     flows, pressures = {}, {}
     for b in meta["boundaries"]:
         i = b["id"]
-        flows[i] = flux_forms[i](u)
-        pressures[i] = scalar_forms[i](p) / scalar_forms[i](ones)
+        flows[i] = integral(i, velocity, normal=True)
+        pressures[i] = integral(i, pressure) / integral(i, one)
         if "normal" in b:
-            flows[i] *= np.sign(_normal_integral(flux_forms[i], u.FESpace()) @ np.array(b["normal"]))
+            flows[i] *= np.sign(np.array([integral(i, e, normal=True) for e in axes]) @ np.array(b["normal"]))
     inlet = next(b["id"] for b in meta["boundaries"] if b["role"] == "inlet")
     outlets = [b for b in meta["boundaries"] if b["role"] == "outlet"]
     inflow = -flows[inlet]
@@ -198,16 +205,6 @@ def boundary_results(mesh, meta: dict, u, p) -> dict:
         "mass_balance": (outflow - inflow) / inflow,
         "mean_pressure": {b["name"]: pressures[b["id"]] for b in meta["boundaries"] if b["role"] != "wall"},
     }
-
-
-def _normal_integral(flux_form: mfem.LinearForm, space) -> np.ndarray:
-    """Return ∫ n ds over the boundary of `flux_form` (MFEM's normals): the form applied to e_x, e_y, e_z."""
-    out = []
-    for k in range(3):
-        e = mfem.GridFunction(space)
-        e.ProjectCoefficient(mfem.VectorConstantCoefficient(mfem.Vector([float(k == j) for j in range(3)])))
-        out.append(flux_form(e))
-    return np.array(out)
 
 
 def main(argv=None):

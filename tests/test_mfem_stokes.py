@@ -60,7 +60,7 @@ def test_p2_mesh_gives_poiseuille_pressure_drop(results):
     assert set(p2) >= {"pressure_drop", "outlet_flows", "cells"}
     assert abs(p2["pressure_drop"] / EXACT - 1) < 1e-3  # measured 1.7e-4 at R_el 0.3
     assert p2["outlet_flows"]["outlet_1"] == pytest.approx(Q, rel=1e-3)
-    assert abs(p2["mass_balance"]) < 1e-6
+    assert abs(p2["mass_balance"]) < 1e-9  # the quad9 cap faces of the prisms need mfem_stokes.BOUNDARY_ORDER
 
 
 def test_p1_mesh_is_much_worse(results):

@@ -83,6 +83,9 @@ def folder_contents(mesh: VolumeMesh, names: dict[int, str] | None = None) -> di
     """Return every file of the folder as arrays: relative path -> {points, cells (VTK order, local ids),
     type (VTK cell type), point_data, cell_data}. `names`: boundary id -> file stem (default: the mesh's)."""
     mesh = tetrahedral(mesh)
+    if not mesh.facets:
+        raise BadInputError("svMultiPhysics needs the boundary faces (wall, inlet, outlets) and this mesh has no "
+                            "boundary facets; mesh the capped surface with vascfem mesh")
     block = mesh.cells[0]
     used, local = np.unique(block.data, return_inverse=True)
     tets = local.reshape(block.data.shape)
