@@ -18,6 +18,12 @@ from verification.tube_mesh import quadratic_tube
 
 FACES = ("wall", "inlet", "outlet_1")
 
+SVMP_FACE_ORDERING = {vtk.VTK_TETRA: [(0, 1, 2), (0, 1, 3), (1, 2, 3), (2, 0, 3)],
+                      vtk.VTK_QUADRATIC_TETRA: [(0, 1, 2, 4, 5, 6), (0, 3, 1, 7, 8, 4), (1, 3, 2, 8, 9, 5),
+                                                (2, 3, 0, 9, 7, 6)]}
+"""svMultiPhysics' vtk_cell_ordering (vtk_xml_parser.cpp): the nodes of each face of a volume cell, from
+which load_msh.cpp's createElementHashMap keys every face by its sorted global node ids."""
+
 
 def _linear(mesh: VolumeMesh) -> VolumeMesh:
     """Return the order-1 mesh of the corner vertices of `mesh`."""
@@ -63,6 +69,8 @@ def _check_folder(folder, face_ext, volume_type, face_type, n_nodes):
     keys = {",".join(f"{x:.16e}" for x in p): i + 1 for i, p in enumerate(points)}
     assert len(keys) == len(points)
     node_sets = np.sort(cells, axis=1)
+    element_of_face = {tuple(sorted(cell[list(face)])): e for e, cell in enumerate(cells)
+                       for face in SVMP_FACE_ORDERING[volume_type]}
     areas = {}
     for name in [f"mesh-complete.exterior{face_ext}", f"walls_combined{face_ext}"] + [f"mesh-surfaces/{f}{face_ext}" for f in FACES]:
         fp, fc, ft, fpd, fcd = _read(folder / name)
@@ -76,6 +84,9 @@ def _check_folder(folder, face_ext, volume_type, face_type, n_nodes):
         owner = vtk_to_numpy(fcd["GlobalElementID"]) - 1
         face_nodes = gid[fc] - 1
         assert all(np.isin(f, node_sets[o]).all() for f, o in zip(face_nodes, owner))  # every node of the face in its cell
+        # as load_msh.cpp finds a face's element: its nodes by coordinates, then the sorted ids in the face hash
+        found = [element_of_face[tuple(sorted(keys[",".join(f"{x:.16e}" for x in fp[k])] - 1 for k in f))] for f in fc]
+        assert found == owner.tolist()
         areas[name] = len(fc)
     assert areas[f"walls_combined{face_ext}"] == areas[f"mesh-surfaces/wall{face_ext}"]
     assert areas[f"mesh-complete.exterior{face_ext}"] == sum(areas[f"mesh-surfaces/{f}{face_ext}"] for f in FACES)
