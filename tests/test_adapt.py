@@ -207,8 +207,10 @@ def first_mesh(carotid, centerlines, tmp_path_factory):
     _add_arrays(grid, {"velocity": velocity})
     _write(folder / "sol.vtu", grid)
     cells = grid.GetNumberOfCells() - sum(1 for i in range(grid.GetNumberOfCells()) if grid.GetCell(i).GetCellDimension() < 3)
+    line = cl.points[cl.lines[1]]
     return {"folder": folder, "first": first, "sol": folder / "sol.vtu", "cells": cells, "distance": distance,
-            "grid": grid, "points": points, "velocity": velocity, "velocity_at": velocity_at}
+            "grid": grid, "points": points, "velocity": velocity, "velocity_at": velocity_at,
+            "distance_2": _jet_distance(line[len(line) // 2: 3 * len(line) // 4])}
 
 
 def _dolfinx_xdmf(path, points, tets10, name, values):
@@ -270,12 +272,18 @@ def test_solutions_are_read_from_vtkhdf_native_h5_and_dolfinx_xdmf(first_mesh):
         read_point_field(folder / "sol.xdmf", "p")
 
 
-def _jet_ratio(path, distance):
+def _tet_sizes(path):
+    """Return (edge of the regular tet of the same volume, centroid) of the core and split-layer tets of a VTU."""
     points, tets = _core_tets(path)
     p = points[tets]
     size = (6 * np.sqrt(2) * np.abs(np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]),
                                               p[:, 3] - p[:, 0])) / 6) ** (1 / 3)
-    d = distance(p.mean(axis=1))
+    return size, p.mean(axis=1)
+
+
+def _jet_ratio(path, distance):
+    size, centre = _tet_sizes(path)
+    d = distance(centre)
     return np.median(size[d < JET_SIGMA]) / np.median(size[d > 4 * JET_SIGMA])
 
 
@@ -297,6 +305,28 @@ def test_adapt_to_a_jet_keeps_the_cells_and_refines_along_the_jet(carotid, first
     print(f"cells asked {n}, obtained {report['cells_obtained']} (runs {report['runs']}); near/far tet size: "
           f"first {before:.3f}, adapted {after:.3f}, {before / after:.2f}x")
     assert before / after >= 1.7
+
+
+def test_two_solutions_take_the_smaller_size_and_refine_both_jets(carotid, first_mesh, capsys):
+    """A second solution: a scalar of another unit with a jet on the other branch; both jets get refined."""
+    points = first_mesh["points"]
+    sol2 = _variant(first_mesh, "sol2.vtu", p=5 * np.exp(-(first_mesh["distance_2"](points) / JET_SIGMA) ** 2)
+                    + 0.001 * points[:, 1])
+    out = first_mesh["folder"] / "adapted2.vtu"
+    capsys.readouterr()
+    assert main(["adapt", str(carotid), "--scale", "1000", "--rel", str(REL), "--solution", str(first_mesh["sol"]),
+                 "--field", "velocity", "--solution", str(sol2), "--field", "p", "--cells", str(first_mesh["cells"]),
+                 "-o", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["adapt"]
+    assert len(report["solutions"]) == 2 and abs(report["cells_obtained"] / first_mesh["cells"] - 1) <= 0.2
+    medians = []
+    for path in (first_mesh["first"], out):
+        size, centre = _tet_sizes(path)
+        d1, d2 = first_mesh["distance"](centre), first_mesh["distance_2"](centre)
+        far = np.median(size[(d1 > 4 * JET_SIGMA) & (d2 > 4 * JET_SIGMA)])
+        medians.append([np.median(size[d1 < JET_SIGMA]) / far, np.median(size[d2 < JET_SIGMA]) / far])
+    print(f"two solutions: near jet 1, jet 2 / far: first {np.round(medians[0], 3)}, adapted {np.round(medians[1], 3)}")
+    assert (np.array(medians[0]) / np.array(medians[1]) >= 1.5).all()
 
 
 def _variant(first_mesh, name, **arrays):

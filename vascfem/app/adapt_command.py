@@ -60,7 +60,8 @@ def run(args):
     summary, text = mesh_command.run(args, mesh=make)
     summary["adapt"] = reports[-1]
     r = reports[-1]
-    text += (f"\n  adapt: {r['cells_obtained']} cells (asked {r['cells_asked']}, runs {r['runs']}), size "
+    asked = f"asked {r['cells_asked']}" if r["cells_asked"] else f"error {r['error']:g}, estimated {r['estimated_cells']}"
+    text += (f"\n  adapt: {r['cells_obtained']} cells ({asked}, runs {r['runs']}), size "
              f"{r['size_min']:.3g}-{r['size_max']:.3g}, indicator {r['indicator_min']:.3g}-{r['indicator_max']:.3g}")
     return summary, text
 
@@ -97,12 +98,10 @@ def adapt_vessel(surface, options, solution=(), field=(), cells: int | None = No
     lams = [adapt.indicator(d.points, d.values, hessian) for d in fields]
     lams = [lam if d is fields[0] else _carried(d, lam, points) for d, lam in zip(fields, lams)]
     volume = np.abs(_tet_volumes(points, tets))
-    if cells is not None and len(lams) > 1:  # fields of different units weigh alike
-        lams = [lam / max(_volume_mean(lam, tets, volume), 1e-300) for lam in lams]
-    lam = np.max(lams, axis=0)
-    if not lam.max() > 0:
-        raise BadInputError(f"{fields[0].source}: the recovered Hessian is zero everywhere (a linear field?); "
-                            "nothing to adapt to")
+    for d, lam in zip(fields, lams):
+        if not lam.max() > 0:
+            raise BadInputError(f"{d.source}: the recovered Hessian is zero everywhere (a linear field?); "
+                                "nothing to adapt to")
     tube = base.sizing[_nearest(base.capped.points, points)]
     low = tube / adapt_refinement if options.min_edge is None else np.full(len(points), options.min_edge)
     high = adapt_coarsening * tube
@@ -112,6 +111,10 @@ def adapt_vessel(surface, options, solution=(), field=(), cells: int | None = No
     count = _count_model(base, points, tets, volume, options)
     graded = adapt.grader(points, tets, options.gradation or adapt.ADAPT_GRADATION)
     exponent = adapt_norm / (2 * adapt_norm + 3)
+    if cells is not None and len(lams) > 1:  # each field alone would give N cells: fields of any units weigh alike
+        lams = [lam * adapt.size_for_cells(lam, cells, count, low, high, graded, exponent).scale ** (-1 / exponent)
+                for lam in lams]
+    lam = np.max(lams, axis=0)
 
     def sized():
         if cells is not None:
@@ -200,10 +203,6 @@ def _carried(data, lam: np.ndarray, points: np.ndarray) -> np.ndarray:
 def _tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     p = points[tets]
     return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
-
-
-def _volume_mean(lam: np.ndarray, tets: np.ndarray, volume: np.ndarray) -> float:
-    return float(np.sum(volume * lam[tets].mean(axis=1)) / volume.sum())
 
 
 def _count_model(base, points, tets, volume, options) -> adapt.CountModel:

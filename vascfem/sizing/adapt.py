@@ -15,8 +15,9 @@ regular tetrahedron, CELLS_PER_REGULAR_TET_ADAPT, then measured on the first res
 RETRY_ABOVE) plus the layer's prisms, n_layers · ∫_wall (4/√3) h^-2 dA. Then h is clamped to
 [h_low, h_high] (per point: the tube target at --rel divided by --adapt-refinement and times
 --adapt-coarsening, or --min-edge / --max-edge where given) and graded (--gradation, else
-ADAPT_GRADATION) along the solution mesh's edges. Several fields: each indicator is divided by its
-volume mean (so fields of different units weigh alike), and the smallest size wins.
+ADAPT_GRADATION) along the solution mesh's edges. Several fields: with --cells each indicator is
+first scaled so that it alone would give N cells (fields of any units weigh alike), then the
+smallest size wins and is scaled to N again; with --error the smallest sqrt(E/λ) wins.
 """
 
 from __future__ import annotations
