@@ -1,5 +1,6 @@
 """The remesher: each operation on hand-made closed meshes, then whole remeshes (sphere, graded field,
-capped cylinder with its ids and rims), determinism and the refusals of bad sizing fields."""
+capped cylinder with its ids and rims), determinism and the refusals of bad sizing fields (the shrink
+and repair of a target too long for the geometry: test_remesh_repair.py)."""
 
 import numpy as np
 import pytest
@@ -188,10 +189,12 @@ def test_coarse_level_too_long_for_the_vessel_falls_back_to_a_direct_start():
     assert thin.max_f < 2 and thin.share_f_le_1_2 >= 0.95
 
 
-def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
-    """R_el = 3 on the aneurysm asks for edges longer than the vessel is wide: needles, refused by name
-    (at 1.8, since split and collapse follow the local density, the worst triangle is f = 8.6, under the limit)."""
+def test_a_target_longer_than_the_vessel_is_wide_is_shrunk_to_it(data_dir, manifest):
+    """R_el = 3 on the aneurysm asks for edges longer than the vessel is wide (needles, refused before):
+    the target is shrunk to the lumen (D / 1.6, five edges around) on the whole wall, the few slivers
+    left are repaired, and nothing is refused; with neither the shrink nor the repair it is refused by name."""
     from vascfem.centerlines.io import read_centerlines
+    from vascfem.geometry.intersections import self_intersections
     from vascfem.pipeline import load_model
     from vascfem.sizing.fields import edge_length_field
 
@@ -199,8 +202,11 @@ def test_remesh_that_leaves_degenerate_triangles_is_refused(data_dir, manifest):
     model = load_model(data_dir / "cerebral_aneurysm.stl", scale=scale)
     cl = read_centerlines(data_dir / "cerebral_aneurysm_centerlines.vtp", scale=scale)
     sizing = edge_length_field(model.capped, model.openings, cl, sizing="radius", rel=3.0)
-    with pytest.raises(MeshingError, match="degenerate triangles .* use a smaller --rel"):
-        remesh(model.capped, sizing)
+    out, stats = remesh(model.capped, sizing)
+    assert stats.feature_size_area_share > 0.9 and stats.target_shrunk_min_factor < 0.5
+    assert stats.max_f < 4 and len(self_intersections(out)) == 0
+    with pytest.raises(MeshingError, match="degenerate triangles .* after 0 rounds of local repair"):
+        remesh(model.capped, sizing, feature_size="off", repair_rounds=0)
 
 
 def test_graded_field_is_followed():

@@ -302,6 +302,9 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
         model.surface, model.remesh_stats = remesher.remesh(model.capped, model.sizing, patches=model.features,
                                                             **params)
         counts.update(model.remesh_stats.as_dict())
+    shrunk = remesher.describe_shrink(model.remesh_stats)
+    if shrunk:
+        model.warn(shrunk)
 
 
 def add_volume(model: MeshModel, options: MeshOptions) -> None:

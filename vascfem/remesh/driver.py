@@ -24,6 +24,17 @@ a line's corners (where it turns by more than the feature angle) are FIXED like 
 three patches meet.
 The topological passes are numba kernels over an array half-edge mesh
 (`remesh_kernels`); projection is one batched locator query per pass.
+
+Where the target is too long for the geometry, it is shrunk, locally, and the remesh goes on:
+- before: to the local feature size λ of T0 (`feature_size` auto: the distance across the lumen and
+  the gap to an opposite wall along each wall point's normal, `vascfem.sizing.feature_size`),
+  L' = min(L, λ) blended back into L at gradation 0.3;
+- after: the result is checked for slivers (f > `REPAIR_ASPECT_RATIO`) and crossing triangle pairs
+  (`vascfem.geometry.intersections`); around each the target is multiplied by `REPAIR_SHRINK` and
+  blended back, and the surface is remeshed from T0 at that target, up to `repair_rounds` times
+  (`_repaired`). Only what is left then (f > `MAX_ASPECT_RATIO` or a crossing) is refused.
+The statistics give the area share where the target was shrunk, the smallest factor, the places
+(`shrunk_places`) and what the repair removed; `describe_shrink` words them as a warning.
 """
 
 from __future__ import annotations
@@ -33,23 +44,38 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.features import Patches, feature_patches
+from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
+from vascfem.sizing.feature_size import graded_minimum, local_feature_size
 from vascfem.surface.subdivision import loop_subdivide
-from vascfem.geometry.topology import frobenius_aspect_ratio, triangle_areas, unique_edges
+from vascfem.geometry.topology import frobenius_aspect_ratio, point_adjacency, triangle_areas, unique_edges
 
 MAX_TRIANGLES = 20_000_000
 """A sizing field asking for more triangles than this is refused."""
 
 MAX_ASPECT_RATIO = 10.0
-"""A remeshed triangle with a larger Frobenius aspect ratio is degenerate: the remesh is refused."""
+"""A remeshed triangle with a larger Frobenius aspect ratio is degenerate: left after the repair, the
+remesh is refused."""
+
+REPAIR_ASPECT_RATIO = 4.0
+"""A remeshed triangle with a larger Frobenius aspect ratio (a sliver: an angle under about 8°, `K.SLIVER_F`)
+is repaired: on the shared models at the defaults the largest is 1.43; without the feature-size shrink
+the example vessel at R_el 0.7 keeps 3.9, at 0.8 has 5.3 (repaired) and at 1.0 29 (repaired)."""
+
+REPAIR_SHRINK = 0.6
+"""Each repair round multiplies the target by this at the T0 points near an offending triangle."""
+
+REPAIR_REACH = 1.5
+"""Near an offending triangle: within this × its target edge of its centroid (its one-ring and the next)."""
 
 COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
 """A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
@@ -89,6 +115,11 @@ PARAMS = ParamGroup("remesh", "Remeshing (advanced)", advanced=True, params=(
     Param("max_triangles", int, MAX_TRIANGLES, "refuse a sizing field asking for more triangles", low=1),
     Param("feature_angle", float, 45.0, "keep creases of T0 sharper than this dihedral angle (degrees) as feature "
           "lines, where they cut the wall into patches (180: no feature lines)", low=0, high=180),
+    Param("feature_size", str, "auto", "auto: shrink the target edge where it is longer than the local feature size "
+          "(the distance across the lumen, the gap to an opposite wall); off: keep the sizing field",
+          choices=("auto", "off")),
+    Param("repair_rounds", int, 6, "most rounds of local repair (the target shrunk around each degenerate or "
+          "crossing triangle, the mesh remeshed there) before a bad result is refused", low=0),
 ))
 """The parameters of `remesh` (angles in radians, the feature angle in degrees)."""
 
@@ -132,6 +163,21 @@ class RemeshStats(SurfaceQuality):
     """Edges of T0 on its feature lines."""
     feature_patches: int = 0
     """Patches the feature lines cut off the entities (0: no feature line)."""
+    target_shrunk_area_share: float = 0.0
+    """Share of T0's area where the target edge was shrunk below the sizing field (local feature size
+    and repair together)."""
+    target_shrunk_min_factor: float = 1.0
+    """Smallest target / sizing field over T0 (1: nothing shrunk)."""
+    feature_size_area_share: float = 0.0
+    """Share of T0's area shrunk to the local feature size before remeshing (`vascfem.sizing.feature_size`)."""
+    degenerate_repaired: int = 0
+    """Triangles with f > `REPAIR_ASPECT_RATIO` in the first result that the repair removed."""
+    crossings_repaired: int = 0
+    """Crossing triangle pairs in the first result that the repair removed."""
+    repair_rounds: int = 0
+    shrunk_places: list[dict] | None = None
+    """The largest connected places where the target was shrunk: centre (the point shrunk most), area
+    share of T0, smallest factor."""
 
 
 def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None = None,
@@ -143,38 +189,53 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
     feature angle when None). Parameters: `PARAMS`.
     """
     p = {**PARAMS.defaults(), **PARAMS.check(**params)}
-    edge_length = _checked_sizing(reference, edge_length, p["max_triangles"])
+    requested = _checked_sizing(reference, edge_length, p["max_triangles"])
     t_start = time.perf_counter()
+    edge_length = requested
+    if p["feature_size"] == "auto":
+        edge_length = _checked_sizing(
+            reference, graded_minimum(reference, requested, local_feature_size(reference, requested)), p["max_triangles"])
+    feature_shrunk = edge_length < requested
     if patches is None:
         patches = reference_patches(reference, edge_length, p["feature_angle"])
     reference = Surface(reference.points, reference.triangles, patches.ids)
     locator = Locator(reference)
     cos_turn = float(np.cos(p["max_normal_turn"]))
-    projector = _Projector(reference, edge_length, locator)
     corners = reference.points[patches.corners]
-    mesh, coarse_history = _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn)
-    coarse_used = mesh is not None
-    if not coarse_used:
-        mesh = _Mesh.from_surface(reference, edge_length, corners)
-    history = _iterate(mesh, projector, p, cos_turn)
+    run, repair = _repaired(reference, edge_length, corners, locator, p, cos_turn)
+    mesh, history, coarse_history, coarse_used, projector = run
     surface = mesh.surface()
     surface.ids = patches.entity[surface.ids].astype(np.int32)
     seconds = time.perf_counter() - t_start
+    point_area = _point_areas(reference)
+    factor = projector.edge_length / requested
     stats = RemeshStats(
         **quality(surface, surface.point_data["TargetEdgeLength"]).as_dict(),
         seconds=seconds, iterations=len(history), operations=history,
         coarse_iterations=len(coarse_history), coarse_start=coarse_used,
         max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()),
-        feature_edges=patches.crease_edges, feature_patches=patches.extra)
-    if stats.max_f > MAX_ASPECT_RATIO:
-        f = frobenius_aspect_ratio(surface.points, surface.triangles)
-        worst = int(np.argmax(f))
-        where = np.round(surface.points[surface.triangles[worst]].mean(axis=0), 4).tolist()
-        raise MeshingError(
-            f"remeshing left {int((f > MAX_ASPECT_RATIO).sum())} degenerate triangles (aspect ratio up to {f.max():.3g}, "
-            f"the worst near {where}, target edge {surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}): "
-            "the target edge is too long for the vessel there; use a smaller --rel or --edge-length")
+        feature_edges=patches.crease_edges, feature_patches=patches.extra,
+        target_shrunk_area_share=float(point_area[factor < 1].sum() / point_area.sum()),
+        target_shrunk_min_factor=float(factor.min()),
+        feature_size_area_share=float(point_area[feature_shrunk].sum() / point_area.sum()),
+        degenerate_repaired=repair.degenerate_repaired, crossings_repaired=repair.crossings_repaired,
+        repair_rounds=repair.rounds, shrunk_places=shrunk_places(reference, factor, point_area))
+    if repair.degenerate.size or repair.crossing.size:
+        raise MeshingError(_unrepaired(surface, repair, p["repair_rounds"], factor))
     return surface, stats
+
+
+def describe_shrink(stats: RemeshStats) -> str | None:
+    """Return the warning that says where and how much the target edge was shrunk (None: nowhere)."""
+    if not stats.shrunk_places:
+        return None
+    places = "; ".join(f"near {q['centre']} ({100 * q['area_share']:.2g}% of the surface, to {q['min_factor']:.2f}×)"
+                       for q in stats.shrunk_places)
+    repaired = [f"{n} {what}" for n, what in ((stats.degenerate_repaired, "degenerate triangles"),
+                                             (stats.crossings_repaired, "crossing triangle pairs")) if n]
+    return (f"the target edge was too long for the vessel in places and was shrunk there: "
+            f"{100 * stats.target_shrunk_area_share:.2g}% of the surface, down to {stats.target_shrunk_min_factor:.2f}× "
+            f"the sizing field ({places})" + (f"; repaired {' and '.join(repaired)}" if repaired else ""))
 
 
 def reference_patches(reference: Surface, edge_length: np.ndarray, angle: float) -> Patches:
@@ -229,6 +290,122 @@ def _iterate(mesh: "_Mesh", projector: "_Projector", p: dict, cos_turn: float) -
         K.flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
         _relax(mesh, projector, p["relax_step"], cos_turn)
     return history
+
+
+@dataclass
+class _Repair:
+    """What `_repaired` did: the offenders left (triangle ids of the final mesh; (k, 2) crossing pairs),
+    how many of the first result's it removed, and the rounds it ran."""
+
+    degenerate: np.ndarray
+    crossing: np.ndarray
+    degenerate_repaired: int
+    crossings_repaired: int
+    rounds: int
+
+
+def offenders(surface: Surface) -> tuple[np.ndarray, np.ndarray]:
+    """Return (the triangles with f > `REPAIR_ASPECT_RATIO`, the (k, 2) crossing triangle pairs)."""
+    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+    return np.flatnonzero(~(f <= REPAIR_ASPECT_RATIO)), self_intersections(surface)
+
+
+def _run(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, locator: Locator, p: dict,
+         cos_turn: float) -> tuple["_Mesh", list[dict], list[dict], bool, "_Projector"]:
+    """Return (the working mesh remeshed from T0 to the field, its iterations, the coarse level's, whether
+    the coarse level was the start, its projector)."""
+    projector = _Projector(reference, edge_length, locator)
+    mesh, coarse_history = _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn)
+    coarse_used = mesh is not None
+    if not coarse_used:
+        mesh = _Mesh.from_surface(reference, edge_length, corners)
+    history = _iterate(mesh, projector, p, cos_turn)
+    return mesh, history, coarse_history, coarse_used, projector
+
+
+def _repaired(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, locator: Locator, p: dict,
+              cos_turn: float) -> tuple[tuple, _Repair]:
+    """Return (the last `_run`, what the repair left and did): remesh, and while the result has offenders
+    (`offenders`: slivers f > `REPAIR_ASPECT_RATIO`, crossing pairs), at most `repair_rounds` times,
+    shrink the target around them (`_shrunk_around`) and remesh from T0 again.
+
+    From T0, not on from the result: refining a fold keeps it folded (on the example vessel at R_el
+    0.8, 5 crossing pairs became 63 and then 180 628 when the iterations went on at the shrunk
+    target), while a mesh made at the shrunk target from the start does not fold there. Away from the
+    shrunk places the new mesh is the old one's equal; the cost is one remesh per round, only where
+    there is something to repair."""
+    tree = cKDTree(reference.points)
+    first = None
+    rounds = 0
+    while True:
+        run = _run(reference, edge_length, corners, locator, p, cos_turn)
+        surface = run[0].surface()
+        degenerate, crossing = offenders(surface)
+        if first is None:
+            first = (len(degenerate), len(crossing))
+        if not (len(degenerate) or len(crossing)) or rounds == p["repair_rounds"]:
+            break
+        rounds += 1
+        edge_length = _shrunk_around(reference, tree, edge_length, surface, np.unique(np.r_[degenerate, crossing.ravel()]))
+    return run, _Repair(degenerate, crossing, max(first[0] - len(degenerate), 0), max(first[1] - len(crossing), 0), rounds)
+
+
+def _shrunk_around(reference: Surface, tree: cKDTree, field: np.ndarray, surface: Surface, bad: np.ndarray) -> np.ndarray:
+    """Return the field × `REPAIR_SHRINK` at the T0 points within `REPAIR_REACH`·L of the centroid of each
+    triangle `bad` of `surface` (and at the nearest one), blended back into the field (`graded_minimum`)."""
+    centre = surface.points[surface.triangles[bad]].mean(axis=1)
+    reach = REPAIR_REACH * surface.point_data["TargetEdgeLength"][surface.triangles[bad]].mean(axis=1)
+    near = np.unique(np.concatenate([np.concatenate(tree.query_ball_point(centre, reach)).astype(np.int64),
+                                     tree.query(centre)[1]]))
+    limit = np.full(len(field), np.inf)
+    limit[near] = REPAIR_SHRINK * field[near]
+    return graded_minimum(reference, field, limit)
+
+
+def _unrepaired(surface: Surface, repair: _Repair, rounds: int, factor: np.ndarray) -> str:
+    """Return the refusal of a remesh whose repair failed: what is left, where, what was tried."""
+    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+    bad = np.r_[repair.degenerate, repair.crossing.ravel()]
+    worst = int(bad[np.argmax(f[bad])])
+    where = np.round(surface.points[surface.triangles[worst]].mean(axis=0), 4).tolist()
+    left = []
+    if len(repair.degenerate):
+        left.append(f"{len(repair.degenerate)} degenerate triangles (aspect ratio up to {f[repair.degenerate].max():.3g})")
+    if len(repair.crossing):
+        left.append(f"{len(repair.crossing)} crossing triangle pairs")
+    return (f"remeshing left {' and '.join(left)} after {rounds} rounds of local repair (the target shrunk there to "
+            f"{factor.min():.2g}× the sizing field), the worst near {where}, target edge "
+            f"{surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}: the surface is not meshable "
+            "there at this size; check the input near that point (a fold, a gap narrower than the target), or allow "
+            "more --repair-rounds")
+
+
+def _point_areas(surface: Surface) -> np.ndarray:
+    """Return a third of the area of the triangles at each point (they sum to the surface's area)."""
+    return np.bincount(surface.triangles.ravel(), np.repeat(triangle_areas(surface.points, surface.triangles) / 3, 3),
+                       minlength=surface.n_points)
+
+
+SHRUNK_PLACES = 3
+"""The warning and the statistics name this many of the largest shrunk places."""
+
+
+def shrunk_places(surface: Surface, factor: np.ndarray, point_area: np.ndarray) -> list[dict]:
+    """Return the `SHRUNK_PLACES` largest connected places of T0 with factor < 1 (by area): the point
+    shrunk most (rounded to 4 digits), the place's share of the area, its smallest factor."""
+    shrunk = np.flatnonzero(factor < 1)
+    if not len(shrunk):
+        return []
+    adjacency = point_adjacency(surface.triangles, surface.n_points)[shrunk][:, shrunk]
+    _, label = connected_components(adjacency, directed=False)
+    area = np.bincount(label, point_area[shrunk])
+    places = []
+    for k in np.argsort(-area, kind="stable")[:SHRUNK_PLACES]:
+        members = shrunk[label == k]
+        worst = members[np.argmin(factor[members])]
+        places.append(dict(centre=np.round(surface.points[worst], 4).tolist(), area_share=float(area[k] / point_area.sum()),
+                           min_factor=float(factor[worst])))
+    return places
 
 
 def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.ndarray:

@@ -1,0 +1,89 @@
+"""Where the target edge is too long for the geometry under it: the local feature size of T0, and the
+field shrunk to it (or around a place the remesher could not mesh) and blended back into the rest.
+
+Two distances bound the edge at a wall point p with outward unit normal n (the area-weighted normal of
+its wall triangles; the caps are left out, their corner with the wall is no feature):
+
+- D(p), the distance across the lumen: from p along −n to the first wall beyond p (`first_hits`).
+  In a tube of radius R, D = 2R; a chord of length L on a circle of radius R spans 2·asin(L / 2R),
+  so L = R is a hexagon around the lumen (R_el = 1 on a tube, the coarsest the pipeline is asked for);
+  much beyond it the remeshed wall's chords cut across the lumen and the projections of split
+  midpoints land on the opposite wall;
+- g(p), the gap to an opposite wall outside the lumen: from p along +n to the first wall (an aneurysm
+  lying on its parent, two vessels side by side, the two legs of a tight bend). An edge that spans
+  the gap has its midpoint projected onto the other wall, and the surface folds there.
+
+Rays, not inscribed balls: on a marching-cubes staircase the ball at a vertex is stopped by the next
+stair (0.8 voxel on the CT aorta: 56% of its wall read under 1.25·L), while a ray along the vertex
+normal leaves the stair it starts on. The local feature size is λ(p) = min(D(p) / β_D, g(p) / β_g),
+`DIAMETER_EDGES` and `GAP_EDGES` target edges, and the shrunk field is L' = min(L, λ) blended back
+into L (`graded_minimum`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.geometry.intersections import first_hits
+from vascfem.geometry.topology import frobenius_aspect_ratio, triangle_normals, vertex_normals
+from vascfem.model import WALL_ID, Surface
+from vascfem.sizing.fields import limit_gradation
+
+DIAMETER_EDGES = 1.6
+"""β_D: the target may be at most D / 1.6 = 1.25·R in a tube (five edges around it): a margin of 25%
+over the hexagon, so that a tube at R_el ≤ 1.25 is not shrunk by the few per cent D reads off 2·R_c."""
+
+GAP_EDGES = 1.0
+"""β_g: the target may be at most the gap g to the opposite wall outside (the example vessel's
+aneurysm overhangs its parent: at its neck g is 0.27 × the target at R_el 1, which folded the
+remeshed surface at R_el 0.8)."""
+
+SLIVER_F = 4.0
+"""The rays do not stop at T0's slivers (Frobenius aspect ratio f over this): a folded sliver of the
+input is a wall facing the ray a hair from where it starts (the cerebral aneurysm's, f ≈ 11, read
+D = 0.07·L next to them), and a sliver is too thin to be the wall across a gap or a lumen."""
+
+REACH = 4.0
+"""The rays look this many target edges far: a farther wall bounds nothing."""
+
+SHRINK_GRADATION = 0.3
+"""Growth of the target per unit length from a shrunk place back to the field (1 / 0.3: from half the
+field back to it over about 1.7 of its edges)."""
+
+
+def local_feature_size(surface: Surface, length: np.ndarray) -> np.ndarray:
+    """Return λ(p) = min(D(p) / β_D, g(p) / β_g) at each wall point of `surface` off the rims (inf on the
+    rims and the caps, and where no wall lies within `REACH`·L(p) either way); `length`: the target edge
+    per point. D, g: the first hits of p ∓ t·n, t > 0, on wall triangles not incident to p and not
+    slivers (`SLIVER_F`). A point with a triangle facing against its normal (a fold of T0: on the
+    cerebral aneurysm a valence-3 vertex whose third triangle is flipped read D = 0.07·L off its
+    neighbour) and a rim point (its normal is one-sided and tilted: its rays graze its own end) read
+    nothing: they take their neighbours' values through the blend."""
+    wall, tri = np.unique(surface.triangles[surface.ids == WALL_ID], return_inverse=True)
+    out = np.full(surface.n_points, np.inf)
+    if len(wall) == 0:
+        return out
+    points, tri, index = surface.points[wall], tri.reshape(-1, 3), np.arange(len(wall))
+    normal = vertex_normals(points, tri)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    facing = np.einsum("tkd,td->tk", normal[tri], triangle_normals(points, tri)) > 0
+    folded = np.bincount(tri[~facing], minlength=len(points)) > 0
+    reach = REACH * length[wall]
+    target = tri[frobenius_aspect_ratio(points, tri) <= SLIVER_F]
+    across, gap = first_hits(points, target, np.r_[points, points], np.r_[-normal, normal], np.r_[index, index],
+                             np.r_[reach, reach]).reshape(2, -1)
+    out[wall] = np.where(folded, np.inf, np.minimum(across / DIAMETER_EDGES, gap / GAP_EDGES))
+    out[surface.triangles[surface.ids != WALL_ID].ravel()] = np.inf
+    return out
+
+
+def graded_minimum(surface: Surface, length: np.ndarray, limit: np.ndarray,
+                   gradation: float = SHRINK_GRADATION) -> np.ndarray:
+    """Return L'_i = min(L_i, min_j (λ_j + g·d_ij)) over the points j with a finite limit λ_j < L_j,
+    d along surface edges: the field shrunk to λ and blended back at gradation g, and exactly L wherever
+    no shrunk point is near enough (`limit_gradation` with only those points as sources)."""
+    shrunk = np.isfinite(limit) & (limit < length)
+    if not shrunk.any():
+        return length
+    sources = np.where(shrunk, limit, length.max())  # ≥ every L_i elsewhere: never the minimum
+    return np.minimum(length, limit_gradation(surface, sources, gradation))
