@@ -173,10 +173,25 @@ def test_a_field_that_halves_h_in_a_sphere_halves_the_wall_and_core_edges(caroti
     assert model.log[-1].name == "quadratic"  # certified det J > 0, or it raises
 
 
-def test_a_size_field_off_the_vessel_is_refused(carotid, tmp_path):
+def test_a_size_field_off_the_vessel_is_refused(carotid, centerlines, tmp_path):
     with pytest.raises(BadInputError, match="does not cover the vessel"):
         run_pipeline(carotid, scale=1000, rel=REL, until="sizing",
                      size_field=lambda x: np.where(x[:, 2] > 40, 1.0, np.nan))
+    lo, hi = centerlines.capped.points.min(axis=0) - 3, centerlines.capped.points.max(axis=0) + 3
+    grid = np.stack(np.meshgrid(*[np.arange(lo[k], hi[k] + 1.5, 1.5) for k in range(3)], indexing="ij"), -1).reshape(-1, 3)
+    half = grid[grid[:, 2] > 45]  # covers the common carotid only
+    _grid_vtu(tmp_path / "half.vtu", half, Delaunay(half).simplices, {"h": np.ones(len(half))})
+    with pytest.raises(BadInputError, match="does not cover the vessel"):
+        run_pipeline(carotid, scale=1000, rel=REL, until="sizing", size_field=str(tmp_path / "half.vtu"))
+    with pytest.raises(BadInputError, match="no point data named 'size'; it has h"):
+        run_pipeline(carotid, scale=1000, rel=REL, until="sizing", size_field=str(tmp_path / "half.vtu"),
+                     size_field_name="size")
+
+
+def test_min_mode_only_refines_the_tube_sizing(carotid):
+    tube = run_pipeline(carotid, scale=1000, rel=REL, until="sizing").sizing
+    model = run_pipeline(carotid, scale=1000, rel=REL, until="sizing", size_field=lambda x: np.full(len(x), 0.8))
+    assert np.allclose(model.sizing, np.minimum(tube, 0.8))
 
 
 def _jet_distance(segment):
