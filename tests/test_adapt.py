@@ -110,6 +110,13 @@ def test_hessian_of_a_quadratic_is_recovered_exactly():
     hessian = adapt.recover_hessian(points, f)
     assert np.allclose(hessian, [[6, 0, 0], [0, 0, -1], [0, -1, 0]], atol=1e-6)
     assert np.allclose(adapt.indicator(points, f), 6.0)
+    vector = np.stack([f, points[:, 1] ** 2, np.zeros(len(points))], axis=1)
+    assert np.allclose(adapt.indicator(points, vector, "components"), 6.0)
+    adapt.HESSIAN_CHUNK, chunk = 77, adapt.HESSIAN_CHUNK
+    try:
+        assert np.allclose(adapt.recover_hessian(points, f), hessian)
+    finally:
+        adapt.HESSIAN_CHUNK = chunk
 
 
 def test_size_field_flags_reach_the_options():

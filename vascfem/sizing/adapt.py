@@ -33,6 +33,9 @@ from vascfem.sizing.fields import limit_gradation_on_edges
 HESSIAN_NEIGHBOURS = 20
 """Points in a least-squares quadratic fit (10 unknowns: twice as many points keeps the fit stable)."""
 
+HESSIAN_CHUNK = 50_000
+"""Points fitted at once (about 200 MB of work arrays), so a solution of millions of points fits in memory."""
+
 ADAPT_GRADATION = 0.3
 """Growth of the adapted size per unit length when no --gradation is given."""
 
@@ -75,13 +78,20 @@ def recover_hessian(points: np.ndarray, values: np.ndarray, neighbours: int = HE
     k = min(neighbours, len(points))
     if k < 10:
         raise BadInputError(f"a Hessian needs at least 10 points, the solution has {len(points)}")
-    _, nb = cKDTree(points).query(points, k)
-    d = points[nb] - points[:, None, :]
+    tree = cKDTree(points)
+    return np.concatenate([_fitted_hessians(points, values, tree.query(points[i: i + HESSIAN_CHUNK], k)[1], i)
+                           for i in range(0, len(points), HESSIAN_CHUNK)])
+
+
+def _fitted_hessians(points: np.ndarray, values: np.ndarray, nb: np.ndarray, start: int) -> np.ndarray:
+    """Return the fitted Hessians at points[start: start + len(nb)], nb their neighbours (the point first)."""
+    centre = points[start: start + len(nb)]
+    d = points[nb] - centre[:, None, :]
     r = np.maximum(np.linalg.norm(d, axis=2).max(axis=1), 1e-300)
     u = d / r[:, None, None]
     x, y, z = u[..., 0], u[..., 1], u[..., 2]
     a = np.stack([np.ones_like(x), x, y, z, x * x / 2, y * y / 2, z * z / 2, x * y, x * z, y * z], axis=2)
-    f = values[nb] - values[:, None]
+    f = values[nb] - values[start: start + len(nb), None]
     ata = np.einsum("nki,nkj->nij", a, a) + 1e-10 * np.eye(10)
     coef = np.linalg.solve(ata, np.einsum("nki,nk->ni", a, f)[..., None])[..., 0]
     hxx, hyy, hzz, hxy, hxz, hyz = (coef[:, j] for j in range(4, 10))
