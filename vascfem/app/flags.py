@@ -29,7 +29,7 @@ def add_param_flags(p: argparse.ArgumentParser, groups) -> None:
         section = p.add_argument_group(group.title)
         for param in group:
             about = [f"default: {param.default_text()}"] + [param.range_text()] * bool(param.range_text() and not param.choices)
-            help_text = f"{param.help} ({'; '.join(about + ['repeatable'] * param.multiple)})"
+            help_text = f"{param.help} ({'; '.join(about + ['repeatable'] * param.multiple)})".replace("%", "%%")
             if param.type is bool:
                 section.add_argument(param.flag, dest=param.name, action="store_true", default=None, help=help_text)
             else:
