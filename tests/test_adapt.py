@@ -396,4 +396,5 @@ def test_bad_solutions_are_refused_with_exit_2_and_nothing_written(carotid, firs
 def test_help_prints_with_percent_signs_in_a_help_text(command, capsys):
     with pytest.raises(SystemExit) as exit_info:
         build_parser().parse_args([command, "--help"])
-    assert exit_info.value.code == 0 and "--layer-coverage-min" in capsys.readouterr().out or command == "remesh"
+    assert exit_info.value.code == 0
+    assert ("--layer-coverage-min" in capsys.readouterr().out) == (command != "remesh")
