@@ -22,11 +22,16 @@ from vascfem.surface.io import write_surface
 
 
 @pytest.fixture(scope="module")
-def example(tmp_path_factory):
-    """Return (the capped example vessel, its openings, its centerlines), made once."""
+def example_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("example") / "example_vessel.stl"
     write_surface(path, build_example_vessel())
-    model = run_pipeline(path, until="centerlines")
+    return path
+
+
+@pytest.fixture(scope="module")
+def example(example_file):
+    """Return (the capped example vessel, its openings, its centerlines), made once."""
+    model = run_pipeline(example_file, until="centerlines")
     return model.capped, model.openings, model.centerlines
 
 
@@ -70,8 +75,22 @@ def test_the_repair_alone_removes_the_fold_and_the_slivers(example, rel, what):
 
 def test_a_result_the_repair_may_not_mend_is_refused_with_the_place(example):
     capped, sizing = _sizing(example, 1.0)
-    with pytest.raises(MeshingError, match=r"2 degenerate triangles .* after 0 rounds of local repair .* near \["):
+    with pytest.raises(MeshingError, match=r"2 degenerate triangles .* after 0 rounds of local repair.* near \["):
         remesh(capped, sizing, feature_size="off", repair_rounds=0)
+
+
+def test_the_cli_reports_the_shrink_and_warns_with_the_place(example_file, tmp_path, capsys):
+    """`vascfem remesh --json` at R_el 1: exit 0 (refused before), the figures in the summary, the warning names the neck."""
+    import json
+
+    from vascfem.app.cli import main
+
+    assert main(["remesh", str(example_file), "--rel", "1.0", "-o", str(tmp_path / "r.vtp"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["max_f"] < MAX_ASPECT_RATIO and summary["target_shrunk_area_share"] > 0
+    assert summary["degenerate_repaired"] >= 0 and summary["crossings_repaired"] >= 0
+    (warning,) = [w for w in summary["warnings"] if "shrunk" in w]
+    assert str(summary["shrunk_places"][0]["centre"]) in warning
 
 
 def test_an_easy_surface_shrinks_nothing():

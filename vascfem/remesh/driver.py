@@ -373,8 +373,8 @@ def _unrepaired(surface: Surface, repair: _Repair, rounds: int, factor: np.ndarr
         left.append(f"{len(repair.degenerate)} degenerate triangles (aspect ratio up to {f[repair.degenerate].max():.3g})")
     if len(repair.crossing):
         left.append(f"{len(repair.crossing)} crossing triangle pairs")
-    return (f"remeshing left {' and '.join(left)} after {rounds} rounds of local repair (the target shrunk there to "
-            f"{factor.min():.2g}× the sizing field), the worst near {where}, target edge "
+    shrunk = f" (the target shrunk down to {factor.min():.2g}× the sizing field)" if factor.min() < 1 else ""
+    return (f"remeshing left {' and '.join(left)} after {rounds} rounds of local repair{shrunk}, the worst near {where}, target edge "
             f"{surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}: the surface is not meshable "
             "there at this size; check the input near that point (a fold, a gap narrower than the target), or allow "
             "more --repair-rounds")
