@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from vascfem.errors import BadInputError, MeshingError
+from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.model import CellBlock, Surface
 from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.volume.build import build_volume
@@ -194,8 +194,8 @@ def test_bad_input_is_refused_with_a_clear_error():
     crossing.points[wall_vertex, :2] *= -1.5  # pushed through the opposite wall
     with pytest.raises(BadInputError, match="self-intersects"):
         build_volume(crossing)
-    with pytest.raises(MeshingError, match="does not fit"):
-        build_volume(surface, bl_thickness=40.0)
+    with pytest.raises(VerificationError, match="less than --layer-coverage-min 0.5"):
+        build_volume(surface, bl_thickness=40.0, layer_coverage_min=0.5)
     with pytest.raises(BadInputError):
         build_volume(surface, boundary_layer=-1)
 
