@@ -63,6 +63,10 @@ def run_case(model: str, rel: float, folder: Path, extra: list[str]) -> dict:
     summary = json.loads(done.stdout)
     stage = {s["name"]: s for s in summary["stages"]}
     volume, remesh = stage["volume"], stage["remesh"]
+    if "bl_area_thinned" in volume:  # the code before issue 28 reported thinned (all) and unusable shares
+        thinned, unusable = volume["bl_area_thinned"], volume["bl_area_unusable"]
+        volume |= {"bl_area_share_full": 1 - thinned, "bl_area_share_thinned": thinned - unusable,
+                   "bl_area_share_none": unusable}
     check = subprocess.run([sys.executable, "-c", GMSH_CHECK, str(out)], capture_output=True, text=True)
     out.unlink(missing_ok=True)
     return row | {
