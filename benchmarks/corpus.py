@@ -5,22 +5,23 @@
 Each case of `tests/marching.py`'s CORPUS (a shared model voxelised at CT / MR spacing, anisotropic,
 through marching cubes: open at the image border, closed, an end rounded inside the image, small holes
 punched; the shared surfaces read in place) is made once and written to a temporary STL, then meshed by
-`vascfem mesh CASE.stl -o CASE.msh --rel R [--smooth taubin] [--fill-hole K ...] --json` in this process
-(the punched holes named with --fill-hole: see the README for why). Prints one Markdown row per run:
-case, R_el, smoothing, exit code, cells, the boundary layer's coverage from the volume stage's JSON
-(shares of the wall area: full / thinned / none when the stage reports them, else thinned / unusable),
-vertices the smoothing pulled back to undo its crossings, wall seconds, and the error's first words.
+`vascfem mesh CASE.stl -o CASE.msh --rel R [--smooth taubin] [--fill-hole K ...] --json`, each run in a
+process of its own (killed after --timeout; the punched holes named with --fill-hole: see the README for
+why). Prints one Markdown row per run: case, R_el, smoothing, exit code, cells, the boundary layer's
+coverage from the volume stage's JSON (shares of the wall area: full / thinned / none when the stage
+reports them, else thinned / unusable), vertices the smoothing pulled back to undo its crossings, wall
+and CPU seconds, peak RSS of the run, and the error's first words.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import os
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -28,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from marching import CORPUS, corpus_surface  # noqa: E402
 
-from vascfem.app.cli import main as vascfem  # noqa: E402
 from vascfem.surface.io import write_surface  # noqa: E402
 
 DATA = Path(os.environ.get("VASCFEM_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+CLI = "import sys; from vascfem.app.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
 def coverage(volume: dict) -> str:
@@ -42,31 +43,37 @@ def coverage(volume: dict) -> str:
     return f"— / {volume.get('bl_area_thinned', 0):.2%} / {volume.get('bl_area_unusable', 0):.2%}"
 
 
-def run(path: Path, facts: dict, rel: float, smooth: str, timeout: float) -> tuple[int, dict | None, str, float]:
-    """Return (exit code, the --json summary or None, stderr, wall seconds) of one `vascfem mesh`."""
-    argv = ["mesh", str(path), "-o", str(path.with_suffix(".msh")), "--rel", str(rel), "--json",
-            "--timeout", str(timeout)]
+def run(path: Path, facts: dict, rel: float, smooth: str, timeout: float) -> tuple[int, dict | None, str, tuple]:
+    """Return (exit code (-9: killed at the timeout), the --json summary or None, stderr, (wall s, CPU s, peak
+    RSS MB)) of one `vascfem mesh` in a process of its own."""
+    argv = ["mesh", str(path), "-o", str(path.with_suffix(".msh")), "--rel", str(rel), "--json"]
     if smooth != "none":
         argv += ["--smooth", smooth]
     for k in facts["hole_loops"]:
         argv += ["--fill-hole", str(k)]
-    out, err = io.StringIO(), io.StringIO()
+    out, err = path.with_suffix(".out"), path.with_suffix(".err")
     start = time.perf_counter()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = vascfem(argv)
-    seconds = time.perf_counter() - start
-    return code, json.loads(out.getvalue()) if code == 0 else None, err.getvalue(), seconds
+    with out.open("w") as stdout, err.open("w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-c", CLI, *argv], stdout=stdout, stderr=stderr)
+        timer = threading.Timer(timeout, proc.kill)
+        timer.start()
+        _, status, usage = os.wait4(proc.pid, 0)
+        timer.cancel()
+    code = os.waitstatus_to_exitcode(status)
+    cost = (time.perf_counter() - start, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024)
+    return code, json.loads(out.read_text()) if code == 0 else None, err.read_text(), cost
 
 
-def row(case: str, rel: float, smooth: str, code: int, summary: dict | None, err: str, seconds: float) -> str:
+def row(case: str, rel: float, smooth: str, code: int, summary: dict | None, err: str, cost: tuple) -> str:
     """Return the Markdown row of one run."""
+    seconds = " | ".join(f"{v:.0f}" for v in cost)
     if summary is None:
-        first = next((line for line in err.splitlines() if line.startswith("error")), err.strip()[-160:])
-        return f"| {case} | {rel} | {smooth} | {code} | | | | {seconds:.0f} | {first[:160]} |"
+        first = next((line for line in err.splitlines() if "error" in line), err.strip()[-160:] or "killed")
+        return f"| {case} | {rel} | {smooth} | {code} | | | | {seconds} | {first[:200]} |"
     stages = {s["name"]: s for s in summary["stages"]}
     pulled = stages.get("smooth", {}).get("pulled_back", "")
     return (f"| {case} | {rel} | {smooth} | {code} | {sum(summary['cells'].values())} | {coverage(stages['volume'])} | "
-            f"{pulled} | {seconds:.0f} | |")
+            f"{pulled} | {seconds} | |")
 
 
 def main(argv: list[str]) -> int:
@@ -74,11 +81,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("cases", nargs="*", default=list(CORPUS), help="corpus cases (default: all)")
     parser.add_argument("--rel", default="0.2,0.5,0.7,1.0", help="R_el values, comma-separated")
     parser.add_argument("--smooth", default="none,taubin", help="smoothing methods, comma-separated")
-    parser.add_argument("--timeout", type=float, default=1800, help="seconds per run (vascfem --timeout)")
+    parser.add_argument("--timeout", type=float, default=900, help="wall seconds per run before it is killed")
     args = parser.parse_args(argv)
     print(f"<!-- {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {os.getloadavg()[0]:.1f} -->")
-    print("| case | R_el | smooth | exit | cells | layer full / thinned / none | pulled back | s | error |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| case | R_el | smooth | exit | cells | layer full / thinned / none | pulled back | wall s | CPU s "
+          "| peak MB | error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for case in args.cases:
             surface, facts = corpus_surface(case, DATA)

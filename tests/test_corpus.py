@@ -144,9 +144,23 @@ def test_corpus_meshes_at_the_defaults_gmsh_valid_with_the_layer_coverage_report
     if "bl_area_share_full" in volume:
         shares = [volume[f"bl_area_share_{k}"] for k in ("full", "thinned", "none")]
         assert all(0 <= s <= 1 for s in shares) and sum(shares) == pytest.approx(1)
+        assert volume["bl_area_share_none"] <= 0.02  # issue 28's bar
     else:
         assert 0 <= volume["bl_area_unusable"] <= volume["bl_area_thinned"] <= 1
     stages = [s["name"] for s in run["summary"]["stages"]]
     assert ("smooth" in stages) == (smooth != "none")
     holes = len(run["facts"]["holes"])
     assert any(f"filled {holes} hole(s) in the wall" in w for w in run["summary"]["warnings"]) == (holes > 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.xfail(
+    strict=False, reason="the ends stage opens rounded tips only on a closed surface: on an open one the end "
+    "rounded inside the image stays a closed dome of the wall, without a warning (carotid_cta_rounded: 2 "
+    "openings of 3, the inlet lost; aorta_ct_rounded 2 of 3; aneurysm_mra_rounded 4 of 5)")] if CORPUS[n][3] else [])
+    for n in MESHED])
+def test_every_end_of_the_vessel_becomes_an_opening(name, meshed):
+    run = meshed(name, "none")
+    assert run["code"] == 0, run["err"]
+    caps = [k for k, v in run["summary"]["boundary_ids"].items() if v != "wall"]
+    assert len(caps) == run["facts"]["ends"]
