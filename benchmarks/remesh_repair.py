@@ -7,7 +7,7 @@ A case is a shared model (its file in the data folder, the pipeline's default op
 read, centerlines computed) or `example` (the built-in example vessel). Per case and R_el (default: the
 example at 0.2 0.5 0.7 0.8 1.0, the shared models at the default 0.3): the pipeline up to the sizing
 field, then `remesh` twice on the same T0 and field: "off" (`feature_size="off"`, `repair_rounds=0`:
-the remesher as it was before the shrink and the repair, except that a result with a sliver f > 4 or a
+the remesher as it was before the shrink and the repair, except that a result with a sliver f > 3 or a
 crossing is refused, and then the refusal is printed) and "on" (the defaults). Figures: triangles,
 share f ≤ 1.2, max f, valence-6 share, crossing pairs (`self_intersections`), the shrunk area share
 and smallest factor, what the repair removed, seconds of `remesh` alone.

@@ -66,10 +66,11 @@ MAX_ASPECT_RATIO = 10.0
 """A remeshed triangle with a larger Frobenius aspect ratio is degenerate: left after the repair, the
 remesh is refused."""
 
-REPAIR_ASPECT_RATIO = 4.0
-"""A remeshed triangle with a larger Frobenius aspect ratio (a sliver: an angle under about 8°, `K.SLIVER_F`)
-is repaired: on the shared models at the defaults the largest is 1.43; without the feature-size shrink
-the example vessel at R_el 0.7 keeps 3.9, at 0.8 has 5.3 (repaired) and at 1.0 29 (repaired)."""
+REPAIR_ASPECT_RATIO = 3.0
+"""A remeshed triangle with a larger Frobenius aspect ratio (a sliver: an angle under about 11°) is
+repaired: on the shared models at the defaults the largest is 1.43, on the marching-cubes corpus 1.95
+(2.66 at R_el 0.5); the example vessel without the feature-size shrink has 3.9 at R_el 0.7, 5.3 at 0.8
+and 29 at 1.0, and the open CT aorta of the corpus at R_el 1 3.9 with it (at 4 it was left)."""
 
 REPAIR_SHRINK = 0.6
 """Each repair round multiplies the target by this at the T0 points near an offending triangle."""

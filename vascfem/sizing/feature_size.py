@@ -23,9 +23,10 @@ into L (`graded_minimum`).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from vascfem.geometry.intersections import first_hits
-from vascfem.geometry.topology import frobenius_aspect_ratio, triangle_normals, vertex_normals
+from vascfem.geometry.topology import vertex_normals
 from vascfem.model import WALL_ID, Surface
 from vascfem.sizing.fields import limit_gradation
 
@@ -38,10 +39,14 @@ GAP_EDGES = 1.0
 aneurysm overhangs its parent: at its neck g is 0.27 × the target at R_el 1, which folded the
 remeshed surface at R_el 0.8)."""
 
-SLIVER_F = 4.0
-"""The rays do not stop at T0's slivers (Frobenius aspect ratio f over this): a folded sliver of the
-input is a wall facing the ray a hair from where it starts (the cerebral aneurysm's, f ≈ 11, read
-D = 0.07·L next to them), and a sliver is too thin to be the wall across a gap or a lumen."""
+FACING_COS = -0.5
+"""A wall the ray hits bounds p only where it faces p: the normal at the hit point (the vertex normal
+of T0's point nearest to it) is more than 120° from p's (an opposite wall in a tube: 180°; the
+aneurysm's underside over its parent's wall at the neck: 150-180°). What the ray meets beside p is
+not: a bump of the wall's own noise hit on its flank (the abdominal aorta with 30% vertex noise at
+R_el 0.3: 0.6% of the wall shrunk to 0.15·L without this test; at R_el 1, 7.2% to 0.04·L), a folded
+sliver of T0 next to p (the cerebral aneurysm: D read 0.07·L off a valence-3 vertex whose third
+triangle is flipped)."""
 
 REACH = 4.0
 """The rays look this many target edges far: a farther wall bounds nothing."""
@@ -54,11 +59,9 @@ field back to it over about 1.7 of its edges)."""
 def local_feature_size(surface: Surface, length: np.ndarray) -> np.ndarray:
     """Return λ(p) = min(D(p) / β_D, g(p) / β_g) at each wall point of `surface` off the rims (inf on the
     rims and the caps, and where no wall lies within `REACH`·L(p) either way); `length`: the target edge
-    per point. D, g: the first hits of p ∓ t·n, t > 0, on wall triangles not incident to p and not
-    slivers (`SLIVER_F`). A point with a triangle facing against its normal (a fold of T0: on the
-    cerebral aneurysm a valence-3 vertex whose third triangle is flipped read D = 0.07·L off its
-    neighbour) and a rim point (its normal is one-sided and tilted: its rays graze its own end) read
-    nothing: they take their neighbours' values through the blend."""
+    per point. D, g: the first hits of p ∓ t·n, t > 0, on wall triangles not incident to p, where the
+    wall hit faces p (`FACING_COS`; else inf). A rim point (its normal is one-sided and tilted: its
+    rays graze its own end) reads nothing: the rims take their neighbours' values through the blend."""
     wall, tri = np.unique(surface.triangles[surface.ids == WALL_ID], return_inverse=True)
     out = np.full(surface.n_points, np.inf)
     if len(wall) == 0:
@@ -66,13 +69,14 @@ def local_feature_size(surface: Surface, length: np.ndarray) -> np.ndarray:
     points, tri, index = surface.points[wall], tri.reshape(-1, 3), np.arange(len(wall))
     normal = vertex_normals(points, tri)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    facing = np.einsum("tkd,td->tk", normal[tri], triangle_normals(points, tri)) > 0
-    folded = np.bincount(tri[~facing], minlength=len(points)) > 0
-    reach = REACH * length[wall]
-    target = tri[frobenius_aspect_ratio(points, tri) <= SLIVER_F]
-    across, gap = first_hits(points, target, np.r_[points, points], np.r_[-normal, normal], np.r_[index, index],
-                             np.r_[reach, reach]).reshape(2, -1)
-    out[wall] = np.where(folded, np.inf, np.minimum(across / DIAMETER_EDGES, gap / GAP_EDGES))
+    origin, direction, reach = np.r_[points, points], np.r_[-normal, normal], np.tile(REACH * length[wall], 2)
+    hit = first_hits(points, tri, origin, direction, np.r_[index, index], reach)
+    found = np.flatnonzero(np.isfinite(hit))
+    if len(found):
+        q = cKDTree(points).query(origin[found] + hit[found, None] * direction[found])[1]
+        hit[found[np.einsum("kd,kd->k", normal[q], normal[found % len(wall)]) >= FACING_COS]] = np.inf
+    across, gap = hit.reshape(2, -1)
+    out[wall] = np.minimum(across / DIAMETER_EDGES, gap / GAP_EDGES)
     out[surface.triangles[surface.ids != WALL_ID].ravel()] = np.inf
     return out
 
