@@ -333,8 +333,8 @@ def _repaired(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, 
     From T0, not on from the result: refining a fold keeps it folded (on the example vessel at R_el
     0.8, 5 crossing pairs became 63 and then 180 628 when the iterations went on at the shrunk
     target), while a mesh made at the shrunk target from the start does not fold there. Away from the
-    shrunk places the new mesh is the old one's equal; the cost is one remesh per round, only where
-    there is something to repair."""
+    shrunk places the field is the same, and so is the kind of mesh made there; the cost is one
+    remesh per round, only when there is something to repair."""
     tree = cKDTree(reference.points)
     first = None
     rounds = 0
