@@ -5,7 +5,7 @@
 
 aorta:  offsets of the capped aorta's new openings (area centroids) from the hand-cut ones of `abdominal_aorta.stl`,
         in R: from their area centroids and from the manifest's centres; vertex means; radius ratios.
-full:   the capped aorta's offsets for other values of ends.FULL (`_past_shoulder`), and the depth behind each clean
+full:   the capped aorta's offsets for other values of tips.FULL (`tips.past_shoulder`), and the depth behind each clean
         shared end of its first full section (`tests/test_ends.py::full_section`).
 domes:  `tests/test_ends.py::domed` blobs 0.3–1.5 R long, tilted 0/15/25°, on the carotid, the aneurysm and the
         ICA: surfaces refused, ends left closed (no opening within 1 R), area-centroid offsets of the others
@@ -37,7 +37,7 @@ from vascfem.errors import BadInputError  # noqa: E402
 from vascfem.model import Surface  # noqa: E402
 from vascfem.pipeline import load_model, run_pipeline  # noqa: E402
 from vascfem.surface.check import repair_surface  # noqa: E402
-from vascfem.surface import ends  # noqa: E402
+from vascfem.surface import tips  # noqa: E402
 from vascfem.surface.ends import open_ends  # noqa: E402
 from vascfem.surface.io import read_surface  # noqa: E402
 from vascfem.surface.openings import find_openings  # noqa: E402
@@ -72,14 +72,14 @@ def _aorta_offsets() -> list[tuple]:
 
 
 def full() -> None:
-    """The capped aorta's offsets for other values of ends.FULL, and where each clean shared end becomes full."""
+    """The capped aorta's offsets for other values of tips.FULL, and where each clean shared end becomes full."""
     print("| FULL | " + " | ".join(f"R {r:.2f}: from the hand centroid / the manifest" for r, *_ in _aorta_offsets())
           + " |\n|---|---|---|---|")
-    kept = ends.FULL
+    kept = tips.FULL
     for value in (0.99, 0.9925, 0.994, 0.995, 0.996, 0.997, 0.9975):
-        ends.FULL = value
+        tips.FULL = value
         print(f"| {value} | " + " | ".join(f"{a:.3f} / {m:.3f}" for _, a, m, _, _ in _aorta_offsets()) + " |")
-    ends.FULL = kept
+    tips.FULL = kept
     print("\n| model | depth of the first full section behind each clean end (R) |\n|---|---|")
     for model_id in ("carotid_bifurcation", "cerebral_aneurysm", "ica_tube", "abdominal_aorta"):
         surface, _ = repair_surface(read_surface(DATA / f"{model_id}.stl", scale=SCALES[model_id]))

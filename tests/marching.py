@@ -236,7 +236,7 @@ def punch_holes(surface: Surface, count: int, radius: float, keep_off: list | No
     vertices at least `clearance` from every rim and from each point of `keep_off` (e.g. the crop faces), the
     first nearest the surface's centroid, each next as far as possible from those before (farthest-point
     sampling): the same surface always gets the same holes."""
-    from vascfem.surface.check import subset
+    from vascfem.surface.trim import subset
 
     away = [surface.points[loop] for loop in boundary_loops(surface.triangles)]
     away += [np.reshape(p, (1, 3)) for p in keep_off or []]

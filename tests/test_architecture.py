@@ -103,6 +103,13 @@ def test_imports_run_one_way_and_never_in_a_circle():
     assert sorted(remaining) == [], f"import cycle among {sorted(remaining)}"
 
 
+def test_no_surface_module_is_over_500_lines():
+    """One concept per room (issue 30): the surface stage's modules stay short enough to read whole."""
+    long = {p.name: n for p in sorted((ROOT / "vascfem" / "surface").glob("*.py"))
+            if (n := len(p.read_text().splitlines())) > 500}
+    assert long == {}
+
+
 def test_the_import_walk_sees_lazy_and_relative_imports(tmp_path, monkeypatch):
     """The walker must catch an upward import hidden inside a function, or the first test proves nothing."""
     modules = {"vascfem.geometry.x": tmp_path / "x.py", "vascfem.app.cli": tmp_path / "cli.py"}

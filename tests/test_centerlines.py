@@ -10,7 +10,7 @@ from vascfem.centerlines.io import read_centerlines, write_centerlines
 from vascfem.centerlines.compute import Centerlines, compute_centerlines, validate_centerlines, voronoi_graph
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
-from vascfem.surface.check import subset
+from vascfem.surface.trim import subset
 from vascfem.model import Surface
 from vascfem.surface.openings import assign_caps, find_openings
 from vascfem.surface.io import read_surface, write_surface

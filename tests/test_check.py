@@ -7,8 +7,8 @@ import pymeshlab
 import pytest
 
 from vascfem.app.info import describe_surface, format_description
-from vascfem.surface.check import (check_surface, closed_volume, guess_units,
-                           repair_surface)
+from vascfem.surface.check import check_surface, guess_units, repair_surface
+from vascfem.surface.loops import closed_volume
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.model import Surface

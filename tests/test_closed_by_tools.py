@@ -83,7 +83,7 @@ CAP_CASES += [pytest.param(style, "cerebral_arteries", id=f"{style}-cerebral_art
                       "every end 'tip cut' at or behind its dome's base; on ends of 1.6-3 mean edges per radius, end 8 "
                       "(R 0.45) opens 0.16 R off the clean vessel (0.47 R behind its rim) and end 4 (R 0.59) 0.10 R, and "
                       "the radii of ends 5 and 8 are 5.5% and 7.0% large (VMTK's smooth caps: 0.03-0.13 R, and end 5 "
-                      "2.16 R); before _tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
+                      "2.16 R); before tip_radii measured each end's own radius, end 5 opened 2.16 R off"))])]]
 """cerebral_arteries, 9 ends: slow (7-11 CPU s per style)."""
 
 
@@ -164,7 +164,7 @@ def test_open_ends_opens_capper_caps_where_the_ends_were(style, model_id, clean)
 @pytest.mark.slow
 def test_a_tips_radius_is_its_own_vessels_on_small_branches(clean, monkeypatch):
     """On the arteries (end radii 0.45-2.77 mm, typical radius 2V/A 1.8 mm) each smooth-capped end's radius is measured
-    its own radii in (`_tip_radii`), not the typical radius's: it lies within 0.7-1.15 × the clean end's radius
+    its own radii in (`tips.tip_radii`), not the typical radius's: it lies within 0.7-1.15 × the clean end's radius
     (measured 0.78-1.02; at 2-4 typical radii in, end 5 (R 0.52) measured 2.0 ×, past its junction)."""
     surface = clean("cerebral_arteries")
     openings = find_openings(surface)
@@ -175,8 +175,8 @@ def test_a_tips_radius_is_its_own_vessels_on_small_branches(clean, monkeypatch):
         measured.extend((min(openings, key=lambda o: np.linalg.norm(o.center - q.center)), r) for q, r in zip(tips, radii))
         return radii
 
-    tip_radii = ends._tip_radii
-    monkeypatch.setattr(ends, "_tip_radii", logged)
+    tip_radii = ends.tip_radii
+    monkeypatch.setattr(ends, "tip_radii", logged)
     ends.open_ends(as_read(smooth_capped(surface)), centerlines=compute_centerlines)
     assert {id(o) for o, _ in measured} == {id(o) for o in openings}
     ratios = [r / o.radius for o, r in measured]
@@ -227,7 +227,7 @@ XFAIL_SEG = {
         "planes cut them (outlet 1 0.61 R at its dome's base; past the shoulder the first clean cut lies 0.13 R in)"),
     ("carotid_bifurcation", "smooth0.5-decimated80%"): (
         "outlet 1 (R 1.35): dome_base finds no closed contours of inclination on the dome decimated to 10334 "
-        "triangles, and the fallback _scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
+        "triangles, and the fallback scan's first clean cut (TAPER) lies 0.87 R in (1.13 mm removed); outlet 2 "
         "0.51 R"),
     ("cerebral_aneurysm", "smooth0.5-decimated80%"): (
         "dome_base on a wall decimated to 31200 triangles: ends 3-5 open 0.55-0.69 R from where the crop "

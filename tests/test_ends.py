@@ -17,11 +17,12 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.topology import boundary_loops
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
-from vascfem.surface import closed_ends, domes, ends
+from vascfem.surface import closed_ends, domes, ends, tips
 from vascfem.surface import io as surface_io
 from vascfem.surface.capping import cap_openings, plane_frame
-from vascfem.surface.check import subset, repair_surface
+from vascfem.surface.check import repair_surface
 from vascfem.surface.openings import assign_caps, find_openings
+from vascfem.surface.trim import subset
 
 KINDS = ("wavy", "oblique", "ragged")
 
@@ -72,7 +73,7 @@ def area_centroid(points):
 
 def section(surface, origin, normal, within):
     """Return (area-equivalent radius, area centroid) of the section of `surface` by the plane (origin, normal),
-    from the segments within `within` of origin (its own slicer: the test's reference for `ends._cut`)."""
+    from the segments within `within` of origin (its own slicer: the test's reference for `cuts.clean_cut`)."""
     x, t = surface.points, surface.triangles
     below = (x - origin) @ normal < 0
     t = t[below[t].any(axis=1) & ~below[t].all(axis=1)]
@@ -94,14 +95,14 @@ def section(surface, origin, normal, within):
 
 def full_section(surface, opening):
     """Return (depth in R, area centroid) of the clean vessel's first full section behind `opening`: radius at least
-    ends.FULL × the line fitted over ends.TUBE_FIT radii in, at most ends.SHOULDER radii in (`ends._past_shoulder`)."""
+    tips.FULL × the line fitted over tips.TUBE_FIT radii in, at most tips.SHOULDER radii in (`tips.past_shoulder`)."""
     n, R = opening.normal / np.linalg.norm(opening.normal), opening.radius
     rim = area_centroid(surface.points[opening.rim])
-    depths = np.arange(0.01, ends.TUBE_FIT[1] + 1e-9, 0.01)
+    depths = np.arange(0.01, tips.TUBE_FIT[1] + 1e-9, 0.01)
     sections = [section(surface, rim - t * R * n, n, 1.6 * R) for t in depths]
     rho = np.array([r for r, _ in sections])
-    fit = depths >= ends.TUBE_FIT[0]
-    full = (rho >= ends.FULL * np.polyval(np.polyfit(depths[fit], rho[fit], 1), depths)) | (depths >= ends.SHOULDER)
+    fit = depths >= tips.TUBE_FIT[0]
+    full = (rho >= tips.FULL * np.polyval(np.polyfit(depths[fit], rho[fit], 1), depths)) | (depths >= tips.SHOULDER)
     k = int(np.argmax(full))
     return float(depths[k]), sections[k][1]
 
@@ -413,14 +414,14 @@ def test_section_radius_reads_the_loop_nearest_the_plane_point():
 def test_a_dome_after_a_shoulder_is_cut_where_the_section_is_full(narrowing):
     """A segmentation's end narrows over a shoulder before its dome (the capped aorta's outlets 2-3% over 0.2-0.4 R),
     which the inclination contours do not see: the cut moves in from the dome's base to where the section's radius
-    is ends.FULL × the tube's; without a shoulder it stays at the base."""
+    is tips.FULL × the tube's; without a shoulder it stays at the base."""
     R = 2.0
     opened, cuts = ends.open_ends(shouldered_tube(R, narrowing=narrowing), centerlines=compute_centerlines)
     (cut,) = cuts
     (new,) = [o for o in find_openings(opened) if o.center[2] > R]
     z = new.center[2] / R
     if narrowing:  # r(z) = FULL R at 6 + 0.3 arccos(1 − 2 (1 − FULL) / narrowing) / π
-        full = 6.0 + 0.3 * np.arccos(1 - 2 * (1 - ends.FULL) / narrowing) / np.pi
+        full = 6.0 + 0.3 * np.arccos(1 - 2 * (1 - tips.FULL) / narrowing) / np.pi
         assert "behind its dome's base, where its section is full" in cut.reason
         assert abs(z - full) < 0.05, (z, full)  # measured: 0.02 R further in (the 48-gon's sections)
         assert np.sqrt(new.area / np.pi) > 0.99 * R  # at the dome's base: 0.975 R

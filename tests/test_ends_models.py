@@ -28,8 +28,9 @@ from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
 from vascfem.surface import extensions
 from vascfem.surface import io as surface_io
-from vascfem.surface.check import repair_surface, subset
+from vascfem.surface.check import repair_surface
 from vascfem.surface.openings import find_openings
+from vascfem.surface.trim import subset
 
 FAST = dict(rel=0.5, boundary_layer=1, order=1)
 """Coarse options for the stages after the extensions: the new rims do not depend on them, and the sizing is

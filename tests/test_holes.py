@@ -15,8 +15,10 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.inscribed import inscribed_radii
 from vascfem.model import Surface
 from vascfem.pipeline import MeshOptions, run_pipeline
-from vascfem.surface.check import END_RATIO, FEW_EDGES, HOLE_RATIO, subset, repair_surface
+from vascfem.surface.check import repair_surface
+from vascfem.surface.loops import END_RATIO, FEW_EDGES, HOLE_RATIO
 from vascfem.surface.io import write_surface
+from vascfem.surface.trim import subset
 
 CHAMBER_R, TUBE_R, CUT_Z = 10.0, 2.0, -7.0
 TUBES = np.array([(1, 0, 0.4), (-1, 0, 0.4), (0, 1, 0.4), (0, -1, 0.4)]) / np.sqrt(1.16)

@@ -13,7 +13,7 @@ from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import boundary_edges
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
-from vascfem.surface.check import closed_volume
+from vascfem.surface.loops import closed_volume
 from vascfem.surface.smoothing import smooth_points, smooth_surface, taubin_mu
 
 

@@ -3,7 +3,8 @@
 Surfaces straight out of a segmentation are closed (flat caps, or rounded marching-cubes ends at
 the image border) or end in ragged, oblique or wavy rims that no flat cap closes. This stage leaves
 every end a planar rim that `vascfem.surface.capping` closes cleanly; clean planar ends are left as
-they are.
+they are. Every cut is the first clean one (`vascfem.surface.cuts`: the whole rim beyond the plane,
+one new loop, a round section centred on the axis, the wall behind it running along the axis).
 
 1. Capped ends. The flat caps of a surface (`vascfem.surface.closed_ends`: a capper's caps, the end faces that
    marching cubes makes where an image border crops a vessel) are removed, so the openings are exactly where
@@ -17,20 +18,16 @@ they are.
    (`domes.dome_base`: two contours of the wall's inclination extrapolated to the tube, in the plane fitted to
    them: a segmentation's image border is seldom normal to the vessel). The cut is the first clean one (as in
    2, the wall behind it not tested) from there inward, moved further in, up to SHOULDER × R, while its
-   section is not full (`_past_shoulder`: a real segmentation's end narrows over a shoulder before its dome,
-   which the contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip off the
-   end's apex (on the rim of a short, flat-topped end) is moved to where the provisional axis meets the end
-   (`_apex`) before cutting. A tip that no clean cut within `max_clip` radii opens, or whose cut does not open
-   onto a tube (an aneurysm sac: `_opens_a_tube`), is left closed as wall and reported (an EndCut "left
-   closed", named in a warning and by `vascfem info`).
+   section is not full (`tips.past_shoulder`: a real segmentation's end narrows over a shoulder before its
+   dome, which the contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip off
+   the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional axis meets the end
+   (`tips.apex`) before cutting. A tip that no clean cut within `max_clip` radii opens, or whose cut does not
+   open onto a tube (an aneurysm sac: `tips.opens_a_tube`), is left closed as wall and reported (an EndCut
+   "left closed", named in a warning and by `vascfem info`).
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
-   position from the end inward, in steps of STEP × R, where the cut is clean: the whole rim lies
-   beyond the plane, the piece cut away reaches no other end, the cut leaves one new loop, the
-   section is round enough (ROUND) and centred on the axis (CENTRED), and the wall behind it runs
-   along the axis (the area-weighted mean of n·ν over a band BAND × R deep is under TAPER: on a
-   rounded tip the wall turns towards the axis). At most `max_clip` radii of vessel are removed.
+   clean position from the end inward (`cuts.scan`). At most `max_clip` radii of vessel are removed.
 3. `clip_length` F cuts every end F radii in from its centre (the first clean position from there
    inward); `clip_planes` cut the ends they name by the planes given.
 
@@ -43,77 +40,34 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError
-from vascfem.geometry.topology import (boundary_loops, triangle_areas, triangle_components,
-                                       unique_edges, vertex_normals)
+from vascfem.geometry.topology import boundary_loops, triangle_areas, vertex_normals
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import fan_capped, flattening_flips
-from vascfem.surface.closed_ends import (CAP_FACING, Facets, end_region, find_caps, rounded_tips, tips_away,
-                                         wall_inclination)
-from vascfem.surface.check import subset, clip_by_plane
-from vascfem.surface.domes import dome_base, section_radius
+from vascfem.surface.closed_ends import CAP_FACING, Facets, end_region, find_caps, rounded_tips, tips_away
+from vascfem.surface.cuts import clean_cut, direction, first_clean, scan
+from vascfem.surface.domes import dome_base
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
+from vascfem.surface.tips import TUBE_BEHIND, apex, opens_a_tube, past_shoulder, tip_radii
+from vascfem.surface.trim import subset
 
 STRAY = 0.15
 """An open end is cut when a rim point lies farther than this × R from the rim's plane (the five
 shared models stray at most 0.07 R)."""
 
-STEP = 0.1
-"""Cut positions are tried this × R apart along the axis."""
-
-REFINE = 3
-"""Bisections between the last position that is not clean and the first that is."""
-
-AXIS_CHORD = 2.0
-"""The cut's normal is the chord of the axis from the cut to this × R inward: the vessel's direction
-behind the cut (the last radius of a provisional centerline bends towards the rim's or the tip's centre)."""
-
-ROUND = 0.4
-"""A clean section has min / max distance of its rim to its centre at least this (clean shared ends: ≥ 0.58)."""
-
-CENTRED = 0.5
-"""... and its centre within this × its radius of the axis point."""
-
-BAND = 0.25
-"""The wall direction is measured on the band this × R deep behind the cut."""
-
-TAPER = 0.07
-"""... where the mean n·ν of the wall may be at most this (sin 4°): on the rounded tips of the capped
-aorta it reaches 0.15 (sin 8.6°) about where the open aorta was cut."""
-
-TIP_DEPTHS = (2.0, 3.0, 4.0)
-"""A tip's vessel radius is measured this many of its own radii in from it (`_tip_radii`)."""
-
 APEX_FACING = 0.9
 """A geodesic tip whose wall faces the end's direction less than this (n·ν: on the rim of a short, flat-topped
-end it faces sideways, ≤ 0.5) is moved to where the provisional axis meets the end (`_apex`)."""
-
-SHOULDER = 0.3
-"""A dome's cut moves at most this × R further in, past the shoulder before the dome (`_past_shoulder`)."""
-
-FULL = 0.995
-"""... to where the section is full: its area-equivalent radius this × the tube's (the capped aorta's outlets
-narrow 2-3% over the 0.2-0.4 R before their domes, where the wall's inclination is below the dome's contours;
-a cap on that shoulder is 3-5% small in area, and so is the flow split by area)."""
-
-TUBE_FIT = (0.5, 1.5)
-"""The tube's radius there is the line fitted to the section radii over these radii behind the dome's base."""
+end it faces sideways, ≤ 0.5) is moved to where the provisional axis meets the end (`tips.apex`)."""
 
 NEAR_CREASE = 0.2
-"""... and the wall turns away at the rim of its end: the mean n·N of the triangles just outside is under this
-(VMTK's simple and centerpoint caps on the aneurysm and the ICA: -0.05 to 0.03; the end faces of a Slicer-style
-export of the aneurysm, whose shoulders smoothing rounded: 0.13-0.56, above this cut as rounded tips (at 0.22 the
-cut just behind the face left a necked rim that tangled the boundary layer); the flat top of a 0.3 R rounded end:
-about 0.9)."""
-
-TUBE_BEHIND = (0.5, 2.0)
-"""A tip's cut opens a vessel when the wall stays ≥ [0] × its radius from the centerline over [1] radii inward
-(measured on domed shared models and the capped aorta: ≥ 0.59; behind the aneurysm sac: 0.25)."""
+"""A nearly flat cap is cut off (`_cut_near_cap`) when the wall turns away at the rim of its end: the mean n·N
+of the triangles just outside is under this (VMTK's simple and centerpoint caps on the aneurysm and the ICA:
+-0.05 to 0.03; the end faces of a Slicer-style export of the aneurysm, whose shoulders smoothing rounded:
+0.13-0.56, above this cut as rounded tips (at 0.22 the cut just behind the face left a necked rim that tangled
+the boundary layer); the flat top of a 0.3 R rounded end: about 0.9)."""
 
 MAX_REMOVED_AREA = 0.25
 """Opening a closed surface may remove at most this fraction of its area (a sphere has no ends)."""
@@ -214,7 +168,7 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
              dome: bool = False):
     """Return (surface, (centre, normal, radius, area, length removed), where a dome's cut lies (text) or None) after
     cutting the end whose centre was `center`: by `plane`; with `dome`, at the base of its dome (`dome_base`) or the
-    first clean position inward from it, past the shoulder behind it (`_past_shoulder`); else (or when no base is
+    first clean position inward from it, past the shoulder behind it (`past_shoulder`); else (or when no base is
     found) at the first clean position from `start` radii (of `radius`, default the opening's) along `axis`."""
     openings = find_openings(surface)
     k = int(np.argmin([np.linalg.norm(o.center - center) for o in openings]))
@@ -224,20 +178,20 @@ def _cut_end(surface: Surface, center: np.ndarray, axis, start, plane, max_clip:
     radius = radius or o.radius
     where = None
     if plane is not None:
-        found = _cut(surface, plane[0], plane[1], o.rim, others, o.radius)
+        found = clean_cut(surface, plane[0], plane[1], o.rim, others, o.radius)
         if found is None:
             raise BadInputError(f"the clip plane through {_at(plane[0])} with normal {_at(plane[1])} does not cut "
                                 f"{label} cleanly (the whole rim beyond it, one round section); move it inward")
     else:
-        base = dome_base(surface, o.rim, axis[0], _direction(axis, radius), radius, max_clip + 1.5) if dome else None
-        found = None if base is None else _first_clean(
+        base = dome_base(surface, o.rim, axis[0], direction(axis, radius), radius, max_clip + 1.5) if dome else None
+        found = None if base is None else first_clean(
             surface, lambda t: (base[0] - t * base[1], base[1]), radius, o.rim, others, 0.0, max_clip, np.inf, taper=False)
         if found is not None:
-            found, behind = _past_shoulder(surface, base, radius, o.rim, others, found, max_clip)
+            found, behind = past_shoulder(surface, base, radius, o.rim, others, found, max_clip)
             where = (f"{behind:.2f} R behind its dome's base, where its section is full" if behind else
                      "at its dome's base") + f" ({base[2]:.0f}° from the vessel's normal plane)"
         if found is None:
-            found = _scan(surface, axis, radius, o.rim, others, start, max_clip + start, label)
+            found = scan(surface, axis, radius, o.rim, others, start, max_clip + start, label)
     surface, rim, removed = found[:3]
     return surface, (*rim_geometry(surface.points, rim), removed), where
 
@@ -280,139 +234,6 @@ def _axes(surface: Surface, openings: list[Opening], centerlines: CenterlinesOf 
                 for line in cl.lines for i in (0, -1)]
         axes[k] = cl.points[min(ends, key=lambda e: e[0])[1]]
     return axes
-
-
-def _scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: float, limit: float, label: str):
-    """Return (surface, new rim, length removed) of the first clean cut normal to `axis` from `start` radii
-    inward; BadInputError naming the end when every clean cut would remove more than `limit` radii."""
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-
-    def plane(t):
-        origin = _along(axis, arc, t)
-        normal = origin - _along(axis, arc, t + AXIS_CHORD * radius)
-        return origin, normal / np.linalg.norm(normal)
-
-    found = _first_clean(s, plane, radius, seeds, others, start, limit, arc[-1])
-    if found is None:
-        raise BadInputError(f"{label}: no clean planar cut within {limit:g} radii of the end (a cut there leaves "
-                            "several loops, a section of odd shape, or a wall that does not run along the vessel); "
-                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes")
-    return found[:3]
-
-
-def _first_clean(s, plane, radius, seeds, others, start, limit, end, taper=True):
-    """Return the _cut result of the first clean plane(t), t = start × radius, + STEP × radius, ... < end
-    (refined by REFINE bisections), or None when it removes more than `limit` × the radius of the section it
-    leaves (the vessel's local radius: a damaged rim's own radius is larger)."""
-    edges = unique_edges(s.triangles)[0]
-    t, last = start * radius, None
-    while t < end:
-        origin, normal = plane(t)
-        if float(((s.points[seeds] - origin) @ normal).max()) > limit * radius:
-            return None
-        found = _cut(s, origin, normal, seeds, others, radius, edges, taper)
-        if found is not None:
-            if found[2] > limit * rim_geometry(found[0].points, found[1])[2]:
-                return None
-            if last is not None:
-                lo, hi = last, t
-                for _ in range(REFINE):
-                    mid = 0.5 * (lo + hi)
-                    trial = _cut(s, *plane(mid), seeds, others, radius, edges, taper)
-                    lo, hi, found = (lo, mid, trial) if trial is not None else (mid, hi, found)
-            return found
-        last, t = t, t + STEP * radius
-    return None
-
-
-def _along(axis: np.ndarray, arc: np.ndarray, t: float) -> np.ndarray:
-    """Return the point of the polyline at arc length t (clamped to its ends)."""
-    return np.array([np.interp(t, arc, axis[:, k]) for k in range(3)])
-
-
-def _direction(axis: np.ndarray, radius: float) -> np.ndarray:
-    """Return the unit direction of the vessel out of its end: the chord of `axis` (from the end inward) from
-    1 to 1 + AXIS_CHORD radii in, behind the last radius, where a provisional centerline bends towards the tip."""
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-    d = _along(axis, arc, radius) - _along(axis, arc, (1 + AXIS_CHORD) * radius)
-    return d / np.linalg.norm(d)
-
-
-def _cut(s: Surface, origin, normal, seeds, others, radius: float, edges=None, taper: bool = True):
-    """Return (clipped surface, new rim, length removed, area removed) of the cut by the plane (origin, normal), or None
-    when the cut is not clean (module docstring, step 2; without `taper`, the wall behind it is not tested)."""
-    d = (s.points - origin) @ normal
-    if not (d[seeds] > 0).all():
-        return None
-    beyond = d > 0
-    edges = unique_edges(s.triangles)[0] if edges is None else edges
-    e = edges[beyond[edges].all(axis=1)]
-    _, label = connected_components(sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])),
-                                                  shape=(s.n_points, s.n_points)), directed=False)
-    piece = beyond & np.isin(label, label[seeds])
-    if len(others) and piece[others].any():
-        return None
-    if taper and wall_inclination(s, origin, normal, radius, BAND) > TAPER:
-        return None  # the wall closes behind the plane (cheap test first: the band barely changes by the cut)
-    clipped = clip_by_plane(s, origin, normal, region=piece)
-    tol = 1e-6 * radius
-    new = [rim for rim in boundary_loops(clipped.triangles)
-           if np.abs((clipped.points[rim] - origin) @ normal).max() < tol]
-    if len(new) != 1 or triangle_components(clipped.triangles)[0] != 1:
-        return None
-    rim = new[0]
-    center, rim_normal, r, _ = rim_geometry(clipped.points, rim)
-    dist = np.linalg.norm(clipped.points[rim] - center, axis=1)
-    if rim_normal @ normal < 0.99 or np.linalg.norm(center - origin) > CENTRED * r or dist.min() < ROUND * dist.max():
-        return None
-    if taper and wall_inclination(clipped, center, normal, r, BAND) > TAPER:
-        return None
-    removed_area = triangle_areas(s.points, s.triangles).sum() - triangle_areas(clipped.points, clipped.triangles).sum()
-    return clipped, rim, float(d[piece].max()), float(removed_area)
-
-
-def _past_shoulder(s: Surface, base, radius: float, seeds, others, found, max_clip: float):
-    """Return (cut, how far it lies behind `found`, in radii): the cut `found` at the dome's base moved in, parallel
-    to the base, to the first clean cut from where its section is full, at most SHOULDER × radius behind the base
-    and removing at most `max_clip` radii; `found` as it is when its section is full already, or is nowhere (a
-    junction or a stenosis behind).
-
-    Full: the area-equivalent radius ρ = √(A/π) of the section (`domes.section_radius`) is at least FULL × ρ_tube(t),
-    the line fitted to ρ over TUBE_FIT radii behind the base; the crossing is interpolated between positions
-    STEP / 2 apart. A segmentation's rounded end narrows over a shoulder before its dome, where the wall's inclination is
-    below the dome's contours; an ellipsoidal dome has none, and its base section is the tube's."""
-    origin, normal = base[0], base[1]
-    near = (np.linalg.norm(s.points - origin, axis=1) < (TUBE_FIT[1] + 1.5) * radius)[s.triangles].any(axis=1)
-    triangles = s.triangles[near]
-
-    def rho(t):  # the section radius t radii behind the base, or None
-        return section_radius(s, triangles, origin - t * radius * normal, normal, radius)
-
-    behind = [(t, r) for t in np.linspace(*TUBE_FIT, 5) if (r := rho(t)) is not None]
-    if len(behind) < 3:
-        return found, 0.0
-    tube = np.polyfit(*np.array(behind).T, 1)
-
-    def deficit(t, r):  # < 0 while the section is not full
-        return r / (FULL * np.polyval(tube, t)) - 1.0
-
-    def depth(cut):  # how far behind the base a cut lies, in radii
-        return float((origin - cut[0].points[cut[1][0]]) @ normal) / radius
-
-    t = start = depth(found)
-    last = -np.inf
-    while t < SHOULDER:
-        r = rho(t)
-        d = -np.inf if r is None else deficit(t, r)
-        if d >= 0:
-            if t == start:
-                break
-            at = t - STEP / 2 * (1 + last / (d - last)) if np.isfinite(last) else t
-            cut = _first_clean(s, lambda u: (origin - u * normal, normal), radius, seeds, others, at, max_clip,
-                               (SHOULDER + STEP) * radius, taper=False)
-            return (found, 0.0) if cut is None else (cut, depth(cut) - start)
-        last, t = d, t + STEP / 2
-    return found, 0.0
 
 
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
@@ -477,7 +298,7 @@ def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, End
     outside = np.setdiff1d(np.flatnonzero(loop[s.triangles].any(axis=1)), region)
     if len(outside) and (tn[outside] @ normal).sum() / np.linalg.norm(tn[outside], axis=1).sum() >= NEAR_CREASE:
         return None  # no crease: the wall goes on facing along the cap (the top of a short rounded end)
-    found = _first_clean(s, lambda t: (center - t * normal, normal), radius, seeds, others, 0.0, max_clip, np.inf,
+    found = first_clean(s, lambda t: (center - t * normal, normal), radius, seeds, others, 0.0, max_clip, np.inf,
                          taper=False)
     if found is None:
         return None
@@ -516,7 +337,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
     per end); BadInputError when fewer than two ends are found.
 
     A tip that no clean cut within `max_clip` radii opens, or whose cut does not open onto a tube
-    (`_opens_a_tube`: an aneurysm sac, a bulge), is no vessel end: it is left closed (an EndCut "left closed"),
+    (`opens_a_tube`: an aneurysm sac, a bulge), is no vessel end: it is left closed (an EndCut "left closed"),
     and the other tips are cut again without its provisional hole.
     """
     placed, left = False, []
@@ -540,13 +361,13 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
         if not ends_at_tips:
             return holed, [_cap_removed(holed.points, o.rim) for k, o in enumerate(openings) if capped[k]] + left
         axes = _axes(holed, openings, centerlines)
-        radii = _tip_radii(holed, openings, axes)
+        radii = tip_radii(holed, openings, axes)
         if not placed:  # once: tips on the side of their ends are moved to the apexes, the axes computed again
             placed, before = True, tips.copy()
             for k in ends_at_tips:
                 j = int(np.argmin(np.linalg.norm(s.points[tips] - openings[k].center, axis=1)))
-                if normals[tips[j]] @ _direction(axes[k], radii[k]) < APEX_FACING:
-                    tips[j] = _apex(s, normals, axes[k], radii[k])
+                if normals[tips[j]] @ direction(axes[k], radii[k]) < APEX_FACING:
+                    tips[j] = apex(s, normals, axes[k], radii[k])
             if not np.array_equal(tips, before):
                 continue
         surface, bulges = holed, []
@@ -560,12 +381,12 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
                 bulges.append((tip, k, f"no clean planar cut within {max_clip:g} radii of it"))
                 continue
             cuts.append(EndCut("tip cut", *cut, f"rounded closed end cut {where or 'normal to the axis'}"))
-            if not _opens_a_tube(surface, axes[k], cut[0], cut[2]):
+            if not opens_a_tube(surface, axes[k], cut[0], cut[2]):
                 bulges.append((tip, k, f"its cut (radius {cut[2]:.3g}) opens no tube: the wall behind comes within "
                                        f"{TUBE_BEHIND[0]:g} × that radius of the centerline"))
         if not bulges:
             break
-        left += [EndCut("left closed", s.points[tips[j]], _direction(axes[k], radii[k]), radii[k], 0.0, 0.0,
+        left += [EndCut("left closed", s.points[tips[j]], direction(axes[k], radii[k]), radii[k], 0.0, 0.0,
                         f"rounded closed end left as wall, {why} (an aneurysm sac or a bulge; if it is a vessel end, "
                         "cut it by hand or give its plane in clip_planes)") for j, k, why in bulges]
         tips = np.delete(tips, [j for j, _, _ in bulges])
@@ -581,48 +402,6 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
 def _near(o: Opening, ends: list[tuple[np.ndarray, float]], within: float = 1.0) -> bool:
     """Return whether the opening's centre lies within `within` × its radius of one of the `ends` (centre, radius)."""
     return min((np.linalg.norm(o.center - c) for c, _ in ends), default=np.inf) < within * o.radius
-
-
-def _apex(s: Surface, normals: np.ndarray, axis: np.ndarray, radius: float) -> int:
-    """Return the vertex where the provisional axis (from a tip inward) meets the end: of the vertices within
-    2 radii of the axis point one radius in, beyond it along ν (`_direction`) and facing out (n·ν > ½;
-    `normals` the unit vertex normals), the one nearest the line through it along ν (on a dome its apex, on
-    a flat-topped end the middle of the top)."""
-    nu = _direction(axis, radius)
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-    d = s.points - _along(axis, arc, radius)
-    out = (np.linalg.norm(d, axis=1) < 2.0 * radius) & (d @ nu > 0) & (normals @ nu > 0.5)
-    if not out.any():
-        return int(np.argmax(d @ nu))
-    ids = np.flatnonzero(out)
-    lateral = np.linalg.norm(d[ids] - np.outer(d[ids] @ nu, nu), axis=1)
-    return int(ids[np.argmin(lateral)])
-
-
-def _opens_a_tube(s: Surface, axis: np.ndarray, center: np.ndarray, radius: float) -> bool:
-    """Return whether the vessel behind a cut of radius `radius` centred at `center` is a tube: along the
-    provisional centerline, over TUBE_BEHIND[1] radii inward, the wall of `s` (the surface after the cut: the
-    dome beyond it, 0.3 R from a short dome's base, must not count) stays at least TUBE_BEHIND[0] × radius
-    away (behind an aneurysm sac the centerline runs through its neck, at 0.25 × the sac's radius)."""
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-    start = arc[np.argmin(np.linalg.norm(axis - center, axis=1))]
-    behind = np.array([_along(axis, arc, t) for t in np.linspace(start, start + TUBE_BEHIND[1] * radius, 20)])
-    return bool(cKDTree(s.points).query(behind)[0].min() >= TUBE_BEHIND[0] * radius)
-
-
-def _tip_radii(s: Surface, openings: list[Opening], axes: dict) -> list[float]:
-    """Return the vessel radius near each provisional tip opening: the median of the distances ρ to the wall from
-    the axis points where the depth t from the tip first reaches d × ρ(t), d in TIP_DEPTHS (the vessel's own radii:
-    a small branch ends many of them from its junction; one such point may still lie in a long dome)."""
-    tree = cKDTree(s.points)
-    out = []
-    for k in range(len(openings)):
-        axis = axes[k]
-        depth = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(axis, axis=0), axis=1))]
-        rho = tree.query(axis)[0]
-        at = [int(np.argmax(depth >= d * rho)) if (depth >= d * rho).any() else len(axis) - 1 for d in TIP_DEPTHS]
-        out.append(float(np.median(rho[at])))
-    return out
 
 
 def _at(p) -> str:

@@ -41,7 +41,7 @@ from vascfem.geometry.locator import Locator
 from vascfem.geometry.topology import boundary_edges, point_adjacency, umbrella_operator, unique_edges, vertex_normals
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
-from vascfem.surface.check import closed_volume
+from vascfem.surface.loops import closed_volume
 
 METHODS = ("none", "taubin", "laplace")
 

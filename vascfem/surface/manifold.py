@@ -1,0 +1,88 @@
+"""Where a triangle set fails to be an oriented manifold: the check stage's defect topology.
+
+Everything is read off the half-edges (`triangle_edges`) of the triangle array alone, no points:
+- `edge_pairs`: the two half-edges of each edge with exactly two triangles;
+- `inconsistent_edges`: two-triangle edges whose triangles run along them in the same direction;
+- `vertex_fans`: the corners of a vertex linked around it by two-triangle edges form a fan; more than
+  one fan at a vertex is a non-manifold vertex (sheets that touch at a point);
+- `orientation_flips`: the triangles to flip for a consistent winding, as connected components of a
+  graph on (triangle, state) pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from vascfem.geometry.topology import edge_valence, triangle_components, triangle_edges
+
+
+def edge_pairs(t: np.ndarray):
+    """Return (half-edge a, half-edge b, edges, inverse, count) pairing the two half-edges of each
+    two-triangle edge."""
+    edges, inverse, count = edge_valence(t)
+    sel = np.where(count[inverse] == 2)[0]
+    sel = sel[np.argsort(inverse[sel], kind="stable")]
+    return sel[0::2], sel[1::2], edges, inverse, count
+
+
+def inconsistent_edges(t: np.ndarray) -> np.ndarray:
+    """Return the (k, 2) two-triangle edges whose triangles run along them in the same direction."""
+    a, b, *_ = edge_pairs(t)
+    half = triangle_edges(t)
+    return half[a[half[a, 0] == half[b, 0]]]
+
+
+def vertex_fans(t: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return (fan label per corner (m, 3), fans per vertex): corners of a vertex are in one fan when
+    their triangles are linked around it by two-triangle edges."""
+    m = len(t)
+    a, b, *_ = edge_pairs(t)
+    half = triangle_edges(t)
+    corner = np.arange(3 * m).reshape(m, 3)
+    ta, ka, tb = a // 3, a % 3, b // 3
+    rows, cols = [], []
+    for end in (0, 1):  # link the corners of both edge ends in the two triangles
+        v = half[a, end]
+        ca = corner[ta, (ka + end) % 3]
+        cb = corner[tb, np.argmax(t[tb] == v[:, None], axis=1)]
+        rows.append(ca)
+        cols.append(cb)
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    _, label = connected_components(sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m)),
+                                    directed=False)
+    label = label.reshape(m, 3)
+    fan_vertex = np.zeros(label.max(initial=-1) + 1, dtype=np.int64)
+    fan_vertex[label.ravel()] = t.ravel()
+    return label, np.bincount(fan_vertex, minlength=n_points)
+
+
+def orientation_flips(t: np.ndarray) -> np.ndarray:
+    """Return the mask of triangles to flip for a consistent winding (the smaller part of each component).
+
+    Each triangle has two states; a two-triangle edge links equal states if its triangles run along it in
+    opposite directions, else opposite states. The component of (t, +) then fixes the flip of t.
+    Raises ValueError with a triangle id if some component cannot be oriented.
+    """
+    m = len(t)
+    a, b, *_ = edge_pairs(t)
+    half = triangle_edges(t)
+    ta, tb = a // 3, b // 3
+    same = half[a, 0] == half[b, 0]
+    rows = np.concatenate([ta, ta + m, ta[same], ta[same] + m, ta[~same], ta[~same] + m])
+    cols = np.concatenate([tb, tb + m, tb[same] + m, tb[same], tb[~same], tb[~same] + m])
+    keep = np.r_[~same, ~same, np.ones(2 * same.sum(), bool), np.zeros(2 * (~same).sum(), bool)]
+    rows, cols = rows[keep], cols[keep]
+    _, state = connected_components(sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * m, 2 * m)),
+                                    directed=False)
+    plus, minus = state[:m], state[m:]
+    if (plus == minus).any():
+        raise ValueError(int(np.argmax(plus == minus)))
+    _, component = triangle_components(t)
+    root = np.full(component.max() + 1, -1)
+    root[component[::-1]] = np.arange(m)[::-1]
+    flip = plus != plus[root[component]]
+    n_flip = np.bincount(component, weights=flip)
+    size = np.bincount(component)
+    return np.where((n_flip > size / 2)[component], ~flip, flip)
