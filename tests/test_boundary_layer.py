@@ -13,8 +13,8 @@ from vascfem.volume.boundary_layer import (
     layer_fractions,
     rim_caps,
     unfold,
-    visible_directions,
 )
+from vascfem.volume.layer_directions import visible_directions
 from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.geometry.intersections import first_hits
 from vascfem.geometry.topology import triangle_normals
