@@ -127,3 +127,14 @@ def test_the_gap_between_two_spheres_bounds_the_target():
     edges, _ = unique_edges(s.triangles)  # the blend grows by at most the gradation along every edge
     length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
     assert (np.abs(np.diff(shrunk[edges], axis=1)[:, 0]) <= 0.3 * length + 1e-12).all()
+
+
+def test_a_surface_through_itself_is_refused_after_the_rounds_allowed():
+    """Two spheres through each other (an input the check refuses): no target makes their crossing go away;
+    after the rounds allowed the remesh is refused naming the crossings, the target shrunk there."""
+    a, b = sphere(600, seed=5), sphere(600, seed=6)
+    s = Surface(np.r_[a.points, b.points + (1.2, 0, 0)], np.r_[a.triangles, b.triangles + a.n_points])
+    with pytest.raises(MeshingError, match=r"crossing triangle pairs after 2 rounds of local repair \(the target shrunk"):
+        remesh(s, np.full(s.n_points, 0.3), repair_rounds=2)
+    with pytest.raises(MeshingError, match=r"after [01] rounds of local repair \(another would ask for more than --max-triangles\)"):
+        remesh(s, np.full(s.n_points, 0.3), max_triangles=1500)

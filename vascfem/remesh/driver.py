@@ -222,7 +222,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
         degenerate_repaired=repair.degenerate_repaired, crossings_repaired=repair.crossings_repaired,
         repair_rounds=repair.rounds, shrunk_places=shrunk_places(reference, factor, point_area))
     if repair.degenerate.size or repair.crossing.size:
-        raise MeshingError(_unrepaired(surface, repair, p["repair_rounds"], factor))
+        raise MeshingError(_unrepaired(surface, repair, repair.rounds < p["repair_rounds"], factor))
     return surface, stats
 
 
@@ -328,7 +328,8 @@ def _repaired(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, 
               cos_turn: float) -> tuple[tuple, _Repair]:
     """Return (the last `_run`, what the repair left and did): remesh, and while the result has offenders
     (`offenders`: slivers f > `REPAIR_ASPECT_RATIO`, crossing pairs), at most `repair_rounds` times,
-    shrink the target around them (`_shrunk_around`) and remesh from T0 again.
+    shrink the target around them (`_shrunk_around`) and remesh from T0 again (not when the shrunk field
+    would ask for more than `max_triangles`).
 
     From T0, not on from the result: refining a fold keeps it folded (on the example vessel at R_el
     0.8, 5 crossing pairs became 63 and then 180 628 when the iterations went on at the shrunk
@@ -346,8 +347,11 @@ def _repaired(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, 
             first = (len(degenerate), len(crossing))
         if not (len(degenerate) or len(crossing)) or rounds == p["repair_rounds"]:
             break
+        shrunk = _shrunk_around(reference, tree, edge_length, surface, np.unique(np.r_[degenerate, crossing.ravel()]))
+        if _triangle_estimate(reference, shrunk) > p["max_triangles"]:
+            break
         rounds += 1
-        edge_length = _shrunk_around(reference, tree, edge_length, surface, np.unique(np.r_[degenerate, crossing.ravel()]))
+        edge_length = shrunk
     return run, _Repair(degenerate, crossing, max(first[0] - len(degenerate), 0), max(first[1] - len(crossing), 0), rounds)
 
 
@@ -363,8 +367,9 @@ def _shrunk_around(reference: Surface, tree: cKDTree, field: np.ndarray, surface
     return graded_minimum(reference, field, limit)
 
 
-def _unrepaired(surface: Surface, repair: _Repair, rounds: int, factor: np.ndarray) -> str:
-    """Return the refusal of a remesh whose repair failed: what is left, where, what was tried."""
+def _unrepaired(surface: Surface, repair: _Repair, budget: bool, factor: np.ndarray) -> str:
+    """Return the refusal of a remesh whose repair failed: what is left, where, what was tried (`budget`:
+    the triangle budget stopped the rounds)."""
     f = frobenius_aspect_ratio(surface.points, surface.triangles)
     bad = np.r_[repair.degenerate, repair.crossing.ravel()]
     worst = int(bad[np.argmax(f[bad])])
@@ -375,10 +380,12 @@ def _unrepaired(surface: Surface, repair: _Repair, rounds: int, factor: np.ndarr
     if len(repair.crossing):
         left.append(f"{len(repair.crossing)} crossing triangle pairs")
     shrunk = f" (the target shrunk down to {factor.min():.2g}× the sizing field)" if factor.min() < 1 else ""
-    return (f"remeshing left {' and '.join(left)} after {rounds} rounds of local repair{shrunk}, the worst near {where}, target edge "
+    stopped, more = ((" (another would ask for more than --max-triangles)", "a larger --max-triangles") if budget
+                     else ("", "more --repair-rounds"))
+    return (f"remeshing left {' and '.join(left)} after {repair.rounds} rounds of local repair{stopped}{shrunk}, the "
+            f"worst near {where}, target edge "
             f"{surface.point_data['TargetEdgeLength'][surface.triangles[worst]].mean():.3g}: the surface is not meshable "
-            "there at this size; check the input near that point (a fold, a gap narrower than the target), or allow "
-            "more --repair-rounds")
+            f"there at this size; check the input near that point (a fold, a gap narrower than the target), or allow {more}")
 
 
 def _point_areas(surface: Surface) -> np.ndarray:
@@ -409,6 +416,12 @@ def shrunk_places(surface: Surface, factor: np.ndarray, point_area: np.ndarray) 
     return places
 
 
+def _triangle_estimate(reference: Surface, edge_length: np.ndarray) -> float:
+    """Return the number of triangles the field asks for: Σ A_t / (√3/4 · L_t²), L_t the mean at t's corners."""
+    lt = edge_length[reference.triangles].mean(axis=1)
+    return float((triangle_areas(reference.points, reference.triangles) / (np.sqrt(3) / 4 * lt**2)).sum())
+
+
 def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.ndarray:
     """Return the sizing field as floats, or raise BadInputError if it is unusable (before any work)."""
     L = np.asarray(edge_length, dtype=np.float64).reshape(-1)
@@ -420,8 +433,7 @@ def _checked_sizing(reference: Surface, edge_length, max_triangles: int) -> np.n
         raise BadInputError(
             f"the sizing field has {len(bad)} zero, negative or NaN values (first at point {i}, "
             f"{tuple(np.round(reference.points[i], 4))}: {L[i]}); check the centerlines or the --rel/--edge-length option")
-    lt = L[reference.triangles].mean(axis=1)
-    estimate = float((triangle_areas(reference.points, reference.triangles) / (np.sqrt(3) / 4 * lt**2)).sum())
+    estimate = _triangle_estimate(reference, L)
     if estimate > max_triangles:
         raise BadInputError(
             f"the sizing field asks for about {estimate:.3g} triangles (more than {max_triangles:.3g}); "
