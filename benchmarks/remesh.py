@@ -130,7 +130,8 @@ def run_model(name: str, vmtk_python: str | None = None, repeat: int = 1, pipeli
     from vascfem.centerlines.io import read_centerlines
     from vascfem.geometry.locator import Locator
     from vascfem.pipeline import load_model
-    from vascfem.remesh.driver import quality, remesh
+    from vascfem.remesh.driver import remesh
+    from vascfem.remesh.stats import quality
     from vascfem.sizing.fields import edge_length_field
 
     surface_file, cl_file, rel = MODELS[name]

@@ -51,7 +51,7 @@ def test_the_record_names_existing_kernels_with_their_arity():
         assert seconds >= 0
 
 
-TINY = ("vascfem.remesh.kernels.turned_triangles", "vascfem.geometry.projection.closest_on_segments")
+TINY = ("vascfem.remesh.relax.turned_triangles", "vascfem.geometry.projection.closest_on_segments")
 """Two small recorded kernels (about 1 CPU s together), from different modules."""
 
 

@@ -7,18 +7,22 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from vascfem.geometry.projection import Projector
-from vascfem.remesh import kernels as K
 from vascfem.errors import BadInputError, MeshingError
 from vascfem.geometry.locator import Locator
 from vascfem.model import Surface
-from vascfem.remesh.driver import _Mesh, quality, remesh, vertex_kinds
+from vascfem.remesh.collapse import collapse_pass
+from vascfem.remesh.driver import remesh
+from vascfem.remesh.flip import flip_pass
+from vascfem.remesh.halfedge import FIXED, RIM
+from vascfem.remesh.mesh import WorkingMesh, vertex_kinds
+from vascfem.remesh.stats import quality
 from vascfem.geometry.topology import signed_volume, triangle_normals, unique_edges
 
 OCTAHEDRON = (np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]]),
               np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]))
 
 
-def assert_closed_manifold(mesh: _Mesh):
+def assert_closed_manifold(mesh: WorkingMesh):
     """Twins are mutual and reversed, every edge has two triangles, valences match the triangles."""
     nt, T, O = mesh.nt, mesh.T[: mesh.nt], mesh.O[: 3 * mesh.nt]
     alive = np.repeat(mesh.TA[:nt], 3)
@@ -82,7 +86,7 @@ def capped_cylinder(radius=1.0, height=4.0, size=0.15):
 
 def test_split_pass_splits_long_edges_at_their_midpoints():
     points, tri = OCTAHEDRON
-    mesh = _Mesh.from_surface(Surface(points * [3, 1, 1], tri), np.full(6, 2.0))
+    mesh = WorkingMesh.from_surface(Surface(points * [3, 1, 1], tri), np.full(6, 2.0))
     mesh.reserve(64, 128)
     splits = mesh.split(4.0 / 3.0)
     assert splits == 8  # the 8 edges from the two stretched tips (3.16 > 2.67); the 4 equator edges stay
@@ -95,11 +99,11 @@ def test_split_pass_splits_long_edges_at_their_midpoints():
 
 def test_collapse_that_would_leave_a_valence_3_vertex_is_refused():
     points, tri = OCTAHEDRON  # every vertex has valence 4: any collapse leaves two with 3
-    mesh = _Mesh.from_surface(Surface(points, tri), np.full(6, 10.0))
+    mesh = WorkingMesh.from_surface(Surface(points, tri), np.full(6, 10.0))
     before = mesh.T.copy()
-    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 4, 10, 0.0) == 0
+    assert collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 4, 10, 0.0) == 0
     np.testing.assert_array_equal(mesh.T, before)
-    assert K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 3, 10, 0.0) > 0  # allowed when 3 is allowed
+    assert collapse_pass(*mesh.collapse_args(), 0.8, 1e9, -1.0, 3, 10, 0.0) > 0  # allowed when 3 is allowed
     mesh.compact()
     assert_closed_manifold(mesh)
 
@@ -109,10 +113,10 @@ def test_collapses_never_fold_a_triangle():
     s = sphere(400)
     p = s.points.copy()
     p[int(np.argmax(p[:, 2]))] *= 1.6
-    mesh = _Mesh.from_surface(Surface(p, s.triangles), np.full(len(p), 1.0))
-    assert K.collapse_pass(*mesh.collapse_args(), 0.0, 1e9, np.cos(0.5), 3, 99, 0.0) == 0  # nothing short
+    mesh = WorkingMesh.from_surface(Surface(p, s.triangles), np.full(len(p), 1.0))
+    assert collapse_pass(*mesh.collapse_args(), 0.0, 1e9, np.cos(0.5), 3, 99, 0.0) == 0  # nothing short
     n_before = triangle_normals(mesh.P, mesh.T)
-    done = K.collapse_pass(*mesh.collapse_args(), 0.8, 1e9, np.cos(0.5), 3, 99, 0.0)
+    done = collapse_pass(*mesh.collapse_args(), 0.8, 1e9, np.cos(0.5), 3, 99, 0.0)
     assert done > 0
     mesh.compact()
     assert_closed_manifold(mesh)
@@ -131,14 +135,14 @@ def dart():
 
 
 def test_flip_that_would_invert_a_normal_is_refused():
-    mesh = _Mesh.from_surface(dart(), np.ones(5))
-    K.flip_pass(*mesh.flip_args(), np.cos(1.0), 10.0, True, 1000)
+    mesh = WorkingMesh.from_surface(dart(), np.ones(5))
+    flip_pass(*mesh.flip_args(), np.cos(1.0), 10.0, True, 1000)
     assert_closed_manifold(mesh)
     edges, _ = unique_edges(mesh.T)
     assert [0, 1] in edges.tolist() and [2, 3] not in edges.tolist()
     # the same flip with the normal test switched off happens (the largest angle drops 135° -> 90°)
-    mesh = _Mesh.from_surface(dart(), np.ones(5))
-    K.flip_pass(*mesh.flip_args(), -2.0, 10.0, True, 1000)
+    mesh = WorkingMesh.from_surface(dart(), np.ones(5))
+    flip_pass(*mesh.flip_args(), -2.0, 10.0, True, 1000)
     edges, _ = unique_edges(mesh.T)
     assert [2, 3] in edges.tolist()
 
@@ -146,8 +150,8 @@ def test_flip_that_would_invert_a_normal_is_refused():
 def test_flip_across_entities_never_happens():
     s = dart()
     s.ids = np.array([1, 2, 1, 1, 1, 1], dtype=np.int32)  # the pair now meets at a rim
-    mesh = _Mesh.from_surface(s, np.ones(5))
-    K.flip_pass(*mesh.flip_args(), -2.0, 10.0, True, 1000)
+    mesh = WorkingMesh.from_surface(s, np.ones(5))
+    flip_pass(*mesh.flip_args(), -2.0, 10.0, True, 1000)
     edges, _ = unique_edges(mesh.T)
     assert [0, 1] in edges.tolist()
 
@@ -161,7 +165,7 @@ def test_sphere_to_constant_size_meets_the_quality_goals():
     assert stats.min_valence >= 4 and stats.max_valence <= 8 and stats.share_valence_6 >= 0.8
     assert np.abs(np.linalg.norm(out.points, axis=1) - 5.0).max() < 0.1  # on the faceted sphere
     assert Locator(s).closest(out.points).distance.max() < 1e-9
-    mesh = _Mesh.from_surface(out, out.point_data["TargetEdgeLength"])
+    mesh = WorkingMesh.from_surface(out, out.point_data["TargetEdgeLength"])
     assert_closed_manifold(mesh)
     assert signed_volume(out.points, out.triangles) > 0
 
@@ -226,7 +230,7 @@ def test_capped_cylinder_keeps_ids_rims_and_planar_caps():
     out, stats = remesh(s, np.full(s.n_points, 0.25))
     assert set(np.unique(out.ids)) == {1, 2, 3}
     kinds = vertex_kinds(out)
-    rim = out.points[kinds == K.RIM]
+    rim = out.points[kinds == RIM]
     assert len(rim) > 20
     np.testing.assert_allclose(np.sort(np.unique(np.round(rim[:, 2], 9))), [0.0, 4.0], atol=1e-9)
     # rim vertices lie on the original rim polyline (the edges of s between a wall and a cap triangle)
@@ -242,7 +246,7 @@ def test_capped_cylinder_keeps_ids_rims_and_planar_caps():
     # every rim edge separates exactly a wall and a cap triangle: the rim is a clean closed curve
     assert stats.share_f_le_1_2 >= 0.99
     assert signed_volume(out.points, out.triangles) > 0
-    assert not (vertex_kinds(out) == K.FIXED).any()
+    assert not (vertex_kinds(out) == FIXED).any()
 
 
 def test_remesh_is_deterministic():

@@ -1,6 +1,6 @@
 """No sliver and no crossing for a valid input (issue 28, item 2): the target edge is shrunk where it is too
 long for the geometry (the local feature size of `vascfem.sizing.feature_size`), what is left is repaired
-(`vascfem.remesh.driver._repaired`), and the stage reports where and by how much.
+(`vascfem.remesh.repair.remesh_and_repair`), and the stage reports where and by how much.
 
 The example vessel's aneurysm overhangs its parent: at R_el 0.8 the remeshed surface folded at the neck
 (5 crossing pairs) and at R_el 1.0 it left 2 slivers (f up to 29), both refused before."""
@@ -15,7 +15,8 @@ from vascfem.geometry.intersections import self_intersections
 from vascfem.geometry.topology import unique_edges
 from vascfem.model import Surface
 from vascfem.pipeline import run_pipeline
-from vascfem.remesh.driver import MAX_ASPECT_RATIO, describe_shrink, offenders, remesh
+from vascfem.remesh.driver import remesh
+from vascfem.remesh.repair import MAX_ASPECT_RATIO, describe_shrink, offenders
 from vascfem.sizing.feature_size import DIAMETER_EDGES, graded_minimum, local_feature_size
 from vascfem.sizing.fields import edge_length_field
 from vascfem.surface.io import write_surface

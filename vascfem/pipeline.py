@@ -29,6 +29,7 @@ from vascfem.highorder import quadratic
 from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
+from vascfem.remesh.repair import describe_shrink
 from vascfem.sizing import external as size_field
 from vascfem.sizing import fields as sizing_fields
 from vascfem.sizing import regions
@@ -302,7 +303,7 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
         model.surface, model.remesh_stats = remesher.remesh(model.capped, model.sizing, patches=model.features,
                                                             **params)
         counts.update(model.remesh_stats.as_dict())
-    shrunk = remesher.describe_shrink(model.remesh_stats)
+    shrunk = describe_shrink(model.remesh_stats)
     if shrunk:
         model.warn(shrunk)
 

@@ -1,0 +1,165 @@
+"""The flip pass of the remesher (numba, over the array half-edge mesh of `vascfem.remesh.halfedge`):
+edges are flipped towards valence 6 (at a rim, three triangles on each side of it), or, with
+use_angles, towards smaller largest angles.
+
+An edge is flipped only inside one entity, never to an edge that exists, never turning a normal
+too far or sharpening the dihedral angle by too much (`_flippable`); a valence flip never makes an
+angle over 120° (`OBTUSE_COS`), an angle flip always removes one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascfem.jit import kernel
+from vascfem.remesh.halfedge import FREE, MAX_RING, cosine, dst, normal, nxt, one_ring, org, prv, twin
+
+OBTUSE_COS = -0.5
+"""cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
+
+
+@kernel()
+def _max_angle_cos(P, a, b, c):
+    """Return the cosine of the largest angle of triangle (a, b, c)."""
+    worst = 1.0
+    for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+        u0, u1, u2 = P[y, 0] - P[x, 0], P[y, 1] - P[x, 1], P[y, 2] - P[x, 2]
+        w0, w1, w2 = P[z, 0] - P[x, 0], P[z, 1] - P[x, 1], P[z, 2] - P[x, 2]
+        cs = cosine(u0, u1, u2, w0, w1, w2)
+        if cs < worst:
+            worst = cs
+    return worst
+
+
+@kernel()
+def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
+    """Return the valence excess of v on the side of entity tid: valence − 6 inside an entity;
+    at a rim, (triangles of tid at v) + 1 − 4, so that each side of a rim gets three triangles."""
+    if VF[v] == FREE:
+        return VAL[v] - 6
+    k = one_ring(v, VH, O, T, ring)
+    count = 0
+    for i in range(k):
+        if TID[ring[i] // 3] == tid:
+            count += 1
+    return count - 3
+
+
+@kernel()
+def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
+    """Return the change of Σ(excess)² over the four vertices if edge h is flipped: 4 − 2·(e_a + e_b − e_c − e_d)."""
+    tid = TID[h // 3]
+    g = O[h]
+    ea = _excess(org(T, h), tid, VF, VAL, VH, O, T, TID, ring)
+    eb = _excess(dst(T, h), tid, VF, VAL, VH, O, T, TID, ring)
+    ec = _excess(dst(T, nxt(h)), tid, VF, VAL, VH, O, T, TID, ring)
+    ed = _excess(dst(T, nxt(g)), tid, VF, VAL, VH, O, T, TID, ring)
+    return 4 - 2 * (ea + eb - ec - ed)
+
+
+@kernel()
+def _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+    """Return whether edge h may be flipped: inside one entity, no existing opposite edge, no new normal
+    more than acos(cos_turn) from the pair's mean normal, no dihedral angle sharper by more than
+    max_dihedral_change, no vertex left with fewer than 3 edges."""
+    t0 = h // 3
+    if not TA[t0]:
+        return False
+    g = O[h]
+    if TID[t0] != TID[g // 3]:
+        return False
+    a = org(T, h)
+    b = dst(T, h)
+    c = dst(T, nxt(h))
+    d = dst(T, nxt(g))
+    if c == d or VAL[a] <= 3 or VAL[b] <= 3:
+        return False
+    k = one_ring(c, VH, O, T, ring)
+    if k < 0:
+        return False
+    for i in range(k):
+        if dst(T, ring[i]) == d:
+            return False
+    m0, m1, m2 = normal(P, a, b, c)
+    q0, q1, q2 = normal(P, b, a, d)
+    s0, s1, s2 = m0 + q0, m1 + q1, m2 + q2
+    n0, n1, n2 = normal(P, a, d, c)
+    r0, r1, r2 = normal(P, d, b, c)
+    if cosine(n0, n1, n2, s0, s1, s2) < cos_turn or cosine(r0, r1, r2, s0, s1, s2) < cos_turn:
+        return False
+    old_dihedral = np.arccos(min(1.0, max(-1.0, cosine(m0, m1, m2, q0, q1, q2))))
+    new_dihedral = np.arccos(min(1.0, max(-1.0, cosine(n0, n1, n2, r0, r1, r2))))
+    return new_dihedral <= old_dihedral + max_dihedral_change
+
+
+@kernel()
+def _angles_before_after(h, P, T, O):
+    """Return the cosines of the largest angle of the pair at edge h before and after its flip."""
+    g = O[h]
+    a = org(T, h)
+    b = dst(T, h)
+    c = dst(T, nxt(h))
+    d = dst(T, nxt(g))
+    old = min(_max_angle_cos(P, a, b, c), _max_angle_cos(P, b, a, d))
+    new = min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
+    return old, new
+
+
+@kernel()
+def _flip(h, VAL, VH, T, O):
+    """Flip edge h: triangles (a, b, c), (b, a, d) become (c, a, d), (d, b, c); the new edge c–d is
+    half-edge 3·t0 + 2."""
+    g = O[h]
+    t0 = h // 3
+    t1 = g // 3
+    a = org(T, h)
+    b = dst(T, h)
+    c = dst(T, nxt(h))
+    d = dst(T, nxt(g))
+    o_bc, o_ca, o_ad, o_db = O[nxt(h)], O[prv(h)], O[nxt(g)], O[prv(g)]
+    T[t0, 0], T[t0, 1], T[t0, 2] = c, a, d
+    T[t1, 0], T[t1, 1], T[t1, 2] = d, b, c
+    twin(O, 3 * t0, o_ca)
+    twin(O, 3 * t0 + 1, o_ad)
+    twin(O, 3 * t0 + 2, 3 * t1 + 2)
+    twin(O, 3 * t1, o_db)
+    twin(O, 3 * t1 + 1, o_bc)
+    VH[a] = 3 * t0 + 1
+    VH[b] = 3 * t1 + 1
+    VH[c] = 3 * t0
+    VH[d] = 3 * t1
+    VAL[a] -= 1
+    VAL[b] -= 1
+    VAL[c] += 1
+    VAL[d] += 1
+
+
+@kernel()
+def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
+    """Flip edges that lower the sum of squared valence excesses (`_excess`) over their four vertices
+    without making an angle over 120° (or, if use_angles, that lower the largest angle of the pair and raise that sum by at most
+    valence_slack, or by any amount when that angle is over 120°); return the number of flips.
+
+    Refused: what `_flippable` refuses.
+    """
+    ring = np.empty(MAX_RING, np.int64)
+    flips = 0
+    for h in range(3 * n[1]):
+        if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
+            continue
+        change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+        if not use_angles and change >= 0:
+            continue
+        old, new = _angles_before_after(h, P, T, O)
+        if use_angles:
+            if new <= old + 1e-6:
+                continue
+            if change > valence_slack and old > OBTUSE_COS:
+                continue
+        elif new < OBTUSE_COS and new < old:
+            continue
+        if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+            continue
+        _flip(h, VAL, VH, T, O)
+        flips += 1
+    return flips

@@ -1,0 +1,143 @@
+"""The remesher's levels and iterations: the working mesh taken from T0 (or from the subdivided
+coarse level) to the target field by split / collapse / flip / relax iterations, each pass followed
+by the projection of the points it moved onto T0.
+
+One iteration (Botsch–Kobbelt): split edges longer than 1.4·L, collapse edges shorter than 0.8·L
+(Botsch–Kobbelt's 4/3 and 4/5 leave the median edge at ≈ 0.94·L on our models; 1.4 centres it),
+flip edges towards valence 6, relax vertices in their tangent plane and project them onto T0.
+Split and collapse compare each edge with L/ρ̄, ρ̄ the local density (the mean edge/target over about
+three rings, `_local_density`): any uniform edge/target inside the 0.8–1.4 band is stable, so without
+ρ̄ a region keeps whatever its start gave it (0.90–1.14 × L inside a refinement sphere on the carotid,
+0.98 outside it); with ρ̄ the band moves until the region's mean edge/target is 1 (0.99–1.00 inside).
+Iterations stop when each kind of operation touches at most `settled_share` of the vertices
+(the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
+Two levels (`coarse_factor` c = 2): the iterations first run from T0 to the target c·L, that mesh
+gets one Loop subdivision (every new vertex has valence 6) and is projected onto T0, and the
+iterations run again to L. Started from T0 directly, the collapses leave 5–7 dislocations that
+flips cannot remove (≈ 76% valence 6); the subdivided coarse mesh keeps c⁻² of them (≈ 92%).
+The parameters (`p`) are those of `vascfem.remesh.driver.PARAMS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from vascfem.errors import MeshingError
+from vascfem.geometry.locator import Locator
+from vascfem.geometry.topology import frobenius_aspect_ratio, unique_edges
+from vascfem.model import Surface
+from vascfem.remesh.collapse import collapse_pass
+from vascfem.remesh.flip import flip_pass
+from vascfem.remesh.halfedge import FIXED
+from vascfem.remesh.mesh import MeshProjector, WorkingMesh
+from vascfem.remesh.relax import relaxed_positions, turned_triangles
+from vascfem.surface.subdivision import loop_subdivide
+
+COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
+"""A coarse-level mesh with f ≤ 1.2 for fewer triangles, or a larger max f, is not used as the start."""
+
+DENSITY_STEPS = 10
+"""Neighbour averagings of the local density ρ̄ (about 3 rings around each vertex): on the carotid with a
+refinement sphere, 4 and 25 give the same edge/target inside and outside it to ±2%."""
+
+
+def _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn) -> tuple[WorkingMesh | None, list[dict]]:
+    """Return (the working mesh at L from the coarse level, its iterations), or (None, ...) when the
+    coarse level is off or its mesh is poor (`COARSE_MIN_SHARE`, `COARSE_MAX_F`: the coarse target
+    is too long for the vessel), in which case remeshing starts from T0."""
+    if p["coarse_factor"] <= 1:
+        return None, []
+    coarse_length = p["coarse_factor"] * edge_length
+    mesh = WorkingMesh.from_surface(reference, coarse_length, corners)
+    history = _iterate(mesh, MeshProjector(reference, coarse_length, locator), p, cos_turn)
+    coarse = mesh.surface()
+    f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
+    if (f <= 1.2).mean() < COARSE_MIN_SHARE or f.max() > COARSE_MAX_F:
+        return None, history
+    start = loop_subdivide(coarse, 1)
+    mesh = WorkingMesh.from_surface(start, start.point_data["TargetEdgeLength"] / p["coarse_factor"], corners)
+    projector.project(mesh, mesh.VF[: mesh.nv] != FIXED)
+    return mesh, history
+
+
+def _iterate(mesh: WorkingMesh, projector: MeshProjector, p: dict, cos_turn: float) -> list[dict]:
+    """Run split / collapse / flip / relax iterations until settled, then the final relaxations;
+    return the operation counts of each iteration."""
+    flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 1000)
+    history = []
+    for iteration in range(p["max_iterations"]):
+        density = _local_density(mesh)
+        ops = dict(split=mesh.split(p["split_ratio"], density))
+        projector.project(mesh, mesh.VNEW[: mesh.nv].astype(bool))
+        ops["collapse"] = collapse_pass(*mesh.collapse_args(density), p["collapse_ratio"],
+                                        p["split_ratio"], cos_turn, p["min_valence"], p["max_valence"],
+                                        p["valence_collapse_ratio"])
+        mesh.compact()
+        ops["flip"] = _flip_until_settled(mesh, cos_turn, p["max_dihedral_change"], p["flip_sweeps"])
+        ops["flip"] += flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+        history.append(ops)
+        if iteration >= 2 and max(ops.values()) <= p["settled_share"] * mesh.nv:
+            break
+    for _ in range(p["final_relaxations"]):
+        flip_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], True, 0)
+        _relax(mesh, projector, p["relax_step"], cos_turn)
+    return history
+
+
+def run_levels(reference: Surface, edge_length: np.ndarray, corners: np.ndarray, locator: Locator, p: dict,
+               cos_turn: float) -> tuple[WorkingMesh, list[dict], list[dict], bool, MeshProjector]:
+    """Return (the working mesh remeshed from T0 to the field, its iterations, the coarse level's, whether
+    the coarse level was the start, its projector)."""
+    projector = MeshProjector(reference, edge_length, locator)
+    mesh, coarse_history = _coarse_start(reference, edge_length, corners, locator, projector, p, cos_turn)
+    coarse_used = mesh is not None
+    if not coarse_used:
+        mesh = WorkingMesh.from_surface(reference, edge_length, corners)
+    history = _iterate(mesh, projector, p, cos_turn)
+    return mesh, history, coarse_history, coarse_used, projector
+
+
+def _local_density(mesh: WorkingMesh) -> np.ndarray:
+    """Return ρ̄ per vertex of the compact mesh, clipped to [0.7, 1.4]: the mean
+    edge / target r_e = |e| / ((L_a + L_b)/2) of its edges, then `DENSITY_STEPS` times
+    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v)."""
+    edges, _ = unique_edges(mesh.T[: mesh.nt])
+    P, L, nv = mesh.P, mesh.L, mesh.nv
+    r = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1) / L[edges].mean(axis=1)
+    valence = np.bincount(edges.ravel(), minlength=nv).astype(np.float64)
+    rho = np.bincount(edges.ravel(), weights=np.repeat(r, 2), minlength=nv) / np.maximum(valence, 1)
+    ends = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    neighbours = sp.csr_matrix((np.ones(2 * len(edges)), ends), shape=(nv, nv))
+    for _ in range(DENSITY_STEPS):
+        rho = (rho + neighbours @ rho) / (1 + valence)
+    return np.clip(rho, 0.7, 1.4)
+
+
+def _flip_until_settled(mesh: WorkingMesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:
+    """Run valence flip passes until one flips nothing (at most `sweeps`); return the number of flips."""
+    total = 0
+    for _ in range(sweeps):
+        flips = flip_pass(*mesh.flip_args(), cos_turn, max_dihedral_change, False, 0)
+        total += flips
+        if flips == 0:
+            break
+    return total
+
+
+def _relax(mesh: WorkingMesh, projector: MeshProjector, step: float, cos_turn: float) -> None:
+    """Relax all vertices tangentially, project them, and undo moves that turn a triangle too far."""
+    old = mesh.P[: mesh.nv].copy()
+    old_L = mesh.L[: mesh.nv].copy()
+    mesh.P[: mesh.nv] = relaxed_positions(*mesh.relax_args(), step)
+    projector.project(mesh, mesh.VF[: mesh.nv] != FIXED)
+    while True:  # each round restores at least one more vertex, so this ends
+        bad = turned_triangles(old, mesh.P, mesh.T, mesh.TA, mesh.nv_nt, cos_turn)
+        back = np.unique(mesh.T[: mesh.nt][bad])
+        back = back[(mesh.P[back] != old[back]).any(axis=1)]
+        if len(back) == 0:
+            if bad.any():
+                raise MeshingError("relaxation turned a triangle that no undo restores (internal error of the remesher)")
+            return
+        mesh.P[back], mesh.L[back] = old[back], old_L[back]
