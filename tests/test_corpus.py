@@ -31,10 +31,6 @@ MESHED = ("aorta_ct", "carotid_cta_closed", "aorta_ct_holes", "carotid_cta_round
 SHAPED = MESHED + ("ica_mra_holes", "aneurysm_mra_rounded")
 """The cases whose making is tested here (the rest are made by `benchmarks/corpus.py`)."""
 
-XFAIL = {}
-"""(case, smoothing) -> the error it gives today, for the runs that fail only in the layer or the remesher."""
-
-
 def _mesh(argv) -> tuple[int, str, str]:
     """Return (exit code, stdout, stderr) of the CLI."""
     out, err = io.StringIO(), io.StringIO()
@@ -57,14 +53,6 @@ def case_file(tmp_path_factory, data_dir):
             made[name] = (path, facts, folder, surface)
         return made[name]
     return make
-
-
-def _runs():
-    for name in MESHED:
-        for smooth in ("none", "taubin"):
-            reason = XFAIL.get((name, smooth))
-            marks = [pytest.mark.xfail(strict=False, reason=reason)] if reason else []
-            yield pytest.param(name, smooth, marks=marks, id=f"{name}-{smooth}")
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +120,8 @@ def test_smoothing_the_staircase_makes_no_crossing(name, case_file):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, smooth", list(_runs()))
+@pytest.mark.parametrize("smooth", ("none", "taubin"))
+@pytest.mark.parametrize("name", MESHED)
 def test_corpus_meshes_at_the_defaults_gmsh_valid_with_the_layer_coverage_reported(name, smooth, meshed):
     run = meshed(name, smooth)
     assert run["code"] == 0, run["err"]
