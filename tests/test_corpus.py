@@ -9,7 +9,6 @@ import contextlib
 import io
 import json
 
-import numpy as np
 import pytest
 
 from marching import CORPUS, HOLE_VOXELS, corpus_surface
@@ -31,6 +30,7 @@ MESHED = ("aorta_ct", "carotid_cta_closed", "aorta_ct_holes", "carotid_cta_round
 SHAPED = MESHED + ("ica_mra_holes", "aneurysm_mra_rounded")
 """The cases whose making is tested here (the rest are made by `benchmarks/corpus.py`)."""
 
+
 def _mesh(argv) -> tuple[int, str, str]:
     """Return (exit code, stdout, stderr) of the CLI."""
     out, err = io.StringIO(), io.StringIO()
@@ -41,7 +41,7 @@ def _mesh(argv) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def case_file(tmp_path_factory, data_dir):
-    """Return case name -> (its surface written to a file, facts, folder), each made once."""
+    """Return case name -> (the file its surface is written to, facts, folder, the surface), each made once."""
     made = {}
 
     def make(name):
