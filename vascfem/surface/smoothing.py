@@ -16,8 +16,10 @@ row-stochastic sparse matrix; rows of fixed vertices are zero): x ← x + s·U x
   which the stage reports.
 
 Smoothing never makes a crossing. Where two parts of the wall lie closer than a step moves them (a thin
-gap, a pinched tube, a staircase one voxel from its neighbour), the steps, or Taubin's common volume
-offset, can carry one through the other. Every crossing triangle pair the result has and the surface
+gap, a pinched tube), the steps, or Taubin's common volume offset, can carry one through the other: a
+tube of edge 0.3 pinched to a gap of 0.05 gets 18 crossing pairs from Taubin at the defaults (measured:
+none on the marching-cubes corpus of `tests/marching.py`, nor on two marching-cubes tubes 0.5–2 voxels
+apart, whose walls stay a voxel apart). Every crossing triangle pair the result has and the surface
 before had not is undone locally (`undo_crossings`): the vertices of the crossing triangles and their
 ring go back towards where they started, their displacement halved each round (HALVINGS rounds, then
 all the way back, the region growing by a ring each round it still crosses), until no new crossing
