@@ -5,7 +5,7 @@
     python benchmarks/cold_start.py --no-warmup           # the same with VASCFEM_WARMUP=0
     python benchmarks/cold_start.py --checkout ../main    # another source tree (e.g. before a change)
     python benchmarks/cold_start.py --here                # this interpreter, an empty NUMBA_CACHE_DIR
-    python benchmarks/cold_start.py --record              # rewrite vascfem/kernel_signatures.py
+    python benchmarks/cold_start.py --record              # rewrite vascfem/base/kernel_signatures.py
 
 The package is installed with `pip install CHECKOUT` (not editable, so the kernels' numba cache
 lands in the venv's site-packages as a user's does); the venv's numba cache is emptied first, so the
@@ -14,7 +14,7 @@ empty NUMBA_CACHE_DIR; quicker, for development). Prints per stage the first and
 demo's seconds, and per run the wall seconds, the CPU seconds of the whole process tree (warm-up
 child included) and the load average before and after (compilation is CPU-bound: on a loaded
 machine the wall time grows, the CPU time much less). From the warm-up's trace (VASCFEM_JIT_TRACE,
-vascfem.warmup), per run: whether a child started and why, when it started and finished (seconds
+vascfem.base.warmup), per run: whether a child started and why, when it started and finished (seconds
 after the demo was launched), its CPU s, the main process's CPU s and its seconds waiting for the
 child, and which kernels the main process compiled itself (the rest it loaded from the cache).
 """
@@ -78,7 +78,7 @@ def run_demo(command: list, out: Path, env: dict) -> dict:
 
 
 def warmup_summary(trace: dict, launched: float) -> dict:
-    """Return the warm-up's numbers from a vascfem.warmup trace, times in seconds after `launched`."""
+    """Return the warm-up's numbers from a vascfem.base.warmup trace, times in seconds after `launched`."""
     def after(t):
         return None if t is None else round(t - launched, 2)
 
@@ -90,11 +90,11 @@ def warmup_summary(trace: dict, launched: float) -> dict:
 
 
 def record() -> None:
-    """Run the demo from an empty numba cache in this process and rewrite vascfem/kernel_signatures.py."""
+    """Run the demo from an empty numba cache in this process and rewrite vascfem/base/kernel_signatures.py."""
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         os.environ["NUMBA_CACHE_DIR"] = cache  # before numba is imported: compile times, not loads
         os.environ["VASCFEM_WARMUP"] = "0"
-        from vascfem import jit
+        from vascfem.base import jit
         from vascfem.app.example import run_demo as demo
 
         demo(out)
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     p.add_argument("--checkout", type=Path, default=ROOT, help="source tree to install (default: this one)")
     p.add_argument("--no-warmup", action="store_true", help="run with VASCFEM_WARMUP=0")
     p.add_argument("--here", action="store_true", help="no install: this interpreter, an empty NUMBA_CACHE_DIR")
-    p.add_argument("--record", action="store_true", help="rewrite vascfem/kernel_signatures.py and stop")
+    p.add_argument("--record", action="store_true", help="rewrite vascfem/base/kernel_signatures.py and stop")
     args = p.parse_args(argv)
     if args.record:
         record()
@@ -140,7 +140,7 @@ def main(argv=None) -> int:
     print(f"extra  wall {first['wall'] - warm['wall']:6.1f} s  CPU {first['cpu'] - warm['cpu']:6.1f} s")
     for label, r in (("first", first), ("warm", warm)):
         w = r["warmup"]
-        if w is None:  # a tree before vascfem.warmup
+        if w is None:  # a tree before vascfem.base.warmup
             continue
         child = (f"child {w['child_start']} -> {w['child_end']} s, CPU {w['child_cpu']} s, "
                  f"{len(w['child_compiled'])} kernels" if w["child_start"] is not None else "no child")

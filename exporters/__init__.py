@@ -10,7 +10,7 @@
     write_model("out.msh", model)               a MeshModel's volume, its stage log, and NAME.boundaries.json beside
     read("out.msh" | ".xdmf" | ".h5" | ".vtu" | ".vtkhdf")  back to a VolumeMesh (corner vertices first)
 
-Every write is atomic (vascfem.atomic): on any error nothing is left at the path.
+Every write is atomic (vascfem.base.atomic): on any error nothing is left at the path.
 """
 
 from __future__ import annotations

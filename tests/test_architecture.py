@@ -19,9 +19,7 @@ from vascfem.pipeline import GROUPS, PARAMS, STAGES, MeshOptions
 ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS = [
-    ("vascfem.errors", "vascfem.options", "vascfem.model", "vascfem.elements", "vascfem.node_order",
-     "vascfem.names", "vascfem.atomic", "vascfem.gmsh_session", "vascfem.guards", "vascfem.jit", "vascfem.warmup",
-     "vascfem.kernel_signatures"),
+    ("vascfem.errors", "vascfem.options", "vascfem.model", "vascfem.elements", "vascfem.base"),
     ("vascfem.geometry",),
     ("vascfem.surface",),
     ("vascfem.centerlines",),
@@ -103,11 +101,16 @@ def test_imports_run_one_way_and_never_in_a_circle():
     assert sorted(remaining) == [], f"import cycle among {sorted(remaining)}"
 
 
-def test_no_surface_module_is_over_500_lines():
-    """One concept per room (issue 30): the surface stage's modules stay short enough to read whole."""
-    long = {p.name: n for p in sorted((ROOT / "vascfem" / "surface").glob("*.py"))
+def test_no_module_is_over_500_lines_and_the_top_level_shows_the_pipeline():
+    """One concept per room (issue 30): every module under vascfem/ is short enough to read whole, and
+    the top level holds at most 8 modules (the pipeline, the model and what every stage reads: the
+    base services live in vascfem/base/)."""
+    long = {str(p.relative_to(ROOT)): n for p in sorted((ROOT / "vascfem").rglob("*.py"))
             if (n := len(p.read_text().splitlines())) > 500}
     assert long == {}
+    top = sorted(p.name for p in (ROOT / "vascfem").glob("*.py"))
+    assert len(top) <= 8, top
+    assert {"pipeline.py", "model.py", "__init__.py"} <= set(top)
 
 
 def test_the_import_walk_sees_lazy_and_relative_imports(tmp_path, monkeypatch):

@@ -17,8 +17,8 @@ from xdmf_grids import meshio_grids
 import exporters
 from vascfem.volume.blocks import corner_count, corner_mesh, merge_by_type
 from exporters.gmsh.msh import GMSH_TYPES
-from vascfem.gmsh_session import gmsh_model
-from vascfem.node_order import PERMUTATIONS
+from vascfem.base.gmsh_session import gmsh_model
+from vascfem.base.node_order import PERMUTATIONS
 from vascfem.highorder.prism_split import split_prisms
 from exporters.vtu.vtu import VTK_TYPES, cell_types
 from vascfem.errors import BadInputError, VerificationError
@@ -552,7 +552,7 @@ def test_unknown_suffix_and_unwritable_path_are_bad_input(tmp_path, tets):
 def test_failure_at_the_final_rename_leaves_nothing(tmp_path, hybrid, suffix, monkeypatch):
     def fail(*_):
         raise OSError("disk full")
-    monkeypatch.setattr("vascfem.atomic.os.replace", fail)
+    monkeypatch.setattr("vascfem.base.atomic.os.replace", fail)
     with pytest.raises(OSError):
         exporters.write(tmp_path / f"out{suffix}", hybrid, **({"profile": "hybrid"} if suffix == ".xdmf" else {}))
     assert not list(tmp_path.iterdir())

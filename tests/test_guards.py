@@ -7,7 +7,7 @@ import pytest
 import vascfem.pipeline as pipeline
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError, MeshingError
-from vascfem.guards import check_cell_budget, default_max_cells
+from vascfem.base.guards import check_cell_budget, default_max_cells
 
 
 def test_a_sizing_asking_far_too_many_cells_is_refused_before_remeshing(data_dir, monkeypatch, tmp_path, capsys):
@@ -50,7 +50,7 @@ def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_pat
 def test_a_timeout_lost_in_a_library_callback_is_raised_at_the_next_check():
     """The signal's MeshingError is dropped when it lands in a ctypes callback (gmsh's size callback);
     `check_deadline` (between stages, before writing) raises it again; before the deadline it is quiet."""
-    from vascfem.guards import check_deadline, time_limit
+    from vascfem.base.guards import check_deadline, time_limit
 
     with pytest.raises(MeshingError, match="--timeout 0.2 s"):
         with time_limit(0.2):

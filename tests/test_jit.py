@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from vascfem import jit, warmup
-from vascfem.kernel_signatures import SIGNATURES
+from vascfem.base import jit, warmup
+from vascfem.base.kernel_signatures import SIGNATURES
 
 
 def _python(code: str, cache_dir) -> str:
@@ -26,7 +26,7 @@ def test_int32_and_int64_triangles_compile_each_intersection_kernel_once(tmp_pat
     code = """
 import json
 import numpy as np
-from vascfem import jit
+from vascfem.base import jit
 from vascfem.geometry.intersections import self_intersections
 from vascfem.model import Surface
 p = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 0]], dtype=float)
@@ -63,7 +63,7 @@ def _tiny_record(folder) -> None:
 
 WARM_UP = """
 import json, sys, time
-from vascfem import warmup
+from vascfem.base import warmup
 warmup.RECORD = "tiny_record"
 from tiny_record import SIGNATURES
 started = warmup.start("demo")
@@ -71,7 +71,7 @@ if started:  # let the child claim the last kernel first, as it does while this 
     deadline = time.time() + 120
     while not (warmup.STATE["claims"] / SIGNATURES[-1][0]).exists() and time.time() < deadline:
         time.sleep(0.02)
-from vascfem import jit
+from vascfem.base import jit
 for name, expr, _ in SIGNATURES:
     jit._kernel(name).compile(jit._parse(expr))
 warmup._finish()
@@ -113,7 +113,7 @@ def test_no_child_when_switched_off_on_one_core_or_for_a_command_without_remeshi
     assert not off["started"] and off["reason"] == "VASCFEM_WARMUP=0" and off["child_done"] == [], off
     monkeypatch.delenv("VASCFEM_WARMUP", raising=False)
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
-    monkeypatch.setattr(warmup, "RECORD", "vascfem.kernel_signatures")
+    monkeypatch.setattr(warmup, "RECORD", "vascfem.base.kernel_signatures")
     assert warmup.looks_cold()
     for command, cores, reason in (("demo", 1, "one core"), ("verify", 2, "command 'verify' does not remesh")):
         monkeypatch.setattr(warmup, "STATE", {**warmup.STATE, "child": None, "reason": "not asked"})
@@ -125,7 +125,7 @@ def test_no_child_when_switched_off_on_one_core_or_for_a_command_without_remeshi
 def test_the_child_imports_the_parents_vascfem_not_one_in_the_working_folder(tmp_path):
     """Run from inside another source tree (a decoy `vascfem` in the working folder), the warm-up child
     must import the package the parent runs: `-m` alone would put the working folder first."""
-    from vascfem import warmup
+    from vascfem.base import warmup
 
     decoy = tmp_path / "vascfem"
     decoy.mkdir()

@@ -22,9 +22,9 @@ from vascfem.app.cli import main
 from vascfem.app.mesh_command import writer_options
 from vascfem.boundaries import mesh_boundaries, sidecar_path, write_boundaries
 from vascfem.errors import BadInputError
-from vascfem.gmsh_session import gmsh_model
+from vascfem.base.gmsh_session import gmsh_model
 from vascfem.highorder.prism_split import split_prisms
-from vascfem.node_order import to_format
+from vascfem.base.node_order import to_format
 from vascfem.pipeline import MeshOptions
 from vascfem.volume.blocks import corner_mesh
 from verification.tube_mesh import quadratic_tube
@@ -34,7 +34,7 @@ VOLUME, WALL, CAP = np.pi * R**2 * L, 2 * np.pi * R * L, np.pi * R**2
 VOLUME_TYPES = ("tetra", "wedge", "tetra10", "wedge18")
 MESHIO_WEDGE = [0, 2, 1, 3, 5, 4]
 """meshio's VTU reader mirrors a linear VTK wedge into its own (Gmsh-like) order; VTK 9.7 needs no mirror
-(vascfem/node_order.py), so meshio's "wedge" rows are our VTK rows in this order."""
+(vascfem/base/node_order.py), so meshio's "wedge" rows are our VTK rows in this order."""
 
 
 @pytest.fixture(scope="module")
@@ -202,11 +202,11 @@ def test_split_layout_failures_leave_neither_file(tmp_path, meshes, monkeypatch)
         if Path(dst).name == "vessel.h5":  # the mesh pair's first rename, after the facet pair is in place
             raise OSError("disk full")
         replace(src, dst)
-    monkeypatch.setattr("vascfem.atomic.os.replace", fail_on_the_mesh)
+    monkeypatch.setattr("vascfem.base.atomic.os.replace", fail_on_the_mesh)
     with pytest.raises(OSError):
         exporters.write(tmp_path / "vessel.xdmf", meshes["split"], layout="split")
     assert not list(tmp_path.iterdir())
-    monkeypatch.setattr("vascfem.atomic.os.replace", replace)
+    monkeypatch.setattr("vascfem.base.atomic.os.replace", replace)
     with pytest.raises(BadInputError, match="layout"):
         exporters.write(tmp_path / "vessel.xdmf", meshes["split"], layout="two")
     assert not list(tmp_path.iterdir())

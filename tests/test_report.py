@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from exporters import read
-from vascfem.gmsh_session import gmsh_model, gmsh_options
+from vascfem.base.gmsh_session import gmsh_model, gmsh_options
 from vascfem.app.cli import main
 from vascfem.model import Surface
 from vascfem.surface.io import write_surface

@@ -18,7 +18,7 @@ from dolfinx_env import SKIP_REASON, dolfinx_python, dolfinx_version
 from vtk.util.numpy_support import vtk_to_numpy
 
 from vascfem.app.cli import build_parser, main
-from vascfem.gmsh_session import gmsh_model
+from vascfem.base.gmsh_session import gmsh_model
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBES = 4

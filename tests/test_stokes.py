@@ -8,7 +8,7 @@ import pytest
 from xdmf_grids import meshio_grids
 
 import exporters
-from vascfem.node_order import from_format
+from vascfem.base.node_order import from_format
 from vascfem.highorder.prism_split import split_prisms
 from vascfem.model import CellBlock, VolumeMesh
 from verification.stokes import poiseuille_check

@@ -3,7 +3,7 @@
 Corner vertices first, then one node per edge in the order of `EDGES`, then one node per quad
 face in the order of `FACES` (wedge18 and quad9 only). The internal order equals Gmsh's (MSH 4.1)
 order, so the Gmsh writer needs no permutation; every other writer permutes from this table
-(`vascfem/node_order.py`).
+(`vascfem/base/node_order.py`).
 
 Orientation: tets have positive signed volume det[x1-x0, x2-x0, x3-x0] > 0. Wedges follow
 Gmsh/Basix: the normal of the bottom triangle (0, 1, 2) by the right-hand rule points toward the

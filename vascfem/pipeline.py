@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from vascfem.centerlines import io as centerline_io
-from vascfem import guards, warmup
+from vascfem.base import guards, warmup
 from vascfem.errors import BadInputError
 from vascfem.highorder import quadratic
 from vascfem.model import MeshModel

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.elements import LINEAR, N_CORNERS
 from vascfem.errors import BadInputError
 from vascfem.geometry.locator import Locator

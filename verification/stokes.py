@@ -18,7 +18,7 @@ from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, ElementVector
 from skfem.helpers import dot, grad
 
 from vascfem.volume.blocks import merge_by_type
-from vascfem.node_order import to_format
+from vascfem.base.node_order import to_format
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.model import WALL_ID, VolumeMesh
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import gmsh
 import numpy as np
 
-from vascfem.gmsh_session import gmsh_model, gmsh_options
+from vascfem.base.gmsh_session import gmsh_model, gmsh_options
 from vascfem.volume.blocks import vertices_first
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS
 from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, VolumeMesh

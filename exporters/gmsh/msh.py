@@ -26,12 +26,12 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.elements import LINEAR, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from vascfem.names import cell_names, facet_names
+from vascfem.base.names import cell_names, facet_names
 from vascfem.volume.blocks import vertices_first
 
 GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,
@@ -230,7 +230,7 @@ def read(path) -> VolumeMesh:
     has none); names come from the physical names."""
     if not Path(path).is_file():
         raise BadInputError(f"cannot read {path}: no such file")
-    from vascfem.gmsh_session import gmsh_model
+    from vascfem.base.gmsh_session import gmsh_model
 
     with gmsh_model("vascfem_import") as gmsh:
         try:

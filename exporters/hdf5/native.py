@@ -21,20 +21,20 @@ from pathlib import Path
 
 import h5py
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries, to_json
 from vascfem.elements import LINEAR, N_NODES
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from exporters.gmsh.msh import GMSH_TYPES
-from vascfem.names import cell_names, facet_names
+from vascfem.base.names import cell_names, facet_names
 from vascfem.volume.blocks import corner_count, merge_by_type
 from exporters.vtu.vtu import VTK_TYPES
 
 FORMAT = "vascfem-mesh"
 FORMAT_VERSION = 1
-NODE_ORDER = "internal = Gmsh MSH 4.1 (vascfem.elements; permutations in vascfem/node_order.py)"
+NODE_ORDER = "internal = Gmsh MSH 4.1 (vascfem.elements; permutations in vascfem/base/node_order.py)"
 
 
 def _versions() -> dict[str, str]:

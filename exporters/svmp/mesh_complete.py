@@ -35,12 +35,12 @@ import numpy as np
 import vtk
 from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
 
-from vascfem.atomic import TEMP_PREFIX, _running
+from vascfem.base.atomic import TEMP_PREFIX, _running
 from vascfem.errors import BadInputError
 from vascfem.highorder.prism_split import split_prisms
 from vascfem.model import WALL_ID, VolumeMesh
-from vascfem.names import facet_names
-from vascfem.node_order import to_format
+from vascfem.base.names import facet_names
+from vascfem.base.node_order import to_format
 
 FOLDER = "mesh-complete"
 """The name svMultiPhysics' examples and SimVascular give the folder (and the stem of its files)."""

@@ -33,7 +33,7 @@ import numpy as np
 import vtk
 from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries, to_json
 from vascfem.errors import BadInputError
 from vascfem.highorder import prism_split

@@ -21,13 +21,13 @@ import numpy as np
 import vtk
 from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
-from vascfem.names import cell_names, facet_names
-from vascfem.node_order import from_format, to_format
+from vascfem.base.names import cell_names, facet_names
+from vascfem.base.node_order import from_format, to_format
 from vascfem.volume.blocks import vertices_first
 
 VTK_TYPES = {"triangle": 5, "quad": 9, "tetra": 10, "wedge": 13,

@@ -38,17 +38,17 @@ from xml.sax.saxutils import escape
 import h5py
 import numpy as np
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.model import CellBlock, VolumeMesh
 
 from vascfem.highorder import prism_split
 from vascfem.volume.blocks import merge_by_type, vertices_first
-from vascfem.names import cell_names, facet_names
-from vascfem.node_order import from_format, to_format
+from vascfem.base.names import cell_names, facet_names
+from vascfem.base.node_order import from_format, to_format
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}

@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.errors import BadInputError
 from vascfem.pipeline import MeshOptions, read_toml
 

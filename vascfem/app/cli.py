@@ -16,7 +16,7 @@ import os
 import sys
 import traceback
 
-from vascfem import warmup
+from vascfem.base import warmup
 from vascfem.errors import MeshingError, VascfemError
 
 

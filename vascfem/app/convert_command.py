@@ -1,6 +1,6 @@
 """`vascfem convert IN OUT`: a volume mesh from one of our formats to another, through our own reader
 (`exporters.read`) and writers, so every cell goes through the one node-order table
-(`vascfem.node_order`). The safe path where meshio is not: it passes Gmsh's prism18 node order into
+(`vascfem.base.node_order`). The safe path where meshio is not: it passes Gmsh's prism18 node order into
 VTK's unconverted (meshio issue #1517) and mirrors linear wedges between VTU and MSH (README
 "Reading our files").
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vascfem.gmsh_session import gmsh_model
+from vascfem.base.gmsh_session import gmsh_model
 from vascfem.errors import MeshingError
 from vascfem.model import Surface
 from vascfem.surface.io import drop_unused_points, write_surface

@@ -37,7 +37,7 @@ def run(args, mesh=mesh_vessel):
             raise BadInputError(f"{out} keeps its heavy data in {out.with_suffix('.h5')}, which is also asked "
                                 "for as a native .h5 output; give one of them another name")
     options = options_from_args(args)
-    from vascfem.guards import time_limit
+    from vascfem.base.guards import time_limit
 
     with time_limit(options.timeout, hard=True):  # the whole run, writes included
         return _run(args, options, outputs, mesh)
@@ -74,7 +74,7 @@ def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[d
         raise VerificationError(
             f"{failure_message(verdict.report)}. Not written to {', '.join(map(str, outputs))}; "
             "run with --report F.html to see where, or --allow-invalid to write it anyway")
-    from vascfem.guards import check_deadline
+    from vascfem.base.guards import check_deadline
 
     check_deadline()  # the verification above may have run past it
     from exporters import write_model  # vtk and h5py load only when a mesh is written

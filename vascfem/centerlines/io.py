@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.centerlines.compute import Centerlines
 from vascfem.errors import BadInputError, VascfemError
 from vascfem.options import Param, ParamGroup

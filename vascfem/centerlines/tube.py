@@ -27,7 +27,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 
 CHUNK = 16
 """Consecutive segments per pruning chunk."""

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.model import Surface
 
 SIZE_CLASS_FACTOR = 4.0

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vascfem.errors import BadInputError
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.geometry.locator import Closest, Locator
 from vascfem.geometry.topology import boundary_edges, unique_edges
 from vascfem.model import WALL_ID, Surface

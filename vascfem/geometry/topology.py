@@ -7,7 +7,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from vascfem.geometry.frame import local_origin
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 
 
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:

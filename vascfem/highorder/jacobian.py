@@ -20,7 +20,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from vascfem.highorder import tetra, wedge
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 
 FAMILY = {"tetra": tetra, "tetra10": tetra, "wedge": wedge, "wedge18": wedge}
 """Cell type -> its reference element module."""

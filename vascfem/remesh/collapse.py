@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.remesh.halfedge import (FIXED, FREE, MAX_RING, RIM, cosine, dist, dst, normal, normal_at, nxt, one_ring,
                                      org, prv, twin)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.remesh.halfedge import FREE, MAX_RING, cosine, dst, normal, nxt, one_ring, org, prv, twin
 
 OBTUSE_COS = -0.5

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 
 FREE, RIM, FIXED = 0, 1, 2
 """Vertex kinds: inside one entity, on a rim (two entities meet), where three or more entities meet."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.remesh.halfedge import FIXED, MAX_RING, RIM, cosine, dst, normal, one_ring
 
 

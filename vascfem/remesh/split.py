@@ -9,7 +9,7 @@ splitting would only make more slivers, forever; a flip repairs such a pair inst
 
 from __future__ import annotations
 
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.remesh.halfedge import FREE, RIM, dist, dst, nxt, org, prv, twin
 
 

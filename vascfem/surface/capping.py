@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vascfem.errors import BadInputError, MeshingError, VascfemError
-from vascfem.gmsh_session import gmsh_model
+from vascfem.base.gmsh_session import gmsh_model
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.topology import triangle_normals
 

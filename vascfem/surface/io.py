@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vascfem.atomic import atomic_output
+from vascfem.base.atomic import atomic_output
 from vascfem.errors import BadInputError, VascfemError
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup

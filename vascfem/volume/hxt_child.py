@@ -16,7 +16,7 @@ import numpy as np
 
 def main(folder: str) -> None:
     """Run HXT on folder/in.npz and write folder/out.npz."""
-    from vascfem.gmsh_session import gmsh_model, gmsh_options
+    from vascfem.base.gmsh_session import gmsh_model, gmsh_options
 
     with np.load(Path(folder) / "in.npz") as data:
         points, triangles = data["points"], data["triangles"]

@@ -11,7 +11,7 @@ import numpy as np
 
 from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
 from vascfem.geometry.topology import frobenius_aspect_ratio, row_ids
-from vascfem.jit import kernel
+from vascfem.base.jit import kernel
 from vascfem.model import CellBlock
 
 TET_FACES = np.array([(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)])

@@ -1,8 +1,8 @@
 """The background warm-up: on a cold numba cache, one child process compiles the recorded kernels
 while this process runs the first stages, so that a new user's first run pays about half of the
-compilation (vascfem.jit explains the kernels, the cache and the record).
+compilation (vascfem.base.jit explains the kernels, the cache and the record).
 
-Who compiles what. The record (`vascfem/kernel_signatures.py`) lists the kernels a demo compiles, in
+Who compiles what. The record (`vascfem/base/kernel_signatures.py`) lists the kernels a demo compiles, in
 the order the pipeline reaches them. The child compiles them from the last one backwards; this
 process compiles them from the first one forwards, as it reaches them. Each kernel is claimed by
 whoever starts it first (an atomic `mkdir` in a folder the two share), so they meet in the middle:
@@ -42,10 +42,11 @@ import tempfile
 import time
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parent
+PACKAGE = Path(__file__).resolve().parents[1]
+"""The vascfem package this warm-up belongs to (its parent is on the child's path)."""
 
-RECORD = "vascfem.kernel_signatures"
-"""The module whose SIGNATURES the warm-up compiles (vascfem.jit.write_record writes it)."""
+RECORD = "vascfem.base.kernel_signatures"
+"""The module whose SIGNATURES the warm-up compiles (vascfem.base.jit.write_record writes it)."""
 
 COMMANDS = ("mesh", "demo", "remesh")
 """The subcommands that run the remesher (most of the recorded kernels): the CLI starts the child for these."""
@@ -53,7 +54,7 @@ COMMANDS = ("mesh", "demo", "remesh")
 ENTRIES: list[tuple[str, tuple, float, bool]] = []
 """(kernel, argument types, CPU s, loaded from the cache) of every compilation started from Python
 (not from another kernel's typing) in this process, in order; a cache hit counts with its load time.
-vascfem.jit appends to it; its record and the trace read it."""
+vascfem.base.jit appends to it; its record and the trace read it."""
 
 STATE: dict = {"child": None, "claims": None, "done": {}, "waits": {}, "start": None, "end": None,
                "child_cpu": None, "reason": "not asked"}
@@ -126,9 +127,9 @@ def start(command: str | None = None) -> bool:
 
 
 def child_command(*args: str) -> list[str]:
-    """Return the child's command line: `python -P -m vascfem.jit ARGS`. -P keeps the working folder off
+    """Return the child's command line: `python -P -m vascfem.base.jit ARGS`. -P keeps the working folder off
     its path: from inside a source checkout, `-m` would import that tree and warm its cache, not ours."""
-    return [sys.executable, "-P", "-m", "vascfem.jit", *args]
+    return [sys.executable, "-P", "-m", "vascfem.base.jit", *args]
 
 
 def child_env() -> dict[str, str]:
@@ -164,7 +165,7 @@ def before_compile(name: str) -> None:
 
 
 def _read_report() -> bool:
-    """Read the child's next line (`done KERNEL CPU TIME` or `end CPU TIME`, vascfem.jit.main); return
+    """Read the child's next line (`done KERNEL CPU TIME` or `end CPU TIME`, vascfem.base.jit.main); return
     False when it has exited."""
     line = STATE["child"].stdout.readline()
     words = line.split()

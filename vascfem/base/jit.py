@@ -1,5 +1,5 @@
 """The one way vascfem compiles a numba kernel (`@kernel()` instead of `@numba.njit(cache=True)`), and
-the record of what a run compiles, from which the background warm-up (vascfem.warmup) works.
+the record of what a run compiles, from which the background warm-up (vascfem.base.warmup) works.
 
 A kernel is a numba dispatcher, compiled on first use and cached on disk by numba (`__pycache__`
 next to the module when that folder is writable, as in a virtual environment; numba's user-wide
@@ -12,8 +12,8 @@ of kernels. Two measures cut what that costs:
   types it meets on the way, so a helper called with a loop counter that starts at 0 was compiled
   twice, for `Literal[int](0)` and for `int64` (six helpers, 2.6 of 30 CPU s on the demo). A kernel
   here compiles for the unliteral types only; the literal call uses the int64 code.
-- Warm-up in the background (vascfem.warmup): a child process compiles the kernels of the record,
-  `vascfem/kernel_signatures.py` (their argument types, in the order a demo compiles them), while
+- Warm-up in the background (vascfem.base.warmup): a child process compiles the kernels of the record,
+  `vascfem/base/kernel_signatures.py` (their argument types, in the order a demo compiles them), while
   this process runs the first stages. Before compiling a kernel from Python, this process claims it
   or waits for the child that has it, then loads it from the cache. `python benchmarks/cold_start.py
   --record` runs the demo and rewrites the record (needed when a kernel's arguments change: a stale
@@ -32,8 +32,8 @@ import numba
 from numba.core import sigutils, types
 from numba.core.compiler_lock import global_compiler_lock
 
-from vascfem import warmup
-from vascfem.warmup import ENTRIES
+from vascfem.base import warmup
+from vascfem.base.warmup import ENTRIES
 
 KERNELS: dict[str, numba.core.dispatcher.Dispatcher] = {}
 """'module.function' -> dispatcher of every kernel defined so far."""
@@ -125,15 +125,15 @@ def write_record(path: Path = RECORD) -> None:
              for name, args, seconds, _ in ENTRIES]
     path.write_text('"""The kernels a demo run compiles from Python, in that order: (kernel, argument types as an\n'
                     "expression over numba.core.types, CPU s to compile from an empty cache), for the background\n"
-                    'warm-up in vascfem.warmup. Written by `python benchmarks/cold_start.py --record`; do not edit."""\n\n'
+                    'warm-up in vascfem.base.warmup. Written by `python benchmarks/cold_start.py --record`; do not edit."""\n\n'
                     "SIGNATURES = (\n" + "\n".join(lines) + "\n)\n")
 
 
 def main(argv=None) -> int:
-    """`python -m vascfem.jit CLAIMS RECORD`, the warm-up child (vascfem.warmup): compiles the kernels of
+    """`python -m vascfem.base.jit CLAIMS RECORD`, the warm-up child (vascfem.base.warmup): compiles the kernels of
     the module RECORD's SIGNATURES from the last one backwards, each it can claim in the folder CLAIMS,
     printing `done KERNEL CPU TIME` after each and `end CPU TIME` last (its CPU s so far, time.time())."""
-    from vascfem import jit  # the kernels register in the imported module, not in __main__
+    from vascfem.base import jit  # the kernels register in the imported module, not in __main__
 
     claims, record = (sys.argv[1:] if argv is None else argv)[:2]
     for name, expr, _ in reversed(importlib.import_module(record).SIGNATURES):

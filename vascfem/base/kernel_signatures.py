@@ -1,6 +1,6 @@
 """The kernels a demo run compiles from Python, in that order: (kernel, argument types as an
 expression over numba.core.types, CPU s to compile from an empty cache), for the background
-warm-up in vascfem.warmup. Written by `python benchmarks/cold_start.py --record`; do not edit."""
+warm-up in vascfem.base.warmup. Written by `python benchmarks/cold_start.py --record`; do not edit."""
 
 SIGNATURES = (
     ('vascfem.geometry.intersections._crossing_pairs', "(Array(float64, 2, 'C'), Array(int64, 2, 'C'), Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'), float64, Array(int64, 2, 'C'), )", 2.76),

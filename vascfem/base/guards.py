@@ -69,7 +69,7 @@ def time_limit(seconds: float | None, what: str = "the run", hard: bool = False)
     the outer deadline. A signal handler runs only between Python bytecodes, so a call stuck in a
     library (gmsh looping on a polygon) is not interrupted: with `hard` (the command line) a
     watchdog thread then prints the error line and exits with code 3 HARD_STOP_GRACE s later; the
-    outputs are kill-safe (vascfem.atomic), so nothing partial is left.
+    outputs are kill-safe (vascfem.base.atomic), so nothing partial is left.
     """
     if not seconds or _active_deadline or threading.current_thread() is not threading.main_thread():
         yield
