@@ -14,6 +14,7 @@ import pytest
 from marching import CORPUS, HOLE_VOXELS, corpus_surface
 from test_pipeline import gmsh_qualities
 from vascfem.app.cli import main
+from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.pipeline import run_pipeline
 from vascfem.surface.check import repair_surface
@@ -97,15 +98,23 @@ def test_the_holes_named_are_filled(name, case_file):
     assert [loop.index for loop in report.loops if loop.action == "hole"] == facts["hole_loops"]
 
 
-@pytest.mark.xfail(strict=False, reason="the check keeps a drop-out a voxel in radius on a staircase wall as an "
-                   "'unsure' opening: the inscribed ball at its rim reads the vessel 2-3 times too narrow (loops "
-                   "of 9-10 edges at 0.39-0.58 x the local vessel radius, HOLE_RATIO 0.2; carotid_cta_holes: 7-13 "
-                   "edges at 0.64-0.85 x), and the ends stage then refuses them: 'no clean planar cut within 2 "
-                   "radii of the end'")
 def test_the_check_fills_the_punched_holes_by_itself(case_file):
+    """Drop-outs a voxel in radius on a staircase wall are filled without --fill-hole, the ends kept, none unsure."""
     _, facts, _, surface = case_file("aorta_ct_holes")
     _, report = repair_surface(surface)
     assert report.counts["holes_filled"] == len(facts["holes"])
+    assert [loop.index for loop in report.loops if loop.action == "hole"] == facts["hole_loops"]
+    assert not any(loop.unsure for loop in report.loops)
+    assert any(f"filled {len(facts['holes'])} hole(s) in the wall with a fan" in r for r in report.repairs)
+
+
+def test_a_hole_kept_open_that_the_ends_stage_cannot_cut_is_refused_naming_the_loop_flags(case_file):
+    """A loop the ends stage cannot cut (here a drop-out kept by --keep-opening, as an unsure loop is kept): the
+    refusal says what to try, --fill-hole K / --keep-opening K as `vascfem info` numbers the loops."""
+    path, facts, _, _ = case_file("aorta_ct_holes")
+    with pytest.raises(BadInputError, match=r"no clean planar cut .*`--fill-hole K` closes it as a hole in the wall, "
+                                            r"`--keep-opening K` keeps it as an end"):
+        run_pipeline(path, keep_opening=(facts["hole_loops"][0],), until="openings")
 
 
 @pytest.mark.parametrize("name", MESHED)

@@ -13,6 +13,7 @@ from vascfem.app.cli import build_parser, main
 from vascfem.app.flags import options_from_args
 from vascfem.errors import BadInputError
 from vascfem.geometry.inscribed import inscribed_radii
+from vascfem.geometry.topology import boundary_loops
 from vascfem.model import Surface
 from vascfem.pipeline import MeshOptions, run_pipeline
 from vascfem.surface.check import repair_surface
@@ -182,3 +183,39 @@ def test_info_explains_every_loop(holed, tmp_path, capsys):
     row = next(line for line in text.splitlines() if line.strip().startswith(f"[{middle}] opening"))
     assert "× the local vessel radius" in row and f"`--fill-hole {middle}` to close it" in row
     assert sum("filled hole: " in line and "a defect" in line for line in text.splitlines()) == 2
+
+
+def staircase_tube(radius=4.0, length=24.0, voxel=(0.84, 0.84, 1.0)) -> Surface:
+    """Return the marching-cubes surface of a label map of a tube along z (anisotropic voxels, a staircase
+    wall), open at both ends where the label meets the image border."""
+    pytest.importorskip("skimage", reason="scikit-image (the test extra) makes the marching-cubes surface")
+    from marching import slab_marching_cubes
+
+    h = np.asarray(voxel)
+    reach = (radius + 2, radius + 2, length / 2)
+    x, y, z = (h[k] * np.arange(-int(c / h[k]), int(c / h[k]) + 1) for k, c in enumerate(reach))
+    label = (x[:, None, None] ** 2 + y[None, :, None] ** 2 <= radius ** 2) & (np.abs(z)[None, None, :] <= length / 2)
+    mask = np.ones(label.shape, dtype=bool)
+    mask[:, :, [0, 1, -2, -1]] = False  # the image border: the cubes there are not computed, the ends stay open
+    points, triangles = slab_marching_cubes(label, mask, h)
+    return Surface(points + [x[0], y[0], z[0]], triangles)
+
+
+@pytest.mark.parametrize("angle", (0.0, 45.0, 100.0))
+def test_a_one_voxel_drop_out_in_a_staircase_wall_is_filled_and_the_ends_kept(angle):
+    """Issue 28: the hole is 0.2-0.4 × the vessel radius (a voxel is much of a small vessel) and the wall lies
+    across it; at most DROP_OUT_EDGES × its edge in radius, it is a drop-out; the staircase ends, where the wall
+    runs along, stay openings, their inscribed ball (normals averaged over the stairs) near the tube's radius."""
+    tube_ = staircase_tube()
+    where = 4.0 * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])  # on the wall, mid-length
+    wall = tube_.points[np.argmin(np.linalg.norm(tube_.points - where, axis=1))]
+    holed_ = subset(tube_, np.linalg.norm(tube_.points[tube_.triangles].mean(axis=1) - wall, axis=1) > 1.0)
+    out, report = repair_surface(holed_)
+    assert report.counts["holes_filled"] == 1 and not any(loop.unsure for loop in report.loops)
+    ends = [loop for loop in report.loops if loop.action == "opening"]
+    assert len(ends) == 2 and all(loop.wall_along and "vessel end" in loop.reason for loop in ends)
+    assert all(0.75 * 4.0 < loop.vessel_radius < 1.05 * 4.0 for loop in ends)
+    hole = next(loop for loop in report.loops if loop.action == "hole")
+    assert hole.edges > FEW_EDGES and HOLE_RATIO < hole.ratio < END_RATIO and "drop-out" in hole.reason
+    assert any("filled 1 hole(s) in the wall with a fan" in r for r in report.repairs)
+    assert len(boundary_loops(out.triangles)) == 2

@@ -64,7 +64,10 @@ def scan(s: Surface, axis: np.ndarray, radius: float, seeds, others, start: floa
     if found is None:
         raise BadInputError(f"{label}: no clean planar cut within {limit:g} radii of the end (a cut there leaves "
                             "several loops, a section of odd shape, or a wall that does not run along the vessel); "
-                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes")
+                            "cut the end by hand, raise --max-clip, or give a plane in clip_planes; if it is a "
+                            "boundary loop the check kept as neither clearly a vessel end nor clearly a hole (`vascfem "
+                            "info` lists the loops, K of each), `--fill-hole K` closes it as a hole in the wall, "
+                            "`--keep-opening K` keeps it as an end")
     return found[:3]
 
 

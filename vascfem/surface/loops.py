@@ -1,10 +1,12 @@
 """The boundary loops of a surface at the check stage: openings or holes, the holes filled, the enclosed volume.
 
-`classify_loops` tells a vessel end (an opening) from a hole in the wall (a defect) by two measures of each loop:
-its radius over the local vessel radius (the median inscribed-ball radius at its rim vertices,
+`classify_loops` tells a vessel end (an opening) from a hole in the wall (a defect) by three measures of each
+loop: its radius over the local vessel radius (the median inscribed-ball radius at its rim vertices,
 `inscribed_radii`: a short stump on a chamber gets its own radius, a hole in the wall that of the vessel around
-it), and whether the wall runs along it, as along a vessel end, or lies across it, as across a hole
-(`wall_runs_along`). Its docstring gives the rules, FEW_EDGES, HOLE_RATIO and END_RATIO their thresholds.
+it), whether the wall runs along it, as along a vessel end, or lies across it, as across a hole
+(`wall_runs_along`), and its radius in its own edges (a segmentation drop-out is a voxel or two across: a few
+triangles of the staircase). Its docstring gives the rules, FEW_EDGES, DROP_OUT_EDGES, HOLE_RATIO and END_RATIO
+their thresholds.
 `fill_holes` (step 7 of `vascfem.surface.check`) closes the holes with a fan from their centre, `--fill-hole K`
 and `--keep-opening K` deciding for loop K. `closed_volume` is the enclosed volume of the surface with each loop
 closed by such a fan: its sign says whether the normals point outward.
@@ -29,9 +31,18 @@ the smallest real vessel ends in the shared models have 11 edges."""
 HOLE_RATIO = 0.2
 """A loop whose radius is under this × the local vessel radius is a defect."""
 
+DROP_OUT_EDGES = 1.6
+"""A loop with the wall across it, smaller than the local vessel radius and at most this × its mean edge in
+radius, is a defect: a drop-out in a marching-cubes wall. Issue 28's corpus (holes of one voxel punched in
+staircase walls at 0.5–1 mm anisotropic voxels; 7–13 edges, 0.17–0.56 × the local vessel radius: a voxel is a
+large part of a small vessel, so the ratio alone cannot tell them) measures 0.95–1.47; the two-ring hole
+punched in the smooth carotid (test_check) 1.85, the 3.2-radius hole in the chamber (test_holes) 3.45, which
+stay unsure; the smallest real ends (cerebral_arteries, 11 edges) measure 1.77 but the wall runs along them."""
+
 END_RATIO = 0.5
 """A loop at least this × the local vessel radius, along which the wall runs, is a vessel end; the
-real ends of the shared models measure 1.0 to 1.7 (the inscribed ball is smaller than the rim)."""
+real ends of the shared models measure 1.0 to 1.4, those of issue 28's marching-cubes corpus 1.1 to 1.9 (the
+inscribed ball is smaller than the rim)."""
 
 END_MAX_COS = 0.5
 """The wall runs along a loop when the median |cos| of wall normals at its rim to its normal is under this."""
@@ -94,7 +105,9 @@ def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_openin
 
     The first rule that applies decides: loop K is kept if K is in `keep_opening`, filled if K is in
     `fill_hole`; a loop of at most FEW_EDGES edges is a hole; one of at least END_RATIO × the local
-    vessel radius along which the wall runs is a vessel end (an opening); the largest loop (K = 0) is
+    vessel radius along which the wall runs is a vessel end (an opening); a loop with the wall across it,
+    under the local vessel radius and at most DROP_OUT_EDGES × its mean edge in radius is a hole (a
+    drop-out, even the largest: a closed segmentation's only loops may be drop-outs); the largest loop (K = 0) is
     an opening; a loop under HOLE_RATIO × the local vessel radius is a hole; every other loop is an
     opening that is `unsure` (warned), as is the largest when it is under HOLE_RATIO, or under END_RATIO with
     the wall across it (a lone hole in a closed segmentation's wall, whose ends the ends stage opens).
@@ -110,6 +123,7 @@ def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_openin
     for k, (rim, local) in enumerate(zip(rims, vessel)):  # a handful of loops
         centre = s.points[rim].mean(axis=0)
         radius = float(np.linalg.norm(s.points[rim] - centre, axis=1).mean())
+        mean_edge = float(np.linalg.norm(s.points[rim] - s.points[np.roll(rim, 1)], axis=1).mean())
         ratio = radius / local if local > 0 else float("inf")
         along = wall_runs_along(s, rim)
         unsure = False
@@ -121,6 +135,9 @@ def classify_loops(s: Surface, rims: list[np.ndarray], fill_hole=(), keep_openin
             action, reason = "hole", f"a defect: only {len(rim)} edges (at most {FEW_EDGES})"
         elif ratio >= END_RATIO and along:
             action, reason = "opening", f"a vessel end: at least {END_RATIO:g} × the local vessel radius, the wall runs along it"
+        elif not along and ratio < 1 and radius <= DROP_OUT_EDGES * mean_edge:
+            action, reason = "hole", (f"a defect, a drop-out: {radius / mean_edge:.2g} × its mean edge in radius "
+                                      f"(at most {DROP_OUT_EDGES:g}), the wall across it")
         elif k == 0:
             action, reason = "opening", "the largest loop: never filled unless asked"
             unsure = ratio < HOLE_RATIO or (ratio < END_RATIO and not along)  # small, the wall across it: a hole?
