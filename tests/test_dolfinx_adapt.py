@@ -1,0 +1,83 @@
+"""examples/dolfinx_adapt.py on DOLFINx (`dolfinx_env`: skipped where no DOLFINx ≥ 0.10 is found): one
+adaptation cycle of Stokes flow on the carotid at R_el 0.6 (the solve, the velocity written by
+`XDMFFile.write_function`, `vascfem adapt` on it, the solve on the adapted mesh), and the block-
+preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix, MINRES) against MUMPS
+on the first mesh. About 45 s on 2 shared cores."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from dolfinx_env import SKIP_REASON, dolfinx_python, dolfinx_version
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "dolfinx_adapt.py"
+
+
+def _vascfem() -> str:
+    """The vascfem command of this venv, for the DOLFINx interpreter to call."""
+    here = Path(sys.executable).with_name("vascfem")
+    return str(here) if here.is_file() else (shutil.which("vascfem") or f"{sys.executable} -m vascfem")
+
+
+def _run(*args, cwd) -> list[dict]:
+    python = dolfinx_python()
+    if python is None:
+        pytest.skip(SKIP_REASON)
+    if dolfinx_version() < (0, 10):
+        pytest.skip("examples/dolfinx_adapt.py needs DOLFINx >= 0.10 (blocked LinearProblem, NonlinearProblem on SNES)")
+    out = subprocess.run([python, str(EXAMPLE), *map(str, args), "--vascfem", _vascfem(), "--json"],
+                         capture_output=True, text=True, timeout=600, cwd=cwd)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+
+
+@pytest.fixture(scope="module")
+def one_cycle(data_dir, tmp_path_factory):
+    work = tmp_path_factory.mktemp("adapt")
+    lines = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.6, "--cycles", 1,
+                 "--solver", "direct", "--wall-data", "--workdir", work, cwd=work)
+    return work, lines
+
+
+@pytest.mark.slow
+def test_one_cycle_adapts_and_solves_with_the_pressure_drop_and_wss_kept(one_cycle):
+    work, lines = one_cycle
+    assert [line["cycle"] for line in lines] == [0, 1]
+    first, adapted = lines
+    assert (work / "cycle0_velocity.xdmf").is_file() and (work / "cycle1.xdmf").is_file()
+    assert adapted["adapt"]["cells_asked"] == sum(first["hybrid_cells"].values())
+    assert abs(adapted["adapt"]["cells_obtained"] / adapted["adapt"]["cells_asked"] - 1) < 0.2
+    assert adapted["hybrid_cells"]["wedge18"] > 0  # the layer kept
+    assert adapted["reynolds"] == pytest.approx(300)
+    for line in lines:
+        assert abs(line["mass_balance"]) < 1e-8 and line["wss_mean"] > 0 and line["wss_l2"] > 0
+    # Stokes: Δp ≈ 255 Pa at Q = 3.9 mL/s (394.8 Pa at 6 mL/s, README); the adapted mesh changes it little
+    assert 200 < first["pressure_drop"] < 300
+    assert adapted["pressure_drop"] == pytest.approx(first["pressure_drop"], rel=0.05)
+    assert adapted["wss_mean"] == pytest.approx(first["wss_mean"], rel=0.1)
+
+
+@pytest.mark.slow
+def test_wall_data_holds_the_wall_shear_stress_at_the_wall_vertices(one_cycle):
+    import numpy as np
+
+    work, lines = one_cycle
+    data = np.load(work / "cycle1_wall.npz")
+    assert data["tau"].shape == data["points"].shape and data["triangles"].max() < len(data["points"])
+    assert data["weight"].sum() == pytest.approx(lines[1]["wall_area"], rel=1e-6)
+    mean = (data["weight"] * np.linalg.norm(data["tau"], axis=1)).sum() / data["weight"].sum()
+    assert mean == pytest.approx(lines[1]["wss_mean"], rel=0.05)
+
+
+@pytest.mark.slow
+def test_iterative_block_solver_matches_mumps(one_cycle, data_dir):
+    work, lines = one_cycle
+    it = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--first-mesh", work / "cycle0.xdmf",
+              "--cycles", 0, "--solver", "iterative", "--workdir", work / "it", cwd=work)[0]
+    assert it["solver"] == "iterative" and it["iterations"][0][1] < 1000
+    assert it["pressure_drop"] == pytest.approx(lines[0]["pressure_drop"], rel=1e-6)
+    assert it["wss_mean"] == pytest.approx(lines[0]["wss_mean"], rel=1e-6)
