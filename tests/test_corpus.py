@@ -9,6 +9,7 @@ import contextlib
 import io
 import json
 
+import numpy as np
 import pytest
 
 from marching import CORPUS, HOLE_VOXELS, corpus_surface
@@ -16,7 +17,7 @@ from test_pipeline import gmsh_qualities
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
-from vascfem.pipeline import run_pipeline
+from vascfem.pipeline import load_model, run_pipeline
 from vascfem.surface.check import repair_surface
 from vascfem.surface.io import write_surface
 
@@ -152,13 +153,29 @@ def test_corpus_meshes_at_the_defaults_gmsh_valid_with_the_layer_coverage_report
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.xfail(
-    strict=False, reason="the ends stage opens rounded tips only on a closed surface: on an open one the end "
-    "rounded inside the image stays a closed dome of the wall, without a warning (carotid_cta_rounded: 2 "
-    "openings of 3, the inlet lost; aorta_ct_rounded 2 of 3; aneurysm_mra_rounded 4 of 5)")] if CORPUS[n][3] else [])
-    for n in MESHED])
+@pytest.mark.parametrize("name", MESHED)
 def test_every_end_of_the_vessel_becomes_an_opening(name, meshed):
     run = meshed(name, "none")
     assert run["code"] == 0, run["err"]
     caps = [k for k, v in run["summary"]["boundary_ids"].items() if v != "wall"]
     assert len(caps) == run["facts"]["ends"]
+
+
+@pytest.mark.parametrize("name", [n for n in CORPUS if CORPUS[n][3]])
+def test_an_end_rounded_inside_the_image_is_cut_at_its_domes_base(name, case_file, data_dir, manifest):
+    """An open surface with a blind end of the label: the rounded end is found and cut as on a closed surface,
+    within 0.5 R of where the label's half ball begins (the dome's base; measured: 0.07-0.38 R in, the staircase
+    and the shoulder rule), and warned about; the aneurysm's sac is left closed."""
+    path, facts, _, _ = case_file(name)
+    model = run_pipeline(path, until="openings")
+    assert len(model.openings) == facts["ends"]
+    entry, _, _, rounded, _ = CORPUS[name]
+    clean = load_model(data_dir / manifest[entry]["surfaces"][0]["file"], scale=manifest[entry]["scale_to_mm"]).openings
+    for k in rounded:
+        o = clean[k]
+        new = min(model.openings, key=lambda q: np.linalg.norm(q.center - o.center))
+        depth = float((o.center - new.center) @ o.normal) / o.radius
+        assert -0.1 < depth < 0.5 and abs(new.radius / o.radius - 1) < 0.06, (depth, new.radius / o.radius)
+    assert [c.kind for c in model.ends if c.kind != "left closed"] == ["tip cut"] * len(rounded)
+    assert sum("tip cut at (" in w for w in model.warnings) == len(rounded)
+    assert sum("opens no tube" in c.reason for c in model.ends) == (entry == "cerebral_aneurysm")  # the sac kept

@@ -194,7 +194,8 @@ def test_clean_shared_ends_are_left_exactly_as_they_are(model_id, manifest, data
     surface = next(s for s in model["surfaces"] if s["stats"]["boundary_loops"] > 0 and "raw" not in s["file"])
     auto = run_pipeline(data_dir / surface["file"], until="ends", scale=model["scale_to_mm"])
     checked = auto.log[0]
-    assert auto.ends == [] and auto.log[-1].counts["ends_changed"] == 0
+    assert opened_ends(auto.ends, find_openings(auto.reference)) == []  # the aneurysm's sac is reported, left closed
+    assert auto.log[-1].counts["ends_changed"] == len(auto.ends)
     assert (auto.reference.n_points, auto.reference.n_triangles) == (checked.counts["points"], checked.counts["triangles"])
     assert len(boundary_loops(auto.reference.triangles)) == surface["stats"]["boundary_loops"]
 
@@ -274,7 +275,8 @@ def test_a_flat_cap_on_an_open_surface_is_removed_where_it_was(carotid, tmp_path
 @pytest.mark.parametrize("left_open", [0, 1])
 def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, left_open):
     """A segmentation exported closed and cut open by hand at one end: it cannot be meshed as it is, so its
-    rounded ends are cut as on a closed surface; with two ends open, a rounded end is left as wall (a stub)."""
+    rounded ends are cut as on a closed surface; with two ends open, a rounded end is cut too (a vessel that ends
+    inside the image: issue 28's corpus)."""
     clean = find_openings(carotid)
     blobs = [k for k in range(3) if k != left_open]
     opened, cuts = ends.open_ends(domed(carotid, which=blobs), centerlines=compute_centerlines)
@@ -285,8 +287,10 @@ def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, l
         new = min(openings, key=lambda q: np.linalg.norm(q.center - o.center))
         assert off_the_vessel(carotid, o, area_centroid(opened.points[new.rim])) < 0.15
     stub = domed(carotid, which=blobs[:1])
-    kept, none = ends.open_ends(stub, centerlines=compute_centerlines)
-    assert none == [] and kept.n_triangles == stub.n_triangles
+    opened, cuts = ends.open_ends(stub, centerlines=compute_centerlines)
+    assert [c.kind for c in cuts] == ["tip cut"] and len(find_openings(opened)) == 3
+    new = min(find_openings(opened), key=lambda q: np.linalg.norm(q.center - clean[blobs[0]].center))
+    assert off_the_vessel(carotid, clean[blobs[0]], area_centroid(opened.points[new.rim])) < 0.15
 
 
 def test_a_lone_hole_in_a_closed_surface_is_flagged_and_fill_hole_closes_it(carotid, tmp_path):
@@ -427,6 +431,61 @@ def test_a_dome_after_a_shoulder_is_cut_where_the_section_is_full(narrowing):
         assert np.sqrt(new.area / np.pi) > 0.99 * R  # at the dome's base: 0.975 R
     else:
         assert "at its dome's base" in cut.reason and abs(z - 6.3) < 0.05, z
+
+
+def branch_with_a_rounded_end(path, radius=2.0, branch=1.2, reach=10.0, h=0.25):
+    """Write to `path` a tube of `radius` along z, open at z = ±4 radius, with a side branch of radius `branch` along
+    x that ends `reach` from the axis in a hemisphere (Gmsh's OCC union, edges about h): the dome's base is x = reach."""
+    import gmsh
+    gmsh.initialize(["-noenv"])
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        occ = gmsh.model.occ
+        tube = occ.addCylinder(0, 0, -4 * radius, 0, 0, 8 * radius, radius)
+        occ.fuse([(3, tube)], [(3, occ.addCylinder(0, 0, 0, reach, 0, 0, branch)), (3, occ.addSphere(reach, 0, 0, branch))])
+        occ.synchronize()
+        wall = [t for _, t in gmsh.model.getEntities(2) if abs(abs(occ.getCenterOfMass(2, t)[2]) - 4 * radius) > 1e-6]
+        gmsh.model.addPhysicalGroup(2, wall)  # the tube's two end discs left out: its open ends
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+
+
+def test_a_rounded_end_of_an_open_surface_is_cut_at_its_domes_base(tmp_path):
+    """Issue 28: a vessel that ends inside the image (a blind end of the label) on a surface open at the image
+    border elsewhere: its tip is found and cut at its dome's base, as on a closed surface, and warned about."""
+    path = tmp_path / "branch.stl"
+    branch_with_a_rounded_end(path)
+    model = run_pipeline(path, until="openings")
+    (cut,) = model.ends
+    assert cut.kind == "tip cut" and "at its dome's base" in cut.reason
+    assert any("tip cut at (" in w for w in model.warnings)
+    assert len(model.openings) == 3
+    new = max(model.openings, key=lambda o: o.center[0])
+    assert abs(new.center[0] - 10.0) < 0.05 * 1.2 and np.linalg.norm(new.center[1:]) < 0.05 * 1.2  # measured: 0.003 R
+    assert abs(new.normal[0]) > 0.999 and new.radius == pytest.approx(1.2, rel=0.02)
+    assert {round(abs(o.center[2]), 6) for o in model.openings if o is not new} == {8.0}  # the open ends as they were
+
+
+def test_an_aneurysm_sac_on_an_open_surface_is_kept_and_reported(manifest, data_dir):
+    """The open aneurysm model's sac is a rounded tip away from every opening: its cut opens no tube, so it stays
+    wall (reported "left closed"); the openings are the model's own."""
+    path = data_dir / "cerebral_aneurysm.stl"
+    model = run_pipeline(path, until="openings", scale=manifest["cerebral_aneurysm"]["scale_to_mm"])
+    surface = repair_surface(surface_io.read_surface(path, scale=1000))[0]
+    clean = find_openings(surface)
+    assert opened_ends(model.ends, clean) == [] and len(model.openings) == len(clean) == 5
+    for o in clean:
+        assert min(np.linalg.norm(q.center - o.center) for q in model.openings) < 1e-9
+    closed = domed(surface)  # the sac's tip as the closed model's test finds it
+    sac = [t for t in closed.points[closed_ends.rounded_tips(closed)]
+           if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
+    kept = [c for c in model.ends if "opens no tube" in c.reason]
+    # both on the sac's dome (its cut: radius 5.3 mm); 6.6 mm apart, the geodesic tips from other far ends
+    assert len(sac) == len(kept) == 1 and np.linalg.norm(kept[0].center - sac[0]) < 8
+    assert any("left closed at (" in w for w in model.warnings)
 
 
 @pytest.mark.parametrize("length", [0.3, 1.0])

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from test_ends import damaged
+from test_ends import damaged, opened_ends
 from test_pipeline import gmsh_check
 from vascfem.app.cli import main
 from vascfem.errors import BadInputError
@@ -194,8 +194,8 @@ def test_a_damaged_end_is_cut_planar_within_two_radii(repaired, model_id, end, k
     path = tmp_path / f"{model_id}_{end}_{kind}.stl"
     o = write_damaged_end(repaired, model_id, end, kind, path)
     model = run_pipeline(path, until="openings")
-    assert [c.kind for c in model.ends] == ["clipped"]
-    cut, R = model.ends[0], o.radius
+    assert [c.kind for c in opened_ends(model.ends, repaired(model_id)[1])] == ["clipped"]  # the sac left closed
+    cut, R = next(c for c in model.ends if c.kind == "clipped"), o.radius
     assert 0 < cut.removed <= 2 * R, cut.removed / R
     assert any("clipped at" in w and f"removed {cut.removed:.3g} mm" in w for w in model.warnings)
     new = nearest(model.openings, o.center)
@@ -215,7 +215,7 @@ def test_an_end_whose_first_clean_cut_lies_past_two_radii_is_refused_naming_it(r
     with pytest.raises(BadInputError, match=r"the end at \(.*no clean planar cut within 2 radii"):
         run_pipeline(path, until="openings")
     model = run_pipeline(path, until="openings", max_clip=2.5)
-    (cut,) = model.ends
+    (cut,) = opened_ends(model.ends, repaired(model_id)[1])  # the aneurysm's sac is left closed
     assert 2 * cut.radius < cut.removed <= 2.5 * cut.radius and abs(cut.radius / o.radius - 1) < 0.1
 
 
@@ -262,6 +262,6 @@ def test_damaged_models_mesh_and_are_gmsh_valid(repaired, model_id, damages, fla
     assert all(min_det > 0 for _, min_det in stats.values()), stats
     assert names >= {"wall", "inlet"} | {f"outlet_{k}" for k in range(1, len(clean))}
     model = run_pipeline(path, until="openings")
-    assert len(model.ends) == len(damages)
+    assert len(opened_ends(model.ends, clean)) == len(damages)
     for cut in model.ends:
         assert cut.removed <= 2 * nearest(clean, cut.center).radius

@@ -1,4 +1,4 @@
-"""Where a closed surface's vessels end: its flat caps and its rounded tips (`vascfem.surface.ends` opens them).
+"""Where a surface's vessels end closed: its flat caps and its rounded tips (`vascfem.surface.ends` opens them).
 
 Flat caps. A capper's caps, and the end faces that marching cubes makes where an image border crops a vessel,
 are patches of triangles grown from coplanar seeds (FLAT_DEG, SEED_AREA) whose corners lie within CAP_FLAT × r of
@@ -275,8 +275,9 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
 
 
 def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
-    """Return the vertex ids of the rounded tips of a closed surface (or one open at `fans`, its only open end):
-    the local maxima of the geodesic distance from its farthest point over a ball of one typical radius (2V/A)."""
+    """Return the vertex ids of the rounded tips of a surface, closed or open at `fans`: the local maxima of the
+    geodesic distance from its farthest point over a ball of one typical radius (2V/A) (on an open surface, the
+    tips at its open ends too: `tips_away` leaves them out)."""
     edges, length, first, f = far_end_distance(s)
     r = typical_radius(s, fans)
     # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there

@@ -11,10 +11,10 @@ one new loop, a round section centred on the axis, the wall behind it running al
    the caps were; on an open surface too (a segmentation cropped by the image border at some ends and cut by
    hand at the others). A nearly flat cap (a capper's cap on a rim that strays from its plane) is cut off by
    the first clean plane parallel to it, just behind it (as in 2), when the wall turns away at its rim (not
-   the flat top of a short rounded end). The other ends of a closed surface (or of one open at a single end)
-   are its rounded tips (`closed_ends.rounded_tips`) away from every flat cap (a segmentation can end some
-   vessels at the image border and let others fade out inside it); a small hole is made at each tip (the
-   provisional openings for the centerlines). Each tip is cut where its dome meets the tube
+   the flat top of a short rounded end). The other ends of a surface, closed or open, are its rounded tips
+   (`closed_ends.rounded_tips`) away from every flat cap and open end (a segmentation can end some vessels at
+   the image border and let others fade out inside it: a blind end of the label); a small hole is made at each
+   tip (the provisional openings for the centerlines). Each tip is cut where its dome meets the tube
    (`domes.dome_base`: two contours of the wall's inclination extrapolated to the tube, in the plane fitted to
    them: a segmentation's image border is seldom normal to the vessel). The cut is the first clean one (as in
    2, the wall behind it not tested) from there inward, moved further in, up to SHOULDER × R, while its
@@ -239,14 +239,13 @@ def _axes(surface: Surface, openings: list[Opening], centerlines: CenterlinesOf 
 def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
                  filled: np.ndarray) -> tuple[Surface, list[EndCut]]:
     """Return (s with its capped ends open, one EndCut per end opened) (module docstring, step 1): its flat caps
-    removed, and its rounded tips (those away from every flat cap and open end) cut when s is closed or has
-    fewer than two ends open or capped.
+    removed, and its rounded tips (those away from every flat cap and open end) cut (`_cut_tips`).
 
-    An open surface can have closed ends too: a capper run on some ends, a segmentation cropped by the image
-    border at some ends and cut by hand at the others. A flat cap always marks an end; a rounded end on a
-    surface already cut open at two ends or more is left as wall (a side-branch stub closed on purpose, an
-    aneurysm sac, which would also cost a centerline computation to tell apart). The flat fans that closed
-    the holes centred at `filled` are wall."""
+    An open surface can have closed ends too: a capper run on some ends, a segmentation open where the label
+    meets the image border and rounded where a vessel ends inside the image. A flat cap always marks an end; a
+    rounded tip is told from an aneurysm sac or a bulge as on a closed surface (`_cut_tips`: the sac is left as
+    wall and reported); a surface open at two ends or more without such tips costs no centerline computation.
+    The flat fans that closed the holes centred at `filled` are wall."""
     cut_open = len(boundary_loops(s.triangles))  # ends cut open by hand
     caps, near = find_caps(s)
     triangles = s.triangles
@@ -262,11 +261,20 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
         tree = cKDTree(s.points)
         caps = [_renumbered(s, original[np.unique(triangles[c])], tree) for c in caps]
     caps = [c for c in caps if not _is_filled(s, c, filled)]
-    if cut_open and cut_open + len(near_cuts) + len(caps) >= 2:
+    tips = rounded_tips(s, find_openings(s))
+    own = len(tips_away(s, tips, _ends_of(s, caps)))  # tips of ends of their own: rounded ends, sacs, bulges
+    if cut_open and cut_open + len(near_cuts) + len(caps) >= 2 and not own:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
         return _holed(s, caps, np.zeros(0, dtype=np.int64)), near_cuts + [_cap_removed(s.points, rim) for rim in cap_rims]
-    opened, cuts = _cut_tips(s, max_clip, centerlines, rounded_tips(s, find_openings(s)), caps)
+    opened, cuts = _cut_tips(s, max_clip, centerlines, tips, caps)
     return opened, near_cuts + cuts
+
+
+def _ends_of(s: Surface, caps: list[np.ndarray]) -> list[tuple[np.ndarray, float]]:
+    """Return (centre, radius) of each flat cap `caps` of s, then of each of its openings: the ends a tip of its own
+    lies away from (`tips_away`)."""
+    discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]
+    return discs + [(o.center, o.radius) for o in find_openings(s)]
 
 
 def _renumbered(s: Surface, corners: np.ndarray, tree) -> np.ndarray:
@@ -333,17 +341,18 @@ def _holed(s: Surface, caps: list[np.ndarray], tips: np.ndarray) -> Surface:
 
 def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, tips: np.ndarray,
               caps: list[np.ndarray]) -> tuple[Surface, list[EndCut]]:
-    """Return (s with its flat `caps` removed and each rounded tip away from them (`tips_away`) cut off, one EndCut
-    per end); BadInputError when fewer than two ends are found.
+    """Return (s with its flat `caps` removed and each rounded tip away from them and from its openings
+    (`tips_away`) cut off, one EndCut per end); BadInputError when fewer than two ends are found, or when a surface
+    with fewer than two ends of its own (open or capped) would lose more than MAX_REMOVED_AREA of its area.
 
     A tip that no clean cut within `max_clip` radii opens, or whose cut does not open onto a tube
     (`opens_a_tube`: an aneurysm sac, a bulge), is no vessel end: it is left closed (an EndCut "left closed"),
     and the other tips are cut again without its provisional hole.
     """
     placed, left = False, []
-    discs = [rim_geometry(s.points, boundary_loops(s.triangles[c])[0])[0:3:2] for c in caps]  # (centre, radius)
-    open_ends = [(o.center, o.radius) for o in find_openings(s)]
-    tips = tips_away(s, tips, discs + open_ends)
+    ends = _ends_of(s, caps)
+    discs, open_ends = ends[:len(caps)], ends[len(caps):]
+    tips = tips_away(s, tips, ends)
     normals = vertex_normals(s.points, s.triangles)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     while True:
@@ -392,7 +401,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
         tips = np.delete(tips, [j for j, _, _ in bulges])
     total_area = triangle_areas(s.points, s.triangles).sum()
     removed_area = total_area - triangle_areas(surface.points, surface.triangles).sum()
-    if removed_area > MAX_REMOVED_AREA * total_area:
+    if len(discs) + len(open_ends) < 2 and removed_area > MAX_REMOVED_AREA * total_area:
         raise BadInputError(f"the surface is {'closed' if not open_ends else 'open at one end only'} and has no "
                             f"other identifiable vessel ends: opening it at its {len(tips)} tips would remove "
                             f"{100 * removed_area / total_area:.0f}% of it")

@@ -1,6 +1,6 @@
 """The measures on a rounded vessel end that place its cut: its radius, its apex, its shoulder, the tube behind.
 
-The ends stage (`vascfem.surface.ends`, step 1) cuts each rounded tip of a closed surface at its dome's base
+The ends stage (`vascfem.surface.ends`, step 1) cuts each rounded tip of a surface, closed or open, at its dome's base
 (`vascfem.surface.domes`). What it needs besides:
 - `tip_radii`: the vessel's radius near a tip, read along the provisional centerline a few of the vessel's own
   radii in (TIP_DEPTHS), where the tube is and the dome is not;
