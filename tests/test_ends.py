@@ -293,20 +293,22 @@ def test_a_surface_open_at_one_end_only_is_opened_at_its_rounded_ends(carotid, l
     assert off_the_vessel(carotid, clean[blobs[0]], area_centroid(opened.points[new.rim])) < 0.15
 
 
-def test_a_lone_hole_in_a_closed_surface_is_flagged_and_fill_hole_closes_it(carotid, tmp_path):
-    """A closed segmentation with a hole in its wall: the hole is the only loop, so the check keeps it (the
-    largest loop is never filled unless asked), but says it may be a hole; filled, it is wall, not a cap."""
+def test_a_lone_hole_in_a_closed_surface_is_filled_as_a_drop_out(carotid, tmp_path):
+    """A closed segmentation with a small hole in its wall (0.6 mm in a 3 mm vessel, about one rim edge
+    across): the hole is the only loop, and it is a drop-out (the wall lies across it, it is smaller
+    than the vessel and spans under 1.6 rim edges), so the check fills it by itself, says so, and the
+    closed surface opens at its three caps; naming it with --fill-hole gives the same."""
     from test_holes import punched
 
     openings = assign_caps(find_openings(carotid))
     path = tmp_path / "holed.stl"
     surface_io.write_surface(path, punched(cap_openings(carotid, openings, warn=lambda m: None),
                                            carotid.points.mean(axis=0), 0.6))
-    model = run_pipeline(path, until="openings")
-    (loop,) = model.check.loops
-    assert loop.unsure and not loop.wall_along and any("--fill-hole 0" in w for w in model.warnings)
-    model = run_pipeline(path, until="openings", fill_hole=[0])
-    assert [c.kind for c in model.ends] == ["cap removed"] * 3 and len(model.openings) == 3
+    for fill in ((), [0]):
+        model = run_pipeline(path, until="openings", fill_hole=fill)
+        (loop,) = model.check.loops
+        assert loop.action == "hole" and any("filled 1 hole" in w for w in model.warnings)
+        assert [c.kind for c in model.ends] == ["cap removed"] * 3 and len(model.openings) == 3
 
 
 def test_a_closed_surface_with_flat_caps_and_rounded_tips_opens_at_every_end(carotid, tmp_path, capsys):
