@@ -5,16 +5,14 @@ meshes at the defaults and with --smooth taubin: exit 0, Gmsh finds every elemen
 the layer's coverage reported; the smoothed walls have no crossing. `benchmarks/corpus.py` sweeps the
 whole corpus across R_el."""
 
-import contextlib
-import io
 import json
 
 import numpy as np
 import pytest
 
 from marching import CORPUS, HOLE_VOXELS, corpus_surface
+from test_marching_cubes import _mesh
 from test_pipeline import gmsh_qualities
-from vascfem.app.cli import main
 from vascfem.errors import BadInputError
 from vascfem.geometry.intersections import self_intersections
 from vascfem.pipeline import load_model, run_pipeline
@@ -31,14 +29,6 @@ MESHED = ("aorta_ct", "carotid_cta_closed", "aorta_ct_holes", "carotid_cta_round
 
 SHAPED = MESHED + ("ica_mra_holes", "aneurysm_mra_rounded")
 """The cases whose making is tested here (the rest are made by `benchmarks/corpus.py`)."""
-
-
-def _mesh(argv) -> tuple[int, str, str]:
-    """Return (exit code, stdout, stderr) of the CLI."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main([str(a) for a in argv])
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
