@@ -139,6 +139,20 @@ def wall_norms(wall: "Wall", mask: np.ndarray) -> tuple[float, float]:
     return float((w * mag).sum() / w.sum()), float(math.sqrt((w * mag**2).sum()))
 
 
+def patch_means(wall: "Wall", centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted mean τ of the wall vertices nearest each centre (PATCHES patches), and the patch areas."""
+    from scipy.spatial import cKDTree
+
+    owner = cKDTree(centres).query(wall.points)[1]
+    area = np.bincount(owner, wall.weight, len(centres))
+    tau = np.stack([np.bincount(owner, wall.weight * wall.tau[:, j], len(centres)) for j in range(3)], 1)
+    return tau / np.maximum(area, 1e-300)[:, None], area
+
+
+PATCHES = 200
+"""Wall patches of the patch-averaged WSS error (k-means of the reference's wall vertices, seed 0)."""
+
+
 def richardson(f: list[float], r: float) -> dict:
     """Observed order, extrapolated value and GCI (fine and medium) of f = [coarse, medium, fine]."""
     e21, e32 = f[1] - f[0], f[2] - f[1]
@@ -218,6 +232,10 @@ def main():
     mag = np.linalg.norm(ref_wall.tau, axis=1)
     parent_wss = float((ref_wall.weight[parent] * mag[parent]).sum() / ref_wall.weight[parent].sum())
     inner = interior_mask(ref_wall.points, meta)
+    from scipy.cluster.vq import kmeans2
+
+    centres = kmeans2(ref_wall.points, PATCHES, seed=0, minit="++")[0]
+    ref_patch, patch_area = patch_means(ref_wall, centres)
     rows = []
     for strategy, lines in runs.items():
         for line in lines:
@@ -227,12 +245,14 @@ def main():
             wss_err = math.sqrt(sq.sum() / ref_wall.weight.sum()) / parent_wss
             wss_err_inner = math.sqrt(sq[inner].sum() / ref_wall.weight[inner].sum()) / parent_wss
             line["wss_mean_interior"], line["wss_l2_interior"] = wall_norms(wall, interior_mask(wall.points, meta))
+            patch = patch_means(wall, centres)[0] - ref_patch
+            wss_err_patch = math.sqrt((patch_area * (patch**2).sum(1)).sum() / patch_area.sum()) / parent_wss
             rows.append({"strategy": strategy if not strategy.startswith("uniform") else strategy.rsplit("_rel", 1)[0],
                          "rel": line["mesh"], "cycle": line["cycle"], "hybrid_cells": line["hybrid_cells"],
                          "cells": line["cells"], "dofs": line["dofs"], "pressure_drop": line["pressure_drop"],
                          "wss_mean": line["wss_mean"], "wss_l2": line["wss_l2"],
                          "dp_error": abs(line["pressure_drop"] / ref_line["pressure_drop"] - 1), "wss_error": wss_err,
-                         "wss_error_interior": wss_err_inner, "wss_mean_interior": line["wss_mean_interior"],
+                         "wss_error_interior": wss_err_inner, "wss_error_patches": wss_err_patch, "wss_mean_interior": line["wss_mean_interior"],
                          "wss_l2_interior": line["wss_l2_interior"],
                          "solver": line["solver"], "seconds": line["seconds"]})
     layered = [runs[f"uniform_bl1_rel{r:g}"][0] for r in args.rels[-2:]] + [ref_line]
@@ -256,13 +276,13 @@ def main():
                             "parent_wss": parent_wss}, "gci": gci, "rows": rows, "shear_layer_tags": tags}
     (Path(args.work) / "adaptivity.json").write_text(json.dumps(result, indent=1))
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=1))
-    print("| strategy | mesh | cycle | cells (hybrid) | DOLFINx tets | dofs | Δp (Pa) | Δp error | WSS error | WSS error, interior | mean WSS (Pa) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| strategy | mesh | cycle | cells (hybrid) | DOLFINx tets | dofs | Δp (Pa) | Δp error | WSS error | WSS error, interior | WSS error, patches | mean WSS (Pa) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         hy = sum(r["hybrid_cells"].values()) if r["hybrid_cells"] else ""
         print(f"| {r['strategy']} | {Path(r['rel']).parent.name}/{Path(r['rel']).name} | {r['cycle']} | {hy} | "
               f"{r['cells']} | {r['dofs']} | {r['pressure_drop']:.2f} | {r['dp_error']:.2e} | {r['wss_error']:.3f} | "
-              f"{r['wss_error_interior']:.3f} | "
+              f"{r['wss_error_interior']:.3f} | {r['wss_error_patches']:.4f} | "
               f"{r['wss_mean']:.4f} |")
     if args.plot:
         plot(rows, args.plot)
@@ -276,17 +296,18 @@ def plot(rows, path):
 
     for r in rows:
         r["hybrid"] = sum(r["hybrid_cells"].values()) if r["hybrid_cells"] else r["cells"]
-    fig, axes = plt.subplots(3, 2, figsize=(10, 11))
+    fig, axes = plt.subplots(4, 2, figsize=(10, 14))
     for strategy in dict.fromkeys(r["strategy"] for r in rows):
         if strategy == "reference":
             continue
         rs = [r for r in rows if r["strategy"] == strategy]
         for j, key in enumerate(("hybrid", "dofs")):
-            for i, err in enumerate(("dp_error", "wss_error", "wss_error_interior")):
+            for i, err in enumerate(("dp_error", "wss_error", "wss_error_interior", "wss_error_patches")):
                 axes[i, j].loglog([r[key] for r in rs], [max(r[err], 1e-6) for r in rs], "o-", label=strategy)
                 axes[i, j].set_xlabel("cells (tet10 + wedge18)" if key == "hybrid" else "degrees of freedom")
                 axes[i, j].set_ylabel({"dp_error": "pressure-drop error", "wss_error": "WSS L2 error / parent mean",
-                                       "wss_error_interior": "WSS error, 1 R from the openings"}[err])
+                                       "wss_error_interior": "WSS error, 1 R from the openings",
+                                       "wss_error_patches": f"WSS error, {PATCHES} patch means"}[err])
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
