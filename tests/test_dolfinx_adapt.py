@@ -2,7 +2,7 @@
 adaptation cycle of Stokes flow on the carotid at R_el 0.6 (the solve, the velocity written by
 `XDMFFile.write_function`, `vascfem adapt` on it, the solve on the adapted mesh), and the block-
 preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix, MINRES) against MUMPS
-on the first mesh. About 45 s on 2 shared cores."""
+on the first mesh; Navier–Stokes (Newton with continuation) at Re 50 on the R_el 0.85 mesh. About 70 s on 2 shared cores."""
 
 import json
 import shutil
@@ -81,3 +81,15 @@ def test_iterative_block_solver_matches_mumps(one_cycle, data_dir):
     assert it["solver"] == "iterative" and it["iterations"][0][1] < 1000
     assert it["pressure_drop"] == pytest.approx(lines[0]["pressure_drop"], rel=1e-6)
     assert it["wss_mean"] == pytest.approx(lines[0]["wss_mean"], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_navier_stokes_newton_converges_on_a_coarse_mesh(data_dir, tmp_path):
+    """Navier–Stokes at Re 50 on the R_el 0.85 carotid (cycle 0 only): the continuation reaches ρ in converged
+    Newton solves, and inertia raises Δp above Stokes' (42.3 Pa at this flow: 254.0 Pa at Re 300, linear in Q)."""
+    line = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
+                "--model", "navier-stokes", "--reynolds", 50, "--solver", "direct", "--workdir", tmp_path, cwd=tmp_path)[0]
+    newton = [it for it in line["iterations"] if it[0] == "newton"]
+    assert newton[-1][1] == 1.0 and newton[-1][-1] > 0 and line["reynolds"] == pytest.approx(50)
+    assert abs(line["mass_balance"]) < 1e-8
+    assert 254.0 * 50 / 300 < line["pressure_drop"] < 1.5 * 254.0 * 50 / 300
