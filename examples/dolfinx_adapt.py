@@ -18,7 +18,8 @@ P2-P1 Taylor–Hood, parabolic inflow on the inlet (NAME.boundaries.json: centro
 no-slip wall, zero traction at the outlets. `stokes`: −div(2μ ε(u)) + ∇p = 0; `navier-stokes` adds
 ρ (∇u) u (ρ = --density in kg/m³, i.e. ρ·1e-6 kg/mm³ × 1e3 in these units), Newton (PETSc SNES) from the
 Stokes solution. The flow: --flow Q (mm³/s), or by default Q from --reynolds (Re = ρ U D / μ at the
-inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid.
+inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid. Navier–Stokes on the
+R_el 0.6 carotid converges to Re 278 and no further (the README's section: run it at --reynolds 150 there).
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
@@ -223,7 +224,8 @@ class Flow:
         in 12 iterations is taken again from the last converged solution at half its size, a converged one
         lets the next step grow 1.5×. Return the seconds. The outlets get the backflow stabilisation
         −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured on the carotid at R_el 0.6:
-        Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does Picard."""
+        Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does Picard;
+        the continuation reaches Re 278 and every step beyond stalls."""
         _, _, _, _, mu, _, _ = self._forms()
         v, q = ufl.TestFunction(self.V), ufl.TestFunction(self.Q)
         du, dp = ufl.TrialFunction(self.V), ufl.TrialFunction(self.Q)
