@@ -578,3 +578,21 @@ def test_ends_cut_open_take_flow_extensions(data_dir):
     for e in model.extensions:
         moved = next(q for q in model.openings if q.cap_id == e.cap_id).center - e.center
         assert abs(moved @ e.direction - 5.0 * e.radius) < 0.05 * 5.0 * e.radius
+
+
+def test_provisional_tip_holes_never_touch_a_rim_a_cap_or_each_other(carotid):
+    """A "tip" one ring from an open end's rim (on a coarse wall, the rim's own corner: the coarsened aorta
+    of test_architecture was refused, "two open ends touch") or beside an earlier tip is dropped; one far
+    from every end is kept."""
+    rim = boundary_loops(carotid.triangles)[0]
+    beside_rim = np.setdiff1d(carotid.triangles[np.isin(carotid.triangles, rim[:1]).any(axis=1)], rim)[0]
+    from scipy.spatial import cKDTree
+
+    rims = np.concatenate(boundary_loops(carotid.triangles))
+    far = int(np.argmax(cKDTree(carotid.points[rims]).query(carotid.points)[0]))  # farthest from every rim
+    ring = np.setdiff1d(carotid.triangles[(carotid.triangles == far).any(axis=1)], [far])
+    beside_far = next(int(v) for v in ring if v not in rim)
+    kept = ends._off_the_rims(carotid, np.array([beside_rim, far, beside_far]), [])
+    assert kept.tolist() == [far]
+    cap = np.flatnonzero((carotid.triangles == far).any(axis=1))
+    assert ends._off_the_rims(carotid, np.array([far]), [cap]).tolist() == []

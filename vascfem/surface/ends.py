@@ -261,13 +261,31 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
         tree = cKDTree(s.points)
         caps = [_renumbered(s, original[np.unique(triangles[c])], tree) for c in caps]
     caps = [c for c in caps if not _is_filled(s, c, filled)]
-    tips = rounded_tips(s, find_openings(s))
+    tips = _off_the_rims(s, rounded_tips(s, find_openings(s)), caps)
     own = len(tips_away(s, tips, _ends_of(s, caps)))  # tips of ends of their own: rounded ends, sacs, bulges
     if cut_open and cut_open + len(near_cuts) + len(caps) >= 2 and not own:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
         return _holed(s, caps, np.zeros(0, dtype=np.int64)), near_cuts + [_cap_removed(s.points, rim) for rim in cap_rims]
     opened, cuts = _cut_tips(s, max_clip, centerlines, tips, caps)
     return opened, near_cuts + cuts
+
+
+def _off_the_rims(s: Surface, tips: np.ndarray, caps: list[np.ndarray]) -> np.ndarray:
+    """Return the tips whose provisional one-ring holes (`_holed`) touch no open end's rim, no flat cap and no
+    earlier tip's hole: such a hole would merge with the other one into a loop that is not simple (on a coarse wall
+    a "tip" beside a rim is the rim's own corner)."""
+    taken = np.zeros(s.n_points, dtype=bool)
+    for loop in boundary_loops(s.triangles):
+        taken[loop] = True
+    for c in caps:
+        taken[s.triangles[c].ravel()] = True
+    keep = []
+    for t in tips:
+        ring = s.triangles[(s.triangles == t).any(axis=1)].ravel()
+        if not taken[ring].any():
+            keep.append(t)
+            taken[ring] = True
+    return np.asarray(keep, dtype=np.int64)
 
 
 def _ends_of(s: Surface, caps: list[np.ndarray]) -> list[tuple[np.ndarray, float]]:
@@ -363,6 +381,7 @@ def _cut_tips(s: Surface, max_clip: float, centerlines: CenterlinesOf | None, ti
                                 f"({len(caps)} flat cap(s), {len(tips)} rounded tip(s) that end a tube, {len(left)} "
                                 "rounded end(s) left closed that open no vessel); give the open lumen surface, or cut "
                                 "its ends with planes")
+        tips = _off_the_rims(s, tips, caps)
         holed = _holed(s, caps, tips)  # a one-ring hole at each tip: provisional openings
         openings = find_openings(holed)
         capped = [_near(o, discs) for o in openings]
