@@ -16,8 +16,7 @@ import pytest
 
 import exporters
 from vascfem.boundaries import mesh_boundaries, sidecar_path, write_boundaries
-from vascfem.elements import LINEAR, N_CORNERS
-from vascfem.model import CellBlock, VolumeMesh
+from vascfem.model import VolumeMesh
 from verification.tube_mesh import quadratic_tube
 
 pytest.importorskip("mfem.ser")
@@ -25,15 +24,6 @@ pytest.importorskip("mfem.ser")
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mfem_stokes.py"
 R, L, H, MU, Q = 1.0, 3.0, 0.3, 1.0, np.pi
 EXACT = 8 * MU * L * Q / (np.pi * R**4)
-
-
-def _linear(mesh: VolumeMesh) -> VolumeMesh:
-    """Return the order-1 mesh of the corner vertices of `mesh` (straight edges, polygonal wall)."""
-    def corners(b):
-        return CellBlock(LINEAR[b.type], b.data[:, :N_CORNERS[LINEAR[b.type]]], b.tags)
-    return VolumeMesh(mesh.points[:mesh.n_vertices], [corners(b) for b in mesh.cells],
-                      [corners(b) for b in mesh.facets], order=1, n_vertices=mesh.n_vertices,
-                      facet_names=dict(mesh.facet_names), cell_names=dict(mesh.cell_names))
 
 
 def _solve(path: Path, mesh: VolumeMesh, *flags) -> dict:
@@ -52,7 +42,7 @@ def results(tmp_path_factory):
     tube = quadratic_tube(R, L, H, n_layers=2)
     assert {b.type for b in tube.cells} == {"tetra10", "wedge18"}
     return {order: _solve(folder / f"tube{order}.msh", mesh, "--viscous", "gradient")
-            for order, mesh in ((2, tube), (1, _linear(tube)))}
+            for order, mesh in ((2, tube), (1, tube.corner_mesh()))}
 
 
 def test_p2_mesh_gives_poiseuille_pressure_drop(results):

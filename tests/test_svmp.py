@@ -11,9 +11,7 @@ import exporters
 from exporters.svmp import mesh_complete
 from vascfem.app.cli import main
 from vascfem.boundaries import mesh_boundaries
-from vascfem.elements import LINEAR, N_CORNERS
 from vascfem.errors import BadInputError
-from vascfem.model import CellBlock, VolumeMesh
 from verification.tube_mesh import quadratic_tube
 
 FACES = ("wall", "inlet", "outlet_1")
@@ -23,15 +21,6 @@ SVMP_FACE_ORDERING = {vtk.VTK_TETRA: [(0, 1, 2), (0, 1, 3), (1, 2, 3), (2, 0, 3)
                                                 (2, 3, 0, 9, 7, 6)]}
 """svMultiPhysics' vtk_cell_ordering (vtk_xml_parser.cpp): the nodes of each face of a volume cell, from
 which load_msh.cpp's createElementHashMap keys every face by its sorted global node ids."""
-
-
-def _linear(mesh: VolumeMesh) -> VolumeMesh:
-    """Return the order-1 mesh of the corner vertices of `mesh`."""
-    def corners(b):
-        return CellBlock(LINEAR[b.type], b.data[:, :N_CORNERS[LINEAR[b.type]]], b.tags)
-    return VolumeMesh(mesh.points[:mesh.n_vertices], [corners(b) for b in mesh.cells],
-                      [corners(b) for b in mesh.facets], order=1, n_vertices=mesh.n_vertices,
-                      facet_names=dict(mesh.facet_names), cell_names=dict(mesh.cell_names))
 
 
 def _read(path):
@@ -105,12 +94,12 @@ def test_quadratic_folder_tet10_and_tri6_vtu(tmp_path, tube):
 
 
 def test_linear_folder_tet4_and_triangle_vtp(tmp_path, tube):
-    exporters.write(tmp_path / "mesh-complete", _linear(tube))
+    exporters.write(tmp_path / "mesh-complete", tube.corner_mesh())
     _check_folder(tmp_path / "mesh-complete", ".vtp", vtk.VTK_TETRA, vtk.VTK_TRIANGLE, 4)
 
 
 def test_an_earlier_folder_is_replaced_and_no_temporary_is_left(tmp_path, tube):
-    exporters.write(tmp_path / "mesh-complete", _linear(tube))
+    exporters.write(tmp_path / "mesh-complete", tube.corner_mesh())
     exporters.write(tmp_path / "mesh-complete", tube)
     assert (tmp_path / "mesh-complete" / "mesh-surfaces" / "wall.vtu").is_file()
     assert not (tmp_path / "mesh-complete" / "mesh-surfaces" / "wall.vtp").exists()

@@ -124,6 +124,18 @@ class VolumeMesh:
                 return b
         return None
 
+    def corner_mesh(self) -> "VolumeMesh":
+        """Return the order-1 mesh of the corner vertices (the P1 mesh of a P2-P1 pair: straight edges)."""
+        from vascfem.elements import LINEAR, N_CORNERS
+
+        def corners(b: CellBlock) -> CellBlock:
+            linear = LINEAR.get(b.type, b.type)
+            return CellBlock(linear, b.data[:, :N_CORNERS[linear]], b.tags)
+
+        return VolumeMesh(self.points[:self.n_vertices], [corners(b) for b in self.cells],
+                          [corners(b) for b in self.facets], order=1, n_vertices=self.n_vertices,
+                          facet_names=dict(self.facet_names), cell_names=dict(self.cell_names))
+
 
 @dataclass
 class StageRecord:
