@@ -59,8 +59,8 @@ def row(model: str, spacing: float | None) -> str:
     cells = sum(len(b.data) for b in mesh.volume.cells)
     return (f"| {model} | {facts['spacing_mm']:.3g} ({facts['spacing_mm'] / facts['smallest_radius_mm']:.2f} r) | "
             f"{facts['triangles']} | {mesh.surface.n_triangles} | {cells} | {t1 - t0:.1f} | {t2 - t1:.1f} | "
-            f"{peak_mb():.0f} | {layer['bl_area_thinned']:.2%} | {layer['bl_area_below_half']:.2%} | "
-            f"{layer['bl_area_unusable']:.2%} | {layer['bl_min_factor']:.3f} | {os.getloadavg()[0]:.1f} |")
+            f"{peak_mb():.0f} | {1 - layer['bl_area_share_full']:.2%} | {layer['bl_area_below_half']:.2%} | "
+            f"{layer['bl_area_share_none']:.2%} | {layer['bl_min_factor']:.3f} | {os.getloadavg()[0]:.1f} |")
 
 
 def main(argv: list[str]) -> int:

@@ -130,12 +130,9 @@ def test_corpus_meshes_at_the_defaults_gmsh_valid_with_the_layer_coverage_report
     assert all((q["minDetJac"] > 0).all() for q in qualities.values())
     assert {"wall", "inlet", "core", "boundary_layer"} <= names
     volume = next(s for s in run["summary"]["stages"] if s["name"] == "volume")
-    if "bl_area_share_full" in volume:
-        shares = [volume[f"bl_area_share_{k}"] for k in ("full", "thinned", "none")]
-        assert all(0 <= s <= 1 for s in shares) and sum(shares) == pytest.approx(1)
-        assert volume["bl_area_share_none"] <= 0.02  # issue 28's bar
-    else:
-        assert 0 <= volume["bl_area_unusable"] <= volume["bl_area_thinned"] <= 1
+    shares = [volume[f"bl_area_share_{k}"] for k in ("full", "thinned", "none")]
+    assert all(0 <= s <= 1 for s in shares) and sum(shares) == pytest.approx(1)
+    assert volume["bl_area_share_none"] <= 0.02  # issue 28's bar
     stages = [s["name"] for s in run["summary"]["stages"]]
     assert ("smooth" in stages) == (smooth != "none")
     holes = len(run["facts"]["holes"])
