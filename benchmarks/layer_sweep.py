@@ -71,7 +71,7 @@ def run_case(model: str, rel: float, folder: Path, extra: list[str]) -> dict:
     out.unlink(missing_ok=True)
     return row | {
         "cells": sum(summary["cells"].values()),
-        "wedges": summary["cells"].get("wedge18", summary["cells"].get("wedge", 0)),
+        "wall_vertices_moved": volume.get("bl_wall_vertices_moved"),
         "full": volume.get("bl_area_share_full"), "thinned": volume.get("bl_area_share_thinned"),
         "none": volume.get("bl_area_share_none"),
         "shrunk": remesh.get("target_shrunk_area_share"), "shrunk_min": remesh.get("target_shrunk_min_factor"),

@@ -95,8 +95,6 @@ class BoundaryLayer:
     """(N·rim edges, 4) sidewall quads at the caps, outward."""
     quad_ids: np.ndarray
     report: dict
-    thickness_factor: np.ndarray | None = None
-    """Per wall vertex (in np.unique(wall_triangles) order): layer thickness / requested thickness."""
 
 
 def grow_boundary_layer(surface: Surface, boundary_layer: int = PARAMS["boundary_layer"].default,
@@ -211,7 +209,6 @@ def _grow(surface: Surface, n_layers: int, thickness: float, ratio: float, smoot
         "bl_mean_thickness": float(total.mean()),
         "bl_thinned_regions": thinned_regions(factor, share, x[verts], pe, near_wall, cap_of[verts], WARN_FACTOR),
     }
-    layer.thickness_factor = factor
     return layer, verts[:0]
 
 
@@ -254,13 +251,14 @@ def describe_thinning(report: dict) -> str:
     regions = report["bl_thinned_regions"]
     places = "; ".join(f"{r['area_share']:.2%} of the wall near {r['at']} ({r['why']}, least {r['min_factor']:.2f})"
                        for r in regions)
+    places = f"; largest regions below half: {places}" if regions else ""
     moved = (f"; the wall was folded at {report['bl_wall_vertices_moved']} vertices, moved by up to "
              f"{report['bl_wall_max_move']:.3g} (near {report['bl_wall_moved_at']}) so the layer could grow"
              if report.get("bl_wall_vertices_moved") else "")
     return (f"boundary layer: full on {report['bl_area_share_full']:.1%} of the wall area, thinned to fit on "
             f"{report['bl_area_share_thinned']:.1%}, ended (under {USABLE:.0%} of the requested thickness) on "
             f"{report['bl_area_share_none']:.2%}; below half on {report['bl_area_below_half']:.2%} (least "
-            f"{report['bl_min_factor']:.3f}); largest regions below half: {places}{moved}")
+            f"{report['bl_min_factor']:.3f}){places}{moved}")
 
 
 def vertex_areas(x: np.ndarray, wall_tri: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
