@@ -25,10 +25,12 @@ MODELS = {"abdominal_aorta": 1.0, "carotid_bifurcation": 1000.0, "cerebral_aneur
 
 
 def digest(*arrays) -> str:
-    """Return the SHA-256 of the arrays' bytes (C order)."""
+    """Return the SHA-256 of the arrays' bytes (C order; integers as int64, so that a narrower index type
+    for the same mesh gives the same digest)."""
     h = hashlib.sha256()
     for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
+        a = np.asarray(a)
+        h.update(np.ascontiguousarray(a.astype(np.int64) if a.dtype.kind in "iub" else a).tobytes())
     return h.hexdigest()
 
 

@@ -86,6 +86,18 @@ def scaling(rels: list[float], out: str | None = None) -> None:
         if out:
             Path(out).write_text(json.dumps({str(r): s for r, s in runs.items()}, indent=1))
     print("\n" + cost_table(runs))
+    print("\n" + peak_table(runs))
+
+
+def peak_table(runs: dict[float, dict]) -> str:
+    """Return the peak resident set (MB) of the main process in each stage, the verification and the writes,
+    and the largest child's (the core mesher), per R_el run (`vascfem.base.memory`)."""
+    names = STAGES + ["verify", "write", "children"]
+    lines = ["| R_el | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for rel, s in runs.items():
+        peak = {st["name"]: st.get("peak_mb") for st in s["stages"] + s.get("after_stages", [])}
+        lines.append(f"| {rel} | " + " | ".join("–" if peak.get(k) is None else f"{peak[k]:.0f}" for k in names) + " |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -6,12 +6,13 @@ modules, and `MeshModel` only holds their results and the log of what ran.
 
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from vascfem.base.memory import span
 
 WALL_ID = 1
 """Facet id of the vessel wall; caps get 2, 3, ... (VMTK-compatible)."""
@@ -145,6 +146,8 @@ class StageRecord:
     params: dict[str, Any]
     seconds: float
     counts: dict[str, Any]
+    peak_mb: float | None = None
+    """The peak resident set of this process during the stage (`vascfem.base.memory`), MB."""
 
 
 @dataclass
@@ -197,11 +200,11 @@ class MeshModel:
 
     @contextmanager
     def stage(self, name: str, **params):
-        """Time a stage and append it to the log; the body fills the yielded `counts` dict."""
+        """Time a stage, measure its peak memory and append it to the log; the body fills the yielded `counts` dict."""
         counts: dict[str, Any] = {}
-        t0 = time.perf_counter()
-        yield counts
-        self.log.append(StageRecord(name, params, time.perf_counter() - t0, counts))
+        with span() as spent:
+            yield counts
+        self.log.append(StageRecord(name, params, spent["seconds"], counts, spent["peak_mb"]))
 
     def warn(self, message: str) -> None:
         """Keep a warning for the summary and the report."""

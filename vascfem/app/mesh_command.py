@@ -64,9 +64,12 @@ def _run(args, options, outputs: list[Path], mesh=mesh_vessel):
 
 
 def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[dict, str]:
+    from vascfem.base.memory import span
+
     model = mesh(args.surface, options, progress=stages.start)
     stages.start("verify")
-    verdict = verify(model, args.report, str(args.surface))
+    with span() as verified:
+        verdict = verify(model, args.report, str(args.surface))
     if not verdict.passed and not options.allow_invalid:
         stages.done()
         from verification.report import failure_message
@@ -80,11 +83,12 @@ def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[d
     from exporters import write_model  # vtk and h5py load only when a mesh is written
 
     stages.start("write")
-    boundaries = model_boundaries(model, probes=options.probes)
-    for out in outputs:
-        write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
+    with span() as written:
+        boundaries = model_boundaries(model, probes=options.probes)
+        for out in outputs:
+            write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
     stages.done()
-    summary = _summary(model, verdict, outputs) | {"boundaries": boundaries}
+    summary = _summary(model, verdict, outputs) | {"boundaries": boundaries, "after_stages": _spans(verified, written)}
     return summary, _text(summary)
 
 
@@ -146,6 +150,16 @@ def writer_options(out: Path, options, mesh) -> dict:
     return {}
 
 
+def _spans(verified: dict, written: dict) -> list[dict]:
+    """Return the verification's and the writes' seconds and peak memory, in the shape of a stage's entry,
+    with the largest peak of the child processes (the core mesher, the kernel warm-up) of the run."""
+    from vascfem.base.memory import children_peak_mb
+
+    return [{"name": "verify", "seconds": round(verified["seconds"], 3), "peak_mb": verified["peak_mb"]},
+            {"name": "write", "seconds": round(written["seconds"], 3), "peak_mb": written["peak_mb"]},
+            {"name": "children", "peak_mb": children_peak_mb()}]
+
+
 def _summary(model, verdict: Verdict, outputs) -> dict:
     vol = model.volume
     return {
@@ -155,7 +169,7 @@ def _summary(model, verdict: Verdict, outputs) -> dict:
         "cells": {b.type: len(b.data) for b in vol.cells},
         "facets": {b.type: len(b.data) for b in vol.facets},
         "boundary_ids": {str(k): v for k, v in model.facet_names.items()},
-        "stages": [{"name": r.name, "seconds": round(r.seconds, 3), **r.counts} for r in model.log],
+        "stages": [{"name": r.name, "seconds": round(r.seconds, 3), "peak_mb": r.peak_mb, **r.counts} for r in model.log],
         "seconds": round(sum(r.seconds for r in model.log), 3),
         "warnings": model.warnings,
         "verification": {"passed": verdict.passed, "failed": verdict.failed, "by": verdict.by},
