@@ -32,14 +32,17 @@ def run(surface: Path, scale: float, *extra: str) -> dict:
         cmd = ["/usr/bin/time", "-f", "%M %U %S", sys.executable, "-m", "vascfem.app.cli", "mesh", str(surface), "--scale", str(scale),
                "-o", f"{tmp}/mesh.msh", "--json", *extra]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "VASCFEM_PEAK_PER_SPAN": "1"})
         wall = time.perf_counter() - t0
     if proc.returncode:
         raise SystemExit(f"{surface.name}: exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1]}")
     summary = json.loads(proc.stdout)
     summary["wall"] = wall
     peak_kib, user, system = proc.stderr.strip().splitlines()[-1].split()
-    summary["peak_mb"] = int(peak_kib) / 1024
+    # GNU time's figure is the peak since the last per-stage reset (vascfem.base.memory), so the run's peak
+    # is the largest of it and the stages' own peaks
+    spans = summary["stages"] + summary.get("after_stages", [])
+    summary["peak_mb"] = max([int(peak_kib) / 1024] + [st["peak_mb"] for st in spans if st.get("peak_mb")])
     summary["cpu"] = float(user) + float(system)
     summary["load"] = os.getloadavg()[0]
     return summary

@@ -10,7 +10,8 @@ from vascfem.base.memory import peak_mb, span
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="VmHWM is Linux's")
 
 
-def test_a_span_sees_its_own_peak_not_the_runs_so_far():
+def test_a_span_sees_its_own_peak_not_the_runs_so_far(monkeypatch):
+    monkeypatch.setenv("VASCFEM_PEAK_PER_SPAN", "1")
     with span() as big:
         a = np.ones(2 ** 25)  # 256 MB, touched
         del a
@@ -21,7 +22,21 @@ def test_a_span_sees_its_own_peak_not_the_runs_so_far():
     assert small["seconds"] >= 0 and peak_mb() is not None
 
 
-def test_the_stage_log_carries_each_stages_peak():
+def test_by_default_the_peak_is_the_runs_so_far_and_the_kernels_account_is_kept(monkeypatch):
+    import resource
+
+    monkeypatch.delenv("VASCFEM_PEAK_PER_SPAN", raising=False)
+    with span():
+        a = np.ones(2 ** 25)
+        del a
+    with span() as later:
+        pass
+    assert later["peak_mb"] >= 256
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 >= later["peak_mb"] - 1
+
+
+def test_the_stage_log_carries_each_stages_peak(monkeypatch):
+    monkeypatch.setenv("VASCFEM_PEAK_PER_SPAN", "1")
     from vascfem.model import MeshModel, Surface
 
     s = Surface(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.array([1]))

@@ -1,12 +1,15 @@
 """The peak resident memory of this process over a span of work (a stage, a write).
 
-Linux keeps the peak resident set of a process (`VmHWM` in /proc/self/status) and resets it when
-"5" is written to /proc/self/clear_refs; a span resets it at its start and reads it at its end, so
-each stage's figure is its own peak, not the run's so far. Elsewhere (no /proc) the figures are None.
+Linux keeps the peak resident set of a process (`VmHWM` in /proc/self/status). By default a span
+reads it at its end: the peak of the run so far. With VASCFEM_PEAK_PER_SPAN=1 (the benchmarks) a
+span also resets it at its start (writing "5" to /proc/self/clear_refs), so each stage's figure is
+its own peak; then the kernel's own account of the process's peak (getrusage, GNU time's %M) only
+covers the last span, which is why it is not the default. Elsewhere (no /proc) the figures are None.
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 from contextlib import contextmanager
@@ -16,7 +19,10 @@ _STATUS, _CLEAR = Path("/proc/self/status"), Path("/proc/self/clear_refs")
 
 
 def reset_peak() -> None:
-    """Start a new peak at the current resident set (no-op where the kernel does not offer it)."""
+    """Start a new peak at the current resident set when VASCFEM_PEAK_PER_SPAN=1 (no-op otherwise, or where
+    the kernel does not offer it)."""
+    if os.environ.get("VASCFEM_PEAK_PER_SPAN") != "1":
+        return
     try:
         _CLEAR.write_text("5")
     except OSError:
@@ -24,7 +30,7 @@ def reset_peak() -> None:
 
 
 def peak_mb() -> float | None:
-    """Return the peak resident set in MB since the last `reset_peak` (None where unknown)."""
+    """Return the peak resident set in MB since the start or the last effective `reset_peak` (None where unknown)."""
     try:
         for line in _STATUS.read_text().splitlines():
             if line.startswith("VmHWM:"):
