@@ -49,8 +49,9 @@ def atomic_output(path, *, extra_suffixes: tuple[str, ...] = ()):
     """Yield a temporary path with the same suffix as `path`; rename it to `path` on success.
 
     `extra_suffixes` names companion files written beside the main one (e.g. ".h5" beside an
-    ".xdmf"): the writer writes `tmp.with_suffix(s)` and they are renamed together. On any error
-    every temporary file is removed and nothing appears at `path`.
+    ".xdmf"): the writer writes `tmp.with_suffix(s)` and they are renamed together, companions first.
+    On any error, a rename's included, every temporary file is removed, nothing appears at `path`, and
+    a companion already renamed into place is undone (the file it replaced, if any, comes back).
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -67,12 +68,39 @@ def atomic_output(path, *, extra_suffixes: tuple[str, ...] = ()):
     os.chmod(name, 0o666 & ~umask)
     tmp = Path(name)
     companions = [(tmp.with_suffix(s), path.with_suffix(s)) for s in extra_suffixes]
+    placed: list[tuple[Path, Path | None]] = []  # companions moved into place, with the file each replaced
     try:
         yield tmp
         for t, final in companions:
+            placed.append((final, _set_aside(final, tmp)))
             os.replace(t, final)
         os.replace(tmp, path)
+    except BaseException:
+        _put_back(placed)
+        raise
+    else:
+        for _, old in placed:
+            if old is not None:
+                old.unlink(missing_ok=True)
     finally:
         for t in [tmp] + [t for t, _ in companions]:
             if t.exists():
                 t.unlink()
+
+
+def _set_aside(final: Path, tmp: Path) -> Path | None:
+    """Rename an existing `final` to a temporary name beside `tmp` and return it (None when there is none)."""
+    if not final.exists():
+        return None
+    old = tmp.with_name(tmp.name + ".old" + final.suffix)
+    os.replace(final, old)
+    return old
+
+
+def _put_back(placed: list[tuple[Path, Path | None]]) -> None:
+    """Undo the companions already moved into place: each final gets back the file it replaced, or goes."""
+    for final, old in reversed(placed):
+        if old is not None:
+            os.replace(old, final)
+        else:
+            final.unlink(missing_ok=True)
