@@ -49,6 +49,22 @@ CHUNK = 1 << 18
 """Rows per write of a node or element table: a bounded copy (binary: 8 bytes per number)."""
 
 
+class Rows(NamedTuple):
+    """Some rows of a cell block, read chunk by chunk: no copy of the block is made for the file."""
+
+    data: np.ndarray
+    """The block's (m, k) 0-based nodes, any integer dtype."""
+    sel: np.ndarray | None
+    """The rows taken (ascending), or None for every row."""
+
+    def __len__(self) -> int:
+        return len(self.data) if self.sel is None else len(self.sel)
+
+    def chunk(self, start: int, stop: int) -> np.ndarray:
+        """Return rows start:stop of the selection (a copy only of those)."""
+        return self.data[start:stop] if self.sel is None else self.data[self.sel[start:stop]]
+
+
 class Entity(NamedTuple):
     """One discrete entity of the file: dimension, entity tag, its physical group (tag, name), its element blocks."""
 
@@ -56,8 +72,8 @@ class Entity(NamedTuple):
     tag: int
     physical: int
     name: str
-    blocks: list[tuple[int, np.ndarray, np.ndarray]]
-    """(Gmsh element type, element tags (m,), 0-based nodes (m, k)) per block, in Gmsh's family order."""
+    blocks: list[tuple[int, int, Rows]]
+    """(Gmsh element type, tag of its first element (the others follow), 0-based nodes) per block, in Gmsh's family order."""
 
 
 def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1") -> None:
@@ -85,11 +101,7 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1")
         f.write(b"$EndPhysicalNames\n$Entities\n")
         out.numbers("QQQQ", [0, 0, sum(e.dim == 2 for e in entities), sum(e.dim == 3 for e in entities)])
         for e in entities:
-            used = np.zeros(len(mesh.points), bool)
-            for _, _, nodes in e.blocks:
-                used[nodes] = True
-            box = mesh.points[used]
-            out.entity(e.tag, np.concatenate([box.min(axis=0), box.max(axis=0)]), e.physical)
+            out.entity(e.tag, bounding_box(mesh.points, [rows for _, _, rows in e.blocks]), e.physical)
         out.end(b"$EndEntities\n$Nodes\n")
         n, first_volume = len(mesh.points), next(e for e in entities if e.dim == 3)
         out.numbers("QQQQ", [len(entities), n, 1, n])
@@ -99,12 +111,12 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1")
                 out.node_tags(n)
                 out.coordinates(mesh.points)
         out.end(b"$EndNodes\n$Elements\n")
-        n_elements = sum(len(tags) for e in entities for _, tags, _ in e.blocks)
+        n_elements = sum(len(rows) for e in entities for _, _, rows in e.blocks)
         out.numbers("QQQQ", [sum(len(e.blocks) for e in entities), n_elements, 1, n_elements])
         for e in entities:
-            for gmsh_type, tags, nodes in e.blocks:
-                out.numbers("iiiQ", [e.dim, e.tag, gmsh_type, len(tags)])
-                out.elements(tags, nodes)
+            for gmsh_type, first, rows in e.blocks:
+                out.numbers("iiiQ", [e.dim, e.tag, gmsh_type, len(rows)])
+                out.elements(first, rows)
         out.end(b"$EndElements\n")
 
 
@@ -117,14 +129,14 @@ def _write_22(f: BinaryIO, mesh: VolumeMesh, entities: list[Entity]) -> None:
         block = mesh.points[s:s + CHUNK]
         rows = np.column_stack([np.arange(s + 1, s + 1 + len(block)), block])  # %d prints the float tags exactly
         f.write((b"%d %.16g %.16g %.16g\n" * len(block)) % tuple(rows.ravel().tolist()))
-    n_elements = sum(len(tags) for e in entities for _, tags, _ in e.blocks)
+    n_elements = sum(len(rows) for e in entities for _, _, rows in e.blocks)
     f.write(b"$EndNodes\n$Elements\n%d\n" % n_elements)
-    blocks = sorted(((e, t, nodes) for e in entities for t, _, nodes in e.blocks),
+    blocks = sorted(((e, t, rows) for e in entities for t, _, rows in e.blocks),
                     key=lambda block: (block[0].dim, FAMILY[block[1]]))  # stable: entities in tag order
     number = 1
     for e, gmsh_type, nodes in blocks:
         for s in range(0, len(nodes), CHUNK):
-            part = nodes[s:s + CHUNK]
+            part = nodes.chunk(s, s + CHUNK)
             rows = np.empty((len(part), 5 + part.shape[1]), np.int64)
             rows[:, 0] = np.arange(number, number + len(part))
             rows[:, 1:5] = gmsh_type, 2, e.physical, e.tag
@@ -146,8 +158,8 @@ def msh_entities(mesh: VolumeMesh) -> list[Entity]:
             for physical in names:
                 sel = np.flatnonzero(b.tags == physical)
                 if len(sel):
-                    entities[dim, physical].blocks.append((GMSH_TYPES[b.type], np.arange(next_tag, next_tag + len(sel)),
-                                                           b.data[sel]))
+                    rows = Rows(b.data, None if len(sel) == len(b.data) else sel)
+                    entities[dim, physical].blocks.append((GMSH_TYPES[b.type], next_tag, rows))
                     next_tag += len(sel)
     for e in entities.values():
         e.blocks.sort(key=lambda block: FAMILY[block[0]])  # stable: blocks of one family keep their order
@@ -178,9 +190,9 @@ class _Binary:
         for s in range(0, len(points), CHUNK):
             self.f.write(np.ascontiguousarray(points[s:s + CHUNK], "<f8").tobytes())
 
-    def elements(self, tags: np.ndarray, nodes: np.ndarray) -> None:
-        for s in range(0, len(tags), CHUNK):
-            self.f.write(_element_rows(tags[s:s + CHUNK], nodes[s:s + CHUNK], "<u8").tobytes())
+    def elements(self, first: int, rows: Rows) -> None:
+        for s in range(0, len(rows), CHUNK):
+            self.f.write(_element_rows(first + s, rows.chunk(s, s + CHUNK), "<u8").data)
 
 
 class _Ascii:
@@ -208,19 +220,33 @@ class _Ascii:
             block = points[s:s + CHUNK]
             self.f.write((b"%.16g %.16g %.16g\n" * len(block)) % tuple(block.ravel().tolist()))
 
-    def elements(self, tags: np.ndarray, nodes: np.ndarray) -> None:
-        line = b"%d " * (nodes.shape[1] + 1) + b"\n"
-        for s in range(0, len(tags), CHUNK):
-            rows = _element_rows(tags[s:s + CHUNK], nodes[s:s + CHUNK])
-            self.f.write((line * len(rows)) % tuple(rows.ravel().tolist()))
+    def elements(self, first: int, rows: Rows) -> None:
+        line = b"%d " * (rows.data.shape[1] + 1) + b"\n"
+        for s in range(0, len(rows), CHUNK):
+            table = _element_rows(first + s, rows.chunk(s, s + CHUNK))
+            self.f.write((line * len(table)) % tuple(table.ravel().tolist()))
 
 
-def _element_rows(tags: np.ndarray, nodes: np.ndarray, dtype=np.int64) -> np.ndarray:
-    """Return the (m, 1 + k) table of element tag then 1-based node tags."""
-    rows = np.empty((len(tags), nodes.shape[1] + 1), dtype)
-    rows[:, 0], rows[:, 1:] = tags, nodes
-    rows[:, 1:] += 1
+def _element_rows(first: int, nodes: np.ndarray, dtype=np.int64) -> np.ndarray:
+    """Return the (m, 1 + k) table of element tags first, first + 1, ... then 1-based node tags."""
+    rows = np.empty((len(nodes), nodes.shape[1] + 1), dtype)
+    rows[:, 0] = np.arange(first, first + len(nodes))
+    np.add(nodes, 1, out=rows[:, 1:], casting="unsafe")
     return rows
+
+
+def bounding_box(points: np.ndarray, blocks: list[Rows]) -> np.ndarray:
+    """Return (min xyz, max xyz) of the points that the rows use, gathered chunk by chunk (no copy of the points)."""
+    used = np.zeros(len(points), bool)
+    for rows in blocks:
+        for s in range(0, len(rows), CHUNK):
+            used[rows.chunk(s, s + CHUNK)] = True
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for s in range(0, len(points), CHUNK):
+        part = points[s:s + CHUNK][used[s:s + CHUNK]]
+        if len(part):
+            lo, hi = np.minimum(lo, part.min(axis=0)), np.maximum(hi, part.max(axis=0))
+    return np.concatenate([lo, hi])
 
 
 def read(path) -> VolumeMesh:

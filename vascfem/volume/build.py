@@ -37,6 +37,10 @@ PARAMS = ParamGroup("volume", "Layer cells", (
     Param("tetrahedralize_bl", bool, False, "split the prisms into tetrahedra, conformingly"),
 ))
 
+CHECK_CHUNK = 1 << 16
+"""Cells per pass of the per-cell measures in `check_volume_mesh`: their (cells, 6) and (cells, 3, 3)
+tables took 0.5 GB at once at R_el 0.15 (the volumes are kept whole, so their sum is the same)."""
+
 VOLUME_TOLERANCE = 1e-6
 """Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
 that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
@@ -96,7 +100,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
             tri_ids.append(np.repeat(quad_ids, 2))
         else:
             cells.append(CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
-    cells = merge_by_type(cells)
+    if len({b.type for b in cells}) < len(cells):  # merging copies: only when a type has two blocks
+        cells = merge_by_type(cells)
     facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
     if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
@@ -121,17 +126,22 @@ def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
         if b.type == "tetra":
             v = tet_volumes(mesh.points, b.data)
             lower = min(lower, v.min() if len(v) else np.inf)
-            dihedral = tet_dihedral_angles(mesh.points, b.data).min(axis=1)
+            dihedral = np.empty(len(b.data))
+            for s in range(0, len(b.data), CHECK_CHUNK):
+                dihedral[s:s + CHECK_CHUNK] = tet_dihedral_angles(mesh.points, b.data[s:s + CHECK_CHUNK]).min(axis=1)
             for tag, name in ((CORE_ID, "core"), (LAYER_ID, "layer")):
                 if (b.tags == tag).any():
                     report[f"{name}_tet_min_dihedral_deg"] = round(float(dihedral[b.tags == tag].min()), 3)
                     report[f"{name}_tets_below_10deg"] = int((dihedral[b.tags == tag] < 10).sum())
         else:
-            f = wedge_edge_jacobians(mesh.points, b.data)
-            v = wedge_volumes_from_jacobians(f)
-            lower = min(lower, bezier_lower_bound(f).min())
-            corners = f[:, [0, 2]].reshape(len(b.data), -1)
-            report["prism_min_scaled_jacobian"] = round(float((corners.min(axis=1) / corners.max(axis=1)).min()), 4)
+            v, shape = np.empty(len(b.data)), np.inf
+            for s in range(0, len(b.data), CHECK_CHUNK):
+                f = wedge_edge_jacobians(mesh.points, b.data[s:s + CHECK_CHUNK])
+                v[s:s + CHECK_CHUNK] = wedge_volumes_from_jacobians(f)
+                lower = min(lower, bezier_lower_bound(f).min())
+                corners = f[:, [0, 2]].reshape(len(f), -1)
+                shape = min(shape, (corners.min(axis=1) / corners.max(axis=1)).min())
+            report["prism_min_scaled_jacobian"] = round(float(shape), 4)
         vol += float(v.sum())
         report[f"n_{b.type}"] = report.get(f"n_{b.type}", 0) + len(b.data)
     if lower <= 0:

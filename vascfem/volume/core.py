@@ -96,7 +96,7 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
         tets, vol = tets[:, [0, 2, 1, 3]], -vol
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
-    return nodes, tets.astype(np.int64)
+    return nodes, tets.astype(np.int64, copy=False)
 
 
 def _scaled(core_size: CoreSize | None, factor: float):

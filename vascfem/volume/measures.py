@@ -7,10 +7,11 @@ quadratic cell is measured on its corner vertices here (its curved map is `vascf
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
-from vascfem.geometry.topology import frobenius_aspect_ratio, row_ids
+from vascfem.geometry.topology import frobenius_aspect_ratio
 from vascfem.base.jit import kernel
 from vascfem.model import CellBlock
 
@@ -200,8 +201,8 @@ def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
     `face_node_table` order}, the number of faces shared by more than two cells).
 
     Faces are listed face by face of the table, each over every cell of a block; a face is
-    identified by its sorted corners (`sorted_face_corners`, `row_ids`), and only the boundary
-    faces' full node lists are gathered."""
+    identified by its set of corners (`face_counts`), and only the boundary faces' full node
+    lists are gathered."""
     candidates: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for block in cells:
         for face_type, local in face_node_table(block.type):
@@ -209,34 +210,93 @@ def boundary_faces(cells: list[CellBlock]) -> tuple[dict[str, np.ndarray], int]:
     out, over = {}, 0
     for face_type, faces in candidates.items():
         n_corners = 3 if face_type.startswith("tri") else 4
-        keys = np.concatenate([sorted_face_corners(data, local[:n_corners]) for data, local in faces])
-        ids, _ = row_ids(keys)
-        del keys
-        count = np.bincount(ids)[ids]
+        count = face_counts([(data, local[:n_corners]) for data, local in faces])
         over += int((count > 2).sum())
         once = np.split(count == 1, np.cumsum([len(data) for data, _ in faces])[:-1])
+        del count
         out[face_type] = np.concatenate([data[sel][:, local] for (data, local), sel in zip(faces, once)])
     return out, over
 
 
-def sorted_face_corners(data: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Return the (n, k) ascending node ids of the face with local corners `corners` in each cell of `data`."""
-    return _sorted_columns(data, np.asarray(corners, dtype=np.int64))
+def face_counts(faces: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Return per face instance (face by face of `faces`, each (cell table, k local corners), over every
+    cell of its table) how many instances have the same corner set, capped at 255.
+
+    The instances are bucketed by their smallest corner (a CSR table of one int32 instance id each)
+    and compared within their bucket: 5 bytes per instance, where sorting the (instances, k) int64
+    keys took about 45 (1.3 GB more at the peak of the volume stage at R_el 0.15)."""
+    tables, block_of = [], []
+    for data, _ in faces:
+        if not any(data is t for t in tables):
+            tables.append(data)
+        block_of.append(next(i for i, t in enumerate(tables) if t is data))
+    dtype = np.result_type(*[t.dtype for t in tables]) if tables else np.int64
+    from numba.typed import List
+
+    datas = List([np.ascontiguousarray(t, dtype=dtype) for t in tables])
+    local = np.array([np.asarray(c, dtype=np.int64) for _, c in faces]).reshape(len(faces), -1)
+    start = np.concatenate([[0], np.cumsum([len(data) for data, _ in faces])]).astype(np.int64)
+    n_vertices = max((int(t.max()) + 1 for t in tables if t.size), default=0)
+    ids = np.empty(start[-1], dtype=np.int32 if start[-1] < 2 ** 31 else np.int64)
+    bucket = _face_buckets(datas, np.array(block_of, dtype=np.int64), local, start, n_vertices, ids)
+    count = np.empty(start[-1], dtype=np.uint8)
+    _count_in_buckets(datas, np.array(block_of, dtype=np.int64), local, start, bucket, ids, count)
+    return count
 
 
-@kernel()
-def _sorted_columns(data, columns):
-    n, k = len(data), len(columns)
-    out = np.empty((n, k), np.int64)
-    for i in range(n):
-        for a in range(k):  # insertion sort of k <= 4 values
-            v = data[i, columns[a]]
-            b = a - 1
-            while b >= 0 and out[i, b] > v:
-                out[i, b + 1] = out[i, b]
-                b -= 1
-            out[i, b + 1] = v
-    return out
+@kernel(nogil=True)
+def _face_buckets(datas, block_of, local, start, n_vertices, ids):
+    """Fill `ids` with the instance ids bucketed by smallest corner; return the buckets' offsets (n_vertices + 1)."""
+    bucket = np.zeros(n_vertices + 1, np.int64)
+    for e in range(len(block_of)):
+        data = datas[block_of[e]]
+        for c in range(len(data)):
+            low = data[c, local[e, 0]]
+            for j in range(1, local.shape[1]):
+                low = min(low, data[c, local[e, j]])
+            bucket[low + 1] += 1
+    for v in range(n_vertices):
+        bucket[v + 1] += bucket[v]
+    fill = bucket[:-1].copy()
+    for e in range(len(block_of)):
+        data = datas[block_of[e]]
+        for c in range(len(data)):
+            low = data[c, local[e, 0]]
+            for j in range(1, local.shape[1]):
+                low = min(low, data[c, local[e, j]])
+            ids[fill[low]] = start[e] + c
+            fill[low] += 1
+    return bucket
+
+
+@kernel(parallel=True)
+def _count_in_buckets(datas, block_of, local, start, bucket, ids, count):
+    """Set count[i] = the number of instances in i's bucket with i's corner set (at most 255)."""
+    k = local.shape[1]
+    for v in numba.prange(len(bucket) - 1):
+        size = bucket[v + 1] - bucket[v]
+        keys = np.empty((size, k), np.int64)
+        for i in range(size):
+            instance = ids[bucket[v] + i]
+            e = np.searchsorted(start, instance, side="right") - 1
+            data, c = datas[block_of[e]], instance - start[e]
+            for a in range(k):  # insertion sort of the k <= 4 corners
+                value = np.int64(data[c, local[e, a]])
+                b = a - 1
+                while b >= 0 and keys[i, b] > value:
+                    keys[i, b + 1] = keys[i, b]
+                    b -= 1
+                keys[i, b + 1] = value
+        for i in range(size):
+            same = 0
+            for j in range(size):
+                equal = True
+                for a in range(1, k):
+                    if keys[i, a] != keys[j, a]:
+                        equal = False
+                        break
+                same += equal
+            count[ids[bucket[v] + i]] = min(same, 255)
 
 
 def face_keys(faces: np.ndarray) -> np.ndarray:
