@@ -22,7 +22,7 @@ weights of the reference, τ̄_parent the reference's mean |τ| over the parent 
 wall vertices between 0.5 and 2.5 inlet radii in from the inlet plane).
 
 Shear-layer tags: on the uniform meshes of each R_el in --rels with and without the layer, the Hessian H of the speed
-(vascfem's recovery, `vascfem.sizing.adapt.recover_hessian`) at the P2 nodes gives each tetrahedron (the
+(vascfem's recovery on the cell patches, `vascfem.sizing.recovery.recover_hessian`) at the P2 nodes gives each tetrahedron (the
 split mesh DOLFINx solved on) the edge-based interpolation error e_K = max over its 6 edges |eᵀ H_K e|
 (H_K the mean of its corners': the error in the direction of each edge, so a thin prism's short normal
 edge counts as short); a cell is tagged for refinement where e_K exceeds the mean e_K of the no-layer
@@ -172,7 +172,7 @@ def shear_layer_tags(args, layered: Path, plain: Path, rel: float) -> dict:
     from vascfem.model import WALL_ID, Surface
     from vascfem.pipeline import run_pipeline
     from vascfem import MeshOptions
-    from vascfem.sizing.adapt import recover_hessian
+    from vascfem.sizing.recovery import recover_hessian
     from vascfem.sizing.point_data import read_point_field
 
     base = run_pipeline(args.surface, MeshOptions(scale=1000.0, rel=rel), until="cap")
@@ -182,7 +182,7 @@ def shear_layer_tags(args, layered: Path, plain: Path, rel: float) -> dict:
     for name, path in (("layer", layered), ("no_layer", plain)):
         d = read_point_field(path, "velocity")
         speed = np.linalg.norm(np.asarray(d.values).reshape(len(d.points), -1), axis=1)
-        hess = recover_hessian(d.points, speed)
+        hess = recover_hessian(d.points, speed, d.cells)
         tets = d.tets[:, :4]
         hk = hess[tets].mean(axis=1)
         x = d.points[tets]

@@ -19,7 +19,7 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.topology import unique_edges
 from vascfem.model import CORE_ID, WALL_ID
 from vascfem.pipeline import mesh_vessel, run_pipeline
-from vascfem.sizing import adapt
+from vascfem.sizing import adapt, recovery
 from vascfem.sizing.external import SizeField
 
 REL = 0.6
@@ -107,16 +107,54 @@ def test_hessian_of_a_quadratic_is_recovered_exactly():
     rng = np.random.default_rng(2)
     points = rng.uniform(-1, 1, (600, 3))
     f = 3 * points[:, 0] ** 2 - points[:, 1] * points[:, 2] + points[:, 2]
-    hessian = adapt.recover_hessian(points, f)
+    hessian = recovery.recover_hessian(points, f)
     assert np.allclose(hessian, [[6, 0, 0], [0, 0, -1], [0, -1, 0]], atol=1e-6)
-    assert np.allclose(adapt.indicator(points, f), 6.0)
+    assert np.allclose(recovery.indicator(points, f), 6.0)
     vector = np.stack([f, points[:, 1] ** 2, np.zeros(len(points))], axis=1)
-    assert np.allclose(adapt.indicator(points, vector, "components"), 6.0)
-    adapt.HESSIAN_CHUNK, chunk = 77, adapt.HESSIAN_CHUNK
+    assert np.allclose(recovery.indicator(points, vector, "components"), 6.0)
+    tets = Delaunay(points).simplices
+    assert np.allclose(recovery.recover_hessian(points, f, (tets,)), hessian, atol=1e-3)
+    recovery.HESSIAN_CHUNK, chunk = 77, recovery.HESSIAN_CHUNK
     try:
-        assert np.allclose(adapt.recover_hessian(points, f), hessian)
+        assert np.allclose(recovery.recover_hessian(points, f), hessian)
+        assert np.allclose(recovery.recover_hessian(points, f, (tets,)), hessian, atol=1e-3)
     finally:
-        adapt.HESSIAN_CHUNK = chunk
+        recovery.HESSIAN_CHUNK = chunk
+
+
+def _smooth_field(x):
+    """Return f = sin(y0) cos(y1) exp(y2 / 2), y = (x - c) / 4 mm, and its exact Hessian in x."""
+    y = (x - x.mean(axis=0)) / 4.0
+    s0, c0, s1, c1, e = np.sin(y[:, 0]), np.cos(y[:, 0]), np.sin(y[:, 1]), np.cos(y[:, 1]), np.exp(y[:, 2] / 2)
+    h = np.empty((len(x), 3, 3))
+    h[:, 0, 0] = h[:, 1, 1] = -s0 * c1 * e
+    h[:, 2, 2] = s0 * c1 * e / 4
+    h[:, 0, 1] = h[:, 1, 0] = -c0 * s1 * e
+    h[:, 0, 2] = h[:, 2, 0] = c0 * c1 * e / 2
+    h[:, 1, 2] = h[:, 2, 1] = -s0 * s1 * e / 2
+    return s0 * c1 * e, h / 16
+
+
+def test_hessian_in_the_prism_layer_is_recovered_on_the_cell_patches(first_mesh):
+    """On the P2 mesh with its layer (tet10 + wedge18), a quadratic's Hessian is recovered exactly at every node,
+    the layer's too, and a smooth field's largest eigenvalue stays near the exact one; the nearest-points fit
+    (the recovery before the patches, still used on point clouds) fails in the layer on both."""
+    from vascfem.sizing.point_data import read_point_field
+
+    data = read_point_field(first_mesh["sol"], "velocity")
+    x = data.points
+    assert sorted(c.shape[1] for c in data.cells) == [10, 18]
+    layer = np.unique(next(c for c in data.cells if c.shape[1] == 18))
+    exact = np.array([[6.0, 0, 0], [0, 0, -1], [0, -1, 0]]) / 16
+    y = (x - x.mean(axis=0)) / 4.0
+    quadratic = 0.5 * np.einsum("ni,ij,nj->n", y, exact * 16, y) + y[:, 2]
+    error = np.abs(recovery.recover_hessian(x, quadratic, data.cells) - exact).max(axis=(1, 2)) / 0.375
+    nearest = np.abs(recovery.recover_hessian(x, quadratic) - exact).max(axis=(1, 2)) / 0.375
+    assert error.max() < 1e-3 and nearest[layer].max() > 0.5
+    f, hessian = _smooth_field(x)
+    top = np.abs(np.linalg.eigvalsh(hessian)).max()
+    assert recovery.indicator(x, f, cells=data.cells).max() < 1.5 * top
+    assert recovery.indicator(x, f)[layer].max() > 10 * top
 
 
 def test_size_field_flags_reach_the_options():
@@ -288,6 +326,7 @@ def test_solutions_are_read_from_vtkhdf_native_h5_and_dolfinx_xdmf(first_mesh):
         data = read_point_field(path, name)
         assert data.values.shape == (len(data.points), 3) and data.tets is not None and len(data.tets)
         assert np.allclose(data.values, at(data.points))
+        assert sorted(c.shape[1] for c in data.cells) == ([10, 18] if path.suffix == ".h5" else [10])  # vtkhdf: split
         assert np.allclose(SizeField(data.points, np.linalg.norm(data.values, axis=1), data.tets)(reference.points[:500]),
                            np.linalg.norm(reference.values[:500], axis=1), rtol=0.05)
     with pytest.raises(BadInputError, match="no point data named 'p'; it has u"):

@@ -2,7 +2,8 @@
 
 `adapt_vessel` (the Python API) runs the pipeline up to the sizing stage (for the tube target that
 bounds the adapted size), reads each --solution's --field (`vascfem.sizing.point_data`), checks that
-it lies on this vessel, makes the size (`vascfem.sizing.adapt`) and runs the whole pipeline on T0
+it lies on this vessel, recovers the field's Hessian on the solution's cell patches
+(`vascfem.sizing.recovery`), makes the size (`vascfem.sizing.adapt`) and runs the whole pipeline on T0
 with it as the size field (`--size-field-mode replace`): wall, layer, core, quadratic upgrade,
 certification, the same ids and names. With --cells, a result that misses N by more than
 `RETRY_ABOVE` is made once more with the cells per regular tetrahedron measured on it. The command
@@ -20,6 +21,7 @@ from vascfem.errors import BadInputError
 from vascfem.model import CORE_ID, LAYER_ID, WALL_ID
 from vascfem.sizing import adapt
 from vascfem.sizing.external import SizeField, SizeFieldSource
+from vascfem.sizing.recovery import indicator
 
 OUTSIDE_TOLERANCE = 0.5
 """A solution point farther outside T0 than this × the local tube target is off the vessel (a P2 mesh of T0
@@ -95,7 +97,7 @@ def adapt_vessel(surface, options, solution=(), field=(), cells: int | None = No
     for data in fields:
         _check_on_vessel(base, data.points, data.source)
     points, tets = fields[0].points, fields[0].tets
-    lams = [adapt.indicator(d.points, d.values, hessian) for d in fields]
+    lams = [indicator(d.points, d.values, hessian, d.cells) for d in fields]
     lams = [lam if d is fields[0] else _carried(d, lam, points) for d, lam in zip(fields, lams)]
     volume = np.abs(_tet_volumes(points, tets))
     for d, lam in zip(fields, lams):

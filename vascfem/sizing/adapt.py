@@ -1,11 +1,8 @@
 """A size field from a flow solution: the recovered Hessian of a field, turned into an isotropic target
 edge length h(x) for `vascfem adapt` (the mesh is then made again from T0 through `--size-field`).
 
-Hessian recovery: at every solution point a quadratic f ≈ a + b·d + ½ dᵀH d is fitted by least
-squares to the HESSIAN_NEIGHBOURS nearest points (d the offset, scaled by the neighbourhood's
-radius for conditioning; the P2 nodes of a vascfem mesh give every point enough neighbours, near
-the wall one-sided). The indicator λ is the largest |eigenvalue| of H: of the field's magnitude
-(`magnitude`, SimVascular's choice: the speed), or the largest over its components (`components`).
+The indicator λ per solution point: the largest |eigenvalue| of the field's Hessian, recovered by
+least-squares quadratic fits on each point's cell patch (`vascfem.sizing.recovery`).
 
 Size: with `--error E`, h = sqrt(E / λ) (SimVascular's isotropic rule: the P1 interpolation error
 over an edge h is about λ h²). With `--cells N`, the L^p-optimal isotropic size h = C · λ^(-p/(2p+3))
@@ -29,12 +26,7 @@ import numpy as np
 from vascfem.errors import BadInputError
 from vascfem.options import Param, ParamGroup
 from vascfem.sizing.fields import limit_gradation_on_edges
-
-HESSIAN_NEIGHBOURS = 20
-"""Points in a least-squares quadratic fit (10 unknowns: twice as many points keeps the fit stable)."""
-
-HESSIAN_CHUNK = 50_000
-"""Points fitted at once (about 200 MB of work arrays), so a solution of millions of points fits in memory."""
+from vascfem.sizing.recovery import HESSIANS
 
 ADAPT_GRADATION = 0.3
 """Growth of the adapted size per unit length when no --gradation is given."""
@@ -46,8 +38,6 @@ estimate's CELLS_PER_REGULAR_TET, 1.08, gave 78% of N on the first run)."""
 
 RETRY_ABOVE = 0.1
 """Mesh again once, with the measured cells per regular tetrahedron, when the cell count misses N by more than this share."""
-
-HESSIANS = ("magnitude", "components")
 
 PARAMS = ParamGroup("adapt", "Adaptation (`vascfem adapt` only; TOML: an [adapt] table beside the [mesh] one)", (
     Param("solution", str, (), "a solution on an earlier vascfem mesh of this surface: point data of a .vtu "
@@ -68,46 +58,6 @@ PARAMS = ParamGroup("adapt", "Adaptation (`vascfem adapt` only; TOML: an [adapt]
     Param("adapt_refinement", float, 8.0, "smallest size = the tube target at --rel / this (unless --min-edge)",
           low=1, metavar="F"),
 ))
-
-
-def recover_hessian(points: np.ndarray, values: np.ndarray, neighbours: int = HESSIAN_NEIGHBOURS) -> np.ndarray:
-    """Return (n, 3, 3) Hessians of the scalar `values` at `points` by least-squares quadratic fits on the
-    `neighbours` nearest points of each."""
-    from scipy.spatial import cKDTree
-
-    k = min(neighbours, len(points))
-    if k < 10:
-        raise BadInputError(f"a Hessian needs at least 10 points, the solution has {len(points)}")
-    tree = cKDTree(points)
-    return np.concatenate([_fitted_hessians(points, values, tree.query(points[i: i + HESSIAN_CHUNK], k)[1], i)
-                           for i in range(0, len(points), HESSIAN_CHUNK)])
-
-
-def _fitted_hessians(points: np.ndarray, values: np.ndarray, nb: np.ndarray, start: int) -> np.ndarray:
-    """Return the fitted Hessians at points[start: start + len(nb)], nb their neighbours (the point first)."""
-    centre = points[start: start + len(nb)]
-    d = points[nb] - centre[:, None, :]
-    r = np.maximum(np.linalg.norm(d, axis=2).max(axis=1), 1e-300)
-    u = d / r[:, None, None]
-    x, y, z = u[..., 0], u[..., 1], u[..., 2]
-    a = np.stack([np.ones_like(x), x, y, z, x * x / 2, y * y / 2, z * z / 2, x * y, x * z, y * z], axis=2)
-    f = values[nb] - values[start: start + len(nb), None]
-    ata = np.einsum("nki,nkj->nij", a, a) + 1e-10 * np.eye(10)
-    coef = np.linalg.solve(ata, np.einsum("nki,nk->ni", a, f)[..., None])[..., 0]
-    hxx, hyy, hzz, hxy, hxz, hyz = (coef[:, j] for j in range(4, 10))
-    hessian = np.stack([np.stack([hxx, hxy, hxz], 1), np.stack([hxy, hyy, hyz], 1), np.stack([hxz, hyz, hzz], 1)], 1)
-    return hessian / (r ** 2)[:, None, None]
-
-
-def indicator(points: np.ndarray, values: np.ndarray, hessian: str = "magnitude") -> np.ndarray:
-    """Return λ per point: the largest |eigenvalue| of the recovered Hessian of |values| (`magnitude`),
-    or the largest over the components' Hessians (`components`)."""
-    values = np.asarray(values, dtype=np.float64).reshape(len(points), -1)
-    if hessian == "magnitude" or values.shape[1] == 1:
-        fields = [np.linalg.norm(values, axis=1) if values.shape[1] > 1 else values[:, 0]]
-    else:
-        fields = list(values.T)
-    return np.max([np.abs(np.linalg.eigvalsh(recover_hessian(points, f))).max(axis=1) for f in fields], axis=0)
 
 
 def check_field(values: np.ndarray, points: np.ndarray, source: str) -> None:

@@ -1,5 +1,6 @@
 """Point data read from a file: the points, one named array on them, and the linear tetrahedra of the
-volume cells when the file holds a volume mesh (a point cloud holds none).
+volume cells when the file holds a volume mesh (a point cloud holds none), and every node of each
+volume cell (the patches of the Hessian recovery, `vascfem.sizing.recovery`).
 
 Formats, by suffix: `.vtu` / `.vtk` / `.vtp` (VTK's XML and legacy readers), `.vtkhdf` (VTK's HDF5
 reader), `.xdmf` (XDMF 3 with HDF5 or XML data items: the grid the array lives on, the last time
@@ -39,12 +40,14 @@ XDMF_CORNERS = {"tetrahedron": 4, "tetrahedron_10": 4, "tet_10": 4, "pyramid": 5
 
 @dataclass(frozen=True)
 class PointField:
-    """One array on points: values (n,) or (n, k), and the corner tetrahedra (m, 4) of the volume cells (None: a point cloud)."""
+    """One array on points: values (n,) or (n, k), the corner tetrahedra (m, 4) of the volume cells (None: a point
+    cloud), and the volume cells' nodes, one (m_i, k_i) array per cell type (corners and edge/face nodes, any order)."""
 
     points: np.ndarray
     values: np.ndarray
     tets: np.ndarray | None
     source: str = "field"
+    cells: tuple = ()
 
 
 def read_point_field(path, name: str) -> PointField:
@@ -58,7 +61,7 @@ def read_point_field(path, name: str) -> PointField:
         raise BadInputError(f"{path}: no such file")
     reader = {".xdmf": _read_xdmf, ".h5": _read_native}.get(suffix, _read_vtk)
     try:
-        points, arrays, tets = reader(path, name)
+        points, arrays, tets, cells = reader(path, name)
     except (OSError, KeyError, ValueError, ET.ParseError, AttributeError) as err:
         raise BadInputError(f"{path}: cannot read it as a {suffix} file with point data ({err})") from None
     if name not in arrays:
@@ -66,7 +69,8 @@ def read_point_field(path, name: str) -> PointField:
     values = np.asarray(arrays[name], dtype=np.float64)
     if len(values) != len(points):
         raise BadInputError(f"{path}: '{name}' has {len(values)} values for {len(points)} points; it must be point data")
-    return PointField(np.asarray(points, dtype=np.float64).reshape(-1, 3), values, tets, f"{path} ({name})")
+    return PointField(np.asarray(points, dtype=np.float64).reshape(-1, 3), values, tets, f"{path} ({name})",
+                      tuple(np.asarray(c, dtype=np.int64) for c in cells))
 
 
 def corner_tets(cells: np.ndarray, corners: int) -> np.ndarray:
@@ -94,15 +98,18 @@ def _read_vtk(path: Path, name: str):
     pd = grid.GetPointData()
     arrays = {pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())
               if pd.GetArray(i) is not None}
-    tets = None
+    tets, cells = None, []
     if isinstance(grid, vtk.vtkUnstructuredGrid) and grid.GetNumberOfCells():
         types = vtk_to_numpy(grid.GetCellTypes())
         offsets = vtk_to_numpy(grid.GetCells().GetOffsetsArray())
         conn = vtk_to_numpy(grid.GetCells().GetConnectivityArray())
+        sizes = np.diff(offsets)
         blocks = [corner_tets(conn[offsets[:-1][types == code][:, None] + np.arange(VTK_CORNERS[code])],
                               VTK_CORNERS[code]) for code in np.unique(types) if int(code) in VTK_CORNERS]
         tets = np.concatenate(blocks) if blocks else None
-    return points, arrays, tets
+        volume = np.isin(types, list(VTK_CORNERS))
+        cells = [conn[offsets[:-1][volume & (sizes == k)][:, None] + np.arange(k)] for k in np.unique(sizes[volume])]
+    return points, arrays, tets, cells
 
 
 def _read_native(path: Path, name: str):
@@ -111,13 +118,14 @@ def _read_native(path: Path, name: str):
     with h5py.File(path, "r") as f:
         points = f["points"][()]
         arrays = {k: f["point_data"][k][()] for k in f["point_data"]} if "point_data" in f else {}
-        blocks = []
+        blocks, cells = [], []
         for kind in f["cells"] if "cells" in f else ():
             conn = f["cells"][kind]["connectivity"][()]
             corners = {"tetra": 4, "tetra10": 4, "wedge": 6, "wedge18": 6, "pyramid": 5, "hexahedron": 8}.get(kind)
             if corners:
                 blocks.append(corner_tets(conn, corners))
-    return points, arrays, np.concatenate(blocks) if blocks else None
+                cells.append(conn)
+    return points, arrays, np.concatenate(blocks) if blocks else None, cells
 
 
 def _read_xdmf(path: Path, name: str):
@@ -142,16 +150,17 @@ def _read_xdmf(path: Path, name: str):
     if topology is None or topology.find("DataItem") is None:
         topology = next((g.find("Topology") for g in grids if g.find("Topology") is not None
                          and g.find("Topology").find("DataItem") is not None), None)
-    tets = None
+    tets, cells = None, []
     if topology is not None:
         kind = (topology.get("TopologyType") or topology.get("Type") or "").lower()
         if kind in XDMF_CORNERS:
             corners = XDMF_CORNERS[kind]
             conn = _xdmf_data(topology.find("DataItem"), path.parent).astype(np.int64)
             n_nodes = int(topology.get("NodesPerElement") or (conn.shape[-1] if conn.ndim == 2 else corners))
-            tets = corner_tets(conn.reshape(-1, n_nodes), corners)
+            cells = [conn.reshape(-1, n_nodes)]
+            tets = corner_tets(cells[0], corners)
     values = {k: _xdmf_data(v, path.parent) for k, v in arrays.items() if k == name}
-    return points, {**{k: None for k in arrays}, **values}, tets
+    return points, {**{k: None for k in arrays}, **values}, tets, cells
 
 
 def _xdmf_data(item: ET.Element, folder: Path) -> np.ndarray:
