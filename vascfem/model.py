@@ -86,14 +86,19 @@ class Opening:
 class CellBlock:
     """Cells of one type (meshio names: tetra, wedge, tetra10, wedge18, triangle, quad, triangle6,
     quad9) in the internal node order of `vascfem.elements`, with one tag per cell (region id for
-    volume cells, boundary id for facets)."""
+    volume cells, boundary id for facets).
+
+    `data` is int64, or int32 when given as int32 (half the memory: a stage whose node count fits may
+    hand over int32 connectivity); every writer and reader of a block takes either, and the files
+    are the same."""
 
     type: str
     data: np.ndarray
     tags: np.ndarray
 
     def __post_init__(self):
-        self.data = np.ascontiguousarray(self.data, dtype=np.int64)
+        data = np.asarray(self.data)
+        self.data = np.ascontiguousarray(data, dtype=np.int32 if data.dtype == np.int32 else np.int64)
         self.tags = np.ascontiguousarray(self.tags, dtype=np.int32)
 
 

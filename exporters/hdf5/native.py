@@ -20,6 +20,7 @@ from importlib import metadata
 from pathlib import Path
 
 import h5py
+import numpy as np
 
 from vascfem.base.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries, to_json
@@ -28,6 +29,7 @@ from vascfem.errors import BadInputError
 from vascfem.model import CellBlock, VolumeMesh
 
 from exporters.gmsh.msh import GMSH_TYPES
+from exporters.rows import write_rows
 from vascfem.base.names import cell_names, facet_names
 from vascfem.volume.blocks import corner_count, merge_by_type
 from exporters.vtu.vtu import VTK_TYPES
@@ -49,9 +51,9 @@ def _versions() -> dict[str, str]:
 
 
 def _write_blocks(group, blocks: list[CellBlock], tag_name: str) -> None:
-    for b in merge_by_type(blocks):
+    for b in _by_type(blocks):
         sub = group.create_group(b.type)
-        sub["connectivity"] = b.data
+        write_rows(sub, "connectivity", b.data.shape, np.int64, lambda i, j, data=b.data: data[i:j])
         sub[tag_name] = b.tags
         sub.attrs.update(cell_type=b.type, n_nodes=N_NODES[b.type], node_order=NODE_ORDER,
                          gmsh_type=GMSH_TYPES[b.type], vtk_type=VTK_TYPES[b.type])
@@ -75,8 +77,15 @@ def write(path, mesh: VolumeMesh, *, log=None, boundaries=None, units: str = "mm
         h5["facets"].attrs["boundaries"] = to_json(boundaries)
         p1 = h5.create_group("p1")
         p1.attrs["n_vertices"] = mesh.n_vertices
-        for b in merge_by_type(mesh.cells):
-            p1[f"{LINEAR.get(b.type, b.type)}/connectivity"] = b.data[:, :corner_count(b.type)]
+        for b in _by_type(mesh.cells):
+            k = corner_count(b.type)
+            write_rows(p1, f"{LINEAR.get(b.type, b.type)}/connectivity", (len(b.data), k), np.int64,
+                       lambda i, j, data=b.data, k=k: data[i:j, :k])
+
+
+def _by_type(blocks: list[CellBlock]) -> list[CellBlock]:
+    """Return one block per type: the blocks themselves when each type has one (no copy), else merged."""
+    return blocks if len({b.type for b in blocks}) == len(blocks) else merge_by_type(blocks)
 
 
 def read(path) -> VolumeMesh:

@@ -29,6 +29,7 @@ from vascfem.model import CellBlock, VolumeMesh
 from vascfem.base.names import cell_names, facet_names
 from vascfem.base.node_order import from_format, to_format
 from vascfem.volume.blocks import vertices_first
+from exporters.rows import CHUNK
 
 VTK_TYPES = {"triangle": 5, "quad": 9, "tetra": 10, "wedge": 13,
              "triangle6": 22, "quad9": 28, "tetra10": 24, "wedge18": 32}
@@ -62,12 +63,16 @@ def vtk_arrays(mesh: VolumeMesh) -> dict[str, np.ndarray]:
     offsets (n + 1), types (uint8), CellEntityIds (boundary id on facets, 0 on cells), RegionIds
     (region id on cells, 0 on facets)."""
     blocks = mesh.cells + mesh.facets
-    conn = np.concatenate([to_format(b.data, b.type, "vtk").ravel() for b in blocks])
+    conn, at = np.empty(sum(b.data.size for b in blocks), np.int64), 0
+    for b in blocks:  # filled block by block, chunk by chunk: one table, never a second copy of it
+        for s in range(0, len(b.data), CHUNK):
+            part = to_format(b.data[s:s + CHUNK], b.type, "vtk").ravel()
+            conn[at:at + part.size], at = part, at + part.size
     sizes = np.concatenate([np.full(len(b.data), N_NODES[b.type]) for b in blocks])
     n_cells = sum(len(b.data) for b in mesh.cells)
     tags = np.concatenate([b.tags for b in blocks])
     is_cell = np.arange(len(tags)) < n_cells
-    return {"connectivity": conn.astype(np.int64), "offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+    return {"connectivity": conn, "offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             "types": np.concatenate([np.full(len(b.data), VTK_TYPES[b.type], np.uint8) for b in blocks]),
             "CellEntityIds": np.where(is_cell, 0, tags).astype(np.int32),
             "RegionIds": np.where(is_cell, tags, 0).astype(np.int32)}
@@ -87,8 +92,8 @@ def to_grid(mesh: VolumeMesh, log=None) -> vtk.vtkUnstructuredGrid:
     points.SetData(numpy_to_vtk(mesh.points, deep=1))
     grid.SetPoints(points)
     cell_array = vtk.vtkCellArray()
-    cell_array.SetData(numpy_to_vtkIdTypeArray(arrays["offsets"], deep=1),
-                       numpy_to_vtkIdTypeArray(arrays["connectivity"], deep=1))
+    cell_array.SetData(numpy_to_vtkIdTypeArray(arrays["offsets"], deep=0),  # VTK keeps a reference: no copy
+                       numpy_to_vtkIdTypeArray(arrays["connectivity"], deep=0))
     grid.SetCells(numpy_to_vtk(arrays["types"], deep=1, array_type=vtk.VTK_UNSIGNED_CHAR), cell_array)
     grid.GetCellData().AddArray(_int_array("CellEntityIds", arrays["CellEntityIds"]))
     grid.GetCellData().AddArray(_int_array("RegionIds", arrays["RegionIds"]))

@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Callable, NamedTuple
 from xml.sax.saxutils import escape
 
 import h5py
@@ -49,6 +50,7 @@ from vascfem.highorder import prism_split
 from vascfem.volume.blocks import merge_by_type, vertices_first
 from vascfem.base.names import cell_names, facet_names
 from vascfem.base.node_order import from_format, to_format
+from exporters.rows import write_flat, write_rows
 
 XDMF_NAMES = {"tetra": "Tetrahedron", "tetra10": "Tetrahedron_10", "triangle": "Triangle",
               "triangle6": "Triangle_6"}
@@ -74,18 +76,42 @@ def facets_path(path) -> Path:
 
 def _merged(blocks: list[CellBlock]) -> CellBlock:
     """Return one block of all cells of a single type (fenics profile), or raise."""
-    merged = merge_by_type(blocks)
+    merged = blocks if len(blocks) == 1 else merge_by_type(blocks)
     if len(merged) != 1:
         raise BadInputError(f"the fenics XDMF profile needs one cell type per grid, got "
                             f"{[b.type for b in merged]}; use split_prisms=True or profile='hybrid'")
     return merged[0]
 
 
-def _mixed(blocks: list[CellBlock]) -> tuple[np.ndarray, int, np.ndarray]:
+class Topology(NamedTuple):
+    """A grid's topology table, written piece by piece (`exporters.rows`): its shape, and its rows as
+    `exporters.rows.write_flat` pieces (one table, or the Mixed [code, nodes...] rows of each block)."""
+
+    shape: tuple[int, ...]
+    pieces: list[tuple[int, int, Callable[[int, int], np.ndarray]]]
+
+    def write(self, h5, path: str) -> None:
+        if len(self.shape) == 2:
+            (_, _, rows), = self.pieces
+            write_rows(h5, path, self.shape, np.int64, rows)
+        else:
+            write_flat(h5, path, np.int64, self.pieces)
+
+
+def _uniform(b: CellBlock) -> Topology:
+    """Return the (cells, nodes) topology of one block in VTK order."""
+    return Topology(b.data.shape, [(len(b.data), b.data.shape[1],
+                                    lambda i, j: to_format(b.data[i:j], b.type, "vtk"))])
+
+
+def _mixed(blocks: list[CellBlock]) -> tuple[Topology, int, np.ndarray]:
     """Return (flat Mixed topology [code, nodes...]*, number of cells, tags) in VTK order."""
-    parts = [np.hstack([np.full((len(b.data), 1), XDMF_CODES[b.type]), to_format(b.data, b.type, "vtk")]).ravel()
-             for b in blocks]
-    return np.concatenate(parts), sum(len(b.data) for b in blocks), np.concatenate([b.tags for b in blocks])
+    def rows(b):
+        return lambda i, j: np.hstack([np.full((j - i, 1), XDMF_CODES[b.type]), to_format(b.data[i:j], b.type, "vtk")])
+
+    pieces = [(len(b.data), 1 + b.data.shape[1], rows(b)) for b in blocks]
+    return (Topology((sum(n * w for n, w, _ in pieces),), pieces), sum(len(b.data) for b in blocks),
+            np.concatenate([b.tags for b in blocks]))
 
 
 def _grid(domain, name, h5name, n_points, topology_attrib, topology_path, topology_shape, tags_path, n_cells):
@@ -115,14 +141,14 @@ def _topologies(mesh: VolumeMesh, profile: str) -> dict[str, tuple]:
     for group, blocks in (("mesh", mesh.cells), ("facets", mesh.facets)):
         if profile == "fenics":
             b = _merged(blocks)
-            topology = to_format(b.data, b.type, "vtk")
-            attrib = {"TopologyType": XDMF_NAMES[b.type], "NumberOfElements": str(len(topology)),
+            topology = _uniform(b)
+            attrib = {"TopologyType": XDMF_NAMES[b.type], "NumberOfElements": str(len(b.data)),
                       "NodesPerElement": str(N_NODES[b.type])}
             tags = b.tags
         else:
             topology, n_cells, tags = _mixed(blocks)
             attrib = {"TopologyType": "Mixed", "NumberOfElements": str(n_cells)}
-        out[group] = (topology.astype(np.int64), attrib, tags.astype(np.int32))
+        out[group] = (topology, attrib, tags.astype(np.int32))
     return out
 
 
@@ -138,7 +164,7 @@ def _write_file(tmp: Path, final: Path, mesh: VolumeMesh, topologies: dict, grou
         for group in groups:
             topology, attrib, tags = topologies[group]
             grid_name, tags_name = ("mesh", "cell_tags") if group == "mesh" else ("facet_tags", "facet_tags")
-            h5[f"/{group}/topology"] = topology
+            topology.write(h5, f"/{group}/topology")
             h5[f"/{group}/{tags_name}"] = tags
             grid = _grid(domain, grid_name, h5name, len(mesh.points), attrib, f"/{group}/topology",
                          topology.shape, f"/{group}/{tags_name}", len(tags))
