@@ -3,14 +3,17 @@
     python benchmarks/cold_start.py                       # new venv in a temporary folder
     python benchmarks/cold_start.py --venv /tmp/cold1     # reuse (or create) this venv
     python benchmarks/cold_start.py --no-warmup           # the same with VASCFEM_WARMUP=0
+    python benchmarks/cold_start.py --no-build-kernels    # a wheel without numba's cache (VASCFEM_BUILD_KERNELS=0)
     python benchmarks/cold_start.py --checkout ../main    # another source tree (e.g. before a change)
     python benchmarks/cold_start.py --here                # this interpreter, an empty NUMBA_CACHE_DIR
     python benchmarks/cold_start.py --record              # rewrite vascfem/base/kernel_signatures.py
 
 The package is installed with `pip install CHECKOUT` (not editable, so the kernels' numba cache
-lands in the venv's site-packages as a user's does); the venv's numba cache is emptied first, so the
-first demo compiles every kernel (`--here`: no install, the interpreter running this script, a new
-empty NUMBA_CACHE_DIR; quicker, for development). Prints per stage the first and the second (warm)
+lands in the venv's site-packages as a user's does). Every numba cache file of the installed package
+is deleted, then the package is reinstalled: what is left is what the wheel ships (its build compiles
+the recorded kernels, _build/vascfem_build.py; none with --no-build-kernels or a tree before that),
+so the first demo compiles what a new user's would (`--here`: no install, the interpreter running
+this script, a new empty NUMBA_CACHE_DIR; quicker, for development). Prints per stage the first and the second (warm)
 demo's seconds, and per run the wall seconds, the CPU seconds of the whole process tree (warm-up
 child included) and the load average before and after (compilation is CPU-bound: on a loaded
 machine the wall time grows, the CPU time much less). From the warm-up's trace (VASCFEM_JIT_TRACE,
@@ -36,15 +39,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_venv(path: Path, checkout: Path = ROOT) -> Path:
-    """Return the bin folder of a venv at `path` with `checkout` installed (non-editable)."""
+def make_venv(path: Path, checkout: Path = ROOT, env: dict | None = None) -> tuple[Path, int, int, float]:
+    """Return the bin folder of a venv at `path` with `checkout` installed (non-editable) from no numba
+    cache but the wheel's, the number of cache files removed and shipped, and the CPU s of the final install."""
     if not (path / "bin" / "python").exists():
         venv.create(path, with_pip=True)
     bin_dir = path / "bin"
-    subprocess.run([bin_dir / "pip", "install", "-q", str(checkout)], check=True)  # the dependencies
+    subprocess.run([bin_dir / "pip", "install", "-q", str(checkout)], check=True, env=env)  # the dependencies
+    removed = clear_numba_cache(installed(bin_dir))  # an earlier run's, and the first install's
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run([bin_dir / "pip", "install", "-q", "--force-reinstall", "--no-deps", "--no-cache-dir", str(checkout)],
-                   check=True)  # pip's wheel cache would install the wheel of an earlier tree of the same version
-    return bin_dir
+                   check=True, env=env)  # pip's wheel cache would install the wheel of an earlier tree of the same version
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    shipped = len([p for p in installed(bin_dir).rglob("__pycache__/*") if p.suffix in (".nbi", ".nbc")])
+    return bin_dir, removed, shipped, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def installed(bin_dir: Path) -> Path:
@@ -107,6 +115,7 @@ def main(argv=None) -> int:
     p.add_argument("--venv", type=Path, help="venv folder (default: a new temporary one)")
     p.add_argument("--checkout", type=Path, default=ROOT, help="source tree to install (default: this one)")
     p.add_argument("--no-warmup", action="store_true", help="run with VASCFEM_WARMUP=0")
+    p.add_argument("--no-build-kernels", action="store_true", help="install with VASCFEM_BUILD_KERNELS=0")
     p.add_argument("--here", action="store_true", help="no install: this interpreter, an empty NUMBA_CACHE_DIR")
     p.add_argument("--record", action="store_true", help="rewrite vascfem/base/kernel_signatures.py and stop")
     args = p.parse_args(argv)
@@ -122,10 +131,11 @@ def main(argv=None) -> int:
             env["NUMBA_CACHE_DIR"] = str(folder / "numba-cache")
             command, where = [sys.executable, "-m", "vascfem.app.cli"], f"{sys.executable}, empty NUMBA_CACHE_DIR"
         else:
-            bin_dir = make_venv(args.venv or folder / "venv", args.checkout)
+            build_env = {**env, "VASCFEM_BUILD_KERNELS": "0"} if args.no_build_kernels else env
+            bin_dir, removed, shipped, install_cpu = make_venv(args.venv or folder / "venv", args.checkout, build_env)
             env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
-            site = installed(bin_dir)
-            command, where = [bin_dir / "vascfem"], f"{site}: cache files removed: {clear_numba_cache(site)}"
+            command, where = [bin_dir / "vascfem"], (f"{installed(bin_dir)}: cache files removed {removed}, shipped "
+                                                     f"{shipped}; install CPU {install_cpu:.1f} s")
         runs = [run_demo(command, folder / f"demo{k}", env) for k in (1, 2)]
     finally:
         shutil.rmtree(folder, ignore_errors=True)

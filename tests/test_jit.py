@@ -135,3 +135,100 @@ def test_the_child_imports_the_parents_vascfem_not_one_in_the_working_folder(tmp
     done = subprocess.run(probe, cwd=tmp_path, env=warmup.child_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert Path(done.stdout.strip()).parent == warmup.PACKAGE
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _build_backend():
+    """Return the in-tree build backend, _build/vascfem_build.py (not a package: pyproject's backend-path)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("vascfem_build", ROOT / "_build" / "vascfem_build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_wheels_numba_cache_loads_after_an_install_that_does_not_keep_mtimes(tmp_path, monkeypatch):
+    """The build step compiles the record into the staged package's __pycache__; a copy of that tree whose
+    sources have other mtimes (pip sets them to the install time) loads every kernel: numba keys its cache
+    on the source's content, the bytecode, the numba version and the CPU, not on the file's time."""
+    import shutil
+
+    staged, site = tmp_path / "build" / "lib", tmp_path / "site"
+    shutil.copytree(warmup.PACKAGE, staged / "vascfem", ignore=shutil.ignore_patterns("__pycache__"))
+    _tiny_record(tmp_path)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))  # the record module
+    line = _build_backend().compile_kernels(staged, "tiny_record")
+    assert "cached 2 failed 0" in line, line
+    for name in TINY:
+        module, _, func = name.rpartition(".")
+        folder = staged / Path(*module.split(".")).parent / "__pycache__"
+        assert list(folder.glob(f"{module.rpartition('.')[2]}.{func}-*.nbi")), (name, line)
+    shutil.copytree(staged, site, copy_function=shutil.copyfile)  # new mtimes, as pip's
+    for source in site.rglob("*.py"):
+        os.utime(source, (1e9, 1e9))
+    code = ("import json, vascfem\nfrom vascfem.base import jit\nfrom tiny_record import SIGNATURES\n"
+            "for name, expr, _ in SIGNATURES:\n    jit._kernel(name).compile(jit._parse(expr))\n"
+            "print(json.dumps({'file': vascfem.__file__, 'hits': {n: sum(jit.KERNELS[n].stats.cache_hits.values()) "
+            "for n, _, _ in SIGNATURES}, 'misses': {n: sum(jit.KERNELS[n].stats.cache_misses.values()) "
+            "for n, _, _ in SIGNATURES}}))")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(VASCFEM_WARMUP="0", PYTHONPATH=os.pathsep.join([str(site), str(tmp_path)]))
+    done = subprocess.run([sys.executable, "-P", "-c", code], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    loaded = json.loads(done.stdout.splitlines()[-1])
+    assert Path(loaded["file"]).is_relative_to(site), loaded
+    assert all(loaded["hits"].values()) and not any(loaded["misses"].values()), loaded
+
+
+def test_a_wheel_built_with_the_step_switched_off_or_failing_still_builds(tmp_path, monkeypatch):
+    backend = _build_backend()
+    (tmp_path / "vascfem").mkdir()
+    (tmp_path / "vascfem" / "__init__.py").write_text("raise ImportError('a broken tree')\n")
+    line = backend.compile_kernels(tmp_path)  # the step fails, the build goes on
+    assert line.startswith("vascfem: kernels not precompiled") and "the first run compiles them" in line, line
+    monkeypatch.setenv("VASCFEM_BUILD_KERNELS", "0")
+    command = backend.BuildPy.__new__(backend.BuildPy)
+    monkeypatch.setattr(backend.build_py, "run", lambda self: None)
+    monkeypatch.setattr(backend, "compile_kernels", lambda *a: pytest.fail("compiled with VASCFEM_BUILD_KERNELS=0"))
+    command.editable_mode, command.build_lib = False, str(tmp_path)
+    command.run()
+    assert {r.split(">")[0] for r in backend._dependencies()} == set(backend.KERNEL_DEPENDENCIES)
+
+
+def test_a_record_entry_whose_kernel_is_gone_does_not_keep_the_cache_cold(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    _python("from vascfem.base import jit\nfrom vascfem.base.kernel_signatures import SIGNATURES\n"
+            f"for n, e, _ in SIGNATURES:\n    if n in {TINY!r}: jit._kernel(n).compile(jit._parse(e))\n", cache)
+    recorded = {name: (expr, seconds) for name, expr, seconds in SIGNATURES}
+    entries = tuple((n, *recorded[n]) for n in TINY)
+    gone = ("vascfem.remesh.relax.no_such_kernel", recorded[TINY[0]][0], 0.1)
+    (tmp_path / "stale_record.py").write_text(f"SIGNATURES = {entries + (gone,)!r}\n")
+    (tmp_path / "other_record.py").write_text(f"SIGNATURES = {entries + (SIGNATURES[0],)!r}\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))
+    monkeypatch.setattr(warmup, "RECORD", "stale_record")
+    assert not warmup.looks_cold()
+    monkeypatch.setattr(warmup, "RECORD", "other_record")  # a kernel that exists but was never compiled
+    assert warmup.looks_cold() == (SIGNATURES[0][0] not in TINY)
+
+
+def test_the_record_holds_every_kernel_the_demo_compiles_with_its_types(tmp_path):
+    """The wheel ships (and the warm-up compiles) only the record: a kernel the demo compiles that the
+    record lacks, or with other argument types, is compiled by a new user's first run."""
+    code = f"""
+import json
+from vascfem.base import jit
+from vascfem.app.example import run_demo
+run_demo({str(tmp_path / 'demo')!r})
+print(json.dumps([[name, '(' + ''.join(jit.type_expr(a) + ', ' for a in args) + ')'] for name, args, _, _ in jit.ENTRIES]))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # the tree's own cache: warm after once
+    done = subprocess.run([sys.executable, "-c", code], env={**env, "VASCFEM_WARMUP": "0"}, capture_output=True,
+                          text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    compiled = {tuple(e) for e in json.loads(done.stdout.splitlines()[-1])}
+    recorded = {(name, expr) for name, expr, _ in SIGNATURES}
+    assert compiled and compiled <= recorded, f"rerun `python benchmarks/cold_start.py --record`: {compiled - recorded}"

@@ -1,23 +1,28 @@
 """The one way vascfem compiles a numba kernel (`@kernel()` instead of `@numba.njit(cache=True)`), and
-the record of what a run compiles, from which the background warm-up (vascfem.base.warmup) works.
+the record of what a run compiles, from which the wheel's build step and the background warm-up
+(vascfem.base.warmup) work.
 
 A kernel is a numba dispatcher, compiled on first use and cached on disk by numba (`__pycache__`
 next to the module when that folder is writable, as in a virtual environment; numba's user-wide
 cache otherwise; `NUMBA_CACHE_DIR` when set). Numba 0.68 keys each entry on the SHA-256 of the
-source file, so a reinstall of the same sources keeps the cache (pip leaves the cache files), but a
-new environment, or changed sources, start cold: the first demo of a new user compiled about 20 CPU s
-of kernels. Two measures cut what that costs:
+source file (not its mtime), the numba version, the bytecode and the CPU, so a cache compiled
+elsewhere for the same sources loads wherever those match. Without one, a new environment starts
+cold: the first demo of a new user compiled 29 kernels, about 27 CPU s. Three measures:
 
+- The wheel ships the cache. `pip install .` builds a wheel through _build/vascfem_build.py, which
+  compiles the record (compile_all) into the staged package; the installed package loads it. Where
+  it does not fit (another numba, another CPU), numba compiles on first use, as without it.
 - One specialisation per argument types. Numba's type inference compiles a called kernel for the
   types it meets on the way, so a helper called with a loop counter that starts at 0 was compiled
   twice, for `Literal[int](0)` and for `int64` (six helpers, 2.6 of 30 CPU s on the demo). A kernel
   here compiles for the unliteral types only; the literal call uses the int64 code.
-- Warm-up in the background (vascfem.base.warmup): a child process compiles the kernels of the record,
+- Warm-up in the background (vascfem.base.warmup), for a cache that looks cold (an editable
+  install, a changed source): a child process compiles the kernels of the record,
   `vascfem/base/kernel_signatures.py` (their argument types, in the order a demo compiles them), while
   this process runs the first stages. Before compiling a kernel from Python, this process claims it
   or waits for the child that has it, then loads it from the cache. `python benchmarks/cold_start.py
-  --record` runs the demo and rewrites the record (needed when a kernel's arguments change: a stale
-  entry is compiled in vain, never wrong).
+  --record` runs the demo and rewrites the record (needed when a kernel is added or its arguments
+  change: tests/test_jit.py checks that the demo compiles nothing the record lacks).
 """
 
 from __future__ import annotations
@@ -78,6 +83,8 @@ def type_expr(t) -> str:
         return f"UniTuple({type_expr(t.dtype)}, {t.count})"
     if isinstance(t, types.Tuple):
         return f"Tuple(({''.join(type_expr(x) + ', ' for x in t.types)}))"
+    if isinstance(t, types.ListType):  # numba.typed.List
+        return f"ListType({type_expr(t.item_type)})"
     if isinstance(t, types.Boolean):
         return "boolean"
     if isinstance(t, (types.Integer, types.Float)):
@@ -129,13 +136,33 @@ def write_record(path: Path = RECORD) -> None:
                     "SIGNATURES = (\n" + "\n".join(lines) + "\n)\n")
 
 
+def compile_all(record: str = warmup.RECORD) -> tuple[int, int]:
+    """Compile every kernel of the module `record`'s SIGNATURES into numba's cache (the wheel's build step,
+    _build/backend.py); return (kernels now cached, kernels that failed: renamed, or types this numba spells
+    differently; they compile on first use)."""
+    done = failed = 0
+    for name, expr, _ in importlib.import_module(record).SIGNATURES:
+        try:
+            compile_recorded(name, expr)
+            done += cached(name, _parse(expr))
+        except Exception:  # a stale record entry: the kernel compiles on first use, as without the build step
+            failed += 1
+    return done, failed
+
+
 def main(argv=None) -> int:
     """`python -m vascfem.base.jit CLAIMS RECORD`, the warm-up child (vascfem.base.warmup): compiles the kernels of
     the module RECORD's SIGNATURES from the last one backwards, each it can claim in the folder CLAIMS,
-    printing `done KERNEL CPU TIME` after each and `end CPU TIME` last (its CPU s so far, time.time())."""
+    printing `done KERNEL CPU TIME` after each and `end CPU TIME` last (its CPU s so far, time.time()).
+    `python -m vascfem.base.jit --all [RECORD]` compiles the whole record (compile_all) and prints `cached N failed M`."""
     from vascfem.base import jit  # the kernels register in the imported module, not in __main__
 
-    claims, record = (sys.argv[1:] if argv is None else argv)[:2]
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["--all"]:
+        done, failed = jit.compile_all(*args[1:2])
+        _say(f"cached {done} failed {failed}")
+        return 0
+    claims, record = args[:2]
     for name, expr, _ in reversed(importlib.import_module(record).SIGNATURES):
         if not warmup.claim(name, Path(claims)):
             continue

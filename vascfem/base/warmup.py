@@ -87,7 +87,8 @@ def _cache_folder(source: Path) -> Path:
 
 
 def looks_cold() -> bool:
-    """Return whether some recorded kernel has no index file in numba's cache at least as new as its source."""
+    """Return whether some recorded kernel has no index file in numba's cache at least as new as its source
+    (a kernel the record names but its module no longer defines does not count: no run compiles it)."""
     version = f"py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
     for name, _, _ in importlib.import_module(RECORD).SIGNATURES:
         module, _, func = name.rpartition(".")
@@ -97,7 +98,7 @@ def looks_cold() -> bool:
         except OSError:  # a renamed module: the record is stale, the child would skip it too
             continue
         indexes = _cache_folder(source).glob(f"{source.stem}.{func}-*.{version}.nbi")
-        if not any(index.stat().st_mtime >= fresh for index in indexes):
+        if not any(index.stat().st_mtime >= fresh for index in indexes) and f"def {func}(" in source.read_text():
             return True
     return False
 
