@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vascfem.base.jit import kernel
+from vascfem.geometry.parallel import run_ranges
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
@@ -96,9 +97,12 @@ def first_hits(points: np.ndarray, triangles: np.ndarray, origins: np.ndarray, d
     triangles = np.ascontiguousarray(triangles, dtype=np.int64)
     out = np.full(len(origins), np.inf)
     if len(triangles):
-        _first_hits(points, triangles, *box_grid(points, triangles), np.ascontiguousarray(origins, dtype=np.float64),
-                    np.ascontiguousarray(directions, dtype=np.float64), np.asarray(skip, dtype=np.int64),
-                    np.broadcast_to(np.asarray(length, dtype=np.float64), (len(origins),)).copy(), out)
+        grid = box_grid(points, triangles)
+        o, d = np.ascontiguousarray(origins, dtype=np.float64), np.ascontiguousarray(directions, dtype=np.float64)
+        skip = np.ascontiguousarray(skip, dtype=np.int64)
+        length = np.broadcast_to(np.asarray(length, dtype=np.float64), (len(origins),)).copy()
+        run_ranges(lambda lo, hi: _first_hits(points, triangles, *grid, o[lo:hi], d[lo:hi], skip[lo:hi], length[lo:hi],
+                                              out[lo:hi]), len(origins))
     return out
 
 
@@ -133,7 +137,7 @@ def _crossing_pairs(points, triangles, lo, hi, keys, owner, shape, origin, cell,
     return found
 
 
-@kernel()
+@kernel(nogil=True)
 def _first_hits(points, triangles, lo, hi, keys, owner, shape, origin, cell, o, d, skip, length, out):
     """Write to out[r] the first hit of ray r (see first_hits), walking the grid cells along it
     (Amanatides–Woo) and testing the triangles entered in each."""

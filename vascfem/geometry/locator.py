@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vascfem.base.jit import kernel
+from vascfem.geometry.parallel import run_ranges
 from vascfem.model import Surface
 
 SIZE_CLASS_FACTOR = 4.0
@@ -72,8 +73,9 @@ class Locator:
                 hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == np.asarray(ids)), hint, -1)
             seeded = np.flatnonzero(hint >= 0)
             sub = d2[seeded], tri[seeded], bary[seeded]
-            _closest_on_candidates(q[seeded], self._points, self._triangles,
-                                   np.arange(len(seeded) + 1, dtype=np.int64), hint[seeded], *sub)
+            qs, cand, ptr = q[seeded], hint[seeded], np.arange(len(seeded) + 1, dtype=np.int64)
+            run_ranges(lambda lo, hi: _closest_on_candidates(qs[lo:hi], self._points, self._triangles, ptr[lo:hi + 1],
+                                                             cand, *(a[lo:hi] for a in sub)), len(seeded))
             d2[seeded], tri[seeded], bary[seeded] = sub
         if ids is None:
             self._query(None, np.arange(n), q, d2, tri, bary)
@@ -108,9 +110,12 @@ class Locator:
         """Improve d2/tri/bary at `rows` to the closest triangle among those of `entity`."""
         best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
         for g in self._classes(entity):
-            far = np.flatnonzero(_grid_closest(q, self._points, self._triangles, g.entry_index, g.entry_centroid,
-                                               g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
-                                               best_d2, best_tri, best_bary))
+            def grid(lo, hi, g=g):
+                return _grid_closest(q[lo:hi], self._points, self._triangles, g.entry_index, g.entry_centroid,
+                                     g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
+                                     best_d2[lo:hi], best_tri[lo:hi], best_bary[lo:hi])
+
+            far = np.flatnonzero(np.concatenate(run_ranges(grid, len(q))))
             if len(far):
                 _far_queries(g, q[far], self._points, self._triangles, far, best_d2, best_tri, best_bary)
         d2[rows], tri[rows], bary[rows] = best_d2, best_tri, best_bary

@@ -47,7 +47,7 @@ from vascfem.geometry.topology import boundary_loops, triangle_areas, vertex_nor
 from vascfem.model import Opening, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.capping import fan_capped, flattening_flips
-from vascfem.surface.closed_ends import CAP_FACING, Facets, end_region, find_caps, rounded_tips, tips_away
+from vascfem.surface.closed_ends import CAP_FACING, Facets, end_region, find_caps_and_tips, rounded_tips, tips_away
 from vascfem.surface.cuts import clean_cut, direction, first_clean, scan
 from vascfem.surface.domes import dome_base
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
@@ -247,7 +247,7 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
     wall and reported); a surface open at two ends or more without such tips costs no centerline computation.
     The flat fans that closed the holes centred at `filled` are wall."""
     cut_open = len(boundary_loops(s.triangles))  # ends cut open by hand
-    caps, near = find_caps(s)
+    caps, near, raw_tips = find_caps_and_tips(s)
     triangles = s.triangles
     near = [q for q in near if min((np.linalg.norm(q[0] - p) for p in filled), default=np.inf) > q[2]]
     near_cuts, original = [], s.points
@@ -261,7 +261,9 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
         tree = cKDTree(s.points)
         caps = [_renumbered(s, original[np.unique(triangles[c])], tree) for c in caps]
     caps = [c for c in caps if not _is_filled(s, c, filled)]
-    tips = _off_the_rims(s, rounded_tips(s, find_openings(s)), caps)
+    if near_cuts or raw_tips is None:  # else s is the surface find_caps read its tips off
+        raw_tips = rounded_tips(s, find_openings(s))
+    tips = _off_the_rims(s, raw_tips, caps)
     own = len(tips_away(s, tips, _ends_of(s, caps)))  # tips of ends of their own: rounded ends, sacs, bulges
     if cut_open and cut_open + len(near_cuts) + len(caps) >= 2 and not own:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding

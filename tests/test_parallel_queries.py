@@ -1,0 +1,77 @@
+"""Queries split over threads (`vascfem.geometry.parallel`) answer exactly as in one range: the locator's
+closest points (with and without hints and ids) and the rays' first hits, on a real surface, split into
+many small ranges against one range."""
+
+import numpy as np
+import pytest
+
+from vascfem.geometry import parallel
+from vascfem.geometry.intersections import first_hits
+from vascfem.geometry.locator import Locator
+from vascfem.model import Surface
+from vascfem.surface.io import read_surface
+from conftest import DATA
+from test_locator import random_closed_surface
+
+
+@pytest.fixture(scope="module")
+def surface():
+    """The carotid bifurcation (a blob when the shared data is absent), ids 1 and 2 by height."""
+    path = DATA / "carotid_bifurcation.stl"
+    s = read_surface(path) if path.is_file() else random_closed_surface(2000, seed=3)
+    z = s.points[s.triangles].mean(axis=1)[:, 2]
+    return Surface(s.points, s.triangles, np.where(z > np.median(z), 2, 1).astype(np.int32))
+
+
+def test_ranges_cover_and_respect_the_minimum():
+    assert parallel.ranges(10, min_items=4, threads=2) == [(0, 5), (5, 10)]
+    assert parallel.ranges(7, min_items=4, threads=2) == [(0, 7)]
+    assert parallel.ranges(0, min_items=4, threads=2) == [(0, 0)]
+    parts = parallel.ranges(1001, min_items=1, threads=3)
+    assert parts[0][0] == 0 and parts[-1][1] == 1001 and all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+
+
+def test_run_ranges_returns_in_range_order(monkeypatch):
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 4)
+    monkeypatch.setattr(parallel, "MIN_ITEMS", 1)
+    assert parallel.run_ranges(lambda lo, hi: (lo, hi), 8) == [(0, 2), (2, 4), (4, 6), (6, 8)]
+
+
+def _both(monkeypatch, run):
+    """Return run() with one range, then with ranges of 7 items over 3 threads."""
+    monkeypatch.setattr(parallel, "MIN_ITEMS", 10**12)
+    one = run()
+    monkeypatch.setattr(parallel, "MIN_ITEMS", 7)
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 3)
+    return one, run()
+
+
+def test_closest_points_split_equal_one_range(surface, monkeypatch):
+    rng = np.random.default_rng(0)
+    scale = np.ptp(surface.points, axis=0).max()
+    q = surface.points[rng.integers(0, surface.n_points, 500)] + rng.normal(scale=0.01 * scale, size=(500, 3))
+    ids = rng.integers(1, 3, len(q))
+    hint = rng.integers(-1, surface.n_triangles, len(q))
+
+    def run():
+        loc = Locator(surface)
+        return [loc.closest(q), loc.closest(q, hint=hint), loc.closest(q, ids=ids, hint=hint)]
+
+    one, split = _both(monkeypatch, run)
+    for a, b in zip(one, split):
+        assert np.array_equal(a.triangle, b.triangle)
+        assert np.array_equal(a.bary, b.bary) and np.array_equal(a.distance, b.distance)
+
+
+def test_first_hits_split_equal_one_range(surface, monkeypatch):
+    rng = np.random.default_rng(1)
+    k = 400
+    start = rng.integers(0, surface.n_points, k)
+    d = rng.normal(size=(k, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    length = np.full(k, np.ptp(surface.points, axis=0).max())
+
+    one, split = _both(monkeypatch, lambda: first_hits(surface.points, surface.triangles, surface.points[start], d,
+                                                       start, length))
+    assert np.isfinite(one).sum() > k // 4
+    assert np.array_equal(one, split)
