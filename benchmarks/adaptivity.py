@@ -9,7 +9,8 @@ block solver above --direct-below dofs):
 - uniform, layer: `vascfem mesh --rel R --boundary-layer 1` for R in --rels;
 - uniform, no layer: the same with --boundary-layer 0;
 - adaptive, layer / no layer: the uniform mesh at the first R, then `vascfem adapt --cells N` (the previous
-  cycle's velocity, --rel the first R) for N in --cells, a chain of cycles.
+  cycle's velocity, --rel the first R) for N in --cells, a chain of cycles;
+- each --variant TAG=OPTIONS: the adaptive chain with the layer and those `vascfem adapt` options.
 Reference: the uniform layered mesh at --reference-rel. Richardson extrapolation / GCI (Roache, Fs = 1.25)
 of the pressure drop and the mean WSS over the three finest layered uniform meshes (--rels[-2:] and the
 reference, refinement ratio from the R_el ratio, checked against the cell ratio^(1/3)), with the observed
@@ -58,12 +59,18 @@ def parse_args():
     p.add_argument("--reference-rel", type=float, default=0.3)
     p.add_argument("--cells", type=int, nargs="+", default=[5000, 10000, 20000])
     p.add_argument("--shear-layer", type=float, default=0.3, help="mm from the wall")
+    p.add_argument("--layers", type=int, nargs="+", default=[1, 0], help="prism sublayers of the strategies (1: with "
+                   "the layer, 0: without)")
+    p.add_argument("--lock", default=None, help="run the reference's solve under `flock LOCK` (a big solve)")
+    p.add_argument("--variant", action="append", default=[], metavar="TAG=OPTIONS",
+                   help="one more adaptive chain with the layer, these `vascfem adapt` options (e.g. "
+                   "'components=--hessian components'): strategy adaptive_bl1_TAG")
     p.add_argument("--plot", default=None)
     p.add_argument("--only-analyse", action="store_true", help="reuse the solves in --work")
     return p.parse_args()
 
 
-def run_example(args, tag: str, extra: list) -> list[dict]:
+def run_example(args, tag: str, extra: list, lock: str | None = None) -> list[dict]:
     """Run examples/dolfinx_adapt.py (cached in WORK/TAG/lines.json) and return its JSON lines."""
     work = Path(args.work) / tag
     cache = work / "lines.json"
@@ -72,7 +79,8 @@ def run_example(args, tag: str, extra: list) -> list[dict]:
     if args.only_analyse:
         return []
     work.mkdir(parents=True, exist_ok=True)
-    cmd = [args.python, str(ROOT / "examples" / "dolfinx_adapt.py"), args.surface, "--scale", "1000", "--json",
+    cmd = [*(["flock", lock] if lock else []), args.python, str(ROOT / "examples" / "dolfinx_adapt.py"), args.surface,
+           "--scale", "1000", "--json",
            "--wall-data", "--workdir", str(work), "--vascfem", str(Path(sys.executable).with_name("vascfem")),
            *map(str, extra)]
     t0 = time.perf_counter()
@@ -215,15 +223,20 @@ def main():
     args.python = args.dolfinx_python
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     runs = {}
-    for layer in (1, 0):
+    for layer in args.layers:
         for rel in args.rels:
             runs[f"uniform_bl{layer}_rel{rel:g}"] = run_example(args, f"uniform_bl{layer}_rel{rel:g}", [
                 "--cycles", 0, "--rel", rel, "--boundary-layer", layer])
     runs["reference"] = run_example(args, f"uniform_bl1_rel{args.reference_rel:g}", [
-        "--cycles", 0, "--rel", args.reference_rel, "--boundary-layer", 1])
-    for layer in (1, 0):
+        "--cycles", 0, "--rel", args.reference_rel, "--boundary-layer", 1], lock=args.lock)
+    for layer in args.layers:
         runs[f"adaptive_bl{layer}"] = run_example(args, f"adaptive_bl{layer}", [
             "--cycles", len(args.cells), "--cells", *args.cells, "--rel", args.rels[0], "--boundary-layer", layer])
+    for variant in args.variant:
+        tag, _, options = variant.partition("=")
+        runs[f"adaptive_bl1_{tag}"] = run_example(args, f"adaptive_bl1_{tag}", [
+            "--cycles", len(args.cells), "--cells", *args.cells, "--rel", args.rels[0], "--boundary-layer", 1,
+            f"--adapt-option={options}"])
     ref_line = runs["reference"][0]
     ref_dir = Path(args.work) / ref_line["tag"]
     ref_wall = Wall(ref_dir / "cycle0_wall.npz")
