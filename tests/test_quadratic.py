@@ -53,22 +53,61 @@ def cylinder_meshes():
     return linear, reference, quad, report
 
 
-def test_edge_numbering_by_packed_keys_matches_row_ids(cylinder_meshes):
-    from vascfem.highorder.quadratic import edge_ends, edge_numbering
-    from vascfem.geometry.topology import row_ids
+def test_edge_buckets_number_the_edges_as_unique_rows_in_lexicographic_order(cylinder_meshes):
+    from vascfem.highorder.numbering import edge_buckets, edge_pairs, write_edge_nodes
 
     linear = cylinder_meshes[0]
-    blocks, nv = linear.cells + linear.facets, len(linear.points)
-    ends = edge_ends(blocks)
-    assert np.array_equal(ends, np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1))
-    ids, first = row_ids(ends)
-    for vertices in (nv, 2 ** 31):  # keys of 2 × 31 bits and the index do not fit: the row_ids path
-        edge_of, edges = edge_numbering(blocks, vertices)
-        assert np.array_equal(edge_of, ids) and np.array_equal(edges, ends[first])
+    nv = len(linear.points)
+    for dtype in (np.int64, np.int32):  # the linear mesh's connectivity may be either
+        blocks = [CellBlock(b.type, b.data.astype(dtype), b.tags) for b in linear.cells + linear.facets]
+        ends = np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1)
+        unique, ids = np.unique(ends, axis=0, return_inverse=True)
+        buckets = edge_buckets(blocks, nv, EDGES)
+        assert np.array_equal(edge_pairs(buckets), unique)
+        start = 0
+        for b in blocks:
+            ne = len(EDGES[b.type])
+            out = np.full((len(b.data), 2 + ne), -7, dtype=dtype)
+            write_edge_nodes(b.data, EDGES[b.type], buckets, out, 2, 100)
+            assert np.array_equal(out[:, 2:], 100 + ids.ravel()[start:start + len(b.data) * ne].reshape(-1, ne))
+            assert (out[:, :2] == -7).all()
+            start += len(b.data) * ne
+
+
+def test_compiled_corner_sum_and_straight_det_have_the_bits_of_numpy(cylinder_meshes):
+    from vascfem.highorder.jacobian import det3, straight_tet_det
+    from vascfem.highorder.numbering import corner_sum
+
+    linear = cylinder_meshes[0]
+    rng = np.random.default_rng(5)
+    x = linear.points + rng.normal(scale=1e-3, size=linear.points.shape)
+    tets = linear.block("tetra").data
+    for cells in (tets, tets.astype(np.int32)):
+        assert np.array_equal(corner_sum(x, cells), x[cells[:, 0]] + x[cells[:, 1]] + x[cells[:, 2]] + x[cells[:, 3]])
+        p = x[cells]
+        expected = det3(np.swapaxes(p[:, 1:] - p[:, :1], 1, 2))
+        assert np.array_equal(straight_tet_det(x, cells), expected) and (expected > 0).all()
+
+
+def test_int32_connectivity_gives_the_same_quadratic_mesh(cylinder_meshes):
+    linear, reference, quad, _ = cylinder_meshes
+    def narrowed(block):
+        out = CellBlock(block.type, block.data, block.tags)
+        out.data = block.data.astype(np.int32)  # as CellBlock may hold them (issue 33)
+        return out
+
+    narrow = VolumeMesh(linear.points, [narrowed(b) for b in linear.cells], [narrowed(b) for b in linear.facets],
+                        facet_names=dict(linear.facet_names), cell_names=dict(linear.cell_names))
+    assert narrow.cells[0].data.dtype == np.int32
+    again, _ = upgrade_to_quadratic(narrow, reference)
+    assert np.array_equal(again.points, quad.points)
+    for a, b in zip(again.cells + again.facets, quad.cells + quad.facets):
+        assert a.type == b.type and np.array_equal(a.data, b.data)
 
 
 def test_curved_points_after_a_repair_step_have_the_bits_of_a_full_evaluation(cylinder_meshes):
-    from vascfem.highorder.quadratic import (curved_points, propagate_columns, quadratic_topology, wall_edges)
+    from vascfem.highorder.quadratic import (curved_points, propagate_columns, quadratic_topology, straight_nodes,
+                                             wall_edges)
 
     linear, reference = cylinder_meshes[:2]
     topo = quadratic_topology(linear)
@@ -82,12 +121,15 @@ def test_curved_points_after_a_repair_step_have_the_bits_of_a_full_evaluation(cy
     displacement = rng.normal(scale=0.01, size=(len(targets), 3))
     weight = rng.uniform(0.5, 1.0, len(topo.edges))
     alpha = np.ones(len(targets))
-    before = curved_points(topo, topo.points, source, weight, displacement, alpha)
+    straight = topo.points.copy()
+    before = curved_points(topo, source, weight, displacement, alpha).copy()
+    assert np.array_equal(straight_nodes(topo, np.arange(len(straight))), straight)  # the corners never move
     changed = rng.random(len(targets)) < 0.1
     alpha[changed] = rng.uniform(0, 1, changed.sum())
-    full = curved_points(topo, topo.points, source, weight, displacement, alpha)
+    full = curved_points(topo, source, weight, displacement, alpha).copy()
     assert not np.array_equal(full, before)
-    assert np.array_equal(curved_points(topo, topo.points, source, weight, displacement, alpha, before, changed), full)
+    topo.points[:] = before
+    assert np.array_equal(curved_points(topo, source, weight, displacement, alpha, changed), full)
 
 
 def test_numbering_corners_first_then_edges_then_faces(cylinder_meshes):

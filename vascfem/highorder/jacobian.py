@@ -16,6 +16,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
+import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -79,6 +80,26 @@ def _det3_samples(jac):
             out[s, e] = (j00 * (j11 * j22 - j12 * j21)
                          - j01 * (j10 * j22 - j12 * j20)
                          + j02 * (j10 * j21 - j11 * j20))
+    return out
+
+
+@kernel(parallel=True)
+def _straight_tet_det(points, cells, out):
+    for e in numba.prange(cells.shape[0]):
+        a, b, c, d = cells[e, 0], cells[e, 1], cells[e, 2], cells[e, 3]
+        j00, j01, j02 = points[b, 0] - points[a, 0], points[c, 0] - points[a, 0], points[d, 0] - points[a, 0]
+        j10, j11, j12 = points[b, 1] - points[a, 1], points[c, 1] - points[a, 1], points[d, 1] - points[a, 1]
+        j20, j21, j22 = points[b, 2] - points[a, 2], points[c, 2] - points[a, 2], points[d, 2] - points[a, 2]
+        out[e] = (j00 * (j11 * j22 - j12 * j21)
+                  - j01 * (j10 * j22 - j12 * j20)
+                  + j02 * (j10 * j21 - j11 * j20))
+
+
+def straight_tet_det(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Return det[x1 - x0, x2 - x0, x3 - x0] per cell from its first four nodes (det J of a straight
+    tetrahedron; the bits of det3 of the gathered columns, without the (n, 4, 3) gather), on every core."""
+    out = np.empty(len(cells))
+    _straight_tet_det(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cells), out)
     return out
 
 

@@ -34,16 +34,19 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from vascfem.highorder.jacobian import det3, jacobian_bounds, local_bounds
+from vascfem.base.jit import kernel
+from vascfem.highorder.jacobian import jacobian_bounds, local_bounds, straight_tet_det
+from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_pairs, index_dtype, write_edge_nodes
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.features import Patches
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
-from vascfem.geometry.topology import key_bits, key_ids, packed_keys, row_ids
+from vascfem.geometry.topology import row_ids
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 
@@ -88,19 +91,18 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
         raise BadInputError("upgrade_to_quadratic needs a linear mesh (order 1); this one has order "
                             f"{volume.order}")
     topo = quadratic_topology(volume)
-    straight = topo.points.copy()
     nv = len(volume.points)
     wall, rim, rim_cap = wall_edges(topo, nv)
     report = {"vertices": nv, "edge_nodes": len(topo.edges), "face_nodes": len(topo.faces),
-              "points": len(straight), "wall_edges": int(len(wall) + len(rim)), "rim_edges": int(len(rim))}
+              "points": len(topo.points), "wall_edges": int(len(wall) + len(rim)), "rim_edges": int(len(rim))}
 
-    source = np.full(len(topo.edges), -1)
+    source = np.full(len(topo.edges), -1, dtype=index_dtype(len(wall) + len(rim)))
     displacement = np.zeros((len(wall) + len(rim), 3))
     t_project = time.perf_counter()
     if project:
         targets = np.concatenate([wall, rim])
         source[targets] = np.arange(len(targets))
-        start = straight[nv + targets]
+        start = topo.points[nv + targets]
         # the locator's kernels release the GIL: the projection runs beside the layer's numbering
         with ThreadPoolExecutor(1) as pool:
             projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
@@ -119,8 +121,8 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
 
     t_cert = time.perf_counter()
-    points, alpha, bounds, rounds = certify_and_repair(topo, straight, source, weight, displacement,
-                                                       repair_rounds, max_depth)
+    points, alpha, bounds, rounds = certify_and_repair(topo, source, weight, displacement, repair_rounds, max_depth)
+    del weight, source
     report["certification_seconds"] = time.perf_counter() - t_cert
 
     moved = np.linalg.norm(displacement, axis=1) > 1e-12 * np.linalg.norm(np.ptp(volume.points, axis=0))
@@ -144,17 +146,18 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     return mesh, report
 
 
-def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
-                       displacement: np.ndarray, repair_rounds: int, max_depth: int):
-    """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds).
+def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, weight: np.ndarray, displacement: np.ndarray,
+                       repair_rounds: int, max_depth: int):
+    """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds);
+    points is topo.points, curved in place.
 
     Starts from α = 1 (every wall node on T0) and lowers α for the sources of cells whose
     certified lower bound is not positive, until every cell is certified valid (see the module
     docstring); raises VerificationError for a cell invalid with all its nodes straight.
     """
-    nv = len(straight) - len(topo.edges) - len(topo.faces)
+    nv = len(topo.points) - len(topo.edges) - len(topo.faces)
     alpha = np.ones(len(displacement))
-    points = curved_points(topo, straight, source, weight, displacement, alpha)
+    points = curved_points(topo, source, weight, displacement, alpha)
     sources = [cell_sources(b, source, nv) for b in topo.cells]
     bounds = [cell_bounds(b, points, src, max_depth) for b, src in zip(topo.cells, sources)]
     rounds = 0
@@ -164,48 +167,44 @@ def certify_and_repair(topo: QuadraticTopology, straight: np.ndarray, source: np
         new_alpha = alpha.copy()
         for b, src, flagged in zip(topo.cells, sources, repair):
             rows = np.flatnonzero(flagged)
-            current = np.append(alpha, 0.0)[src[rows]]  # source -1 (a straight edge) reads the appended 0
+            current = np.append(alpha, 0.0)[src.of(rows)]  # source -1 (a straight edge) reads the appended 0
             stuck = current.max(axis=1, initial=0.0) == 0
             if stuck.any():
                 raise_invalid(b, rows[stuck], points)
             if rounds > repair_rounds:
                 t = np.zeros(len(rows))
             else:
-                t = largest_valid_fraction(straight[b.data[rows]], points[b.data[rows]], b.type, max_depth)
-            has = src[rows] >= 0
-            np.minimum.at(new_alpha, src[rows][has], (t[:, None] * current)[has])
+                t = largest_valid_fraction(straight_nodes(topo, b.data[rows]), points[b.data[rows]], b.type, max_depth)
+            has = src.of(rows) >= 0
+            np.minimum.at(new_alpha, src.of(rows)[has], (t[:, None] * current)[has])
         changed = np.append(new_alpha < alpha, False)
         alpha = new_alpha
-        points = curved_points(topo, straight, source, weight, displacement, alpha, points, changed[:-1])
-        for k, (b, src) in enumerate(zip(topo.cells, sources)):
-            rows = np.flatnonzero(changed[src].any(axis=1))
-            lower, upper = (a.copy() for a in bounds[k])
+        points = curved_points(topo, source, weight, displacement, alpha, changed[:-1])
+        for (lower, upper), b, src in zip(bounds, topo.cells, sources):
+            rows = src.rows[changed[src.src].any(axis=1)]
             lower[rows], upper[rows] = jacobian_bounds(points, b.data[rows], b.type, max_depth=max_depth)
-            bounds[k] = (lower, upper)
         repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
     return points, alpha, bounds, rounds
 
 
-def cell_bounds(block: CellBlock, points: np.ndarray, src: np.ndarray, max_depth: int) -> tuple[np.ndarray, np.ndarray]:
+def cell_bounds(block: CellBlock, points: np.ndarray, src: CellSources, max_depth: int) -> tuple[np.ndarray, np.ndarray]:
     """Return certified (lower, upper) bounds of det J per cell: Bézier bounds (`local_bounds`) for
     cells with a curved edge (a wall source), det[x1-x0, x2-x0, x3-x0] itself for a tetra10 without
     one (its edge nodes are its edge midpoints: an affine map, det J constant)."""
     if block.type != "tetra10":
         return jacobian_bounds(points, block.data, block.type, max_depth=max_depth)
-    curved = (src >= 0).any(axis=1)
-    lower, upper = np.empty(len(block.data)), np.empty(len(block.data))
-    x = points[block.data[~curved, :4]]
-    lower[~curved] = upper[~curved] = det3(np.swapaxes(x[:, 1:] - x[:, :1], 1, 2))
-    lower[curved], upper[curved] = jacobian_bounds(points, block.data[curved], block.type, max_depth=max_depth)
+    lower = straight_tet_det(points, block.data)
+    upper = lower.copy()
+    lower[src.rows], upper[src.rows] = jacobian_bounds(points, block.data[src.rows], block.type, max_depth=max_depth)
     return lower, upper
 
 
-def to_repair(lower: np.ndarray, upper: np.ndarray, alpha: np.ndarray, src: np.ndarray) -> np.ndarray:
+def to_repair(lower: np.ndarray, upper: np.ndarray, alpha: np.ndarray, src: CellSources) -> np.ndarray:
     """Return per cell whether it must be relaxed: det J lower bound ≤ 0, or a certified scaled
     Jacobian lower / upper under SCALED_JACOBIAN_FLOOR while some of its nodes are curved (α > 0)."""
     repair = lower <= 0
     low = np.flatnonzero(~repair & (lower < SCALED_JACOBIAN_FLOOR * upper))
-    repair[low] = np.append(alpha, 0.0)[src[low]].max(axis=1, initial=0.0) > 0  # only they need α
+    repair[low] = np.append(alpha, 0.0)[src.of(low)].max(axis=1, initial=0.0) > 0  # only they need α
     return repair
 
 
@@ -214,7 +213,8 @@ class QuadraticTopology:
     """The quadratic node numbering of a linear mesh."""
 
     points: np.ndarray
-    """Straight node positions: corners, edge midpoints, face centres."""
+    """Node positions: corners, edge midpoints, face centres (straight, until `curved_points` moves
+    the edge and face nodes in place)."""
     edges: np.ndarray
     """(e, 2) corner pairs; edge i carries node nv + i."""
     faces: np.ndarray
@@ -235,7 +235,8 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    edge_of, edges = edge_numbering(blocks, nv)
+    buckets = edge_buckets(blocks, nv, EDGES)
+    edges = edge_pairs(buckets)
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
@@ -243,84 +244,37 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
     face_of, first = row_ids(sorted_corners)
     faces = sorted_corners[first]
 
-    new_blocks, face_edges, e0, f0 = [], [], 0, 0
+    new_blocks, face_edges, f0 = [], [], 0
+    dtype = index_dtype(nv + len(edges) + len(faces))
     for b in blocks:
         n, nc, ne = len(b.data), b.data.shape[1], len(EDGES[b.type])
         nf = len(FACES[b.type]) if b.type in FACES else 0
-        data = np.empty((n, nc + ne + nf), dtype=np.result_type(b.data, edge_of))
+        data = np.empty((n, nc + ne + nf), dtype=np.promote_types(b.data.dtype, dtype))
         data[:, :nc] = b.data
-        np.add(edge_of[e0:e0 + n * ne].reshape(n, ne), nv, out=data[:, nc:nc + ne])
-        e0 += n * ne
+        write_edge_nodes(b.data, EDGES[b.type], buckets, data, nc, nv)
         if nf:
             np.add(face_of[f0:f0 + n * nf].reshape(n, nf), nv + len(edges), out=data[:, nc + ne:])
             face_edges.append(data[:, nc + face_edge_positions(b.type)].reshape(-1, 4))
             f0 += n * nf
         new_blocks.append(CellBlock(QUADRATIC[b.type], data, b.tags))
+    del buckets
     face_edge_nodes = np.concatenate(face_edges)[first] if face_edges else np.zeros((0, 4), dtype=np.int64)
     face_corners = corners[first]
     x = volume.points
     points = np.empty((nv + len(edges) + len(faces), 3), dtype=x.dtype)
     points[:nv] = x
-    points[nv:nv + len(edges)] = corner_mean(x, edges)
-    points[nv + len(edges):] = corner_mean(x, face_corners)
+    corner_mean(x, edges, out=points[nv:nv + len(edges)])
+    corner_mean(x, face_corners, out=points[nv + len(edges):])
     n_cells = len(volume.cells)
     return QuadraticTopology(points, edges, faces, new_blocks[:n_cells], new_blocks[n_cells:],
                              face_corners, face_edge_nodes)
 
 
-def edge_numbering(blocks: list[CellBlock], nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """Return (edge id of each edge of each cell, block after block, cell after cell, in EDGES order;
-    the (low, high) corners of each edge), ids in lexicographic order of the corner pairs (as
-    row_ids of `edge_ends`).
-
-    The pairs and their positions are packed into sortable keys straight from the cells (no
-    (instances, 2) table, and the edges come out of the sorted keys, not gathered from it) when they
-    fit in 63 bits (meshes up to about 2^20 vertices and 2^23 edge instances)."""
-    n_ends = sum(len(b.data) * len(EDGES[b.type]) for b in blocks)
-    bits = key_bits(nv, n_ends, 2)
-    if bits is None:
-        ends = edge_ends(blocks)
-        edge_of, first = row_ids(ends)
-        return edge_of, ends[first]
-    key, start = np.empty(n_ends, dtype=np.int64), 0
-    for b in blocks:
-        n, ne = len(b.data), len(EDGES[b.type])
-        for k, (p, q) in enumerate(EDGES[b.type]):
-            pair = np.minimum(b.data[:, p], b.data[:, q]), np.maximum(b.data[:, p], b.data[:, q])
-            key[start + k:start + n * ne:ne] = packed_keys(pair, np.arange(start + k, start + n * ne, ne), *bits)
-        start += n * ne
-    edge_of, _, pairs = key_ids(key, bits[1])
-    return edge_of, np.stack([pairs >> bits[0], pairs & ((1 << bits[0]) - 1)], axis=1)
-
-
-def edge_ends(blocks: list[CellBlock]) -> np.ndarray:
-    """Return the (low, high) corner pairs of the edges of every cell, block after block, cell
-    after cell, edges in EDGES order (as b.data[:, EDGES].reshape(-1, 2) sorted along axis 1,
-    without its (n, edges, 2) gather: one strided min and max per edge of the reference cell)."""
-    ends = np.empty((sum(len(b.data) * len(EDGES[b.type]) for b in blocks), 2), dtype=np.int64)
-    start = 0
-    for b in blocks:
-        n, ne = len(b.data), len(EDGES[b.type])
-        out = ends[start:start + n * ne].reshape(n, ne, 2)
-        for k, (p, q) in enumerate(EDGES[b.type]):
-            np.minimum(b.data[:, p], b.data[:, q], out=out[:, k, 0])
-            np.maximum(b.data[:, p], b.data[:, q], out=out[:, k, 1])
-        start += n * ne
-    return ends
-
-
-def corner_sum(x: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Return x[c0] + x[c1] + ... per row of corners, summed left to right (the same bits as
-    x[corners].sum(axis=1), 3× faster without its (n, k, 3) temporary)."""
-    total = x[corners[:, 0]]
-    for c in corners.T[1:]:
-        total += x[c]
+def corner_mean(x: np.ndarray, corners: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Return the mean of x over each row of corners (as x[corners].mean(axis=1)), in `out` if given."""
+    total = corner_sum(x, corners, out)
+    total /= corners.shape[1]
     return total
-
-
-def corner_mean(x: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Return the mean of x over each row of corners (as x[corners].mean(axis=1))."""
-    return corner_sum(x, corners) / corners.shape[1]
 
 
 def face_edge_positions(cell_type: str) -> np.ndarray:
@@ -421,34 +375,77 @@ def edge_length(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
 
 
-def curved_points(topo: QuadraticTopology, straight: np.ndarray, source: np.ndarray, weight: np.ndarray,
-                  displacement: np.ndarray, alpha: np.ndarray, previous: np.ndarray | None = None,
-                  changed: np.ndarray | None = None) -> np.ndarray:
-    """Return the node positions: edge node i at straight + α_s · w_i · d_s (s its source), face
-    nodes at the Coons centre Σ x_edge / 2 - Σ x_corner / 4 of their curved edges.
+def curved_points(topo: QuadraticTopology, source: np.ndarray, weight: np.ndarray, displacement: np.ndarray,
+                  alpha: np.ndarray, changed: np.ndarray | None = None) -> np.ndarray:
+    """Return topo.points with the edge nodes moved in place to straight + α_s · w_i · d_s (edge node i,
+    s its source; straight: its edge's midpoint) and the face nodes at the Coons centre
+    Σ x_edge / 2 - Σ x_corner / 4 of their curved edges.
 
-    With `previous` (the positions for an earlier α) and `changed` (per source, whether its α
-    changed since), only the nodes of those sources and the faces around them are recomputed,
-    by the same operations: the result has the same bits as a full evaluation."""
-    nv = len(straight) - len(topo.edges) - len(topo.faces)
-    if previous is None:
-        points, has = straight.copy(), np.flatnonzero(source >= 0)
-    else:
-        points, has = previous.copy(), np.flatnonzero(np.append(changed, False)[source])
+    With `changed` (per source, whether its α changed since the last call), only the nodes of those
+    sources and the faces around them are recomputed, by the same operations: the result has the
+    same bits as a full evaluation. The corners never move, so the straight positions are always
+    at hand (`straight_nodes`) and the mesh's points exist once."""
+    points = topo.points
+    nv = len(points) - len(topo.edges) - len(topo.faces)
+    has = np.flatnonzero(source >= 0 if changed is None else np.append(changed, False)[source])
     s = source[has]
-    points[nv + has] = straight[nv + has] + (alpha[s] * weight[has])[:, None] * displacement[s]
+    points[nv + has] = corner_mean(points, topo.edges[has]) + (alpha[s] * weight[has])[:, None] * displacement[s]
     if len(topo.faces):
-        faces = slice(None) if previous is None else np.flatnonzero(
+        faces = slice(None) if changed is None else np.flatnonzero(
             np.isin(topo.face_edge_nodes - nv, has).any(axis=1))
         points[nv + len(topo.edges):][faces] = (corner_sum(points, topo.face_edge_nodes[faces]) / 2
                                                 - corner_sum(points, topo.face_corners[faces]) / 4)
     return points
 
 
-def cell_sources(block: CellBlock, source: np.ndarray, nv: int) -> np.ndarray:
-    """Return the wall source of each edge node of each cell (n_cells, n_edges), -1 for straight edges."""
+def straight_nodes(topo: QuadraticTopology, nodes: np.ndarray) -> np.ndarray:
+    """Return the straight positions (nodes.shape + (3,)) of the nodes: corners where they are, edge
+    nodes at their edge's midpoint, face nodes at their face's corner mean (the bits of
+    `quadratic_topology`)."""
+    points, ne, nf = topo.points, len(topo.edges), len(topo.faces)
+    nv = len(points) - ne - nf
+    flat = nodes.ravel()
+    out = points[np.minimum(flat, nv - 1)]
+    edge, face = (flat >= nv) & (flat < nv + ne), flat >= nv + ne
+    out[edge] = corner_mean(points, topo.edges[flat[edge] - nv])
+    out[face] = corner_mean(points, topo.face_corners[flat[face] - nv - ne])
+    return out.reshape(nodes.shape + (3,))
+
+
+class CellSources:
+    """The wall sources of the edge nodes of the cells of a block that have one (the curved cells)."""
+
+    def __init__(self, rows: np.ndarray, src: np.ndarray):
+        self.rows = rows
+        """Sorted rows of the cells with a curved edge node."""
+        self.src = src
+        """(len(rows), n_edges) wall source of each edge node of those cells, -1 for straight edges."""
+
+    def of(self, rows: np.ndarray) -> np.ndarray:
+        """Return the sources (len(rows), n_edges) of any cells of the block (-1 throughout for a straight one)."""
+        at = np.minimum(np.searchsorted(self.rows, rows), max(len(self.rows) - 1, 0))
+        out = np.full((len(rows), self.src.shape[1]), -1, dtype=self.src.dtype)
+        if len(self.rows):
+            hit = self.rows[at] == rows
+            out[hit] = self.src[at[hit]]
+        return out
+
+
+def cell_sources(block: CellBlock, source: np.ndarray, nv: int) -> CellSources:
+    """Return the CellSources of a block: which cells have an edge node with a wall source, and their sources."""
     n, ne = N_CORNERS[LINEAR[block.type]], len(EDGES[LINEAR[block.type]])
-    return source[block.data[:, n:n + ne] - nv]
+    rows = np.flatnonzero(_has_source(np.ascontiguousarray(block.data), n, ne, nv, source))
+    return CellSources(rows, source[block.data[rows, n:n + ne] - nv])
+
+
+@kernel(parallel=True)
+def _has_source(data, n, ne, nv, source):
+    out = np.zeros(data.shape[0], dtype=np.bool_)
+    for c in numba.prange(data.shape[0]):
+        for k in range(n, n + ne):
+            if source[data[c, k] - nv] >= 0:
+                out[c] = True
+    return out
 
 
 def largest_valid_fraction(x_straight: np.ndarray, x_curved: np.ndarray, cell_type: str, max_depth: int) -> np.ndarray:
