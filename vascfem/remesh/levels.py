@@ -31,7 +31,7 @@ from vascfem.remesh.collapse import collapse_pass
 from vascfem.remesh.flip import flip_pass
 from vascfem.remesh.halfedge import FIXED
 from vascfem.remesh.mesh import MeshProjector, WorkingMesh
-from vascfem.remesh.relax import relaxed_positions, turned_triangles
+from vascfem.remesh.relax import relaxed_points, turned_triangles
 from vascfem.surface.subdivision import loop_subdivide
 
 COARSE_MIN_SHARE, COARSE_MAX_F = 0.98, 2.0
@@ -130,7 +130,7 @@ def _relax(mesh: WorkingMesh, projector: MeshProjector, step: float, cos_turn: f
     """Relax all vertices tangentially, project them, and undo moves that turn a triangle too far."""
     old = mesh.P[: mesh.nv].copy()
     old_L = mesh.L[: mesh.nv].copy()
-    mesh.P[: mesh.nv] = relaxed_positions(*mesh.relax_args(), step)
+    mesh.P[: mesh.nv] = relaxed_points(*mesh.relax_args(), step)
     projector.project(mesh, mesh.VF[: mesh.nv] != FIXED)
     while True:  # each round restores at least one more vertex, so this ends
         bad = turned_triangles(old, mesh.P, mesh.T, mesh.TA, mesh.nv_nt, cos_turn)

@@ -10,20 +10,28 @@ from __future__ import annotations
 import numpy as np
 
 from vascfem.base.jit import kernel
+from vascfem.geometry.parallel import run_ranges
 from vascfem.remesh.halfedge import FIXED, MAX_RING, RIM, cosine, dst, normal, one_ring
 
 
-@kernel()
-def relaxed_positions(P, L, VF, VH, VA, T, TID, O, n, step):
+def relaxed_points(P, L, VF, VH, VA, T, TID, O, n, step):
     """Return the points after one tangential relaxation step (Jacobi).
 
     FREE vertex x: x + step·(I − nnᵀ)(c − x), c = Σ w_t·centroid_t / Σ w_t with w_t = A_t / L_t²
     (this evens out area relative to the target). RIM vertex: x + step·(midpoint of its two rim
-    neighbours − x). FIXED vertices stay.
+    neighbours − x). FIXED vertices stay. Each vertex reads only the points before the step, so
+    ranges of vertices run on all cores (`vascfem.geometry.parallel`) with the same result.
     """
     out = P[: n[0]].copy()
+    run_ranges(lambda lo, hi: _relaxed_range(P, L, VF, VH, VA, T, TID, O, step, out, lo, hi), int(n[0]))
+    return out
+
+
+@kernel(nogil=True)
+def _relaxed_range(P, L, VF, VH, VA, T, TID, O, step, out, lo, hi):
+    """Write to out[v] the relaxed position of each vertex v in lo..hi (`relaxed_points`); out holds P."""
     ring = np.empty(MAX_RING, np.int64)
-    for v in range(n[0]):
+    for v in range(lo, hi):
         if not VA[v] or VF[v] == FIXED:
             continue
         k = one_ring(v, VH, O, T, ring)
@@ -72,7 +80,6 @@ def relaxed_positions(P, L, VF, VH, VA, T, TID, O, n, step):
         out[v, 0] += step * (d0 - dn * nn0)
         out[v, 1] += step * (d1 - dn * nn1)
         out[v, 2] += step * (d2 - dn * nn2)
-    return out
 
 
 @kernel()

@@ -39,7 +39,7 @@ from vascfem.surface.repair import repair_self_intersections
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.loops import BoundaryLoop, closed_volume, fill_holes
-from vascfem.surface.manifold import inconsistent_edges, orientation_flips, vertex_fans
+from vascfem.surface.manifold import inconsistent_edges, orientation_flips, remembering, vertex_fans
 from vascfem.surface.trim import collapse, mean_edge, subset, trim_ragged_ends
 from vascfem.geometry.topology import boundary_edges, edge_valence, triangle_areas, triangle_components
 
@@ -95,6 +95,12 @@ def repair_surface(surface: Surface, source: str = "", fill_hole: tuple[int, ...
     `fill_hole`, `keep_opening`: loop indices (`CheckReport.loops`) to fill or keep whatever
     `loops.classify_loops` says (parameters: `PARAMS`).
     """
+    with remembering():  # the steps ask the same topology of an unchanged surface
+        return _repair_surface(surface, source, fill_hole, keep_opening)
+
+
+def _repair_surface(surface: Surface, source: str, fill_hole: tuple[int, ...],
+                    keep_opening: tuple[int, ...]) -> tuple[Surface, CheckReport]:
     report = CheckReport()
     prefix = f"{source}: " if source else ""
     if surface.n_triangles == 0:

@@ -52,8 +52,11 @@ def read_surface(path, scale: float = 1.0) -> Surface:
     if path.stat().st_size == 0:
         raise BadInputError(f"{path}: the file is empty")
     scale = PARAMS["scale"].checked(scale)
-    reader = _read_vtk if suffix in VTK_SUFFIXES else _read_meshio
-    points, triangles, ids = reader(path)
+    found = _read_binary_stl(path) if suffix == ".stl" else None
+    if found is None:
+        reader = _read_vtk if suffix in VTK_SUFFIXES else _read_meshio
+        found = reader(path)
+    points, triangles, ids = found
     if len(triangles) == 0:
         raise BadInputError(f"{path}: the mesh has no triangles; vascfem needs a triangulated lumen surface")
     if not np.isfinite(points).all():
@@ -96,6 +99,36 @@ def _read_meshio(path: Path):
                                   for (i, c), f in zip(blocks, fans)]).astype(np.int32)
             break
     return np.asarray(mesh.points, dtype=np.float64), triangles, ids
+
+
+STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("facet", "<f4", (3, 3)), ("attributes", "<u2")])
+"""One triangle of a binary STL: normal, three corners, attribute byte count (50 bytes)."""
+
+
+def _read_binary_stl(path: Path):
+    """Return (points, triangles, None) of a binary STL file (80-byte header, uint32 count, then the
+    records, as the file's size says), else None (ASCII or malformed: meshio reads it). The same arrays
+    as meshio's STL reader, in a third of its time: the corners that are equal (as floats: -0 = 0) are one
+    point, the points numbered in the order of their first corner."""
+    size = path.stat().st_size
+    if size < 84 + STL_RECORD.itemsize:
+        return None
+    with open(path, "rb") as f:
+        f.seek(80)
+        count = int(np.frombuffer(f.read(4), dtype="<u4")[0])
+        if 84 + count * STL_RECORD.itemsize != size:
+            return None
+        corners = np.fromfile(f, dtype=STL_RECORD, count=count)["facet"].reshape(-1, 3)
+    order = np.lexsort(corners.T[::-1])  # stable: the first corner of each group of equal ones comes first
+    ranked = corners[order]
+    starts = np.r_[True, (ranked[1:] != ranked[:-1]).any(axis=1)]
+    first = order[starts]
+    by_first = np.argsort(first, kind="stable")
+    number = np.empty(len(first), dtype=np.int64)
+    number[by_first] = np.arange(len(first))
+    point_of = np.empty(len(corners), dtype=np.int64)
+    point_of[order] = number[np.cumsum(starts) - 1]
+    return np.asarray(corners[first[by_first]], dtype=np.float64), point_of.reshape(-1, 3), None
 
 
 def fan_triangles(polygons: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -7,9 +7,15 @@ Everything is read off the half-edges (`triangle_edges`) of the triangle array a
   one fan at a vertex is a non-manifold vertex (sheets that touch at a point);
 - `orientation_flips`: the triangles to flip for a consistent winding, as connected components of a
   graph on (triangle, state) pairs.
+
+The check stage asks `edge_pairs` and `vertex_fans` of one triangle array several times (before the
+repairs, in them, after them) and most surfaces need none: inside `remembering()` each keeps its last
+answer and gives it again, read-only, for an array equal to the last one.
 """
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 import numpy as np
 import scipy.sparse as sp
@@ -18,9 +24,48 @@ from scipy.sparse.csgraph import connected_components
 from vascfem.geometry.topology import edge_valence, triangle_components, triangle_edges
 
 
+_LAST: dict[str, tuple] = {}
+"""Inside `remembering()`: function name -> (its triangle array (a copy), its other arguments, its answer)
+of the last call."""
+
+_DEPTH = [0]
+
+
+@contextmanager
+def remembering():
+    """Within the block, `edge_pairs` and `vertex_fans` answer a repeated question from memory."""
+    _DEPTH[0] += 1
+    try:
+        yield
+    finally:
+        _DEPTH[0] -= 1
+        if not _DEPTH[0]:
+            _LAST.clear()
+
+
+def _remembered(name: str, t: np.ndarray, args: tuple, compute) -> tuple:
+    """Return compute()'s arrays, read-only: the last answer of `name` when t and args equal its last ones
+    (outside `remembering()`, compute()'s own)."""
+    if not _DEPTH[0]:
+        return tuple(compute())
+    last = _LAST.get(name)
+    if last is not None and last[1] == args and last[0].shape == t.shape and np.array_equal(last[0], t):
+        return last[2]
+    result = tuple(compute())
+    for a in result:
+        a.flags.writeable = False
+    _LAST[name] = (np.array(t, copy=True), args, result)
+    return result
+
+
 def edge_pairs(t: np.ndarray):
     """Return (half-edge a, half-edge b, edges, inverse, count) pairing the two half-edges of each
-    two-triangle edge."""
+    two-triangle edge (read-only arrays)."""
+    t = np.asarray(t)
+    return _remembered("edge_pairs", t, (), lambda: _edge_pairs(t))
+
+
+def _edge_pairs(t: np.ndarray):
     edges, inverse, count = edge_valence(t)
     sel = np.where(count[inverse] == 2)[0]
     sel = sel[np.argsort(inverse[sel], kind="stable")]
@@ -36,7 +81,12 @@ def inconsistent_edges(t: np.ndarray) -> np.ndarray:
 
 def vertex_fans(t: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     """Return (fan label per corner (m, 3), fans per vertex): corners of a vertex are in one fan when
-    their triangles are linked around it by two-triangle edges."""
+    their triangles are linked around it by two-triangle edges (read-only arrays)."""
+    t = np.asarray(t)
+    return _remembered("vertex_fans", t, (int(n_points),), lambda: _vertex_fans(t, n_points))
+
+
+def _vertex_fans(t: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     m = len(t)
     a, b, *_ = edge_pairs(t)
     half = triangle_edges(t)
