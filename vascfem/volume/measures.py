@@ -222,9 +222,10 @@ def face_counts(faces: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """Return per face instance (face by face of `faces`, each (cell table, k local corners), over every
     cell of its table) how many instances have the same corner set, capped at 255.
 
-    The instances are bucketed by their smallest corner (a CSR table of one int32 instance id each)
-    and compared within their bucket: 5 bytes per instance, where sorting the (instances, k) int64
-    keys took about 45 (1.3 GB more at the peak of the volume stage at R_el 0.15)."""
+    The instances are bucketed by their smallest corner (CSR: an int32 instance id and an int64 key
+    c1·n + c2 of the next two corners each, plus the fourth for quads) and compared within their
+    bucket (~40 comparisons per instance on a tet mesh): 13 bytes per instance, where sorting
+    the (instances, k) int64 keys took about 45 (2.6 GB more at R_el 0.1), in the same time."""
     tables, block_of = [], []
     for data, _ in faces:
         if not any(data is t for t in tables):
@@ -236,67 +237,60 @@ def face_counts(faces: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     datas = List([np.ascontiguousarray(t, dtype=dtype) for t in tables])
     local = np.array([np.asarray(c, dtype=np.int64) for _, c in faces]).reshape(len(faces), -1)
     start = np.concatenate([[0], np.cumsum([len(data) for data, _ in faces])]).astype(np.int64)
-    n_vertices = max((int(t.max()) + 1 for t in tables if t.size), default=0)
-    ids = np.empty(start[-1], dtype=np.int32 if start[-1] < 2 ** 31 else np.int64)
-    bucket = _face_buckets(datas, np.array(block_of, dtype=np.int64), local, start, n_vertices, ids)
-    count = np.empty(start[-1], dtype=np.uint8)
-    _count_in_buckets(datas, np.array(block_of, dtype=np.int64), local, start, bucket, ids, count)
+    n, n_vertices = int(start[-1]), max((int(t.max()) + 1 for t in tables if t.size), default=0)
+    ids = np.empty(n, dtype=np.int32 if n < 2 ** 31 else np.int64)
+    pair, rest = np.empty(n, np.int64), np.empty(n if local.shape[1] == 4 else 0, np.int64)
+    bucket = _face_buckets(datas, np.array(block_of, dtype=np.int64), local, start, n_vertices, ids, pair, rest)
+    count = np.empty(n, dtype=np.uint8)
+    _count_in_buckets(bucket, ids, pair, rest, count)
     return count
 
 
 @kernel(nogil=True)
-def _face_buckets(datas, block_of, local, start, n_vertices, ids):
-    """Fill `ids` with the instance ids bucketed by smallest corner; return the buckets' offsets (n_vertices + 1)."""
+def _face_buckets(datas, block_of, local, start, n_vertices, ids, pair, rest):
+    """Fill ids, pair (and rest) bucketed by smallest corner (module docstring of `face_counts`); return the
+    buckets' offsets (n_vertices + 1)."""
+    k = local.shape[1]
     bucket = np.zeros(n_vertices + 1, np.int64)
     for e in range(len(block_of)):
         data = datas[block_of[e]]
         for c in range(len(data)):
             low = data[c, local[e, 0]]
-            for j in range(1, local.shape[1]):
+            for j in range(1, k):
                 low = min(low, data[c, local[e, j]])
             bucket[low + 1] += 1
     for v in range(n_vertices):
         bucket[v + 1] += bucket[v]
     fill = bucket[:-1].copy()
+    corners = np.empty(k, np.int64)
     for e in range(len(block_of)):
         data = datas[block_of[e]]
         for c in range(len(data)):
-            low = data[c, local[e, 0]]
-            for j in range(1, local.shape[1]):
-                low = min(low, data[c, local[e, j]])
-            ids[fill[low]] = start[e] + c
-            fill[low] += 1
+            for a in range(k):  # insertion sort of the k <= 4 corners
+                value = np.int64(data[c, local[e, a]])
+                b = a - 1
+                while b >= 0 and corners[b] > value:
+                    corners[b + 1] = corners[b]
+                    b -= 1
+                corners[b + 1] = value
+            at = fill[corners[0]]
+            ids[at], pair[at] = start[e] + c, corners[1] * n_vertices + corners[2]
+            if k == 4:
+                rest[at] = corners[3]
+            fill[corners[0]] += 1
     return bucket
 
 
 @kernel(parallel=True)
-def _count_in_buckets(datas, block_of, local, start, bucket, ids, count):
-    """Set count[i] = the number of instances in i's bucket with i's corner set (at most 255)."""
-    k = local.shape[1]
+def _count_in_buckets(bucket, ids, pair, rest, count):
+    """Set count[ids[i]] = the number of instances in i's bucket with i's keys (at most 255)."""
+    quads = len(rest) > 0
     for v in numba.prange(len(bucket) - 1):
-        size = bucket[v + 1] - bucket[v]
-        keys = np.empty((size, k), np.int64)
-        for i in range(size):
-            instance = ids[bucket[v] + i]
-            e = np.searchsorted(start, instance, side="right") - 1
-            data, c = datas[block_of[e]], instance - start[e]
-            for a in range(k):  # insertion sort of the k <= 4 corners
-                value = np.int64(data[c, local[e, a]])
-                b = a - 1
-                while b >= 0 and keys[i, b] > value:
-                    keys[i, b + 1] = keys[i, b]
-                    b -= 1
-                keys[i, b + 1] = value
-        for i in range(size):
+        for i in range(bucket[v], bucket[v + 1]):
             same = 0
-            for j in range(size):
-                equal = True
-                for a in range(1, k):
-                    if keys[i, a] != keys[j, a]:
-                        equal = False
-                        break
-                same += equal
-            count[ids[bucket[v] + i]] = min(same, 255)
+            for j in range(bucket[v], bucket[v + 1]):
+                same += pair[j] == pair[i] and (not quads or rest[j] == rest[i])
+            count[ids[i]] = min(same, 255)
 
 
 def face_keys(faces: np.ndarray) -> np.ndarray:
