@@ -5,7 +5,11 @@ gives the triangles to Gmsh as one discrete surface (node tags 1..n in point ord
 volume inside it (a `geo` surface loop + volume: Gmsh does not mesh a bare discrete volume),
 sizes it by a background field (the grid, `list_data`; built by `vascfem.volume.hxt.size_grid`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
 writes FOLDER/out.npz (nodes: the input points first, then the points HXT inserted; tets,
-0-based). Imports numpy, scipy and gmsh only; a crash here cannot reach the caller.
+0-based, int32 below 2^31 nodes). Imports numpy, scipy and gmsh only; a crash here cannot reach the caller.
+
+Memory: the tets are fetched once, by type, as Gmsh's own buffer (no copy), and renumbered after
+Gmsh has let go of its mesh, straight into int32 (at R_el 0.1 on cerebral_arteries, 13 M tets:
+one 215 MB table instead of a uint64 -> int64 copy and an int64 result of 430 MB each).
 """
 
 import sys
@@ -36,19 +40,23 @@ def main(folder: str) -> None:
         gmsh.model.mesh.field.setAsBackgroundMesh(field)
         with gmsh_options(**options):
             gmsh.model.mesh.generate(3)
-        tags, coords, _ = gmsh.model.mesh.getNodes()
-        _, _, tet_nodes = gmsh.model.mesh.getElements(3, volume)
+        tags, coords, _ = gmsh.model.mesh.getNodes(returnParametricCoord=False)
+        _, tet_nodes = gmsh.model.mesh.getElementsByType(4, volume)
         gmsh.view.remove(view)
-    if not len(tet_nodes) or not len(tet_nodes[0]):
+    if not len(tet_nodes):
         raise RuntimeError("HXT generated no tetrahedra")
     tags = tags.astype(np.int64)
     order = np.concatenate([np.arange(1, n + 1), np.setdiff1d(tags, np.arange(1, n + 1))])
     row = np.zeros(int(tags.max()) + 1, dtype=np.int64)
     row[tags] = np.arange(len(tags))
-    rank = np.zeros(len(row), dtype=np.int64)
-    rank[order] = np.arange(len(order))
-    tets = rank[np.asarray(tet_nodes[0], dtype=np.int64).reshape(-1, 4)]
-    np.savez(Path(folder) / "out.npz", nodes=coords.reshape(-1, 3)[row[order]], tets=tets)
+    nodes = coords.reshape(-1, 3)[row[order]]
+    del coords, row, tags
+    index = np.int32 if len(order) < 2 ** 31 else np.int64
+    rank = np.zeros(int(order.max()) + 1, dtype=index)
+    rank[order] = np.arange(len(order), dtype=index)
+    tets = rank[tet_nodes.view(np.int64).reshape(-1, 4)]  # the tags are below 2^63: the same bits
+    del tet_nodes
+    np.savez(Path(folder) / "out.npz", nodes=nodes, tets=tets)
 
 
 HEX_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])

@@ -1,0 +1,40 @@
+"""The HXT child's hand-back (int32 tets over the input points first) and HXT with two threads."""
+
+import numpy as np
+from volume_fixtures import bifurcation
+
+from vascfem.model import CellBlock
+from vascfem.volume.core import mean_edge_lengths
+from vascfem.volume.hxt import run_hxt
+from vascfem.volume.measures import boundary_faces, tet_dihedral_angles, tet_volumes
+
+
+def sorted_rows(a):
+    return np.unique(np.sort(a, axis=1), axis=0)
+
+
+def hxt(surface, threads):
+    return run_hxt(surface.points, surface.triangles, 0.8 * mean_edge_lengths(surface.points, surface.triangles),
+                   timeout=120, threads=threads)
+
+
+def test_hxt_child_hands_back_int32_tets_over_the_input_points():
+    surface = bifurcation(size=0.3)
+    nodes, tets = hxt(surface, 1)
+    assert tets.dtype == np.int32 and tets.shape[1] == 4
+    assert np.array_equal(nodes[:surface.n_points], surface.points) and tets.max() == len(nodes) - 1
+    bnd, over = boundary_faces([CellBlock("tetra", tets, np.ones(len(tets)))])
+    assert over == 0 and np.array_equal(sorted_rows(bnd["triangle"]), sorted_rows(surface.triangles))
+
+
+def test_two_threads_give_a_valid_core_of_the_same_size():
+    """HXT with 2 threads: the surface kept exactly, every tet positive, no dihedral angle under 10°,
+    within 2 % of the tets of one thread (its parallel insertion need not give the same mesh)."""
+    surface = bifurcation(size=0.2)
+    _, one = hxt(surface, 1)
+    nodes, two = hxt(surface, 2)
+    assert np.array_equal(nodes[:surface.n_points], surface.points)
+    bnd, over = boundary_faces([CellBlock("tetra", two, np.ones(len(two)))])
+    assert over == 0 and np.array_equal(sorted_rows(bnd["triangle"]), sorted_rows(surface.triangles))
+    assert (tet_volumes(nodes, two) > 0).all() and tet_dihedral_angles(nodes, two).min() > 10
+    assert abs(len(two) / len(one) - 1) < 0.02
