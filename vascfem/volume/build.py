@@ -86,8 +86,11 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                                  core_size=core_size)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
-    tets = np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))])[tets]
+    # renumbered in place (mode="clip": unbuffered; every id is in range), not beside a second table
+    tets = tets if tets.flags.writeable else tets.copy()
+    np.take(np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))]), tets, out=tets, mode="clip")
     points = np.concatenate([points, nodes[len(used):]])
+    del nodes
 
     cells = [CellBlock("tetra", tets, np.full(len(tets), CORE_ID))]
     tri_facets = [wall_tri, cap_tri]
@@ -146,6 +149,7 @@ def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
         report[f"n_{b.type}"] = report.get(f"n_{b.type}", 0) + len(b.data)
     if lower <= 0:
         raise MeshingError(f"volume mesh has non-positive cells (min det J {lower:.3g})")
+    v = dihedral = None  # freed before the face buckets, the check's peak
     bnd, over = boundary_faces(mesh.cells)
     if over:
         raise MeshingError(f"volume mesh is not conforming: {over} faces shared by more than two cells")

@@ -24,6 +24,10 @@ WEDGE_CORNERS = np.array([(0, 1, 2, 3), (1, 2, 0, 4), (2, 0, 1, 5), (3, 5, 4, 0)
 det[x_a - x_c, x_b - x_c, x_d - x_c] > 0 for a valid wedge (Gmsh orientation)."""
 
 
+WEDGE_CHUNK = 1 << 16
+"""Wedges per pass of `wedge_jacobian_lower_bound`: its temporaries are ~600 bytes per wedge (the layer
+stage's peak, +1 GB at R_el 0.1, came from them)."""
+
 IDEAL_WEDGE_CORNER = np.sqrt(3.0) / 2.0
 """Corner scaled Jacobian of a right prism over an equilateral triangle: sin 60°."""
 
@@ -152,7 +156,10 @@ def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.nda
     wedge is the minimum over the three vertical edges, bounded by the Bézier coefficients
     f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic.
     """
-    return bezier_lower_bound(wedge_edge_jacobians(points, wedges))
+    out = np.empty(len(wedges))
+    for s in range(0, len(wedges), WEDGE_CHUNK):  # per wedge alone: the same bits in any chunk
+        out[s:s + WEDGE_CHUNK] = bezier_lower_bound(wedge_edge_jacobians(points, wedges[s:s + WEDGE_CHUNK]))
+    return out
 
 
 def bezier_lower_bound(f: np.ndarray) -> np.ndarray:
