@@ -75,22 +75,24 @@ def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
                             TET_FACES, other)
 
 
-@kernel()
+@kernel(parallel=True)
 def _dihedral_angles(points, tets, faces, other):
     out = np.empty((len(tets), len(other)))
-    normal = np.empty((4, 3))
-    for t in range(len(tets)):
-        for f in range(4):
-            a, b, c = tets[t, faces[f, 0]], tets[t, faces[f, 1]], tets[t, faces[f, 2]]
-            u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
-            v0, v1, v2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
-            n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
-            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            normal[f, 0], normal[f, 1], normal[f, 2] = n0 / length, n1 / length, n2 / length
-        for e in range(len(other)):
-            k, m = other[e, 0], other[e, 1]
-            cos = normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1] + normal[k, 2] * normal[m, 2]
-            out[t, e] = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
+    block = 4096  # tets per parallel task, each task with its own normals
+    for first in numba.prange((len(tets) + block - 1) // block):
+        normal = np.empty((4, 3))
+        for t in range(first * block, min(len(tets), (first + 1) * block)):
+            for f in range(4):
+                a, b, c = tets[t, faces[f, 0]], tets[t, faces[f, 1]], tets[t, faces[f, 2]]
+                u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
+                v0, v1, v2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
+                n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+                length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                normal[f, 0], normal[f, 1], normal[f, 2] = n0 / length, n1 / length, n2 / length
+            for e in range(len(other)):
+                k, m = other[e, 0], other[e, 1]
+                cos = normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1] + normal[k, 2] * normal[m, 2]
+                out[t, e] = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
     return out
 
 
