@@ -47,7 +47,9 @@ def inscribed_radii(points: np.ndarray, triangles: np.ndarray, vertices: np.ndar
     """
     points = np.asarray(points, dtype=float)
     vertices = np.asarray(vertices, dtype=np.int64)
-    edges, _ = unique_edges(triangles)
+    at = np.zeros(len(points), dtype=bool)
+    at[vertices] = True
+    edges, _ = unique_edges(triangles[at[triangles].any(axis=1)])  # every edge at a vertex asked about
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     longest = np.zeros(len(points))
     np.maximum.at(longest, edges.ravel(), np.repeat(length, 2))
@@ -55,7 +57,7 @@ def inscribed_radii(points: np.ndarray, triangles: np.ndarray, vertices: np.ndar
     faces = cKDTree(points[triangles].mean(axis=1)).query_ball_point(p, near[:, 0])
     owner = np.repeat(np.arange(len(p)), [len(f) for f in faces])
     normal = np.zeros_like(p)
-    np.add.at(normal, owner, triangle_normals(points, triangles)[np.concatenate([*faces, []]).astype(np.int64)])
+    np.add.at(normal, owner, triangle_normals(points, triangles[np.concatenate([*faces, []]).astype(np.int64)]))
     n = inward * normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
     tree = cKDTree(points)
     r = np.full(len(vertices), float(np.linalg.norm(np.ptp(points, axis=0))))

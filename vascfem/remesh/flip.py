@@ -106,6 +106,18 @@ def _angles_before_after(h, P, T, O):
 
 
 @kernel()
+def _angles_after(h, P, T, O, worst):
+    """Return `_angles_before_after` of edge h with the pair's largest angles before read off worst (per
+    triangle, `_max_angle_cos` of its corners: the same number whichever corner the rotation starts at)."""
+    g = O[h]
+    a = org(T, h)
+    b = dst(T, h)
+    c = dst(T, nxt(h))
+    d = dst(T, nxt(g))
+    return min(worst[h // 3], worst[g // 3]), min(_max_angle_cos(P, a, d, c), _max_angle_cos(P, d, b, c))
+
+
+@kernel()
 def _flip(h, VAL, VH, T, O):
     """Flip edge h: triangles (a, b, c), (b, a, d) become (c, a, d), (d, b, c); the new edge c–d is
     half-edge 3·t0 + 2."""
@@ -144,13 +156,20 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
     """
     ring = np.empty(MAX_RING, np.int64)
     flips = 0
+    worst = np.empty(n[1] if use_angles else 0)  # an angle pass reads each largest angle at 3 edges: computed once
+    for t in range(len(worst)):
+        if TA[t]:
+            worst[t] = _max_angle_cos(P, T[t, 0], T[t, 1], T[t, 2])
     for h in range(3 * n[1]):
         if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
             continue
         change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
         if not use_angles and change >= 0:
             continue
-        old, new = _angles_before_after(h, P, T, O)
+        if use_angles:
+            old, new = _angles_after(h, P, T, O, worst)
+        else:
+            old, new = _angles_before_after(h, P, T, O)
         if use_angles:
             if new <= old + 1e-6:
                 continue
@@ -160,6 +179,10 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
             continue
         if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
             continue
+        t0, t1 = h // 3, O[h] // 3
         _flip(h, VAL, VH, T, O)
+        if use_angles:
+            worst[t0] = _max_angle_cos(P, T[t0, 0], T[t0, 1], T[t0, 2])
+            worst[t1] = _max_angle_cos(P, T[t1, 0], T[t1, 1], T[t1, 2])
         flips += 1
     return flips

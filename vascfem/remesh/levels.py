@@ -103,7 +103,7 @@ def _local_density(mesh: WorkingMesh) -> np.ndarray:
     """Return ρ̄ per vertex of the compact mesh, clipped to [0.7, 1.4]: the mean
     edge / target r_e = |e| / ((L_a + L_b)/2) of its edges, then `DENSITY_STEPS` times
     ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v)."""
-    edges, _ = unique_edges(mesh.T[: mesh.nt])
+    edges = _edges(mesh)
     P, L, nv = mesh.P, mesh.L, mesh.nv
     r = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1) / L[edges].mean(axis=1)
     valence = np.bincount(edges.ravel(), minlength=nv).astype(np.float64)
@@ -113,6 +113,21 @@ def _local_density(mesh: WorkingMesh) -> np.ndarray:
     for _ in range(DENSITY_STEPS):
         rho = (rho + neighbours @ rho) / (1 + valence)
     return np.clip(rho, 0.7, 1.4)
+
+
+def _edges(mesh: WorkingMesh) -> np.ndarray:
+    """Return the edges (a < b) of mesh.T[:nt] sorted by (a, b), as `unique_edges` gives them: on a compact mesh
+    each edge is read off its half-edge h < O[h] and the keys are sorted (half the keys, no inverse)."""
+    nt = mesh.nt
+    if not mesh.TA[:nt].all():
+        return unique_edges(mesh.T[:nt])[0]
+    T, O = mesh.T[:nt], mesh.O[: 3 * nt]
+    h = np.flatnonzero(np.arange(3 * nt) < O)
+    a, b = T[h // 3, h % 3], T[h // 3, (h % 3 + 1) % 3]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    n = int(hi.max()) + 1 if len(hi) else 1
+    key = np.sort(lo * n + hi)
+    return np.stack([key // n, key % n], axis=1)
 
 
 def _flip_until_settled(mesh: WorkingMesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:

@@ -150,11 +150,25 @@ class WorkingMesh:
 
 
 def vertex_kinds(surface: Surface) -> np.ndarray:
-    """Return FREE / RIM / FIXED per point: how many distinct entity ids its triangles have (1, 2, ≥ 3)."""
+    """Return FREE / RIM / FIXED per point: how many distinct entity ids its triangles have (1, 2, ≥ 3).
+
+    A point whose smallest and largest id agree has one; the distinct ids are counted only at the others
+    (the rims, a small share of the points)."""
     ids = surface.ids.astype(np.int64)
-    span = int(ids.max() - ids.min()) + 1 if len(ids) else 1
-    pairs = np.unique(surface.triangles.astype(np.int64).ravel() * span + np.repeat(ids - ids.min(), 3))
-    count = np.bincount(pairs // span, minlength=surface.n_points)
+    corners = surface.triangles.astype(np.int64).ravel()
+    corner_ids = np.repeat(ids, 3)
+    lo = np.full(surface.n_points, np.iinfo(np.int64).max)
+    hi = np.full(surface.n_points, np.iinfo(np.int64).min)
+    np.minimum.at(lo, corners, corner_ids)
+    np.maximum.at(hi, corners, corner_ids)
+    mixed = np.flatnonzero(lo[corners] != hi[corners])
+    count = np.ones(surface.n_points, dtype=np.int64)
+    if len(mixed):
+        span = int(ids.max() - ids.min()) + 1
+        pairs = np.unique(corners[mixed] * span + corner_ids[mixed] - ids.min())
+        count[:] = 0
+        count += np.bincount(pairs // span, minlength=surface.n_points)
+        count[lo == hi] = 1
     return np.select([count <= 1, count == 2], [FREE, RIM], FIXED).astype(np.int8)
 
 

@@ -164,11 +164,17 @@ def _label(k: int, o: Opening) -> str:
 
 
 def flattening_flips(surface: Surface, openings: list[Opening]) -> np.ndarray:
-    """Return the mask of the triangles of `surface` that moving every rim onto its cap plane turns over."""
+    """Return the mask of the triangles of `surface` that moving every rim onto its cap plane turns over (only
+    the triangles at a rim move: the others are measured no more)."""
     points = surface.points.copy()
+    moved = np.zeros(surface.n_points, dtype=bool)
     for o in openings:
         points[o.rim] -= np.outer((points[o.rim] - o.center) @ o.normal, o.normal)
-    return _flipped(surface.points, points, surface.triangles)
+        moved[o.rim] = True
+    near = np.flatnonzero(moved[surface.triangles].any(axis=1))
+    flips = np.zeros(surface.n_triangles, dtype=bool)
+    flips[near] = _flipped(surface.points, points, surface.triangles[near])
+    return flips
 
 
 def _flipped(before: np.ndarray, after: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -94,7 +94,9 @@ def wall_runs_along(s: Surface, rim: np.ndarray) -> bool:
     if len(rim) < 4 or not np.linalg.norm(area) > 0:
         return False
     half = triangle_edges(s.triangles)
-    on_rim = np.isin(half[:, 0], rim) & np.isin(half[:, 1], rim)
+    on = np.zeros(s.n_points, dtype=bool)
+    on[rim] = True
+    on_rim = on[half[:, 0]] & on[half[:, 1]]
     normals = triangle_normals(s.points, s.triangles[np.unique(np.where(on_rim)[0] // 3)])
     cos = np.abs(normals @ area) / (np.linalg.norm(normals, axis=1) * np.linalg.norm(area))
     return bool(np.median(cos) < END_MAX_COS)
