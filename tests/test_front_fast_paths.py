@@ -165,3 +165,25 @@ def test_inscribed_radii_of_some_vertices_are_those_of_all():
     some = np.arange(3, s.n_points, 17)
     assert np.array_equal(inscribed_radii(s.points, s.triangles, some, -1.0), every[some])
     assert 0.2 < np.median(every) < 1.5
+
+
+def test_twins_from_sorted_half_edges_are_twins():
+    mesh = working(noisy_sphere(7))
+    h = np.arange(3 * mesh.nt)
+    T, O = mesh.T, mesh.O
+    assert np.array_equal(O[O], h) and not (O == h).any()
+    assert np.array_equal(T[O // 3, O % 3], T[h // 3, (h % 3 + 1) % 3])  # the twin starts where h ends
+    assert np.array_equal(mesh.VAL, np.bincount(unique_edges(T)[0].ravel(), minlength=mesh.nv))
+    assert np.array_equal(T[mesh.VH // 3, mesh.VH % 3], np.arange(mesh.nv))
+
+
+def test_an_open_or_misoriented_surface_is_still_refused():
+    from vascfem.errors import BadInputError
+
+    s = noisy_sphere(8)
+    with pytest.raises(BadInputError, match="closed and manifold"):
+        working(Surface(s.points, s.triangles[1:], s.ids[1:]))
+    flipped = s.triangles.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(BadInputError, match="consistently oriented"):
+        working(Surface(s.points, flipped, s.ids))
