@@ -44,13 +44,19 @@ def get_requires_for_build_wheel(config_settings=None):
     return build_meta.get_requires_for_build_wheel(config_settings) + _dependencies()
 
 
+def remove_cache_files(build_lib: Path) -> None:
+    """Delete the numba cache files an earlier build left in `build_lib` (pip builds in the source
+    tree's build/ folder; setuptools would copy them into this wheel)."""
+    for stale in build_lib.rglob("__pycache__/*.nb[ic]"):
+        stale.unlink()
+
+
 def compile_kernels(build_lib: Path, record: str | None = None) -> str:
     """Compile the recorded kernels of the package staged in `build_lib` into its `__pycache__` folders
     (stale cache files of an earlier build removed first; `record`: a module other than the package's
     record, for tests); return one line saying what happened. A failure leaves a wheel without the
     cache, never a failed build."""
-    for stale in build_lib.rglob("__pycache__/*.nb[ic]"):
-        stale.unlink()
+    remove_cache_files(build_lib)
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VASCFEM_WARMUP")}
     env.update(VASCFEM_WARMUP="0", PYTHONPATH=os.pathsep.join(p for p in (str(build_lib), env.get("PYTHONPATH")) if p))
     start = time.perf_counter()
@@ -73,6 +79,8 @@ class BuildPy(build_py):
 
     def run(self):
         super().run()
+        build_lib = Path(self.build_lib).resolve()
         if getattr(self, "editable_mode", False) or os.environ.get("VASCFEM_BUILD_KERNELS", "1") == "0":
+            remove_cache_files(build_lib)
             return
-        print(compile_kernels(Path(self.build_lib).resolve()), flush=True)
+        print(compile_kernels(build_lib), flush=True)

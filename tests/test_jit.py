@@ -193,8 +193,12 @@ def test_a_wheel_built_with_the_step_switched_off_or_failing_still_builds(tmp_pa
     command = backend.BuildPy.__new__(backend.BuildPy)
     monkeypatch.setattr(backend.build_py, "run", lambda self: None)
     monkeypatch.setattr(backend, "compile_kernels", lambda *a: pytest.fail("compiled with VASCFEM_BUILD_KERNELS=0"))
+    stale = tmp_path / "vascfem" / "__pycache__" / "old.kernel-1.py311.nbi"  # an earlier build's
+    stale.parent.mkdir()
+    stale.write_bytes(b"")
     command.editable_mode, command.build_lib = False, str(tmp_path)
     command.run()
+    assert not stale.exists()
     assert {r.split(">")[0] for r in backend._dependencies()} == set(backend.KERNEL_DEPENDENCIES)
 
 
@@ -215,20 +219,25 @@ def test_a_record_entry_whose_kernel_is_gone_does_not_keep_the_cache_cold(tmp_pa
     assert warmup.looks_cold() == (SIGNATURES[0][0] not in TINY)
 
 
-def test_the_record_holds_every_kernel_the_demo_compiles_with_its_types(tmp_path):
+def test_the_record_holds_every_kernel_the_demo_compiles_with_its_types_and_numba_caches_each(tmp_path):
     """The wheel ships (and the warm-up compiles) only the record: a kernel the demo compiles that the
-    record lacks, or with other argument types, is compiled by a new user's first run."""
+    record lacks, or with other argument types, is compiled by a new user's first run; one numba
+    cannot cache, by every run."""
     code = f"""
 import json
 from vascfem.base import jit
 from vascfem.app.example import run_demo
 run_demo({str(tmp_path / 'demo')!r})
-print(json.dumps([[name, '(' + ''.join(jit.type_expr(a) + ', ' for a in args) + ')'] for name, args, _, _ in jit.ENTRIES]))
+print(json.dumps([[name, '(' + ''.join(jit.type_expr(a) + ', ' for a in args) + ')', jit.cached(name, args)]
+                  for name, args, _, _ in jit.ENTRIES]))
 """
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # the tree's own cache: warm after once
     done = subprocess.run([sys.executable, "-c", code], env={**env, "VASCFEM_WARMUP": "0"}, capture_output=True,
                           text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
-    compiled = {tuple(e) for e in json.loads(done.stdout.splitlines()[-1])}
+    entries = json.loads(done.stdout.splitlines()[-1])
+    compiled = {(name, expr) for name, expr, _ in entries}
     recorded = {(name, expr) for name, expr, _ in SIGNATURES}
     assert compiled and compiled <= recorded, f"rerun `python benchmarks/cold_start.py --record`: {compiled - recorded}"
+    # numba caches no kernel with dynamic globals (`numba.get_num_threads()` inside one): every run compiles it
+    assert all(is_cached for _, _, is_cached in entries), [name for name, _, is_cached in entries if not is_cached]
