@@ -75,3 +75,12 @@ def test_first_hits_split_equal_one_range(surface, monkeypatch):
                                                        start, length))
     assert np.isfinite(one).sum() > k // 4
     assert np.array_equal(one, split)
+
+
+def test_self_intersections_split_at_cells_equal_one_range(monkeypatch):
+    from vascfem.geometry.intersections import self_intersections
+
+    a, b = random_closed_surface(600, seed=4), random_closed_surface(600, seed=5)
+    both = Surface(np.vstack([a.points, b.points + 0.3]), np.vstack([a.triangles, b.triangles + a.n_points]))
+    one, split = _both(monkeypatch, lambda: self_intersections(both))
+    assert len(one) > 50 and np.array_equal(one, split)

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vascfem.base.jit import kernel
-from vascfem.geometry.parallel import run_ranges
+from vascfem.geometry.parallel import ranges, run_parts, run_ranges
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
@@ -79,12 +79,20 @@ def self_intersections(surface) -> np.ndarray:
     if len(triangles) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     grid = box_grid(points, triangles)
-    hits = np.empty((len(triangles), 2), dtype=np.int64)
-    found = _crossing_pairs(points, triangles, *grid, hits)
-    if found > len(hits):  # more crossings than triangles: run again with room for all
-        hits = np.empty((found, 2), dtype=np.int64)
-        _crossing_pairs(points, triangles, *grid, hits)
-    hits = hits[:found]
+    keys = grid.keys
+    starts = [int(np.searchsorted(keys, keys[lo])) for lo, _ in ranges(len(keys))[1:]]  # at a cell's first entry
+    bounds = [0] + starts + [len(keys)]
+
+    def part(lo, hi):  # the pairs of the cells of entries lo..hi
+        sub = grid._replace(keys=keys[lo:hi], owner=grid.owner[lo:hi])
+        hits = np.empty((len(triangles), 2), dtype=np.int64)
+        found = _crossing_pairs(points, triangles, *sub, hits)
+        if found > len(hits):  # more crossings than triangles: run again with room for all
+            hits = np.empty((found, 2), dtype=np.int64)
+            _crossing_pairs(points, triangles, *sub, hits)
+        return hits[:found]
+
+    hits = np.concatenate(run_parts(part, list(zip(bounds[:-1], bounds[1:]))))
     return hits[np.lexsort(hits.T[::-1])]
 
 
@@ -106,7 +114,7 @@ def first_hits(points: np.ndarray, triangles: np.ndarray, origins: np.ndarray, d
     return out
 
 
-@kernel()
+@kernel(nogil=True)
 def _crossing_pairs(points, triangles, lo, hi, keys, owner, shape, origin, cell, out):
     """Return the number of crossing pairs (i < j) among triangles entered in the same grid cell,
     the first len(out) of them written to out; keys: the sorted cell keys (x·ny + y)·nz + z of the

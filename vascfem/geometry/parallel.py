@@ -32,11 +32,15 @@ def ranges(n: int, min_items: int | None = None, threads: int | None = None) -> 
 
 
 def run_ranges(work: Callable[[int, int], R], n: int, min_items: int | None = None) -> list[R]:
-    """Return [work(lo, hi) for each of `ranges(n)`], the ranges after the first run in the pool's threads
-    (work must release the GIL to gain: a numba kernel with nogil=True)."""
-    parts = ranges(n, min_items)
+    """Return [work(lo, hi) for each of `ranges(n)`] (`run_parts`)."""
+    return run_parts(work, ranges(n, min_items))
+
+
+def run_parts(work: Callable[[int, int], R], parts: list[tuple[int, int]]) -> list[R]:
+    """Return [work(lo, hi) for each part], the parts after the first run in the pool's threads (work must
+    release the GIL to gain: a numba kernel with nogil=True)."""
     if len(parts) == 1:
-        return [work(0, n)]
+        return [work(*parts[0])]
     if "pool" not in _POOL:
         _POOL["pool"] = ThreadPoolExecutor(usable_cores(), thread_name_prefix="vascfem-query")
     futures = [_POOL["pool"].submit(work, lo, hi) for lo, hi in parts[1:]]
