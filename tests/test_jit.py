@@ -158,10 +158,14 @@ def test_the_wheels_numba_cache_loads_after_an_install_that_does_not_keep_mtimes
 
     staged, site = tmp_path / "build" / "lib", tmp_path / "site"
     shutil.copytree(warmup.PACKAGE, staged / "vascfem", ignore=shutil.ignore_patterns("__pycache__"))
-    _tiny_record(tmp_path)
+    recorded = {name: (expr, seconds) for name, expr, seconds in SIGNATURES}
+    stale = (TINY[0], "(float64, )", 0.1)  # arguments that changed since the record: dropped from the wheel's
+    lines = [f"    {(n, *recorded[n])!r}," for n in TINY] + [f"    {stale!r},"]
+    (tmp_path / "tiny_record.py").write_text("SIGNATURES = (\n" + "\n".join(lines) + "\n)\n")
     monkeypatch.setenv("PYTHONPATH", str(tmp_path))  # the record module
     line = _build_backend().compile_kernels(staged, "tiny_record")
-    assert "cached 2 failed 0" in line, line
+    assert "cached 2 dropped 1" in line, line
+    assert "(float64, )" not in (tmp_path / "tiny_record.py").read_text()
     for name in TINY:
         module, _, func = name.rpartition(".")
         folder = staged / Path(*module.split(".")).parent / "__pycache__"

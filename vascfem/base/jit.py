@@ -137,30 +137,38 @@ def write_record(path: Path = RECORD) -> None:
 
 
 def compile_all(record: str = warmup.RECORD) -> tuple[int, int]:
-    """Compile every kernel of the module `record`'s SIGNATURES into numba's cache (the wheel's build step,
-    _build/backend.py); return (kernels now cached, kernels that failed: renamed, or types this numba spells
-    differently; they compile on first use)."""
-    done = failed = 0
-    for name, expr, _ in importlib.import_module(record).SIGNATURES:
+    """Compile every kernel of the module `record`'s SIGNATURES into numba's cache, then drop from that
+    module's file the entries numba did not cache (the wheel's build step, _build/vascfem_build.py, on the
+    staged copy: a renamed kernel, changed arguments, or dynamic globals numba cannot cache would keep
+    warmup.looks_cold true, and start a child, on every run); return (kernels cached, entries dropped)."""
+    module = importlib.import_module(record)
+    missed = []
+    for name, expr, _ in module.SIGNATURES:
         try:
             compile_recorded(name, expr)
-            done += cached(name, _parse(expr))
+            ok = cached(name, _parse(expr))
         except Exception:  # a stale record entry: the kernel compiles on first use, as without the build step
-            failed += 1
-    return done, failed
+            ok = False
+        if not ok:
+            missed.append(f"    ({name!r}, {expr!r}, ")
+    if missed:
+        path = Path(module.__file__)
+        path.write_text("".join(line for line in path.read_text().splitlines(keepends=True)
+                                if not line.startswith(tuple(missed))))
+    return len(module.SIGNATURES) - len(missed), len(missed)
 
 
 def main(argv=None) -> int:
     """`python -m vascfem.base.jit CLAIMS RECORD`, the warm-up child (vascfem.base.warmup): compiles the kernels of
     the module RECORD's SIGNATURES from the last one backwards, each it can claim in the folder CLAIMS,
     printing `done KERNEL CPU TIME` after each and `end CPU TIME` last (its CPU s so far, time.time()).
-    `python -m vascfem.base.jit --all [RECORD]` compiles the whole record (compile_all) and prints `cached N failed M`."""
+    `python -m vascfem.base.jit --all [RECORD]` compiles the whole record (compile_all) and prints `cached N dropped M`."""
     from vascfem.base import jit  # the kernels register in the imported module, not in __main__
 
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["--all"]:
-        done, failed = jit.compile_all(*args[1:2])
-        _say(f"cached {done} failed {failed}")
+        done, dropped = jit.compile_all(*args[1:2])
+        _say(f"cached {done} dropped {dropped}")
         return 0
     claims, record = args[:2]
     for name, expr, _ in reversed(importlib.import_module(record).SIGNATURES):

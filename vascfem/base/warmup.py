@@ -1,6 +1,8 @@
 """The background warm-up: on a cold numba cache, one child process compiles the recorded kernels
-while this process runs the first stages, so that a new user's first run pays about half of the
-compilation (vascfem.base.jit explains the kernels, the cache and the record).
+while this process runs the first stages, so that the first run pays about half of the compilation
+(vascfem.base.jit explains the kernels, the cache and the record). After `pip install .` the cache
+is the wheel's and warm (_build/vascfem_build.py); the child is for an editable install or a
+changed source.
 
 Who compiles what. The record (`vascfem/base/kernel_signatures.py`) lists the kernels a demo compiles, in
 the order the pipeline reaches them. The child compiles them from the last one backwards; this
@@ -20,9 +22,9 @@ numba's cache folder that is at least as new as its source. The child then tests
 keys the cache on the source's SHA-256) and, finding a kernel cached, marks its index file fresh so
 that a reinstall of the same sources does not start a child on every run.
 
-Measured (benchmarks/README.md, "Third session", idle 2 cores): the first demo after an install costs
-12.0-12.7 s more than a warm one, against 20.4 s without the child; the whole process tree pays about
-2 CPU s more (the child's imports, helpers both processes compile).
+Measured (benchmarks/README.md, "Third session", idle 2 cores, before the wheel shipped the cache):
+the first demo after an install cost 12.0-12.7 s more than a warm one, against 20.4 s without the
+child; the whole process tree paid about 2 CPU s more (the child's imports, helpers both compile).
 
 `VASCFEM_JIT_TRACE=FILE` writes, at exit, what happened (`trace()`): when the child started and
 finished, its CPU s, the kernels each process compiled or loaded, and the seconds spent waiting.
