@@ -7,8 +7,10 @@ entries) is sorted and made unique in place; the buckets packed end to end are t
 corners in id order, and an edge's id is the number of edges of the lower buckets plus its rank
 in its own. The instance table
 (instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1) and its sort are never made: the
-buckets hold one int32 per instance (int64 past 2^31 vertices) until they are packed. The look-up
-of the cells' edges runs on every core (numba prange).
+buckets hold one int32 per instance (int64 past 2^31 vertices) until they are packed. Every pass
+runs on every core (numba prange): the counting and filling ones split the low corners between
+the threads (each reads all the cells and writes only its own buckets, so no two threads write
+the same place).
 """
 
 from __future__ import annotations
@@ -41,12 +43,12 @@ def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:
     tables = [(np.ascontiguousarray(b.data), np.ascontiguousarray(edges[b.type], dtype=np.int64)) for b in blocks]
     count = np.zeros(nv + 1, dtype=np.int64)
     for data, pairs in tables:
-        _count_low(data, pairs, count)
+        _count_low(data, pairs, count, numba.get_num_threads())
     start = np.cumsum(count)  # start[v + 1] = instances with a low corner ≤ v; count[0] = 0
     bucket = np.empty(int(start[-1]), dtype=index_dtype(nv))
     fill = start[:-1].copy()
     for data, pairs in tables:
-        _fill_high(data, pairs, fill, bucket)
+        _fill_high(data, pairs, fill, bucket, numba.get_num_threads())
     del fill
     unique = np.empty(nv, dtype=np.int64)
     _sort_unique(start, bucket, unique)
@@ -73,21 +75,26 @@ def write_edge_nodes(data: np.ndarray, pairs: np.ndarray, buckets: EdgeBuckets, 
             out, column, base)
 
 
-@kernel(nogil=True)
-def _count_low(data, pairs, count):
-    for c in range(data.shape[0]):
-        for k in range(pairs.shape[0]):
-            count[min(data[c, pairs[k, 0]], data[c, pairs[k, 1]]) + 1] += 1
+@kernel(parallel=True)
+def _count_low(data, pairs, count, parts):
+    for part in numba.prange(parts):  # each thread reads every cell and counts its own low corners
+        for c in range(data.shape[0]):
+            for k in range(pairs.shape[0]):
+                low = min(data[c, pairs[k, 0]], data[c, pairs[k, 1]])
+                if low % parts == part:
+                    count[low + 1] += 1
 
 
-@kernel(nogil=True)
-def _fill_high(data, pairs, fill, bucket):
-    for c in range(data.shape[0]):
-        for k in range(pairs.shape[0]):
-            a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
-            low = min(a, b)
-            bucket[fill[low]] = max(a, b)
-            fill[low] += 1
+@kernel(parallel=True)
+def _fill_high(data, pairs, fill, bucket, parts):
+    for part in numba.prange(parts):  # each thread fills the buckets of its own low corners
+        for c in range(data.shape[0]):
+            for k in range(pairs.shape[0]):
+                a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
+                low = min(a, b)
+                if low % parts == part:
+                    bucket[fill[low]] = max(a, b)
+                    fill[low] += 1
 
 
 @kernel(parallel=True)
