@@ -84,3 +84,12 @@ def test_self_intersections_split_at_cells_equal_one_range(monkeypatch):
     both = Surface(np.vstack([a.points, b.points + 0.3]), np.vstack([a.triangles, b.triangles + a.n_points]))
     one, split = _both(monkeypatch, lambda: self_intersections(both))
     assert len(one) > 50 and np.array_equal(one, split)
+
+
+def test_in_background_gives_the_result_on_one_core_and_on_two(monkeypatch):
+    import threading
+
+    assert parallel.in_background(lambda a, b: a + b, 2, 3).result() == 5
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 1)
+    done = parallel.in_background(threading.current_thread)
+    assert done.done() and done.result() is threading.current_thread()

@@ -48,6 +48,7 @@ from vascfem.errors import BadInputError, MeshingError
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.delaunay import delaunay
 from vascfem.geometry.frame import local_origin
+from vascfem.geometry.parallel import in_background
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
 
 ILL_CONDITIONED = 1e-6
@@ -118,10 +119,11 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
             f"centerlines need one inlet and at least one outlet; the surface has {len(openings)} opening(s) "
             f"and {len(inlets)} inlet(s). A vessel with a single open end has no inlet -> outlet path: "
             "give the surface with all its ends open")
+    wall = in_background(cKDTree, _wall_samples(capped))  # the k-d tree builds without the GIL, beside TetGen
     centres, radii, graph = voronoi_graph(capped)
     seeds = [_seed(centres, radii, o) for o in [inlets[0]] + outlets]
     cost, pred = dijkstra(graph, directed=False, indices=seeds[0], return_predecessors=True)
-    wall_tree = _wall_tree(capped)
+    wall_tree = wall.result()
     polylines, line_radii = [], []
     for outlet, seed in zip(outlets, seeds[1:]):
         if not np.isfinite(cost[seed]):
@@ -283,14 +285,13 @@ def _moving_average(values: np.ndarray) -> np.ndarray:
     return (total[i + half + 1] - total[i - half]) / (2 * half + 1)[:, None]
 
 
-def _wall_tree(capped: Surface) -> cKDTree:
-    """Return a KD-tree over the wall's vertices, edge midpoints and triangle centroids."""
+def _wall_samples(capped: Surface) -> np.ndarray:
+    """Return the wall's vertices, edge midpoints and triangle centroids (where the radii are measured)."""
     wall = capped.triangles[capped.ids == WALL_ID]
     if len(wall) == 0:
         raise BadInputError("the capped surface has no wall triangles (id 1); cannot measure vessel radii")
     p = capped.points
-    samples = np.vstack([p[np.unique(wall)], p[triangle_edges(wall)].mean(axis=1), p[wall].mean(axis=1)])
-    return cKDTree(samples)
+    return np.vstack([p[np.unique(wall)], p[triangle_edges(wall)].mean(axis=1), p[wall].mean(axis=1)])
 
 
 def points_inside(surface: Surface, points: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ the thread hand-off (about 0.1 ms) costs more than it saves: one range.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Callable, TypeVar
 
 from vascfem.base.warmup import usable_cores
@@ -41,8 +41,22 @@ def run_parts(work: Callable[[int, int], R], parts: list[tuple[int, int]]) -> li
     release the GIL to gain: a numba kernel with nogil=True)."""
     if len(parts) == 1:
         return [work(*parts[0])]
-    if "pool" not in _POOL:
-        _POOL["pool"] = ThreadPoolExecutor(usable_cores(), thread_name_prefix="vascfem-query")
-    futures = [_POOL["pool"].submit(work, lo, hi) for lo, hi in parts[1:]]
+    futures = [_pool().submit(work, lo, hi) for lo, hi in parts[1:]]
     first = work(*parts[0])
     return [first] + [f.result() for f in futures]
+
+
+def in_background(work: Callable[..., R], *args) -> Future:
+    """Return the future of work(*args) run in a pool thread while the caller goes on (for work that releases
+    the GIL: a k-d tree's build, a nogil kernel); run here at once when one core is ours."""
+    if usable_cores() < 2:
+        done: Future = Future()
+        done.set_result(work(*args))
+        return done
+    return _pool().submit(work, *args)
+
+
+def _pool() -> ThreadPoolExecutor:
+    if "pool" not in _POOL:
+        _POOL["pool"] = ThreadPoolExecutor(usable_cores(), thread_name_prefix="vascfem-query")
+    return _POOL["pool"]
