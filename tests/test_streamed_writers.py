@@ -177,3 +177,22 @@ def test_mesh_json_gives_each_stages_peak_and_the_verify_write_and_child_peaks(t
     assert all(s["peak_mb"] > 10 for s in summary["stages"])
     after = {s["name"]: s["peak_mb"] for s in summary["after_stages"]}
     assert after.keys() == {"verify", "write", "children"} and all(v > 10 for v in after.values())
+
+
+def test_the_volume_stage_hands_over_int32_when_the_quadratic_nodes_fit_and_int64_past_that():
+    from vascfem.volume.build import QUADRATIC_GROWTH, index_type
+
+    assert index_type(1000) == np.int32
+    assert index_type(2 ** 31 // QUADRATIC_GROWTH - 1) == np.int32
+    assert index_type(2 ** 31 // QUADRATIC_GROWTH) == np.int64
+
+
+def test_the_volume_stage_gives_int32_cells_and_facets_and_the_quadratic_stage_keeps_them(manifest, data_dir):
+    from vascfem.pipeline import run_pipeline
+
+    model = manifest["ica_tube"]
+    surface = next(s for s in model["surfaces"] if s["stats"]["boundary_loops"] > 0 and "raw" not in s["file"])
+    linear = run_pipeline(data_dir / surface["file"], until="volume", scale=model["scale_to_mm"], rel=0.5)
+    assert {b.data.dtype for b in linear.volume.cells + linear.volume.facets} == {np.dtype(np.int32)}
+    quadratic = run_pipeline(data_dir / surface["file"], scale=model["scale_to_mm"], rel=0.5)
+    assert {b.data.dtype for b in quadratic.volume.cells + quadratic.volume.facets} == {np.dtype(np.int32)}

@@ -41,6 +41,10 @@ CHECK_CHUNK = 1 << 16
 """Cells per pass of the per-cell measures in `check_volume_mesh`: their (cells, 6) and (cells, 3, 3)
 tables took 0.5 GB at once at R_el 0.15 (the volumes are kept whole, so their sum is the same)."""
 
+QUADRATIC_GROWTH = 16
+"""Bound on the quadratic nodes per linear vertex: vertices + edges (~7 per vertex in a tet mesh) + quad
+faces; cerebral_arteries at R_el 0.1 has 8.0."""
+
 VOLUME_TOLERANCE = 1e-6
 """Relative volume mismatch that fails the mesh: with planar caps it is round-off (~1e-14); a cap
 that is not flat shifts it by about its out-of-plane offset × the layer thickness × the rim length."""
@@ -58,7 +62,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
     `tetrahedralize_bl`); facets: `triangle` (wall = the input wall triangles, caps) and `quad`
-    (layer sidewalls in the caps), tagged with the surface ids, oriented outward.
+    (layer sidewalls in the caps), tagged with the surface ids, oriented outward; all int32 when the
+    quadratic mesh's nodes will fit (`index_type`), else int64.
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module; `core_size`: an external
     size for the core inside (`vascfem.volume.core.CoreSize`).
     """
@@ -86,11 +91,14 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                                  core_size=core_size)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
+    index = index_type(len(points) + len(nodes) - len(used))
     # renumbered in place (mode="clip": unbuffered; every id is in range), not beside a second table
-    tets = tets if tets.flags.writeable else tets.copy()
-    np.take(np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))]), tets, out=tets, mode="clip")
+    tets = tets.astype(index, copy=not tets.flags.writeable)
+    np.take(np.concatenate([used, len(points) + np.arange(len(nodes) - len(used))]).astype(index), tets, out=tets,
+            mode="clip")
     points = np.concatenate([points, nodes[len(used):]])
     del nodes
+    wedges, wall_tri, cap_tri, quads = (a.astype(index, copy=False) for a in (wedges, wall_tri, cap_tri, quads))
 
     cells = [CellBlock("tetra", tets, np.full(len(tets), CORE_ID))]
     tri_facets = [wall_tri, cap_tri]
@@ -105,7 +113,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
             cells.append(CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
     if len({b.type for b in cells}) < len(cells):  # merging copies: only when a type has two blocks
         cells = merge_by_type(cells)
-    facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
+    facets = [CellBlock("triangle", np.concatenate(tri_facets).astype(index, copy=False), np.concatenate(tri_ids))]
     if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
@@ -119,6 +127,13 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     report.update(layer_seconds=round(t1 - t0, 3), core_seconds=round(t2 - t1, 3),
                   volume_seconds=round(time.perf_counter() - t0, 3))
     return mesh, report
+
+
+def index_type(n_points: int):
+    """Return the connectivity type of a linear mesh of `n_points` points: int32 (half the memory of the
+    cells here and in the quadratic stage, which keeps it) when the quadratic mesh's nodes fit too,
+    at most QUADRATIC_GROWTH × n_points, else int64."""
+    return np.int32 if QUADRATIC_GROWTH * n_points < 2 ** 31 else np.int64
 
 
 def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:

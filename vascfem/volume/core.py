@@ -63,7 +63,8 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
                    check: bool = True, check_faces: bool = True,
                    core_size: CoreSize | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
-    surface points in increasing id order, tets positive; the boundary faces are exactly the input triangles.
+    surface points in increasing id order, tets positive (int32 as HXT's child hands them back, else int64);
+    the boundary faces are exactly the input triangles.
 
     Each surface point gets the size volume_factor × the mean length of its surface edges; with
     `core_size` the inside follows volume_factor × h(x) too (see the module docstring). Raises
@@ -96,7 +97,7 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
         tets, vol = tets[:, [0, 2, 1, 3]], -vol
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
-    return nodes, tets.astype(np.int64, copy=False)
+    return nodes, tets if tets.dtype == np.int32 else tets.astype(np.int64)
 
 
 def _scaled(core_size: CoreSize | None, factor: float):
