@@ -196,10 +196,12 @@ class _Progress:
     def __init__(self, quiet: bool, console=None):
         import sys
 
-        from rich.console import Console
+        self.quiet = quiet or not (console.is_terminal if console else sys.stderr.isatty())
+        if console is None and not self.quiet:  # rich only for a terminal (its import costs ~40 ms)
+            from rich.console import Console
 
-        self.console = console or Console(stderr=True)
-        self.quiet = quiet or not (self.console.is_terminal if console else sys.stderr.isatty())
+            console = Console(stderr=True)
+        self.console = console
         self.name, self.t0, self.live = None, 0.0, None
 
     def start(self, name: str) -> None:
