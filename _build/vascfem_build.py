@@ -28,9 +28,10 @@ from setuptools import build_meta
 from setuptools.build_meta import *  # the backend's other hooks are setuptools'
 from setuptools.command.build_py import build_py
 
-KERNEL_DEPENDENCIES = ("numba", "numpy", "scipy", "threadpoolctl")
-"""The distributions the kernels' modules import: the wheel's build environment needs them (their
-version bounds come from pyproject.toml's dependencies)."""
+KERNEL_DEPENDENCIES = ("numba", "numpy", "scipy", "threadpoolctl", "gmsh")
+"""The distributions the kernels' modules import (gmsh: surface.closed_ends through surface.capping):
+the wheel's build environment needs them, their version bounds from pyproject.toml's dependencies;
+tests/test_jit.py checks that every recorded kernel's module imports without the others."""
 
 
 def _dependencies() -> list[str]:

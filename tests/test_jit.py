@@ -245,3 +245,32 @@ print(json.dumps([[name, '(' + ''.join(jit.type_expr(a) + ', ' for a in args) + 
     assert compiled and compiled <= recorded, f"rerun `python benchmarks/cold_start.py --record`: {compiled - recorded}"
     # numba caches no kernel with dynamic globals (`numba.get_num_threads()` inside one): every run compiles it
     assert all(is_cached for _, _, is_cached in entries), [name for name, _, is_cached in entries if not is_cached]
+
+
+def test_every_recorded_kernels_module_imports_in_the_wheels_build_environment():
+    """The build environment holds only the build backend's KERNEL_DEPENDENCIES: a recorded kernel whose
+    module imports another dependency (vtk, meshio, ...) would be dropped from the wheel's cache."""
+    import importlib.metadata
+    import tomllib
+
+    backend = _build_backend()
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    others = {d.split(">")[0].split("=")[0].split("[")[0].strip().lower() for d in declared} - set(backend.KERNEL_DEPENDENCIES)
+    blocked = sorted(top for top, dists in importlib.metadata.packages_distributions().items()
+                     if top.isidentifier() and any(d.lower() in others for d in dists))
+    assert "vtk" in blocked and "meshio" in blocked, blocked
+    code = f"""
+import importlib, importlib.abc, sys
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in {blocked!r}:
+            raise ImportError("not in the wheel's build environment: " + name)
+sys.meta_path.insert(0, Block())
+from vascfem.base.kernel_signatures import SIGNATURES
+for name, _, _ in SIGNATURES:
+    importlib.import_module(name.rpartition(".")[0])
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, "VASCFEM_WARMUP": "0"})
+    assert done.stdout.strip() == "ok", done.stderr[-1500:]
