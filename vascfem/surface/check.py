@@ -39,9 +39,10 @@ from vascfem.surface.repair import repair_self_intersections
 from vascfem.model import Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.surface.loops import BoundaryLoop, closed_volume, fill_holes
-from vascfem.surface.manifold import inconsistent_edges, orientation_flips, remembering, vertex_fans
+from vascfem.surface.manifold import (components, edge_table, inconsistent_edges, orientation_flips, remembering,
+                                      vertex_fans)
 from vascfem.surface.trim import collapse, mean_edge, subset, trim_ragged_ends
-from vascfem.geometry.topology import boundary_edges, edge_valence, triangle_areas, triangle_components
+from vascfem.geometry.topology import boundary_edges, triangle_areas
 
 NEAR_DEGENERATE_DEG = 1.0
 """Triangles with a smallest angle under this (degrees) are reported as near-degenerate."""
@@ -106,8 +107,8 @@ def _repair_surface(surface: Surface, source: str, fill_hole: tuple[int, ...],
     if surface.n_triangles == 0:
         raise BadInputError(f"{prefix}the surface has no triangles; vascfem needs a triangulated lumen surface")
     s = surface.copy()
-    _, _, count = edge_valence(s.triangles)
-    report.counts.update(input_components=triangle_components(s.triangles)[0],
+    _, _, count = edge_table(s.triangles)
+    report.counts.update(input_components=components(s.triangles)[0],
                          nonmanifold_edges=int((count > 2).sum()),
                          inconsistent_edges=len(inconsistent_edges(s.triangles)),
                          nonmanifold_vertices=int((vertex_fans(s.triangles, s.n_points)[1] > 1).sum()))
@@ -200,7 +201,7 @@ def _remove_flaps(s: Surface, report: CheckReport, prefix: str) -> Surface:
     """Return s without flaps: triangles on a non-manifold edge with two free (boundary) edges, repeatedly."""
     removed, where = 0, None
     while True:  # a flap of k triangles goes in k rounds at most; real surfaces have one or two
-        edges, inverse, count = edge_valence(s.triangles)
+        edges, inverse, count = edge_table(s.triangles)
         per_tri = count[inverse].reshape(-1, 3)
         flap = (per_tri > 2).any(axis=1) & ((per_tri == 1).sum(axis=1) >= 2)
         if not flap.any():
@@ -221,7 +222,7 @@ def _split_nonmanifold_vertices(s: Surface, report: CheckReport, prefix: str) ->
     While a non-manifold edge remains nothing is split (that would tear the surface apart along the edge):
     `_refuse_nonmanifold_edges` refuses it next.
     """
-    if edge_valence(s.triangles)[2].max(initial=0) > 2:
+    if edge_table(s.triangles)[2].max(initial=0) > 2:
         return s
     label, fans = vertex_fans(s.triangles, s.n_points)
     bad = np.where(fans > 1)[0]
@@ -238,7 +239,7 @@ def _split_nonmanifold_vertices(s: Surface, report: CheckReport, prefix: str) ->
 
 def _refuse_nonmanifold_edges(s: Surface, report: CheckReport, prefix: str) -> Surface:
     """Return s unchanged; raise BadInputError if an edge is shared by more than two triangles."""
-    edges, _, count = edge_valence(s.triangles)
+    edges, _, count = edge_table(s.triangles)
     bad = edges[count > 2]
     if len(bad):
         raise BadInputError(
@@ -255,7 +256,7 @@ def _keep_largest_component(s: Surface, report: CheckReport, prefix: str) -> Sur
     A larger piece (a second vessel, a double export) or one that crosses the largest cannot be
     told from part of the vessel, so it is refused naming both pieces, their sizes and the crossing.
     """
-    n, label = triangle_components(s.triangles)
+    n, label = components(s.triangles)
     report.counts["components_removed"] = n - 1
     if n <= 1:
         return s
@@ -321,7 +322,7 @@ def _verify_manifold(s: Surface, prefix: str) -> None:
     """Raise BadInputError unless s is non-empty, edge- and vertex-manifold and consistently oriented."""
     if s.n_triangles == 0:
         raise BadInputError(f"{prefix}no triangles are left after the repairs; the surface is unusable")
-    edges, _, count = edge_valence(s.triangles)
+    edges, _, count = edge_table(s.triangles)
     _, fans = vertex_fans(s.triangles, s.n_points)
     inconsistent = inconsistent_edges(s.triangles)
     problems = [(f"{int((count > 2).sum())} non-manifold edge(s)", edges[count > 2]),

@@ -8,7 +8,7 @@ Everything is read off the half-edges (`triangle_edges`) of the triangle array a
 - `orientation_flips`: the triangles to flip for a consistent winding, as connected components of a
   graph on (triangle, state) pairs.
 
-The check stage asks `edge_pairs` and `vertex_fans` of one triangle array several times (before the
+The check stage asks `edge_table`, `components`, `edge_pairs` and `vertex_fans` of one triangle array several times (before the
 repairs, in them, after them) and most surfaces need none: inside `remembering()` each keeps its last
 answer and gives it again, read-only, for an array equal to the last one.
 """
@@ -53,9 +53,22 @@ def _remembered(name: str, t: np.ndarray, args: tuple, compute) -> tuple:
         return last[2]
     result = tuple(compute())
     for a in result:
-        a.flags.writeable = False
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
     _LAST[name] = (np.array(t, copy=True), args, result)
     return result
+
+
+def edge_table(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return `edge_valence(t)` (edges, inverse, count), remembered inside `remembering()`."""
+    t = np.asarray(t)
+    return _remembered("edge_table", t, (), lambda: edge_valence(t))
+
+
+def components(t: np.ndarray) -> tuple[int, np.ndarray]:
+    """Return `triangle_components(t)` (count, label per triangle), remembered inside `remembering()`."""
+    t = np.asarray(t)
+    return _remembered("components", t, (), lambda: triangle_components(t))
 
 
 def edge_pairs(t: np.ndarray):
@@ -66,7 +79,7 @@ def edge_pairs(t: np.ndarray):
 
 
 def _edge_pairs(t: np.ndarray):
-    edges, inverse, count = edge_valence(t)
+    edges, inverse, count = edge_table(t)
     sel = np.where(count[inverse] == 2)[0]
     sel = sel[np.argsort(inverse[sel], kind="stable")]
     return sel[0::2], sel[1::2], edges, inverse, count
@@ -129,7 +142,7 @@ def orientation_flips(t: np.ndarray) -> np.ndarray:
     plus, minus = state[:m], state[m:]
     if (plus == minus).any():
         raise ValueError(int(np.argmax(plus == minus)))
-    _, component = triangle_components(t)
+    _, component = components(t)
     root = np.full(component.max() + 1, -1)
     root[component[::-1]] = np.arange(m)[::-1]
     flip = plus != plus[root[component]]

@@ -23,8 +23,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from vascfem.model import Surface
-from vascfem.surface.manifold import inconsistent_edges, vertex_fans
-from vascfem.geometry.topology import edge_valence, triangle_areas, triangle_components, triangle_normals, unique_edges
+from vascfem.surface.manifold import edge_table, inconsistent_edges, vertex_fans
+from vascfem.geometry.topology import triangle_areas, triangle_components, triangle_normals, unique_edges
 
 CLUSTER_EDGES = 5.0
 """Defect and boundary vertices closer than this × mean edge belong to one cluster."""
@@ -70,7 +70,7 @@ def trim_ragged_ends(s: Surface, report, prefix: str) -> Surface:
     `report`: the check stage's `CheckReport`, given a repair per end trimmed and the count.
     """
     t = s.triangles
-    edges, _, count = edge_valence(t)
+    edges, _, count = edge_table(t)
     nonmanifold = edges[count > 2]
     inconsistent = inconsistent_edges(t)
     _, fans = vertex_fans(t, s.n_points)
