@@ -196,3 +196,21 @@ def test_the_volume_stage_gives_int32_cells_and_facets_and_the_quadratic_stage_k
     assert {b.data.dtype for b in linear.volume.cells + linear.volume.facets} == {np.dtype(np.int32)}
     quadratic = run_pipeline(data_dir / surface["file"], scale=model["scale_to_mm"], rel=0.5)
     assert {b.data.dtype for b in quadratic.volume.cells + quadratic.volume.facets} == {np.dtype(np.int32)}
+
+
+def test_the_child_peak_is_the_childs_own_not_its_parents(tmp_path, monkeypatch):
+    """getrusage would report the parent's 512 MB for a child that holds almost nothing."""
+    from vascfem.base import memory
+    from vascfem.volume.child import run_child
+
+    (tmp_path / "tiny_child.py").write_text(
+        "import sys\nimport numpy as np\nfrom pathlib import Path\n"
+        "if __name__ == '__main__':\n"
+        "    d = np.load(Path(sys.argv[1]) / 'in.npz')\n"
+        "    np.savez(Path(sys.argv[1]) / 'out.npz', x=d['x'] + 1)\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setattr(memory, "CHILD_PEAKS", [])
+    held = np.ones(2 ** 26)  # 512 MB, touched
+    out = run_child("tiny_child", "Tiny", {"x": np.arange(3)}, 60, 0)
+    np.testing.assert_array_equal(out["x"], [1, 2, 3])
+    assert len(memory.CHILD_PEAKS) == 1 and 10 < memory.children_peak_mb() < 300 < held.nbytes / 2 ** 20

@@ -152,7 +152,7 @@ def writer_options(out: Path, options, mesh) -> dict:
 
 def _spans(verified: dict, written: dict) -> list[dict]:
     """Return the verification's and the writes' seconds and peak memory, in the shape of a stage's entry,
-    with the largest peak of the child processes (the core mesher, the kernel warm-up) of the run."""
+    with the largest own peak of the core mesher's child processes of the run (`vascfem.base.memory`)."""
     from vascfem.base.memory import children_peak_mb
 
     return [{"name": "verify", "seconds": round(verified["seconds"], 3), "peak_mb": verified["peak_mb"]},

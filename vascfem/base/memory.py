@@ -10,7 +10,6 @@ covers the last span, which is why it is not the default. Elsewhere (no /proc) t
 from __future__ import annotations
 
 import os
-import resource
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -40,9 +39,23 @@ def peak_mb() -> float | None:
     return None
 
 
-def children_peak_mb() -> float:
-    """Return the largest peak resident set in MB of the finished child processes (getrusage)."""
-    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+CHILD_PEAKS: list[float] = []
+"""The own peak resident set (MB) of each child process run so far that reported it (`record_child_peak`)."""
+
+
+def record_child_peak(mb: float | None) -> None:
+    """Keep a child process's own peak (MB, read by the child itself: `peak_mb()` at its end)."""
+    if mb is not None:
+        CHILD_PEAKS.append(float(mb))
+
+
+def children_peak_mb() -> float | None:
+    """Return the largest own peak resident set in MB of the child processes that reported one (the core
+    mesher's: `vascfem.volume.child`), None when none did.
+
+    Not getrusage's RUSAGE_CHILDREN: Linux counts in a child's maxrss the parent's peak at the time it
+    spawned it (a child that runs `pass`, spawned by a process holding 1 GB, reports 1 GB)."""
+    return max(CHILD_PEAKS, default=None)
 
 
 @contextmanager

@@ -1,5 +1,9 @@
 """Run a core mesher in a child Python process, so that its crash (segfault) or hang on a bad surface
-becomes a MeshingError and never takes the caller down (TetGen: `tetgen_child`, HXT: `hxt_child`)."""
+becomes a MeshingError and never takes the caller down (TetGen: `tetgen_child`, HXT: `hxt_child`).
+
+The child is `python -m vascfem.volume.child MODULE FOLDER`, which runs MODULE as `python -m MODULE
+FOLDER` would and then writes its own peak resident set to FOLDER/peak (`vascfem.base.memory`: the
+kernel's account of a child's peak includes its parent's)."""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from vascfem.base.memory import peak_mb, record_child_peak
 from vascfem.errors import MeshingError
 
 
@@ -26,7 +31,7 @@ def run_child(module: str, mesher: str, arrays: dict, timeout: float, n_triangle
     with tempfile.TemporaryDirectory(prefix=f"vascfem-{mesher.lower()}-") as folder:
         result, log = Path(folder) / "out.npz", Path(folder) / "log"
         np.savez(Path(folder) / "in.npz", **arrays)
-        command = [sys.executable, "-m", module, folder]
+        command = [sys.executable, "-m", "vascfem.volume.child", module, folder]
         package_root = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
         try:
@@ -40,5 +45,24 @@ def run_child(module: str, mesher: str, arrays: dict, timeout: float, n_triangle
             tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
             raise MeshingError(f"{mesher} failed on {n_triangles} triangles ({tail[0]}){where(log.read_text(errors='replace'))}; "
                                "check the surface for self-intersections, duplicate points and slivers")
+        peak = Path(folder) / "peak"
+        record_child_peak(float(peak.read_text()) if peak.is_file() else None)
         with np.load(result) as out:
             return {name: out[name] for name in out.files}
+
+
+def main(module: str, folder: str) -> None:
+    """Run `module` as __main__ with argv [module, folder], then write this process's peak MB to folder/peak."""
+    import runpy
+
+    sys.argv = [module, folder]
+    try:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    finally:
+        mb = peak_mb()
+        if mb is not None:
+            (Path(folder) / "peak").write_text(f"{mb:.3f}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
