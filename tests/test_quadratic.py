@@ -89,20 +89,15 @@ def test_compiled_corner_sum_and_straight_det_have_the_bits_of_numpy(cylinder_me
         assert np.array_equal(straight_tet_det(x, cells), expected) and (expected > 0).all()
 
 
-def test_int32_connectivity_gives_the_same_quadratic_mesh(cylinder_meshes):
+def test_int32_or_int64_connectivity_gives_the_same_quadratic_mesh_in_its_own_type(cylinder_meshes):
     linear, reference, quad, _ = cylinder_meshes
-    def narrowed(block):
-        out = CellBlock(block.type, block.data, block.tags)
-        out.data = block.data.astype(np.int32)  # as CellBlock may hold them (issue 33)
-        return out
-
-    narrow = VolumeMesh(linear.points, [narrowed(b) for b in linear.cells], [narrowed(b) for b in linear.facets],
-                        facet_names=dict(linear.facet_names), cell_names=dict(linear.cell_names))
-    assert narrow.cells[0].data.dtype == np.int32
-    again, _ = upgrade_to_quadratic(narrow, reference)
-    assert np.array_equal(again.points, quad.points)
-    for a, b in zip(again.cells + again.facets, quad.cells + quad.facets):
-        assert a.type == b.type and np.array_equal(a.data, b.data)
+    for dtype in (np.int32, np.int64):
+        blocks = [[CellBlock(b.type, b.data.astype(dtype), b.tags) for b in bs] for bs in (linear.cells, linear.facets)]
+        again, _ = upgrade_to_quadratic(VolumeMesh(linear.points, *blocks, facet_names=dict(linear.facet_names),
+                                                   cell_names=dict(linear.cell_names)), reference)
+        assert np.array_equal(again.points, quad.points)
+        for a, b in zip(again.cells + again.facets, quad.cells + quad.facets):
+            assert a.type == b.type and a.data.dtype == dtype and np.array_equal(a.data, b.data)
 
 
 def test_curved_points_after_a_repair_step_have_the_bits_of_a_full_evaluation(cylinder_meshes):
