@@ -14,7 +14,7 @@ from vascfem.remesh.flip import _angles_after, _angles_before_after, _max_angle_
 from vascfem.remesh.mesh import WorkingMesh, vertex_kinds
 from vascfem.remesh.relax import relaxed_points
 from vascfem.surface import manifold
-from vascfem.surface.closed_ends import _flood, _heights
+from vascfem.surface.closed_ends import _heights
 
 
 def noisy_sphere(seed=0):
@@ -112,6 +112,21 @@ def test_relaxation_split_over_threads_equals_one_range(monkeypatch):
     assert np.array_equal(one, split) and not np.array_equal(one, mesh.P[: mesh.nv])
 
 
+def _breadth_first(adjacency, seeds, allowed):
+    """The flood as it was: breadth first over numpy fronts."""
+    from vascfem.geometry.topology import neighbours
+
+    reached = np.zeros(adjacency.shape[0], dtype=bool)
+    front = np.unique(np.asarray(seeds, dtype=np.int64))
+    front = front[allowed[front]]
+    reached[front] = True
+    while len(front):
+        near = np.unique(neighbours(adjacency, front))
+        front = near[allowed[near] & ~reached[near]]
+        reached[front] = True
+    return reached
+
+
 def test_compiled_flood_and_heights_equal_the_plain_ones():
     s = noisy_sphere(4)
     adjacency = triangle_adjacency(s.triangles)
@@ -119,8 +134,8 @@ def test_compiled_flood_and_heights_equal_the_plain_ones():
     for _ in range(5):
         allowed = rng.random(s.n_triangles) < 0.6
         seeds = rng.integers(0, s.n_triangles, 3)
-        assert np.array_equal(_flood(adjacency.indptr, adjacency.indices, seeds, allowed),
-                              flood(adjacency, seeds, allowed))
+        reached = flood(adjacency, seeds, allowed)
+        assert np.array_equal(reached, _breadth_first(adjacency, seeds, allowed)) and reached.sum() > 3
     x = s.points[s.triangles] - s.points.mean(axis=0)
     normal = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     assert np.array_equal(_heights(x, normal), x @ normal)

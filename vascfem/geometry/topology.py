@@ -89,15 +89,31 @@ def neighbours(adjacency: sp.csr_matrix, ids: np.ndarray) -> np.ndarray:
 
 def flood(adjacency: sp.csr_matrix, seeds: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """Return the bool mask of the `allowed` points reachable from the allowed `seeds` through allowed points
-    (breadth first: the work grows with the region, not with the mesh)."""
-    reached = np.zeros(adjacency.shape[0], dtype=bool)
-    front = np.unique(np.asarray(seeds, dtype=np.int64))
-    front = front[allowed[front]]
-    reached[front] = True
-    while len(front):
-        near = np.unique(neighbours(adjacency, front))
-        front = near[allowed[near] & ~reached[near]]
-        reached[front] = True
+    (a compiled depth-first walk: the work grows with the region, not with the mesh)."""
+    return _flood(adjacency.indptr, adjacency.indices, np.asarray(seeds, dtype=np.int64).reshape(-1),
+                  np.asarray(allowed, dtype=np.bool_))
+
+
+@kernel()
+def _flood(indptr, indices, seeds, allowed):
+    """Return the mask of the `allowed` nodes of the CSR graph (indptr, indices) reachable from `seeds`."""
+    reached = np.zeros(len(allowed), np.bool_)
+    stack = np.empty(len(allowed), np.int64)
+    top = 0
+    for v in seeds:
+        if allowed[v] and not reached[v]:
+            reached[v] = True
+            stack[top] = v
+            top += 1
+    while top:
+        top -= 1
+        v = stack[top]
+        for j in range(indptr[v], indptr[v + 1]):
+            w = indices[j]
+            if allowed[w] and not reached[w]:
+                reached[w] = True
+                stack[top] = w
+                top += 1
     return reached
 
 

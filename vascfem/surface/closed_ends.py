@@ -21,8 +21,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from vascfem.base.jit import kernel
-from vascfem.geometry.topology import (boundary_loops, neighbours, point_adjacency, signed_volume,
+from vascfem.geometry.topology import (boundary_loops, flood, neighbours, point_adjacency, signed_volume,
                                        triangle_adjacency, triangle_areas, triangle_normals, unique_edges)
 from vascfem.model import Opening, Surface
 from vascfem.surface.capping import fan_capped
@@ -254,7 +253,7 @@ def _grown_cap(s: Surface, seed: np.ndarray, f: Facets) -> np.ndarray:
         near = local[d <= CAP_FLAT * r]
         facing = np.zeros(s.n_triangles, dtype=bool)
         facing[near[f.unit[near] @ normal >= CAP_FACING]] = True
-        grown = np.flatnonzero(_flood(f.adjacency.indptr, f.adjacency.indices, cap, facing)) if facing[cap].any() else cap
+        grown = np.flatnonzero(flood(f.adjacency, cap, facing)) if facing[cap].any() else cap
         corners = np.zeros(s.n_points, dtype=bool)
         corners[s.triangles[grown]] = True
         cap = np.union1d(grown, near[corners[s.triangles[near]].all(axis=1)])
@@ -267,30 +266,6 @@ def _heights(x: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Return x @ normal for x (k, 3, 3): the same numbers as numpy's stacked product (one BLAS call per 3 × 3
     block), in one call over the (3k, 3) rows, 40 times faster."""
     return (x.reshape(-1, 3) @ normal).reshape(x.shape[:-1])
-
-
-@kernel()
-def _flood(indptr, indices, seeds, allowed):
-    """Return the bool mask of the `allowed` nodes of the CSR graph (indptr, indices) reachable from the allowed
-    `seeds` through allowed nodes (a depth-first walk: the work grows with the region, not with the graph)."""
-    reached = np.zeros(len(allowed), np.bool_)
-    stack = np.empty(len(allowed), np.int64)
-    top = 0
-    for v in seeds:
-        if allowed[v] and not reached[v]:
-            reached[v] = True
-            stack[top] = v
-            top += 1
-    while top:
-        top -= 1
-        v = stack[top]
-        for j in range(indptr[v], indptr[v + 1]):
-            w = indices[j]
-            if allowed[w] and not reached[w]:
-                reached[w] = True
-                stack[top] = w
-                top += 1
-    return reached
 
 
 def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius: float, depth: float,
