@@ -93,3 +93,19 @@ def test_in_background_gives_the_result_on_one_core_and_on_two(monkeypatch):
     monkeypatch.setattr(parallel, "usable_cores", lambda: 1)
     done = parallel.in_background(threading.current_thread)
     assert done.done() and done.result() is threading.current_thread()
+
+
+def test_a_forked_child_makes_its_own_pool(monkeypatch):
+    import os
+
+    monkeypatch.setattr(parallel, "MIN_ITEMS", 1)
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 2)
+    assert parallel.run_ranges(lambda lo, hi: hi - lo, 4) == [2, 2]  # the parent's pool exists now
+    pid = os.fork()
+    if pid == 0:  # the child: a split run must not wait for the parent's threads (killed after 20 s if it does)
+        import signal
+
+        signal.alarm(20)
+        os._exit(0 if parallel.run_ranges(lambda lo, hi: hi - lo, 4) == [2, 2] else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0

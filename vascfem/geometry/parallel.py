@@ -8,6 +8,7 @@ the thread hand-off (about 0.1 ms) costs more than it saves: one range.
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Callable, TypeVar
 
@@ -20,6 +21,9 @@ MIN_ITEMS = 4096
 
 _POOL: dict = {}
 """The shared thread pool, made on the first split run (threads: `usable_cores()`)."""
+
+if hasattr(os, "register_at_fork"):  # a forked child has none of the pool's threads: it makes its own
+    os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def ranges(n: int, min_items: int | None = None, threads: int | None = None) -> list[tuple[int, int]]:
