@@ -89,6 +89,25 @@ def test_compiled_corner_sum_and_straight_det_have_the_bits_of_numpy(cylinder_me
         assert np.array_equal(straight_tet_det(x, cells), expected) and (expected > 0).all()
 
 
+def test_sparse_cell_sources_answer_as_the_dense_table(cylinder_meshes):
+    from vascfem.highorder.quadratic import cell_sources, propagate_columns, quadratic_topology, wall_edges
+
+    linear = cylinder_meshes[0]
+    topo = quadratic_topology(linear)
+    nv = len(linear.points)
+    wall, rim, _ = wall_edges(topo, nv)
+    source = np.full(len(topo.edges), -1)
+    source[np.concatenate([wall, rim])] = np.arange(len(wall) + len(rim))
+    source = propagate_columns(topo, source)
+    for block, n, ne in zip(topo.cells, (4, 6), (6, 9)):
+        dense = source[block.data[:, n:n + ne] - nv]
+        sparse = cell_sources(block, source, nv)
+        assert np.array_equal(sparse.rows, np.flatnonzero((dense >= 0).any(axis=1)))
+        assert 0 < len(sparse.rows) and (block.type == "wedge18" or len(sparse.rows) < len(block.data))
+        rows = np.random.default_rng(1).permutation(len(block.data))
+        assert np.array_equal(sparse.of(rows), dense[rows])
+
+
 def test_int32_or_int64_connectivity_gives_the_same_quadratic_mesh_in_its_own_type(cylinder_meshes):
     linear, reference, quad, _ = cylinder_meshes
     for dtype in (np.int32, np.int64):
