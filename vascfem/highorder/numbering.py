@@ -5,9 +5,9 @@ pairs, axis 0). They come out of buckets by low corner: one pass counts the inst
 corner, one puts each instance's high corner into its bucket, then each bucket (a few dozen
 entries) is sorted and made unique in place; the buckets packed end to end are the edges' high
 corners in id order, and an edge's id is the number of edges of the lower buckets plus its rank
-in its own. The instance table
-(instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1) and its sort are never made: the
-buckets hold one int32 per instance (int64 past 2^31 vertices) until they are packed. Every pass
+in its own. The instance table (instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1)
+and its sort are never made: the buckets hold one int32 per instance (int64 past 2^31 vertices)
+until they are packed. Every pass
 runs on every core (numba prange): the counting and filling ones split the low corners between
 the threads (each reads all the cells and writes only its own buckets, so no two threads write
 the same place).
