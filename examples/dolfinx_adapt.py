@@ -71,6 +71,9 @@ def parse_args(argv=None):
     p.add_argument("surface", help="lumen surface (what `vascfem mesh` reads)")
     p.add_argument("--scale", type=float, default=1.0, help="vascfem --scale (1000 for a surface in metres)")
     p.add_argument("--model", choices=("stokes", "navier-stokes"), default="stokes")
+    p.add_argument("--continuation", choices=("density", "pseudo-transient"), default="density",
+                   help="Navier–Stokes: Newton steps in ρ from Stokes, or pseudo-time steps at the full ρ")
+    p.add_argument("--pseudo-dt", type=float, help="first pseudo-time step in s (default 0.1 R/U at the inlet)")
     p.add_argument("--cycles", type=int, default=3, help="adaptation cycles after the first solve (default 3)")
     p.add_argument("--cells", type=int, nargs="+", help="cells asked of `vascfem adapt` in each cycle (one value: "
                    "every cycle); default: the first mesh's cells × --growth^k")
@@ -177,6 +180,7 @@ class Flow:
         fdim = domain.topology.dim - 1
         role = {b["id"]: b["role"] for b in meta["boundaries"]}
         inlet = next(b for b in meta["boundaries"] if b["role"] == "inlet")
+        self.flow = flow
         self.inflow = fem.Function(self.V)
         self.inflow.interpolate(inflow_profile(inlet, flow))
 
@@ -218,14 +222,22 @@ class Flow:
         self.iterations.append(("stokes", problem.solver.getIterationNumber()))
         return time.perf_counter() - t0
 
-    def navier_stokes(self, first_step=0.5, backflow=1.0, max_solves=16):
+    def navier_stokes(self, first_step=0.5, backflow=1.0, max_solves=16, continuation="density", pseudo_dt=None,
+                      max_steps=80):
         """Steady Navier–Stokes by Newton (PETSc SNES, backtracking line search) with continuation in ρ from
         the current (Stokes) solution: ρ goes up by `first_step` × ρ per step; a step that does not converge
         in 12 iterations is taken again from the last converged solution at half its size, a converged one
         lets the next step grow 1.5×. Return the seconds. The outlets get the backflow stabilisation
         −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured on the carotid at R_el 0.6:
         Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does Picard;
-        the continuation reaches Re 278 and every step beyond stalls."""
+        the continuation reaches Re 278 and every step beyond stalls.
+
+        `continuation="pseudo-transient"` instead: implicit Euler steps in a pseudo time at the full ρ,
+        ρ (u − uₙ)/Δt added to the momentum equation, each step solved by the same Newton; Δt starts at
+        `pseudo_dt` (default 0.1 R/U, R and U the inlet's radius and mean speed) and follows switched
+        evolution relaxation, Δt ← Δt · clip(rₙ₋₁ / rₙ, 0.5, 4) with r = ‖δu‖/Δt (δu the step's change: r is
+        the steady residual's size at the step's solution; a step that fails is taken again at Δt / 4); once ‖δu‖ < 1e-8 ‖u‖ or Δt > 1e6 R/U the steady problem is solved
+        by Newton from there (up to `max_steps` steps)."""
         _, _, _, _, mu, _, _ = self._forms()
         v, q = ufl.TestFunction(self.V), ufl.TestFunction(self.Q)
         du, dp = ufl.TrialFunction(self.V), ufl.TrialFunction(self.Q)
@@ -237,8 +249,11 @@ class Flow:
         outlets = [b["id"] for b in self.meta["boundaries"] if b["role"] == "outlet"]
         dout = sum((ds(i) for i in outlets[1:]), ds(outlets[0]))
         un_minus = 0.5 * (ufl.dot(u, n) - abs(ufl.dot(u, n)))
+        inv_dt = fem.Constant(self.domain, 0.0)
+        u_old = fem.Function(self.V)
         F = [(2 * mu * ufl.inner(eps(ufl.grad(u)), eps(ufl.grad(v))) + rho * ufl.inner(ufl.grad(u) * u, v)
-              - p * ufl.div(v)) * ufl.dx - backflow * rho * un_minus * ufl.inner(u, v) * dout,
+              + rho * inv_dt * ufl.inner(u - u_old, v) - p * ufl.div(v)) * ufl.dx
+             - backflow * rho * un_minus * ufl.inner(u, v) * dout,
              -q * ufl.div(u) * ufl.dx]
         J = petsc.derivative_block(F, [u, p], [du, dp])
         J[1][1] = None
@@ -257,6 +272,8 @@ class Flow:
         if self.kind == "iterative":
             problem.P_mat.getNestSubMatrix(0, 0).setNearNullSpace(rigid_body_modes(self.V))
             problem.solver.getKSP().setFromOptions()
+        if continuation == "pseudo-transient":
+            return self._pseudo_transient(problem, rho, inv_dt, u_old, pseudo_dt, max_steps, t0)
         done, step = 0.0, first_step
         for _ in range(max_solves):
             saved = u.x.array.copy(), p.x.array.copy()
@@ -281,6 +298,49 @@ class Flow:
                 step *= 0.5
         raise RuntimeError(f"Navier–Stokes: no convergence beyond {done:.3f} × ρ in {max_solves} Newton solves: "
                            f"{self.iterations}")
+
+    def _pseudo_transient(self, problem, rho, inv_dt, u_old, pseudo_dt, max_steps, t0):
+        """Run the pseudo-transient continuation of `navier_stokes`; return the seconds."""
+        u, p = self.u, self.p
+        inlet = next(b for b in self.meta["boundaries"] if b["role"] == "inlet")
+        scale = inlet["radius"] / (self.flow / inlet["area"])
+        dt = pseudo_dt or 0.1 * scale
+        rho.value = self.rho * DENSITY_UNITS
+        last_rate = None
+        for _ in range(max_steps):
+            steady = dt > 1e6 * scale
+            inv_dt.value = 0.0 if steady else 1.0 / dt
+            u_old.x.array[:] = u.x.array
+            u_old.x.scatter_forward()
+            saved = p.x.array.copy()
+            try:
+                problem.solve()
+                reason = problem.solver.getConvergedReason()
+            except PETSc.Error:
+                reason = -1
+            snes = problem.solver
+            change = float(np.linalg.norm(u.x.array - u_old.x.array))
+            self.iterations.append(("pseudo", float(f"{dt:.4g}") if not steady else "steady", snes.getIterationNumber(),
+                                    snes.getLinearSolveIterations(), int(reason), float(f"{change:.4g}")))
+            if reason <= 0:
+                u.x.array[:], p.x.array[:] = u_old.x.array, saved
+                u.x.scatter_forward()
+                p.x.scatter_forward()
+                if steady:
+                    dt = 1e5 * scale
+                dt /= 4
+                continue
+            if steady:
+                return time.perf_counter() - t0
+            size = max(float(np.linalg.norm(u.x.array)), 1e-300)
+            if change < 1e-8 * size:
+                dt = 2e6 * scale
+                continue
+            rate = change / dt  # ∝ the steady residual ρ (u − uₙ)/Δt at the step's solution
+            dt *= min(max((last_rate or rate) / max(rate, 1e-300), 0.5), 4.0)
+            last_rate = rate
+        raise RuntimeError(f"Navier–Stokes: the pseudo-transient continuation did not reach a steady solution in "
+                           f"{max_steps} steps: {self.iterations}")
 
     def wss(self, wall_ids):
         """Return (mean |τ| over the wall, L2 norm of τ over the wall, wall area)."""
@@ -335,7 +395,7 @@ def solve_on(mesh_path: Path, args, flow: float, model: str) -> tuple[dict, "Flo
     prob = Flow(domain, facet_tags, meta, flow, args.viscosity, args.density, kind, args.rtol)
     seconds = {"stokes": prob.stokes()}
     if model == "navier-stokes":
-        seconds["navier_stokes"] = prob.navier_stokes()
+        seconds["navier_stokes"] = prob.navier_stokes(continuation=args.continuation, pseudo_dt=args.pseudo_dt)
     result = boundary_results(domain, facet_tags, meta, prob.u, prob.p)
     wall_ids = [b["id"] for b in meta["boundaries"] if b["role"] == "wall"]
     mean, l2, area = prob.wss(wall_ids)

@@ -2,7 +2,8 @@
 adaptation cycle of Stokes flow on the carotid at R_el 0.6 (the solve, the velocity written by
 `XDMFFile.write_function`, `vascfem adapt` on it, the solve on the adapted mesh), and the block-
 preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix, MINRES) against MUMPS
-on the first mesh; Navier–Stokes (Newton with continuation) at Re 50 on the R_el 0.85 mesh. About 70 s on 2 shared cores."""
+on the first mesh; Navier–Stokes at Re 50 on the R_el 0.85 mesh, by continuation in the density and by
+pseudo-transient continuation. About 90 s on 2 shared cores."""
 
 import json
 import shutil
@@ -91,5 +92,20 @@ def test_navier_stokes_newton_converges_on_a_coarse_mesh(data_dir, tmp_path):
                 "--model", "navier-stokes", "--reynolds", 50, "--solver", "direct", "--workdir", tmp_path, cwd=tmp_path)[0]
     newton = [it for it in line["iterations"] if it[0] == "newton"]
     assert newton[-1][1] == 1.0 and newton[-1][-1] > 0 and line["reynolds"] == pytest.approx(50)
+    assert abs(line["mass_balance"]) < 1e-8
+    assert 254.0 * 50 / 300 < line["pressure_drop"] < 1.5 * 254.0 * 50 / 300
+
+
+@pytest.mark.slow
+def test_navier_stokes_pseudo_transient_continuation_reaches_the_steady_solution(data_dir, tmp_path):
+    """The pseudo-transient continuation at Re 50 on the R_el 0.85 carotid (first step 0.05 s, about 1.4 R/U): the
+    pseudo-time steps grow (100× at least) until the steady Newton solve converges from where they end, in at most
+    2 iterations, to the density continuation's range of Δp."""
+    line = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
+                "--model", "navier-stokes", "--continuation", "pseudo-transient", "--pseudo-dt", 0.05, "--reynolds", 50,
+                "--solver", "direct", "--workdir", tmp_path, cwd=tmp_path)[0]
+    steps = [it for it in line["iterations"] if it[0] == "pseudo"]
+    assert steps[-1][1] == "steady" and steps[-1][4] > 0 and steps[-1][2] <= 2
+    assert steps[-2][1] > 100 * steps[0][1]
     assert abs(line["mass_balance"]) < 1e-8
     assert 254.0 * 50 / 300 < line["pressure_drop"] < 1.5 * 254.0 * 50 / 300
