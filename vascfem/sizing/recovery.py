@@ -10,8 +10,8 @@ neighbourhood (d the offset, scaled by the neighbourhood's radius for conditioni
 - on a point cloud, or a point no cell holds: the HESSIAN_NEIGHBOURS nearest points. Inside a thin
   layer these are one-sided and can lie on two parallel planes (the wall's nodes and the mid-layer's):
   on such a set z² and z are the same function, the fit is singular in the normal direction and H
-  comes out 100-1000× too large (measured on the layered carotid solutions: maxima 1.3e6-2.5e7 against
-  the patch fit's 9e3-9e4 and 4e3-9e3 without the layer; benchmarks/README.md, issue 29 item 4).
+  comes out 100-1000× too large (measured on the layered carotid solutions: maxima 1.9e6-2.5e7 against
+  the patch fit's 9.8e3-3.3e4, and 4.0e3-4.5e3 without the layer; benchmarks/README.md, issue 29 item 4).
 
 The indicator λ is the largest |eigenvalue| of H: of the field's magnitude (`magnitude`, SimVascular's
 choice: the speed), or the largest over its components (`components`).
