@@ -19,7 +19,9 @@ no-slip wall, zero traction at the outlets. `stokes`: −div(2μ ε(u)) + ∇p =
 ρ (∇u) u (ρ = --density in kg/m³, i.e. ρ·1e-6 kg/mm³ × 1e3 in these units), Newton (PETSc SNES) from the
 Stokes solution. The flow: --flow Q (mm³/s), or by default Q from --reynolds (Re = ρ U D / μ at the
 inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid. Navier–Stokes on the
-R_el 0.6 carotid converges to Re 278 and no further (the README's section: run it at --reynolds 150 there).
+R_el 0.6 carotid converges to Re 278 and no further (the README's section: run it at --reynolds 150 there);
+`--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (Re 100 on the R_el 0.85
+carotid in 17 steps; at Re 300 the steps do not settle).
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
