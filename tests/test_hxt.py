@@ -38,3 +38,26 @@ def test_two_threads_give_a_valid_core_of_the_same_size():
     assert over == 0 and np.array_equal(sorted_rows(bnd["triangle"]), sorted_rows(surface.triangles))
     assert (tet_volumes(nodes, two) > 0).all() and tet_dihedral_angles(nodes, two).min() > 10
     assert abs(len(two) / len(one) - 1) < 0.02
+
+
+def test_the_thread_count_is_one_for_small_cores_every_core_for_large_ones_and_a_given_count_wins(monkeypatch):
+    import vascfem.volume.hxt as hxt_module
+    from vascfem.volume.core import tetrahedralize
+
+    assert hxt_module.hxt_threads(hxt_module.HXT_PARALLEL_ABOVE) == 1
+    assert hxt_module.hxt_threads(hxt_module.HXT_PARALLEL_ABOVE + 1) == 0
+    assert hxt_module.hxt_threads(10 ** 7, threads=1) == 1 and hxt_module.hxt_threads(10, threads=2) == 2
+    seen = []
+    real = hxt_module.run_child
+
+    def spy(module, mesher, arrays, *args, **kwargs):
+        seen.append(dict(zip(arrays["option_names"], arrays["option_values"]))["General.NumThreads"])
+        return real(module, mesher, arrays, *args, **kwargs)
+
+    monkeypatch.setattr(hxt_module, "run_child", spy)
+    surface = bifurcation(size=0.3)
+    tetrahedralize(surface)
+    tetrahedralize(surface, core_threads=2)
+    monkeypatch.setattr(hxt_module, "HXT_PARALLEL_ABOVE", 10)
+    tetrahedralize(surface)
+    assert seen == [1, 2, 0]

@@ -56,6 +56,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                  layer_coverage_min: float | None = layer_stage.PARAMS["layer_coverage_min"].default,
                  volume_factor: float = core.PARAMS["volume_factor"].default,
                  core_mesher: str = core.PARAMS["core_mesher"].default,
+                 core_threads: int | None = core.PARAMS["core_threads"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
                  timeout: float = CORE_TIMEOUT, core_size: core.CoreSize | None = None) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
@@ -69,7 +70,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
                              layer_coverage_min=layer_coverage_min)
-    core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
+    core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
     report: dict = {}
@@ -88,7 +89,7 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
     nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False,
-                                 core_size=core_size)
+                                 core_size=core_size, core_threads=core_threads)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     index = index_type(len(points) + len(nodes) - len(used))

@@ -38,6 +38,9 @@ PARAMS = ParamGroup("volume", "Core", (
     Param("core_mesher", str, "hxt", "the core tetrahedra: hxt (Gmsh's Delaunay mesher: no dihedral angle under 10° "
           "on the shared models) or tetgen (TetGen 1.6, MeshPy: slivers of 6-8° at the wall); both keep the inner "
           "surface exactly", choices=("hxt", "tetgen")),
+    Param("core_threads", int, None, "HXT's threads (0: every core); by default 1 (the same mesh every run) up to "
+          "200 000 inner-surface triangles and every core above (R_el 0.1 on cerebral_arteries: 30% faster, "
+          "a few hundred of 13 M tets differ run to run); TetGen has one", low=0, none="automatic"),
     Param("volume_factor", float, 0.8, "core size per surface point = factor × its mean surface edge length "
           "(core edges come out ≈ 1.27 × the size: at 0.8 they match the wall)", low=0, low_open=True, metavar="F"),
 ))
@@ -61,7 +64,8 @@ class CoreSize(NamedTuple):
 def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_factor"].default,
                    core_mesher: str = PARAMS["core_mesher"].default, timeout: float = CORE_TIMEOUT,
                    check: bool = True, check_faces: bool = True,
-                   core_size: CoreSize | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   core_size: CoreSize | None = None,
+                   core_threads: int | None = PARAMS["core_threads"].default) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
     surface points in increasing id order, tets positive (int32 as HXT's child hands them back, else int64);
     the boundary faces are exactly the input triangles.
@@ -72,9 +76,9 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
     moves the surface points, or does not keep the triangles (`check_kept_surface`; not tested here
     when `check_faces` is False because the caller checks a mesh that holds these tets, as
-    `vascfem.volume.build` does).
+    `vascfem.volume.build` does). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`).
     """
-    PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher)
+    PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     if check:
         check_no_self_intersections(surface)
     used, local = np.unique(surface.triangles, return_inverse=True)
@@ -85,7 +89,7 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
         nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes,
                                                size_at=_scaled(core_size, volume_factor))
     else:
-        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout,
+        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout, threads=core_threads,
                                   size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE))
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "

@@ -32,8 +32,21 @@ HXT_GRID_CELLS = 50_000
 200 000 cells gave 74 569 and 75 079 tets; building the grid (nearest surface point of each node)
 took 0.7 and 3.3 s at load 13."""
 
-HXT_THREADS = 1
-"""HXT's threads: at load 13 on 2 cores, 1 thread meshed the carotid in 3.0 s, 2 threads in 7.4 s."""
+HXT_PARALLEL_ABOVE = 200_000
+"""Inner-surface triangles above which HXT gets every core by default (`hxt_threads`). HXT's parallel
+Delaunay is fast but not reproducible bit for bit: two 2-thread runs on cerebral_arteries' R_el 0.1
+input gave different meshes (13 384 922 tets each time, 346 fewer than 1 thread; the same least
+dihedral angle 13.5°), where 1 thread gives the same mesh every run. Idle, 2 threads meshed it in
+49.6 s against 70.8 s (13.4 M tets, benchmarks/README.md, issue 33); the default-size meshes
+(cerebral_arteries: 62 000 triangles, 0.43 M tets) stay on 1 thread, reproducible."""
+
+
+def hxt_threads(n_triangles: int, threads: int | None = None) -> int:
+    """Return HXT's thread count: `threads` when given, else every core (0) above HXT_PARALLEL_ABOVE
+    inner-surface triangles and 1 below."""
+    if threads is not None:
+        return threads
+    return 0 if n_triangles > HXT_PARALLEL_ABOVE else 1
 
 HXT_OPTIONS = {
     "Mesh.Algorithm3D": 10,
@@ -49,14 +62,14 @@ least dihedral angle on the five shared models is 14.4–15.2°."""
 
 
 def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeout: float,
-            threads: int = HXT_THREADS, size_at=None) -> tuple[np.ndarray, np.ndarray]:
+            threads: int | None = None, size_at=None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of HXT run in a child Python process: nodes[:n] are the n input points.
 
     `sizes`: the target edge per point (see the module docstring); `size_at`: None, or (h, mode,
     gradation) of an external size (`vascfem.volume.core._scaled`, `size_grid`); `threads`: HXT's
-    threads (0: all cores). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
+    threads (0: all cores; None: `hxt_threads`). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
     """
-    options = {**HXT_OPTIONS, "General.NumThreads": threads}
+    options = {**HXT_OPTIONS, "General.NumThreads": hxt_threads(len(triangles), threads)}
     points = np.asarray(points, dtype=np.float64)
     axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
     out = run_child("vascfem.volume.hxt_child", "HXT",
