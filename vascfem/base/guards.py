@@ -2,10 +2,11 @@
 a whole run at a time limit.
 
 The cell budget: a run of `vascfem mesh` peaks at about 2 KB of memory per volume cell above its
-~250 MB of libraries on a small mesh (carotid, 110k quadratic cells: 486 MB resident) and at 0.64–0.73
-KB per cell at scale (cerebral_arteries, R_el 0.15 to 0.1: 3.5 GB for 4.5 M cells, 9.9 GB for 15.6 M
-cells; 0.73 KB per cell of the sizing stage's estimate); BYTES_PER_CELL doubles the large-mesh figure
-for headroom, and the default budget is the machine's physical memory over it.
+~250 MB of libraries on a small mesh (carotid, 110k quadratic cells: 486 MB resident) and at 0.2-0.3 KB
+per cell at scale (cerebral_arteries, issue 33: R_el 0.15 1.3 GB for 4.5 M cells, R_el 0.1 3.0 GB for
+15.0 M cells in the main process, at most 1.6 + 2.4 GB with the core mesher's child beside it: 0.29
+KB per cell of the sizing stage's 13.6 M estimate); BYTES_PER_CELL doubles that for headroom, and the
+default budget is the machine's physical memory over it (a 16 GB laptop: 26 M cells).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ PARAMS = ParamGroup("guards", "Resource guards", (
 ))
 """Read by `vascfem.pipeline` (the cell budget after the sizing stage, the time limit around the run)."""
 
-BYTES_PER_CELL = 1536
+BYTES_PER_CELL = 640
 """Memory allowed per volume cell when the budget comes from the machine's memory."""
 
 
