@@ -21,8 +21,7 @@ import numpy as np
 from vascfem.base.atomic import atomic_output
 from vascfem.errors import BadInputError
 from vascfem.highorder.facets import face_quadrature, gauss_rules
-from vascfem.model import WALL_ID, MeshModel, Opening, VolumeMesh
-from vascfem.base.names import facet_names
+from vascfem.model import WALL_ID, MeshModel, Opening, VolumeMesh, facet_names
 
 FORMAT = "vascfem-boundaries"
 FORMAT_VERSION = 1

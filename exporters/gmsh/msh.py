@@ -29,9 +29,8 @@ import numpy as np
 from vascfem.base.atomic import atomic_output
 from vascfem.elements import LINEAR, QUADRATIC
 from vascfem.errors import BadInputError
-from vascfem.model import CellBlock, VolumeMesh
+from vascfem.model import CellBlock, VolumeMesh, cell_names, facet_names
 
-from vascfem.base.names import cell_names, facet_names
 from vascfem.volume.blocks import vertices_first
 
 GMSH_TYPES = {"triangle": 2, "quad": 3, "tetra": 4, "wedge": 6,

@@ -26,11 +26,10 @@ from vascfem.base.atomic import atomic_output
 from vascfem.boundaries import mesh_boundaries, to_json
 from vascfem.elements import LINEAR, N_NODES
 from vascfem.errors import BadInputError
-from vascfem.model import CellBlock, VolumeMesh
+from vascfem.model import CellBlock, VolumeMesh, cell_names, facet_names
 
 from exporters.gmsh.msh import GMSH_TYPES
 from exporters.rows import write_rows
-from vascfem.base.names import cell_names, facet_names
 from vascfem.volume.blocks import corner_count, merge_by_type
 from exporters.vtu.vtu import VTK_TYPES
 

@@ -38,8 +38,7 @@ from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
 from vascfem.base.atomic import TEMP_PREFIX, _running
 from vascfem.errors import BadInputError
 from vascfem.highorder.prism_split import split_prisms
-from vascfem.model import WALL_ID, VolumeMesh
-from vascfem.base.names import facet_names
+from vascfem.model import WALL_ID, VolumeMesh, facet_names
 from vascfem.base.node_order import to_format
 
 FOLDER = "mesh-complete"

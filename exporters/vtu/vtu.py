@@ -24,9 +24,8 @@ from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to
 from vascfem.base.atomic import atomic_output
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
-from vascfem.model import CellBlock, VolumeMesh
+from vascfem.model import CellBlock, VolumeMesh, cell_names, facet_names
 
-from vascfem.base.names import cell_names, facet_names
 from vascfem.base.node_order import from_format, to_format
 from vascfem.volume.blocks import vertices_first
 from exporters.rows import CHUNK

@@ -44,11 +44,10 @@ from vascfem.boundaries import mesh_boundaries
 from vascfem.elements import N_NODES, QUADRATIC
 from vascfem.errors import BadInputError
 from vascfem.base.jit import kernel
-from vascfem.model import CellBlock, VolumeMesh
+from vascfem.model import CellBlock, VolumeMesh, cell_names, facet_names
 
 from vascfem.highorder import prism_split
 from vascfem.volume.blocks import merge_by_type, vertices_first
-from vascfem.base.names import cell_names, facet_names
 from vascfem.base.node_order import from_format, to_format
 from exporters.rows import write_flat, write_rows
 
