@@ -39,12 +39,25 @@ def test_budget_from_memory():
         check_cell_budget(11, 10)
 
 
-def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_path, capsys):
-    target = tmp_path / "out.msh"
-    code = main(["mesh", str(data_dir / "ica_tube.stl"), "-o", str(target), "--timeout", "1", "--json"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 3 and len(err) == 1 and "--timeout 1 s" in err[0], err
-    assert list(tmp_path.iterdir()) == []
+def test_timeout_stops_the_run_with_exit_3_and_nothing_written(data_dir, tmp_path):
+    """In its own process, as a user runs it: with a cold kernel cache the limit can fall while a kernel
+    compiles in a worker thread, and then the watchdog ends the process (os._exit(3)), which would take a
+    test worker down with it; either way the user sees exit 3, one error line and no file."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    target = tmp_path / "out" / "out.msh"
+    target.parent.mkdir()
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([sys.executable, "-m", "vascfem.app.cli", "mesh", str(data_dir / "ica_tube.stl"), "-o",
+                           str(target), "--timeout", "1", "--json"], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=120)
+    err = done.stderr.strip().splitlines()
+    assert done.returncode == 3 and len(err) == 1 and "--timeout 1 s" in err[0], err
+    assert list(target.parent.iterdir()) == []
 
 
 def test_a_timeout_lost_in_a_library_callback_is_raised_at_the_next_check():
