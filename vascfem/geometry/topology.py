@@ -10,6 +10,11 @@ from vascfem.geometry.frame import local_origin
 from vascfem.base.jit import kernel
 
 
+def index_dtype(n: int) -> type:
+    """Return the integer type for indices below n: int32 when it fits (half the memory), else int64."""
+    return np.int32 if n < 2 ** 31 else np.int64
+
+
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:
     """Return the directed half-edges (3m, 2): row 3t+k is edge (v_k, v_{k+1}) of triangle t."""
     t = np.asarray(triangles)

@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from vascfem.base.jit import kernel
+from vascfem.geometry.topology import index_dtype
 
 
 class EdgeBuckets(NamedTuple):
@@ -30,11 +31,6 @@ class EdgeBuckets(NamedTuple):
     """(nv + 1,) id of the first edge whose low corner is v; first[-1] the number of edges."""
     high: np.ndarray
     """(edges,) high corner of each edge: sorted within each low corner."""
-
-
-def index_dtype(n: int) -> type:
-    """Return the integer type for indices below n: int32 when it fits, else int64."""
-    return np.int32 if n < 2 ** 31 else np.int64
 
 
 def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:

@@ -39,14 +39,14 @@ import numpy as np
 
 from vascfem.base.jit import kernel
 from vascfem.highorder.jacobian import jacobian_bounds, local_bounds, straight_tet_det
-from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_pairs, index_dtype, write_edge_nodes
+from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_pairs, write_edge_nodes
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.features import Patches
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
-from vascfem.geometry.topology import row_ids
+from vascfem.geometry.topology import index_dtype, row_ids
 from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 

@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from vascfem.errors import MeshingError
-from vascfem.geometry.topology import signed_volume
+from vascfem.geometry.topology import index_dtype, signed_volume
 from vascfem.model import CORE_ID, LAYER_ID, WALL_ID, CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 from vascfem.volume.blocks import merge_by_type
@@ -134,7 +134,7 @@ def index_type(n_points: int):
     """Return the connectivity type of a linear mesh of `n_points` points: int32 (half the memory of the
     cells here and in the quadratic stage, which keeps it) when the quadratic mesh's nodes fit too,
     at most QUADRATIC_GROWTH × n_points, else int64."""
-    return np.int32 if QUADRATIC_GROWTH * n_points < 2 ** 31 else np.int64
+    return index_dtype(QUADRATIC_GROWTH * n_points)
 
 
 def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:

@@ -11,7 +11,7 @@ import numba
 import numpy as np
 
 from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
-from vascfem.geometry.topology import frobenius_aspect_ratio
+from vascfem.geometry.topology import frobenius_aspect_ratio, index_dtype
 from vascfem.base.jit import kernel
 from vascfem.model import CellBlock
 
@@ -247,7 +247,7 @@ def face_counts(faces: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     local = np.array([np.asarray(c, dtype=np.int64) for _, c in faces]).reshape(len(faces), -1)
     start = np.concatenate([[0], np.cumsum([len(data) for data, _ in faces])]).astype(np.int64)
     n, n_vertices = int(start[-1]), max((int(t.max()) + 1 for t in tables if t.size), default=0)
-    ids = np.empty(n, dtype=np.int32 if n < 2 ** 31 else np.int64)
+    ids = np.empty(n, dtype=index_dtype(n))
     pair, rest = np.empty(n, np.int64), np.empty(n if local.shape[1] == 4 else 0, np.int64)
     bucket = _face_buckets(datas, np.array(block_of, dtype=np.int64), local, start, n_vertices, ids, pair, rest)
     count = np.empty(n, dtype=np.uint8)
