@@ -168,15 +168,12 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
             continue
         if use_angles:
             old, new = _angles_after(h, P, T, O, worst)
+            if new <= old + 1e-6 or (change > valence_slack and old > OBTUSE_COS):
+                continue
         else:
             old, new = _angles_before_after(h, P, T, O)
-        if use_angles:
-            if new <= old + 1e-6:
+            if new < OBTUSE_COS and new < old:
                 continue
-            if change > valence_slack and old > OBTUSE_COS:
-                continue
-        elif new < OBTUSE_COS and new < old:
-            continue
         if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
             continue
         t0, t1 = h // 3, O[h] // 3

@@ -181,9 +181,7 @@ def vertex_kinds(surface: Surface) -> np.ndarray:
     if len(mixed):
         span = int(ids.max() - ids.min()) + 1
         pairs = np.unique(corners[mixed] * span + corner_ids[mixed] - ids.min())
-        count[:] = 0
-        count += np.bincount(pairs // span, minlength=surface.n_points)
-        count[lo == hi] = 1
+        count = np.where(lo == hi, 1, np.bincount(pairs // span, minlength=surface.n_points))
     return np.select([count <= 1, count == 2], [FREE, RIM], FIXED).astype(np.int8)
 
 

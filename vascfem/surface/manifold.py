@@ -33,7 +33,8 @@ _DEPTH = [0]
 
 @contextmanager
 def remembering():
-    """Within the block, `edge_pairs` and `vertex_fans` answer a repeated question from memory."""
+    """Within the block, `edge_table`, `components`, `edge_pairs` and `vertex_fans` answer a repeated question
+    from memory."""
     _DEPTH[0] += 1
     try:
         yield
