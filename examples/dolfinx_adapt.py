@@ -281,25 +281,34 @@ class Flow:
             saved = u.x.array.copy(), p.x.array.copy()
             share = min(1.0, done + step)
             rho.value = share * self.rho * DENSITY_UNITS
-            try:
-                problem.solve()
-                reason = problem.solver.getConvergedReason()
-            except PETSc.Error:
-                reason = -1
-            snes = problem.solver
-            self.iterations.append(("newton", round(share, 4), snes.getIterationNumber(),
-                                    snes.getLinearSolveIterations(), int(reason)))
+            reason, its = self._newton(problem)
+            self.iterations.append(("newton", round(share, 4), *its, reason))
             if reason > 0:
                 done, step = share, 1.5 * step
                 if done >= 1.0:
                     return time.perf_counter() - t0
             else:
-                u.x.array[:], p.x.array[:] = saved
-                u.x.scatter_forward()
-                p.x.scatter_forward()
+                self._restore(*saved)
                 step *= 0.5
         raise RuntimeError(f"Navier–Stokes: no convergence beyond {done:.3f} × ρ in {max_solves} Newton solves: "
                            f"{self.iterations}")
+
+    @staticmethod
+    def _newton(problem) -> tuple[int, tuple[int, int]]:
+        """Run one Newton solve; return (SNES converged reason, -1 on a PETSc error; (Newton, linear iterations))."""
+        try:
+            problem.solve()
+            reason = problem.solver.getConvergedReason()
+        except PETSc.Error:
+            reason = -1
+        snes = problem.solver
+        return int(reason), (snes.getIterationNumber(), snes.getLinearSolveIterations())
+
+    def _restore(self, u_values, p_values) -> None:
+        """Put back velocity and pressure values saved before a failed solve."""
+        self.u.x.array[:], self.p.x.array[:] = u_values, p_values
+        self.u.x.scatter_forward()
+        self.p.x.scatter_forward()
 
     def _pseudo_transient(self, problem, rho, inv_dt, u_old, pseudo_dt, max_steps, t0):
         """Run the pseudo-transient continuation of `navier_stokes`; return the seconds."""
@@ -315,19 +324,12 @@ class Flow:
             u_old.x.array[:] = u.x.array
             u_old.x.scatter_forward()
             saved = p.x.array.copy()
-            try:
-                problem.solve()
-                reason = problem.solver.getConvergedReason()
-            except PETSc.Error:
-                reason = -1
-            snes = problem.solver
+            reason, its = self._newton(problem)
             change = float(np.linalg.norm(u.x.array - u_old.x.array))
-            self.iterations.append(("pseudo", float(f"{dt:.4g}") if not steady else "steady", snes.getIterationNumber(),
-                                    snes.getLinearSolveIterations(), int(reason), float(f"{change:.4g}")))
+            self.iterations.append(("pseudo", float(f"{dt:.4g}") if not steady else "steady", *its, reason,
+                                    float(f"{change:.4g}")))
             if reason <= 0:
-                u.x.array[:], p.x.array[:] = u_old.x.array, saved
-                u.x.scatter_forward()
-                p.x.scatter_forward()
+                self._restore(u_old.x.array, saved)
                 if steady:
                     dt = 1e5 * scale
                 dt /= 4

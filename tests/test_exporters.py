@@ -188,11 +188,15 @@ def _entity_boxes(data: bytes, binary: bool):
 def test_msh_is_the_file_gmsh_writes(tmp_path, hybrid, tets, which, binary):
     """Byte for byte Gmsh's own file of the same model, but for the last bits of the entities' bounding
     boxes (Gmsh's differ from the nodes' exact min and max by a few ulp)."""
-    mesh = _meshes(hybrid, tets)[which]
-    exporters.write(tmp_path / "ours.msh", mesh, binary=binary)
-    _gmsh_api_msh(tmp_path / "gmsh.msh", mesh, binary)
-    ours, ours_boxes = _entity_boxes((tmp_path / "ours.msh").read_bytes(), binary)
-    theirs, their_boxes = _entity_boxes((tmp_path / "gmsh.msh").read_bytes(), binary)
+    assert_msh_is_gmsh_own_file(tmp_path, _meshes(hybrid, tets)[which], binary)
+
+
+def assert_msh_is_gmsh_own_file(folder, mesh, binary):
+    """Our MSH 4.1 of `mesh` is byte for byte Gmsh's own file of it, its entities' bounding boxes within ulps."""
+    exporters.write(folder / "ours.msh", mesh, binary=binary)
+    _gmsh_api_msh(folder / "gmsh.msh", mesh, binary)
+    ours, ours_boxes = _entity_boxes((folder / "ours.msh").read_bytes(), binary)
+    theirs, their_boxes = _entity_boxes((folder / "gmsh.msh").read_bytes(), binary)
     assert ours == theirs
     np.testing.assert_allclose(ours_boxes, their_boxes, rtol=1e-14, atol=1e-15)
 

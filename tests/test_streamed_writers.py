@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_exporters import _entity_boxes, _gmsh_api_msh
+from test_exporters import assert_msh_is_gmsh_own_file, _gmsh_api_msh
 
 import exporters
 from exporters.gmsh import msh
@@ -49,12 +49,7 @@ def test_msh_streamed_in_chunks_of_7_rows_is_gmsh_own_file(tmp_path, hybrid, bin
     mesh = _interleaved(corner_mesh(hybrid) if linear else hybrid)
     assert any(len(rows) % 7 and rows.sel is not None for e in msh.msh_entities(mesh) for _, _, rows in e.blocks)
     monkeypatch.setattr(msh, "CHUNK", 7)
-    exporters.write(tmp_path / "ours.msh", mesh, binary=binary)
-    _gmsh_api_msh(tmp_path / "gmsh.msh", mesh, binary)
-    ours, ours_boxes = _entity_boxes((tmp_path / "ours.msh").read_bytes(), binary)
-    theirs, their_boxes = _entity_boxes((tmp_path / "gmsh.msh").read_bytes(), binary)
-    assert ours == theirs
-    np.testing.assert_allclose(ours_boxes, their_boxes, rtol=1e-14, atol=1e-15)
+    assert_msh_is_gmsh_own_file(tmp_path, mesh, binary)
     exporters.write(tmp_path / "v22.msh", mesh, version="2.2")
     _gmsh_api_msh(tmp_path / "gmsh22.msh", mesh, False, version=2.2)
     assert (tmp_path / "v22.msh").read_bytes() == (tmp_path / "gmsh22.msh").read_bytes()
