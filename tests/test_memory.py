@@ -47,3 +47,14 @@ def test_the_stage_log_carries_each_stages_peak(monkeypatch):
     with model.stage("small"):
         pass
     assert model.log[0].peak_mb > model.log[1].peak_mb + 200
+
+
+def test_a_runs_children_figure_counts_only_the_children_it_started(monkeypatch):
+    from vascfem.base import memory
+
+    monkeypatch.setattr(memory, "CHILD_PEAKS", [5000.0])  # an earlier run's core mesher in the same process
+    started = len(memory.CHILD_PEAKS)
+    assert memory.children_peak_mb(started) is None
+    memory.record_child_peak(120.0)
+    memory.record_child_peak(None)
+    assert memory.children_peak_mb(started) == 120.0 and memory.children_peak_mb() == 5000.0

@@ -64,8 +64,9 @@ def _run(args, options, outputs: list[Path], mesh=mesh_vessel):
 
 
 def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[dict, str]:
-    from vascfem.base.memory import span
+    from vascfem.base.memory import CHILD_PEAKS, span
 
+    children_before = len(CHILD_PEAKS)  # a library process may run several meshes: this run's children only
     model = mesh(args.surface, options, progress=stages.start)
     stages.start("verify")
     with span() as verified:
@@ -88,7 +89,7 @@ def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[d
         for out in outputs:
             write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
     stages.done()
-    summary = _summary(model, verdict, outputs) | {"boundaries": boundaries, "after_stages": _spans(verified, written)}
+    summary = _summary(model, verdict, outputs) | {"boundaries": boundaries, "after_stages": _spans(verified, written, children_before)}
     return summary, _text(summary)
 
 
@@ -150,14 +151,14 @@ def writer_options(out: Path, options, mesh) -> dict:
     return {}
 
 
-def _spans(verified: dict, written: dict) -> list[dict]:
+def _spans(verified: dict, written: dict, children_before: int) -> list[dict]:
     """Return the verification's and the writes' seconds and peak memory, in the shape of a stage's entry,
     with the largest own peak of the core mesher's child processes of the run (`vascfem.base.memory`)."""
     from vascfem.base.memory import children_peak_mb
 
     return [{"name": "verify", "seconds": round(verified["seconds"], 3), "peak_mb": verified["peak_mb"]},
             {"name": "write", "seconds": round(written["seconds"], 3), "peak_mb": written["peak_mb"]},
-            {"name": "children", "peak_mb": children_peak_mb()}]
+            {"name": "children", "peak_mb": children_peak_mb(children_before)}]
 
 
 def _summary(model, verdict: Verdict, outputs) -> dict:

@@ -49,13 +49,14 @@ def record_child_peak(mb: float | None) -> None:
         CHILD_PEAKS.append(float(mb))
 
 
-def children_peak_mb() -> float | None:
+def children_peak_mb(since: int = 0) -> float | None:
     """Return the largest own peak resident set in MB of the child processes that reported one (the core
-    mesher's: `vascfem.volume.child`), None when none did.
+    mesher's: `vascfem.volume.child`) since the `since`-th report (len(CHILD_PEAKS) when a run began), None
+    when none did.
 
     Not getrusage's RUSAGE_CHILDREN: Linux counts in a child's maxrss the parent's peak at the time it
     spawned it (a child that runs `pass`, spawned by a process holding 1 GB, reports 1 GB)."""
-    return max(CHILD_PEAKS, default=None)
+    return max(CHILD_PEAKS[since:], default=None)
 
 
 @contextmanager
