@@ -61,3 +61,22 @@ def test_the_thread_count_is_one_for_small_cores_every_core_for_large_ones_and_a
     monkeypatch.setattr(hxt_module, "HXT_PARALLEL_ABOVE", 10)
     tetrahedralize(surface)
     assert seen == [1, 2, 0]
+
+
+def test_the_renumbering_of_gmsh_tags_in_order_is_the_general_one():
+    """Gmsh tags HXT's nodes 1..N in order (one pass: tags − 1); nodes handed back in another order
+    give the same mesh through the general renumbering (the input points first, then by tag)."""
+    from vascfem.volume.hxt_child import renumbered
+
+    rng = np.random.default_rng(3)
+    n, count = 40, 300
+    coords = rng.random((count, 3))
+    tets = rng.integers(1, count + 1, (50, 4)).astype(np.uint64)
+    tags = np.arange(1, count + 1, dtype=np.uint64)
+    nodes, fast = renumbered(n, tags, coords.ravel(), tets.ravel())
+    shuffle = rng.permutation(count)
+    shuffled_nodes, general = renumbered(n, tags[shuffle], coords[shuffle].ravel(), tets.ravel())
+    assert fast.dtype == general.dtype == np.int32
+    np.testing.assert_array_equal(fast, tets.astype(np.int64) - 1)
+    np.testing.assert_array_equal(general, fast)
+    np.testing.assert_array_equal(shuffled_nodes, nodes)

@@ -137,9 +137,9 @@ def test_tetgen_crash_and_hang_become_meshing_errors(monkeypatch):
     broken[0, 0] = 10**7  # a vertex id out of range: TetGen makes no mesh
     with pytest.raises(MeshingError, match="TetGen"):
         run_tetgen(surface.points, broken, "pYQ", timeout=60)
-    run = subprocess.run
+    popen = subprocess.Popen
     with monkeypatch.context() as patch:  # a child that dies of a segfault, as TetGen may
-        patch.setattr(subprocess, "run", lambda command, **kw: run(
+        patch.setattr(subprocess, "Popen", lambda command, **kw: popen(
             [sys.executable, "-c", "import ctypes; ctypes.string_at(0)"], **kw))
         with pytest.raises(MeshingError, match="TetGen failed .*exit code -11"):
             run_tetgen(surface.points, surface.triangles, "pYQ", timeout=60)
@@ -175,9 +175,9 @@ def test_hxt_crash_and_hang_become_meshing_errors(monkeypatch):
     broken[0, 0] = 10**7  # a vertex id out of range
     with pytest.raises(MeshingError, match="HXT failed"):
         run_hxt(surface.points, broken, sizes, timeout=60)
-    run = subprocess.run
+    popen = subprocess.Popen
     with monkeypatch.context() as patch:
-        patch.setattr(subprocess, "run", lambda command, **kw: run(
+        patch.setattr(subprocess, "Popen", lambda command, **kw: popen(
             [sys.executable, "-c", "import ctypes; ctypes.string_at(0)"], **kw))
         with pytest.raises(MeshingError, match="HXT failed .*exit code -11"):
             run_hxt(surface.points, surface.triangles, sizes, timeout=60)
@@ -292,3 +292,89 @@ def test_boundary_faces_are_the_faces_of_one_cell_in_table_order():
     assert len(faces["triangle"]) == 2 * 4 - 2 - 1 + 1 and len(faces["quad"]) == 3
     _, over = boundary_faces(cells + [cells[0]])
     assert over == 4 + 3  # the rows of face (1, 2, 3), now in four tets, and of (0, 1, 2), in two tets and the wedge
+
+
+def test_face_counts_split_over_threads_are_the_counts_of_the_sorted_corners(monkeypatch):
+    """face_counts buckets the instances in ranges of cells (one per thread): with ranges of a few cells
+    each, the counts are those of a plain sort of the corner sets, and the boundary faces the same."""
+    from vascfem.geometry import parallel
+    from vascfem.volume import measures
+
+    surface = bifurcation(size=0.4)
+    mesh, _ = build_volume(surface, boundary_layer=2)
+    faces = [(b.data, local[:3]) for b in mesh.cells for t, local in measures.face_node_table(b.type) if t == "triangle"]
+    keys = np.sort(np.concatenate([data[:, corners] for data, corners in faces]).astype(np.int64), axis=1)
+    _, inverse, count = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    whole = measures.face_counts(faces)
+    np.testing.assert_array_equal(whole, count[inverse.ravel()])
+    twice = mesh.cells + [mesh.cells[-1]]  # the wedges twice: faces in three and four cells
+    results = [measures.boundary_faces(mesh.cells), measures.boundary_faces(twice)]
+    assert results[0][1] == 0 < results[1][1]
+    monkeypatch.setattr(measures, "ranges", lambda n: parallel.ranges(n, min_items=1, threads=7))
+    np.testing.assert_array_equal(measures.face_counts(faces), whole)
+    for cells, (bnd, over) in zip([mesh.cells, twice], results):
+        split, split_over = measures.boundary_faces(cells)
+        assert split_over == over and split.keys() == bnd.keys()
+        assert all(np.array_equal(split[t], bnd[t]) for t in bnd)
+
+
+def test_threaded_and_fused_cell_measures_equal_the_plain_ones(monkeypatch):
+    """tet_volumes over ranges of tets and the least dihedral angle per tet (one pass; 0° for a flat
+    tet) equal the whole-table volumes and the row minima of all six angles."""
+    from vascfem.geometry import parallel
+    from vascfem.volume import measures
+
+    surface = bifurcation(size=0.3)
+    nodes, tets = tetrahedralize(surface)
+    tets = np.concatenate([tets, [[0, 0, 1, 2]]])  # a flat tet
+    whole = tet_volumes(nodes, tets)
+    least = measures.tet_min_dihedral_angles(nodes, tets)
+    angles = tet_dihedral_angles(nodes, tets).min(axis=1)
+    np.testing.assert_array_equal(least, angles)
+    assert least[-1] == 0 and (least[:-1] > 10).all()
+    monkeypatch.setattr(measures, "run_ranges", lambda work, n: parallel.run_parts(
+        work, parallel.ranges(n, min_items=1, threads=5)))
+    np.testing.assert_array_equal(tet_volumes(nodes, tets), whole)
+
+
+def test_the_layer_measured_while_the_core_meshes_gives_the_same_check():
+    """build_volume measures the prisms while HXT runs: check_volume_mesh with those measures gives
+    the report it gives measuring everything itself."""
+    from vascfem.volume import build
+
+    surface = cylinder(size=0.4)
+    mesh, report = build_volume(surface, boundary_layer=2)
+    enclosed = signed_volume(surface.points, surface.triangles)
+    own = build.check_volume_mesh(mesh, enclosed)
+    layer = build.cell_measures(mesh.points, mesh.block("wedge"))
+    assert build.check_volume_mesh(mesh, enclosed, layer) == own
+    assert {k: report[k] for k in own} == own
+
+
+def test_the_size_grid_carries_the_size_of_the_nearest_point():
+    """The sliding-midpoint k-d tree's nearest surface point per grid node is the brute-force one."""
+    from vascfem.volume.hxt import size_grid
+
+    surface = bifurcation(size=0.3)
+    sizes = np.random.default_rng(0).uniform(0.1, 1.0, surface.n_points)
+    axes, values = size_grid(surface.points, sizes, 2000)
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    nearest = np.argmin(((nodes[:, None] - surface.points[None]) ** 2).sum(axis=2), axis=1)
+    np.testing.assert_array_equal(values.ravel(), sizes[nearest])
+
+
+def test_an_early_child_waits_for_its_input_and_ends_when_closed_without_it():
+    """HXT's child starts before its input exists (its imports beside the layer's growth): given the
+    input later it meshes, `meanwhile` runs while it does; closed without input it ends at once."""
+    from vascfem.volume import hxt
+
+    unused = hxt.start_child()
+    unused.close()
+    assert unused.process.returncode is not None and not unused.folder.exists()
+    surface = cylinder(size=0.5)
+    child = hxt.start_child()
+    seen = []
+    nodes, tets = hxt.run_hxt(surface.points, surface.triangles, 0.8 * mean_edge_lengths(surface.points, surface.triangles),
+                              timeout=120, child=child, meanwhile=lambda: seen.append(child.process.poll()))
+    assert seen == [None] and child.process.returncode == 0 and not child.folder.exists()
+    assert np.array_equal(nodes[:surface.n_points], surface.points) and (tet_volumes(nodes, tets) > 0).all()

@@ -28,8 +28,8 @@ from vascfem.volume.blocks import merge_by_type
 from vascfem.volume import boundary_layer as layer_stage
 from vascfem.volume import core
 from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
-from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_dihedral_angles, tet_volumes,
-                                     wedge_edge_jacobians, wedge_volumes_from_jacobians)
+from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_min_dihedral_angles,
+                                     tet_volumes, wedge_edge_jacobians, wedge_volumes_from_jacobians)
 from vascfem.volume.prism_split import split_quads, split_wedges
 from vascfem.volume.core import CORE_TIMEOUT, tetrahedralize
 
@@ -73,6 +73,18 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
+    child = core.start_child(core_mesher)  # its imports run beside the layer's growth
+    try:
+        return _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, volume_factor, core_mesher,
+                      core_threads, tetrahedralize_bl, timeout, core_size, child, t0)
+    finally:
+        if child is not None:
+            child.close()
+
+
+def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, volume_factor, core_mesher,
+           core_threads, tetrahedralize_bl, timeout, core_size, child, t0) -> tuple[VolumeMesh, dict]:
+    """`build_volume` with the core mesher's `child` started at t0."""
     report: dict = {}
     if boundary_layer:
         layer = grow_boundary_layer(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min)
@@ -88,8 +100,16 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
+    early: dict = {}
+
+    def meanwhile():  # what needs no core tets, while the core mesher runs (the same values as later)
+        # the layer's first points are the surface's (moved where the wall was unfolded, caps in plane)
+        early["enclosed"] = signed_volume(points[:surface.n_points], surface.triangles)
+        if len(wedges) and not tetrahedralize_bl:
+            early["layer"] = cell_measures(points, CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
+
     nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False,
-                                 core_size=core_size, core_threads=core_threads)
+                                 core_size=core_size, core_threads=core_threads, child=child, meanwhile=meanwhile)
     t2 = time.perf_counter()
     used = np.unique(inner.triangles)
     index = index_type(len(points) + len(nodes) - len(used))
@@ -118,10 +138,10 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
+    if "enclosed" not in early:  # a mesher that did not call it
+        meanwhile()
     try:
-        # the layer's first points are the surface's (moved where the wall was unfolded, caps in plane)
-        enclosed = signed_volume(points[:surface.n_points], surface.triangles)
-        report.update(check_volume_mesh(mesh, enclosed))
+        report.update(check_volume_mesh(mesh, early["enclosed"], early.get("layer")))
     except MeshingError:
         core.check_kept_surface(core_mesher, tets, inner.triangles)
         raise
@@ -137,35 +157,20 @@ def index_type(n_points: int):
     return index_dtype(QUADRATIC_GROWTH * n_points)
 
 
-def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
+def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float, layer: tuple | None = None) -> dict:
     """Return the quality summary of a linear mesh; raise MeshingError when a cell is not positive,
-    the mesh is not conforming, the boundary is not the facets, or the volume is not the enclosed one."""
+    the mesh is not conforming, the boundary is not the facets, or the volume is not the enclosed one.
+    `layer`: the `cell_measures` of the mesh's wedge block, measured already (`build_volume` measures
+    them while the core is meshed)."""
     vol, lower, report = 0.0, np.inf, {}
     for b in mesh.cells:
-        if b.type == "tetra":
-            v = tet_volumes(mesh.points, b.data)
-            lower = min(lower, v.min() if len(v) else np.inf)
-            dihedral = np.empty(len(b.data))
-            for s in range(0, len(b.data), CHECK_CHUNK):
-                dihedral[s:s + CHECK_CHUNK] = tet_dihedral_angles(mesh.points, b.data[s:s + CHECK_CHUNK]).min(axis=1)
-            for tag, name in ((CORE_ID, "core"), (LAYER_ID, "layer")):
-                if (b.tags == tag).any():
-                    report[f"{name}_tet_min_dihedral_deg"] = round(float(dihedral[b.tags == tag].min()), 3)
-                    report[f"{name}_tets_below_10deg"] = int((dihedral[b.tags == tag] < 10).sum())
-        else:
-            v, shape = np.empty(len(b.data)), np.inf
-            for s in range(0, len(b.data), CHECK_CHUNK):
-                f = wedge_edge_jacobians(mesh.points, b.data[s:s + CHECK_CHUNK])
-                v[s:s + CHECK_CHUNK] = wedge_volumes_from_jacobians(f)
-                lower = min(lower, bezier_lower_bound(f).min())
-                corners = f[:, [0, 2]].reshape(len(f), -1)
-                shape = min(shape, (corners.min(axis=1) / corners.max(axis=1)).min())
-            report["prism_min_scaled_jacobian"] = round(float(shape), 4)
-        vol += float(v.sum())
+        volume, least, measures = layer if layer is not None and b.type == "wedge" else cell_measures(mesh.points, b)
+        lower = min(lower, least)
+        report.update(measures)
+        vol += volume
         report[f"n_{b.type}"] = report.get(f"n_{b.type}", 0) + len(b.data)
     if lower <= 0:
         raise MeshingError(f"volume mesh has non-positive cells (min det J {lower:.3g})")
-    v = dihedral = None  # freed before the face buckets, the check's peak
     bnd, over = boundary_faces(mesh.cells)
     if over:
         raise MeshingError(f"volume mesh is not conforming: {over} faces shared by more than two cells")
@@ -181,3 +186,29 @@ def check_volume_mesh(mesh: VolumeMesh, enclosed_volume: float) -> dict:
         raise MeshingError(f"mesh volume {vol:.9g} differs from the enclosed volume {enclosed_volume:.9g} "
                            f"(relative {rel:.2e}); the caps may not be planar")
     return report
+
+
+def cell_measures(points: np.ndarray, block: CellBlock) -> tuple[float, float, dict]:
+    """Return (the cells' volume, a lower bound of det J over them, their quality report) of one cell
+    block of `check_volume_mesh`: tets' least dihedral angles per tag (core, layer), prisms' least
+    scaled Jacobian."""
+    report = {}
+    if block.type == "tetra":
+        v = tet_volumes(points, block.data)
+        lower = v.min() if len(v) else np.inf
+        dihedral = tet_min_dihedral_angles(points, block.data)
+        for tag, name in ((CORE_ID, "core"), (LAYER_ID, "layer")):
+            angles = dihedral[block.tags == tag]
+            if len(angles):
+                report[f"{name}_tet_min_dihedral_deg"] = round(float(angles.min()), 3)
+                report[f"{name}_tets_below_10deg"] = int((angles < 10).sum())
+        return float(v.sum()), lower, report
+    v, lower, shape = np.empty(len(block.data)), np.inf, np.inf
+    for s in range(0, len(block.data), CHECK_CHUNK):
+        f = wedge_edge_jacobians(points, block.data[s:s + CHECK_CHUNK])
+        v[s:s + CHECK_CHUNK] = wedge_volumes_from_jacobians(f)
+        lower = min(lower, bezier_lower_bound(f).min())
+        corners = f[:, [0, 2]].reshape(len(f), -1)
+        shape = min(shape, (corners.min(axis=1) / corners.max(axis=1)).min())
+    report["prism_min_scaled_jacobian"] = round(float(shape), 4)
+    return float(v.sum()), lower, report

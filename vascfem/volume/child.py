@@ -1,9 +1,14 @@
 """Run a core mesher in a child Python process, so that its crash (segfault) or hang on a bad surface
 becomes a MeshingError and never takes the caller down (TetGen: `tetgen_child`, HXT: `hxt_child`).
 
-The child is `python -m vascfem.volume.child MODULE FOLDER`, which runs MODULE as `python -m MODULE
-FOLDER` would and then writes its own peak resident set to FOLDER/peak (`vascfem.base.memory`: the
-kernel's account of a child's peak includes its parent's)."""
+The child is `python -m vascfem.volume.child MODULE FOLDER [PRELOAD ...]`: it imports the PRELOAD modules
+(numpy, Gmsh: 0.3-0.5 s), waits for a line on its stdin that says FOLDER/in.npz is written, runs MODULE
+as `python -m MODULE FOLDER` would and then writes its own peak resident set to FOLDER/peak
+(`vascfem.base.memory`: the kernel's account of a child's peak includes its parent's). End of input
+instead of the line ends it at once. So a caller may start the child (`Child`) before its input is
+ready, and its start-up runs beside the caller's work (the volume stage starts HXT's child before it
+grows the layer), and the caller may do more work while the child meshes (`Child.run`'s `meanwhile`).
+"""
 
 from __future__ import annotations
 
@@ -20,41 +25,93 @@ from vascfem.base.memory import peak_mb, record_child_peak
 from vascfem.errors import MeshingError
 
 
-def run_child(module: str, mesher: str, arrays: dict, timeout: float, n_triangles: int,
-              where: Callable[[str], str] = lambda log: "") -> dict[str, np.ndarray]:
-    """Return the arrays of FOLDER/out.npz written by `python -m module FOLDER` from FOLDER/in.npz = `arrays`.
+class Child:
+    """A started child for `module` (a mesher's child module, `mesher` its name in messages): its
+    temporary FOLDER (also its working folder, where a mesher may dump files) exists, its PRELOAD imports
+    run. Use it once (`run`), then `close` it (also when the input never came: the child then ends)."""
 
-    FOLDER is a temporary folder, also the child's working folder (where a mesher may dump files);
-    the child's stdout goes to FOLDER/log, read by `where(log)` for a ", near ..." hint. A crash, a
-    hang past `timeout` s or an exception in the child raises MeshingError naming `mesher`.
-    """
-    with tempfile.TemporaryDirectory(prefix=f"vascfem-{mesher.lower()}-") as folder:
-        result, log = Path(folder) / "out.npz", Path(folder) / "log"
-        np.savez(Path(folder) / "in.npz", **arrays)
-        command = [sys.executable, "-m", "vascfem.volume.child", module, folder]
+    def __init__(self, module: str, mesher: str, preload: tuple[str, ...] = ()):
+        self.mesher = mesher
+        self._folder = tempfile.TemporaryDirectory(prefix=f"vascfem-{mesher.lower()}-")
+        self.folder = Path(self._folder.name)
         package_root = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
+        with open(self.folder / "log", "wb") as out, open(self.folder / "err", "wb") as err:
+            self.process = subprocess.Popen([sys.executable, "-m", "vascfem.volume.child", module, str(self.folder),
+                                             *preload], stdin=subprocess.PIPE, stdout=out, stderr=err, env=env,
+                                            cwd=self.folder, bufsize=0)
+
+    def run(self, arrays: dict, timeout: float, n_triangles: int, where: Callable[[str], str] = lambda log: "",
+            meanwhile: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
+        """Return the arrays of FOLDER/out.npz written by the child from FOLDER/in.npz = `arrays`, after
+        `meanwhile()` (if given) has run here while the child meshes.
+
+        The child's stdout goes to FOLDER/log, read by `where(log)` for a ", near ..." hint. A crash, a
+        hang past `timeout` s (from the hand-over) or an exception in the child raises MeshingError
+        naming the mesher."""
+        result, log = self.folder / "out.npz", self.folder / "log"
+        np.savez(self.folder / "in.npz", **arrays)
         try:
-            with open(log, "wb") as out:
-                done = subprocess.run(command, stdout=out, stderr=subprocess.PIPE, timeout=timeout, env=env,
-                                      cwd=folder)
+            self.process.stdin.write(b"go\n")
+            self.process.stdin.close()
+        except BrokenPipeError:  # the child ended before its input: its exit code and stderr tell why
+            pass
+        if meanwhile is not None:
+            meanwhile()
+        try:
+            self.process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise MeshingError(f"{mesher} did not finish within {timeout:.0f} s on {n_triangles} triangles; "
+            self.process.kill()
+            self.process.wait()
+            raise MeshingError(f"{self.mesher} did not finish within {timeout:.0f} s on {n_triangles} triangles; "
                                "the surface may be degenerate (check it with `vascfem info`)") from None
-        if done.returncode != 0 or not result.is_file():
-            tail = done.stderr.decode(errors="replace").strip().splitlines()[-1:] or [f"exit code {done.returncode}"]
-            raise MeshingError(f"{mesher} failed on {n_triangles} triangles ({tail[0]}){where(log.read_text(errors='replace'))}; "
+        code = self.process.returncode
+        if code != 0 or not result.is_file():
+            stderr = (self.folder / "err").read_bytes().decode(errors="replace")
+            tail = stderr.strip().splitlines()[-1:] or [f"exit code {code}"]
+            raise MeshingError(f"{self.mesher} failed on {n_triangles} triangles ({tail[0]})"
+                               f"{where(log.read_text(errors='replace'))}; "
                                "check the surface for self-intersections, duplicate points and slivers")
-        peak = Path(folder) / "peak"
+        peak = self.folder / "peak"
         record_child_peak(float(peak.read_text()) if peak.is_file() else None)
         with np.load(result) as out:
             return {name: out[name] for name in out.files}
 
+    def close(self) -> None:
+        """End the child if it still runs (it waits for input, or the caller gave up) and remove FOLDER."""
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        if self.process.stdin and not self.process.stdin.closed:
+            self.process.stdin.close()
+        self._folder.cleanup()
 
-def main(module: str, folder: str) -> None:
-    """Run `module` as __main__ with argv [module, folder], then write this process's peak MB to folder/peak."""
+    def __enter__(self) -> "Child":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def run_child(module: str, mesher: str, arrays: dict, timeout: float, n_triangles: int,
+              where: Callable[[str], str] = lambda log: "", child: Child | None = None,
+              meanwhile: Callable[[], None] | None = None) -> dict[str, np.ndarray]:
+    """Return the arrays of FOLDER/out.npz written by `python -m module FOLDER` from FOLDER/in.npz = `arrays`
+    (`Child.run`), in `child` when given (started for `module`; closed here), else in one started now."""
+    with child or Child(module, mesher) as started:
+        return started.run(arrays, timeout, n_triangles, where, meanwhile)
+
+
+def main(module: str, folder: str, *preload: str) -> None:
+    """Import `preload`, wait for the go line, run `module` as __main__ with argv [module, folder], then
+    write this process's peak MB to folder/peak; return at once on end of input."""
+    import importlib
     import runpy
 
+    for name in preload:
+        importlib.import_module(name)
+    if not sys.stdin.readline():
+        return
     sys.argv = [module, folder]
     try:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
@@ -65,4 +122,4 @@ def main(module: str, folder: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:])

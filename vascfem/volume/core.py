@@ -31,6 +31,7 @@ from vascfem.geometry.topology import unique_edges
 from vascfem.model import CellBlock, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.volume import hxt, tetgen
+from vascfem.volume.child import Child
 from vascfem.volume.boundary_layer import check_no_self_intersections
 from vascfem.volume.measures import boundary_faces, face_keys, tet_volumes
 
@@ -65,7 +66,8 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
                    core_mesher: str = PARAMS["core_mesher"].default, timeout: float = CORE_TIMEOUT,
                    check: bool = True, check_faces: bool = True,
                    core_size: CoreSize | None = None,
-                   core_threads: int | None = PARAMS["core_threads"].default) -> tuple[np.ndarray, np.ndarray]:
+                   core_threads: int | None = PARAMS["core_threads"].default, child: Child | None = None,
+                   meanwhile: Callable[[], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
     surface points in increasing id order, tets positive (int32 as HXT's child hands them back, else int64);
     the boundary faces are exactly the input triangles.
@@ -76,7 +78,9 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
     moves the surface points, or does not keep the triangles (`check_kept_surface`; not tested here
     when `check_faces` is False because the caller checks a mesh that holds these tets, as
-    `vascfem.volume.build` does). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`).
+    `vascfem.volume.build` does). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`);
+    `child`: the mesher's child started early (`start_child`; closed here); `meanwhile()`: work to run
+    here while the mesher runs (before it with TetGen).
     """
     PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     if check:
@@ -86,11 +90,14 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     pts = np.ascontiguousarray(surface.points[used])
     name, sizes, faces = NAMES[core_mesher], volume_factor * mean_edge_lengths(pts, tri), None
     if core_mesher == "tetgen":
+        if meanwhile is not None:
+            meanwhile()
         nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes,
                                                size_at=_scaled(core_size, volume_factor))
     else:
         nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout, threads=core_threads,
-                                  size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE))
+                                  size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE), child=child,
+                                  meanwhile=meanwhile)
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -102,6 +109,12 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets if tets.dtype == np.int32 else tets.astype(np.int64)
+
+
+def start_child(core_mesher: str = PARAMS["core_mesher"].default) -> Child | None:
+    """Return the core mesher's child started now, for `tetrahedralize` (HXT's; None for TetGen, whose
+    child starts with its run)."""
+    return hxt.start_child() if core_mesher == "hxt" else None
 
 
 def _scaled(core_size: CoreSize | None, factor: float):

@@ -18,9 +18,12 @@ over a Delaunay tetrahedralisation of the surface points took 2× as long to eva
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
-from vascfem.volume.child import run_child
+from vascfem.base.warmup import usable_cores
+from vascfem.volume.child import Child, run_child
 
 HXT_SIZE_SCALE = 0.87
 """HXT's size is an edge length, TetGen's a circumradius bound: with the size volume_factor × h, a
@@ -61,22 +64,33 @@ optimisation on with Gmsh's default threshold (tets of quality under 0.3 improve
 least dihedral angle on the five shared models is 14.4–15.2°."""
 
 
+def start_child() -> Child:
+    """Return HXT's child started now (`vascfem.volume.child.Child`: numpy and Gmsh imported while the
+    caller prepares the input, e.g. grows the layer: 0.4 s of the 5.5 s volume stage at the defaults)."""
+    return Child("vascfem.volume.hxt_child", "HXT", preload=("numpy", "vascfem.base.gmsh_session"))
+
+
 def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeout: float,
-            threads: int | None = None, size_at=None) -> tuple[np.ndarray, np.ndarray]:
+            threads: int | None = None, size_at=None, child: Child | None = None,
+            meanwhile: Callable[[], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of HXT run in a child Python process: nodes[:n] are the n input points.
 
     `sizes`: the target edge per point (see the module docstring); `size_at`: None, or (h, mode,
     gradation) of an external size (`vascfem.volume.core._scaled`, `size_grid`); `threads`: HXT's
-    threads (0: all cores; None: `hxt_threads`). A crash, a hang past `timeout` s or a Gmsh error in the child becomes a MeshingError.
+    threads (0: all cores; None: `hxt_threads`); `child`: one of `start_child` (closed here), else one
+    is started; `meanwhile()` runs here while HXT meshes. A crash, a hang past `timeout` s or a Gmsh
+    error in the child becomes a MeshingError.
     """
     options = {**HXT_OPTIONS, "General.NumThreads": hxt_threads(len(triangles), threads)}
     points = np.asarray(points, dtype=np.float64)
-    axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
-    out = run_child("vascfem.volume.hxt_child", "HXT",
-                    dict(points=points, triangles=triangles.astype(np.int32), grid_values=values,
-                         **{f"grid_axis_{k}": axes[k] for k in range(3)},
-                         option_names=np.array(list(options)), option_values=np.array(list(options.values()), float)),
-                    timeout, len(triangles))
+    with child or start_child() as started:
+        axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
+        out = run_child("vascfem.volume.hxt_child", "HXT",
+                        dict(points=points, triangles=triangles.astype(np.int32), grid_values=values,
+                             **{f"grid_axis_{k}": axes[k] for k in range(3)},
+                             option_names=np.array(list(options)),
+                             option_values=np.array(list(options.values()), float)),
+                        timeout, len(triangles), child=started, meanwhile=meanwhile)
     return out["nodes"], out["tets"]
 
 
@@ -93,7 +107,10 @@ def size_grid(points: np.ndarray, sizes: np.ndarray, cells: int, size_at=None) -
     dims = np.ceil((hi - lo) / step).astype(int) + 1
     axes = [lo[k] + step * np.arange(dims[k]) for k in range(3)]
     nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    value = sizes[cKDTree(points).query(nodes)[1]]
+    # sliding-midpoint tree: most nodes lie far from the surface, where the median tree's query took
+    # 5x as long (R_el 0.1: 3.5 against 0.65 CPU s); threads: each query is independent
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    value = sizes[tree.query(nodes, workers=usable_cores())[1]]
     if size_at is not None:
         h, mode, gradation = size_at
         given = np.asarray(h(nodes), dtype=np.float64)

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vascfem.base.gmsh_session import gmsh_model, gmsh_options
+
 
 def main(folder: str) -> None:
     """Run HXT on folder/in.npz and write folder/out.npz."""
-    from vascfem.base.gmsh_session import gmsh_model, gmsh_options
-
     with np.load(Path(folder) / "in.npz") as data:
         points, triangles = data["points"], data["triangles"]
         axes, values = [data[f"grid_axis_{k}"] for k in range(3)], data["grid_values"]
@@ -45,18 +45,32 @@ def main(folder: str) -> None:
         gmsh.view.remove(view)
     if not len(tet_nodes):
         raise RuntimeError("HXT generated no tetrahedra")
+    nodes, tets = renumbered(n, tags, coords, tet_nodes)
+    del tags, coords, tet_nodes
+    np.savez(Path(folder) / "out.npz", nodes=nodes, tets=tets)
+
+
+def renumbered(n: int, tags: np.ndarray, coords: np.ndarray, tet_nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (nodes, tets) from Gmsh's node tags, coordinates and tets' node tags: the nodes tagged 1..n
+    (the input points) first, then the others by tag; the tets 0-based in that order (int32 below 2^31 nodes).
+
+    Gmsh hands HXT's nodes back tagged 1..N in order, and then the tets are the tags − 1 (one pass: the
+    general renumbering took 3.8 CPU s of the child at R_el 0.1 on cerebral_arteries)."""
+    index = np.int32 if len(tags) < 2 ** 31 else np.int64
+    tet_tags = tet_nodes.view(np.int64).reshape(-1, 4)  # the tags are below 2^63: the same bits
+    if len(tags) >= n and tags[0] == 1 and tags[-1] == len(tags) and (np.diff(tags) == 1).all():
+        tets = np.empty(tet_tags.shape, dtype=index)
+        np.subtract(tet_tags, 1, out=tets, casting="unsafe")  # every tag is in 1..N
+        return coords.reshape(-1, 3), tets
     tags = tags.astype(np.int64)
     order = np.concatenate([np.arange(1, n + 1), np.setdiff1d(tags, np.arange(1, n + 1))])
     row = np.zeros(int(tags.max()) + 1, dtype=np.int64)
     row[tags] = np.arange(len(tags))
     nodes = coords.reshape(-1, 3)[row[order]]
     del coords, row, tags
-    index = np.int32 if len(order) < 2 ** 31 else np.int64
     rank = np.zeros(int(order.max()) + 1, dtype=index)
     rank[order] = np.arange(len(order), dtype=index)
-    tets = rank[tet_nodes.view(np.int64).reshape(-1, 4)]  # the tags are below 2^63: the same bits
-    del tet_nodes
-    np.savez(Path(folder) / "out.npz", nodes=nodes, tets=tets)
+    return nodes, rank[tet_tags]
 
 
 HEX_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])

@@ -13,6 +13,7 @@ import numpy as np
 from vascfem.elements import BOUNDARY_FACES, EDGES, FACES, LINEAR, N_CORNERS
 from vascfem.geometry.topology import frobenius_aspect_ratio, index_dtype
 from vascfem.base.jit import kernel
+from vascfem.geometry.parallel import ranges, run_parts, run_ranges
 from vascfem.model import CellBlock
 
 TET_FACES = np.array([(1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)])
@@ -70,14 +71,24 @@ def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     One compiled pass over the tets: numpy's version made ~550 B of temporaries per tet and took
     3.4 of the 17 CPU s of the volume checks at R_el 0.15.
     """
-    other = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
     return _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
-                            TET_FACES, other)
+                            TET_FACES, TET_EDGE_OTHERS, False)
+
+
+def tet_min_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Return per tet its least dihedral angle in degrees, the row minima of `tet_dihedral_angles`
+    (the same values), without the (n, 6) table."""
+    return _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
+                            TET_FACES, TET_EDGE_OTHERS, True)[:, 0]
+
+
+TET_EDGE_OTHERS = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
+"""Per edge of EDGES["tetra"] the other two vertices (whose opposite faces meet at the edge)."""
 
 
 @kernel(parallel=True)
-def _dihedral_angles(points, tets, faces, other):
-    out = np.empty((len(tets), len(other)))
+def _dihedral_angles(points, tets, faces, other, least):
+    out = np.empty((len(tets), 1 if least else len(other)))
     block = 4096  # tets per parallel task, each task with its own normals
     for first in numba.prange((len(tets) + block - 1) // block):
         normal = np.empty((4, 3))
@@ -89,10 +100,17 @@ def _dihedral_angles(points, tets, faces, other):
                 n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
                 length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
                 normal[f, 0], normal[f, 1], normal[f, 2] = n0 / length, n1 / length, n2 / length
+            low = np.inf
             for e in range(len(other)):
                 k, m = other[e, 0], other[e, 1]
                 cos = normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1] + normal[k, 2] * normal[m, 2]
-                out[t, e] = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
+                angle = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
+                if least:
+                    low = min(low, angle)
+                else:
+                    out[t, e] = angle
+            if least:
+                out[t, 0] = low
     return out
 
 
@@ -123,21 +141,23 @@ def wedge_shape(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
 def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return the signed volumes det[x1 - x0, x2 - x0, x3 - x0] / 6 of the corner tets.
 
-    Compiled, with numpy's order of operations ((a × b) · c summed left to right): the (n, 4, 3)
-    gather and its differences took 1.2 CPU s per call on the 3.7 M tets of R_el 0.15."""
-    return _tet_volumes(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]))
-
-
-@kernel()
-def _tet_volumes(points, tets):
+    Compiled, with numpy's order of operations ((a × b) · c summed left to right), in threads over
+    ranges of tets: the (n, 4, 3) gather and its differences took 1.2 CPU s per call on the 3.7 M
+    tets of R_el 0.15."""
+    points, tets = np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4])
     out = np.empty(len(tets))
+    run_ranges(lambda lo, hi: _tet_volumes(points, tets[lo:hi], out[lo:hi]), len(tets))
+    return out
+
+
+@kernel(nogil=True)
+def _tet_volumes(points, tets, out):
     for t in range(len(tets)):
         i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
         a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
         b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
         c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
         out[t] = ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
-    return out
 
 
 def wedge_volumes(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
@@ -234,47 +254,70 @@ def face_counts(faces: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     The instances are bucketed by their smallest corner (CSR: an int32 instance id and an int64 key
     c1·n + c2 of the next two corners each, plus the fourth for quads) and compared within their
     bucket (~40 comparisons per instance on a tet mesh): 13 bytes per instance, where sorting
-    the (instances, k) int64 keys took about 45 (2.6 GB more at R_el 0.1), in the same time."""
-    tables, block_of = [], []
-    for data, _ in faces:
-        if not any(data is t for t in tables):
+    the (instances, k) int64 keys took about 45 (2.6 GB more at R_el 0.1), in the same time.
+    The bucketing runs in threads over ranges of cells, each with its own bucket sizes (4 bytes per
+    vertex and range) and so its own slots in every bucket: a count does not depend on the order in
+    its bucket, so it is the same whatever the split (R_el 0.1: 5.4 s on one core before)."""
+    tables: list[np.ndarray] = []
+    rows: list[list[int]] = []  # per table, its entries of `faces`
+    for e, (data, _) in enumerate(faces):
+        at = next((i for i, t in enumerate(tables) if t is data), None)
+        if at is None:
             tables.append(data)
-        block_of.append(next(i for i, t in enumerate(tables) if t is data))
-    dtype = np.result_type(*[t.dtype for t in tables]) if tables else np.int64
-    from numba.typed import List
-
-    datas = List([np.ascontiguousarray(t, dtype=dtype) for t in tables])
+            rows.append([])
+            at = len(tables) - 1
+        rows[at].append(e)
     local = np.array([np.asarray(c, dtype=np.int64) for _, c in faces]).reshape(len(faces), -1)
     start = np.concatenate([[0], np.cumsum([len(data) for data, _ in faces])]).astype(np.int64)
     n, n_vertices = int(start[-1]), max((int(t.max()) + 1 for t in tables if t.size), default=0)
-    ids = np.empty(n, dtype=index_dtype(n))
+    dtype = np.result_type(*[t.dtype for t in tables]) if tables else np.int64
+    tables = [np.ascontiguousarray(t, dtype=dtype) for t in tables]
+    parts = [(t, lo, hi) for t, table in enumerate(tables) for lo, hi in ranges(len(table))]
+    index = index_dtype(n)
+    sizes = run_parts(lambda k, _: _bucket_sizes(tables[parts[k][0]], local[rows[parts[k][0]]], parts[k][1],
+                                                 parts[k][2], n_vertices), [(k, k) for k in range(len(parts))])
+    bucket = np.zeros(n_vertices + 1, np.int64)
+    for size in sizes:
+        bucket[1:] += size
+    np.cumsum(bucket, out=bucket)
+    fill = bucket[:-1].astype(index)
+    for k, size in enumerate(sizes):  # in place: part k's first slot per bucket
+        fill, sizes[k] = fill + size, fill
+    del fill
+    ids = np.empty(n, dtype=index)
     pair, rest = np.empty(n, np.int64), np.empty(n if local.shape[1] == 4 else 0, np.int64)
-    bucket = _face_buckets(datas, np.array(block_of, dtype=np.int64), local, start, n_vertices, ids, pair, rest)
+    run_parts(lambda k, _: _bucket_fill(tables[parts[k][0]], local[rows[parts[k][0]]], start[rows[parts[k][0]]],
+                                        parts[k][1], parts[k][2], n_vertices, sizes[k], ids, pair, rest),
+              [(k, k) for k in range(len(parts))])
+    del sizes
     count = np.empty(n, dtype=np.uint8)
     _count_in_buckets(bucket, ids, pair, rest, count)
     return count
 
 
 @kernel(nogil=True)
-def _face_buckets(datas, block_of, local, start, n_vertices, ids, pair, rest):
-    """Fill ids, pair (and rest) bucketed by smallest corner (module docstring of `face_counts`); return the
-    buckets' offsets (n_vertices + 1)."""
+def _bucket_sizes(data, local, lo, hi, n_vertices):
+    """Return per vertex how many instances of the cells lo..hi of `data` (faces `local`) have it as
+    their smallest corner (int32)."""
     k = local.shape[1]
-    bucket = np.zeros(n_vertices + 1, np.int64)
-    for e in range(len(block_of)):
-        data = datas[block_of[e]]
-        for c in range(len(data)):
+    size = np.zeros(n_vertices, np.int32)
+    for c in range(lo, hi):  # cell by cell: a cell's faces share corners, so their buckets are near
+        for e in range(len(local)):
             low = data[c, local[e, 0]]
             for j in range(1, k):
                 low = min(low, data[c, local[e, j]])
-            bucket[low + 1] += 1
-    for v in range(n_vertices):
-        bucket[v + 1] += bucket[v]
-    fill = bucket[:-1].copy()
+            size[low] += 1
+    return size
+
+
+@kernel(nogil=True)
+def _bucket_fill(data, local, start, lo, hi, n_vertices, fill, ids, pair, rest):
+    """Write the instances of the cells lo..hi of `data` (faces `local`, instance ids from `start`) to
+    their bucket's slots from fill[smallest corner] on: ids, pair (and rest), see `face_counts`."""
+    k = local.shape[1]
     corners = np.empty(k, np.int64)
-    for e in range(len(block_of)):
-        data = datas[block_of[e]]
-        for c in range(len(data)):
+    for c in range(lo, hi):
+        for e in range(len(local)):
             for a in range(k):  # insertion sort of the k <= 4 corners
                 value = np.int64(data[c, local[e, a]])
                 b = a - 1
@@ -287,7 +330,6 @@ def _face_buckets(datas, block_of, local, start, n_vertices, ids, pair, rest):
             if k == 4:
                 rest[at] = corners[3]
             fill[corners[0]] += 1
-    return bucket
 
 
 @kernel(parallel=True)
