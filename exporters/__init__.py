@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import inspect
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -96,20 +97,34 @@ def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
     writer(path, mesh, **options)
 
 
-def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **options) -> None:
+def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **options) -> dict:
     """Write a MeshModel's volume mesh with its stage log (`write(path, model.volume, log=model.log)`)
     and its boundary metadata beside it as NAME.boundaries.json (`boundaries`, or
-    `model_boundaries(model, probes)` when None). On failure neither file is left."""
+    `model_boundaries(model, probes)` when None); return that metadata. On failure neither file is left.
+
+    A format that stores no metadata in its file (.msh, .vtu) is written while a second
+    thread integrates the metadata (its facets only; numpy releases the GIL), the JSON then."""
     if model.volume is None:
         raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
-    metadata = boundaries if boundaries is not None else model_boundaries(model, probes)
     sidecar = sidecar_path(path)
+    if boundaries is None and "boundaries" not in inspect.signature(_function(_format(path, "write").write)).parameters:
+        with ThreadPoolExecutor(1, thread_name_prefix="boundaries") as pool:
+            metadata = pool.submit(model_boundaries, model, probes)
+            write(path, model.volume, log=model.log, **options)
+            try:
+                write_boundaries(sidecar, metadata.result())
+            except BaseException:
+                Path(path).unlink()
+                raise
+        return metadata.result()
+    metadata = boundaries if boundaries is not None else model_boundaries(model, probes)
     write_boundaries(sidecar, metadata)
     try:
         write(path, model.volume, log=model.log, boundaries=metadata, **options)
     except BaseException:
         sidecar.unlink(missing_ok=True)
         raise
+    return metadata
 
 
 def read(path) -> VolumeMesh:

@@ -20,6 +20,7 @@ import numpy as np
 
 from vascfem.base.atomic import atomic_output
 from vascfem.errors import BadInputError
+from vascfem.geometry.parallel import run_ranges
 from vascfem.highorder.facets import face_quadrature, gauss_rules
 from vascfem.model import WALL_ID, MeshModel, Opening, VolumeMesh, facet_names
 
@@ -41,17 +42,24 @@ def sidecar_path(mesh_path) -> Path:
 
 
 def facet_integrals(mesh: VolumeMesh, gauss_points: int = AREA_GAUSS_POINTS) -> dict[int, np.ndarray]:
-    """Return per boundary id (∫ dA, ∫ x dA (3), ∫ n dA (3)) as one array of 7 over its facets."""
+    """Return per boundary id (∫ dA, ∫ x dA (3), ∫ n dA (3)) as one array of 7 over its facets.
+
+    Each face's sums are its own (the same bits in any pass), so the passes are split between the cores
+    (`vascfem.geometry.parallel`; numpy releases the GIL) and the sums per id taken in face order after."""
     tri_rule, quad_rule = gauss_rules(gauss_points)
     out: dict[int, np.ndarray] = {}
     for block in mesh.facets:
         rule = tri_rule if block.type.startswith("tri") else quad_rule
         per_face = np.empty((len(block.data), 7))
-        for s in range(0, len(block.data), FACET_CHUNK):  # each face's sums alone: the same bits in any chunk
-            pos, normal, weights = face_quadrature(mesh.points[block.data[s:s + FACET_CHUNK]], block.type, rule)
-            da = np.linalg.norm(normal, axis=2) * weights
-            per_face[s:s + FACET_CHUNK] = np.concatenate([da.sum(1)[:, None], np.einsum("mk,mkj->mj", da, pos),
-                                                          np.einsum("k,mkj->mj", weights, normal)], axis=1)
+
+        def integrate(first: int, stop: int, block=block, rule=rule, per_face=per_face) -> None:
+            for s in range(first * FACET_CHUNK, min(stop * FACET_CHUNK, len(block.data)), FACET_CHUNK):
+                pos, normal, weights = face_quadrature(mesh.points[block.data[s:s + FACET_CHUNK]], block.type, rule)
+                da = np.linalg.norm(normal, axis=2) * weights
+                per_face[s:s + FACET_CHUNK] = np.concatenate([da.sum(1)[:, None], np.einsum("mk,mkj->mj", da, pos),
+                                                              np.einsum("k,mkj->mj", weights, normal)], axis=1)
+
+        run_ranges(integrate, -(-len(block.data) // FACET_CHUNK), min_items=2)
         for tag in np.unique(block.tags):
             out[int(tag)] = out.get(int(tag), 0.0) + per_face[block.tags == tag].sum(axis=0)
     return dict(sorted(out.items()))

@@ -21,6 +21,8 @@ numbered 1.. by dimension (facets first), then family, then entity, each `tag ty
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
@@ -46,6 +48,9 @@ VERSIONS = ("4.1", "2.2")
 
 CHUNK = 1 << 18
 """Rows per write of a node or element table: a bounded copy (binary: 8 bytes per number)."""
+
+PENDING = 2
+"""Writes queued for the writer thread at most (`_Background`): with the one being filled, so many + 1 chunks."""
 
 
 class Rows(NamedTuple):
@@ -90,7 +95,8 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1")
         with atomic_output(path) as tmp, open(tmp, "wb") as f:
             _write_22(f, mesh, entities)
         return
-    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+    boxes = bounding_boxes(mesh.points, entities)
+    with atomic_output(path) as tmp, open(tmp, "wb") as file, _Background(file) as f:
         out = _Binary(f) if binary else _Ascii(f)
         f.write(b"$MeshFormat\n4.1 %d 8\n" % binary)
         if binary:
@@ -99,8 +105,8 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1")
         f.write(b"".join(b'%d %d "%s"\n' % (e.dim, e.physical, e.name.encode()) for e in entities))
         f.write(b"$EndPhysicalNames\n$Entities\n")
         out.numbers("QQQQ", [0, 0, sum(e.dim == 2 for e in entities), sum(e.dim == 3 for e in entities)])
-        for e in entities:
-            out.entity(e.tag, bounding_box(mesh.points, [rows for _, _, rows in e.blocks]), e.physical)
+        for e, box in zip(entities, boxes):
+            out.entity(e.tag, box, e.physical)
         out.end(b"$EndEntities\n$Nodes\n")
         n, first_volume = len(mesh.points), next(e for e in entities if e.dim == 3)
         out.numbers("QQQQ", [len(entities), n, 1, n])
@@ -165,10 +171,49 @@ def msh_entities(mesh: VolumeMesh) -> list[Entity]:
     return sorted(entities.values(), key=lambda e: (e.dim, e.tag))
 
 
+class _Background:
+    """The file written by a second thread, in order, while the caller encodes the next chunk (a file write
+    releases the GIL): the 2.25 GB binary file of cerebral_arteries at R_el 0.1 took 4.3 s in `write` alone.
+
+    `write(data)` queues `data`, which must stay unchanged until written: bytes, a view of the mesh, or an
+    array from `table`, whose PENDING + 1 buffers are reused in turn (no fresh pages per chunk). A failed
+    write raises at a later `write` or at the end; leaving the block waits for every queued write."""
+
+    def __init__(self, f: BinaryIO):
+        self.f = f
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="msh-write")
+        self.queued: deque[Future] = deque()
+        self.buffers = [np.empty(0, np.uint8) for _ in range(PENDING + 1)]
+        self.turn = 0
+
+    def write(self, data) -> None:
+        self.queued.append(self.pool.submit(self.f.write, data))
+        while self.queued and (len(self.queued) > PENDING or self.queued[0].done()):
+            self.queued.popleft().result()
+
+    def table(self, shape: tuple[int, int], dtype) -> np.ndarray:
+        """Return an uninitialised (m, k) array to fill and `write`: the next of the reused buffers (its last
+        write is done: at most PENDING are queued)."""
+        nbytes = shape[0] * shape[1] * np.dtype(dtype).itemsize
+        if self.buffers[self.turn].nbytes < nbytes:
+            self.buffers[self.turn] = np.empty(nbytes, np.uint8)
+        buffer, self.turn = self.buffers[self.turn], (self.turn + 1) % len(self.buffers)
+        return buffer[:nbytes].view(dtype).reshape(shape)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, failed, *_) -> None:
+        self.pool.shutdown(wait=True)
+        if not failed:  # else the caller's error stands; the file is removed
+            while self.queued:
+                self.queued.popleft().result()
+
+
 class _Binary:
     """MSH 4.1 binary: little-endian int (i) and size_t (Q) headers, node and element tables as raw numbers."""
 
-    def __init__(self, f: BinaryIO):
+    def __init__(self, f: _Background):
         self.f = f
 
     def numbers(self, kinds: str, values) -> None:
@@ -183,22 +228,23 @@ class _Binary:
 
     def node_tags(self, n: int) -> None:
         for s in range(0, n, CHUNK):
-            self.f.write(np.arange(s + 1, min(n, s + CHUNK) + 1, dtype="<u8").tobytes())
+            self.f.write(np.arange(s + 1, min(n, s + CHUNK) + 1, dtype="<u8"))
 
     def coordinates(self, points: np.ndarray) -> None:
         for s in range(0, len(points), CHUNK):
-            self.f.write(np.ascontiguousarray(points[s:s + CHUNK], "<f8").tobytes())
+            self.f.write(np.ascontiguousarray(points[s:s + CHUNK], "<f8"))
 
     def elements(self, first: int, rows: Rows) -> None:
         for s in range(0, len(rows), CHUNK):
-            self.f.write(_element_rows(first + s, rows.chunk(s, s + CHUNK), "<u8").data)
+            nodes = rows.chunk(s, s + CHUNK)
+            self.f.write(_element_rows(first + s, nodes, self.f.table((len(nodes), nodes.shape[1] + 1), "<u8")))
 
 
 class _Ascii:
     """MSH 4.1 ASCII as Gmsh prints it: %.16g reals, one node tag per line, a space after each number of
     an entity or element line."""
 
-    def __init__(self, f: BinaryIO):
+    def __init__(self, f: _Background):
         self.f = f
 
     def numbers(self, kinds: str, values) -> None:
@@ -222,29 +268,57 @@ class _Ascii:
     def elements(self, first: int, rows: Rows) -> None:
         line = b"%d " * (rows.data.shape[1] + 1) + b"\n"
         for s in range(0, len(rows), CHUNK):
-            table = _element_rows(first + s, rows.chunk(s, s + CHUNK))
+            nodes = rows.chunk(s, s + CHUNK)
+            table = _element_rows(first + s, nodes, np.empty((len(nodes), nodes.shape[1] + 1), np.int64))
             self.f.write((line * len(table)) % tuple(table.ravel().tolist()))
 
 
-def _element_rows(first: int, nodes: np.ndarray, dtype=np.int64) -> np.ndarray:
-    """Return the (m, 1 + k) table of element tags first, first + 1, ... then 1-based node tags."""
-    rows = np.empty((len(nodes), nodes.shape[1] + 1), dtype)
+def _element_rows(first: int, nodes: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Fill the (m, 1 + k) `rows` with element tags first, first + 1, ... then 1-based node tags; return it."""
     rows[:, 0] = np.arange(first, first + len(nodes))
     np.add(nodes, 1, out=rows[:, 1:], casting="unsafe")
     return rows
 
 
-def bounding_box(points: np.ndarray, blocks: list[Rows]) -> np.ndarray:
-    """Return (min xyz, max xyz) of the points that the rows use, gathered chunk by chunk (no copy of the points)."""
-    used = np.zeros(len(points), bool)
+def bounding_boxes(points: np.ndarray, entities: list[Entity]) -> list[np.ndarray]:
+    """Return each entity's bounding box: (min xyz, max xyz) of the points its element rows use."""
+    blocks = [[rows for _, _, rows in e.blocks] for e in entities]
+    marked = [_marked(b, len(points)) for b in blocks]
+    used = np.zeros(len(points), bool) if any(marked) else None
+    return [bounding_box(points, b, used if m else None) for b, m in zip(blocks, marked)]
+
+
+def _marked(blocks: list[Rows], n_points: int) -> bool:
+    """Whether an entity's box is taken over its marked nodes (more node references than n_points / 8), not over
+    its gathered node references (a boundary's facets: a pass over every point would cost more)."""
+    return sum(len(rows) * rows.data.shape[1] for rows in blocks) > n_points // 8
+
+
+def bounding_box(points: np.ndarray, blocks: list[Rows], used: np.ndarray | None = None) -> np.ndarray:
+    """Return (min xyz, max xyz) of the points that the rows use, chunk by chunk (no copy of the points).
+
+    Min and max are exact, so the order does not matter: with `used` (n booleans, all False; cleared again)
+    the rows' nodes are marked and the marked points taken, else the rows' node references are gathered,
+    repeats and all. Per coordinate: numpy's min over axis 0 of (k, 3) rows was 25x slower.
+    """
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+
+    def take(part: np.ndarray) -> None:
+        if len(part):
+            lo[:] = np.minimum(lo, [part[:, a].min() for a in range(3)])
+            hi[:] = np.maximum(hi, [part[:, a].max() for a in range(3)])
+
+    if used is None:
+        for rows in blocks:
+            for s in range(0, len(rows), CHUNK):
+                take(points.take(rows.chunk(s, s + CHUNK).ravel(), axis=0))
+        return np.concatenate([lo, hi])
     for rows in blocks:
         for s in range(0, len(rows), CHUNK):
             used[rows.chunk(s, s + CHUNK)] = True
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for s in range(0, len(points), CHUNK):
-        part = points[s:s + CHUNK][used[s:s + CHUNK]]
-        if len(part):
-            lo, hi = np.minimum(lo, part.min(axis=0)), np.maximum(hi, part.max(axis=0))
+        take(points[s:s + CHUNK].compress(used[s:s + CHUNK], axis=0))
+    used[:] = False
     return np.concatenate([lo, hi])
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from vascfem.app.flags import FORMAT_PARAMS, add_surface_command, check_output_suffix, format_of, options_from_args
-from vascfem.boundaries import format_boundaries, model_boundaries
+from vascfem.boundaries import format_boundaries
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.pipeline import GROUPS, STAGE_NAMES, mesh_vessel
 
@@ -85,9 +85,10 @@ def _mesh_and_write(args, options, outputs, stages, mesh=mesh_vessel) -> tuple[d
 
     stages.start("write")
     with span() as written:
-        boundaries = model_boundaries(model, probes=options.probes)
+        boundaries = None  # the first write integrates them (beside a .msh's, in a second thread)
         for out in outputs:
-            write_model(out, model, boundaries=boundaries, **writer_options(out, options, model.volume))
+            boundaries = write_model(out, model, boundaries=boundaries, probes=options.probes,
+                                     **writer_options(out, options, model.volume))
     stages.done()
     summary = _summary(model, verdict, outputs) | {"boundaries": boundaries, "after_stages": _spans(verified, written, children_before)}
     return summary, _text(summary)
