@@ -92,7 +92,7 @@ def test_a_failed_write_in_the_writer_thread_raises_and_leaves_no_file(tmp_path,
             self.f.close()
 
     monkeypatch.setattr(msh, "CHUNK", 7)
-    monkeypatch.setattr(msh, "open", Full, raising=False)
+    monkeypatch.setattr(msh, "open_output", lambda path: Full(path, "wb"))
     with pytest.raises(OSError, match="disk full"):
         exporters.write(tmp_path / "m.msh", hybrid, binary=True)
     assert not list(tmp_path.iterdir())
@@ -145,3 +145,54 @@ def test_boundary_integrals_split_between_threads_are_the_serial_bits(hybrid, mo
     assert split.keys() == serial.keys()
     for k in serial:
         np.testing.assert_array_equal(split[k], serial[k])
+
+
+def _pieces(seed: int) -> list[bytes]:
+    rng = np.random.default_rng(seed)
+    sizes = [0, 1, 4095, 4096, 4097, 8191, 20000, 3, 12288, 100_001] + list(rng.integers(0, 9000, 30))
+    return [rng.integers(0, 256, int(n), dtype=np.uint8).tobytes() for n in sizes]
+
+
+@pytest.mark.parametrize("refuse", [None, "open", "write"])
+def test_the_direct_file_holds_the_bytes_written_whatever_their_sizes_and_if_direct_io_is_refused(
+        tmp_path, refuse, monkeypatch):
+    """Pieces of every size across a small stage's ends (4 blocks); O_DIRECT refused at the open (tmpfs) or at
+    the third write (then buffered from there): the same file as a plain write of the pieces."""
+    from exporters import direct
+
+    monkeypatch.setattr(direct, "STAGE", 4 * direct.ALIGN)
+    real_open, real_write, writes = direct.os.open, direct.os.write, []
+
+    def fake_open(path, flags, mode=0o777):
+        if refuse == "open" and flags & getattr(direct.os, "O_DIRECT", 0):
+            raise OSError(direct.errno.EINVAL, "no direct I/O here")
+        return real_open(path, flags, mode)
+
+    def fake_write(fd, data):
+        writes.append(len(data))
+        if refuse == "write" and len(writes) == 3:
+            raise OSError(direct.errno.EINVAL, "refused")
+        return real_write(fd, data)
+
+    monkeypatch.setattr(direct.os, "open", fake_open)
+    monkeypatch.setattr(direct.os, "write", fake_write)
+    pieces = _pieces(1)
+    with direct.open_output(tmp_path / "f.bin") as f:
+        assert isinstance(f, direct.DirectFile) == (refuse != "open" and hasattr(direct.os, "O_DIRECT"))
+        for k, piece in enumerate(pieces):
+            f.write(np.frombuffer(piece, np.uint8).reshape(-1, 1) if k % 2 else piece)
+    assert (tmp_path / "f.bin").read_bytes() == b"".join(pieces)
+    if isinstance(f, direct.DirectFile) and refuse is None:
+        assert all(n % direct.ALIGN == 0 for n in writes[:-1])  # whole blocks but the tail
+
+
+def test_a_direct_file_given_up_writes_nothing_more(tmp_path):
+    from exporters import direct
+
+    with pytest.raises(RuntimeError):
+        with direct.open_output(tmp_path / "f.bin") as f:
+            if not isinstance(f, direct.DirectFile):
+                pytest.skip("no O_DIRECT here: an ordinary file")
+            f.write(b"x" * 10)
+            raise RuntimeError("the writer failed")
+    assert (tmp_path / "f.bin").read_bytes() == b""

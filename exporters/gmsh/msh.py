@@ -28,6 +28,7 @@ from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
+from exporters.direct import open_output
 from vascfem.base.atomic import atomic_output
 from vascfem.elements import LINEAR, QUADRATIC
 from vascfem.errors import BadInputError
@@ -96,7 +97,7 @@ def write(path, mesh: VolumeMesh, *, binary: bool = False, version: str = "4.1")
             _write_22(f, mesh, entities)
         return
     boxes = bounding_boxes(mesh.points, entities)
-    with atomic_output(path) as tmp, open(tmp, "wb") as file, _Background(file) as f:
+    with atomic_output(path) as tmp, open_output(tmp) as file, _Background(file) as f:
         out = _Binary(f) if binary else _Ascii(f)
         f.write(b"$MeshFormat\n4.1 %d 8\n" % binary)
         if binary:
