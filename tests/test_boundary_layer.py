@@ -22,7 +22,7 @@ from vascfem.model import CellBlock, Surface
 from vascfem.volume.prism_split import split_quads, split_wedges
 from vascfem.volume.measures import boundary_faces, tet_volumes, wedge_jacobian_lower_bound, wedge_volumes
 
-from volume_fixtures import bent_tube, cylinder
+from volume_fixtures import bent_tube, bifurcation, cylinder
 
 PRISM = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], dtype=float)
 
@@ -241,3 +241,25 @@ def test_open_inward_and_inconsistent_surfaces_are_refused(tube):
         check_closed(Surface(tube.points, flipped, tube.ids))
     with pytest.raises(BadInputError):
         grow_boundary_layer(tube, boundary_layer=0)
+
+
+def test_the_compiled_wedge_bound_is_numpys_on_a_grown_layer():
+    """wedge_jacobian_lower_bound (one compiled pass, in threads) gives the Bézier bound of numpy's det J
+    values, wedge by wedge: the same to rounding (numpy's order of the sums, the same bits here), the same signs."""
+    from vascfem.geometry import parallel
+    from vascfem.volume import measures
+
+    layer = grow_boundary_layer(bifurcation(size=0.25), 3)
+    expected = measures.bezier_lower_bound(measures.wedge_edge_jacobians(layer.points, layer.wedges))
+    bound = wedge_jacobian_lower_bound(layer.points, layer.wedges)
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(bound, expected, rtol=0, atol=1e-13 * scale)
+    assert (np.sign(bound) == np.sign(expected)).all()
+    split = measures._wedge_lower_bounds
+    pieces = parallel.ranges(len(layer.wedges), min_items=1, threads=4)
+    out = np.empty(len(layer.wedges))
+    for lo, hi in pieces:
+        split(np.ascontiguousarray(layer.points), np.ascontiguousarray(layer.wedges[lo:hi]), out[lo:hi])
+    np.testing.assert_array_equal(out, bound)
+    flipped = layer.wedges[:, [0, 2, 1, 3, 5, 4]]  # every wedge inverted
+    assert (wedge_jacobian_lower_bound(layer.points, flipped) < 0).all()

@@ -25,10 +25,6 @@ WEDGE_CORNERS = np.array([(0, 1, 2, 3), (1, 2, 0, 4), (2, 0, 1, 5), (3, 5, 4, 0)
 det[x_a - x_c, x_b - x_c, x_d - x_c] > 0 for a valid wedge (Gmsh orientation)."""
 
 
-WEDGE_CHUNK = 1 << 16
-"""Wedges per pass of `wedge_jacobian_lower_bound`: its temporaries are ~600 bytes per wedge (the layer
-stage's peak, +1 GB at R_el 0.1, came from them)."""
-
 IDEAL_WEDGE_CORNER = np.sqrt(3.0) / 2.0
 """Corner scaled Jacobian of a right prism over an equilateral triangle: sin 60°."""
 
@@ -103,14 +99,14 @@ def _dihedral_angles(points, tets, faces, other, least):
             low = np.inf
             for e in range(len(other)):
                 k, m = other[e, 0], other[e, 1]
-                cos = normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1] + normal[k, 2] * normal[m, 2]
-                angle = np.degrees(np.pi - np.arccos(min(1.0, max(-1.0, cos))))
+                cos = min(1.0, max(-1.0, normal[k, 0] * normal[m, 0] + normal[k, 1] * normal[m, 1]
+                                   + normal[k, 2] * normal[m, 2]))
                 if least:
-                    low = min(low, angle)
+                    low = min(low, cos)
                 else:
-                    out[t, e] = angle
-            if least:
-                out[t, 0] = low
+                    out[t, e] = np.degrees(np.pi - np.arccos(cos))
+            if least:  # the angle grows with the cosine (arccos is monotone): one arccos, the same value
+                out[t, 0] = np.degrees(np.pi - np.arccos(low))
     return out
 
 
@@ -176,12 +172,41 @@ def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.nda
 
     det J is linear in the triangle coordinates and quadratic in ζ, so its minimum over the
     wedge is the minimum over the three vertical edges, bounded by the Bézier coefficients
-    f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic.
+    f(0), 2f(½) − (f(0) + f(1))/2, f(1) of each edge's quadratic. Compiled, in threads over ranges
+    of wedges, with the operations of `wedge_edge_jacobians` and `bezier_lower_bound` in their order
+    (the same bits): numpy's passes made ~600 bytes of temporaries per wedge.
     """
+    points, wedges = np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(wedges[:, :6])
     out = np.empty(len(wedges))
-    for s in range(0, len(wedges), WEDGE_CHUNK):  # per wedge alone: the same bits in any chunk
-        out[s:s + WEDGE_CHUNK] = bezier_lower_bound(wedge_edge_jacobians(points, wedges[s:s + WEDGE_CHUNK]))
+    run_ranges(lambda lo, hi: _wedge_lower_bounds(points, wedges[lo:hi], out[lo:hi]), len(wedges))
     return out
+
+
+@kernel(nogil=True)
+def _wedge_lower_bounds(points, wedges, out):
+    x = np.empty((6, 3))
+    f = np.empty((3, 3))
+    for w in range(len(wedges)):
+        for c in range(6):
+            for j in range(3):
+                x[c, j] = points[wedges[w, c], j]
+        for i in range(3):
+            z = 0.5 * i
+            u0 = (1 - z) * (x[1, 0] - x[0, 0]) + z * (x[4, 0] - x[3, 0])
+            u1 = (1 - z) * (x[1, 1] - x[0, 1]) + z * (x[4, 1] - x[3, 1])
+            u2 = (1 - z) * (x[1, 2] - x[0, 2]) + z * (x[4, 2] - x[3, 2])
+            v0 = (1 - z) * (x[2, 0] - x[0, 0]) + z * (x[5, 0] - x[3, 0])
+            v1 = (1 - z) * (x[2, 1] - x[0, 1]) + z * (x[5, 1] - x[3, 1])
+            v2 = (1 - z) * (x[2, 2] - x[0, 2]) + z * (x[5, 2] - x[3, 2])
+            n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+            for k in range(3):  # in einsum's order (numpy 2.4: terms 0 and 2 first)
+                f[i, k] = n0 * (x[3 + k, 0] - x[k, 0]) + n2 * (x[3 + k, 2] - x[k, 2]) + n1 * (x[3 + k, 1] - x[k, 1])
+        low, nan = np.inf, False
+        for k in range(3):
+            for b in (f[0, k], 2 * f[1, k] - 0.5 * (f[0, k] + f[2, k]), f[2, k]):
+                nan = nan or b != b
+                low = min(low, b)
+        out[w] = np.nan if nan else low  # numpy's min: NaN wins
 
 
 def bezier_lower_bound(f: np.ndarray) -> np.ndarray:
