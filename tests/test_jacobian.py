@@ -237,5 +237,9 @@ def test_compiled_gather_and_det_match_numpy_and_flag_the_hidden_inversion(cell_
     settled = coef.min(axis=1) > 0  # no subdivision: the bound is the root coefficients' minimum
     assert settled.sum() >= cells - 1 and (lower[settled] == coef.min(axis=1)[settled]).all()
     assert (lower <= values.min(axis=1)).all() and (upper == coef.max(axis=1)).all()
+    from vascfem.highorder.jacobian import _row_bounds
+    for got, want in zip(_row_bounds(coef, np.ascontiguousarray(values.T)),
+                         (coef.min(axis=1), coef.max(axis=1), values.min(axis=1))):
+        assert np.array_equal(got, want)
     inverted = conn[:, 0] == len(points) - 10
     assert (lower[inverted] <= 0).all() and (lower[~inverted] > 0).all()

@@ -54,7 +54,7 @@ def cylinder_meshes():
 
 
 def test_edge_buckets_number_the_edges_as_unique_rows_in_lexicographic_order(cylinder_meshes):
-    from vascfem.highorder.numbering import edge_buckets, edge_pairs, write_edge_nodes
+    from vascfem.highorder.numbering import edge_buckets, edge_table, write_edge_nodes
 
     linear = cylinder_meshes[0]
     nv = len(linear.points)
@@ -63,14 +63,17 @@ def test_edge_buckets_number_the_edges_as_unique_rows_in_lexicographic_order(cyl
         ends = np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1)
         unique, ids = np.unique(ends, axis=0, return_inverse=True)
         buckets = edge_buckets(blocks, nv, EDGES)
-        assert np.array_equal(edge_pairs(buckets), unique)
+        pairs, mid = edge_table(buckets, linear.points)
+        assert np.array_equal(pairs, unique)
+        assert np.array_equal(mid, linear.points[unique].sum(axis=1) / 2)  # the bits of corner_mean
         start = 0
         for b in blocks:
-            ne = len(EDGES[b.type])
-            out = np.full((len(b.data), 2 + ne), -7, dtype=dtype)
-            write_edge_nodes(b.data, EDGES[b.type], buckets, out, 2, 100)
-            assert np.array_equal(out[:, 2:], 100 + ids.ravel()[start:start + len(b.data) * ne].reshape(-1, ne))
-            assert (out[:, :2] == -7).all()
+            nc, ne = b.data.shape[1], len(EDGES[b.type])
+            out = np.full((len(b.data), nc + ne + 1), -7, dtype=dtype)
+            write_edge_nodes(b.data, EDGES[b.type], buckets, out, 100)
+            assert np.array_equal(out[:, :nc], b.data)
+            assert np.array_equal(out[:, nc:-1], 100 + ids.ravel()[start:start + len(b.data) * ne].reshape(-1, ne))
+            assert (out[:, -1] == -7).all()
             start += len(b.data) * ne
 
 
@@ -89,16 +92,41 @@ def test_compiled_corner_sum_and_straight_det_have_the_bits_of_numpy(cylinder_me
         assert np.array_equal(straight_tet_det(x, cells), expected) and (expected > 0).all()
 
 
+def numpy_propagate_columns(topo, source):
+    """The sweep of `propagate_columns` in numpy (its first form), for comparison."""
+    from vascfem.highorder.columns import WEDGE_COLUMN
+
+    source, nv = source.copy(), len(topo.points) - len(topo.edges) - len(topo.faces)
+    lo, hi = np.concatenate([b.data[:, 6 + WEDGE_COLUMN].reshape(-1, 2) - nv for b in topo.cells
+                             if b.type == "wedge18"]).T
+    while True:
+        up, down = (source[lo] >= 0) & (source[hi] < 0), (source[hi] >= 0) & (source[lo] < 0)
+        if not (up.any() or down.any()):
+            return source
+        source[hi[up]] = source[lo[up]]
+        source[lo[down]] = source[hi[down]]
+
+
 def test_sparse_cell_sources_answer_as_the_dense_table(cylinder_meshes):
-    from vascfem.highorder.quadratic import cell_sources, propagate_columns, quadratic_topology, wall_edges
+    from vascfem.highorder.quadratic import (cell_sources, chord_ratio, propagate_columns, quadratic_topology,
+                                             wall_edges)
 
     linear = cylinder_meshes[0]
     topo = quadratic_topology(linear)
     nv = len(linear.points)
     wall, rim, _ = wall_edges(topo, nv)
     source = np.full(len(topo.edges), -1)
-    source[np.concatenate([wall, rim])] = np.arange(len(wall) + len(rim))
+    targets = np.concatenate([wall, rim])
+    source[targets] = np.arange(len(wall) + len(rim))
+    for start in (source, np.where(np.arange(len(source)) % 3 == 0, source, -1)):  # every wall edge, or some
+        assert np.array_equal(propagate_columns(topo, start), numpy_propagate_columns(topo, start))
     source = propagate_columns(topo, source)
+    assert (source >= 0).sum() > len(targets)
+    x, e, has = linear.points, topo.edges, np.flatnonzero(source >= 0)
+    length = lambda edges: np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)  # noqa: E731
+    ratio = np.zeros(len(e))
+    ratio[has] = length(e[has]) / length(e[targets[source[has]]])
+    assert np.array_equal(chord_ratio(x, e, source, targets), ratio)  # the bits of numpy's norms
     for block, n, ne in zip(topo.cells, (4, 6), (6, 9)):
         dense = source[block.data[:, n:n + ne] - nv]
         sparse = cell_sources(block, source, nv)

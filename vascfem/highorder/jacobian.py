@@ -193,12 +193,13 @@ def _chunk_bounds(nodes, cell_type, max_depth, rtol):
     to_bezier = FAMILY[cell_type].lagrange_to_bezier(cell_type).T
     split = subdivision_values(cell_type)
     coef, values = bezier_coefficients(nodes, cell_type)
-    upper, sampled = coef.max(axis=1), values.min(axis=1)
-    scale = np.maximum(np.abs(upper), np.abs(coef.min(axis=1)))
+    dom_lower, upper, sampled = _row_bounds(coef, values.T)
+    scale = np.maximum(np.abs(upper), np.abs(dom_lower))
     elem = np.arange(len(coef))
     settled = np.full(len(coef), np.inf)
     for depth in range(max_depth + 1):
-        dom_lower = coef.min(axis=1)
+        if depth:
+            dom_lower = coef.min(axis=1)
         refine = (sampled[elem] > 0) & (dom_lower <= 0)
         if rtol is not None:
             refine |= (sampled[elem] > 0) & (dom_lower < sampled[elem] - rtol * scale[elem])
@@ -211,6 +212,23 @@ def _chunk_bounds(nodes, cell_type, max_depth, rtol):
         coef = values @ to_bezier
         np.minimum.at(sampled, elem, values.min(axis=1))
     return settled, upper, sampled
+
+
+@kernel(nogil=True)
+def _row_bounds(coef, samples):
+    """Return (min, max) per row of coef (E, K) and min per column of samples (S, E), in one pass each
+    (numpy's three reductions of the block, the same values)."""
+    n_cells, n_coef = coef.shape
+    low, high, sampled = np.empty(n_cells), np.empty(n_cells), samples[0].copy()
+    for e in range(n_cells):
+        lo = hi = coef[e, 0]
+        for k in range(1, n_coef):
+            lo, hi = min(lo, coef[e, k]), max(hi, coef[e, k])
+        low[e], high[e] = lo, hi
+    for s in range(1, samples.shape[0]):
+        for e in range(n_cells):
+            sampled[e] = min(sampled[e], samples[s, e])
+    return low, high, sampled
 
 
 def element_volumes(points: np.ndarray, cells: np.ndarray, cell_type: str) -> np.ndarray:

@@ -8,9 +8,12 @@ corners in id order, and an edge's id is the number of edges of the lower bucket
 in its own. The instance table (instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1)
 and its sort are never made: the buckets hold one int32 per instance (int64 past 2^31 vertices)
 until they are packed. Every pass
-runs on every core (numba prange): the counting and filling ones split the low corners between
-the threads (each reads all the cells and writes only its own buckets, so no two threads write
-the same place).
+runs on every core (numba prange): the counting and filling ones split the cells between the
+threads, each counting in its own row of counts and writing its own slots of each bucket (part p's
+instances of a corner after those of the parts before it), so each reads only its share of the
+cells and no two threads write the same counter. `edge_table` writes the edge table and the edge
+midpoints in one pass over the packed buckets; `write_edge_nodes` copies a cell's corners and
+writes its edge nodes in one pass over the cells.
 """
 
 from __future__ import annotations
@@ -37,14 +40,21 @@ def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:
     """Return the EdgeBuckets of the cells of `blocks` (objects with .data (n, corners) and .type;
     `edges[type]` their (k, 2) corner pairs) over nv vertices."""
     tables = [(np.ascontiguousarray(b.data), np.ascontiguousarray(edges[b.type], dtype=np.int64)) for b in blocks]
-    count = np.zeros(nv + 1, dtype=np.int64)
+    parts = numba.get_num_threads()
+    instances = sum(len(data) * len(pairs) for data, pairs in tables)
+    count = np.zeros((parts, nv), dtype=index_dtype(instances + 1))
     for data, pairs in tables:
-        _count_low(data, pairs, count, numba.get_num_threads())
-    start = np.cumsum(count)  # start[v + 1] = instances with a low corner ≤ v; count[0] = 0
+        _count_low(data, pairs, count)
+    fill = np.empty((parts, nv), dtype=np.int64)  # part p's instances of v go after those of the parts before it
+    start = np.zeros(nv + 1, dtype=np.int64)
+    np.cumsum(count.sum(axis=0, dtype=np.int64), out=start[1:])
+    fill[0] = start[:-1]
+    for p in range(1, parts):
+        np.add(fill[p - 1], count[p - 1], out=fill[p])
+    del count
     bucket = np.empty(int(start[-1]), dtype=index_dtype(nv))
-    fill = start[:-1].copy()
     for data, pairs in tables:
-        _fill_high(data, pairs, fill, bucket, numba.get_num_threads())
+        _fill_high(data, pairs, fill, bucket)
     del fill
     unique = np.empty(nv, dtype=np.int64)
     _sort_unique(start, bucket, unique)
@@ -55,42 +65,41 @@ def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:
     return EdgeBuckets(first, high)
 
 
-def edge_pairs(buckets: EdgeBuckets) -> np.ndarray:
-    """Return the (edges, 2) (low, high) corners of every edge, in id order."""
-    nv = len(buckets.first) - 1
-    out = np.empty((len(buckets.high), 2), dtype=buckets.high.dtype)
-    out[:, 0] = np.repeat(np.arange(nv, dtype=out.dtype), np.diff(buckets.first))
-    out[:, 1] = buckets.high
-    return out
+def edge_table(buckets: EdgeBuckets, x: np.ndarray, mid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Return ((edges, 2) (low, high) corners of every edge in id order, (edges, 3) their midpoints
+    (x[low] + x[high]) / 2, the bits of `corner_sum` / 2; in `mid` if given), in one pass over the buckets."""
+    pairs = np.empty((len(buckets.high), 2), dtype=buckets.high.dtype)
+    if mid is None:
+        mid = np.empty((len(buckets.high), x.shape[1]), dtype=x.dtype)
+    _pairs_and_midpoints(buckets.first, buckets.high, np.ascontiguousarray(x), pairs, mid)
+    return pairs, mid
 
 
-def write_edge_nodes(data: np.ndarray, pairs: np.ndarray, buckets: EdgeBuckets, out: np.ndarray, column: int,
-                     base: int) -> None:
-    """Write out[c, column + k] = base + id of edge pairs[k] of cell c (corners data[c])."""
+def write_edge_nodes(data: np.ndarray, pairs: np.ndarray, buckets: EdgeBuckets, out: np.ndarray, base: int) -> None:
+    """Write out[c, :n] = data[c] (its n corners) and out[c, n + k] = base + id of edge pairs[k] of cell c."""
     _lookup(np.ascontiguousarray(data), np.ascontiguousarray(pairs, dtype=np.int64), buckets.first, buckets.high,
-            out, column, base)
+            out, base)
 
 
 @kernel(parallel=True)
-def _count_low(data, pairs, count, parts):
-    for part in numba.prange(parts):  # each thread reads every cell and counts its own low corners
-        for c in range(data.shape[0]):
+def _count_low(data, pairs, count):
+    parts, n = count.shape[0], data.shape[0]
+    for part in numba.prange(parts):  # each thread counts the instances of its own cells, in its own row
+        for c in range(part * n // parts, (part + 1) * n // parts):
             for k in range(pairs.shape[0]):
-                low = min(data[c, pairs[k, 0]], data[c, pairs[k, 1]])
-                if low % parts == part:
-                    count[low + 1] += 1
+                count[part, min(data[c, pairs[k, 0]], data[c, pairs[k, 1]])] += 1
 
 
 @kernel(parallel=True)
-def _fill_high(data, pairs, fill, bucket, parts):
-    for part in numba.prange(parts):  # each thread fills the buckets of its own low corners
-        for c in range(data.shape[0]):
+def _fill_high(data, pairs, fill, bucket):
+    parts, n = fill.shape[0], data.shape[0]
+    for part in numba.prange(parts):  # each thread fills its own slots (fill[part]) from its own cells
+        for c in range(part * n // parts, (part + 1) * n // parts):
             for k in range(pairs.shape[0]):
                 a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
                 low = min(a, b)
-                if low % parts == part:
-                    bucket[fill[low]] = max(a, b)
-                    fill[low] += 1
+                bucket[fill[part, low]] = max(a, b)
+                fill[part, low] += 1
 
 
 @kernel(parallel=True)
@@ -119,8 +128,21 @@ def _pack(start, first, bucket, high):
 
 
 @kernel(parallel=True)
-def _lookup(data, pairs, first, high, out, column, base):
+def _pairs_and_midpoints(first, high, x, pairs, mid):
+    for v in numba.prange(len(first) - 1):
+        for e in range(first[v], first[v + 1]):
+            h = high[e]
+            pairs[e, 0], pairs[e, 1] = v, h
+            for d in range(x.shape[1]):
+                mid[e, d] = (x[v, d] + x[h, d]) / 2
+
+
+@kernel(parallel=True)
+def _lookup(data, pairs, first, high, out, base):
+    column = data.shape[1]
     for c in numba.prange(data.shape[0]):
+        for j in range(column):
+            out[c, j] = data[c, j]
         for k in range(pairs.shape[0]):
             a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
             low, key = min(a, b), max(a, b)

@@ -38,8 +38,9 @@ import numba
 import numpy as np
 
 from vascfem.base.jit import kernel
+from vascfem.highorder.columns import chord_ratio, propagate_columns
 from vascfem.highorder.jacobian import jacobian_bounds, local_bounds, straight_tet_det
-from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_pairs, write_edge_nodes
+from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_table, write_edge_nodes
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
@@ -65,13 +66,6 @@ Without it the curving left cells down to 0.038 on cerebral_arteries (issue 17).
 REPAIR_MARGIN = 0.1
 """A relaxed cell is accepted when its det J lower bound is at least this fraction of its straight
 (linear) cell's, so that repair never leaves a barely valid cell."""
-
-WEDGE_COLUMN = np.array([
-    [np.flatnonzero((EDGES["wedge"] == e).all(axis=1))[0] for e in (bottom, (bottom[0] + 3, bottom[1] + 3))]
-    for bottom in [(0, 1), (0, 2), (1, 2)]
-])
-"""(3, 2): positions in EDGES["wedge"] of each bottom-triangle edge and the top edge above it."""
-
 
 def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool = True, curve_layer: bool = True,
                          repair_rounds: int = 6, max_depth: int = 8,
@@ -236,35 +230,34 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
     buckets = edge_buckets(blocks, nv, EDGES)
-    edges = edge_pairs(buckets)
+    ne = len(buckets.high)
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
     sorted_corners = np.sort(corners, axis=1)
     face_of, first = row_ids(sorted_corners)
     faces = sorted_corners[first]
+    x = volume.points
+    points = np.empty((nv + ne + len(faces), 3), dtype=x.dtype)
+    points[:nv] = x
+    edges, _ = edge_table(buckets, x, points[nv:nv + ne])
 
     new_blocks, face_edges, f0 = [], [], 0
-    dtype = index_dtype(nv + len(edges) + len(faces))
+    dtype = index_dtype(len(points))
     for b in blocks:
-        n, nc, ne = len(b.data), b.data.shape[1], len(EDGES[b.type])
+        n, nc, nk = len(b.data), b.data.shape[1], len(EDGES[b.type])
         nf = len(FACES[b.type]) if b.type in FACES else 0
-        data = np.empty((n, nc + ne + nf), dtype=np.promote_types(b.data.dtype, dtype))
-        data[:, :nc] = b.data
-        write_edge_nodes(b.data, EDGES[b.type], buckets, data, nc, nv)
+        data = np.empty((n, nc + nk + nf), dtype=np.promote_types(b.data.dtype, dtype))
+        write_edge_nodes(b.data, EDGES[b.type], buckets, data, nv)
         if nf:
-            np.add(face_of[f0:f0 + n * nf].reshape(n, nf), nv + len(edges), out=data[:, nc + ne:])
+            np.add(face_of[f0:f0 + n * nf].reshape(n, nf), nv + ne, out=data[:, nc + nk:])
             face_edges.append(data[:, nc + face_edge_positions(b.type)].reshape(-1, 4))
             f0 += n * nf
         new_blocks.append(CellBlock(QUADRATIC[b.type], data, b.tags))
     del buckets
     face_edge_nodes = np.concatenate(face_edges)[first] if face_edges else np.zeros((0, 4), dtype=np.int64)
     face_corners = corners[first]
-    x = volume.points
-    points = np.empty((nv + len(edges) + len(faces), 3), dtype=x.dtype)
-    points[:nv] = x
-    corner_mean(x, edges, out=points[nv:nv + len(edges)])
-    corner_mean(x, face_corners, out=points[nv + len(edges):])
+    corner_mean(x, face_corners, out=points[nv + ne:])
     n_cells = len(volume.cells)
     return QuadraticTopology(points, edges, faces, new_blocks[:n_cells], new_blocks[n_cells:],
                              face_corners, face_edge_nodes)
@@ -344,37 +337,6 @@ def onto_feature_lines(topo: QuadraticTopology, nv: int, wall: np.ndarray, x: np
     return on, patched.onto_rims(x[on], lo[on], hi[on]).points
 
 
-def propagate_columns(topo: QuadraticTopology, source: np.ndarray) -> np.ndarray:
-    """Return the wall source of every edge: each wedge passes the source of a bottom (top) edge to
-    the top (bottom) edge above (below) it, sublayer by sublayer, until nothing changes."""
-    source = source.copy()
-    nv = len(topo.points) - len(topo.edges) - len(topo.faces)
-    pairs = [b.data[:, 6 + WEDGE_COLUMN].reshape(-1, 2) - nv for b in topo.cells if b.type == "wedge18"]
-    if not pairs:
-        return source
-    lo, hi = np.concatenate(pairs).T
-    while True:
-        up = (source[lo] >= 0) & (source[hi] < 0)
-        down = (source[hi] >= 0) & (source[lo] < 0)
-        if not (up.any() or down.any()):
-            return source
-        source[hi[up]] = source[lo[up]]
-        source[lo[down]] = source[hi[down]]
-
-
-def chord_ratio(x: np.ndarray, edges: np.ndarray, source: np.ndarray, wall: np.ndarray) -> np.ndarray:
-    """Return |edge| / |its wall edge| per edge (0 where an edge has no source)."""
-    has = np.flatnonzero(source >= 0)
-    out = np.zeros(len(edges))
-    out[has] = edge_length(x, edges[has]) / edge_length(x, edges[wall[source[has]]])
-    return out
-
-
-def edge_length(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Return |x[b] - x[a]| per edge (a, b)."""
-    return np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
-
-
 def curved_points(topo: QuadraticTopology, source: np.ndarray, weight: np.ndarray, displacement: np.ndarray,
                   alpha: np.ndarray, changed: np.ndarray | None = None) -> np.ndarray:
     """Return topo.points with the edge nodes moved in place to straight + α_s · w_i · d_s (edge node i,
@@ -434,8 +396,12 @@ class CellSources:
 def cell_sources(block: CellBlock, source: np.ndarray, nv: int) -> CellSources:
     """Return the CellSources of a block: which cells have an edge node with a wall source, and their sources."""
     n, ne = N_CORNERS[LINEAR[block.type]], len(EDGES[LINEAR[block.type]])
-    rows = np.flatnonzero(_has_source(np.ascontiguousarray(block.data), n, ne, nv, source))
-    return CellSources(rows, source[block.data[rows, n:n + ne] - nv])
+    data = np.ascontiguousarray(block.data)
+    has = _has_source(data, n, ne, nv, source)
+    rows = np.flatnonzero(has)
+    src = np.empty((len(rows), ne), dtype=source.dtype)
+    _gather_sources(data, n, nv, source, rows, src)
+    return CellSources(rows, src)
 
 
 @kernel(parallel=True)
@@ -446,6 +412,13 @@ def _has_source(data, n, ne, nv, source):
             if source[data[c, k] - nv] >= 0:
                 out[c] = True
     return out
+
+
+@kernel(parallel=True)
+def _gather_sources(data, n, nv, source, rows, out):
+    for i in numba.prange(len(rows)):
+        for k in range(out.shape[1]):
+            out[i, k] = source[data[rows[i], n + k] - nv]
 
 
 def largest_valid_fraction(x_straight: np.ndarray, x_curved: np.ndarray, cell_type: str, max_depth: int) -> np.ndarray:
