@@ -202,3 +202,56 @@ def test_an_open_or_misoriented_surface_is_still_refused():
     flipped[0] = flipped[0, ::-1]
     with pytest.raises(BadInputError, match="consistently oriented"):
         working(Surface(s.points, flipped, s.ids))
+
+
+def test_remembered_boundary_is_topologys_in_new_arrays():
+    from test_check import tube
+
+    from vascfem.geometry.topology import boundary_edges, boundary_loops
+
+    s = tube()
+    fresh = boundary_loops(s.triangles)
+    with manifold.remembering():
+        first = manifold.loops(s.triangles)
+        assert len(first) == 2 and all(np.array_equal(a, b) for a, b in zip(first, fresh))
+        assert np.array_equal(manifold.boundary_half_edges(s.triangles), boundary_edges(s.triangles))
+        first[0][:] = -1  # the caller's copy: the next answer is untouched
+        again = manifold.loops(s.triangles.copy())
+        assert all(np.array_equal(a, b) for a, b in zip(again, fresh)) and again[0].flags.writeable
+        other = manifold.loops(s.triangles[:-2])  # another array: its own answer
+        assert [len(a) for a in other] == [len(a) for a in boundary_loops(s.triangles[:-2])] != [len(a) for a in fresh]
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_the_ends_stage_inside_its_remembering_block_equals_the_plain_one(data_dir, closed):
+    """On the carotid, and on it closed by flat caps (the cap search, cut and holing paths)."""
+    from vascfem.centerlines.compute import compute_centerlines
+    from vascfem.surface import ends
+    from vascfem.surface import io as surface_io
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.check import repair_surface
+    from vascfem.surface.openings import assign_caps, find_openings
+
+    s, _ = repair_surface(surface_io.read_surface(data_dir / "carotid_bifurcation.stl", scale=1000))
+    if closed:
+        s = cap_openings(s, assign_caps(find_openings(s)), warn=lambda m: None)
+    opened, cuts = ends.open_ends(s, centerlines=compute_centerlines)
+    plain, plain_cuts = ends._open_ends(s, None, ends.PARAMS["max_clip"].default, None, compute_centerlines,
+                                        np.zeros((0, 3)))
+    assert not manifold._LAST  # the block is over: nothing kept
+    assert np.array_equal(opened.points, plain.points) and np.array_equal(opened.triangles, plain.triangles)
+    assert [c.describe() for c in cuts] == [c.describe() for c in plain_cuts] and len(cuts) == 3 * closed
+
+
+def test_centerline_radii_are_the_wall_distances_of_their_own_points(data_dir):
+    """One k-d tree query for every line at once gives each point the distance of its own nearest wall sample."""
+    from scipy.spatial import cKDTree
+
+    from vascfem.centerlines.compute import _wall_samples
+    from vascfem.pipeline import run_pipeline
+
+    model = run_pipeline(data_dir / "carotid_bifurcation.stl", until="centerlines", scale=1000)
+    cl, tree = model.centerlines, cKDTree(_wall_samples(model.capped))
+    assert cl.n_lines == 2
+    for line in cl.lines:
+        assert np.array_equal(cl.radius[line], tree.query(cl.points[line], k=1)[0])

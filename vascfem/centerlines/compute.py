@@ -123,8 +123,7 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
     centres, radii, graph = voronoi_graph(capped)
     seeds = [_seed(centres, radii, o) for o in [inlets[0]] + outlets]
     cost, pred = dijkstra(graph, directed=False, indices=seeds[0], return_predecessors=True)
-    wall_tree = wall.result()
-    polylines, line_radii = [], []
+    polylines = []
     for outlet, seed in zip(outlets, seeds[1:]):
         if not np.isfinite(cost[seed]):
             raise MeshingError(
@@ -134,10 +133,11 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
         path = _backtrace(pred, seed)
         points = np.vstack([inlets[0].center, centres[path], outlet.center])
         r = np.concatenate([[radii[path[0]]], radii[path], [radii[path[-1]]]])
-        line = _smooth_resample(points, r, step)
-        polylines.append(line)
-        line_radii.append(wall_tree.query(line, k=1, workers=-1)[0])
-    return Centerlines.from_polylines(polylines, line_radii)
+        polylines.append(_smooth_resample(points, r, step))
+    # one query for every line (each point's nearest sample is its own): on the axis of a tube the nearest
+    # wall sample is one of a whole ring, ~25 µs a point, so the query splits over the cores once, not per line
+    radius = wall.result().query(np.concatenate(polylines), k=1, workers=-1)[0]
+    return Centerlines.from_polylines(polylines, np.split(radius, np.cumsum([len(p) for p in polylines])[:-1]))
 
 
 def point_normals(surface: Surface) -> np.ndarray:
@@ -145,9 +145,9 @@ def point_normals(surface: Surface) -> np.ndarray:
     tn = triangle_normals(surface.points, surface.triangles)
     if signed_volume(surface.points, surface.triangles) < 0:
         tn = -tn
-    n = np.zeros_like(surface.points)
-    for k in range(3):
-        np.add.at(n, surface.triangles[:, k], tn)
+    corners = surface.triangles.T.ravel()  # every first corner, then every second, every third: np.add.at's order
+    n = np.stack([np.bincount(corners, weights=np.tile(tn[:, j], 3), minlength=surface.n_points) for j in range(3)],
+                 axis=1)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(length > 0, length, 1.0)
 

@@ -22,9 +22,10 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from vascfem.geometry.topology import (boundary_loops, flood, neighbours, point_adjacency, signed_volume,
-                                       triangle_adjacency, triangle_areas, triangle_normals, unique_edges)
+                                       triangle_adjacency, triangle_areas, triangle_normals)
 from vascfem.model import Opening, Surface
 from vascfem.surface.capping import fan_capped
+from vascfem.surface.manifold import edge_table
 from vascfem.surface.openings import find_openings
 
 FLAT_DEG = 1.0
@@ -149,10 +150,11 @@ def find_caps_and_tips(s: Surface) -> tuple[list[np.ndarray], list[tuple], np.nd
         if not exact:
             if tips is None:  # the tips of closed ends: not those at the ends cut open
                 openings = find_openings(s)
-                raw_tips = rounded_tips(s, openings)
+                r = typical_radius(s, openings)
+                raw_tips = rounded_tips(s, openings, r)
                 found = tips_away(s, raw_tips, [(o.center, o.radius) for o in openings])
                 tips = cKDTree(s.points[found].reshape(-1, 3))
-                reach = 2.0 * typical_radius(s, openings)
+                reach = 2.0 * r
             if tips.query(f.centroids[grown].mean(axis=0))[0] > reach:
                 continue
         cap = grown if exact else end_region(s, grown, f, 2.0 * reach)
@@ -291,12 +293,12 @@ def wall_inclination(s: Surface, center: np.ndarray, normal: np.ndarray, radius:
     return float((n @ normal).sum() / total) if total > 0 else float("nan")
 
 
-def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
+def rounded_tips(s: Surface, fans: list[Opening] = (), r: float | None = None) -> np.ndarray:
     """Return the vertex ids of the rounded tips of a surface, closed or open at `fans`: the local maxima of the
-    geodesic distance from its farthest point over a ball of one typical radius (2V/A) (on an open surface, the
-    tips at its open ends too: `tips_away` leaves them out)."""
+    geodesic distance from its farthest point over a ball of one typical radius r (2V/A, `typical_radius(s, fans)`
+    unless given) (on an open surface, the tips at its open ends too: `tips_away` leaves them out)."""
     edges, length, first, f = far_end_distance(s)
-    r = typical_radius(s, fans)
+    r = typical_radius(s, fans) if r is None else r
     # a maximum over its ball is one over its edge neighbours closer than r: test the ball only there
     ring = np.full(s.n_points, -np.inf)
     np.maximum.at(ring, edges[:, 0], f[edges[:, 1]])
@@ -312,7 +314,7 @@ def rounded_tips(s: Surface, fans: list[Opening] = ()) -> np.ndarray:
 def far_end_distance(s: Surface) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Return (edges, their lengths, the far end, the geodesic distance along edges of every vertex from it): the
     far end is the vertex geodesically farthest from the point farthest from the centroid."""
-    edges = unique_edges(s.triangles)[0]
+    edges = edge_table(s.triangles)[0]
     length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
     graph = sp.coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(s.n_points, s.n_points)).tocsr()
     start = int(np.argmax(np.linalg.norm(s.points - s.points.mean(axis=0), axis=1)))

@@ -50,6 +50,7 @@ from vascfem.surface.capping import fan_capped, flattening_flips
 from vascfem.surface.closed_ends import CAP_FACING, Facets, end_region, find_caps_and_tips, rounded_tips, tips_away
 from vascfem.surface.cuts import clean_cut, direction, first_clean, scan
 from vascfem.surface.domes import dome_base
+from vascfem.surface.manifold import loops, remembering
 from vascfem.surface.openings import assign_caps, find_openings, rim_geometry
 from vascfem.surface.tips import TUBE_BEHIND, apex, opens_a_tube, past_shoulder, tip_radii
 from vascfem.surface.trim import subset
@@ -154,6 +155,11 @@ def open_ends(surface: Surface, clip_ends: str = PARAMS["clip_ends"].default,
     PARAMS.check(clip_ends=clip_ends, clip_length=clip_length, max_clip=max_clip, clip_planes=clip_planes)
     if clip_ends == "off":
         return surface, []
+    with remembering():  # the steps ask the boundary of an unchanged surface a dozen times
+        return _open_ends(surface, clip_length, max_clip, clip_planes, centerlines, filled)
+
+
+def _open_ends(surface: Surface, clip_length, max_clip: float, clip_planes, centerlines, filled) -> tuple[Surface, list]:
     surface, cuts = _open_capped(surface, max_clip, centerlines, np.reshape(np.asarray(filled, dtype=float), (-1, 3)))
     openings = find_openings(surface)
     plans = _plan(surface, openings, clip_length, clip_planes)
@@ -246,7 +252,7 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
     rounded tip is told from an aneurysm sac or a bulge as on a closed surface (`_cut_tips`: the sac is left as
     wall and reported); a surface open at two ends or more without such tips costs no centerline computation.
     The flat fans that closed the holes centred at `filled` are wall."""
-    cut_open = len(boundary_loops(s.triangles))  # ends cut open by hand
+    cut_open = len(loops(s.triangles))  # ends cut open by hand
     caps, near, raw_tips = find_caps_and_tips(s)
     triangles = s.triangles
     near = [q for q in near if min((np.linalg.norm(q[0] - p) for p in filled), default=np.inf) > q[2]]
@@ -277,7 +283,7 @@ def _off_the_rims(s: Surface, tips: np.ndarray, caps: list[np.ndarray]) -> np.nd
     earlier tip's hole: such a hole would merge with the other one into a loop that is not simple (on a coarse wall
     a "tip" beside a rim is the rim's own corner)."""
     taken = np.zeros(s.n_points, dtype=bool)
-    for loop in boundary_loops(s.triangles):
+    for loop in loops(s.triangles):
         taken[loop] = True
     for c in caps:
         taken[s.triangles[c].ravel()] = True
@@ -310,7 +316,7 @@ def _cut_near_cap(s: Surface, cap: tuple, max_clip: float) -> tuple[Surface, End
     parallel to the cap from its centre inward (module docstring, step 2), its EndCut), or None when no clean
     cut within `max_clip` radii removes it."""
     center, normal, radius, seeds = cap
-    others = np.concatenate(boundary_loops(s.triangles) or [np.zeros(0, dtype=np.int64)])
+    others = np.concatenate(loops(s.triangles) or [np.zeros(0, dtype=np.int64)])
     # the cap's plane from the triangles of its end that face along it (the wall's face sideways): their vector
     # areas sum to about the rim's, whatever the triangulation (the patch of slivers it was grown from tilts)
     f = Facets.of(s)

@@ -22,7 +22,8 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.inscribed import inscribed_radii
 from vascfem.model import WALL_ID, Surface
 from vascfem.surface.openings import loop_order
-from vascfem.geometry.topology import boundary_edges, boundary_loops, signed_volume, triangle_edges, triangle_normals
+from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
+from vascfem.surface.manifold import boundary_half_edges, loops as boundary_loops
 
 FEW_EDGES = 6
 """A loop of at most this many edges is a defect (a missing vertex's fan, a missing triangle or two):
@@ -199,7 +200,7 @@ def fill_holes(s: Surface, report, prefix: str, fill_hole=(), keep_opening=()) -
 
 def closed_volume(s: Surface) -> float:
     """Return the enclosed volume with each boundary loop closed by a fan from its centre (> 0: outward)."""
-    half = boundary_edges(s.triangles)
+    half = boundary_half_edges(s.triangles)
     if len(half) == 0:
         return signed_volume(s.points, s.triangles)
     centres = []

@@ -8,9 +8,10 @@ Everything is read off the half-edges (`triangle_edges`) of the triangle array a
 - `orientation_flips`: the triangles to flip for a consistent winding, as connected components of a
   graph on (triangle, state) pairs.
 
-The check stage asks `edge_table`, `components`, `edge_pairs` and `vertex_fans` of one triangle array several times (before the
-repairs, in them, after them) and most surfaces need none: inside `remembering()` each keeps its last
-answer and gives it again, read-only, for an array equal to the last one.
+The check stage asks `edge_table`, `components`, `edge_pairs`, `vertex_fans` and `loops` of one triangle array several
+times (before the repairs, in them, after them) and most surfaces need none, as the ends stage asks the boundary of
+one surface (`boundary_half_edges`, `loops`) a dozen times: inside `remembering()` each keeps its last answer and
+gives it again, read-only (`loops` and `boundary_half_edges` give new arrays), for an array equal to the last one.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from vascfem.geometry.topology import edge_valence, triangle_components, triangle_edges
+from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_components, triangle_edges
 
 
 _LAST: dict[str, tuple] = {}
@@ -33,8 +34,8 @@ _DEPTH = [0]
 
 @contextmanager
 def remembering():
-    """Within the block, `edge_table`, `components`, `edge_pairs` and `vertex_fans` answer a repeated question
-    from memory."""
+    """Within the block, `edge_table`, `components`, `edge_pairs`, `vertex_fans` and `loops` answer a repeated
+    question from memory."""
     _DEPTH[0] += 1
     try:
         yield
@@ -64,6 +65,19 @@ def edge_table(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return `edge_valence(t)` (edges, inverse, count), remembered inside `remembering()`."""
     t = np.asarray(t)
     return _remembered("edge_table", t, (), lambda: edge_valence(t))
+
+
+def boundary_half_edges(t: np.ndarray) -> np.ndarray:
+    """Return `topology.boundary_edges(t)` (the directed boundary half-edges, a new array) from `edge_table`."""
+    t = np.asarray(t)
+    _, inverse, count = edge_table(t)
+    return triangle_edges(t)[count[inverse] == 1]
+
+
+def loops(t: np.ndarray) -> list[np.ndarray]:
+    """Return `topology.boundary_loops(t)` (new arrays), remembered inside `remembering()`."""
+    t = np.asarray(t)
+    return [loop.copy() for loop in _remembered("loops", t, (), lambda: boundary_loops(t))]
 
 
 def components(t: np.ndarray) -> tuple[int, np.ndarray]:

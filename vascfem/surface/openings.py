@@ -21,7 +21,7 @@ import numpy as np
 
 from vascfem.errors import BadInputError
 from vascfem.model import Opening, Surface
-from vascfem.geometry.topology import boundary_edges, boundary_loops
+from vascfem.surface.manifold import boundary_half_edges, loops as boundary_loops
 from vascfem.options import Param, ParamGroup
 
 PARAMS = ParamGroup("load", "Openings", (
@@ -55,7 +55,7 @@ def find_openings(surface: Surface) -> list[Opening]:
     a boundary vertex shared by two loops is refused (BadInputError).
     """
     loops = boundary_loops(surface.triangles)
-    half = boundary_edges(surface.triangles)
+    half = boundary_half_edges(surface.triangles)
     if sum(len(l) for l in loops) != len(half):
         start, count = np.unique(half[:, 0], return_counts=True)
         v = int(start[np.argmax(count)])
