@@ -32,6 +32,9 @@ CELLS_PER_TRIANGLE = 16.0
 MAX_SHELL = 3
 """Grid shells searched before a query counts as far and goes to the k-d tree."""
 
+MIN_SORTED = 4096
+"""Fewest hinted queries that are sorted by their hints (a sort costs about what it saves at a few thousand)."""
+
 
 @dataclass
 class Closest:
@@ -55,22 +58,43 @@ class Locator:
         self._points = np.ascontiguousarray(surface.points, dtype=np.float64)
         self._triangles = np.ascontiguousarray(surface.triangles, dtype=np.int64)
         self._groups: dict[int | None, list[_SizeClass]] = {}
+        self._plane = _planes(self._points, self._triangles)
 
     def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None) -> Closest:
         """Return the closest surface point of each query (only triangles with id ids[i] for query i).
 
         hint: optional guess of the triangle per query (e.g. the answer of a previous query from a
-        nearby point; −1 for none). It only speeds the search up; the answer is the same.
+        nearby point; −1 for none). It only speeds the search up; the answer is the same. Hinted queries
+        are searched in the order of their hints (each answer depends on its query alone): queries near
+        each other then read the same grid cells, one after the other.
         """
         q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(q)
+        if ids is not None:
+            ids = np.asarray(ids).reshape(-1)
+            if len(ids) != n:
+                raise ValueError(f"ids has {len(ids)} entries for {n} query points")
+        order = None
+        if hint is not None:
+            hint = np.asarray(hint, dtype=np.int64).reshape(-1)
+            if ids is not None:
+                hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == ids), hint, -1)
+            if n >= MIN_SORTED:
+                order = _order_by(hint, len(self._triangles))
+                q, hint, ids = q[order], hint[order], None if ids is None else ids[order]
+        d2, tri, bary = self._search(q, ids, hint)
+        if order is not None:
+            d2[order], tri[order], bary[order] = d2.copy(), tri.copy(), bary.copy()
+        closest = np.einsum("kj,kjd->kd", bary, self._points[self._triangles[tri]])
+        return Closest(closest, tri, bary, np.sqrt(d2))
+
+    def _search(self, q, ids, hint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (squared distance, triangle, barycentric coordinates) of the closest point of each query."""
         n = len(q)
         d2 = np.full(n, np.inf)
         tri = np.full(n, -1, dtype=np.int64)
         bary = np.zeros((n, 3))
         if hint is not None:
-            hint = np.asarray(hint, dtype=np.int64).reshape(-1)
-            if ids is not None:
-                hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == np.asarray(ids)), hint, -1)
             seeded = np.flatnonzero(hint >= 0)
             sub = d2[seeded], tri[seeded], bary[seeded]
             qs, cand, ptr = q[seeded], hint[seeded], np.arange(len(seeded) + 1, dtype=np.int64)
@@ -80,14 +104,10 @@ class Locator:
         if ids is None:
             self._query(None, np.arange(n), q, d2, tri, bary)
         else:
-            ids = np.asarray(ids).reshape(-1)
-            if len(ids) != n:
-                raise ValueError(f"ids has {len(ids)} entries for {n} query points")
             for value in np.unique(ids):
                 sel = np.flatnonzero(ids == value)
                 self._query(int(value), sel, q[sel], d2, tri, bary)
-        closest = np.einsum("kj,kjd->kd", bary, self._points[self._triangles[tri]])
-        return Closest(closest, tri, bary, np.sqrt(d2))
+        return d2, tri, bary
 
     def interpolate(self, values: np.ndarray, closest: Closest) -> np.ndarray:
         """Return Σ_j bary_j · values[vertex_j] at each closest point (values per surface point)."""
@@ -111,14 +131,37 @@ class Locator:
         best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
         for g in self._classes(entity):
             def grid(lo, hi, g=g):
-                return _grid_closest(q[lo:hi], self._points, self._triangles, g.entry_index, g.entry_centroid,
-                                     g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
+                return _grid_closest(q[lo:hi], self._points, self._triangles, self._plane, g.entry_index,
+                                     g.entry_centroid, g.entry_radii, g.start, g.origin, g.dims, g.h, MAX_SHELL,
                                      best_d2[lo:hi], best_tri[lo:hi], best_bary[lo:hi])
 
             far = np.flatnonzero(np.concatenate(run_ranges(grid, len(q))))
             if len(far):
                 _far_queries(g, q[far], self._points, self._triangles, far, best_d2, best_tri, best_bary)
         d2[rows], tri[rows], bary[rows] = best_d2, best_tri, best_bary
+
+
+PLANE_TOLERANCE = 1e-12
+"""Relative round-off allowed in a plane distance (`_planes`): a thousand times the float64 epsilon of the
+coordinates, so that a plane never prunes a triangle that is as close as the best."""
+
+
+def _planes(points, triangles) -> np.ndarray:
+    """Return per triangle (n, n·a, thickness): its unit normal n, the offset of its plane and the largest
+    |n·x − n·a| over its corners (0 but for round-off; the whole triangle when it has no normal: n = 0).
+
+    For any point x of the triangle |p − x| ≥ |n·p − n·a| − thickness (n·x − n·a is affine, so over the
+    triangle it is largest at a corner): a lower bound of the distance that is sharp for the triangles of a
+    smooth surface around a point on it, where the bound by the centroid and radius is not.
+    """
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1)
+    n = np.divide(n, length[:, None], out=np.zeros_like(n), where=length[:, None] > 0)
+    offset = (n * a).sum(axis=1)
+    thickness = np.max([np.abs((n * x).sum(axis=1) - offset) for x in (a, b, c)], axis=0)
+    thickness = np.where(length > 0, thickness, np.inf)
+    return np.ascontiguousarray(np.column_stack([n, offset, thickness]))
 
 
 def _far_queries(g, q, points, triangles, rows, best_d2, best_tri, best_bary) -> None:
@@ -192,6 +235,21 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
     start, owner = _bin_boxes(first, last, dims)
     return _SizeClass(index, centroid, index[owner], np.ascontiguousarray(centroid[owner]), radii[owner],
                       start, lo, dims, h, radius)
+
+
+@kernel()
+def _order_by(key, m):
+    """Return the order of the keys −1..m−1 (a counting sort: stable)."""
+    start = np.zeros(m + 2, np.int64)
+    for k in key:
+        start[k + 2] += 1
+    for i in range(1, m + 2):
+        start[i] += start[i - 1]
+    order = np.empty(len(key), np.int64)
+    for i in range(len(key)):
+        order[start[key[i] + 1]] = i
+        start[key[i] + 1] += 1
+    return order
 
 
 @kernel()
@@ -279,19 +337,22 @@ def _closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @kernel(nogil=True)
-def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, dims, h, max_shell,
+def _grid_closest(q, points, triangles, plane, index, centroid, radii, start, origin, dims, h, max_shell,
                   best_d2, best_tri, best_bary):
     """Update best_* in place with the closest triangle of the grid; return the queries not settled in max_shell.
 
     Cells are visited in shells around the query's cell; a cell is skipped when its box is farther
-    than d, a triangle when |p − centroid| − r_t > d.
+    than d, a triangle when |p − centroid| − r_t > d or when its plane is farther than d (`_planes`, less
+    `PLANE_TOLERANCE` × the coordinates' size).
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     smax = min(max(nx, max(ny, nz)), max_shell)
     unresolved = np.zeros(len(q), np.bool_)
     c = np.empty(3, np.int64)
+    tolerance = PLANE_TOLERANCE
     for i in range(len(q)):
         p = q[i]
+        size = abs(p[0]) + abs(p[1]) + abs(p[2])
         for d in range(3):
             c[d] = min(max(int(np.floor((p[d] - origin[d]) / h)), 0), dims[d] - 1)
         for s in range(smax + 1):
@@ -325,7 +386,12 @@ def _grid_closest(q, points, triangles, index, centroid, radii, start, origin, d
                             lower = np.sqrt(dx * dx + dy * dy + dz * dz) - radii[j]
                             if lower > 0.0 and lower * lower > best_d2[i]:
                                 continue
-                            _try_triangle(p, points, triangles, index[j], i, best_d2, best_tri, best_bary)
+                            t = index[j]
+                            lower = (abs(plane[t, 0] * p[0] + plane[t, 1] * p[1] + plane[t, 2] * p[2] - plane[t, 3])
+                                     - plane[t, 4] - tolerance * (abs(plane[t, 3]) + size))
+                            if lower > 0.0 and lower * lower > best_d2[i]:
+                                continue
+                            _try_triangle(p, points, triangles, t, i, best_d2, best_tri, best_bary)
                         reach = np.sqrt(best_d2[i])
         unresolved[i] = smax * h <= np.sqrt(best_d2[i])
     return unresolved

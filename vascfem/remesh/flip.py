@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from vascfem.base.jit import kernel
+from vascfem.geometry.parallel import run_ranges
 from vascfem.remesh.halfedge import FREE, MAX_RING, cosine, dst, normal, nxt, one_ring, org, prv, twin
 
 OBTUSE_COS = -0.5
@@ -49,11 +50,13 @@ def _excess(v, tid, VF, VAL, VH, O, T, TID, ring):
 def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
     """Return the change of Σ(excess)² over the four vertices if edge h is flipped: 4 − 2·(e_a + e_b − e_c − e_d)."""
     tid = TID[h // 3]
-    g = O[h]
-    ea = _excess(org(T, h), tid, VF, VAL, VH, O, T, TID, ring)
-    eb = _excess(dst(T, h), tid, VF, VAL, VH, O, T, TID, ring)
-    ec = _excess(dst(T, nxt(h)), tid, VF, VAL, VH, O, T, TID, ring)
-    ed = _excess(dst(T, nxt(g)), tid, VF, VAL, VH, O, T, TID, ring)
+    a, b, c, d = org(T, h), dst(T, h), dst(T, nxt(h)), dst(T, nxt(O[h]))
+    if VF[a] == FREE and VF[b] == FREE and VF[c] == FREE and VF[d] == FREE:  # most edges: no ring to walk
+        return 4 - 2 * (VAL[a] + VAL[b] - VAL[c] - VAL[d])
+    ea = _excess(a, tid, VF, VAL, VH, O, T, TID, ring)
+    eb = _excess(b, tid, VF, VAL, VH, O, T, TID, ring)
+    ec = _excess(c, tid, VF, VAL, VH, O, T, TID, ring)
+    ed = _excess(d, tid, VF, VAL, VH, O, T, TID, ring)
     return 4 - 2 * (ea + eb - ec - ed)
 
 
@@ -146,40 +149,108 @@ def _flip(h, VAL, VH, T, O):
     VAL[d] += 1
 
 
-@kernel()
-def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack):
+def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack,
+              todo=None, touched=None) -> int:
     """Flip edges that lower the sum of squared valence excesses (`_excess`) over their four vertices
     without making an angle over 120° (or, if use_angles, that lower the largest angle of the pair and raise that sum by at most
     valence_slack, or by any amount when that angle is over 120°); return the number of flips.
 
-    Refused: what `_flippable` refuses.
+    Refused: what `_flippable` refuses. todo (a mask over the half-edges, None: all): judge only the
+    edges it marks and those a flip of this pass touched; touched (a mask over the half-edges, or None):
+    set where a flip touched an edge (`_touch`).
+
+    Whether an edge flips depends only on its two triangles, the valences and rings of their four
+    vertices, and the points (fixed during a pass), so an edge that no flip touched since it was last
+    judged is judged the same again. Hence the pass runs in two steps with the flips of one sweep in
+    index order (Gauss–Seidel): all cores judge every edge on the mesh as it is at the start
+    (`_candidates`, without `_flippable`), then one sweep judges again, in order, only the candidates
+    and the edges an earlier flip touched; and a pass given todo = the edges the previous pass touched
+    flips what a pass over all of them flips.
     """
-    ring = np.empty(MAX_RING, np.int64)
-    flips = 0
-    worst = np.empty(n[1] if use_angles else 0)  # an angle pass reads each largest angle at 3 edges: computed once
-    for t in range(len(worst)):
+    nh = 3 * int(n[1])
+    worst = np.empty(int(n[1]) if use_angles else 0)  # an angle pass reads each largest angle at 3 edges: once
+    if use_angles:
+        run_ranges(lambda lo, hi: _largest_angles(P, T, TA, lo, hi, worst), int(n[1]))
+    todo = np.zeros(0, np.bool_) if todo is None else todo
+    candidate = np.zeros(nh, np.bool_)
+    run_ranges(lambda lo, hi: _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, todo,
+                                          lo, hi, candidate), nh)
+    touched = np.zeros(nh, np.bool_) if touched is None else touched
+    return _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack,
+                      worst, candidate, touched)
+
+
+@kernel(nogil=True)
+def _largest_angles(P, T, TA, lo, hi, worst):
+    """Write `_max_angle_cos` of each alive triangle lo..hi to worst."""
+    for t in range(lo, hi):
         if TA[t]:
             worst[t] = _max_angle_cos(P, T[t, 0], T[t, 1], T[t, 2])
+
+
+@kernel()
+def _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring):
+    """Return whether `flip_pass` would flip edge h (its first half-edge) if `_flippable` allowed it."""
+    if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
+        return False
+    change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+    if use_angles:
+        if change > valence_slack and min(worst[h // 3], worst[O[h] // 3]) > OBTUSE_COS:
+            return False
+        old, new = _angles_after(h, P, T, O, worst)
+        return new > old + 1e-6
+    if change >= 0:
+        return False
+    old, new = _angles_before_after(h, P, T, O)
+    return not (new < OBTUSE_COS and new < old)
+
+
+@kernel(nogil=True)
+def _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, todo, lo, hi, candidate):
+    """Set candidate[h] for the half-edges h in lo..hi (of those todo marks; length 0: all) that `_wanted` wants."""
+    ring = np.empty(MAX_RING, np.int64)
+    for h in range(lo, hi):
+        if len(todo) == 0 or todo[h]:
+            candidate[h] = _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring)
+
+
+@kernel()
+def _touch(v, VH, O, T, ring, touched):
+    """Mark in touched both half-edges of every edge of the triangles at v; return False (nothing marked) if
+    its ring is too big to walk."""
+    k = one_ring(v, VH, O, T, ring)
+    if k < 0:
+        return False
+    for i in range(k):
+        t = ring[i] // 3
+        for e in range(3 * t, 3 * t + 3):
+            touched[e] = True
+            touched[O[e]] = True
+    return True
+
+
+@kernel()
+def _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack, worst,
+               candidate, touched):
+    """The ordered sweep of `flip_pass` over the candidates and the edges touched (marked here, `_touch`),
+    with the largest-angle cosines worst per triangle (kept up to date)."""
+    ring = np.empty(MAX_RING, np.int64)
+    flips = 0
     for h in range(3 * n[1]):
-        if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
+        if not (candidate[h] or touched[h]):
             continue
-        change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
-        if not use_angles and change >= 0:
+        if not _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring):
             continue
-        if use_angles:
-            old, new = _angles_after(h, P, T, O, worst)
-            if new <= old + 1e-6 or (change > valence_slack and old > OBTUSE_COS):
-                continue
-        else:
-            old, new = _angles_before_after(h, P, T, O)
-            if new < OBTUSE_COS and new < old:
-                continue
         if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
             continue
         t0, t1 = h // 3, O[h] // 3
+        a, b, c, d = org(T, h), dst(T, h), dst(T, nxt(h)), dst(T, nxt(O[h]))
         _flip(h, VAL, VH, T, O)
         if use_angles:
             worst[t0] = _max_angle_cos(P, T[t0, 0], T[t0, 1], T[t0, 2])
             worst[t1] = _max_angle_cos(P, T[t1, 0], T[t1, 1], T[t1, 2])
+        for v in (a, b, c, d):
+            if not _touch(v, VH, O, T, ring, touched):
+                touched[:] = True  # a ring too big to walk: every edge counts as touched
         flips += 1
     return flips

@@ -113,3 +113,45 @@ def entity_range(T, TID, TA, n):
                 lo[v] = min(lo[v], TID[t])
                 hi[v] = max(hi[v], TID[t])
     return lo, hi
+
+
+@kernel()
+def twins(T, nv):
+    """Return (O, VH, VAL, ok) of the closed triangles T over nv vertices: the twin b→a of each half-edge
+    a→b, the last outgoing half-edge and the number of outgoing half-edges of each vertex; ok is False (and
+    O incomplete) when some half-edge has no twin or a copy (open, non-manifold or not consistently oriented).
+
+    The half-edges are bucketed by their origin (a counting sort), and the twin of a→b is looked up among
+    the few that leave b."""
+    nh = 3 * len(T)
+    VAL = np.zeros(nv, np.int64)
+    for t in range(len(T)):
+        for k in range(3):
+            VAL[T[t, k]] += 1
+    start = np.zeros(nv + 1, np.int64)
+    for v in range(nv):
+        start[v + 1] = start[v] + VAL[v]
+    fill = start[:-1].copy()
+    bucket = np.empty(nh, np.int64)
+    head = np.empty(nh, np.int64)  # the destination of each bucket entry, read in a row
+    VH = np.empty(nv, np.int64)
+    for h in range(nh):
+        a = T[h // 3, h % 3]
+        bucket[fill[a]] = h
+        head[fill[a]] = T[h // 3, (h % 3 + 1) % 3]
+        fill[a] += 1
+        VH[a] = h
+    O = np.full(nh, -1, np.int64)
+    for h in range(nh):
+        a, b = T[h // 3, h % 3], T[h // 3, (h % 3 + 1) % 3]
+        found = 0
+        for i in range(start[b], start[b + 1]):
+            if head[i] == a:
+                O[h] = bucket[i]
+                found += 1
+        copies = 0
+        for i in range(start[a], start[a + 1]):
+            copies += head[i] == b
+        if found != 1 or copies != 1:
+            return O, VH, VAL, False
+    return O, VH, VAL, True

@@ -21,8 +21,8 @@ The parameters (`p`) are those of `vascfem.remesh.driver.PARAMS`.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
+from vascfem.base.jit import kernel
 from vascfem.errors import MeshingError
 from vascfem.geometry.locator import Locator
 from vascfem.geometry.topology import frobenius_aspect_ratio, unique_edges
@@ -50,7 +50,7 @@ def _coarse_start(reference, edge_length, corners, locator, projector, p, cos_tu
         return None, []
     coarse_length = p["coarse_factor"] * edge_length
     mesh = WorkingMesh.from_surface(reference, coarse_length, corners)
-    history = _iterate(mesh, MeshProjector(reference, coarse_length, locator), p, cos_turn)
+    history = _iterate(mesh, projector.at(coarse_length), p, cos_turn)
     coarse = mesh.surface()
     f = frobenius_aspect_ratio(coarse.points, coarse.triangles)
     if (f <= 1.2).mean() < COARSE_MIN_SHARE or f.max() > COARSE_MAX_F:
@@ -102,17 +102,46 @@ def run_levels(reference: Surface, edge_length: np.ndarray, corners: np.ndarray,
 def _local_density(mesh: WorkingMesh) -> np.ndarray:
     """Return ρ̄ per vertex of the compact mesh, clipped to [0.7, 1.4]: the mean
     edge / target r_e = |e| / ((L_a + L_b)/2) of its edges, then `DENSITY_STEPS` times
-    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v)."""
-    edges = _edges(mesh)
-    P, L, nv = mesh.P, mesh.L, mesh.nv
-    r = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1) / L[edges].mean(axis=1)
-    valence = np.bincount(edges.ravel(), minlength=nv).astype(np.float64)
-    rho = np.bincount(edges.ravel(), weights=np.repeat(r, 2), minlength=nv) / np.maximum(valence, 1)
-    ends = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
-    neighbours = sp.csr_matrix((np.ones(2 * len(edges)), ends), shape=(nv, nv))
-    for _ in range(DENSITY_STEPS):
-        rho = (rho + neighbours @ rho) / (1 + valence)
-    return np.clip(rho, 0.7, 1.4)
+    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v) (`_density`)."""
+    return np.clip(_density(_edges(mesh), mesh.P, mesh.L, mesh.nv, DENSITY_STEPS), 0.7, 1.4)
+
+
+@kernel()
+def _density(edges, P, L, nv, steps):
+    """Return the unclipped ρ̄ of `_local_density` from the sorted edges (a < b): each sum taken in the
+    order of the edges (the mean), or of the neighbours by index (the averagings)."""
+    m = len(edges)
+    valence = np.zeros(nv, np.int64)
+    rho = np.zeros(nv)
+    for e in range(m):
+        a, b = edges[e, 0], edges[e, 1]
+        d0, d1, d2 = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1], P[a, 2] - P[b, 2]
+        r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) / ((L[a] + L[b]) / 2.0)
+        rho[a] += r
+        rho[b] += r
+        valence[a] += 1
+        valence[b] += 1
+    start = np.zeros(nv + 1, np.int64)
+    for v in range(nv):
+        rho[v] /= max(valence[v], 1)
+        start[v + 1] = start[v] + valence[v]
+    fill = start[:-1].copy()
+    neighbour = np.empty(2 * m, np.int64)
+    for e in range(m):  # sorted edges: each vertex meets its smaller neighbours first, each list ascends
+        a, b = edges[e, 0], edges[e, 1]
+        neighbour[fill[a]] = b
+        fill[a] += 1
+        neighbour[fill[b]] = a
+        fill[b] += 1
+    new = np.empty(nv)
+    for _ in range(steps):
+        for v in range(nv):
+            total = 0.0
+            for i in range(start[v], start[v + 1]):
+                total += rho[neighbour[i]]
+            new[v] = (rho[v] + total) / (1.0 + valence[v])
+        rho, new = new, rho
+    return rho
 
 
 def _edges(mesh: WorkingMesh) -> np.ndarray:
@@ -131,13 +160,16 @@ def _edges(mesh: WorkingMesh) -> np.ndarray:
 
 
 def _flip_until_settled(mesh: WorkingMesh, cos_turn: float, max_dihedral_change: float, sweeps: int) -> int:
-    """Run valence flip passes until one flips nothing (at most `sweeps`); return the number of flips."""
-    total = 0
+    """Run valence flip passes until one flips nothing (at most `sweeps`); return the number of flips.
+    After the first, each pass judges only the edges the one before touched (`flip_pass`: the same flips)."""
+    total, todo = 0, None
     for _ in range(sweeps):
-        flips = flip_pass(*mesh.flip_args(), cos_turn, max_dihedral_change, False, 0)
+        touched = np.zeros(3 * mesh.nt, dtype=np.bool_)
+        flips = flip_pass(*mesh.flip_args(), cos_turn, max_dihedral_change, False, 0, todo, touched)
         total += flips
         if flips == 0:
             break
+        todo = touched
     return total
 
 

@@ -18,7 +18,7 @@ from vascfem.geometry.locator import Locator
 from vascfem.geometry.projection import Projector
 from vascfem.geometry.topology import unique_edges
 from vascfem.model import Surface
-from vascfem.remesh.halfedge import FIXED, FREE, RIM, entity_range
+from vascfem.remesh.halfedge import FIXED, FREE, RIM, entity_range, twins
 from vascfem.remesh.split import split_pass
 
 
@@ -59,9 +59,14 @@ class WorkingMesh:
     def _connect(self):
         """Compute twins O, valences VAL and outgoing half-edges VH from T (closed manifold required).
 
-        The twin of half-edge a→b is the one b→a: found among the sorted keys of all half-edges; when some
-        has none or a copy (open, non-manifold or not consistently oriented) the edge table says which."""
+        The twin of half-edge a→b is the one b→a (`halfedge.twins`); when some has none or a copy (open,
+        non-manifold or not consistently oriented) the edge table says which."""
         T = self.T[: self.nt]
+        if len(T) == len(self.T) and len(T) and T.min() >= 0 and T.max() < len(self.P):
+            O, VH, VAL, ok = twins(np.ascontiguousarray(T, dtype=np.int64), len(self.P))
+            if ok:
+                self.O, self.VH, self.VAL = O, VH, VAL
+                return
         half = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
         n = int(T.max()) + 1 if len(T) else 1
         key = half[:, 0].astype(np.int64) * n + half[:, 1]
@@ -189,9 +194,13 @@ class MeshProjector:
     """Projection of the working mesh onto T0 (`vascfem.geometry.projection.Projector`), carrying the
     target edge length along: free points onto their entity's triangles, rim points onto their rim."""
 
-    def __init__(self, reference: Surface, edge_length: np.ndarray, locator: Locator):
-        self.projector = Projector(reference, locator)
+    def __init__(self, reference: Surface, edge_length: np.ndarray, locator: Locator, projector: Projector | None = None):
+        self.projector = projector or Projector(reference, locator)
         self.edge_length = edge_length
+
+    def at(self, edge_length: np.ndarray) -> "MeshProjector":
+        """Return the projector onto the same T0 that carries another target edge length along (its rims shared)."""
+        return MeshProjector(self.projector.reference, edge_length, self.projector.locator, self.projector)
 
     def project(self, mesh: WorkingMesh, which: np.ndarray):
         """Move the vertices `which` of the mesh onto T0 and update their target edge length."""

@@ -1,0 +1,114 @@
+"""The remesher's faster paths give what the plain ones give: flip passes judged on all cores first and
+then only where a flip touched, twins from origin buckets, the local density without a sparse matrix, and
+closest points searched in the order of their hints with planes pruning the candidates."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from test_front_fast_paths import noisy_sphere, working
+from test_locator import brute_force_distance, queries, random_closed_surface
+from vascfem.geometry.locator import MIN_SORTED, Locator
+from vascfem.remesh import levels
+from vascfem.remesh.flip import _flip_pass, _largest_angles, flip_pass
+from vascfem.remesh.halfedge import twins
+
+
+def _one_sweep(mesh, use_angles, slack, cos_turn=0.5, dihedral=0.3):
+    """The flip pass as one ordered sweep that judges every edge (no candidates, no todo)."""
+    n = mesh.nt
+    worst = np.empty(n if use_angles else 0)
+    if use_angles:
+        _largest_angles(mesh.P, mesh.T, mesh.TA, 0, n, worst)
+    return _flip_pass(*mesh.flip_args(), cos_turn, dihedral, use_angles, slack, worst, np.ones(3 * n, np.bool_),
+                      np.zeros(3 * n, np.bool_))
+
+
+@pytest.mark.parametrize("use_angles, slack", [(True, 1000), (True, 0), (False, 0)])
+def test_candidates_then_sweep_flip_as_one_sweep_over_every_edge(use_angles, slack):
+    mine, plain = working(noisy_sphere(3)), working(noisy_sphere(3))
+    flips = flip_pass(*mine.flip_args(), 0.5, 0.3, use_angles, slack)
+    assert flips > 0 and flips == _one_sweep(plain, use_angles, slack)
+    assert all(np.array_equal(a, b) for a, b in zip(mine.flip_args(), plain.flip_args()))
+
+
+def test_sweeps_over_the_touched_edges_flip_as_sweeps_over_all():
+    mine, plain = working(noisy_sphere(4)), working(noisy_sphere(4))
+    counts_mine, counts_plain, todo = [], [], None
+    for _ in range(6):
+        touched = np.zeros(3 * mine.nt, np.bool_)
+        counts_mine.append(flip_pass(*mine.flip_args(), 0.5, 0.3, False, 0, todo, touched))
+        todo = touched
+        counts_plain.append(flip_pass(*plain.flip_args(), 0.5, 0.3, False, 0))
+    assert counts_mine == counts_plain and counts_mine[0] > counts_mine[1] > 0
+    assert all(np.array_equal(a, b) for a, b in zip(mine.flip_args(), plain.flip_args()))
+    expected = 0
+    for count in counts_plain:  # _flip_until_settled stops after the first pass that flips nothing
+        expected += count
+        if count == 0:
+            break
+    assert levels._flip_until_settled(working(noisy_sphere(4)), 0.5, 0.3, 6) == expected
+
+
+def test_twins_from_buckets_equal_those_from_sorted_keys():
+    mesh = working(noisy_sphere(5))
+    T = mesh.T[: mesh.nt]
+    half = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
+    n = mesh.nv
+    key = half[:, 0] * n + half[:, 1]
+    order = np.argsort(key)
+    O = order[np.searchsorted(key[order], half[:, 1] * n + half[:, 0])]
+    VH = np.empty(n, np.int64)
+    VH[half[:, 0]] = np.arange(len(half))
+    O2, VH2, VAL2, ok = twins(T, n)
+    assert ok and np.array_equal(O2, O) and np.array_equal(VH2, VH)
+    assert np.array_equal(VAL2, np.bincount(half[:, 0], minlength=n))
+    assert not twins(T[1:], n)[3]  # open: a half-edge without a twin
+    assert not twins(np.vstack([T, T[:1]]), n)[3]  # a copy
+
+
+def test_local_density_equals_the_sparse_averaging():
+    mesh = working(noisy_sphere(6))
+    mesh.L[: mesh.nv] *= np.linspace(0.7, 1.4, mesh.nv)
+    edges = levels._edges(mesh)
+    P, L, nv = mesh.P, mesh.L, mesh.nv
+    r = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1) / L[edges].mean(axis=1)
+    valence = np.bincount(edges.ravel(), minlength=nv).astype(np.float64)
+    rho = np.bincount(edges.ravel(), weights=np.repeat(r, 2), minlength=nv) / np.maximum(valence, 1)
+    ends = np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]
+    neighbours = sp.csr_matrix((np.ones(2 * len(edges)), ends), shape=(nv, nv))
+    for _ in range(levels.DENSITY_STEPS):
+        rho = (rho + neighbours @ rho) / (1 + valence)
+    assert np.array_equal(levels._local_density(mesh), np.clip(rho, 0.7, 1.4))
+
+
+def test_many_hinted_queries_sorted_by_hint_get_the_plain_answers():
+    blob = random_closed_surface(1500, seed=11)
+    q = queries(blob, 2 * MIN_SORTED, 0.01, seed=12)
+    loc = Locator(blob)
+    plain = loc.closest(q)
+    hint = np.random.default_rng(13).integers(-1, blob.n_triangles, len(q))
+    ids = np.where(np.arange(len(q)) % 3 == 0, 1, 2)
+    for got, want in ((loc.closest(q, hint=hint), plain), (loc.closest(q, ids=ids, hint=hint), loc.closest(q, ids=ids))):
+        for a, b in zip((got.points, got.triangle, got.bary, got.distance), (want.points, want.triangle, want.bary, want.distance)):
+            np.testing.assert_array_equal(a, b)
+    d, _ = brute_force_distance(q[:400], blob.points, blob.triangles)
+    np.testing.assert_allclose(plain.distance[:400], d, atol=1e-12)
+
+
+def test_planes_bound_the_distance_to_their_triangles():
+    blob = random_closed_surface(300, seed=14)
+    loc = Locator(blob)
+    q = queries(blob, 200, 0.2, seed=15)
+    plane = loc._plane
+    for t in range(0, blob.n_triangles, 7):
+        d, _ = brute_force_distance(q, blob.points, blob.triangles[t: t + 1])
+        bound = np.abs(q @ plane[t, :3] - plane[t, 3]) - plane[t, 4]
+        assert (bound <= d + 1e-12).all()
+
+
+def test_counting_sort_of_hints_is_the_stable_argsort():
+    from vascfem.geometry.locator import _order_by
+
+    key = np.random.default_rng(16).integers(-1, 500, 5000)
+    assert np.array_equal(_order_by(key, 500), np.argsort(key, kind="stable"))
