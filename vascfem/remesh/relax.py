@@ -23,13 +23,32 @@ def relaxed_points(P, L, VF, VH, VA, T, TID, O, n, step):
     ranges of vertices run on all cores (`vascfem.geometry.parallel`) with the same result.
     """
     out = P[: n[0]].copy()
-    run_ranges(lambda lo, hi: _relaxed_range(P, L, VF, VH, VA, T, TID, O, step, out, lo, hi), int(n[0]))
+    terms = np.empty((int(n[1]), 7))
+    run_ranges(lambda lo, hi: _triangle_terms(P, L, T, lo, hi, terms), int(n[1]))
+    run_ranges(lambda lo, hi: _relaxed_range(P, VF, VH, VA, T, TID, O, step, terms, out, lo, hi), int(n[0]))
     return out
 
 
 @kernel(nogil=True)
-def _relaxed_range(P, L, VF, VH, VA, T, TID, O, step, out, lo, hi):
-    """Write to out[v] the relaxed position of each vertex v in lo..hi (`relaxed_points`); out holds P."""
+def _triangle_terms(P, L, T, lo, hi, terms):
+    """Write to terms[t] for each triangle t in lo..hi what each of its three corners' rings sums: its
+    normal (x1 − x0) × (x2 − x0), its weight w_t = A_t / L_t² and the sum of its corners (a dead
+    triangle's, read by no ring, are of its last corners)."""
+    for t in range(lo, hi):
+        a, b, c = T[t, 0], T[t, 1], T[t, 2]
+        x0, x1, x2 = normal(P, a, b, c)
+        area = 0.5 * np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        lt = (L[a] + L[b] + L[c]) / 3.0
+        terms[t, 0], terms[t, 1], terms[t, 2] = x0, x1, x2
+        terms[t, 3] = area / (lt * lt)
+        for k in range(3):
+            terms[t, 4 + k] = P[a, k] + P[b, k] + P[c, k]
+
+
+@kernel(nogil=True)
+def _relaxed_range(P, VF, VH, VA, T, TID, O, step, terms, out, lo, hi):
+    """Write to out[v] the relaxed position of each vertex v in lo..hi (`relaxed_points`, the triangles'
+    `_triangle_terms` summed over its ring); out holds P."""
     ring = np.empty(MAX_RING, np.int64)
     for v in range(lo, hi):
         if not VA[v] or VF[v] == FIXED:
@@ -59,18 +78,14 @@ def _relaxed_range(P, L, VF, VH, VA, T, TID, O, step, out, lo, hi):
         nn0 = nn1 = nn2 = 0.0
         for i in range(k):
             t = ring[i] // 3
-            a, b, c = T[t, 0], T[t, 1], T[t, 2]
-            x0, x1, x2 = normal(P, a, b, c)
-            nn0 += x0
-            nn1 += x1
-            nn2 += x2
-            area = 0.5 * np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            lt = (L[a] + L[b] + L[c]) / 3.0
-            w = area / (lt * lt)
+            nn0 += terms[t, 0]
+            nn1 += terms[t, 1]
+            nn2 += terms[t, 2]
+            w = terms[t, 3]
             wsum += w
-            c0 += w * (P[a, 0] + P[b, 0] + P[c, 0]) / 3.0
-            c1 += w * (P[a, 1] + P[b, 1] + P[c, 1]) / 3.0
-            c2 += w * (P[a, 2] + P[b, 2] + P[c, 2]) / 3.0
+            c0 += w * terms[t, 4] / 3.0
+            c1 += w * terms[t, 5] / 3.0
+            c2 += w * terms[t, 6] / 3.0
         nlen = np.sqrt(nn0 * nn0 + nn1 * nn1 + nn2 * nn2)
         if wsum == 0.0 or nlen == 0.0:
             continue
