@@ -255,3 +255,13 @@ def test_centerline_radii_are_the_wall_distances_of_their_own_points(data_dir):
     assert cl.n_lines == 2
     for line in cl.lines:
         assert np.array_equal(cl.radius[line], tree.query(cl.points[line], k=1)[0])
+
+
+def test_wall_points_are_the_sorted_unique_corners_of_the_wall_triangles():
+    from vascfem.surface.capping import wall_points
+
+    s = noisy_sphere(3)  # wall (id 1) below z = 0.3, a cap (id 2) above
+    points = wall_points(s)
+    assert np.array_equal(points, np.unique(s.triangles[s.ids == 1]))
+    only_cap = np.setdiff1d(np.unique(s.triangles[s.ids == 2]), points)
+    assert len(only_cap) and not np.isin(only_cap, points).any()

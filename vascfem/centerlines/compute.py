@@ -50,6 +50,7 @@ from vascfem.geometry.delaunay import delaunay
 from vascfem.geometry.frame import local_origin
 from vascfem.geometry.parallel import in_background
 from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
+from vascfem.surface.capping import wall_points
 
 ILL_CONDITIONED = 1e-6
 """A tetrahedron flatter than this (6·volume / longest edge³; 1/√2 regular) gets its circumcentre in exact
@@ -291,7 +292,7 @@ def _wall_samples(capped: Surface) -> np.ndarray:
     if len(wall) == 0:
         raise BadInputError("the capped surface has no wall triangles (id 1); cannot measure vessel radii")
     p = capped.points
-    return np.vstack([p[np.unique(wall)], p[triangle_edges(wall)].mean(axis=1), p[wall].mean(axis=1)])
+    return np.vstack([p[wall_points(capped)], p[triangle_edges(wall)].mean(axis=1), p[wall].mean(axis=1)])
 
 
 def points_inside(surface: Surface, points: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ from vascfem.errors import BadInputError
 from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.options import Param, ParamGroup
+from vascfem.surface.capping import wall_points
 
 MODES = ("radius", "distance", "constant", "vampy")
 
@@ -100,7 +101,7 @@ def edge_length_field(capped: Surface, openings: list[Opening], centerlines,
     check_combination(sizing, edge_length, min_edge, max_edge)
     if sizing != "constant" and centerlines is None:
         raise BadInputError(f"bad option: --sizing {sizing} needs centerlines (computed or --centerlines)")
-    wall = np.unique(capped.triangles[capped.ids == WALL_ID])
+    wall = wall_points(capped)
     if len(wall) == 0:
         raise BadInputError("the capped surface has no wall triangles (id 1); cannot size it")
     length = np.full(capped.n_points, np.nan)

@@ -33,6 +33,14 @@ SIZE_GROWTH = 0.5
 of length l_i and midpoint m_i: equilateral triangles on every rim edge, graded inward."""
 
 
+def wall_points(capped: Surface) -> np.ndarray:
+    """Return the ids of the points of the wall triangles (id WALL_ID) in ascending order: np.unique of their
+    corners, by a mask (no sort of the 3m corners: 4 ms where np.unique took 116 on the subdivided T0 of R_el 0.1)."""
+    on_wall = np.zeros(capped.n_points, dtype=bool)
+    on_wall[capped.triangles[capped.ids == WALL_ID]] = True
+    return np.flatnonzero(on_wall)
+
+
 def plane_frame(normal: np.ndarray) -> np.ndarray:
     """Return the rows (e1, e2, n): an orthonormal right-handed frame with e1, e2 spanning the plane ⟂ n."""
     n = normal / np.linalg.norm(normal)

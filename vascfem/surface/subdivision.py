@@ -18,8 +18,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from vascfem.errors import BadInputError
-from vascfem.model import WALL_ID, Surface
+from vascfem.model import Surface
 from vascfem.geometry.topology import unique_edges
+from vascfem.surface.capping import wall_points
 from vascfem.options import Param, ParamGroup
 
 SUBDIVISION_TRIGGER = 1.5
@@ -117,7 +118,7 @@ def auto_levels(reference: Surface, capped: Surface, edge_length: np.ndarray) ->
     """
     edges, _ = unique_edges(reference.triangles)
     median_edge = float(np.median(np.linalg.norm(np.diff(reference.points[edges], axis=1)[:, 0], axis=1)))
-    wall = np.unique(capped.triangles[capped.ids == WALL_ID])
+    wall = wall_points(capped)
     target = float(np.median(edge_length[wall]))
     levels = 0
     while median_edge / 2**levels > SUBDIVISION_TRIGGER * target and levels < MAX_AUTO_SUBDIVISION:
