@@ -234,6 +234,10 @@ def test_compiled_gather_and_det_match_numpy_and_flag_the_hidden_inversion(cell_
     coef, values = bezier_coefficients(nodes, cell_type)
     assert values == pytest.approx(np.linalg.det(jac), rel=1e-12, abs=1e-12)
     lower, upper = jacobian_bounds(points, conn, cell_type)
+    rows = rng.permutation(cells)[: cells // 2]
+    for got, want in zip(jacobian_bounds(points, conn.astype(np.int32), cell_type, rows),
+                         jacobian_bounds(points, conn[rows], cell_type)):
+        assert np.array_equal(got, want)  # the rows' bounds, read in place, from int32 connectivity too
     settled = coef.min(axis=1) > 0  # no subdivision: the bound is the root coefficients' minimum
     assert settled.sum() >= cells - 1 and (lower[settled] == coef.min(axis=1)[settled]).all()
     assert (lower <= values.min(axis=1)).all() and (upper == coef.max(axis=1)).all()

@@ -54,7 +54,7 @@ def cylinder_meshes():
 
 
 def test_edge_buckets_number_the_edges_as_unique_rows_in_lexicographic_order(cylinder_meshes):
-    from vascfem.highorder.numbering import edge_buckets, edge_table, write_edge_nodes
+    from vascfem.highorder.numbering import edge_table, number_edges
 
     linear = cylinder_meshes[0]
     nv = len(linear.points)
@@ -62,17 +62,16 @@ def test_edge_buckets_number_the_edges_as_unique_rows_in_lexicographic_order(cyl
         blocks = [CellBlock(b.type, b.data.astype(dtype), b.tags) for b in linear.cells + linear.facets]
         ends = np.sort(np.concatenate([b.data[:, EDGES[b.type]].reshape(-1, 2) for b in blocks]), axis=1)
         unique, ids = np.unique(ends, axis=0, return_inverse=True)
-        buckets = edge_buckets(blocks, nv, EDGES)
+        outs = [np.full((len(b.data), b.data.shape[1] + len(EDGES[b.type]) + 1), -7, dtype=dtype) for b in blocks]
+        buckets = number_edges(blocks, nv, EDGES, outs)
         pairs, mid = edge_table(buckets, linear.points)
         assert np.array_equal(pairs, unique)
         assert np.array_equal(mid, linear.points[unique].sum(axis=1) / 2)  # the bits of corner_mean
         start = 0
-        for b in blocks:
+        for b, out in zip(blocks, outs):
             nc, ne = b.data.shape[1], len(EDGES[b.type])
-            out = np.full((len(b.data), nc + ne + 1), -7, dtype=dtype)
-            write_edge_nodes(b.data, EDGES[b.type], buckets, out, 100)
             assert np.array_equal(out[:, :nc], b.data)
-            assert np.array_equal(out[:, nc:-1], 100 + ids.ravel()[start:start + len(b.data) * ne].reshape(-1, ne))
+            assert np.array_equal(out[:, nc:-1], nv + ids.ravel()[start:start + len(b.data) * ne].reshape(-1, ne))
             assert (out[:, -1] == -7).all()
             start += len(b.data) * ne
 

@@ -31,22 +31,29 @@ def propagate_columns(topo, source: np.ndarray) -> np.ndarray:
 def _propagate(pairs, nv, source):
     """Sweep the (bottom, top) edge node pairs: pass a source up where the top has none, then down where
     the bottom has none (both decided on the state before the sweep; a later pair writes last), until
-    a sweep changes nothing."""
+    a sweep changes nothing. A pair whose two edges have a source never acts again: each sweep keeps
+    only the others, in their order."""
+    active = np.arange(len(pairs))
     up, down = np.zeros(len(pairs), dtype=np.bool_), np.zeros(len(pairs), dtype=np.bool_)
     while True:
-        moved = False
-        for i in range(len(pairs)):
+        moved, n = False, 0
+        for i in active:
             lo, hi = source[pairs[i, 0] - nv], source[pairs[i, 1] - nv]
-            up[i], down[i] = lo >= 0 and hi < 0, hi >= 0 and lo < 0
-            moved |= up[i] or down[i]
+            if lo >= 0 and hi >= 0:
+                continue
+            up[n], down[n] = lo >= 0, hi >= 0
+            moved |= up[n] or down[n]
+            active[n] = i
+            n += 1
         if not moved:
             return
-        for i in range(len(pairs)):
-            if up[i]:
-                source[pairs[i, 1] - nv] = source[pairs[i, 0] - nv]
-        for i in range(len(pairs)):
-            if down[i]:
-                source[pairs[i, 0] - nv] = source[pairs[i, 1] - nv]
+        active = active[:n]
+        for j in range(n):
+            if up[j]:
+                source[pairs[active[j], 1] - nv] = source[pairs[active[j], 0] - nv]
+        for j in range(n):
+            if down[j]:
+                source[pairs[active[j], 0] - nv] = source[pairs[active[j], 1] - nv]
 
 
 def chord_ratio(x: np.ndarray, edges: np.ndarray, source: np.ndarray, wall: np.ndarray) -> np.ndarray:

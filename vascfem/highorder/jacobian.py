@@ -160,12 +160,17 @@ def local_bounds(x: np.ndarray, cell_type: str, max_depth: int = 8, rtol: float 
     return _blocked_bounds(lambda part: node_major(x[part]), len(x), cell_type, max_depth, rtol)
 
 
-def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, **options):
-    """Return certified (lower, upper) bounds of det J per cell; options as in `local_bounds`.
-    The node coordinates are gathered block by block (a whole mesh's would take 1.3 GB for 3 M wedge18)."""
-    points, cells = np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cells, dtype=np.int64)
-    lower, upper, _ = _blocked_bounds(lambda part: gather_node_major(points, cells[part]), len(cells), cell_type,
-                                      **options)
+def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, rows: np.ndarray | None = None,
+                    **options):
+    """Return certified (lower, upper) bounds of det J per cell (of cells[rows] with `rows`); options
+    as in `local_bounds`. The node coordinates are gathered block by block (a whole mesh's would take
+    1.3 GB for 3 M wedge18), and so are the rows' cells (no copy of the connectivity)."""
+    points, cells = np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cells)
+    if rows is None:
+        gather = lambda part: gather_node_major(points, cells[part])  # noqa: E731
+    else:
+        gather = lambda part: gather_node_major(points, cells[rows[part]])  # noqa: E731
+    lower, upper, _ = _blocked_bounds(gather, len(cells) if rows is None else len(rows), cell_type, **options)
     return lower, upper
 
 

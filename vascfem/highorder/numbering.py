@@ -11,9 +11,11 @@ until they are packed. Every pass
 runs on every core (numba prange): the counting and filling ones split the cells between the
 threads, each counting in its own row of counts and writing its own slots of each bucket (part p's
 instances of a corner after those of the parts before it), so each reads only its share of the
-cells and no two threads write the same counter. `edge_table` writes the edge table and the edge
-midpoints in one pass over the packed buckets; `write_edge_nodes` copies a cell's corners and
-writes its edge nodes in one pass over the cells.
+cells and no two threads write the same counter. The fill also writes each instance's bucket slot
+into its cell's edge-node column; the ranking pass (bucket by bucket, in memory order) turns every
+slot into its edge's id, so that a cell's edge nodes are one independent read per instance (no
+search in a far bucket). `edge_table` writes the edge table and the edge midpoints in one pass
+over the packed buckets.
 """
 
 from __future__ import annotations
@@ -36,9 +38,13 @@ class EdgeBuckets(NamedTuple):
     """(edges,) high corner of each edge: sorted within each low corner."""
 
 
-def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:
+def number_edges(blocks, nv: int, edges: dict, outs) -> EdgeBuckets:
     """Return the EdgeBuckets of the cells of `blocks` (objects with .data (n, corners) and .type;
-    `edges[type]` their (k, 2) corner pairs) over nv vertices."""
+    `edges[type]` their (k, 2) corner pairs) over nv vertices, and write each block's quadratic
+    connectivity: outs[i][c, :n] = its corners, outs[i][c, n + k] = nv + id of its edge k.
+
+    Each `outs[i]` is (len(blocks[i].data), ≥ n + k) of an integer type that holds nv + the number of
+    edge instances (the instances' bucket slots pass through it)."""
     tables = [(np.ascontiguousarray(b.data), np.ascontiguousarray(edges[b.type], dtype=np.int64)) for b in blocks]
     parts = numba.get_num_threads()
     instances = sum(len(data) * len(pairs) for data, pairs in tables)
@@ -52,16 +58,20 @@ def edge_buckets(blocks, nv: int, edges: dict) -> EdgeBuckets:
     for p in range(1, parts):
         np.add(fill[p - 1], count[p - 1], out=fill[p])
     del count
-    bucket = np.empty(int(start[-1]), dtype=index_dtype(nv))
-    for data, pairs in tables:
-        _fill_high(data, pairs, fill, bucket)
+    bucket = np.empty(instances, dtype=index_dtype(max(nv, instances)))
+    for (data, pairs), out in zip(tables, outs):
+        _fill_high(data, pairs, fill, bucket, out)
     del fill
+    chunks = np.linspace(0, nv, min(nv, 64 * parts) + 1).astype(np.int64)
+    longest = int(np.diff(start).max(initial=0))
     unique = np.empty(nv, dtype=np.int64)
-    _sort_unique(start, bucket, unique)
+    _count_unique(start, bucket, chunks, longest, unique)
     first = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(unique, out=first[1:])
-    high = np.empty(int(first[-1]), dtype=bucket.dtype)
-    _pack(start, first, bucket, high)
+    high = np.empty(int(first[-1]), dtype=index_dtype(nv))
+    _rank(start, first, bucket, chunks, longest, high)
+    for (data, pairs), out in zip(tables, outs):
+        _edge_nodes(out, data.shape[1], len(pairs), bucket, nv)
     return EdgeBuckets(first, high)
 
 
@@ -75,12 +85,6 @@ def edge_table(buckets: EdgeBuckets, x: np.ndarray, mid: np.ndarray | None = Non
     return pairs, mid
 
 
-def write_edge_nodes(data: np.ndarray, pairs: np.ndarray, buckets: EdgeBuckets, out: np.ndarray, base: int) -> None:
-    """Write out[c, :n] = data[c] (its n corners) and out[c, n + k] = base + id of edge pairs[k] of cell c."""
-    _lookup(np.ascontiguousarray(data), np.ascontiguousarray(pairs, dtype=np.int64), buckets.first, buckets.high,
-            out, base)
-
-
 @kernel(parallel=True)
 def _count_low(data, pairs, count):
     parts, n = count.shape[0], data.shape[0]
@@ -91,40 +95,73 @@ def _count_low(data, pairs, count):
 
 
 @kernel(parallel=True)
-def _fill_high(data, pairs, fill, bucket):
-    parts, n = fill.shape[0], data.shape[0]
+def _fill_high(data, pairs, fill, bucket, out):
+    parts, n, nc = fill.shape[0], data.shape[0], data.shape[1]
     for part in numba.prange(parts):  # each thread fills its own slots (fill[part]) from its own cells
         for c in range(part * n // parts, (part + 1) * n // parts):
+            for j in range(nc):
+                out[c, j] = data[c, j]
             for k in range(pairs.shape[0]):
                 a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
                 low = min(a, b)
-                bucket[fill[part, low]] = max(a, b)
+                slot = fill[part, low]
+                bucket[slot] = max(a, b)
+                out[c, nc + k] = slot  # the instance's slot, until _edge_nodes reads its edge id there
                 fill[part, low] += 1
 
 
-@kernel(parallel=True)
-def _sort_unique(start, bucket, unique):
-    for v in numba.prange(len(start) - 1):
-        s, m = start[v], 0
-        for i in range(start[v], start[v + 1]):  # insertion into the sorted, unique head bucket[s:s + m]
-            key = bucket[i]
-            j = m
-            while j > 0 and bucket[s + j - 1] > key:
-                j -= 1
-            if j > 0 and bucket[s + j - 1] == key:
-                continue
-            for t in range(m, j, -1):
-                bucket[s + t] = bucket[s + t - 1]
-            bucket[s + j] = key
-            m += 1
-        unique[v] = m
+@kernel()
+def _sorted_unique(bucket, lo, hi, buffer):
+    """Insert bucket[lo:hi] into buffer, sorted and without repeats; return their number."""
+    m = 0
+    for i in range(lo, hi):
+        key = bucket[i]
+        j = m
+        while j > 0 and buffer[j - 1] > key:
+            j -= 1
+        if j > 0 and buffer[j - 1] == key:
+            continue
+        for t in range(m, j, -1):
+            buffer[t] = buffer[t - 1]
+        buffer[j] = key
+        m += 1
+    return m
 
 
 @kernel(parallel=True)
-def _pack(start, first, bucket, high):
-    for v in numba.prange(len(first) - 1):
-        for j in range(first[v + 1] - first[v]):
-            high[first[v] + j] = bucket[start[v] + j]
+def _count_unique(start, bucket, chunks, longest, unique):
+    for chunk in numba.prange(len(chunks) - 1):
+        buffer = np.empty(longest, dtype=bucket.dtype)
+        for v in range(chunks[chunk], chunks[chunk + 1]):
+            unique[v] = _sorted_unique(bucket, start[v], start[v + 1], buffer)
+
+
+@kernel(parallel=True)
+def _rank(start, first, bucket, chunks, longest, high):
+    """Pack each bucket's sorted unique high corners into high, and turn every slot of the bucket
+    into the id of its edge: first[v] + the rank of its high corner (binary search)."""
+    for chunk in numba.prange(len(chunks) - 1):
+        buffer = np.empty(longest, dtype=bucket.dtype)
+        for v in range(chunks[chunk], chunks[chunk + 1]):
+            m = _sorted_unique(bucket, start[v], start[v + 1], buffer)
+            for j in range(m):
+                high[first[v] + j] = buffer[j]
+            for i in range(start[v], start[v + 1]):
+                key, lo, hi = bucket[i], 0, m
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if buffer[mid] < key:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                bucket[i] = first[v] + lo
+
+
+@kernel(parallel=True)
+def _edge_nodes(out, column, n, ids, base):
+    for c in numba.prange(out.shape[0]):
+        for k in range(column, column + n):
+            out[c, k] = base + ids[out[c, k]]
 
 
 @kernel(parallel=True)
@@ -135,25 +172,6 @@ def _pairs_and_midpoints(first, high, x, pairs, mid):
             pairs[e, 0], pairs[e, 1] = v, h
             for d in range(x.shape[1]):
                 mid[e, d] = (x[v, d] + x[h, d]) / 2
-
-
-@kernel(parallel=True)
-def _lookup(data, pairs, first, high, out, base):
-    column = data.shape[1]
-    for c in numba.prange(data.shape[0]):
-        for j in range(column):
-            out[c, j] = data[c, j]
-        for k in range(pairs.shape[0]):
-            a, b = data[c, pairs[k, 0]], data[c, pairs[k, 1]]
-            low, key = min(a, b), max(a, b)
-            lo, hi = first[low], first[low + 1]
-            while lo < hi:  # the bucket is sorted: binary search
-                mid = (lo + hi) // 2
-                if high[mid] < key:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            out[c, column + k] = base + lo
 
 
 @kernel(parallel=True)

@@ -40,7 +40,7 @@ import numpy as np
 from vascfem.base.jit import kernel
 from vascfem.highorder.columns import chord_ratio, propagate_columns
 from vascfem.highorder.jacobian import jacobian_bounds, local_bounds, straight_tet_det
-from vascfem.highorder.numbering import corner_sum, edge_buckets, edge_table, write_edge_nodes
+from vascfem.highorder.numbering import corner_sum, edge_table, number_edges
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
@@ -176,7 +176,7 @@ def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, weight: np.n
         points = curved_points(topo, source, weight, displacement, alpha, changed[:-1])
         for (lower, upper), b, src in zip(bounds, topo.cells, sources):
             rows = src.rows[changed[src.src].any(axis=1)]
-            lower[rows], upper[rows] = jacobian_bounds(points, b.data[rows], b.type, max_depth=max_depth)
+            lower[rows], upper[rows] = jacobian_bounds(points, b.data, b.type, rows, max_depth=max_depth)
         repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
     return points, alpha, bounds, rounds
 
@@ -189,7 +189,7 @@ def cell_bounds(block: CellBlock, points: np.ndarray, src: CellSources, max_dept
         return jacobian_bounds(points, block.data, block.type, max_depth=max_depth)
     lower = straight_tet_det(points, block.data)
     upper = lower.copy()
-    lower[src.rows], upper[src.rows] = jacobian_bounds(points, block.data[src.rows], block.type, max_depth=max_depth)
+    lower[src.rows], upper[src.rows] = jacobian_bounds(points, block.data, block.type, src.rows, max_depth=max_depth)
     return lower, upper
 
 
@@ -229,32 +229,36 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
             raise BadInputError(f"upgrade_to_quadratic: cell type {b.type!r} is not supported "
                                 f"(expected {', '.join(EDGES)})")
     nv = len(volume.points)
-    buckets = edge_buckets(blocks, nv, EDGES)
-    ne = len(buckets.high)
     quads = [b for b in blocks if b.type in FACES]
     corners = [b.data[:, FACES[b.type]].reshape(-1, 4) for b in quads]
     corners = np.concatenate(corners) if corners else np.zeros((0, 4), dtype=np.int64)
     sorted_corners = np.sort(corners, axis=1)
     face_of, first = row_ids(sorted_corners)
     faces = sorted_corners[first]
+    instances = sum(len(b.data) * len(EDGES[b.type]) for b in blocks)
+    slots = index_dtype(nv + instances + len(faces))  # holds the bucket slots, then the final ids
+    n_faces = {b.type: len(FACES[b.type]) if b.type in FACES else 0 for b in blocks}
+    datas = [np.empty((len(b.data), b.data.shape[1] + len(EDGES[b.type]) + n_faces[b.type]),
+                      dtype=np.promote_types(b.data.dtype, slots)) for b in blocks]
+    buckets = number_edges(blocks, nv, EDGES, datas)
+    ne = len(buckets.high)
     x = volume.points
     points = np.empty((nv + ne + len(faces), 3), dtype=x.dtype)
     points[:nv] = x
     edges, _ = edge_table(buckets, x, points[nv:nv + ne])
+    del buckets
 
     new_blocks, face_edges, f0 = [], [], 0
     dtype = index_dtype(len(points))
-    for b in blocks:
-        n, nc, nk = len(b.data), b.data.shape[1], len(EDGES[b.type])
-        nf = len(FACES[b.type]) if b.type in FACES else 0
-        data = np.empty((n, nc + nk + nf), dtype=np.promote_types(b.data.dtype, dtype))
-        write_edge_nodes(b.data, EDGES[b.type], buckets, data, nv)
+    for b, data in zip(blocks, datas):
+        n, nc, nk, nf = len(b.data), b.data.shape[1], len(EDGES[b.type]), n_faces[b.type]
+        data = data.astype(np.promote_types(b.data.dtype, dtype), copy=False)  # narrower only past 2^31 slots
         if nf:
             np.add(face_of[f0:f0 + n * nf].reshape(n, nf), nv + ne, out=data[:, nc + nk:])
             face_edges.append(data[:, nc + face_edge_positions(b.type)].reshape(-1, 4))
             f0 += n * nf
         new_blocks.append(CellBlock(QUADRATIC[b.type], data, b.tags))
-    del buckets
+    del datas
     face_edge_nodes = np.concatenate(face_edges)[first] if face_edges else np.zeros((0, 4), dtype=np.int64)
     face_corners = corners[first]
     corner_mean(x, face_corners, out=points[nv + ne:])
