@@ -21,7 +21,12 @@ Stokes solution. The flow: --flow Q (mm³/s), or by default Q from --reynolds (R
 inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid. Navier–Stokes on the
 R_el 0.6 carotid converges to Re 278 and no further (the README's section: run it at --reynolds 150 there);
 `--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (Re 100 on the R_el 0.85
-carotid in 17 steps; at Re 300 the steps do not settle).
+carotid in 17 steps; at Re 300 the steps do not settle). Flow extensions (`--mesh-option
+'--flow-extension-inlet 5 --flow-extension-outlet 10'`, given to mesh and adapt alike; the inflow is then set
+on the extension's inlet) do not lift that limit: on the extended R_el 0.85 carotid the steady branch from
+Stokes reaches Re 282, and there the Jacobian turns singular (its smallest singular value falls 2.8× from
+Re 270 to 282) while the branch does not turn, a steady bifurcation; the outlets' backflow term is zero on
+it (benchmarks/README.md, "Navier–Stokes at Re 300").
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG

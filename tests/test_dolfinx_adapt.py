@@ -3,7 +3,8 @@ adaptation cycle of Stokes flow on the carotid at R_el 0.6 (the solve, the veloc
 `XDMFFile.write_function`, `vascfem adapt` on it, the solve on the adapted mesh), and the block-
 preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix, MINRES) against MUMPS
 on the first mesh; Navier–Stokes at Re 50 on the R_el 0.85 mesh, by continuation in the density and by
-pseudo-transient continuation. About 90 s on 2 shared cores."""
+pseudo-transient continuation; flow extensions given to mesh and adapt (Stokes, one cycle, R_el 0.85). About
+120 s on 2 shared cores."""
 
 import json
 import shutil
@@ -109,3 +110,23 @@ def test_navier_stokes_pseudo_transient_continuation_reaches_the_steady_solution
     assert steps[-2][1] > 100 * steps[0][1]
     assert abs(line["mass_balance"]) < 1e-8
     assert 254.0 * 50 / 300 < line["pressure_drop"] < 1.5 * 254.0 * 50 / 300
+
+
+@pytest.mark.slow
+def test_flow_extensions_reach_the_solve_and_the_adapted_mesh(data_dir, tmp_path):
+    """`--mesh-option` flow extensions (5 inlet radii, 10 outlet radii: the documented Navier–Stokes setup) go to
+    `vascfem mesh` and `vascfem adapt` alike: Stokes on the extended R_el 0.85 carotid and on its adapted mesh
+    both see the extended wall (1 569 mm² against 1 160 without) and its longer tubes' loss (Δp above 254 Pa, the
+    unextended value, by the Poiseuille loss of about 100 Pa), the outflow balancing the inflow set on the
+    extension's inlet."""
+    lines = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 1,
+                 "--mesh-option", "--flow-extension-inlet 5 --flow-extension-outlet 10", "--solver", "direct",
+                 "--workdir", tmp_path, cwd=tmp_path)
+    first, adapted = lines
+    meta = json.loads((tmp_path / "cycle1.boundaries.json").read_text())
+    assert [b["role"] for b in meta["boundaries"]].count("outlet") == 2
+    for line in lines:
+        assert line["wall_area"] > 1400 and abs(line["mass_balance"]) < 1e-8
+        assert 254.0 * 1.2 < line["pressure_drop"] < 254.0 * 2
+    assert adapted["wall_area"] == pytest.approx(first["wall_area"], rel=0.02)
+    assert adapted["pressure_drop"] == pytest.approx(first["pressure_drop"], rel=0.05)
