@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from test_front_fast_paths import noisy_sphere, working
 from test_locator import brute_force_distance, queries, random_closed_surface
 from vascfem.geometry.locator import MIN_SORTED, Locator
-from vascfem.remesh import levels
+from vascfem.remesh import flip, levels
 from vascfem.remesh.flip import _flip_pass, _largest_angles, flip_pass
 from vascfem.remesh.halfedge import twins
 
@@ -24,15 +24,21 @@ def _one_sweep(mesh, use_angles, slack, cos_turn=0.5, dihedral=0.3):
                       np.zeros(3 * n, np.bool_))
 
 
+@pytest.mark.parametrize("parallel", [True, False])
 @pytest.mark.parametrize("use_angles, slack", [(True, 1000), (True, 0), (False, 0)])
-def test_candidates_then_sweep_flip_as_one_sweep_over_every_edge(use_angles, slack):
+def test_candidates_then_sweep_flip_as_one_sweep_over_every_edge(use_angles, slack, parallel, monkeypatch):
+    if parallel:  # the candidates judged on all cores first, as on a large mesh
+        monkeypatch.setattr(flip, "PARALLEL_HALF_EDGES", 0)
     mine, plain = working(noisy_sphere(3)), working(noisy_sphere(3))
     flips = flip_pass(*mine.flip_args(), 0.5, 0.3, use_angles, slack)
     assert flips > 0 and flips == _one_sweep(plain, use_angles, slack)
     assert all(np.array_equal(a, b) for a, b in zip(mine.flip_args(), plain.flip_args()))
 
 
-def test_sweeps_over_the_touched_edges_flip_as_sweeps_over_all():
+@pytest.mark.parametrize("parallel", [True, False])
+def test_sweeps_over_the_touched_edges_flip_as_sweeps_over_all(parallel, monkeypatch):
+    if parallel:
+        monkeypatch.setattr(flip, "PARALLEL_HALF_EDGES", 0)
     mine, plain = working(noisy_sphere(4)), working(noisy_sphere(4))
     counts_mine, counts_plain, todo = [], [], None
     for _ in range(6):

@@ -18,6 +18,10 @@ from vascfem.remesh.halfedge import FREE, MAX_RING, cosine, dst, normal, nxt, on
 OBTUSE_COS = -0.5
 """cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
 
+PARALLEL_HALF_EDGES = 3 * 2**17
+"""Fewest half-edges (about 130 000 triangles) for which `flip_pass` first judges every edge on all cores:
+below, the thread hand-offs and the second judgement of the candidates cost about what they save."""
+
 
 @kernel()
 def _max_angle_cos(P, a, b, c):
@@ -51,8 +55,6 @@ def _valence_change(h, VF, VAL, VH, O, T, TID, ring):
     """Return the change of Σ(excess)² over the four vertices if edge h is flipped: 4 − 2·(e_a + e_b − e_c − e_d)."""
     tid = TID[h // 3]
     a, b, c, d = org(T, h), dst(T, h), dst(T, nxt(h)), dst(T, nxt(O[h]))
-    if VF[a] == FREE and VF[b] == FREE and VF[c] == FREE and VF[d] == FREE:  # most edges: no ring to walk
-        return 4 - 2 * (VAL[a] + VAL[b] - VAL[c] - VAL[d])
     ea = _excess(a, tid, VF, VAL, VH, O, T, TID, ring)
     eb = _excess(b, tid, VF, VAL, VH, O, T, TID, ring)
     ec = _excess(c, tid, VF, VAL, VH, O, T, TID, ring)
@@ -161,20 +163,24 @@ def flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, u
 
     Whether an edge flips depends only on its two triangles, the valences and rings of their four
     vertices, and the points (fixed during a pass), so an edge that no flip touched since it was last
-    judged is judged the same again. Hence the pass runs in two steps with the flips of one sweep in
-    index order (Gauss–Seidel): all cores judge every edge on the mesh as it is at the start
-    (`_candidates`, without `_flippable`), then one sweep judges again, in order, only the candidates
-    and the edges an earlier flip touched; and a pass given todo = the edges the previous pass touched
-    flips what a pass over all of them flips.
+    judged is judged the same again. Hence a large pass (`PARALLEL_HALF_EDGES`) runs in two steps, its
+    flips in one sweep in index order (Gauss–Seidel): all cores judge every edge on the mesh as it is
+    at the start (`_candidates`, without `_flippable`), then one sweep judges again, in order, only the
+    candidates and the edges an earlier flip touched; and a pass given todo = the edges the previous
+    pass touched flips what a pass over all of them flips.
     """
-    nh = 3 * int(n[1])
-    worst = np.empty(int(n[1]) if use_angles else 0)  # an angle pass reads each largest angle at 3 edges: once
+    nt, nh = int(n[1]), 3 * int(n[1])
+    parallel = nh >= PARALLEL_HALF_EDGES
+    worst = np.empty(nt if use_angles else 0)  # an angle pass reads each largest angle at 3 edges: once
     if use_angles:
-        run_ranges(lambda lo, hi: _largest_angles(P, T, TA, lo, hi, worst), int(n[1]))
-    todo = np.zeros(0, np.bool_) if todo is None else todo
-    candidate = np.zeros(nh, np.bool_)
-    run_ranges(lambda lo, hi: _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, todo,
-                                          lo, hi, candidate), nh)
+        run_ranges(lambda lo, hi: _largest_angles(P, T, TA, lo, hi, worst), nt, None if parallel else max(nt, 1))
+    if parallel:
+        todo = np.zeros(0, np.bool_) if todo is None else todo
+        candidate = np.zeros(nh, np.bool_)
+        run_ranges(lambda lo, hi: _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, todo,
+                                              lo, hi, candidate), nh)
+    else:  # the ordered sweep judges all (or todo's) edges itself
+        candidate = np.ones(nh, np.bool_) if todo is None else todo
     touched = np.zeros(nh, np.bool_) if touched is None else touched
     return _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack,
                       worst, candidate, touched)
@@ -189,29 +195,39 @@ def _largest_angles(P, T, TA, lo, hi, worst):
 
 
 @kernel()
-def _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring):
-    """Return whether `flip_pass` would flip edge h (its first half-edge) if `_flippable` allowed it."""
-    if not TA[h // 3] or h > O[h] or TID[h // 3] != TID[O[h] // 3]:
-        return False
-    change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+def _angles_wanted(h, P, T, O, use_angles, worst):
+    """Return whether the largest angles of the pair at edge h let `flip_pass` flip it (the valence change did)."""
     if use_angles:
-        if change > valence_slack and min(worst[h // 3], worst[O[h] // 3]) > OBTUSE_COS:
-            return False
         old, new = _angles_after(h, P, T, O, worst)
         return new > old + 1e-6
-    if change >= 0:
-        return False
     old, new = _angles_before_after(h, P, T, O)
     return not (new < OBTUSE_COS and new < old)
 
 
 @kernel(nogil=True)
 def _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, todo, lo, hi, candidate):
-    """Set candidate[h] for the half-edges h in lo..hi (of those todo marks; length 0: all) that `_wanted` wants."""
+    """Set candidate[h] for the half-edges h in lo..hi (of those todo marks; length 0: all) whose edge the sweep of
+    `_flip_pass` would flip if `_flippable` allowed it."""
     ring = np.empty(MAX_RING, np.int64)
-    for h in range(lo, hi):
-        if len(todo) == 0 or todo[h]:
-            candidate[h] = _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring)
+    for h in range(lo, hi):  # the sweep's judgement up to `_flippable`, written out (a call per edge costs as much)
+        if len(todo) and not todo[h]:
+            continue
+        t, g = h // 3, O[h]
+        if not TA[t] or h > g or TID[t] != TID[g // 3]:
+            continue
+        a, b, c, d = T[t, h % 3], T[t, (h % 3 + 1) % 3], T[t, (h % 3 + 2) % 3], T[g // 3, (g % 3 + 2) % 3]
+        if VF[a] == FREE and VF[b] == FREE and VF[c] == FREE and VF[d] == FREE:  # no ring to walk
+            change = 4 - 2 * (VAL[a] + VAL[b] - VAL[c] - VAL[d])
+        else:
+            change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+        if use_angles:
+            if change > valence_slack and min(worst[t], worst[g // 3]) > OBTUSE_COS:
+                continue
+        elif change >= 0:
+            continue
+        if not _angles_wanted(h, P, T, O, use_angles, worst):
+            continue
+        candidate[h] = True
 
 
 @kernel()
@@ -239,12 +255,24 @@ def _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, 
     for h in range(3 * n[1]):
         if not (candidate[h] or touched[h]):
             continue
-        if not _wanted(h, P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst, ring):
+        t, g = h // 3, O[h]
+        if not TA[t] or h > g or TID[t] != TID[g // 3]:
+            continue
+        a, b, c, d = T[t, h % 3], T[t, (h % 3 + 1) % 3], T[t, (h % 3 + 2) % 3], T[g // 3, (g % 3 + 2) % 3]
+        if VF[a] == FREE and VF[b] == FREE and VF[c] == FREE and VF[d] == FREE:  # no ring to walk
+            change = 4 - 2 * (VAL[a] + VAL[b] - VAL[c] - VAL[d])
+        else:
+            change = _valence_change(h, VF, VAL, VH, O, T, TID, ring)
+        if use_angles:
+            if change > valence_slack and min(worst[t], worst[g // 3]) > OBTUSE_COS:
+                continue
+        elif change >= 0:
+            continue
+        if not _angles_wanted(h, P, T, O, use_angles, worst):
             continue
         if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
             continue
-        t0, t1 = h // 3, O[h] // 3
-        a, b, c, d = org(T, h), dst(T, h), dst(T, nxt(h)), dst(T, nxt(O[h]))
+        t0, t1 = t, g // 3
         _flip(h, VAL, VH, T, O)
         if use_angles:
             worst[t0] = _max_angle_cos(P, T[t0, 0], T[t0, 1], T[t0, 2])
