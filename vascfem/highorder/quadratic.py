@@ -97,25 +97,32 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
         targets = np.concatenate([wall, rim])
         source[targets] = np.arange(len(targets))
         start = topo.points[nv + targets]
-        # the locator's kernels release the GIL: the projection runs beside the layer's numbering
-        with ThreadPoolExecutor(1) as pool:
+        # the locator's kernels release the GIL: the projections run beside the layer's numbering and
+        # the cells' sources (neither reads a projected point)
+        lines = features is not None and features.extra
+        with ThreadPoolExecutor(2) as pool:
             projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
+            if lines:
+                on_lines = pool.submit(onto_feature_lines, topo, nv, wall, start[: len(wall)], reference, features)
             if curve_layer:
                 source = propagate_columns(topo, source)
             weight = chord_ratio(volume.points, topo.edges, source, targets)
+            sources = [cell_sources(b, source, nv) for b in topo.cells]
             displacement = projected.result() - start
-        if features is not None and features.extra:
-            on_line, line_targets = onto_feature_lines(topo, nv, wall, start[: len(wall)], reference, features)
-            displacement[on_line] = line_targets - start[on_line]
-            report["feature_line_edges"] = int(len(on_line))
+            if lines:
+                on_line, line_targets = on_lines.result()
+                displacement[on_line] = line_targets - start[on_line]
+                report["feature_line_edges"] = int(len(on_line))
     else:
         weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
+        sources = [cell_sources(b, source, nv) for b in topo.cells]
     report["projection_seconds"] = time.perf_counter() - t_project
     report["curved_edges"] = int((source >= 0).sum())
     report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
 
     t_cert = time.perf_counter()
-    points, alpha, bounds, rounds = certify_and_repair(topo, source, weight, displacement, repair_rounds, max_depth)
+    points, alpha, bounds, rounds = certify_and_repair(topo, source, sources, weight, displacement, repair_rounds,
+                                                       max_depth)
     del weight, source
     report["certification_seconds"] = time.perf_counter() - t_cert
 
@@ -140,19 +147,17 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     return mesh, report
 
 
-def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, weight: np.ndarray, displacement: np.ndarray,
-                       repair_rounds: int, max_depth: int):
+def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, sources: list[CellSources], weight: np.ndarray,
+                       displacement: np.ndarray, repair_rounds: int, max_depth: int):
     """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds);
-    points is topo.points, curved in place.
+    points is topo.points, curved in place; `sources` are the blocks' `cell_sources`.
 
     Starts from α = 1 (every wall node on T0) and lowers α for the sources of cells whose
     certified lower bound is not positive, until every cell is certified valid (see the module
     docstring); raises VerificationError for a cell invalid with all its nodes straight.
     """
-    nv = len(topo.points) - len(topo.edges) - len(topo.faces)
     alpha = np.ones(len(displacement))
     points = curved_points(topo, source, weight, displacement, alpha)
-    sources = [cell_sources(b, source, nv) for b in topo.cells]
     bounds = [cell_bounds(b, points, src, max_depth) for b, src in zip(topo.cells, sources)]
     rounds = 0
     repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
