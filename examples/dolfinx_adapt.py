@@ -24,9 +24,9 @@ R_el 0.6 carotid converges to Re 278 and no further (the README's section: run i
 carotid in 17 steps; at Re 300 the steps do not settle). Flow extensions (`--mesh-option
 '--flow-extension-inlet 5 --flow-extension-outlet 10'`, given to mesh and adapt alike; the inflow is then set
 on the extension's inlet) do not lift that limit: on the extended R_el 0.85 carotid the steady branch from
-Stokes reaches Re 282, and there the Jacobian turns singular (its smallest singular value falls 2.8× from
-Re 270 to 282) while the branch does not turn, a steady bifurcation; the outlets' backflow term is zero on
-it (benchmarks/README.md, "Navier–Stokes at Re 300").
+Stokes reaches Re 282 (an arclength continuation: the branch does not turn up to there, but Newton's reach
+shrinks to steps of under 1 % in ρ), on the extended R_el 0.6 one Re 249 when stopped; the outlets' backflow
+term is zero on it (benchmarks/README.md, "Navier–Stokes at Re 300").
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
