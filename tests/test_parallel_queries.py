@@ -109,3 +109,39 @@ def test_a_forked_child_makes_its_own_pool(monkeypatch):
         os._exit(0 if parallel.run_ranges(lambda lo, hi: hi - lo, 4) == [2, 2] else 1)
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+
+
+
+def test_box_grid_kernels_equal_the_numpy_construction(surface):
+    """The compiled grid (boxes, cell spans, entries, radix order) is the numpy construction it replaced:
+    p.min/max over the corners, the cell doubled while too many entries, entries by np.repeat in x-, y-,
+    z-order, a stable argsort by key."""
+    from vascfem.geometry.intersections import MAX_ENTRIES_PER_TRIANGLE, _stable_order, box_grid
+
+    p = surface.points[surface.triangles]
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    origin = lo.min(axis=0)
+    cell = max(float(np.quantile((hi - lo).max(axis=1), 0.9)), 1e-300)
+    while True:
+        first = np.floor((lo - origin) / cell).astype(np.int64)
+        span = np.floor((hi - origin) / cell).astype(np.int64) - first + 1
+        per = span.prod(axis=1)
+        if per.sum() <= MAX_ENTRIES_PER_TRIANGLE * len(lo):
+            break
+        cell *= 2.0
+    shape = (first + span).max(axis=0)
+    owner = np.repeat(np.arange(len(lo)), per)
+    rank = np.arange(len(owner)) - np.repeat(np.cumsum(per) - per, per)
+    sy, sz = span[owner, 1], span[owner, 2]
+    keys = ((first[owner, 0] + rank // (sy * sz)) * shape[1] + first[owner, 1] + (rank // sz) % sy) * shape[2] \
+        + first[owner, 2] + rank % sz
+    order = np.argsort(keys, kind="stable")
+    assert per.max() > 1  # boxes across several cells are covered
+    grid = box_grid(surface.points, surface.triangles)
+    assert grid.cell == cell
+    for got, want in zip(grid, (lo, hi, keys[order], owner[order], shape, origin)):
+        np.testing.assert_array_equal(got, want)
+    rng = np.random.default_rng(3)
+    for top in (1, 7, 2 ** 16, 2 ** 16 + 1, 2 ** 35):  # one, two and three radix passes
+        k = rng.integers(0, top, 50_000)
+        np.testing.assert_array_equal(_stable_order(k, top), np.argsort(k, kind="stable"))

@@ -49,27 +49,84 @@ class BoxGrid(NamedTuple):
 
 def box_grid(points: np.ndarray, triangles: np.ndarray) -> BoxGrid:
     """Return the grid of the triangles' bounding boxes (cell = the 90th percentile of the boxes'
-    largest side, doubled until there are at most MAX_ENTRIES_PER_TRIANGLE entries per triangle)."""
-    p = points[triangles]
-    lo, hi = p.min(axis=1), p.max(axis=1)
+    largest side, doubled until there are at most MAX_ENTRIES_PER_TRIANGLE entries per triangle).
+
+    A triangle's entries are its boxes' cells (x, y, z) in x-, then y-, then z-order, the triangles in
+    order: the entries sorted by key keep that order within a cell (a stable sort)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+    lo, hi = np.empty((len(triangles), 3)), np.empty((len(triangles), 3))
+    _boxes(points, triangles, lo, hi)
     origin = lo.min(axis=0)
     cell = max(float(np.quantile((hi - lo).max(axis=1), 0.9)), 1e-300)
-    while True:
-        first = np.floor((lo - origin) / cell).astype(np.int64)
-        last = np.floor((hi - origin) / cell).astype(np.int64)
-        span = last - first + 1
-        per = span.prod(axis=1)
-        if per.sum() <= MAX_ENTRIES_PER_TRIANGLE * len(triangles):
-            break
+    first, span = np.empty((len(triangles), 3), dtype=np.int64), np.empty((len(triangles), 3), dtype=np.int64)
+    while _cell_spans(lo, hi, origin, cell, first, span) > MAX_ENTRIES_PER_TRIANGLE * len(triangles):
         cell *= 2.0
-    shape = last.max(axis=0) + 1
-    owner = np.repeat(np.arange(len(triangles)), per)
-    rank = np.arange(len(owner)) - np.repeat(np.cumsum(per) - per, per)
-    sy, sz = span[owner, 1], span[owner, 2]
-    cx, cy, cz = first[owner, 0] + rank // (sy * sz), first[owner, 1] + (rank // sz) % sy, first[owner, 2] + rank % sz
-    keys = (cx * shape[1] + cy) * shape[2] + cz
-    order = np.argsort(keys, kind="stable")
+    shape = (first + span).max(axis=0)
+    owner, keys = _entries(first, span, shape, int(span.prod(axis=1).sum()))
+    order = _stable_order(keys, int(shape.prod()))
     return BoxGrid(lo, hi, keys[order], owner[order], shape, origin, cell)
+
+
+@kernel(nogil=True)
+def _stable_order(keys, top):
+    """Return the stable sorting order of the keys (0 <= key < top): least significant digit radix
+    sort, 16 bits a pass (np.argsort(keys, kind="stable") in one or two passes here, 5-10x faster)."""
+    order = np.arange(len(keys))
+    spare = np.empty_like(order)
+    shift = 0
+    while shift == 0 or top >> shift:
+        start = np.zeros(2 ** 16 + 1, dtype=np.int64)
+        for i in range(len(keys)):
+            start[((keys[order[i]] >> shift) & 0xFFFF) + 1] += 1
+        for d in range(2 ** 16):
+            start[d + 1] += start[d]
+        for i in range(len(keys)):
+            digit = (keys[order[i]] >> shift) & 0xFFFF
+            spare[start[digit]] = order[i]
+            start[digit] += 1
+        order, spare = spare, order
+        shift += 16
+    return order
+
+
+@kernel(nogil=True)
+def _boxes(points, triangles, lo, hi):
+    """Write each triangle's bounding box corners to lo and hi."""
+    for t in range(len(triangles)):
+        for d in range(3):
+            a, b, c = points[triangles[t, 0], d], points[triangles[t, 1], d], points[triangles[t, 2], d]
+            lo[t, d], hi[t, d] = min(a, b, c), max(a, b, c)
+
+
+@kernel(nogil=True)
+def _cell_spans(lo, hi, origin, cell, first, span) -> int:
+    """Write each box's first cell and its count of cells per axis (cells of side `cell` from
+    `origin`); return the number of (triangle, cell) entries."""
+    total = 0
+    for t in range(len(lo)):
+        per = 1
+        for d in range(3):
+            first[t, d] = np.int64(np.floor((lo[t, d] - origin[d]) / cell))
+            span[t, d] = np.int64(np.floor((hi[t, d] - origin[d]) / cell)) - first[t, d] + 1
+            per *= span[t, d]
+        total += per
+    return total
+
+
+@kernel(nogil=True)
+def _entries(first, span, shape, count):
+    """Return (owner, key) of the `count` entries: per triangle, the cells of its box in x-, y-, z-order,
+    key = (x·ny + y)·nz + z."""
+    owner, keys = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    e = 0
+    for t in range(len(first)):
+        for x in range(first[t, 0], first[t, 0] + span[t, 0]):
+            for y in range(first[t, 1], first[t, 1] + span[t, 1]):
+                for z in range(first[t, 2], first[t, 2] + span[t, 2]):
+                    owner[e], keys[e] = t, (x * shape[1] + y) * shape[2] + z
+                    e += 1
+    return owner, keys
 
 
 def self_intersections(surface) -> np.ndarray:
