@@ -140,10 +140,7 @@ def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     Compiled, with numpy's order of operations ((a × b) · c summed left to right), in threads over
     ranges of tets: the (n, 4, 3) gather and its differences took 1.2 CPU s per call on the 3.7 M
     tets of R_el 0.15."""
-    points, tets = np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4])
-    out = np.empty(len(tets))
-    run_ranges(lambda lo, hi: _tet_volumes(points, tets[lo:hi], out[lo:hi]), len(tets))
-    return out
+    return per_cell(_tet_volumes, points, tets[:, :4])
 
 
 @kernel(nogil=True)
@@ -176,9 +173,15 @@ def wedge_jacobian_lower_bound(points: np.ndarray, wedges: np.ndarray) -> np.nda
     of wedges, with the operations of `wedge_edge_jacobians` and `bezier_lower_bound` in their order
     (the same bits): numpy's passes made ~600 bytes of temporaries per wedge.
     """
-    points, wedges = np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(wedges[:, :6])
-    out = np.empty(len(wedges))
-    run_ranges(lambda lo, hi: _wedge_lower_bounds(points, wedges[lo:hi], out[lo:hi]), len(wedges))
+    return per_cell(_wedge_lower_bounds, points, wedges[:, :6])
+
+
+def per_cell(compiled, points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Return one value per cell from `compiled(points, cells, out)` (a nogil kernel), run in threads over
+    ranges of cells."""
+    points, cells = np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(cells)
+    out = np.empty(len(cells))
+    run_ranges(lambda lo, hi: compiled(points, cells[lo:hi], out[lo:hi]), len(cells))
     return out
 
 
