@@ -209,7 +209,7 @@ def _candidates(P, VF, VAL, VH, T, TID, TA, O, use_angles, valence_slack, worst,
     """Set candidate[h] for the half-edges h in lo..hi (of those todo marks; length 0: all) whose edge the sweep of
     `_flip_pass` would flip if `_flippable` allowed it."""
     ring = np.empty(MAX_RING, np.int64)
-    for h in range(lo, hi):  # the sweep's judgement up to `_flippable`, written out (a call per edge costs as much)
+    for h in range(lo, hi):  # the sweep's judgement up to `_flippable`, written out (see `_flip_pass`)
         if len(todo) and not todo[h]:
             continue
         t, g = h // 3, O[h]
@@ -249,7 +249,9 @@ def _touch(v, VH, O, T, ring, touched):
 def _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, use_angles, valence_slack, worst,
                candidate, touched):
     """The ordered sweep of `flip_pass` over the candidates and the edges touched (marked here, `_touch`),
-    with the largest-angle cosines worst per triangle (kept up to date)."""
+    with the largest-angle cosines worst per triangle (kept up to date). Its judgement up to `_flippable` is
+    `_candidates`' written out again: as a kernel called per edge it cost as much as the judgement itself,
+    and inlined by numba (`inline="always"`) the R_el 0.1 remesh took 10-30 % longer (measured)."""
     ring = np.empty(MAX_RING, np.int64)
     flips = 0
     for h in range(3 * n[1]):

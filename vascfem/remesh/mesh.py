@@ -62,24 +62,13 @@ class WorkingMesh:
         The twin of half-edge a→b is the one b→a (`halfedge.twins`); when some has none or a copy (open,
         non-manifold or not consistently oriented) the edge table says which."""
         T = self.T[: self.nt]
-        if len(T) == len(self.T) and len(T) and T.min() >= 0 and T.max() < len(self.P):
-            O, VH, VAL, ok = twins(np.ascontiguousarray(T, dtype=np.int64), len(self.P))
+        if len(T) and T.min() >= 0 and T.max() < len(self.P):
+            O, self.VH, self.VAL, ok = twins(np.ascontiguousarray(T, dtype=np.int64), len(self.P))
             if ok:
-                self.O, self.VH, self.VAL = O, VH, VAL
+                self.O = np.empty(3 * len(self.T), dtype=np.int64)
+                self.O[: len(O)] = O
                 return
         half = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
-        n = int(T.max()) + 1 if len(T) else 1
-        key = half[:, 0].astype(np.int64) * n + half[:, 1]
-        order = np.argsort(key)
-        ranked = key[order]
-        at = np.minimum(np.searchsorted(ranked, half[:, 1].astype(np.int64) * n + half[:, 0]), len(key) - 1)
-        if len(key) and (ranked[at] == half[:, 1] * n + half[:, 0]).all() and (ranked[1:] != ranked[:-1]).all():
-            self.O = np.empty(3 * len(self.T), dtype=np.int64)
-            self.O[: len(key)] = order[at]
-            self.VH = np.empty(len(self.P), dtype=np.int64)
-            self.VH[half[:, 0]] = np.arange(len(half))
-            self.VAL = np.bincount(half[:, 0], minlength=len(self.P)).astype(np.int64)
-            return
         edges, inverse = unique_edges(T)
         count = np.bincount(inverse, minlength=len(edges))
         if (count != 2).any():
