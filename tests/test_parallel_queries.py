@@ -116,7 +116,8 @@ def test_box_grid_kernels_equal_the_numpy_construction(surface):
     """The compiled grid (boxes, cell spans, entries, radix order) is the numpy construction it replaced:
     p.min/max over the corners, the cell doubled while too many entries, entries by np.repeat in x-, y-,
     z-order, a stable argsort by key."""
-    from vascfem.geometry.intersections import MAX_ENTRIES_PER_TRIANGLE, _stable_order, box_grid
+    from vascfem.geometry.intersections import MAX_ENTRIES_PER_TRIANGLE, box_grid
+    from vascfem.geometry.topology import stable_order
 
     p = surface.points[surface.triangles]
     lo, hi = p.min(axis=1), p.max(axis=1)
@@ -142,6 +143,6 @@ def test_box_grid_kernels_equal_the_numpy_construction(surface):
     for got, want in zip(grid, (lo, hi, keys[order], owner[order], shape, origin)):
         np.testing.assert_array_equal(got, want)
     rng = np.random.default_rng(3)
-    for top in (1, 7, 2 ** 16, 2 ** 16 + 1, 2 ** 35):  # one, two and three radix passes
+    for top in (1, 7, 2 ** 20, 2 ** 20 + 1, 2 ** 35):  # one pass up to 2^20, two above
         k = rng.integers(0, top, 50_000)
-        np.testing.assert_array_equal(_stable_order(k, top), np.argsort(k, kind="stable"))
+        np.testing.assert_array_equal(stable_order(k, top), np.argsort(k, kind="stable"))

@@ -114,7 +114,7 @@ def test_planes_bound_the_distance_to_their_triangles():
 
 
 def test_counting_sort_of_hints_is_the_stable_argsort():
-    from vascfem.geometry.locator import _order_by
+    from vascfem.geometry.topology import stable_order
 
     key = np.random.default_rng(16).integers(-1, 500, 5000)
-    assert np.array_equal(_order_by(key, 500), np.argsort(key, kind="stable"))
+    assert np.array_equal(stable_order(key + 1, 501), np.argsort(key, kind="stable"))

@@ -26,6 +26,7 @@ import numpy as np
 
 from vascfem.base.jit import kernel
 from vascfem.geometry.parallel import ranges, run_parts, run_ranges
+from vascfem.geometry.topology import stable_order
 
 PLANE_TOL = 1e-9
 """A vertex closer than this × the pair's size to the other triangle's plane counts as on it."""
@@ -64,30 +65,8 @@ def box_grid(points: np.ndarray, triangles: np.ndarray) -> BoxGrid:
         cell *= 2.0
     shape = (first + span).max(axis=0)
     owner, keys = _entries(first, span, shape, int(span.prod(axis=1).sum()))
-    order = _stable_order(keys, int(shape.prod()))
+    order = stable_order(keys, int(shape.prod()))
     return BoxGrid(lo, hi, keys[order], owner[order], shape, origin, cell)
-
-
-@kernel(nogil=True)
-def _stable_order(keys, top):
-    """Return the stable sorting order of the keys (0 <= key < top): least significant digit radix
-    sort, 16 bits a pass (np.argsort(keys, kind="stable") in one or two passes here, 5-10x faster)."""
-    order = np.arange(len(keys))
-    spare = np.empty_like(order)
-    shift = 0
-    while shift == 0 or top >> shift:
-        start = np.zeros(2 ** 16 + 1, dtype=np.int64)
-        for i in range(len(keys)):
-            start[((keys[order[i]] >> shift) & 0xFFFF) + 1] += 1
-        for d in range(2 ** 16):
-            start[d + 1] += start[d]
-        for i in range(len(keys)):
-            digit = (keys[order[i]] >> shift) & 0xFFFF
-            spare[start[digit]] = order[i]
-            start[digit] += 1
-        order, spare = spare, order
-        shift += 16
-    return order
 
 
 @kernel(nogil=True)

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from vascfem.base.jit import kernel
 from vascfem.geometry.parallel import run_ranges
+from vascfem.geometry.topology import stable_order
 from vascfem.model import Surface
 
 SIZE_CLASS_FACTOR = 4.0
@@ -80,7 +81,7 @@ class Locator:
             if ids is not None:
                 hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == ids), hint, -1)
             if n >= MIN_SORTED:
-                order = _order_by(hint, len(self._triangles))
+                order = stable_order(hint + 1, len(self._triangles) + 1)  # hints -1..m-1
                 q, hint, ids = q[order], hint[order], None if ids is None else ids[order]
         d2, tri, bary = self._search(q, ids, hint)
         if order is not None:
@@ -235,21 +236,6 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
     start, owner = _bin_boxes(first, last, dims)
     return _SizeClass(index, centroid, index[owner], np.ascontiguousarray(centroid[owner]), radii[owner],
                       start, lo, dims, h, radius)
-
-
-@kernel()
-def _order_by(key, m):
-    """Return the order of the keys −1..m−1 (a counting sort: stable)."""
-    start = np.zeros(m + 2, np.int64)
-    for k in key:
-        start[k + 2] += 1
-    for i in range(1, m + 2):
-        start[i] += start[i - 1]
-    order = np.empty(len(key), np.int64)
-    for i in range(len(key)):
-        order[start[key[i] + 1]] = i
-        start[key[i] + 1] += 1
-    return order
 
 
 @kernel()

@@ -15,6 +15,35 @@ def index_dtype(n: int) -> type:
     return np.int32 if n < 2 ** 31 else np.int64
 
 
+@kernel()
+def stable_order(keys, top):
+    """Return the stable sorting order of integer keys 0 <= key < top (np.argsort(keys, kind="stable")):
+    a least significant digit radix sort in as few passes of at most 20 bits as top needs (a single
+    counting sort up to 2^20)."""
+    bits = 1
+    while (1 << bits) < top:
+        bits += 1
+    passes = (bits + 19) // 20
+    width = (bits + passes - 1) // passes
+    mask = (1 << width) - 1
+    order = np.arange(len(keys))
+    spare = np.empty_like(order)
+    start = np.empty((1 << width) + 1, np.int64)
+    for p in range(passes):
+        shift = p * width
+        start[:] = 0
+        for i in range(len(keys)):
+            start[((keys[order[i]] >> shift) & mask) + 1] += 1
+        for d in range(1 << width):
+            start[d + 1] += start[d]
+        for i in range(len(keys)):
+            digit = (keys[order[i]] >> shift) & mask
+            spare[start[digit]] = order[i]
+            start[digit] += 1
+        order, spare = spare, order
+    return order
+
+
 def triangle_edges(triangles: np.ndarray) -> np.ndarray:
     """Return the directed half-edges (3m, 2): row 3t+k is edge (v_k, v_{k+1}) of triangle t."""
     t = np.asarray(triangles)
