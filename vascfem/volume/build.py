@@ -138,8 +138,6 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
     if len(quads) and not tetrahedralize_bl:
         facets.append(CellBlock("quad", quads, quad_ids))
     mesh = VolumeMesh(points, cells, facets)
-    if "enclosed" not in early:  # a mesher that did not call it
-        meanwhile()
     try:
         report.update(check_volume_mesh(mesh, early["enclosed"], early.get("layer")))
     except MeshingError:

@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -56,10 +57,11 @@ class Child:
             self.process.stdin.close()
         except BrokenPipeError:  # the child ended before its input: its exit code and stderr tell why
             pass
+        handed = time.monotonic()
         if meanwhile is not None:
             meanwhile()
         try:
-            self.process.wait(timeout=timeout)
+            self.process.wait(timeout=max(timeout - (time.monotonic() - handed), 0))
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()

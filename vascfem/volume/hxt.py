@@ -78,19 +78,18 @@ def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeou
     `sizes`: the target edge per point (see the module docstring); `size_at`: None, or (h, mode,
     gradation) of an external size (`vascfem.volume.core._scaled`, `size_grid`); `threads`: HXT's
     threads (0: all cores; None: `hxt_threads`); `child`: one of `start_child` (closed here), else one
-    is started; `meanwhile()` runs here while HXT meshes. A crash, a hang past `timeout` s or a Gmsh
+    is started (`run_child`); `meanwhile()` runs here while HXT meshes. A crash, a hang past `timeout` s or a Gmsh
     error in the child becomes a MeshingError.
     """
     options = {**HXT_OPTIONS, "General.NumThreads": hxt_threads(len(triangles), threads)}
     points = np.asarray(points, dtype=np.float64)
-    with child or start_child() as started:
-        axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
-        out = run_child("vascfem.volume.hxt_child", "HXT",
-                        dict(points=points, triangles=triangles.astype(np.int32), grid_values=values,
-                             **{f"grid_axis_{k}": axes[k] for k in range(3)},
-                             option_names=np.array(list(options)),
-                             option_values=np.array(list(options.values()), float)),
-                        timeout, len(triangles), child=started, meanwhile=meanwhile)
+    axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
+    out = run_child("vascfem.volume.hxt_child", "HXT",
+                    dict(points=points, triangles=triangles.astype(np.int32), grid_values=values,
+                         **{f"grid_axis_{k}": axes[k] for k in range(3)},
+                         option_names=np.array(list(options)),
+                         option_values=np.array(list(options.values()), float)),
+                    timeout, len(triangles), child=child, meanwhile=meanwhile)
     return out["nodes"], out["tets"]
 
 
