@@ -79,12 +79,17 @@ def _plain_log(log):
     return [dataclasses.asdict(r) if dataclasses.is_dataclass(r) else r for r in log]
 
 
+def _parameters(path):
+    """Return the parameters of the writer of `path`'s format."""
+    return inspect.signature(_function(_format(path, "write").write)).parameters
+
+
 def write(path, mesh: VolumeMesh, log=None, boundaries=None, **options) -> None:
     """Write `mesh` to `path` in the format named by its suffix; `log` (the stage log) and
     `boundaries` (`vascfem.boundaries` metadata; by default the writer computes it from the mesh) are stored where
     the format has room for them (log: .h5, .xdmf, .vtu, .vtkhdf; boundaries: .h5, .xdmf, .vtkhdf)."""
     writer = _function(_format(path, "write").write)
-    accepted = inspect.signature(writer).parameters
+    accepted = _parameters(path)
     unknown = sorted(set(options) - set(accepted) - {"log", "boundaries"})
     if unknown:
         allowed = [p for p in accepted if p not in ("path", "mesh", "log", "boundaries")]
@@ -107,7 +112,7 @@ def write_model(path, model, boundaries: dict | None = None, probes: int = 0, **
     if model.volume is None:
         raise BadInputError("the model has no volume mesh yet; run vascfem.mesh_vessel or the volume stage first")
     sidecar = sidecar_path(path)
-    if boundaries is None and "boundaries" not in inspect.signature(_function(_format(path, "write").write)).parameters:
+    if boundaries is None and "boundaries" not in _parameters(path):
         with ThreadPoolExecutor(1, thread_name_prefix="boundaries") as pool:
             metadata = pool.submit(model_boundaries, model, probes)
             write(path, model.volume, log=model.log, **options)
