@@ -275,6 +275,37 @@ def test_a_core_that_loses_a_tet_fails_the_mesh_check_and_is_named(monkeypatch, 
         build_volume(cylinder(radius=1.0, length=2.0, size=0.4), boundary_layer=boundary_layer)
 
 
+@pytest.mark.parametrize("boundary_layer", [0, 2])
+def test_the_core_orientation_is_read_off_its_first_tet_and_an_inverted_tet_fails_the_mesh_check(monkeypatch,
+                                                                                                   boundary_layer):
+    """build_volume leaves the tets' signs to the whole-mesh check (their volumes computed once): a core
+    handed back inverted as a whole gives the same cells, flipped; one inverted tet fails the check."""
+    from vascfem.volume import hxt
+
+    surface = cylinder(radius=1.0, length=2.0, size=0.4)
+    mesh, _ = build_volume(surface, boundary_layer=boundary_layer)
+
+    def inverted(*args, **kwargs):
+        nodes, tets = run_hxt(*args, **kwargs)
+        return nodes, tets[:, [1, 0, 2, 3]]
+
+    monkeypatch.setattr(hxt, "run_hxt", inverted)
+    again, _ = build_volume(surface, boundary_layer=boundary_layer)
+    assert_valid_mesh(again, surface, boundary_layer)
+    np.testing.assert_array_equal(again.points, mesh.points)
+    np.testing.assert_array_equal(sorted_rows(again.block("tetra").data), sorted_rows(mesh.block("tetra").data))
+
+    def one_inverted(*args, **kwargs):
+        nodes, tets = run_hxt(*args, **kwargs)
+        tets = tets.copy()
+        tets[len(tets) // 2] = tets[len(tets) // 2, [1, 0, 2, 3]]
+        return nodes, tets
+
+    monkeypatch.setattr(hxt, "run_hxt", one_inverted)
+    with pytest.raises(MeshingError, match="non-positive cells"):
+        build_volume(surface, boundary_layer=boundary_layer)
+
+
 def test_boundary_faces_are_the_faces_of_one_cell_in_table_order():
     """Two tets sharing face (1, 2, 3) and a wedge on tet 0's face (0, 1, 2): the boundary faces are the
     faces met once, listed face by face of the table over the cells (a plain loop gives the reference)."""

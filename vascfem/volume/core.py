@@ -76,9 +76,12 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     `core_size` the inside follows volume_factor × h(x) too (see the module docstring). Raises
     BadInputError when the surface self-intersects (tested unless `check` is False because the
     caller has just tested it), MeshingError when the mesher fails, crashes, exceeds `timeout` s,
-    moves the surface points, or does not keep the triangles (`check_kept_surface`; not tested here
-    when `check_faces` is False because the caller checks a mesh that holds these tets, as
-    `vascfem.volume.build` does). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`);
+    moves the surface points, does not keep the triangles (`check_kept_surface`) or makes a tet that
+    is not positive. With `check_faces` False the caller checks a mesh that holds these tets, its
+    boundary and every cell's sign, as `vascfem.volume.build` does: neither is tested here, and the
+    orientation is read off the first tet (a mesher orients all its tets alike; a tet of the other
+    sign fails the caller's check), so the tets' volumes are computed once, there (0.7 CPU s at R_el
+    0.1 on cerebral_arteries). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`);
     `child`: the mesher's child started early (`start_child`; closed here); `meanwhile()`: work to run
     here while the mesher runs (before it with TetGen).
     """
@@ -101,8 +104,11 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
-    if check_faces:
-        check_kept_surface(core_mesher, tets, tri, faces)
+    if not check_faces:
+        if len(tets) and tet_volumes(nodes, tets[:1])[0] < 0:
+            tets = tets[:, [0, 2, 1, 3]]
+        return nodes, tets if tets.dtype == np.int32 else tets.astype(np.int64)
+    check_kept_surface(core_mesher, tets, tri, faces)
     vol = tet_volumes(nodes, tets)
     if (vol < 0).all():
         tets, vol = tets[:, [0, 2, 1, 3]], -vol
