@@ -10,6 +10,7 @@ from vascfem.errors import BadInputError, MeshingError, VerificationError
 from vascfem.model import CellBlock, Surface
 from vascfem.geometry.topology import signed_volume, triangle_areas, unique_edges
 from vascfem.volume.build import build_volume
+from vascfem.volume.child import MesherCrashed
 from vascfem.volume.core import mean_edge_lengths, tetrahedralize
 from vascfem.volume.hxt import run_hxt
 from vascfem.volume.measures import (boundary_faces, tet_dihedral_angles, tet_volumes, wedge_jacobian_lower_bound,
@@ -179,10 +180,40 @@ def test_hxt_crash_and_hang_become_meshing_errors(monkeypatch):
     with monkeypatch.context() as patch:
         patch.setattr(subprocess, "Popen", lambda command, **kw: popen(
             [sys.executable, "-c", "import ctypes; ctypes.string_at(0)"], **kw))
-        with pytest.raises(MeshingError, match="HXT failed .*exit code -11"):
+        with pytest.raises(MesherCrashed, match="HXT failed .*exit code -11"):
             run_hxt(surface.points, surface.triangles, sizes, timeout=60)
-    with pytest.raises(MeshingError, match="HXT did not finish"):
+    with pytest.raises(MeshingError, match="HXT did not finish") as hang:
         run_hxt(surface.points, surface.triangles, sizes / 50, timeout=0.5)
+    assert not isinstance(hang.value, MesherCrashed)  # a hang is not a crash: no fallback to TetGen
+
+
+def test_a_crashed_hxt_falls_back_to_tetgen_with_a_warning_and_a_hang_does_not(monkeypatch):
+    """Never refuse a vessel for HXT's crash: TetGen meshes the core (the mesh it makes itself) and a
+    warning names the fallback; HXT's timeout is not a crash and stays an error."""
+    from vascfem.volume import hxt
+
+    surface = cylinder(radius=1.0, length=2.0, size=0.4)
+    _, tetgen_tets = tetrahedralize(surface, core_mesher="tetgen")
+
+    def crashed(*args, **kwargs):
+        raise MesherCrashed("HXT failed on 100 triangles (exit code -11); check the surface for self-intersections")
+
+    monkeypatch.setattr(hxt, "run_hxt", crashed)
+    said = []
+    nodes, tets = tetrahedralize(surface, warn=said.append)
+    np.testing.assert_array_equal(tets, tetgen_tets)
+    assert len(said) == 1 and "HXT failed" in said[0] and "meshed with TetGen instead" in said[0]
+    with pytest.warns(UserWarning, match="meshed with TetGen instead"):
+        mesh, _ = build_volume(surface, boundary_layer=2)
+    assert_valid_mesh(mesh, surface, 2)
+
+    def hung(*args, **kwargs):
+        raise MeshingError("HXT did not finish within 1 s on 100 triangles")
+
+    monkeypatch.setattr(hxt, "run_hxt", hung)
+    with pytest.raises(MeshingError, match="HXT did not finish"):
+        tetrahedralize(surface, warn=said.append)
+    assert len(said) == 1
 
 
 def test_bad_input_is_refused_with_a_clear_error():

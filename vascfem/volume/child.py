@@ -26,6 +26,11 @@ from vascfem.base.memory import peak_mb, record_child_peak
 from vascfem.errors import MeshingError
 
 
+class MesherCrashed(MeshingError):
+    """A mesher's child ended without its output: killed by a signal (a segfault) or an error in the
+    mesher. Not a hang past the child's time limit, nor the run's --timeout (plain MeshingErrors)."""
+
+
 class Child:
     """A started child for `module` (a mesher's child module, `mesher` its name in messages): its
     temporary FOLDER (also its working folder, where a mesher may dump files) exists, its PRELOAD imports
@@ -49,7 +54,7 @@ class Child:
 
         The child's stdout goes to FOLDER/log, read by `where(log)` for a ", near ..." hint. A crash, a
         hang past `timeout` s (from the hand-over) or an exception in the child raises MeshingError
-        naming the mesher."""
+        naming the mesher (`MesherCrashed` for a crash or an exception)."""
         result, log = self.folder / "out.npz", self.folder / "log"
         np.savez(self.folder / "in.npz", **arrays)
         try:
@@ -71,9 +76,9 @@ class Child:
         if code != 0 or not result.is_file():
             stderr = (self.folder / "err").read_bytes().decode(errors="replace")
             tail = stderr.strip().splitlines()[-1:] or [f"exit code {code}"]
-            raise MeshingError(f"{self.mesher} failed on {n_triangles} triangles ({tail[0]})"
-                               f"{where(log.read_text(errors='replace'))}; "
-                               "check the surface for self-intersections, duplicate points and slivers")
+            raise MesherCrashed(f"{self.mesher} failed on {n_triangles} triangles ({tail[0]})"
+                                f"{where(log.read_text(errors='replace'))}; "
+                                "check the surface for self-intersections, duplicate points and slivers")
         peak = self.folder / "peak"
         record_child_peak(float(peak.read_text()) if peak.is_file() else None)
         with np.load(result) as out:

@@ -22,6 +22,7 @@ over the grid; TetGen gets h as the point metric of every node of a first mesh a
 
 from __future__ import annotations
 
+import warnings
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -31,7 +32,7 @@ from vascfem.geometry.topology import unique_edges
 from vascfem.model import CellBlock, Surface
 from vascfem.options import Param, ParamGroup
 from vascfem.volume import hxt, tetgen
-from vascfem.volume.child import Child
+from vascfem.volume.child import Child, MesherCrashed
 from vascfem.volume.boundary_layer import check_no_self_intersections
 from vascfem.volume.measures import boundary_faces, face_keys, tet_volumes
 
@@ -67,7 +68,8 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
                    check: bool = True, check_faces: bool = True,
                    core_size: CoreSize | None = None,
                    core_threads: int | None = PARAMS["core_threads"].default, child: Child | None = None,
-                   meanwhile: Callable[[], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   meanwhile: Callable[[], None] | None = None,
+                   warn: Callable[[str], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Return (nodes, tets) of the core mesher on the closed surface: nodes[:k] are the k used
     surface points in increasing id order, tets positive (int32 as HXT's child hands them back, else int64);
     the boundary faces are exactly the input triangles.
@@ -84,6 +86,10 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     0.1 on cerebral_arteries). `core_threads`: HXT's threads (`vascfem.volume.hxt.hxt_threads`);
     `child`: the mesher's child started early (`start_child`; closed here); `meanwhile()`: work to run
     here while the mesher runs (before it with TetGen).
+
+    A vessel is not refused for HXT's crash (its child killed by a signal or failing with an error,
+    `MesherCrashed`; not its timeout, nor the run's --timeout): TetGen meshes the core instead and
+    `warn(message)` (default: warnings.warn) says so.
     """
     PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     if check:
@@ -98,9 +104,27 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
         nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes,
                                                size_at=_scaled(core_size, volume_factor))
     else:
-        nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout, threads=core_threads,
-                                  size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE), child=child,
-                                  meanwhile=meanwhile)
+        ran: list[bool] = []
+
+        def once():  # `meanwhile` runs once, also when HXT crashed before it and TetGen meshes
+            if meanwhile is not None and not ran:
+                ran.append(True)
+                meanwhile()
+
+        try:
+            nodes, tets = hxt.run_hxt(pts, tri, hxt.HXT_SIZE_SCALE * sizes, timeout, threads=core_threads,
+                                      size_at=_scaled(core_size, volume_factor * hxt.HXT_SIZE_SCALE), child=child,
+                                      meanwhile=once)
+        except MesherCrashed as crash:
+            (warn or _warn)(f"{crash}; the core was meshed with TetGen instead (its slivers: least dihedral "
+                            "angle 6-8° at the wall, where HXT keeps 14°)")
+            name, core_mesher = NAMES["tetgen"], "tetgen"
+            once()
+            try:
+                nodes, tets, faces = tetgen.run_tetgen(pts, tri, tetgen.TETGEN_SWITCHES, timeout, sizes=sizes,
+                                                       size_at=_scaled(core_size, volume_factor))
+            except MeshingError as second:
+                raise MeshingError(f"{second}; HXT had failed before it: {crash}") from None
     if len(nodes) < len(pts) or not np.array_equal(nodes[:len(pts)], pts):
         raise MeshingError(f"{name} changed the surface points (merged or moved them); "
                            "check the surface for duplicate or nearly coincident points")
@@ -115,6 +139,10 @@ def tetrahedralize(surface: Surface, volume_factor: float = PARAMS["volume_facto
     if (vol <= 0).any():
         raise MeshingError(f"{name} produced {int((vol <= 0).sum())} non-positive tetrahedra")
     return nodes, tets if tets.dtype == np.int32 else tets.astype(np.int64)
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
 
 
 def start_child(core_mesher: str = PARAMS["core_mesher"].default) -> Child | None:
