@@ -1,6 +1,7 @@
 """The remesher's faster paths give what the plain ones give: flip passes judged on all cores first and
-then only where a flip touched, twins from origin buckets, the local density without a sparse matrix, and
-closest points searched in the order of their hints with planes pruning the candidates."""
+then only where a flip touched, twins from origin buckets, the local density without a sparse matrix (its
+averagings on all cores), the compaction by `take`, and closest points searched in the order of their
+entities and hints with planes pruning the candidates."""
 
 import numpy as np
 import pytest
@@ -8,8 +9,11 @@ import scipy.sparse as sp
 
 from test_front_fast_paths import noisy_sphere, working
 from test_locator import brute_force_distance, queries, random_closed_surface
+from vascfem.geometry import parallel
 from vascfem.geometry.locator import MIN_SORTED, Locator
+from vascfem.model import Surface
 from vascfem.remesh import flip, levels
+from vascfem.remesh.collapse import collapse_pass
 from vascfem.remesh.flip import _flip_pass, _largest_angles, flip_pass
 from vascfem.remesh.halfedge import twins
 
@@ -73,7 +77,11 @@ def test_twins_from_buckets_equal_those_from_sorted_keys():
     assert not twins(np.vstack([T, T[:1]]), n)[3]  # a copy
 
 
-def test_local_density_equals_the_sparse_averaging():
+@pytest.mark.parametrize("split", [False, True])
+def test_local_density_equals_the_sparse_averaging(split, monkeypatch):
+    if split:  # the averagings over many ranges in threads, as on a large mesh
+        monkeypatch.setattr(parallel, "MIN_ITEMS", 7)
+        monkeypatch.setattr(parallel, "usable_cores", lambda: 3)
     mesh = working(noisy_sphere(6))
     mesh.L[: mesh.nv] *= np.linspace(0.7, 1.4, mesh.nv)
     edges = levels._edges(mesh)
@@ -100,6 +108,50 @@ def test_many_hinted_queries_sorted_by_hint_get_the_plain_answers():
             np.testing.assert_array_equal(a, b)
     d, _ = brute_force_distance(q[:400], blob.points, blob.triangles)
     np.testing.assert_allclose(plain.distance[:400], d, atol=1e-12)
+
+
+@pytest.mark.parametrize("offset", [0, 2**20])
+def test_queries_sorted_by_entity_and_hint_get_the_plain_answers(offset):
+    """Four entities (ids from `offset` up: beyond 2^20 they are ranked first), one without any hint, one
+    with all; each answer equals that of the unsorted search (each query searched alone)."""
+    blob = random_closed_surface(1500, seed=21)
+    z = blob.points[blob.triangles].mean(axis=1)[:, 2]
+    ids = (offset + np.digitize(z, np.quantile(z, [0.25, 0.5, 0.75]))).astype(np.int64)
+    surface = Surface(blob.points, blob.triangles, ids)
+    q = queries(blob, 3 * MIN_SORTED, 0.01, seed=22)
+    rng = np.random.default_rng(23)
+    qid = offset + rng.integers(0, 4, len(q))
+    hint = rng.integers(-1, blob.n_triangles, len(q))
+    hint[qid == offset] = -1
+    hint[qid == offset + 1] = np.flatnonzero(ids == offset + 1)[0]
+    loc = Locator(surface)
+    got = loc.closest(q, ids=qid, hint=hint)
+    assert len(q) >= MIN_SORTED  # the sorted path
+    d2, tri, bary = loc._search(np.ascontiguousarray(q), qid, np.where(ids[np.maximum(hint, 0)] == qid, hint, -1))
+    np.testing.assert_array_equal(got.triangle, tri)
+    np.testing.assert_array_equal(got.bary, bary)
+    np.testing.assert_array_equal(got.distance, np.sqrt(d2))
+    np.testing.assert_array_equal(got.points, loc.closest(q, ids=qid).points)
+    assert (ids[got.triangle] == qid).all()
+
+
+def test_compact_equals_the_indexed_renumbering():
+    mesh = working(noisy_sphere(7))
+    collapse_pass(*mesh.collapse_args(), 1.2, 1e9, -1.0, 3, 12, 0.0)  # dead vertices and triangles to drop
+    nv, nt = mesh.nv, mesh.nt
+    assert not mesh.TA[:nt].all() and not mesh.VA[:nv].all()
+    vkeep, tkeep = np.flatnonzero(mesh.VA[:nv]), np.flatnonzero(mesh.TA[:nt])
+    vmap, tmap = np.full(nv, -1), np.full(nt, -1)
+    vmap[vkeep], tmap[tkeep] = np.arange(len(vkeep)), np.arange(len(tkeep))
+    O = mesh.O[(3 * tkeep[:, None] + np.arange(3)).ravel()]
+    want = dict(O=3 * tmap[O // 3] + O % 3, VH=3 * tmap[mesh.VH[vkeep] // 3] + mesh.VH[vkeep] % 3,
+                T=vmap[mesh.T[tkeep]], TID=mesh.TID[tkeep], P=mesh.P[vkeep], L=mesh.L[vkeep], VF=mesh.VF[vkeep],
+                VAL=mesh.VAL[vkeep], RT=mesh.RT[vkeep])
+    mesh.compact()
+    assert mesh.nv == len(vkeep) and mesh.nt == len(tkeep) and mesh.TA.all() and mesh.VA.all()
+    for name, value in want.items():
+        got = getattr(mesh, name)
+        assert got.dtype == value.dtype and np.array_equal(got, value), name
 
 
 def test_planes_bound_the_distance_to_their_triangles():

@@ -66,8 +66,9 @@ class Locator:
 
         hint: optional guess of the triangle per query (e.g. the answer of a previous query from a
         nearby point; −1 for none). It only speeds the search up; the answer is the same. Hinted queries
-        are searched in the order of their hints (each answer depends on its query alone): queries near
-        each other then read the same grid cells, one after the other.
+        are searched by entity id and then in the order of their hints (each answer depends on its query
+        alone): each entity's queries are one slice, and queries near each other read the same grid cells,
+        one after the other.
         """
         q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(q)
@@ -81,13 +82,53 @@ class Locator:
             if ids is not None:
                 hint = np.where((hint >= 0) & (self.surface.ids[np.maximum(hint, 0)] == ids), hint, -1)
             if n >= MIN_SORTED:
-                order = stable_order(hint + 1, len(self._triangles) + 1)  # hints -1..m-1
-                q, hint, ids = q[order], hint[order], None if ids is None else ids[order]
-        d2, tri, bary = self._search(q, ids, hint)
-        if order is not None:
-            d2[order], tri[order], bary[order] = d2.copy(), tri.copy(), bary.copy()
-        closest = np.einsum("kj,kjd->kd", bary, self._points[self._triangles[tri]])
+                order = self._order(hint, ids)
+                q, hint, ids = q.take(order, axis=0), hint.take(order), None if ids is None else ids.take(order)
+        if order is None:
+            d2, tri, bary = self._search(q, ids, hint)
+        else:
+            found = self._search_sorted(q, ids, hint)
+            d2, tri, bary = (np.empty_like(a) for a in found)
+            d2[order], tri[order], bary[order] = found
+        closest = np.einsum("kj,kjd->kd", bary, self._corners(tri))
         return Closest(closest, tri, bary, np.sqrt(d2))
+
+    def _corners(self, tri: np.ndarray) -> np.ndarray:
+        """Return the (k, 3, 3) corner points of the triangles tri (`take`: about twice as fast as indexing)."""
+        return self._points.take(self._triangles.take(tri, axis=0), axis=0)
+
+    def _order(self, hint, ids) -> np.ndarray:
+        """Return the stable order of the queries by (entity id, hint): each entity's queries one slice, its
+        unhinted ones first, then by hint."""
+        top = len(self._triangles) + 1  # hints -1..m-1
+        if ids is None:
+            return stable_order(hint + 1, top)
+        ids = ids.astype(np.int64)
+        if len(ids) and (ids.min() < 0 or ids.max() >= 2**20):
+            ids = np.unique(ids, return_inverse=True)[1].reshape(-1)
+        return stable_order(ids * top + hint + 1, (int(ids.max()) + 1) * top)
+
+    def _search_sorted(self, q, ids, hint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`_search` of queries in the order of `_order`: each entity's queries, and among them the hinted
+        ones, are one slice, searched in place (the answers are `_search`'s, query by query)."""
+        n = len(q)
+        d2 = np.full(n, np.inf)
+        tri = np.full(n, -1, dtype=np.int64)
+        bary = np.zeros((n, 3))
+        ptr = np.arange(n + 1, dtype=np.int64)
+        if ids is None:
+            bounds, values = [0, n], [None]
+        else:
+            first = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+            bounds, values = [0, *first.tolist(), n], [int(v) for v in ids[np.r_[0, first]]]
+        for value, lo, hi in zip(values, bounds[:-1], bounds[1:]):
+            seeded = lo + int(np.searchsorted(hint[lo:hi], 0))
+            qs, cand = q[seeded:hi], hint[seeded:hi]
+            sub = d2[seeded:hi], tri[seeded:hi], bary[seeded:hi]
+            run_ranges(lambda a, b: _closest_on_candidates(qs[a:b], self._points, self._triangles, ptr[a:b + 1],
+                                                           cand, *(x[a:b] for x in sub)), hi - seeded)
+            self._query_into(value, q[lo:hi], d2[lo:hi], tri[lo:hi], bary[lo:hi])
+        return d2, tri, bary
 
     def _search(self, q, ids, hint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (squared distance, triangle, barycentric coordinates) of the closest point of each query."""
@@ -103,16 +144,18 @@ class Locator:
                                                              cand, *(a[lo:hi] for a in sub)), len(seeded))
             d2[seeded], tri[seeded], bary[seeded] = sub
         if ids is None:
-            self._query(None, np.arange(n), q, d2, tri, bary)
+            self._query_into(None, q, d2, tri, bary)
         else:
             for value in np.unique(ids):
                 sel = np.flatnonzero(ids == value)
-                self._query(int(value), sel, q[sel], d2, tri, bary)
+                sub = d2[sel], tri[sel], bary[sel]
+                self._query_into(int(value), q[sel], *sub)
+                d2[sel], tri[sel], bary[sel] = sub
         return d2, tri, bary
 
     def interpolate(self, values: np.ndarray, closest: Closest) -> np.ndarray:
         """Return Σ_j bary_j · values[vertex_j] at each closest point (values per surface point)."""
-        v = np.asarray(values)[self._triangles[closest.triangle]]
+        v = np.asarray(values).take(self._triangles.take(closest.triangle, axis=0), axis=0)
         return np.einsum("kj,kj...->k...", closest.bary, v)
 
     def _classes(self, entity: int | None) -> list["_SizeClass"]:
@@ -127,9 +170,9 @@ class Locator:
             self._groups[entity] = _size_classes(self._points, self._triangles, sel)
         return self._groups[entity]
 
-    def _query(self, entity, rows, q, d2, tri, bary) -> None:
-        """Improve d2/tri/bary at `rows` to the closest triangle among those of `entity`."""
-        best_d2, best_tri, best_bary = d2[rows], tri[rows], bary[rows]
+    def _query_into(self, entity, q, best_d2, best_tri, best_bary) -> None:
+        """Improve best_d2/best_tri/best_bary (one row per query of q, in place) to the closest triangle among
+        those of `entity`."""
         for g in self._classes(entity):
             def grid(lo, hi, g=g):
                 return _grid_closest(q[lo:hi], self._points, self._triangles, self._plane, g.entry_index,
@@ -139,7 +182,6 @@ class Locator:
             far = np.flatnonzero(np.concatenate(run_ranges(grid, len(q))))
             if len(far):
                 _far_queries(g, q[far], self._points, self._triangles, far, best_d2, best_tri, best_bary)
-        d2[rows], tri[rows], bary[rows] = best_d2, best_tri, best_bary
 
 
 PLANE_TOLERANCE = 1e-12

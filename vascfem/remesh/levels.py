@@ -25,6 +25,7 @@ import numpy as np
 from vascfem.base.jit import kernel
 from vascfem.errors import MeshingError
 from vascfem.geometry.locator import Locator
+from vascfem.geometry.parallel import run_ranges
 from vascfem.geometry.topology import frobenius_aspect_ratio, unique_edges
 from vascfem.model import Surface
 from vascfem.remesh.collapse import collapse_pass
@@ -102,14 +103,19 @@ def run_levels(reference: Surface, edge_length: np.ndarray, corners: np.ndarray,
 def _local_density(mesh: WorkingMesh) -> np.ndarray:
     """Return ρ̄ per vertex of the compact mesh, clipped to [0.7, 1.4]: the mean
     edge / target r_e = |e| / ((L_a + L_b)/2) of its edges, then `DENSITY_STEPS` times
-    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v) (`_density`)."""
-    return np.clip(_density(_edges(mesh), mesh.P, mesh.L, mesh.nv, DENSITY_STEPS), 0.7, 1.4)
+    ρ̄_v ← (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v) (`_averaged`)."""
+    rho, valence, start, neighbour = _density_terms(_edges(mesh), mesh.P, mesh.L, mesh.nv)
+    new = np.empty_like(rho)
+    for _ in range(DENSITY_STEPS):  # each vertex reads only the step before: ranges on all cores, the same sums
+        run_ranges(lambda lo, hi: _averaged(rho, valence, start, neighbour, lo, hi, new), len(rho))
+        rho, new = new, rho
+    return np.clip(rho, 0.7, 1.4)
 
 
 @kernel()
-def _density(edges, P, L, nv, steps):
-    """Return the unclipped ρ̄ of `_local_density` from the sorted edges (a < b): each sum taken in the
-    order of the edges (the mean), or of the neighbours by index (the averagings)."""
+def _density_terms(edges, P, L, nv):
+    """Return (the mean edge / target ρ per vertex, valences, the CSR start and neighbour lists) from the
+    sorted edges (a < b): each sum in the order of the edges, each neighbour list ascending."""
     m = len(edges)
     valence = np.zeros(nv, np.int64)
     rho = np.zeros(nv)
@@ -133,15 +139,18 @@ def _density(edges, P, L, nv, steps):
         fill[a] += 1
         neighbour[fill[b]] = a
         fill[b] += 1
-    new = np.empty(nv)
-    for _ in range(steps):
-        for v in range(nv):
-            total = 0.0
-            for i in range(start[v], start[v + 1]):
-                total += rho[neighbour[i]]
-            new[v] = (rho[v] + total) / (1.0 + valence[v])
-        rho, new = new, rho
-    return rho
+    return rho, valence, start, neighbour
+
+
+@kernel(nogil=True)
+def _averaged(rho, valence, start, neighbour, lo, hi, new):
+    """Write one averaging of ρ̄ at the vertices lo..hi to new: (ρ̄_v + Σ_neighbours ρ̄_w) / (1 + valence_v),
+    the neighbours summed by index."""
+    for v in range(lo, hi):
+        total = 0.0
+        for i in range(start[v], start[v + 1]):
+            total += rho[neighbour[i]]
+        new[v] = (rho[v] + total) / (1.0 + valence[v])
 
 
 def _edges(mesh: WorkingMesh) -> np.ndarray:

@@ -137,15 +137,14 @@ class WorkingMesh:
         vmap[vkeep] = np.arange(len(vkeep))
         tmap = np.full(nt, -1, dtype=np.int64)
         tmap[tkeep] = np.arange(len(tkeep))
-        hkeep = (3 * tkeep[:, None] + np.arange(3)).ravel()
-        O = self.O[hkeep]
-        self.O = 3 * tmap[O // 3] + O % 3
-        VH = self.VH[vkeep]
-        self.VH = 3 * tmap[VH // 3] + VH % 3
-        self.T = vmap[self.T[tkeep]]
-        self.TID, self.TA = self.TID[tkeep], self.TA[tkeep]
-        self.P, self.L, self.VF = self.P[vkeep], self.L[vkeep], self.VF[vkeep]
-        self.VA, self.VNEW, self.VAL, self.RT = self.VA[vkeep], self.VNEW[vkeep], self.VAL[vkeep], self.RT[vkeep]
+        O = self.O[: 3 * nt].reshape(-1, 3).take(tkeep, axis=0).ravel()  # `take`: about twice as fast as indexing
+        self.O = 3 * tmap.take(O // 3) + O % 3
+        VH = self.VH.take(vkeep)
+        self.VH = 3 * tmap.take(VH // 3) + VH % 3
+        self.T = vmap.take(self.T.take(tkeep, axis=0))
+        self.TID, self.TA = self.TID.take(tkeep), self.TA.take(tkeep)
+        self.P, self.L, self.VF = self.P.take(vkeep, axis=0), self.L.take(vkeep), self.VF.take(vkeep)
+        self.VA, self.VNEW, self.VAL, self.RT = (a.take(vkeep) for a in (self.VA, self.VNEW, self.VAL, self.RT))
         self.nv_nt[:] = len(vkeep), len(tkeep)
 
     def entity_of_vertices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +196,7 @@ class MeshProjector:
         kinds = mesh.VF[: mesh.nv]
         free = np.flatnonzero(which & (kinds == FREE))
         if len(free):
-            c = self.projector.onto_entities(mesh.P[free], lo[free], hint=mesh.RT[free])
+            c = self.projector.onto_entities(mesh.P.take(free, axis=0), lo.take(free), hint=mesh.RT.take(free))
             mesh.P[free], mesh.RT[free] = c.points, c.triangle
             mesh.L[free] = self.projector.locator.interpolate(self.edge_length, c)
         rim = np.flatnonzero(which & (kinds == RIM))
