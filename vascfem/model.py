@@ -187,6 +187,9 @@ class MeshModel:
     features: Any = None
     """`vascfem.geometry.features.Patches` of `capped`: the feature-line patches the remesher kept
     (the quadratic upgrade puts the nodes of edges along them onto their polylines)."""
+    ahead: Any = None
+    """`vascfem.centerlines.ahead.Ahead`: the child computing the centerlines beside the check and the ends
+    stage, until the centerlines stage takes them (None otherwise)."""
     ends: list = field(default_factory=list)
     """`vascfem.surface.ends.EndCut` per vessel end the ends stage opened or cut."""
     extensions: list = field(default_factory=list)

@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from vascfem.centerlines import io as centerline_io
+from vascfem.centerlines import ahead as centerlines_ahead, io as centerline_io
 from vascfem.base import guards, warmup
 from vascfem.errors import BadInputError
 from vascfem.highorder import quadratic
@@ -122,12 +122,16 @@ MeshOptions = dataclasses.make_dataclass(
 MeshOptions.__module__ = __name__
 
 
-def load_surface(path, options: MeshOptions) -> MeshModel:
+def load_surface(path, options: MeshOptions, ahead: bool = False) -> MeshModel:
     """Return a MeshModel whose T0 is the surface in `path`, read (scaled), checked and repaired (holes
-    filled and loops kept as options.fill_hole and options.keep_opening say)."""
+    filled and loops kept as options.fill_hole and options.keep_opening say).
+
+    With `ahead`, a child computes the centerlines meanwhile (model.ahead, `vascfem.centerlines.ahead`): from
+    the surface as read, while the check runs (which most often leaves it as it is), else from T0 as checked."""
     path = Path(path)
     surface = surface_io.read_surface(path, scale=options.scale)
     model = MeshModel(reference=surface, surface=surface, source=str(path), scale=options.scale)
+    child = centerlines_ahead.start(surface, options.inlet) if ahead else None
     params = options.of(surface_check.PARAMS)
     with model.stage("check", scale=options.scale, **params) as counts:
         surface, report = surface_check.repair_surface(surface, source=str(path), **params)
@@ -138,6 +142,7 @@ def load_surface(path, options: MeshOptions) -> MeshModel:
                       points=surface.n_points, triangles=surface.n_triangles, warnings=len(warnings))
     model.reference = model.surface = surface
     model.check = report
+    model.ahead = child and child.for_surface(surface, options.inlet)
     return model
 
 
@@ -238,7 +243,11 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
         else:
             from vascfem.centerlines.compute import compute_centerlines
 
-            model.centerlines = compute_centerlines(model.capped, model.openings)
+            ahead, model.ahead = model.ahead, None
+            model.centerlines = ahead.take(model.capped, model.openings) if ahead else None
+            counts.update(ahead=model.centerlines is not None)
+            if model.centerlines is None:
+                model.centerlines = compute_centerlines(model.capped, model.openings)
         counts.update(lines=len(model.centerlines.lines), points=len(model.centerlines.points))
 
 
@@ -400,7 +409,8 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
     warmup.start()
     with guards.time_limit(options.timeout):
         notify("load")
-        model = load_surface(path, options)
+        model = load_surface(path, options, ahead=STAGE_NAMES.index(until) >= STAGE_NAMES.index("centerlines")
+                             and _ahead_helps(options))
         for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
             guards.check_deadline()
             if stage.runs(options):
@@ -408,6 +418,13 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
                 stage.run(model, options)
         guards.check_deadline()
     return model
+
+
+def _ahead_helps(options: MeshOptions) -> bool:
+    """Return whether the centerlines are computed from T0 capped and no stage but the check and the ends stage
+    changes T0 before them: then a child computes them beside those stages (`vascfem.centerlines.ahead`)."""
+    return (options.sizing != "constant" and options.centerlines is None and not options.subdivide
+            and options.smooth == "none" and not (options.flow_extension_inlet or options.flow_extension_outlet))
 
 
 def mesh_vessel(path, options: MeshOptions | None = None, progress: Callable[[str], None] | None = None,

@@ -1,0 +1,137 @@
+"""The centerlines computed ahead by a forked child (vascfem.centerlines.ahead) are the ones the centerlines stage
+computes itself, and are taken only for the very capped surface and openings the child started from."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from test_remesh import capped_cylinder
+from vascfem.centerlines import ahead
+from vascfem.centerlines.compute import compute_centerlines
+from vascfem.model import Surface
+from vascfem.pipeline import run_pipeline
+from vascfem.surface.capping import cap_openings
+from vascfem.surface.openings import assign_caps, find_openings
+
+pytestmark = pytest.mark.skipif(not ahead.enabled(), reason="no fork here (not Linux, one core, or VASCFEM_AHEAD=0)")
+
+
+def same_centerlines(a, b) -> bool:
+    return (np.array_equal(a.points, b.points) and np.array_equal(a.radius, b.radius) and len(a.lines) == len(b.lines)
+            and all(np.array_equal(x, y) for x, y in zip(a.lines, b.lines)))
+
+
+def open_tube() -> Surface:
+    """A capped cylinder with its caps removed: T0 of a straight vessel, open at both ends."""
+    s = capped_cylinder()
+    wall = s.triangles[s.ids == 1]
+    used = np.unique(wall)
+    at = np.full(s.n_points, -1)
+    at[used] = np.arange(len(used))
+    return Surface(s.points[used], at[wall], np.ones(len(wall), dtype=np.int32))
+
+
+def capped_at_openings(surface):
+    openings = assign_caps(find_openings(surface))
+    return cap_openings(surface, openings), openings
+
+
+@pytest.mark.parametrize("model, taken", [("cerebral_aneurysm", True), ("carotid_bifurcation", True),
+                                          ("abdominal_aorta_capped", False)])
+def test_the_stage_gives_the_centerlines_it_computes_itself(data_dir, monkeypatch, model, taken):
+    """A surface the check leaves as it is (the child started from the file's is taken), one whose triangles it
+    reorients (the child started again from T0 as checked), and a closed one (the ends stage opens it: computed
+    here)."""
+    path = data_dir / f"{model}.stl"
+    scale = 1.0 if model.startswith("abdominal") else 1000.0
+    monkeypatch.setenv("VASCFEM_AHEAD", "0")
+    plain = run_pipeline(path, until="centerlines", scale=scale)
+    monkeypatch.setenv("VASCFEM_AHEAD", "1")
+    fast = run_pipeline(path, until="centerlines", scale=scale)
+    assert plain.log[-1].counts["ahead"] is False
+    assert fast.log[-1].counts["ahead"] is taken
+    assert fast.ahead is None
+    assert same_centerlines(plain.centerlines, fast.centerlines)
+
+
+def test_the_answer_is_taken_only_for_the_surface_it_was_computed_from():
+    surface = open_tube()
+    capped, openings = capped_at_openings(surface)
+    own = compute_centerlines(capped, openings)
+    child = ahead.start(surface, None)
+    assert same_centerlines(child.take(capped, openings), own)
+    moved = Surface(capped.points.copy(), capped.triangles, capped.ids)
+    moved.points[0, 0] += 1e-12
+    assert ahead.start(surface, None).take(moved, openings) is None
+    swapped = [o for o in openings]
+    swapped[0], swapped[1] = swapped[1], swapped[0]
+    assert ahead.start(surface, None).take(capped, swapped) is None
+
+
+def test_a_child_that_fails_gives_no_answer():
+    closed = capped_cylinder()  # no opening: find_openings gives none, compute_centerlines refuses
+    child = ahead.start(Surface(closed.points, closed.triangles, np.ones(closed.n_triangles, dtype=np.int32)), None)
+    assert child.take(closed, []) is None
+
+
+def test_an_abandoned_child_is_stopped_and_a_pickled_one_is_none():
+    child = ahead.start(open_tube(), None)
+    pid = child.pid
+    assert pickle.loads(pickle.dumps(child)) is None
+    del child  # its finalizer stops and collects it
+    with pytest.raises(ChildProcessError):
+        import os
+
+        os.waitpid(pid, 0)
+
+
+def test_a_child_is_kept_for_its_own_surface_and_replaced_for_another():
+    surface = open_tube()
+    child = ahead.start(surface, None)
+    copy = Surface(surface.points.copy(), surface.triangles.copy(), surface.ids)
+    assert child.for_surface(copy, None) is child
+    flipped = Surface(surface.points, surface.triangles[:, ::-1].copy(), surface.ids)
+    other = ahead.start(surface, None).for_surface(flipped, None)
+    assert other is not None and other.surface is flipped
+    capped, openings = capped_at_openings(flipped)
+    assert same_centerlines(other.take(capped, openings), compute_centerlines(capped, openings))
+
+
+def test_the_kernels_the_child_compiled_or_loaded_count_as_this_runs(monkeypatch):
+    """The record the wheel's numba cache is built from (warmup.ENTRIES) must name the kernels the child met
+    although this process never called them; one this process met too is named once."""
+    from vascfem.base import warmup
+    from vascfem.centerlines import compute
+
+    plain = compute.compute_centerlines
+
+    def compiling(capped, openings):  # in the child: as if the centerlines compiled two kernels
+        warmup.ENTRIES.extend([("here.both", (), 0.1, False), ("child.only", (), 0.5, False)])
+        return plain(capped, openings)
+
+    monkeypatch.setattr(warmup, "ENTRIES", [("here.both", (), 0.1, False)])
+    monkeypatch.setattr(ahead, "ENTRIES", warmup.ENTRIES)
+    monkeypatch.setattr(compute, "compute_centerlines", compiling)
+    surface = open_tube()
+    capped, openings = capped_at_openings(surface)
+    assert ahead.start(surface, None).take(capped, openings) is not None
+    assert [name for name, _, _, _ in warmup.ENTRIES] == ["here.both", "child.only"]
+
+
+def test_a_child_forked_after_a_parallel_kernel_still_answers():
+    """numba's OpenMP layer aborts a forked child that starts a parallel region after its parent did: the child's
+    steps must start none."""
+    import numba
+
+    @numba.njit(parallel=True)
+    def total(a):
+        s = 0.0
+        for i in numba.prange(len(a)):
+            s += a[i]
+        return s
+
+    assert total(np.ones(100000)) == 100000.0
+    surface = open_tube()
+    capped, openings = capped_at_openings(surface)
+    assert ahead.start(surface, None).take(capped, openings) is not None

@@ -1,0 +1,173 @@
+"""Centerlines computed ahead: a forked child computes them from the surface as read, while this process runs
+the check and the ends stage; the centerlines stage takes them when its capped surface and openings are the
+ones the child computed, and computes them itself otherwise.
+
+Why. The centerlines (`vascfem.centerlines.compute`, 0.9 s on cerebral_arteries' 41k points) wait for the
+check (0.55 s), the ends stage (0.4 s) and the openings and caps (0.1 s), although on most surfaces the
+check repairs nothing and the ends stage changes nothing (T0 is already open and planar). Most of their time
+is TetGen's Delaunay, which holds the GIL (MeshPy), so a thread would not run beside those stages; a forked
+child does, on the other core. When the check does change the surface (`Ahead.for_surface`: it reoriented or
+removed triangles), the child is stopped and another started from T0 as checked, beside the ends stage.
+
+Bit for bit. The child runs the pipeline's own calls (`find_openings`, `assign_caps`, `cap_openings`,
+`compute_centerlines`) on the same arrays in a copy of this process, so its centerlines are the ones this
+process would compute from the same capped surface and openings. `take` uses them only when the SHA-256 of
+the capped surface (points, triangles, ids) and of every field of every opening equals the child's (`digest`);
+when the ends stage cut or opened an end, or the child failed, this process computes them as before (and
+raises what compute_centerlines raises). The kernels the child compiled or loaded count as this run's
+(`vascfem.base.warmup.ENTRIES`: the record the wheel's cache is built from lists them).
+
+When. Linux (os.fork; macOS's fork is unsafe with its system libraries, Windows has none), in the main
+thread (a fork from a worker thread of a host such as Dask could copy a lock that another thread holds),
+with at least two usable cores, and `VASCFEM_AHEAD` not 0. A child that has not answered within
+`WAIT_SECONDS` is stopped and the centerlines computed here. The child's steps call no parallel numba kernel
+(numba's OpenMP layer aborts a forked child that starts a parallel region after its parent did).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import select
+import signal
+import sys
+import threading
+import warnings
+import weakref
+from dataclasses import fields
+
+import numpy as np
+
+from vascfem.base.warmup import ENTRIES, STATE, usable_cores
+from vascfem.model import Opening, Surface
+
+WAIT_SECONDS = 120.0
+"""Longest wait for the child's answer (it takes about 1 s on 41k points; a child stuck on a lock copied by
+the fork must not stop the run)."""
+
+
+def digest(capped: Surface, openings: list[Opening]) -> str:
+    """Return the SHA-256 of what compute_centerlines reads: the capped surface's points, triangles and ids,
+    and every field of every opening."""
+    h = hashlib.sha256()
+    for a in (capped.points, capped.triangles, capped.ids):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    for o in openings:
+        for f in fields(o):
+            value = getattr(o, f.name)
+            h.update(np.ascontiguousarray(value).tobytes() if isinstance(value, np.ndarray) else repr(value).encode())
+    return h.hexdigest()
+
+
+def enabled() -> bool:
+    """Return whether a child may be forked here (module docstring, "When")."""
+    return (sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("VASCFEM_AHEAD", "1") != "0"
+            and threading.current_thread() is threading.main_thread() and usable_cores() >= 2)
+
+
+class Ahead:
+    """A forked child computing the centerlines of T0 capped at its openings (`start`); `take` reads its answer."""
+
+    def __init__(self, pid: int, fd: int, surface: Surface):
+        self.pid, self.fd, self.surface = pid, fd, surface
+        self._reap = weakref.finalize(self, _reap, pid, fd)
+
+    def for_surface(self, surface: Surface, inlet: int | None) -> Ahead | None:
+        """Return this child if it started from `surface` (the same points and triangles), else stop it and
+        return a child started from `surface` (the check repaired what this one started from)."""
+        if np.array_equal(self.surface.points, surface.points) and np.array_equal(self.surface.triangles,
+                                                                                    surface.triangles):
+            self.surface = None
+            return self
+        self._reap()
+        return start(surface, inlet)
+
+    def __reduce__(self):  # a pickled or copied model carries no child: its centerlines are computed
+        return _nothing, ()
+
+    def take(self, capped: Surface, openings: list[Opening]):
+        """Return the child's centerlines if it computed them from this capped surface and these openings,
+        else None; the child is finished either way."""
+        chunks = []
+        try:
+            while select.select([self.fd], [], [], WAIT_SECONDS)[0]:
+                chunk = os.read(self.fd, 1 << 20)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+            else:  # no answer in time
+                return None
+            answer = pickle.loads(b"".join(chunks)) if chunks else None
+        except Exception:  # a child that died mid-answer: compute here
+            return None
+        finally:
+            self._reap()
+        if answer is None or answer[0] != digest(capped, openings):
+            return None
+        known = {(name, args) for name, args, _, _ in ENTRIES}  # the child's compilations count as this run's
+        ENTRIES.extend(entry for entry in answer[2] if entry[:2] not in known)
+        return answer[1]
+
+
+def start(surface: Surface, inlet: int | None) -> Ahead | None:
+    """Fork a child that computes the centerlines of `surface` opened at its openings (the inlet by `inlet`)
+    and capped, as the openings, cap and centerlines stages would if the ends stage left it as it is; return
+    it, or None when no child may be forked (`enabled`)."""
+    if not enabled():
+        return None
+    read, write = os.pipe()
+    with warnings.catch_warnings():  # Python >= 3.12 warns of forking with threads: ours are idle pool threads
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
+    if pid == 0:  # the child: answer, then leave without the parent's atexit handlers or buffered output
+        try:
+            os.close(read)
+            _answer(surface, inlet, write)
+        finally:
+            os._exit(0)
+    os.close(write)
+    return Ahead(pid, read, surface)
+
+
+def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
+    """In the child: write pickle((digest, centerlines)) to fd, or pickle(None) when any step fails."""
+    from vascfem.centerlines.compute import compute_centerlines
+    from vascfem.surface.capping import cap_openings
+    from vascfem.surface.openings import assign_caps, find_openings
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C: the parent says it, the child just ends
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    STATE["child"] = None  # the warm-up child's reports are the parent's to read: compile here, unclaimed
+    compiled = len(ENTRIES)
+    try:
+        openings = assign_caps(find_openings(surface), inlet=inlet)
+        capped = cap_openings(surface, openings, warn=lambda message: None)
+        answer = (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:])
+    except BaseException:  # the parent computes them itself and reports what goes wrong
+        answer = None
+    data = memoryview(pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL))
+    while len(data):
+        data = data[os.write(fd, data):]
+
+
+def _nothing() -> None:
+    return None
+
+
+def _reap(pid: int, fd: int) -> None:
+    """Stop the child if it still runs, collect it and close the pipe."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
+    try:
+        os.close(fd)
+    except OSError:
+        pass
