@@ -72,8 +72,7 @@ def run(path: Path, variant: dict) -> dict:
             subprocess.run([sys.executable, "-m", "vascfem.volume.hxt_child", folder], check=True, cwd=folder, stdout=log)
         wall = time.perf_counter() - t
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        with np.load(Path(folder) / "out.npz") as out:
-            nodes, tets = out["nodes"], out["tets"]
+        nodes, tets = (np.load(Path(folder) / "out" / f"{name}.npy") for name in ("nodes", "tets"))  # child.hand_back
     digest = hashlib.sha256(nodes.tobytes() + np.ascontiguousarray(tets, dtype=np.int64).tobytes()).hexdigest()[:12]
     dihedral = tet_dihedral_angles(nodes, tets).min(axis=1)
     return dict(variant=variant, wall=round(wall, 1),

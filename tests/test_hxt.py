@@ -1,6 +1,7 @@
 """The HXT child's hand-back (int32 tets over the input points first) and HXT with two threads."""
 
 import numpy as np
+import pytest
 from volume_fixtures import bifurcation
 
 from vascfem.model import CellBlock
@@ -63,19 +64,26 @@ def test_the_thread_count_is_one_for_small_cores_every_core_for_large_ones_and_a
     assert seen == [1, 2, 0]
 
 
-def test_the_renumbering_of_gmsh_tags_in_order_is_the_general_one():
-    """Gmsh tags HXT's nodes 1..N in order (one pass: tags − 1); nodes handed back in another order
-    give the same mesh through the general renumbering (the input points first, then by tag)."""
+@pytest.mark.parametrize("narrow_pass", [1 << 20, 7])
+def test_the_renumbering_of_gmsh_tags_in_order_is_the_general_one(monkeypatch, narrow_pass):
+    """Gmsh tags HXT's nodes 1..N in order (one pass: tags − 1, written over its buffer in passes of
+    NARROW_PASS tags: one, or many, the first overlapping its input); nodes handed back in another
+    order give the same mesh through the general renumbering (the input points first, then by tag)."""
+    from vascfem.volume import hxt_child
     from vascfem.volume.hxt_child import renumbered
+
+    monkeypatch.setattr(hxt_child, "NARROW_PASS", narrow_pass)
 
     rng = np.random.default_rng(3)
     n, count = 40, 300
     coords = rng.random((count, 3))
     tets = rng.integers(1, count + 1, (50, 4)).astype(np.uint64)
     tags = np.arange(1, count + 1, dtype=np.uint64)
-    nodes, fast = renumbered(n, tags, coords.ravel(), tets.ravel())
+    buffer = tets.ravel().copy()
+    nodes, fast = renumbered(n, tags, coords.ravel(), buffer)
+    assert np.shares_memory(fast, buffer)  # written over Gmsh's own buffer: no second table
     shuffle = rng.permutation(count)
-    shuffled_nodes, general = renumbered(n, tags[shuffle], coords[shuffle].ravel(), tets.ravel())
+    shuffled_nodes, general = renumbered(n, tags[shuffle], coords[shuffle].ravel(), tets.ravel().copy())
     assert fast.dtype == general.dtype == np.int32
     np.testing.assert_array_equal(fast, tets.astype(np.int64) - 1)
     np.testing.assert_array_equal(general, fast)
