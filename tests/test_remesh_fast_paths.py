@@ -135,6 +135,23 @@ def test_queries_sorted_by_entity_and_hint_get_the_plain_answers(offset):
     assert (ids[got.triangle] == qid).all()
 
 
+@pytest.mark.parametrize("n", [500, 3 * MIN_SORTED])
+def test_search_entity_by_entity_equals_one_grid_of_all(n):
+    """The whole surface searched in the entities' grids (a query between two entities, ties, no hints)
+    answers as the grid of all triangles, down to the triangle and its coordinates."""
+    blob = random_closed_surface(1500, seed=24)
+    z = blob.points[blob.triangles].mean(axis=1)[:, 2]
+    surface = Surface(blob.points, blob.triangles, (1 + np.digitize(z, np.quantile(z, [0.3, 0.6]))).astype(np.int32))
+    q = np.vstack([queries(blob, n, 0.05, seed=25), blob.points[blob.triangles[:20]].mean(axis=1), blob.points[:20]])
+    hint = np.random.default_rng(26).integers(-1, blob.n_triangles, len(q))
+    loc = Locator(surface)
+    for h in (None, hint):
+        got, want = loc.closest(q, hint=h, by_entity=True), loc.closest(q, hint=h)
+        for a, b in zip((got.points, got.triangle, got.bary, got.distance), (want.points, want.triangle, want.bary, want.distance)):
+            np.testing.assert_array_equal(a, b)
+    assert None in loc._groups and len(loc._groups) == 4
+
+
 def test_compact_equals_the_indexed_renumbering():
     mesh = working(noisy_sphere(7))
     collapse_pass(*mesh.collapse_args(), 1.2, 1e9, -1.0, 3, 12, 0.0)  # dead vertices and triangles to drop

@@ -61,8 +61,14 @@ class Locator:
         self._groups: dict[int | None, list[_SizeClass]] = {}
         self._plane = _planes(self._points, self._triangles)
 
-    def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None) -> Closest:
+    def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None,
+                by_entity: bool = False) -> Closest:
         """Return the closest surface point of each query (only triangles with id ids[i] for query i).
+
+        by_entity (no ids): search the whole surface entity by entity, in the grids of the entity searches,
+        instead of in one grid of all triangles (the same answers: each entity's closest (distance, lowest
+        triangle id) improves the best so far; cheaper when those grids exist and good hints bound the
+        search in the entities the queries are not on).
 
         hint: optional guess of the triangle per query (e.g. the answer of a previous query from a
         nearby point; −1 for none). It only speeds the search up; the answer is the same. Hinted queries
@@ -85,9 +91,9 @@ class Locator:
                 order = self._order(hint, ids)
                 q, hint, ids = q.take(order, axis=0), hint.take(order), None if ids is None else ids.take(order)
         if order is None:
-            d2, tri, bary = self._search(q, ids, hint)
+            d2, tri, bary = self._search(q, ids, hint, by_entity)
         else:
-            found = self._search_sorted(q, ids, hint)
+            found = self._search_sorted(q, ids, hint, by_entity)
             d2, tri, bary = (np.empty_like(a) for a in found)
             d2[order], tri[order], bary[order] = found
         closest = np.einsum("kj,kjd->kd", bary, self._corners(tri))
@@ -108,7 +114,7 @@ class Locator:
             ids = np.unique(ids, return_inverse=True)[1].reshape(-1)
         return stable_order(ids * top + hint + 1, (int(ids.max()) + 1) * top)
 
-    def _search_sorted(self, q, ids, hint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _search_sorted(self, q, ids, hint, by_entity=False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`_search` of queries in the order of `_order`: each entity's queries, and among them the hinted
         ones, are one slice, searched in place (the answers are `_search`'s, query by query)."""
         n = len(q)
@@ -127,10 +133,11 @@ class Locator:
             sub = d2[seeded:hi], tri[seeded:hi], bary[seeded:hi]
             run_ranges(lambda a, b: _closest_on_candidates(qs[a:b], self._points, self._triangles, ptr[a:b + 1],
                                                            cand, *(x[a:b] for x in sub)), hi - seeded)
-            self._query_into(value, q[lo:hi], d2[lo:hi], tri[lo:hi], bary[lo:hi])
+            for entity in self._entities(value, by_entity):
+                self._query_into(entity, q[lo:hi], d2[lo:hi], tri[lo:hi], bary[lo:hi])
         return d2, tri, bary
 
-    def _search(self, q, ids, hint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _search(self, q, ids, hint, by_entity=False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (squared distance, triangle, barycentric coordinates) of the closest point of each query."""
         n = len(q)
         d2 = np.full(n, np.inf)
@@ -144,7 +151,8 @@ class Locator:
                                                              cand, *(a[lo:hi] for a in sub)), len(seeded))
             d2[seeded], tri[seeded], bary[seeded] = sub
         if ids is None:
-            self._query_into(None, q, d2, tri, bary)
+            for entity in self._entities(None, by_entity):
+                self._query_into(entity, q, d2, tri, bary)
         else:
             for value in np.unique(ids):
                 sel = np.flatnonzero(ids == value)
@@ -152,6 +160,12 @@ class Locator:
                 self._query_into(int(value), q[sel], *sub)
                 d2[sel], tri[sel], bary[sel] = sub
         return d2, tri, bary
+
+    def _entities(self, value: int | None, by_entity: bool) -> list[int | None]:
+        """Return the entities whose grids a search restricted to `value` (None: all triangles) visits."""
+        if value is None and by_entity:
+            return [int(v) for v in np.unique(self.surface.ids)]
+        return [value]
 
     def interpolate(self, values: np.ndarray, closest: Closest) -> np.ndarray:
         """Return Σ_j bary_j · values[vertex_j] at each closest point (values per surface point)."""

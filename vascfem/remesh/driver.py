@@ -123,7 +123,8 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
         **quality(surface, surface.point_data["TargetEdgeLength"]).as_dict(),
         seconds=seconds, iterations=len(history), operations=history,
         coarse_iterations=len(coarse_history), coarse_start=coarse_used,
-        max_distance_to_reference=float(locator.closest(surface.points, hint=mesh.RT[: mesh.nv]).distance.max()),
+        max_distance_to_reference=float(
+            locator.closest(surface.points, hint=mesh.RT[: mesh.nv], by_entity=True).distance.max()),
         feature_edges=patches.crease_edges, feature_patches=patches.extra,
         target_shrunk_area_share=float(point_area[factor < 1].sum() / point_area.sum()),
         target_shrunk_min_factor=float(factor.min()),
