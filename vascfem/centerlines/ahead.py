@@ -140,6 +140,10 @@ def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C: the parent says it, the child just ends
     signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    quiet = os.open(os.devnull, os.O_WRONLY)  # the parent reports what the steps warn or print, once
+    os.dup2(quiet, 1)
+    os.dup2(quiet, 2)
+    warnings.simplefilter("ignore")
     STATE["child"] = None  # the warm-up child's reports are the parent's to read: compile here, unclaimed
     compiled = len(ENTRIES)
     try:
