@@ -51,6 +51,7 @@ def test_the_stage_gives_the_centerlines_it_computes_itself(data_dir, monkeypatc
     fast = run_pipeline(path, until="centerlines", scale=scale)
     assert plain.log[-1].counts["ahead"] is False
     assert fast.log[-1].counts["ahead"] is taken
+    assert (fast.log[-1].counts.get("ahead_seconds", 0) > 0) is taken
     assert fast.ahead is None
     assert same_centerlines(plain.centerlines, fast.centerlines)
 

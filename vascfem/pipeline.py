@@ -246,6 +246,8 @@ def add_centerlines(model: MeshModel, options: MeshOptions) -> None:
             ahead, model.ahead = model.ahead, None
             model.centerlines = ahead.take(model.capped, model.openings) if ahead else None
             counts.update(ahead=model.centerlines is not None)
+            if model.centerlines is not None:
+                counts.update(ahead_seconds=round(ahead.seconds, 3))
             if model.centerlines is None:
                 model.centerlines = compute_centerlines(model.capped, model.openings)
         counts.update(lines=len(model.centerlines.lines), points=len(model.centerlines.points))

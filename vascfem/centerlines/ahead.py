@@ -33,6 +33,7 @@ import select
 import signal
 import sys
 import threading
+import time
 import warnings
 import weakref
 from dataclasses import fields
@@ -73,6 +74,8 @@ class Ahead:
 
     def __init__(self, pid: int, fd: int, surface: Surface):
         self.pid, self.fd, self.surface = pid, fd, surface
+        self.seconds: float | None = None
+        """The child's wall seconds from its start to its answer (openings, caps and centerlines), once taken."""
         self._reap = weakref.finalize(self, _reap, pid, fd)
 
     def for_surface(self, surface: Surface, inlet: int | None) -> Ahead | None:
@@ -107,6 +110,7 @@ class Ahead:
             self._reap()
         if answer is None or answer[0] != digest(capped, openings):
             return None
+        self.seconds = answer[3]
         known = {(name, args) for name, args, _, _ in ENTRIES}  # the child's compilations count as this run's
         ENTRIES.extend(entry for entry in answer[2] if entry[:2] not in known)
         return answer[1]
@@ -145,11 +149,12 @@ def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
     os.dup2(quiet, 2)
     warnings.simplefilter("ignore")
     STATE["child"] = None  # the warm-up child's reports are the parent's to read: compile here, unclaimed
-    compiled = len(ENTRIES)
+    compiled, start = len(ENTRIES), time.perf_counter()
     try:
         openings = assign_caps(find_openings(surface), inlet=inlet)
         capped = cap_openings(surface, openings, warn=lambda message: None)
-        answer = (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:])
+        answer = (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:],
+                  time.perf_counter() - start)
     except BaseException:  # the parent computes them itself and reports what goes wrong
         answer = None
     data = memoryview(pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL))
