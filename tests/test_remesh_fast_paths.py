@@ -152,6 +152,26 @@ def test_search_entity_by_entity_equals_one_grid_of_all(n):
     assert None in loc._groups and len(loc._groups) == 4
 
 
+def test_grids_prepared_in_the_background_equal_those_built_on_demand():
+    blob = random_closed_surface(1500, seed=27)
+    z = blob.points[blob.triangles].mean(axis=1)[:, 2]
+    surface = Surface(blob.points, blob.triangles, (1 + (z > np.median(z))).astype(np.int32))
+    q, ids = queries(blob, 300, 0.05, seed=28), 1 + np.arange(300) % 2
+    prepared, plain = Locator(surface), Locator(surface)
+    prepared.prepare()
+    got, want = prepared.closest(q, ids=ids), plain.closest(q, ids=ids)
+    assert prepared._building is None and sorted(prepared._groups) == [1, 2] == sorted(plain._groups)
+    for e in (1, 2):
+        for a, b in zip(prepared._groups[e], plain._groups[e]):
+            for name in ("index", "entry_index", "entry_centroid", "entry_radii", "start", "origin", "dims"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), name
+            assert a.h == b.h and a.radius == b.radius
+    np.testing.assert_array_equal(got.points, want.points)
+    np.testing.assert_array_equal(got.triangle, want.triangle)
+    with pytest.raises(ValueError, match="no triangle with entity id 3"):
+        prepared.closest(q, ids=np.full(len(q), 3))
+
+
 def test_compact_equals_the_indexed_renumbering():
     mesh = working(noisy_sphere(7))
     collapse_pass(*mesh.collapse_args(), 1.2, 1e9, -1.0, 3, 12, 0.0)  # dead vertices and triangles to drop

@@ -14,13 +14,14 @@ fans) do not coarsen the grid for the rest.
 
 from __future__ import annotations
 
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from vascfem.base.jit import kernel
-from vascfem.geometry.parallel import run_ranges
+from vascfem.geometry.parallel import in_background, run_ranges
 from vascfem.geometry.topology import stable_order
 from vascfem.model import Surface
 
@@ -60,6 +61,15 @@ class Locator:
         self._triangles = np.ascontiguousarray(surface.triangles, dtype=np.int64)
         self._groups: dict[int | None, list[_SizeClass]] = {}
         self._plane = _planes(self._points, self._triangles)
+        self._building: Future | None = None
+
+    def prepare(self) -> None:
+        """Start building the grids of every entity in a pool thread (`in_background`) while the caller goes on
+        (numpy and a nogil kernel: little of it holds the GIL); the first search waits for them. The same
+        grids as built on demand."""
+        entities = [int(v) for v in np.unique(self.surface.ids)]
+        self._building = in_background(lambda: {e: _size_classes(self._points, self._triangles, self._members(e))
+                                                for e in entities})
 
     def closest(self, points: np.ndarray, ids: np.ndarray | None = None, hint: np.ndarray | None = None,
                 by_entity: bool = False) -> Closest:
@@ -174,15 +184,21 @@ class Locator:
 
     def _classes(self, entity: int | None) -> list["_SizeClass"]:
         """Return (building once) the size classes of the triangles with this id (all if None)."""
+        if self._building is not None:
+            built, self._building = self._building.result(), None
+            self._groups.update(built)
         if entity not in self._groups:
-            if entity is None:
-                sel = np.arange(len(self._triangles))
-            else:
-                sel = np.flatnonzero(self.surface.ids == entity)
-                if len(sel) == 0:
-                    raise ValueError(f"the surface has no triangle with entity id {entity}")
-            self._groups[entity] = _size_classes(self._points, self._triangles, sel)
+            self._groups[entity] = _size_classes(self._points, self._triangles, self._members(entity))
         return self._groups[entity]
+
+    def _members(self, entity: int | None) -> np.ndarray:
+        """Return the triangles with this id (all if None); ValueError if there is none."""
+        if entity is None:
+            return np.arange(len(self._triangles))
+        sel = np.flatnonzero(self.surface.ids == entity)
+        if len(sel) == 0:
+            raise ValueError(f"the surface has no triangle with entity id {entity}")
+        return sel
 
     def _query_into(self, entity, q, best_d2, best_tri, best_bary) -> None:
         """Improve best_d2/best_tri/best_bary (one row per query of q, in place) to the closest triangle among
@@ -294,7 +310,7 @@ def _grid(index, centroid, radii, box_lo, box_hi) -> _SizeClass:
                       start, lo, dims, h, radius)
 
 
-@kernel()
+@kernel(nogil=True)
 def _bin_boxes(first, last, dims):
     """Return the CSR (start, owner) of the cells: box i is in every cell from first[i] to last[i]
     (a counting sort; owners in increasing order within a cell)."""

@@ -110,6 +110,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
         patches = reference_patches(reference, edge_length, p["feature_angle"])
     reference = Surface(reference.points, reference.triangles, patches.ids)
     locator = Locator(reference)
+    locator.prepare()  # its grids build beside the first passes, which need no projection
     cos_turn = float(np.cos(p["max_normal_turn"]))
     corners = reference.points[patches.corners]
     run, repair = remesh_and_repair(reference, edge_length, corners, locator, p, cos_turn)
