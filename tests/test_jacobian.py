@@ -134,8 +134,10 @@ def test_bounds_bracket_dense_samples_and_agree_with_gmsh(cell_type):
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_blockwise_bounds_of_a_mesh_flag_its_inverted_cells(monkeypatch, threads):
-    """jacobian_bounds gathers a mesh's cells block by block (here blocks of 7, over 1 or 2
-    threads): the same bounds as local_bounds of all the cells at once, inverted cells flagged."""
+    """jacobian_bounds takes a mesh's cells block by block (here blocks of 7, over 1 or 2
+    threads; full blocks compiled, the last one in numpy): the bounds of local_bounds of all the
+    cells at once (to rounding: OpenBLAS adds the sums of blocks this small in other orders),
+    inverted cells flagged."""
     import vascfem.highorder.jacobian as jacobian
 
     monkeypatch.setattr(jacobian, "CHUNK", 7)
@@ -146,7 +148,7 @@ def test_blockwise_bounds_of_a_mesh_flag_its_inverted_cells(monkeypatch, threads
     points, cells = x.reshape(-1, 3), np.arange(x.shape[0] * x.shape[1]).reshape(x.shape[:2])
     lower, upper = jacobian_bounds(points, cells, "wedge18")
     whole = local_bounds(x, "wedge18")
-    assert np.array_equal(lower, whole[0]) and np.array_equal(upper, whole[1])
+    assert np.allclose(lower, whole[0], rtol=1e-12, atol=0) and np.allclose(upper, whole[1], rtol=1e-12, atol=0)
     assert (lower[::5] <= 0).all() and (lower[1::5] > 0).all()
     dense = det_jacobian(x, "wedge18", reference_points("wedge18", 2000, rng))
     assert (dense[::5].min(axis=1) < 0).all()
@@ -247,3 +249,28 @@ def test_compiled_gather_and_det_match_numpy_and_flag_the_hidden_inversion(cell_
         assert np.array_equal(got, want)
     inverted = conn[:, 0] == len(points) - 10
     assert (lower[inverted] <= 0).all() and (lower[~inverted] > 0).all()
+
+
+@pytest.mark.parametrize("cell_type", ["tetra10", "wedge18"])
+@pytest.mark.parametrize("options", [{}, {"rtol": 0.05}, {"max_depth": 0}, {"max_depth": 2}])
+def test_compiled_bounds_have_the_bits_of_numpys_blocks(cell_type, options):
+    """The compiled first expansion of jacobian_bounds and its subdivision of the undecided cells
+    with the others of their block give local_bounds' numpy blocks bit for bit (sums of products
+    in column order as fused multiply-adds, as OpenBLAS's GEMM kernels on this machine add them),
+    on 3 full blocks and a partial one of perturbed cells, hundreds of them subdivided, some inverted,
+    read through a permutation of rows."""
+    from vascfem.highorder.jacobian import CHUNK
+
+    family, rng = FAMILY[cell_type], np.random.default_rng(12)
+    ref = family.NODES[cell_type]
+    n = 3 * CHUNK + 57
+    x = ref[None] + rng.normal(scale=0.09, size=(n, len(ref), 3))
+    points, cells = x.reshape(-1, 3), np.arange(n * len(ref)).reshape(n, -1)
+    rows = rng.permutation(n)
+    lower, upper = jacobian_bounds(points, cells, cell_type, rows, **options)
+    want_lower, want_upper, sampled = local_bounds(x[rows], cell_type, **options)
+    assert np.array_equal(lower, want_lower) and np.array_equal(upper, want_upper)
+    assert (lower <= 0).sum() > 50 and (sampled > 0).sum() > n / 2  # inverted ones and valid ones
+    if options.get("max_depth", 8) > 0:
+        first = jacobian_bounds(points, cells, cell_type, rows, max_depth=0)[0]
+        assert ((first <= 0) & (lower > 0)).sum() > 100  # hundreds decided by subdivision

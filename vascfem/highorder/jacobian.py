@@ -18,6 +18,8 @@ from functools import lru_cache
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
 from threadpoolctl import threadpool_limits
 
 from vascfem.highorder import tetra, wedge
@@ -161,17 +163,122 @@ def local_bounds(x: np.ndarray, cell_type: str, max_depth: int = 8, rtol: float 
 
 
 def jacobian_bounds(points: np.ndarray, cells: np.ndarray, cell_type: str, rows: np.ndarray | None = None,
-                    **options):
+                    max_depth: int = 8, rtol: float | None = None):
     """Return certified (lower, upper) bounds of det J per cell (of cells[rows] with `rows`); options
-    as in `local_bounds`. The node coordinates are gathered block by block (a whole mesh's would take
-    1.3 GB for 3 M wedge18), and so are the rows' cells (no copy of the connectivity)."""
+    as in `local_bounds`, and the same bits.
+
+    The first expansion of the cells of every full block of CHUNK is one compiled pass
+    (`_first_bounds`: the nodes gathered in place, no (n, 3, E) block, no copy of the connectivity,
+    no GEMM temporaries); only the cells it leaves undecided go through `local_bounds`' subdivision."""
     points, cells = np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cells)
-    if rows is None:
-        gather = lambda part: gather_node_major(points, cells[part])  # noqa: E731
-    else:
-        gather = lambda part: gather_node_major(points, cells[rows[part]])  # noqa: E731
-    lower, upper, _ = _blocked_bounds(gather, len(cells) if rows is None else len(rows), cell_type, **options)
+    rows = np.arange(len(cells)) if rows is None else np.ascontiguousarray(rows)
+    if len(rows) <= CHUNK:  # one block: numpy's GEMMs on OpenBLAS's threads, whose sums split differently
+        return _blocked_bounds(lambda part: gather_node_major(points, cells[rows[part]]), len(rows), cell_type,
+                               max_depth, rtol)[:2]
+    lower, upper, sampled = (np.empty(len(rows)) for _ in range(3))
+    ops, full = _sparse_operators(cell_type), len(rows) // CHUNK * CHUNK
+    _first_bounds(points, cells, rows[:full], *ops, lower, upper, sampled, np.empty((0, len(ops[3]) - 1)))
+    refine = (sampled[:full] > 0) & (lower[:full] <= 0)
+    if rtol is not None:
+        refine |= (sampled[:full] > 0) & (lower[:full] < sampled[:full] - rtol * np.maximum(np.abs(upper[:full]),
+                                                                                          np.abs(lower[:full])))
+    again = np.flatnonzero(refine) if max_depth > 0 else np.zeros(0, dtype=np.int64)
+    # subdivided with the others of their block of `_blocked_bounds`: the same products as there
+    groups = np.split(again, np.flatnonzero(np.diff(again // CHUNK)) + 1) if len(again) else []
+    with threadpool_limits(1, user_api="blas"):  # as `_blocked_bounds` with several blocks
+        for group in groups:
+            coef = np.empty((len(group), len(ops[3]) - 1))
+            _first_bounds(points, cells, rows[group], *ops, *(np.empty(len(group)) for _ in range(3)), coef)
+            lower[group] = _subdivided(coef, lower[group], upper[group], sampled[group], cell_type, max_depth, rtol)
+        if full < len(rows):  # the last, partial block in numpy (OpenBLAS's edge kernels add some sums otherwise)
+            lower[full:], upper[full:], _ = _chunk_bounds(gather_node_major(points, cells[rows[full:]]), cell_type,
+                                                          max_depth, rtol)
     return lower, upper
+
+
+@lru_cache(maxsize=None)
+def _sparse_operators(cell_type: str):
+    """Return the nonzeros of `lattice_gradients` (row pointers, columns, values) and of the
+    Lagrange -> Bézier transform, row by row in column order (CSR)."""
+    def csr(matrix):
+        nonzero = matrix != 0
+        return (np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))]), np.nonzero(nonzero)[1], matrix[nonzero])
+
+    return csr(lattice_gradients(cell_type)) + csr(FAMILY[cell_type].lagrange_to_bezier(cell_type))
+
+
+LANES = 32
+"""Cells per vector of the compiled expansion (its working set stays in L1/L2)."""
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a × b + c rounded once (LLVM's fma: one instruction where the CPU has it, as in OpenBLAS's kernels)."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
+@kernel(parallel=True)
+def _first_bounds(points, cells, rows, grad_ptr, grad_col, grad_val, bez_ptr, bez_col, bez_val, lower, upper,
+                  sampled, coef):
+    """Bounds of `bezier_coefficients` + `_row_bounds` per cell, with their bits: each J entry and
+    Bézier coefficient is the sum of its products in column order, fused multiply-adds from 0 as
+    OpenBLAS's GEMM kernels add them (exact zeros skipped: from 0, adding a product 0 changes no
+    sum), the determinant `_det3_samples`' formula, the min and max in `_row_bounds`' order; the
+    coefficients themselves in `coef` (cells × K) unless it has no rows."""
+    n_nodes, n_samples, n_cells = cells.shape[1], (len(grad_ptr) - 1) // 3, len(rows)
+    for block in numba.prange((n_cells + LANES - 1) // LANES):
+        e0 = block * LANES
+        w = min(LANES, n_cells - e0)
+        x = np.empty((n_nodes, 3, LANES))
+        for e in range(w):
+            for a in range(n_nodes):
+                node = cells[rows[e0 + e], a]
+                for i in range(3):
+                    x[a, i, e] = points[node, i]
+        jac = np.empty((3, 3, LANES))
+        values = np.empty((n_samples, LANES))
+        acc = np.empty(LANES)
+        for s in range(n_samples):
+            for d in range(3):
+                r = d * n_samples + s
+                for i in range(3):
+                    acc[:] = 0.0
+                    for p in range(grad_ptr[r], grad_ptr[r + 1]):
+                        a, c = grad_col[p], grad_val[p]
+                        for e in range(w):
+                            acc[e] = _fma(c, x[a, i, e], acc[e])
+                    jac[i, d, :] = acc
+            for e in range(w):
+                values[s, e] = _det3(jac, e)
+        for k in range(len(bez_ptr) - 1):
+            acc[:] = 0.0
+            for p in range(bez_ptr[k], bez_ptr[k + 1]):
+                j, c = bez_col[p], bez_val[p]
+                for e in range(w):
+                    acc[e] = _fma(values[j, e], c, acc[e])
+            if len(coef):
+                coef[e0:e0 + w, k] = acc[:w]
+            for e in range(w):
+                if k == 0:
+                    lower[e0 + e] = upper[e0 + e] = acc[e]
+                else:
+                    lower[e0 + e], upper[e0 + e] = min(lower[e0 + e], acc[e]), max(upper[e0 + e], acc[e])
+        for e in range(w):
+            low = values[0, e]
+            for s in range(1, n_samples):
+                low = min(low, values[s, e])
+            sampled[e0 + e] = low
+
+
+@kernel()
+def _det3(j, e):
+    """det of the 3 × 3 matrix j[:, :, e] by `_det3_samples`' formula."""
+    return (j[0, 0, e] * (j[1, 1, e] * j[2, 2, e] - j[1, 2, e] * j[2, 1, e])
+            - j[0, 1, e] * (j[1, 0, e] * j[2, 2, e] - j[1, 2, e] * j[2, 0, e])
+            + j[0, 2, e] * (j[1, 0, e] * j[2, 1, e] - j[1, 1, e] * j[2, 0, e]))
 
 
 def _blocked_bounds(gather, n: int, cell_type: str, max_depth: int = 8, rtol: float | None = None):
@@ -195,10 +302,16 @@ def _blocked_bounds(gather, n: int, cell_type: str, max_depth: int = 8, rtol: fl
 
 def _chunk_bounds(nodes, cell_type, max_depth, rtol):
     """Return local_bounds for one block of elements, node coordinates (n, 3, E)."""
-    to_bezier = FAMILY[cell_type].lagrange_to_bezier(cell_type).T
-    split = subdivision_values(cell_type)
     coef, values = bezier_coefficients(nodes, cell_type)
     dom_lower, upper, sampled = _row_bounds(coef, values.T)
+    return _subdivided(coef, dom_lower, upper, sampled, cell_type, max_depth, rtol), upper, sampled
+
+
+def _subdivided(coef, dom_lower, upper, sampled, cell_type, max_depth, rtol):
+    """Return the certified lower bounds of elements with Bézier coefficients coef (E, K), their min
+    and max (dom_lower, upper) and sampled minima (lowered in place by the children's samples)."""
+    to_bezier = FAMILY[cell_type].lagrange_to_bezier(cell_type).T
+    split = subdivision_values(cell_type)
     scale = np.maximum(np.abs(upper), np.abs(dom_lower))
     elem = np.arange(len(coef))
     settled = np.full(len(coef), np.inf)
@@ -216,7 +329,7 @@ def _chunk_bounds(nodes, cell_type, max_depth, rtol):
         elem = np.repeat(elem[refine], len(split))
         coef = values @ to_bezier
         np.minimum.at(sampled, elem, values.min(axis=1))
-    return settled, upper, sampled
+    return settled
 
 
 @kernel(nogil=True)

@@ -3,9 +3,11 @@
 Edge ids are the ranks of the (low, high) corner pairs in lexicographic order (as np.unique of the
 pairs, axis 0). They come out of buckets by low corner: one pass counts the instances per low
 corner, one puts each instance's high corner into its bucket, then each bucket (a few dozen
-entries) is sorted and made unique in place; the buckets packed end to end are the edges' high
-corners in id order, and an edge's id is the number of edges of the lower buckets plus its rank
-in its own. The instance table (instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1)
+entries) is made unique through a small hash table (its distinct high corners, counted in one pass
+and insertion-sorted in the next: O(instances + Σ distinct²) with the table in L1, where sorting
+every instance and searching its rank cost 2.5× the CPU); the buckets packed end to end are the
+edges' high corners in id order, and an edge's id is the number of edges of the lower buckets plus
+its rank in its own. The instance table (instances × 2 int64: 1.5 GB for cerebral_arteries at R_el 0.1)
 and its sort are never made: the buckets hold one int32 per instance (int64 past 2^31 vertices)
 until they are packed. Every pass
 runs on every core (numba prange): the counting and filling ones split the cells between the
@@ -63,13 +65,13 @@ def number_edges(blocks, nv: int, edges: dict, outs) -> EdgeBuckets:
         _fill_high(data, pairs, fill, bucket, out)
     del fill
     chunks = np.linspace(0, nv, min(nv, 64 * parts) + 1).astype(np.int64)
-    longest = int(np.diff(start).max(initial=0))
+    size = 1 << int(2 * np.diff(start).max(initial=0)).bit_length()  # tables at most half full
     unique = np.empty(nv, dtype=np.int64)
-    _count_unique(start, bucket, chunks, longest, unique)
+    _count_unique(start, bucket, chunks, size, unique)
     first = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(unique, out=first[1:])
     high = np.empty(int(first[-1]), dtype=index_dtype(nv))
-    _rank(start, first, bucket, chunks, longest, high)
+    _rank(start, first, bucket, chunks, size, high)
     for (data, pairs), out in zip(tables, outs):
         _edge_nodes(out, data.shape[1], len(pairs), bucket, nv)
     return EdgeBuckets(first, high)
@@ -110,51 +112,56 @@ def _fill_high(data, pairs, fill, bucket, out):
                 fill[part, low] += 1
 
 
-@kernel()
-def _sorted_unique(bucket, lo, hi, buffer):
-    """Insert bucket[lo:hi] into buffer, sorted and without repeats; return their number."""
-    m = 0
-    for i in range(lo, hi):
-        key = bucket[i]
-        j = m
-        while j > 0 and buffer[j - 1] > key:
-            j -= 1
-        if j > 0 and buffer[j - 1] == key:
-            continue
-        for t in range(m, j, -1):
-            buffer[t] = buffer[t - 1]
-        buffer[j] = key
-        m += 1
-    return m
+@kernel(inline="always")
+def _probe(keys, owner, key, v):
+    """Return the slot of key in bucket v's open-addressing table (keys, owner: a power of two long,
+    slot i taken by this bucket when owner[i] == v, so a table serves all the buckets of a chunk
+    uncleared), or the free slot where it goes (linear probing from a multiplicative hash)."""
+    mask = len(keys) - 1
+    i = (key * 2654435761) & mask
+    while owner[i] == v and keys[i] != key:
+        i = (i + 1) & mask
+    return i
 
 
 @kernel(parallel=True)
-def _count_unique(start, bucket, chunks, longest, unique):
+def _count_unique(start, bucket, chunks, size, unique):
     for chunk in numba.prange(len(chunks) - 1):
-        buffer = np.empty(longest, dtype=bucket.dtype)
+        keys, owner = np.empty(size, dtype=bucket.dtype), np.full(size, -1, dtype=np.int64)
         for v in range(chunks[chunk], chunks[chunk + 1]):
-            unique[v] = _sorted_unique(bucket, start[v], start[v + 1], buffer)
-
-
-@kernel(parallel=True)
-def _rank(start, first, bucket, chunks, longest, high):
-    """Pack each bucket's sorted unique high corners into high, and turn every slot of the bucket
-    into the id of its edge: first[v] + the rank of its high corner (binary search)."""
-    for chunk in numba.prange(len(chunks) - 1):
-        buffer = np.empty(longest, dtype=bucket.dtype)
-        for v in range(chunks[chunk], chunks[chunk + 1]):
-            m = _sorted_unique(bucket, start[v], start[v + 1], buffer)
-            for j in range(m):
-                high[first[v] + j] = buffer[j]
+            m = 0
             for i in range(start[v], start[v + 1]):
-                key, lo, hi = bucket[i], 0, m
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if buffer[mid] < key:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                bucket[i] = first[v] + lo
+                s = _probe(keys, owner, bucket[i], v)
+                if owner[s] != v:
+                    owner[s], keys[s] = v, bucket[i]
+                    m += 1
+            unique[v] = m
+
+
+@kernel(parallel=True)
+def _rank(start, first, bucket, chunks, size, high):
+    """Pack each bucket's sorted unique high corners into high, and turn every slot of the bucket
+    into the id of its edge: first[v] + the rank of its high corner (kept in the table's `rank`)."""
+    for chunk in numba.prange(len(chunks) - 1):
+        keys, owner = np.empty(size, dtype=bucket.dtype), np.full(size, -1, dtype=np.int64)
+        rank = np.empty(size, dtype=np.int64)
+        for v in range(chunks[chunk], chunks[chunk + 1]):
+            base, m = first[v], 0
+            for i in range(start[v], start[v + 1]):
+                key = bucket[i]
+                s = _probe(keys, owner, key, v)
+                if owner[s] != v:  # a new high corner: insert it into the sorted run high[base:base + m]
+                    owner[s], keys[s] = v, key
+                    j = m
+                    while j > 0 and high[base + j - 1] > key:
+                        high[base + j] = high[base + j - 1]
+                        j -= 1
+                    high[base + j] = key
+                    m += 1
+            for j in range(m):
+                rank[_probe(keys, owner, high[base + j], v)] = j
+            for i in range(start[v], start[v + 1]):
+                bucket[i] = base + rank[_probe(keys, owner, bucket[i], v)]
 
 
 @kernel(parallel=True)
