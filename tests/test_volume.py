@@ -382,7 +382,7 @@ def test_face_counts_split_over_threads_are_the_counts_of_the_sorted_corners(mon
 
 def test_threaded_and_fused_cell_measures_equal_the_plain_ones(monkeypatch):
     """tet_volumes over ranges of tets and the least dihedral angle per tet (one pass; 0° for a flat
-    tet) equal the whole-table volumes and the row minima of all six angles."""
+    tet) equal the whole-table volumes and the row minima of all six angles, also both from one pass."""
     from vascfem.geometry import parallel
     from vascfem.volume import measures
 
@@ -394,6 +394,9 @@ def test_threaded_and_fused_cell_measures_equal_the_plain_ones(monkeypatch):
     angles = tet_dihedral_angles(nodes, tets).min(axis=1)
     np.testing.assert_array_equal(least, angles)
     assert least[-1] == 0 and (least[:-1] > 10).all()
+    volumes, least_too = measures.tet_volumes_and_min_dihedral_angles(nodes, tets)  # one pass for both
+    np.testing.assert_array_equal(volumes, whole)
+    np.testing.assert_array_equal(least_too, least)
     monkeypatch.setattr(measures, "run_ranges", lambda work, n: parallel.run_parts(
         work, parallel.ranges(n, min_items=1, threads=5)))
     np.testing.assert_array_equal(tet_volumes(nodes, tets), whole)

@@ -28,8 +28,9 @@ from vascfem.volume.blocks import merge_by_type
 from vascfem.volume import boundary_layer as layer_stage
 from vascfem.volume import core
 from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
-from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys, tet_min_dihedral_angles,
-                                     tet_volumes, wedge_edge_jacobians, wedge_volumes_from_jacobians)
+from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys,
+                                     tet_volumes_and_min_dihedral_angles, wedge_edge_jacobians,
+                                     wedge_volumes_from_jacobians)
 from vascfem.volume.prism_split import split_quads, split_wedges
 from vascfem.volume.core import CORE_TIMEOUT, tetrahedralize
 
@@ -192,9 +193,8 @@ def cell_measures(points: np.ndarray, block: CellBlock) -> tuple[float, float, d
     scaled Jacobian."""
     report = {}
     if block.type == "tetra":
-        v = tet_volumes(points, block.data)
+        v, dihedral = tet_volumes_and_min_dihedral_angles(points, block.data)
         lower = v.min() if len(v) else np.inf
-        dihedral = tet_min_dihedral_angles(points, block.data)
         for tag, name in ((CORE_ID, "core"), (LAYER_ID, "layer")):
             angles = dihedral[block.tags == tag]
             if len(angles):

@@ -68,14 +68,23 @@ def tet_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     3.4 of the 17 CPU s of the volume checks at R_el 0.15.
     """
     return _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
-                            TET_FACES, TET_EDGE_OTHERS, False)
+                            TET_FACES, TET_EDGE_OTHERS, False, np.empty(0))
 
 
 def tet_min_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return per tet its least dihedral angle in degrees, the row minima of `tet_dihedral_angles`
     (the same values), without the (n, 6) table."""
     return _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
-                            TET_FACES, TET_EDGE_OTHERS, True)[:, 0]
+                            TET_FACES, TET_EDGE_OTHERS, True, np.empty(0))[:, 0]
+
+
+def tet_volumes_and_min_dihedral_angles(points: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (`tet_volumes`, `tet_min_dihedral_angles`) of the tets, the same values, from one pass
+    that reads each tet's corners once (R_el 0.1 on cerebral_arteries: one 13.4 M-tet gather less)."""
+    volumes = np.empty(len(tets))
+    least = _dihedral_angles(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(tets[:, :4]),
+                             TET_FACES, TET_EDGE_OTHERS, True, volumes)[:, 0]
+    return volumes, least
 
 
 TET_EDGE_OTHERS = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in EDGES["tetra"]])
@@ -83,12 +92,21 @@ TET_EDGE_OTHERS = np.array([sorted({0, 1, 2, 3} - {int(i), int(j)}) for i, j in 
 
 
 @kernel(parallel=True)
-def _dihedral_angles(points, tets, faces, other, least):
+def _dihedral_angles(points, tets, faces, other, least, volumes):
+    """Dihedral angles per tet (all, or the least); with len(volumes) == len(tets) also the signed
+    volumes, in `_tet_volumes`' order of operations (the same bits)."""
     out = np.empty((len(tets), 1 if least else len(other)))
+    with_volumes = len(volumes) == len(tets)
     block = 4096  # tets per parallel task, each task with its own normals
     for first in numba.prange((len(tets) + block - 1) // block):
         normal = np.empty((4, 3))
         for t in range(first * block, min(len(tets), (first + 1) * block)):
+            if with_volumes:
+                i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+                a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+                b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
+                c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
+                volumes[t] = ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
             for f in range(4):
                 a, b, c = tets[t, faces[f, 0]], tets[t, faces[f, 1]], tets[t, faces[f, 2]]
                 u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
