@@ -190,6 +190,9 @@ class MeshModel:
     ahead: Any = None
     """`vascfem.centerlines.ahead.Ahead`: the child computing the centerlines beside the check and the ends
     stage, until the centerlines stage takes them (None otherwise)."""
+    curving: Any = None
+    """`vascfem.highorder.curving.WallCurving` of `volume`'s layer: the volume stage computes it while the
+    core is meshed, the quadratic stage uses it (and drops it)."""
     ends: list = field(default_factory=list)
     """`vascfem.surface.ends.EndCut` per vessel end the ends stage opened or cut."""
     extensions: list = field(default_factory=list)

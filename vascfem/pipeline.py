@@ -25,7 +25,7 @@ import numpy as np
 from vascfem.centerlines import ahead as centerlines_ahead, io as centerline_io
 from vascfem.base import guards, warmup
 from vascfem.errors import BadInputError
-from vascfem.highorder import quadratic
+from vascfem.highorder import curving, quadratic
 from vascfem.model import MeshModel
 from vascfem.options import Param, ParamGroup, check_values
 from vascfem.remesh import driver as remesher
@@ -320,10 +320,18 @@ def remesh_surface(model: MeshModel, options: MeshOptions) -> None:
 
 
 def add_volume(model: MeshModel, options: MeshOptions) -> None:
-    """Fill model.volume with the linear mesh: prism boundary layer + core tetrahedra (TetGen or HXT)."""
+    """Fill model.volume with the linear mesh: prism boundary layer + core tetrahedra (TetGen or HXT),
+    and, for order 2, model.curving with the quadratic upgrade's wall curving, computed from the layer
+    while the core is meshed (`vascfem.highorder.curving`; its seconds count in this stage's)."""
     params = {**options.of(boundary_layer.PARAMS), **options.of(core.PARAMS), **options.of(build.PARAMS)}
+    model.curving = None
+
+    def wall_curving(layer):
+        model.curving = yield from curving.wall_curving_steps(layer, model.capped, model.features)
+
     with model.stage("volume", **params) as counts:
-        model.volume, report = build.build_volume(model.surface, **params, core_size=_core_size(model, options))
+        model.volume, report = build.build_volume(model.surface, **params, core_size=_core_size(model, options),
+                                                  layer_work=wall_curving if options.order == 2 else None)
         model.volume.facet_names = model.facet_names
         counts.update(report)
     if report.get("bl_thinned_regions") or report.get("bl_wall_vertices_moved"):
@@ -347,7 +355,9 @@ def upgrade_order(model: MeshModel, options: MeshOptions) -> None:
     """Upgrade model.volume to 10-node tets and 18-node prisms, wall nodes on T0, certified valid."""
     with model.stage("quadratic") as counts:
         names = model.volume.facet_names
-        model.volume, report = quadratic.upgrade_to_quadratic(model.volume, model.capped, features=model.features)
+        model.volume, report = quadratic.upgrade_to_quadratic(model.volume, model.capped, features=model.features,
+                                                              curving=model.curving)
+        model.curving = None
         model.volume.facet_names = names
         counts.update(report)
 

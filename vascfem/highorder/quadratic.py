@@ -69,7 +69,7 @@ REPAIR_MARGIN = 0.1
 
 def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool = True, curve_layer: bool = True,
                          repair_rounds: int = 6, max_depth: int = 8,
-                         features: Patches | None = None) -> tuple[VolumeMesh, dict]:
+                         features: Patches | None = None, curving=None) -> tuple[VolumeMesh, dict]:
     """Return (quadratic VolumeMesh, report) of the linear `volume`, wall nodes on `reference`.
 
     `reference` is the capped T0 with ids (wall 1, caps 2, ...); `features`, its feature-line patches
@@ -79,6 +79,12 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     edges. `max_depth` bounds the subdivision levels of the certification. The report counts the
     new nodes, the projected and relaxed wall edges, the certified det J bounds and the timings
     (`certification_seconds` includes the repair rounds).
+
+    `curving`: the `vascfem.highorder.curving.WallCurving` of this mesh's layer (`prepare_wall_curving`
+    with the same `features`, `curve_layer` and `max_depth`), computed while the core was meshed: its
+    projections, sources, chord ratios and wedge bounds are used, not computed again (the same bits);
+    `projection_seconds` is then the time the volume stage spent projecting, `curving_placed_seconds`
+    the time spent here putting its values onto this mesh's numbering.
     """
     t_start = time.perf_counter()
     if volume.order != 1:
@@ -86,43 +92,30 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
                             f"{volume.order}")
     topo = quadratic_topology(volume)
     nv = len(volume.points)
-    wall, rim, rim_cap = wall_edges(topo, nv)
-    report = {"vertices": nv, "edge_nodes": len(topo.edges), "face_nodes": len(topo.faces),
-              "points": len(topo.points), "wall_edges": int(len(wall) + len(rim)), "rim_edges": int(len(rim))}
-
-    source = np.full(len(topo.edges), -1, dtype=index_dtype(len(wall) + len(rim)))
-    displacement = np.zeros((len(wall) + len(rim), 3))
+    report = {"vertices": nv, "edge_nodes": len(topo.edges), "face_nodes": len(topo.faces), "points": len(topo.points)}
     t_project = time.perf_counter()
-    if project:
-        targets = np.concatenate([wall, rim])
-        source[targets] = np.arange(len(targets))
-        start = topo.points[nv + targets]
-        # the locator's kernels release the GIL: the projections run beside the layer's numbering and
-        # the cells' sources (neither reads a projected point)
-        lines = features is not None and features.extra
-        with ThreadPoolExecutor(2) as pool:
-            projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
-            if lines:
-                on_lines = pool.submit(onto_feature_lines, topo, nv, wall, start[: len(wall)], reference, features)
-            if curve_layer:
-                source = propagate_columns(topo, source)
-            weight = chord_ratio(volume.points, topo.edges, source, targets)
-            sources = [cell_sources(b, source, nv) for b in topo.cells]
-            displacement = projected.result() - start
-            if lines:
-                on_line, line_targets = on_lines.result()
-                displacement[on_line] = line_targets - start[on_line]
-                report["feature_line_edges"] = int(len(on_line))
+    known = {}
+    if project and curving is not None:
+        if (curving.curve_layer, curving.max_depth) != (curve_layer, max_depth):
+            raise BadInputError("upgrade_to_quadratic: the wall curving was prepared with curve_layer="
+                                f"{curving.curve_layer}, max_depth={curving.max_depth}")
+        report.update(wall_edges=curving.n_wall + curving.n_rim, rim_edges=curving.n_rim)
+        source, weight, sources, known = curving.place(topo, nv, volume)
+        displacement = curving.displacement
+        if curving.feature_line_edges is not None:
+            report["feature_line_edges"] = curving.feature_line_edges
+        report["curving_placed_seconds"] = time.perf_counter() - t_project
+        t_project -= curving.projection_seconds
     else:
-        weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
-        sources = [cell_sources(b, source, nv) for b in topo.cells]
+        source, weight, displacement, sources = _curve_here(topo, nv, volume, reference, project, curve_layer,
+                                                            features, report)
     report["projection_seconds"] = time.perf_counter() - t_project
     report["curved_edges"] = int((source >= 0).sum())
     report["max_wall_displacement"] = float(np.linalg.norm(displacement, axis=1).max(initial=0.0))
 
     t_cert = time.perf_counter()
     points, alpha, bounds, rounds = certify_and_repair(topo, source, sources, weight, displacement, repair_rounds,
-                                                       max_depth)
+                                                       max_depth, known)
     del weight, source
     report["certification_seconds"] = time.perf_counter() - t_cert
 
@@ -147,10 +140,44 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     return mesh, report
 
 
+def _curve_here(topo: QuadraticTopology, nv: int, volume: VolumeMesh, reference: Surface, project: bool,
+                curve_layer: bool, features: Patches | None, report: dict) -> tuple:
+    """Return (wall source per edge, chord ratio per edge, displacement per source, `cell_sources` per
+    cell block) of steps 2 and 3 (straight with `project` False), counting the wall and rim edges in
+    `report`."""
+    wall, rim, rim_cap = wall_edges(topo, nv)
+    report.update(wall_edges=len(wall) + len(rim), rim_edges=len(rim))
+    source = np.full(len(topo.edges), -1, dtype=index_dtype(len(wall) + len(rim)))
+    targets = np.concatenate([wall, rim])
+    if not project:
+        weight = chord_ratio(volume.points, topo.edges, source, targets)
+        return source, weight, np.zeros((len(targets), 3)), [cell_sources(b, source, nv) for b in topo.cells]
+    source[targets] = np.arange(len(targets))
+    start = topo.points[nv + targets]
+    # the locator's kernels release the GIL: the projections run beside the layer's numbering and
+    # the cells' sources (neither reads a projected point)
+    lines = features is not None and features.extra
+    with ThreadPoolExecutor(2) as pool:
+        projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
+        if lines:
+            on_lines = pool.submit(onto_feature_lines, topo, nv, wall, start[: len(wall)], reference, features)
+        if curve_layer:
+            source = propagate_columns(topo, source)
+        weight = chord_ratio(volume.points, topo.edges, source, targets)
+        sources = [cell_sources(b, source, nv) for b in topo.cells]
+        displacement = projected.result() - start
+        if lines:
+            on_line, line_targets = on_lines.result()
+            displacement[on_line] = line_targets - start[on_line]
+            report["feature_line_edges"] = int(len(on_line))
+    return source, weight, displacement, sources
+
+
 def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, sources: list[CellSources], weight: np.ndarray,
-                       displacement: np.ndarray, repair_rounds: int, max_depth: int):
+                       displacement: np.ndarray, repair_rounds: int, max_depth: int, known: dict | None = None):
     """Return (points, α per wall source, (lower, upper) det J bounds per cell block, repair rounds);
-    points is topo.points, curved in place; `sources` are the blocks' `cell_sources`.
+    points is topo.points, curved in place; `sources` are the blocks' `cell_sources`; `known`: cell
+    block index -> its `cell_bounds` at α = 1, certified already (`WallCurving.wedge_bounds`).
 
     Starts from α = 1 (every wall node on T0) and lowers α for the sources of cells whose
     certified lower bound is not positive, until every cell is certified valid (see the module
@@ -158,7 +185,9 @@ def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, sources: lis
     """
     alpha = np.ones(len(displacement))
     points = curved_points(topo, source, weight, displacement, alpha)
-    bounds = [cell_bounds(b, points, src, max_depth) for b, src in zip(topo.cells, sources)]
+    known = known or {}
+    bounds = [tuple(a.copy() for a in known[i]) if i in known else cell_bounds(b, points, src, max_depth)
+              for i, (b, src) in enumerate(zip(topo.cells, sources))]
     rounds = 0
     repair = [to_repair(lower, upper, alpha, src) for (lower, upper), src in zip(bounds, sources)]
     while any(r.any() for r in repair):

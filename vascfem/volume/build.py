@@ -16,8 +16,11 @@ surface is the surface and the two checks are the same.
 
 from __future__ import annotations
 
+import threading
 import time
+from typing import Callable, Iterator
 
+import numba
 import numpy as np
 
 from vascfem.errors import MeshingError
@@ -59,7 +62,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                  core_mesher: str = core.PARAMS["core_mesher"].default,
                  core_threads: int | None = core.PARAMS["core_threads"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
-                 timeout: float = CORE_TIMEOUT, core_size: core.CoreSize | None = None) -> tuple[VolumeMesh, dict]:
+                 timeout: float = CORE_TIMEOUT, core_size: core.CoreSize | None = None,
+                 layer_work: Callable[[VolumeMesh], Iterator] | None = None) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
@@ -68,6 +72,12 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     quadratic mesh's nodes will fit (`index_type`), else int64.
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module; `core_size`: an external
     size for the core inside (`vascfem.volume.core.CoreSize`).
+    `layer_work(layer)`: a generator of work on the layer mesh (the wedge block, if any, and the facets,
+    on the layer's points: the mesh's first points; int64 ids), its steps run on a thread of their own
+    while the core mesher runs and the steps left after it here (`BackgroundSteps`; the quadratic
+    upgrade's wall curving, `vascfem.highorder.curving`); the report's `layer_work_seconds` (from its
+    start to its end) and `layer_work_after_core_seconds` (the part after the core) count in
+    `volume_seconds`.
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
                              layer_coverage_min=layer_coverage_min)
@@ -77,14 +87,14 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     child = core.start_child(core_mesher)  # its imports run beside the layer's growth
     try:
         return _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, volume_factor, core_mesher,
-                      core_threads, tetrahedralize_bl, timeout, core_size, child, t0)
+                      core_threads, tetrahedralize_bl, timeout, core_size, child, t0, layer_work)
     finally:
         if child is not None:
             child.close()
 
 
 def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, volume_factor, core_mesher,
-           core_threads, tetrahedralize_bl, timeout, core_size, child, t0) -> tuple[VolumeMesh, dict]:
+           core_threads, tetrahedralize_bl, timeout, core_size, child, t0, layer_work) -> tuple[VolumeMesh, dict]:
     """`build_volume` with the core mesher's `child` started at t0."""
     report: dict = {}
     if boundary_layer:
@@ -101,17 +111,37 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
+    layer_cells = [CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID))] if len(wedges) else []
+    tri_facets, tri_ids = [wall_tri, cap_tri], [np.full(len(wall_tri), WALL_ID), cap_ids]
+    if len(wedges) and tetrahedralize_bl:
+        layer_cells = [CellBlock("tetra", split_wedges(wedges), np.full(3 * len(wedges), LAYER_ID))]
+        tri_facets.append(split_quads(quads))
+        tri_ids.append(np.repeat(quad_ids, 2))
+    facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
+    if len(quads) and not tetrahedralize_bl:
+        facets.append(CellBlock("quad", quads, quad_ids))
     early: dict = {}
 
     def meanwhile():  # what needs no core tets, while the core mesher runs (the same values as later)
+        if layer_work is not None:
+            early["work"] = BackgroundSteps(layer_work(VolumeMesh(points, [b for b in layer_cells if b.type == "wedge"],
+                                                             facets)))
         # the layer's first points are the surface's (moved where the wall was unfolded, caps in plane)
         early["enclosed"] = signed_volume(points[:surface.n_points], surface.triangles)
         if len(wedges) and not tetrahedralize_bl:
-            early["layer"] = cell_measures(points, CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
+            early["layer"] = cell_measures(points, layer_cells[0])
 
-    nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False, check_faces=False,
-                                 core_size=core_size, core_threads=core_threads, child=child, meanwhile=meanwhile)
+    try:
+        nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False,
+                                     check_faces=False, core_size=core_size, core_threads=core_threads, child=child,
+                                     meanwhile=meanwhile)
+    except BaseException:
+        if "work" in early:
+            early["work"].cancel()
+        raise
     t2 = time.perf_counter()
+    if "work" in early:
+        report["layer_work_seconds"], report["layer_work_after_core_seconds"] = early.pop("work").finish()
     used = np.unique(inner.triangles)
     index = index_type(len(points) + len(nodes) - len(used))
     # renumbered in place (mode="clip": unbuffered; every id is in range), not beside a second table
@@ -120,24 +150,11 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
             mode="clip")
     points = np.concatenate([points, nodes[len(used):]])
     del nodes
-    wedges, wall_tri, cap_tri, quads = (a.astype(index, copy=False) for a in (wedges, wall_tri, cap_tri, quads))
-
     cells = [CellBlock("tetra", tets, np.full(len(tets), CORE_ID))]
-    tri_facets = [wall_tri, cap_tri]
-    tri_ids = [np.full(len(wall_tri), WALL_ID), cap_ids]
-    if len(wedges):
-        if tetrahedralize_bl:
-            bl = split_wedges(wedges)
-            cells.append(CellBlock("tetra", bl, np.full(len(bl), LAYER_ID)))
-            tri_facets.append(split_quads(quads))
-            tri_ids.append(np.repeat(quad_ids, 2))
-        else:
-            cells.append(CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
+    cells += [CellBlock(b.type, b.data.astype(index, copy=False), b.tags) for b in layer_cells]
     if len({b.type for b in cells}) < len(cells):  # merging copies: only when a type has two blocks
         cells = merge_by_type(cells)
-    facets = [CellBlock("triangle", np.concatenate(tri_facets).astype(index, copy=False), np.concatenate(tri_ids))]
-    if len(quads) and not tetrahedralize_bl:
-        facets.append(CellBlock("quad", quads, quad_ids))
+    facets = [CellBlock(b.type, b.data.astype(index, copy=False), b.tags) for b in facets]
     mesh = VolumeMesh(points, cells, facets)
     try:
         report.update(check_volume_mesh(mesh, early["enclosed"], early.get("layer")))
@@ -147,6 +164,61 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
     report.update(layer_seconds=round(t1 - t0, 3), core_seconds=round(t2 - t1, 3),
                   volume_seconds=round(time.perf_counter() - t0, 3))
     return mesh, report
+
+
+class BackgroundSteps:
+    """Runs the steps of a generator (each `next` one step) on a thread of its own with one numba
+    thread (the core mesher keeps the other core), until `finish` runs the rest on the calling thread
+    with every numba thread.
+
+    Not at a lower priority: a niced Python thread holds the GIL while it waits for a core, and on a
+    machine others load the caller then waits for it (a niced thread, nice 10, at load 8: 25 s after
+    the core on cerebral_arteries' defaults; at normal priority 0 s)."""
+
+    def __init__(self, steps: Iterator):
+        self._steps, self._lock = steps, threading.Lock()
+        self._handed, self._done, self._error = False, False, None
+        self._start = self._end = time.perf_counter()
+        self._thread = threading.Thread(target=self._run, name="layer-work", daemon=True)
+        self._thread.start()
+
+    def _step(self) -> bool:
+        """Run one step unless all have run; return whether one ran."""
+        if self._done:
+            return False
+        try:
+            next(self._steps)
+            return True
+        except StopIteration:
+            self._done, self._end = True, time.perf_counter()
+            return False
+
+    def _run(self) -> None:
+        try:
+            numba.set_num_threads(1)
+            while not self._handed:
+                with self._lock:
+                    if self._handed or not self._step():
+                        return
+        except BaseException as error:  # noqa: BLE001 - raised again on the caller's thread by finish
+            self._error = error
+
+    def cancel(self) -> None:
+        """Let the thread stop after its current step (the core failed: the work is not needed)."""
+        self._handed = True
+
+    def finish(self) -> tuple[float, float]:
+        """Return (seconds from the start to the last step, seconds of the steps run here) after running
+        the steps left on this thread; an exception of a step is raised here."""
+        t = time.perf_counter()
+        self._handed = True
+        with self._lock:
+            if self._error is not None:
+                raise self._error
+            while self._step():
+                pass
+        self._thread.join()
+        return self._end - self._start, max(self._end - t, 0.0)
 
 
 def index_type(n_points: int):
