@@ -165,6 +165,9 @@ def test_sphere_to_constant_size_meets_the_quality_goals():
     assert stats.min_valence >= 4 and stats.max_valence <= 8 and stats.share_valence_6 >= 0.8
     assert np.abs(np.linalg.norm(out.points, axis=1) - 5.0).max() < 0.1  # on the faceted sphere
     assert Locator(s).closest(out.points).distance.max() < 1e-9
+    assert stats.max_distance_to_reference == Locator(s).closest(out.points).distance.max()
+    plain = quality(out, out.point_data["TargetEdgeLength"]).as_dict()  # the repair's aspect ratios are this mesh's
+    assert all(getattr(stats, k) == v for k, v in plain.items()), plain
     mesh = WorkingMesh.from_surface(out, out.point_data["TargetEdgeLength"])
     assert_closed_manifold(mesh)
     assert signed_volume(out.points, out.triangles) > 0
@@ -280,6 +283,17 @@ def test_quality_figures_of_a_known_mesh():
     q = quality(Surface(points, tri), np.full(6, np.sqrt(2.0)))
     assert q.share_f_le_1_2 == 1.0 and q.max_f == pytest.approx(1.0)
     assert q.valence_histogram == {4: 6} and q.edge_ratio_median == pytest.approx(1.0)
+
+
+def test_edge_ratios_are_the_rolled_mean_edges_over_the_mean_targets():
+    s = sphere(800, seed=4)
+    target = np.random.default_rng(5).uniform(0.05, 0.2, s.n_points)
+    p = s.points[s.triangles]
+    ratio = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1) / target[s.triangles].mean(axis=1)
+    q = quality(s, target)
+    assert q.edge_ratio_median == float(np.median(ratio))
+    assert q.edge_ratio_p5_p95 == [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))]
+    assert q.share_edge_ratio_0_7_1_3 == float(((ratio >= 0.7) & (ratio <= 1.3)).mean())
 
 
 def test_cli_remesh_writes_ids_and_target_length(data_dir, tmp_path):

@@ -121,7 +121,7 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
     point_area = point_areas(reference)
     factor = projector.edge_length / requested
     stats = RemeshStats(
-        **quality(surface, surface.point_data["TargetEdgeLength"]).as_dict(),
+        **quality(surface, surface.point_data["TargetEdgeLength"], aspect_ratio=repair.aspect_ratio).as_dict(),
         seconds=seconds, iterations=len(history), operations=history,
         coarse_iterations=len(coarse_history), coarse_start=coarse_used,
         max_distance_to_reference=float(

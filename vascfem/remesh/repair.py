@@ -51,11 +51,14 @@ class Repair:
     degenerate_repaired: int
     crossings_repaired: int
     rounds: int
+    aspect_ratio: np.ndarray
+    """The Frobenius aspect ratio f of each triangle of the final mesh (for its quality figures)."""
 
 
-def offenders(surface: Surface) -> tuple[np.ndarray, np.ndarray]:
-    """Return (the triangles with f > `REPAIR_ASPECT_RATIO`, the (k, 2) crossing triangle pairs)."""
-    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+def offenders(surface: Surface, f: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Return (the triangles with f > `REPAIR_ASPECT_RATIO`, the (k, 2) crossing triangle pairs); f: the
+    triangles' aspect ratios when known."""
+    f = frobenius_aspect_ratio(surface.points, surface.triangles) if f is None else f
     return np.flatnonzero(~(f <= REPAIR_ASPECT_RATIO)), self_intersections(surface)
 
 
@@ -77,7 +80,8 @@ def remesh_and_repair(reference: Surface, edge_length: np.ndarray, corners: np.n
     while True:
         run = run_levels(reference, edge_length, corners, locator, p, cos_turn)
         surface = run[0].surface()
-        degenerate, crossing = offenders(surface)
+        f = frobenius_aspect_ratio(surface.points, surface.triangles)
+        degenerate, crossing = offenders(surface, f)
         if first is None:
             first = (len(degenerate), len(crossing))
         if not (len(degenerate) or len(crossing)) or rounds == p["repair_rounds"]:
@@ -87,7 +91,8 @@ def remesh_and_repair(reference: Surface, edge_length: np.ndarray, corners: np.n
             break
         rounds += 1
         edge_length = shrunk
-    return run, Repair(degenerate, crossing, max(first[0] - len(degenerate), 0), max(first[1] - len(crossing), 0), rounds)
+    return run, Repair(degenerate, crossing, max(first[0] - len(degenerate), 0), max(first[1] - len(crossing), 0), rounds,
+                       f)
 
 
 def _shrunk_around(reference: Surface, tree: cKDTree, field: np.ndarray, surface: Surface, bad: np.ndarray) -> np.ndarray:

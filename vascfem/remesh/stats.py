@@ -74,20 +74,22 @@ class RemeshStats(SurfaceQuality):
     share of T0, smallest factor."""
 
 
-def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None) -> SurfaceQuality:
-    """Return the remesh quality figures: aspect ratio f, valence of interior vertices, edge / target.
+def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None,
+            aspect_ratio: np.ndarray | None = None) -> SurfaceQuality:
+    """Return the remesh quality figures: aspect ratio f (`aspect_ratio` when known), valence of interior
+    vertices, edge / target.
 
     edge / target per triangle: mean edge length over the mean target of its vertices.
     """
-    f = frobenius_aspect_ratio(surface.points, surface.triangles)
+    f = frobenius_aspect_ratio(surface.points, surface.triangles) if aspect_ratio is None else aspect_ratio
     edges, _ = unique_edges(surface.triangles)
     valence = np.bincount(edges.ravel(), minlength=surface.n_points)
     if kinds is None:
         kinds = vertex_kinds(surface)
     interior = valence[kinds == FREE]
-    p = surface.points[surface.triangles]
-    mean_edge = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).mean(axis=1)
-    ratio = mean_edge / target[surface.triangles].mean(axis=1)
+    p = surface.points.take(surface.triangles, axis=0)  # `take`, and p[:, [1, 2, 0]] for np.roll: the same, faster
+    mean_edge = np.linalg.norm(p - p[:, [1, 2, 0]], axis=2).mean(axis=1)
+    ratio = mean_edge / np.asarray(target).take(surface.triangles).mean(axis=1)
     hist = np.bincount(interior, minlength=10)
     return SurfaceQuality(
         triangles=int(surface.n_triangles),
