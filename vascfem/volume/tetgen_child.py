@@ -3,10 +3,9 @@
 Reads FOLDER/in.npz (points, triangles, switches, optional per-point sizes, optional tets: then a
 mesh to refine, `-r`, its boundary faces the triangles), hands them to TetGen (MeshPy's build of
 TetGen 1.6) as the files it reads itself — FOLDER/plc.node, plc.smesh (or mesh.node, .ele, .face)
-and, with sizes, .mtr: TetGen's point metrics for `-m` — runs it, and writes FOLDER/out.npz (nodes, tets,
-boundary faces). Imports only numpy, meshpy and `vascfem.geometry.delaunay`, so the child starts fast; a
-crash here cannot
-reach the caller.
+and, with sizes, .mtr: TetGen's point metrics for `-m` — runs it, and hands back nodes, tets and
+boundary faces (`vascfem.volume.child.hand_back`). Imports only numpy, meshpy, `vascfem.geometry.delaunay`
+and `vascfem.volume.child`, so the child starts fast; a crash here cannot reach the caller.
 """
 
 import sys
@@ -15,10 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from vascfem.geometry.delaunay import meshpy_array
+from vascfem.volume.child import hand_back
 
 
 def main(folder: str) -> None:
-    """Run TetGen on folder/in.npz and write folder/out.npz."""
+    """Run TetGen on folder/in.npz and hand its nodes, tets and boundary faces back (the process ends there)."""
     from meshpy.tet import MeshInfo, Options, tetrahedralize
 
     with np.load(Path(folder) / "in.npz") as data:
@@ -39,8 +39,8 @@ def main(folder: str) -> None:
     out = tetrahedralize(plc, Options(switches))
     if not len(out.points) or not len(out.elements):
         raise RuntimeError("TetGen generated no tetrahedra")
-    np.savez(Path(folder) / "out.npz", nodes=meshpy_array(out.points, np.float64, 3),
-             tets=meshpy_array(out.elements, np.int64, 4), faces=meshpy_array(out.faces, np.int64, 3))
+    hand_back(folder, nodes=meshpy_array(out.points, np.float64, 3), tets=meshpy_array(out.elements, np.int64, 4),
+              faces=meshpy_array(out.faces, np.int64, 3))
 
 
 def write_plc(base: str, points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray | None) -> None:
