@@ -1,6 +1,7 @@
 """The centerlines computed ahead by a forked child (vascfem.centerlines.ahead) are the ones the centerlines stage
 computes itself, and are taken only for the very capped surface and openings the child started from."""
 
+import os
 import pickle
 
 import numpy as np
@@ -38,13 +39,13 @@ def capped_at_openings(surface):
 
 
 @pytest.mark.parametrize("model, taken", [("cerebral_aneurysm", True), ("carotid_bifurcation", True),
-                                          ("abdominal_aorta_capped", False)])
+                                          ("ica_tube", True), ("abdominal_aorta_capped", False)])
 def test_the_stage_gives_the_centerlines_it_computes_itself(data_dir, monkeypatch, model, taken):
     """A surface the check leaves as it is (the child started from the file's is taken), one whose triangles it
     reorients (the child started again from T0 as checked), and a closed one (the ends stage opens it: computed
     here)."""
     path = data_dir / f"{model}.stl"
-    scale = 1.0 if model.startswith("abdominal") else 1000.0
+    scale = 1.0 if model.startswith(("abdominal", "ica")) else 1000.0
     monkeypatch.setenv("VASCFEM_AHEAD", "0")
     plain = run_pipeline(path, until="centerlines", scale=scale)
     monkeypatch.setenv("VASCFEM_AHEAD", "1")
@@ -54,6 +55,9 @@ def test_the_stage_gives_the_centerlines_it_computes_itself(data_dir, monkeypatc
     assert (fast.log[-1].counts.get("ahead_seconds", 0) > 0) is taken
     assert fast.ahead is None
     assert same_centerlines(plain.centerlines, fast.centerlines)
+    assert ahead.digest(plain.capped, plain.openings) == ahead.digest(fast.capped, fast.openings)
+    assert ahead.same_surface(plain.capped, fast.capped) and np.array_equal(plain.capped.ids, fast.capped.ids)
+    assert plain.warnings == fast.warnings
 
 
 def test_the_answer_is_taken_only_for_the_surface_it_was_computed_from():
@@ -70,10 +74,26 @@ def test_the_answer_is_taken_only_for_the_surface_it_was_computed_from():
     assert ahead.start(surface, None).take(capped, swapped) is None
 
 
+def test_the_openings_and_caps_are_the_childs_only_for_the_surface_it_started_from():
+    surface = open_tube()
+    capped, openings = capped_at_openings(surface)
+    child = ahead.start(surface, None)
+    openings_, capped_, said = child.caps(Surface(surface.points.copy(), surface.triangles.copy(), surface.ids))
+    assert ahead.digest(capped_, openings_) == ahead.digest(capped, openings) and said == []
+    moved = Surface(surface.points.copy(), surface.triangles, surface.ids)
+    moved.points[0, 0] += 1e-12
+    assert child.caps(moved) is None
+    assert same_centerlines(child.take(capped_, openings_), compute_centerlines(capped, openings))
+
+
 def test_a_child_that_fails_gives_no_answer():
     closed = capped_cylinder()  # no opening: find_openings gives none, compute_centerlines refuses
     child = ahead.start(Surface(closed.points, closed.triangles, np.ones(closed.n_triangles, dtype=np.int32)), None)
     assert child.take(closed, []) is None
+    torn = ahead.start(open_tube(), None)
+    os.close(torn.fd)  # the answer cannot be read: computed here
+    torn.fd = os.open(os.devnull, os.O_RDONLY)
+    assert torn.caps(torn.surface) is None and torn.take(*capped_at_openings(torn.surface)) is None
 
 
 def test_an_abandoned_child_is_stopped_and_a_pickled_one_is_none():
@@ -82,8 +102,6 @@ def test_an_abandoned_child_is_stopped_and_a_pickled_one_is_none():
     assert pickle.loads(pickle.dumps(child)) is None
     del child  # its finalizer stops and collects it
     with pytest.raises(ChildProcessError):
-        import os
-
         os.waitpid(pid, 0)
 
 

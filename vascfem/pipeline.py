@@ -192,8 +192,9 @@ def smooth(model: MeshModel, options: MeshOptions) -> None:
 def find_openings(model: MeshModel, options: MeshOptions) -> None:
     """Fill model.openings: the boundary loops of T0 with their cap ids and roles (the inlet by options.inlet)."""
     with model.stage("openings", inlet=options.inlet) as counts:
-        model.openings = surface_openings.assign_caps(surface_openings.find_openings(model.reference),
-                                                      inlet=options.inlet)
+        early = model.ahead.caps(model.reference) if model.ahead else None  # the child's, for this very T0
+        model.openings = early[0] if early else surface_openings.assign_caps(
+            surface_openings.find_openings(model.reference), inlet=options.inlet)
         counts.update(openings=len(model.openings))
 
 
@@ -223,7 +224,13 @@ def cap(model: MeshModel, options: MeshOptions) -> None:
             "surface to find the inlet and outlets — give the surface before capping, or let --clip-ends auto "
             "open it")
     with model.stage("cap", inlet=options.inlet) as counts:
-        model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
+        early = model.ahead.caps(model.reference) if model.ahead else None
+        if early and early[0] is model.openings:  # the child capped this T0 at these openings
+            model.capped = model.surface = early[1]
+            for message in early[2]:
+                model.warn(message)
+        else:
+            model.capped = model.surface = cap_openings(model.reference, model.openings, warn=model.warn)
         counts.update(openings=len(model.openings), triangles=model.capped.n_triangles)
 
 

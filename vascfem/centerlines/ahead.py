@@ -14,8 +14,10 @@ Bit for bit. The child runs the pipeline's own calls (`find_openings`, `assign_c
 process would compute from the same capped surface and openings. `take` uses them only when the SHA-256 of
 the capped surface (points, triangles, ids) and of every field of every opening equals the child's (`digest`);
 when the ends stage cut or opened an end, or the child failed, this process computes them as before (and
-raises what compute_centerlines raises). The kernels the child compiled or loaded count as this run's
-(`vascfem.base.warmup.ENTRIES`: the record the wheel's cache is built from lists them).
+raises what compute_centerlines raises). The openings and the capped surface (with the cap stage's warnings)
+come from the child too when the ends stage left T0 as the child had it (`Ahead.caps`: the same points,
+triangles and point data), so that they are not computed twice. The kernels the child compiled or loaded
+count as this run's (`vascfem.base.warmup.ENTRIES`: the record the wheel's cache is built from lists them).
 
 When. Linux (os.fork; macOS's fork is unsafe with its system libraries, Windows has none), in the main
 thread (a fork from a worker thread of a host such as Dask could copy a lock that another thread holds),
@@ -70,20 +72,20 @@ def enabled() -> bool:
 
 
 class Ahead:
-    """A forked child computing the centerlines of T0 capped at its openings (`start`); `take` reads its answer."""
+    """A forked child computing the openings, caps and centerlines of a surface (`start`): `caps` and `take` read
+    its two answers, in that order."""
 
     def __init__(self, pid: int, fd: int, surface: Surface):
         self.pid, self.fd, self.surface = pid, fd, surface
         self.seconds: float | None = None
         """The child's wall seconds from its start to its answer (openings, caps and centerlines), once taken."""
+        self._caps = _UNREAD
         self._reap = weakref.finalize(self, _reap, pid, fd)
 
     def for_surface(self, surface: Surface, inlet: int | None) -> Ahead | None:
-        """Return this child if it started from `surface` (the same points and triangles), else stop it and
-        return a child started from `surface` (the check repaired what this one started from)."""
-        if np.array_equal(self.surface.points, surface.points) and np.array_equal(self.surface.triangles,
-                                                                                    surface.triangles):
-            self.surface = None
+        """Return this child if it started from `surface` (`same_surface`), else stop it and return a child
+        started from `surface` (the check repaired what this one started from)."""
+        if same_surface(self.surface, surface):
             return self
         self._reap()
         return start(surface, inlet)
@@ -91,21 +93,20 @@ class Ahead:
     def __reduce__(self):  # a pickled or copied model carries no child: its centerlines are computed
         return _nothing, ()
 
+    def caps(self, reference: Surface) -> tuple[list[Opening], Surface, list[str]] | None:
+        """Return (openings, capped surface, the cap stage's warnings) as the child computed them, if it started
+        from `reference` (`same_surface`: the ends stage left T0 as it was), else None."""
+        if self._caps is _UNREAD:
+            self._caps = self._answer()
+        return self._caps if self._caps is not None and same_surface(self.surface, reference) else None
+
     def take(self, capped: Surface, openings: list[Opening]):
         """Return the child's centerlines if it computed them from this capped surface and these openings,
         else None; the child is finished either way."""
-        chunks = []
         try:
-            while select.select([self.fd], [], [], WAIT_SECONDS)[0]:
-                chunk = os.read(self.fd, 1 << 20)
-                if not chunk:
-                    break
-                chunks.append(chunk)
-            else:  # no answer in time
-                return None
-            answer = pickle.loads(b"".join(chunks)) if chunks else None
-        except Exception:  # a child that died mid-answer: compute here
-            return None
+            if self._caps is _UNREAD:
+                self._caps = self._answer()
+            answer = self._answer() if self._caps is not None else None
         finally:
             self._reap()
         if answer is None or answer[0] != digest(capped, openings):
@@ -114,6 +115,36 @@ class Ahead:
         known = {(name, args) for name, args, _, _ in ENTRIES}  # the child's compilations count as this run's
         ENTRIES.extend(entry for entry in answer[2] if entry[:2] not in known)
         return answer[1]
+
+    def _answer(self):
+        """Return the child's next answer, None when it failed, died or did not answer within WAIT_SECONDS."""
+        try:
+            head = self._read(8)
+            body = head and self._read(int.from_bytes(head, "little"))
+            return pickle.loads(body) if body else None
+        except Exception:  # a torn answer: compute here
+            return None
+
+    def _read(self, n: int) -> bytes | None:
+        data = bytearray()
+        while len(data) < n:
+            if not select.select([self.fd], [], [], WAIT_SECONDS)[0]:
+                return None
+            chunk = os.read(self.fd, n - len(data))
+            if not chunk:
+                return None
+            data += chunk
+        return bytes(data)
+
+
+_UNREAD = object()
+
+
+def same_surface(a: Surface, b: Surface) -> bool:
+    """Return whether a and b have equal points, triangles and point data (what the openings and caps read)."""
+    return (np.array_equal(a.points, b.points) and np.array_equal(a.triangles, b.triangles)
+            and a.point_data.keys() == b.point_data.keys()
+            and all(np.array_equal(a.point_data[k], b.point_data[k]) for k in a.point_data))
 
 
 def start(surface: Surface, inlet: int | None) -> Ahead | None:
@@ -137,7 +168,9 @@ def start(surface: Surface, inlet: int | None) -> Ahead | None:
 
 
 def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
-    """In the child: write pickle((digest, centerlines)) to fd, or pickle(None) when any step fails."""
+    """In the child: write two answers to fd, each an 8-byte length and a pickle: (openings, capped surface,
+    the cap stage's warnings), then (digest, centerlines, kernel entries, seconds); None for a step that fails
+    (and nothing after it)."""
     from vascfem.centerlines.compute import compute_centerlines
     from vascfem.surface.capping import cap_openings
     from vascfem.surface.openings import assign_caps, find_openings
@@ -150,14 +183,24 @@ def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
     warnings.simplefilter("ignore")
     STATE["child"] = None  # the warm-up child's reports are the parent's to read: compile here, unclaimed
     compiled, start = len(ENTRIES), time.perf_counter()
-    try:
+    try:  # what the openings and cap stages do (pipeline.find_openings, pipeline.cap)
+        said: list[str] = []
         openings = assign_caps(find_openings(surface), inlet=inlet)
-        capped = cap_openings(surface, openings, warn=lambda message: None)
-        answer = (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:],
-                  time.perf_counter() - start)
+        capped = cap_openings(surface, openings, warn=said.append)
+        _write(fd, (openings, capped, said))
     except BaseException:  # the parent computes them itself and reports what goes wrong
-        answer = None
-    data = memoryview(pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL))
+        _write(fd, None)
+        return
+    try:
+        _write(fd, (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:],
+                    time.perf_counter() - start))
+    except BaseException:
+        _write(fd, None)
+
+
+def _write(fd: int, answer) -> None:
+    body = pickle.dumps(answer, protocol=pickle.HIGHEST_PROTOCOL)
+    data = memoryview(len(body).to_bytes(8, "little") + body)
     while len(data):
         data = data[os.write(fd, data):]
 
