@@ -73,11 +73,11 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module; `core_size`: an external
     size for the core inside (`vascfem.volume.core.CoreSize`).
     `layer_work(layer)`: a generator of work on the layer mesh (the wedge block, if any, and the facets,
-    on the layer's points: the mesh's first points; int64 ids), its steps run on a thread of their own
-    while the core mesher runs and the steps left after it here (`BackgroundSteps`; the quadratic
-    upgrade's wall curving, `vascfem.highorder.curving`); the report's `layer_work_seconds` (from its
-    start to its end) and `layer_work_after_core_seconds` (the part after the core) count in
-    `volume_seconds`.
+    on the layer's points: the mesh's first points; ids of `index_type` of those points), its steps run
+    on a thread of their own while the core mesher runs and the steps left after it here
+    (`BackgroundSteps`; the quadratic upgrade's wall curving, `vascfem.highorder.curving`); the report's
+    `layer_work_seconds` (from its start to its end) and `layer_work_after_core_seconds` (the part after
+    the core) count in `volume_seconds`.
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
                              layer_coverage_min=layer_coverage_min)
@@ -111,25 +111,30 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
         wall_tri, cap_tri, cap_ids = surface.triangles[~caps], surface.triangles[caps], surface.ids[caps]
         quads, quad_ids = np.zeros((0, 4), dtype=np.int64), np.zeros(0, dtype=np.int32)
     t1 = time.perf_counter()
-    layer_cells = [CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID))] if len(wedges) else []
+    # the layer's blocks in the type of the layer's points: that of the whole mesh too unless the core's
+    # nodes widen it (the layer work's kernels then see the types of the quadratic stage's)
+    layer_index = index_type(len(points))
+    layer_cells = [CellBlock("wedge", wedges.astype(layer_index), np.full(len(wedges), LAYER_ID))] \
+        if len(wedges) else []
     tri_facets, tri_ids = [wall_tri, cap_tri], [np.full(len(wall_tri), WALL_ID), cap_ids]
     if len(wedges) and tetrahedralize_bl:
-        layer_cells = [CellBlock("tetra", split_wedges(wedges), np.full(3 * len(wedges), LAYER_ID))]
+        layer_cells = [CellBlock("tetra", split_wedges(wedges).astype(layer_index),
+                                 np.full(3 * len(wedges), LAYER_ID))]
         tri_facets.append(split_quads(quads))
         tri_ids.append(np.repeat(quad_ids, 2))
-    facets = [CellBlock("triangle", np.concatenate(tri_facets), np.concatenate(tri_ids))]
+    facets = [CellBlock("triangle", np.concatenate(tri_facets).astype(layer_index), np.concatenate(tri_ids))]
     if len(quads) and not tetrahedralize_bl:
-        facets.append(CellBlock("quad", quads, quad_ids))
+        facets.append(CellBlock("quad", quads.astype(layer_index), quad_ids))
     early: dict = {}
 
     def meanwhile():  # what needs no core tets, while the core mesher runs (the same values as later)
         if layer_work is not None:
             early["work"] = BackgroundSteps(layer_work(VolumeMesh(points, [b for b in layer_cells if b.type == "wedge"],
-                                                             facets)))
+                                                                  facets)))
         # the layer's first points are the surface's (moved where the wall was unfolded, caps in plane)
         early["enclosed"] = signed_volume(points[:surface.n_points], surface.triangles)
         if len(wedges) and not tetrahedralize_bl:
-            early["layer"] = cell_measures(points, layer_cells[0])
+            early["layer"] = cell_measures(points, CellBlock("wedge", wedges, np.full(len(wedges), LAYER_ID)))
 
     try:
         nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False,
