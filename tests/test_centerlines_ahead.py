@@ -18,6 +18,12 @@ from vascfem.surface.openings import assign_caps, find_openings
 pytestmark = pytest.mark.skipif(not ahead.enabled(), reason="no fork here (not Linux, one core, or VASCFEM_AHEAD=0)")
 
 
+@pytest.fixture(autouse=True)
+def whatever_the_load(monkeypatch):
+    """The tests fork on a busy machine too (VASCFEM_AHEAD=1)."""
+    monkeypatch.setenv("VASCFEM_AHEAD", "1")
+
+
 def same_centerlines(a, b) -> bool:
     return (np.array_equal(a.points, b.points) and np.array_equal(a.radius, b.radius) and len(a.lines) == len(b.lines)
             and all(np.array_equal(x, y) for x, y in zip(a.lines, b.lines)))
@@ -154,3 +160,17 @@ def test_a_child_forked_after_a_parallel_kernel_still_answers():
     surface = open_tube()
     capped, openings = capped_at_openings(surface)
     assert ahead.start(surface, None).take(capped, openings) is not None
+
+
+def test_without_an_idle_core_no_child_is_forked_unless_asked(monkeypatch):
+    monkeypatch.setattr(ahead, "usable_cores", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.7, 1.0, 1.0))
+    monkeypatch.delenv("VASCFEM_AHEAD")
+    assert not ahead.idle_core() and ahead.start(open_tube(), None) is None
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.2, 1.0, 1.0))
+    assert ahead.idle_core()
+    monkeypatch.setenv("VASCFEM_AHEAD", "1")
+    monkeypatch.setattr(os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+    assert ahead.idle_core()
+    monkeypatch.setenv("VASCFEM_AHEAD", "0")
+    assert ahead.start(open_tube(), None) is None

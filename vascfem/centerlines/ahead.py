@@ -21,7 +21,9 @@ count as this run's (`vascfem.base.warmup.ENTRIES`: the record the wheel's cache
 
 When. Linux (os.fork; macOS's fork is unsafe with its system libraries, Windows has none), in the main
 thread (a fork from a worker thread of a host such as Dask could copy a lock that another thread holds),
-with at least two usable cores, and `VASCFEM_AHEAD` not 0. A child that has not answered within
+with at least two usable cores, and `VASCFEM_AHEAD` not 0; unless it is 1, only while the load average
+leaves a core idle (`idle_core`: on a machine busy with others' work the child would only share this
+process's CPU time, and cost its own overhead). A child that has not answered within
 `WAIT_SECONDS` is stopped and the centerlines computed here. The child's steps call no parallel numba kernel
 (numba's OpenMP layer aborts a forked child that starts a parallel region after its parent did).
 """
@@ -66,9 +68,15 @@ def digest(capped: Surface, openings: list[Opening]) -> str:
 
 
 def enabled() -> bool:
-    """Return whether a child may be forked here (module docstring, "When")."""
+    """Return whether a child may be forked here (module docstring, "When"; the load aside)."""
     return (sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("VASCFEM_AHEAD", "1") != "0"
             and threading.current_thread() is threading.main_thread() and usable_cores() >= 2)
+
+
+def idle_core() -> bool:
+    """Return whether the one-minute load average is below the usable cores less one half (a core left for the
+    child), or VASCFEM_AHEAD=1 asks for the child whatever the load."""
+    return os.environ.get("VASCFEM_AHEAD") == "1" or os.getloadavg()[0] < usable_cores() - 0.5
 
 
 class Ahead:
@@ -150,8 +158,8 @@ def same_surface(a: Surface, b: Surface) -> bool:
 def start(surface: Surface, inlet: int | None) -> Ahead | None:
     """Fork a child that computes the centerlines of `surface` opened at its openings (the inlet by `inlet`)
     and capped, as the openings, cap and centerlines stages would if the ends stage left it as it is; return
-    it, or None when no child may be forked (`enabled`)."""
-    if not enabled():
+    it, or None when no child may be forked (`enabled`) or no core is idle (`idle_core`)."""
+    if not (enabled() and idle_core()):
         return None
     read, write = os.pipe()
     with warnings.catch_warnings():  # Python >= 3.12 warns of forking with threads: ours are idle pool threads
