@@ -3,6 +3,7 @@ computes itself, and are taken only for the very capped surface and openings the
 
 import os
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,15 +163,19 @@ def test_a_child_forked_after_a_parallel_kernel_still_answers():
     assert ahead.start(surface, None).take(capped, openings) is not None
 
 
-def test_without_an_idle_core_no_child_is_forked_unless_asked(monkeypatch):
+def test_without_an_idle_core_no_child_is_forked_unless_asked(monkeypatch, tmp_path):
+    loadavg = tmp_path / "loadavg"
+    real = Path
+
     monkeypatch.setattr(ahead, "usable_cores", lambda: 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.7, 1.0, 1.0))
+    monkeypatch.setattr(ahead, "Path", lambda name: loadavg if name == "/proc/loadavg" else real(name))
     monkeypatch.delenv("VASCFEM_AHEAD")
+    loadavg.write_text("0.90 1.20 1.50 2/192 21880\n")  # another thread runs beside this one
     assert not ahead.idle_core() and ahead.start(open_tube(), None) is None
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.2, 1.0, 1.0))
+    loadavg.write_text("1.90 1.20 1.50 1/192 21880\n")  # only this one: the load average does not matter
     assert ahead.idle_core()
     monkeypatch.setenv("VASCFEM_AHEAD", "1")
-    monkeypatch.setattr(os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+    loadavg.write_text("9.00 9.00 9.00 9/192 21880\n")
     assert ahead.idle_core()
     monkeypatch.setenv("VASCFEM_AHEAD", "0")
     assert ahead.start(open_tube(), None) is None

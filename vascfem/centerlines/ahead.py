@@ -21,9 +21,9 @@ count as this run's (`vascfem.base.warmup.ENTRIES`: the record the wheel's cache
 
 When. Linux (os.fork; macOS's fork is unsafe with its system libraries, Windows has none), in the main
 thread (a fork from a worker thread of a host such as Dask could copy a lock that another thread holds),
-with at least two usable cores, and `VASCFEM_AHEAD` not 0; unless it is 1, only while the load average
-leaves a core idle (`idle_core`: on a machine busy with others' work the child would only share this
-process's CPU time, and cost its own overhead). A child that has not answered within
+with at least two usable cores, and `VASCFEM_AHEAD` not 0; unless it is 1, only when a core is idle at the
+fork (`idle_core`): on a machine busy with others' work the child only shares this process's CPU time (Linux
+schedules a session's processes as one group), and costs its own overhead. A child that has not answered within
 `WAIT_SECONDS` is stopped and the centerlines computed here. The child's steps call no parallel numba kernel
 (numba's OpenMP layer aborts a forked child that starts a parallel region after its parent did).
 """
@@ -41,6 +41,7 @@ import time
 import warnings
 import weakref
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 
@@ -74,9 +75,16 @@ def enabled() -> bool:
 
 
 def idle_core() -> bool:
-    """Return whether the one-minute load average is below the usable cores less one half (a core left for the
-    child), or VASCFEM_AHEAD=1 asks for the child whatever the load."""
-    return os.environ.get("VASCFEM_AHEAD") == "1" or os.getloadavg()[0] < usable_cores() - 0.5
+    """Return whether fewer threads are runnable now than this process may use cores (/proc/loadavg's fourth
+    field, this thread included: not the load average, which still counts the run that just ended), or
+    VASCFEM_AHEAD=1 asks for the child whatever the load."""
+    if os.environ.get("VASCFEM_AHEAD") == "1":
+        return True
+    try:
+        runnable = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return True
+    return runnable < usable_cores()
 
 
 class Ahead:
