@@ -203,9 +203,11 @@ def test_a_crashed_hxt_falls_back_to_tetgen_with_a_warning_and_a_hang_does_not(m
     nodes, tets = tetrahedralize(surface, warn=said.append)
     np.testing.assert_array_equal(tets, tetgen_tets)
     assert len(said) == 1 and "HXT failed" in said[0] and "meshed with TetGen instead" in said[0]
-    with pytest.warns(UserWarning, match="meshed with TetGen instead"):
-        mesh, _ = build_volume(surface, boundary_layer=2)
+    mesh, report = build_volume(surface, boundary_layer=2)
     assert_valid_mesh(mesh, surface, 2)
+    assert "HXT failed" in report["core_fallback"] and "meshed with TetGen instead" in report["core_fallback"]
+    with pytest.warns(UserWarning, match="meshed with TetGen instead"):  # the default warn
+        tetrahedralize(surface)
 
     def hung(*args, **kwargs):
         raise MeshingError("HXT did not finish within 1 s on 100 triangles")
@@ -214,6 +216,22 @@ def test_a_crashed_hxt_falls_back_to_tetgen_with_a_warning_and_a_hang_does_not(m
     with pytest.raises(MeshingError, match="HXT did not finish"):
         tetrahedralize(surface, warn=said.append)
     assert len(said) == 1
+
+
+def test_the_pipeline_warns_of_the_tetgen_fallback(monkeypatch, manifest, data_dir):
+    """HXT's crash in a pipeline run: the mesh is made (TetGen's core) and the run's warnings name the fallback."""
+    from vascfem.pipeline import run_pipeline
+    from vascfem.volume import hxt
+
+    def crashed(*args, **kwargs):
+        raise MesherCrashed("HXT failed on 100 triangles (exit code -11)")
+
+    monkeypatch.setattr(hxt, "run_hxt", crashed)
+    model = manifest["ica_tube"]
+    surface = next(s for s in model["surfaces"] if s["stats"]["boundary_loops"] > 0 and "raw" not in s["file"])
+    run = run_pipeline(data_dir / surface["file"], until="volume", scale=model["scale_to_mm"], rel=0.5)
+    assert run.volume.block("tetra") is not None
+    assert [w for w in run.warnings if "meshed with TetGen instead" in w]
 
 
 def test_bad_input_is_refused_with_a_clear_error():

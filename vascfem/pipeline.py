@@ -341,6 +341,8 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
                                                   layer_work=wall_curving if options.order == 2 else None)
         model.volume.facet_names = model.facet_names
         counts.update(report)
+    if report.get("core_fallback"):  # HXT crashed and TetGen meshed the core
+        model.warn(report["core_fallback"])
     if report.get("bl_thinned_regions") or report.get("bl_wall_vertices_moved"):
         model.warn(boundary_layer.describe_thinning(report))
 

@@ -71,7 +71,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     (layer sidewalls in the caps), tagged with the surface ids, oriented outward; all int32 when the
     quadratic mesh's nodes will fit (`index_type`), else int64.
     Parameters: the `PARAMS` of `boundary_layer`, `core` and this module; `core_size`: an external
-    size for the core inside (`vascfem.volume.core.CoreSize`).
+    size for the core inside (`vascfem.volume.core.CoreSize`). The report's `core_fallback`: the
+    warning when HXT crashed and TetGen meshed the core (`vascfem.volume.core.tetrahedralize`).
     `layer_work(layer)`: a generator of work on the layer mesh (the wedge block, if any, and the facets,
     on the layer's points: the mesh's first points; ids of `index_type` of those points), its steps run
     on a thread of their own while the core mesher runs and the steps left after it here
@@ -139,7 +140,7 @@ def _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, 
     try:
         nodes, tets = tetrahedralize(inner, volume_factor, core_mesher, timeout=timeout, check=False,
                                      check_faces=False, core_size=core_size, core_threads=core_threads, child=child,
-                                     meanwhile=meanwhile)
+                                     meanwhile=meanwhile, warn=lambda message: report.update(core_fallback=message))
     except BaseException:
         if "work" in early:
             early["work"].cancel()
