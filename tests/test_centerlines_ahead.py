@@ -179,3 +179,10 @@ def test_without_an_idle_core_no_child_is_forked_unless_asked(monkeypatch, tmp_p
     assert ahead.idle_core()
     monkeypatch.setenv("VASCFEM_AHEAD", "0")
     assert ahead.start(open_tube(), None) is None
+
+
+def test_no_child_for_a_run_that_stops_before_the_centerlines_or_reads_them(data_dir, tmp_path):
+    path = data_dir / "ica_tube.stl"
+    assert run_pipeline(path, until="cap").ahead is None
+    constant = run_pipeline(path, until="centerlines", sizing="constant", edge_length=1.0)
+    assert constant.ahead is None and constant.centerlines is None
