@@ -18,15 +18,21 @@ P2-P1 Taylor–Hood, parabolic inflow on the inlet (NAME.boundaries.json: centro
 no-slip wall, zero traction at the outlets. `stokes`: −div(2μ ε(u)) + ∇p = 0; `navier-stokes` adds
 ρ (∇u) u (ρ = --density in kg/m³, i.e. ρ·1e-6 kg/mm³ × 1e3 in these units), Newton (PETSc SNES) from the
 Stokes solution. The flow: --flow Q (mm³/s), or by default Q from --reynolds (Re = ρ U D / μ at the
-inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid. Navier–Stokes on the
-R_el 0.6 carotid converges to Re 278 and no further (the README's section: run it at --reynolds 150 there);
-`--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (Re 100 on the R_el 0.85
-carotid in 17 steps; at Re 300 the steps do not settle). Flow extensions (`--mesh-option
-'--flow-extension-inlet 5 --flow-extension-outlet 10'`, given to mesh and adapt alike; the inflow is then set
-on the extension's inlet) do not lift that limit: on the extended R_el 0.85 carotid the steady branch from
-Stokes reaches Re 282 (an arclength continuation: the branch does not turn up to there, but Newton's reach
-shrinks to steps of under 1 % in ρ), on the extended R_el 0.6 one Re 249 when stopped; the outlets' backflow
-term is zero on it (benchmarks/README.md, "Navier–Stokes at Re 300").
+inlet, U = Q/A the mean velocity, D = 2R): 300 gives Q ≈ 3.9 mL/s on the carotid. The momentum equation of
+`navier-stokes` carries grad-div stabilisation γ ∫ (div u)(div v) dx, γ = --grad-div × ρ U D (default 1: γ =
+1.05 Pa·s = 300 μ at Re 300; in the residual and the Jacobian). It is consistent (div u = 0 holds for the exact
+solution) but not for the discrete one: P2-P1 keeps div u only weakly, and γ penalises the rest. Measured on the
+R_el 0.85 carotid with flow extensions (`--mesh-option '--flow-extension-inlet 5 --flow-extension-outlet 10'`,
+given to mesh and adapt alike; the inflow is then set on the extension's inlet; 45 759 dofs): with γ the density
+continuation goes from Re 200 to 300 in one step of 8 Newton iterations (Δp 737.6 Pa, mean WSS 3.435 Pa at
+Re 300), where plain Galerkin (`--grad-div 0`) stalls at Re 272 (282 by arclength continuation: the branch
+does not turn, Newton's reach shrinks; benchmarks/README.md, "Navier–Stokes at Re 300"). It is a different
+answer on that mesh: at Re 200 Δp 604.7 Pa against plain Galerkin's 588.6 (+2.7 %), mean WSS 3.025 against
+3.181 Pa (−4.9 %), the first outlet's share 0.394 against 0.379; γ = 0.1 ρUD gives Δp +2.6 %, 0.01 ρUD +1.5 %
+(neither takes the step from Re 200 to 300). γ in the Jacobian only (the plain answer kept) and plain Newton
+at Re 300 started from the grad-div solution both fail. `--continuation pseudo-transient` takes pseudo-time
+steps at the full ρ instead (Re 100 on the R_el 0.85 carotid in 17 steps without γ; at Re 300 the steps do not
+settle).
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
@@ -81,6 +87,8 @@ def parse_args(argv=None):
     p.add_argument("--continuation", choices=("density", "pseudo-transient"), default="density",
                    help="Navier–Stokes: Newton steps in ρ from Stokes, or pseudo-time steps at the full ρ")
     p.add_argument("--pseudo-dt", type=float, help="first pseudo-time step in s (default 0.1 R/U at the inlet)")
+    p.add_argument("--grad-div", type=float, default=1.0, help="Navier–Stokes: grad-div stabilisation γ (div u, div v) "
+                   "with γ = this × ρ U D at the inlet (default 1; 0: plain Galerkin, Re ≤ 282 on the carotid)")
     p.add_argument("--cycles", type=int, default=3, help="adaptation cycles after the first solve (default 3)")
     p.add_argument("--cells", type=int, nargs="+", help="cells asked of `vascfem adapt` in each cycle (one value: "
                    "every cycle); default: the first mesh's cells × --growth^k")
@@ -230,14 +238,16 @@ class Flow:
         return time.perf_counter() - t0
 
     def navier_stokes(self, first_step=0.5, backflow=1.0, max_solves=16, continuation="density", pseudo_dt=None,
-                      max_steps=80):
+                      max_steps=80, grad_div=1.0):
         """Steady Navier–Stokes by Newton (PETSc SNES, backtracking line search) with continuation in ρ from
         the current (Stokes) solution: ρ goes up by `first_step` × ρ per step; a step that does not converge
         in 12 iterations is taken again from the last converged solution at half its size, a converged one
-        lets the next step grow 1.5×. Return the seconds. The outlets get the backflow stabilisation
-        −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured on the carotid at R_el 0.6:
-        Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does Picard;
-        the continuation reaches Re 278 and every step beyond stalls.
+        lets the next step grow 1.5×. Return the seconds. `grad_div` × ρ U D (U, D the inlet's mean speed and
+        diameter, ρ the full density in every step) is the γ of the grad-div term γ (div u, div v) (module doc).
+        The outlets get the backflow stabilisation
+        −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured without γ on the carotid at
+        R_el 0.6: Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does
+        Picard; the continuation reaches Re 278 and every step beyond stalls.
 
         `continuation="pseudo-transient"` instead: implicit Euler steps in a pseudo time at the full ρ,
         ρ (u − uₙ)/Δt added to the momentum equation, each step solved by the same Newton; Δt starts at
@@ -258,8 +268,11 @@ class Flow:
         un_minus = 0.5 * (ufl.dot(u, n) - abs(ufl.dot(u, n)))
         inv_dt = fem.Constant(self.domain, 0.0)
         u_old = fem.Function(self.V)
+        inlet = next(b for b in self.meta["boundaries"] if b["role"] == "inlet")
+        gamma = fem.Constant(self.domain, grad_div * self.rho * DENSITY_UNITS * self.flow / inlet["area"]
+                             * 2 * inlet["radius"])
         F = [(2 * mu * ufl.inner(eps(ufl.grad(u)), eps(ufl.grad(v))) + rho * ufl.inner(ufl.grad(u) * u, v)
-              + rho * inv_dt * ufl.inner(u - u_old, v) - p * ufl.div(v)) * ufl.dx
+              + rho * inv_dt * ufl.inner(u - u_old, v) - p * ufl.div(v) + gamma * ufl.div(u) * ufl.div(v)) * ufl.dx
              - backflow * rho * un_minus * ufl.inner(u, v) * dout,
              -q * ufl.div(u) * ufl.dx]
         J = petsc.derivative_block(F, [u, p], [du, dp])
@@ -404,7 +417,8 @@ def solve_on(mesh_path: Path, args, flow: float, model: str) -> tuple[dict, "Flo
     prob = Flow(domain, facet_tags, meta, flow, args.viscosity, args.density, kind, args.rtol)
     seconds = {"stokes": prob.stokes()}
     if model == "navier-stokes":
-        seconds["navier_stokes"] = prob.navier_stokes(continuation=args.continuation, pseudo_dt=args.pseudo_dt)
+        seconds["navier_stokes"] = prob.navier_stokes(continuation=args.continuation, pseudo_dt=args.pseudo_dt,
+                                                      grad_div=args.grad_div)
     result = boundary_results(domain, facet_tags, meta, prob.u, prob.p)
     wall_ids = [b["id"] for b in meta["boundaries"] if b["role"] == "wall"]
     mean, l2, area = prob.wss(wall_ids)

@@ -3,8 +3,9 @@ adaptation cycle of Stokes flow on the carotid at R_el 0.6 (the solve, the veloc
 `XDMFFile.write_function`, `vascfem adapt` on it, the solve on the adapted mesh), and the block-
 preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix, MINRES) against MUMPS
 on the first mesh; Navier–Stokes at Re 50 on the R_el 0.85 mesh, by continuation in the density and by
-pseudo-transient continuation; flow extensions given to mesh and adapt (Stokes, one cycle, R_el 0.85). About
-120 s on 2 shared cores."""
+pseudo-transient continuation; flow extensions given to mesh and adapt (Stokes, one cycle, R_el 0.85);
+Navier–Stokes at Re 300 with the default grad-div term on the extended R_el 0.85 carotid (34 Newton
+iterations, an estimated 150 CPU s by itself). About 270 s on 2 idle cores."""
 
 import json
 import shutil
@@ -25,14 +26,14 @@ def _vascfem() -> str:
     return str(here) if here.is_file() else (shutil.which("vascfem") or f"{sys.executable} -m vascfem")
 
 
-def _run(*args, cwd) -> list[dict]:
+def _run(*args, cwd, timeout=600) -> list[dict]:
     python = dolfinx_python()
     if python is None:
         pytest.skip(SKIP_REASON)
     if dolfinx_version() < (0, 10):
         pytest.skip("examples/dolfinx_adapt.py needs DOLFINx >= 0.10 (blocked LinearProblem, NonlinearProblem on SNES)")
     out = subprocess.run([python, str(EXAMPLE), *map(str, args), "--vascfem", _vascfem(), "--json"],
-                         capture_output=True, text=True, timeout=600, cwd=cwd)
+                         capture_output=True, text=True, timeout=timeout, cwd=cwd)
     assert out.returncode == 0, out.stderr[-3000:]
     return [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
 
@@ -130,3 +131,19 @@ def test_flow_extensions_reach_the_solve_and_the_adapted_mesh(data_dir, tmp_path
         assert 254.0 * 1.2 < line["pressure_drop"] < 254.0 * 2
     assert adapted["wall_area"] == pytest.approx(first["wall_area"], rel=0.02)
     assert adapted["pressure_drop"] == pytest.approx(first["pressure_drop"], rel=0.05)
+
+
+@pytest.mark.slow
+def test_navier_stokes_reaches_re_300_with_grad_div_on_the_extended_carotid(data_dir, tmp_path):
+    """The default grad-div stabilisation (γ = ρ U D) takes the density continuation to Re 300 on the extended
+    R_el 0.85 carotid, where plain Galerkin stalls at Re 272–282: the last Newton solve is at the full ρ and
+    converged, the mass balances, and inertia roughly doubles the Stokes pressure drop of this mesh (352.8 Pa;
+    737.6 Pa measured at Re 300)."""
+    line = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
+                "--mesh-option", "--flow-extension-inlet 5 --flow-extension-outlet 10", "--model", "navier-stokes",
+                "--reynolds", 300, "--solver", "direct", "--workdir", tmp_path, cwd=tmp_path, timeout=1800)[0]
+    newton = [it for it in line["iterations"] if it[0] == "newton"]
+    assert newton[-1][1] == 1.0 and newton[-1][-1] > 0 and line["reynolds"] == pytest.approx(300)
+    assert abs(line["mass_balance"]) < 1e-8
+    assert 1.9 * 352.8 < line["pressure_drop"] < 2.3 * 352.8
+    assert 0.35 < line["split"]["outlet_1"] < 0.45
