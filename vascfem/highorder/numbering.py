@@ -53,7 +53,7 @@ def number_edges(blocks, nv: int, edges: dict, outs) -> EdgeBuckets:
     count = np.zeros((parts, nv), dtype=index_dtype(instances + 1))
     for data, pairs in tables:
         _count_low(data, pairs, count)
-    fill = np.empty((parts, nv), dtype=np.int64)  # part p's instances of v go after those of the parts before it
+    fill = np.empty((parts, nv), dtype=count.dtype)  # part p's instances of v go after those of the parts before it
     start = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(count.sum(axis=0, dtype=np.int64), out=start[1:])
     fill[0] = start[:-1]
