@@ -5,7 +5,7 @@ preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix,
 on the first mesh; Navier–Stokes at Re 50 on the R_el 0.85 mesh, by continuation in the density and by
 pseudo-transient continuation; flow extensions given to mesh and adapt (Stokes, one cycle, R_el 0.85);
 Navier–Stokes at Re 300 with the default grad-div term on the extended R_el 0.85 carotid (34 Newton
-iterations, an estimated 150 CPU s by itself). About 270 s on 2 idle cores."""
+iterations, 115 CPU s by itself). About 240 s on 2 idle cores."""
 
 import json
 import shutil
