@@ -30,9 +30,11 @@ does not turn, Newton's reach shrinks; benchmarks/README.md, "Navier–Stokes at
 answer on that mesh: at Re 200 Δp 604.7 Pa against plain Galerkin's 588.6 (+2.7 %), mean WSS 3.025 against
 3.181 Pa (−4.9 %), the first outlet's share 0.394 against 0.379; γ = 0.1 ρUD gives Δp +2.6 %, 0.01 ρUD +1.5 %
 (neither takes the step from Re 200 to 300). γ in the Jacobian only (the plain answer kept) and plain Newton
-at Re 300 started from the grad-div solution both fail. `--continuation pseudo-transient` takes pseudo-time
-steps at the full ρ instead (Re 100 on the R_el 0.85 carotid in 17 steps without γ; at Re 300 the steps do not
-settle).
+at Re 300 started from the grad-div solution both fail. The three adapt cycles at Re 300 on that setup
+(`--cycles 3`, the same cell budget) all converge: Δp 737.6, 728.2, 742.5, 763.5 Pa, mean WSS 3.435, 3.467,
+3.516, 3.510 Pa (MUMPS; the iterative solver has not been tried with γ, which enters its AMG block).
+`--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (measured without γ: Re 100 on
+the R_el 0.85 carotid in 17 steps; at Re 300 the steps do not settle).
 
 Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
