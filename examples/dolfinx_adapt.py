@@ -89,8 +89,9 @@ def parse_args(argv=None):
     p.add_argument("--continuation", choices=("density", "pseudo-transient"), default="density",
                    help="Navier–Stokes: Newton steps in ρ from Stokes, or pseudo-time steps at the full ρ")
     p.add_argument("--pseudo-dt", type=float, help="first pseudo-time step in s (default 0.1 R/U at the inlet)")
-    p.add_argument("--grad-div", type=float, default=1.0, help="Navier–Stokes: grad-div stabilisation γ (div u, div v) "
-                   "with γ = this × ρ U D at the inlet (default 1; 0: plain Galerkin, Re ≤ 282 on the carotid)")
+    p.add_argument("--grad-div", type=float, default=1.0, help="Navier–Stokes: grad-div stabilisation γ (div u, "
+                   "div v) with γ = this × ρ U D at the inlet (default 1; 0: plain Galerkin, Re ≤ 282 on the "
+                   "carotid)")
     p.add_argument("--cycles", type=int, default=3, help="adaptation cycles after the first solve (default 3)")
     p.add_argument("--cells", type=int, nargs="+", help="cells asked of `vascfem adapt` in each cycle (one value: "
                    "every cycle); default: the first mesh's cells × --growth^k")
@@ -247,8 +248,8 @@ class Flow:
         lets the next step grow 1.5×. Return the seconds. `grad_div` × ρ U D (U, D the inlet's mean speed and
         diameter, ρ the full density in every step) is the γ of the grad-div term γ (div u, div v) (module doc).
         The outlets get the backflow stabilisation
-        −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured without γ on the carotid at
-        R_el 0.6: Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does
+        −β ρ ∫ (u·n)₋ u·v ds ((u·n)₋ = min(u·n, 0), β = `backflow`). Measured without γ on the carotid
+        at R_el 0.6: Newton straight from Stokes at Re 300 stalls (the residual 285 -> 250 in 30 steps), and so does
         Picard; the continuation reaches Re 278 and every step beyond stalls.
 
         `continuation="pseudo-transient"` instead: implicit Euler steps in a pseudo time at the full ρ,
