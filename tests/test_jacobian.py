@@ -269,8 +269,20 @@ def test_compiled_bounds_have_the_bits_of_numpys_blocks(cell_type, options):
     rows = rng.permutation(n)
     lower, upper = jacobian_bounds(points, cells, cell_type, rows, **options)
     want_lower, want_upper, sampled = local_bounds(x[rows], cell_type, **options)
-    assert np.array_equal(lower, want_lower) and np.array_equal(upper, want_upper)
+    if _gemm_adds_in_column_order():
+        assert np.array_equal(lower, want_lower) and np.array_equal(upper, want_upper)
+    else:  # another BLAS kernel adds numpy's sums in another order: the same bounds to rounding
+        assert np.allclose(lower, want_lower, rtol=1e-12, atol=0) and np.allclose(upper, want_upper, rtol=1e-12, atol=0)
     assert (lower <= 0).sum() > 50 and (sampled > 0).sum() > n / 2  # inverted ones and valid ones
     if options.get("max_depth", 8) > 0:
         first = jacobian_bounds(points, cells, cell_type, rows, max_depth=0)[0]
         assert ((first <= 0) & (lower > 0)).sum() > 100  # hundreds decided by subdivision
+
+
+def _gemm_adds_in_column_order() -> bool:
+    """Whether numpy's GEMM here is OpenBLAS's Haswell or Zen kernel (the order the compiled bounds follow)."""
+    from threadpoolctl import threadpool_info
+
+    blas = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+    return bool(blas) and all(i.get("internal_api") == "openblas" and i.get("architecture") in ("Haswell", "Zen")
+                              for i in blas)
