@@ -39,7 +39,8 @@ from vascfem.volume.measures import boundary_faces, face_keys, tet_volumes
 PARAMS = ParamGroup("volume", "Core", (
     Param("core_mesher", str, "hxt", "the core tetrahedra: hxt (Gmsh's Delaunay mesher: no dihedral angle under 10° "
           "on the shared models) or tetgen (TetGen 1.6, MeshPy: slivers of 6-8° at the wall); both keep the inner "
-          "surface exactly", choices=("hxt", "tetgen")),
+          "surface exactly; if HXT's child crashes (a signal or an error in it, not a hang or the timeout), TetGen "
+          "meshes the core and a warning names the fallback", choices=("hxt", "tetgen")),
     Param("core_threads", int, None, "HXT's threads (0: every core); by default 1 (the same mesh every run) up to "
           "200 000 inner-surface triangles and every core above (R_el 0.1 on cerebral_arteries: 30% faster, "
           "a few hundred of 13 M tets differ run to run); TetGen has one", low=0, none="automatic"),
