@@ -41,7 +41,9 @@ fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of s
 (GAMG, the rigid-body modes as near-null space) on the velocity block, Jacobi on the pressure mass
 matrix scaled by 1/μ, in MINRES (Stokes) or GMRES (the Newton steps of Navier–Stokes); `auto` (default)
 is direct below --direct-below velocity+pressure dofs. Memory: the iterative solver keeps the
-matrices and the AMG hierarchy only.
+matrices and the AMG hierarchy only. Navier–Stokes with grad-div (the default) on the iterative solver is not
+verified: on the extended R_el 0.85 carotid at Re 300 it had not converged after 25 CPU min (direct: about 4),
+its pressure block still scaled by 1/μ where grad-div asks about 1/(μ + γ); use --solver direct there.
 
 Each cycle prints (and with --json one JSON line per cycle) the cells (DOLFINx's tet10, and the
 hybrid cells vascfem counted), the dofs, the pressure drop (mean inlet pressure − area-weighted mean
