@@ -107,8 +107,9 @@ def numpy_propagate_columns(topo, source):
 
 
 def test_sparse_cell_sources_answer_as_the_dense_table(cylinder_meshes):
-    from vascfem.highorder.quadratic import (cell_sources, chord_ratio, propagate_columns, quadratic_topology,
-                                             wall_edges)
+    from vascfem.highorder.columns import chord_ratio, propagate_columns
+    from vascfem.highorder.quadratic import cell_sources, quadratic_topology
+    from vascfem.highorder.wall_nodes import wall_edges
 
     linear = cylinder_meshes[0]
     topo = quadratic_topology(linear)
@@ -147,8 +148,9 @@ def test_int32_or_int64_connectivity_gives_the_same_quadratic_mesh_in_its_own_ty
 
 
 def test_curved_points_after_a_repair_step_have_the_bits_of_a_full_evaluation(cylinder_meshes):
-    from vascfem.highorder.quadratic import (curved_points, propagate_columns, quadratic_topology, straight_nodes,
-                                             wall_edges)
+    from vascfem.highorder.columns import propagate_columns
+    from vascfem.highorder.quadratic import curved_points, quadratic_topology, straight_nodes
+    from vascfem.highorder.wall_nodes import wall_edges
 
     linear, reference = cylinder_meshes[:2]
     topo = quadratic_topology(linear)

@@ -26,20 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from vascfem.elements import EDGES, LINEAR, N_CORNERS
-from vascfem.errors import BadInputError
 from vascfem.geometry.features import Patches
 from vascfem.geometry.topology import index_dtype
 from vascfem.highorder import jacobian
-from vascfem.highorder.columns import chord_ratio, propagate_columns
-from vascfem.highorder.quadratic import (
-    CellSources,
-    cell_sources,
-    curved_points,
-    onto_feature_lines,
-    project_to_reference,
-    quadratic_topology,
-    wall_edges,
-)
+from vascfem.highorder.quadratic import CellSources, cell_sources, curved_points, quadratic_topology
+from vascfem.highorder.wall_nodes import finish, wall_curving
 from vascfem.model import Surface, VolumeMesh
 
 BOUNDS_STEP = 16 * jacobian.CHUNK
@@ -83,16 +74,22 @@ class WallCurving:
     projection_seconds: float
     seconds: float
 
+    def unfit(self, mesh: VolumeMesh, curve_layer: bool, max_depth: int) -> str | None:
+        """Return why this curving does not serve the upgrade of the linear `mesh` with these options, or
+        None. The checksums stand for the test that the mesh's wall and rim edges are the curving's
+        sources (its facets are the layer mesh's, and the wall edges are their edges)."""
+        if _checksums(mesh, self.n_points) != self.checksums:
+            return "was prepared for another mesh (its layer's points or cells differ)"
+        if (self.curve_layer, self.max_depth) != (curve_layer, max_depth):
+            return f"was prepared with curve_layer={self.curve_layer}, max_depth={self.max_depth}"
+        return None
+
     def place(self, topo, nv: int, mesh: VolumeMesh) -> tuple:
         """Return (wall source per edge, chord ratio per edge, `cell_sources` per cell block, {cell block
         index: (lower, upper) det J bounds at α = 1}) of `topo`, the QuadraticTopology of the linear
         `mesh` (nv vertices): what `upgrade_to_quadratic` computes, with the same bits.
 
-        The checksums stand for the test that the mesh's wall and rim edges are the curving's sources
-        (its facets are the layer mesh's, and the wall edges are their edges)."""
-        if _checksums(mesh, self.n_points) != self.checksums:
-            raise BadInputError("upgrade_to_quadratic: the wall curving was prepared for another mesh "
-                                "(its layer's points or cells differ)")
+        The mesh must be one the curving fits (`unfit` None)."""
         blocks = [b for b in topo.cells if b.type == "wedge18"] + list(topo.facets)
         edge = np.empty(len(self.edge_at), dtype=np.int64)
         for i, b in enumerate(blocks):
@@ -113,12 +110,7 @@ class WallCurving:
 def prepare_wall_curving(layer: VolumeMesh, reference: Surface, features: Patches | None = None,
                          curve_layer: bool = True, max_depth: int = 8) -> WallCurving:
     """Return the WallCurving of `layer` (`wall_curving_steps` run through)."""
-    steps = wall_curving_steps(layer, reference, features, curve_layer, max_depth)
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return done.value
+    return finish(wall_curving_steps(layer, reference, features, curve_layer, max_depth))
 
 
 def wall_curving_steps(layer: VolumeMesh, reference: Surface, features: Patches | None = None,
@@ -133,32 +125,13 @@ def wall_curving_steps(layer: VolumeMesh, reference: Surface, features: Patches 
     t0 = time.perf_counter()
     topo = quadratic_topology(layer)
     nv = len(layer.points)
-    wall, rim, rim_cap = wall_edges(topo, nv)
-    targets = np.concatenate([wall, rim])
-    source = np.full(len(topo.edges), -1, dtype=index_dtype(len(targets)))
-    source[targets] = np.arange(len(targets))
-    start = topo.points[nv + targets]
-    yield
-    t_project = time.perf_counter()
-    displacement = project_to_reference(start, reference, len(wall), rim_cap) - start
-    projection_seconds = time.perf_counter() - t_project
-    on_lines = None
-    if features is not None and features.extra:
-        yield
-        t_project = time.perf_counter()
-        on_line, line_targets = onto_feature_lines(topo, nv, wall, start[: len(wall)], reference, features)
-        displacement[on_line] = line_targets - start[on_line]
-        on_lines = len(on_line)
-        projection_seconds += time.perf_counter() - t_project
-    yield
-    if curve_layer:
-        source = propagate_columns(topo, source)
-    weight = chord_ratio(layer.points, topo.edges, source, targets)
+    c = yield from wall_curving(topo, nv, layer.points, reference, features, curve_layer)
+    source, weight, n_sources = c.source, c.weight, c.n_wall + c.n_rim
     bounds = wedge_sources = None
     wedges = [b for b in topo.cells if b.type == "wedge18"]
     if wedges:
         wedge_sources = cell_sources(wedges[0], source, nv)
-        points = curved_points(topo, source, weight, displacement, np.ones(len(targets)))
+        points = curved_points(topo, source, weight, c.displacement, np.ones(n_sources))
         cells = wedges[0].data
         bounds = np.empty(len(cells)), np.empty(len(cells))
         for rows in bound_steps(len(cells)):
@@ -167,9 +140,9 @@ def wall_curving_steps(layer: VolumeMesh, reference: Surface, features: Patches 
                                                                         max_depth=max_depth)
     curved = np.flatnonzero(source >= 0)
     block, at = _occurrences(wedges + list(topo.facets), nv, len(topo.edges), curved)
-    return WallCurving(nv, _checksums(layer, nv), curve_layer, max_depth, len(wall), len(rim), block, at,
-                       source[curved], weight[curved], displacement, on_lines, bounds, wedge_sources,
-                       projection_seconds, time.perf_counter() - t0)
+    return WallCurving(nv, _checksums(layer, nv), curve_layer, max_depth, c.n_wall, c.n_rim, block, at,
+                       source[curved], weight[curved], c.displacement, c.feature_line_edges, bounds, wedge_sources,
+                       c.projection_seconds, time.perf_counter() - t0)
 
 
 def bound_steps(n: int) -> list[np.ndarray]:

@@ -198,3 +198,10 @@ def corner_sum(x: np.ndarray, corners: np.ndarray, out: np.ndarray | None = None
         out = np.empty((len(corners), x.shape[1]), dtype=x.dtype)
     _corner_sum(np.ascontiguousarray(x), np.ascontiguousarray(corners), out)
     return out
+
+
+def corner_mean(x: np.ndarray, corners: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Return the mean of x over each row of corners (as x[corners].mean(axis=1)), in `out` if given."""
+    total = corner_sum(x, corners, out)
+    total /= corners.shape[1]
+    return total
