@@ -1,6 +1,6 @@
 """The wall curving computed from the layer while the core is meshed (`vascfem.highorder.curving`):
 the quadratic mesh made with it has the bits of the one made without it, on a real model and with
-every kind of layer and core; a curving of another mesh is refused; the volume stage's steps run on
+every kind of layer and core; a curving of another mesh is set aside, with a warning; the volume stage's steps run on
 its own thread, then on the caller's."""
 
 import threading
@@ -13,7 +13,6 @@ from test_features import lens
 from test_quadratic import R, true_cylinder
 from volume_fixtures import cylinder
 
-from vascfem.errors import BadInputError
 from vascfem.highorder import curving, jacobian
 from vascfem.highorder.curving import wall_curving_steps
 from vascfem.highorder.quadratic import upgrade_to_quadratic
@@ -102,13 +101,18 @@ def test_feature_line_nodes_come_from_the_curving_with_the_same_bits():
     assert assert_same_upgrade(linear, t0, got["curving"], patches)["feature_line_edges"] > 0
 
 
-def test_a_curving_of_another_mesh_or_other_options_is_refused():
+def test_a_curving_of_another_mesh_or_other_options_is_not_used_but_said():
+    """The curving is a cache of the stage's own work: one that does not fit is set aside with a warning,
+    and the upgrade is the one computed without it."""
     linear, reference, curving = cylinder_case(boundary_layer=3, bl_thickness=0.25)
     other, _, _ = cylinder_case(boundary_layer=2, bl_thickness=0.25)
-    with pytest.raises(BadInputError, match="another mesh"):
-        upgrade_to_quadratic(other, reference, curving=curving)
-    with pytest.raises(BadInputError, match="curve_layer"):
-        upgrade_to_quadratic(linear, reference, curving=curving, curve_layer=False)
+    for mesh, options, reason in ((other, {}, "another mesh"), (linear, {"curve_layer": False}, "curve_layer")):
+        with pytest.warns(UserWarning, match=f"{reason}.*computed here instead"):
+            got, report = upgrade_to_quadratic(mesh, reference, curving=curving, **options)
+        want, plain = upgrade_to_quadratic(mesh, reference, **options)
+        assert got.points.tobytes() == want.points.tobytes()
+        assert all(np.array_equal(a.data, b.data) for a, b in zip(got.cells, want.cells, strict=True))
+        assert "curving_placed_seconds" not in report
 
 
 def test_background_steps_run_on_their_thread_then_on_the_callers():

@@ -31,24 +31,23 @@ wall nodes on T0, every element certified valid.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+import warnings
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 from vascfem.base.jit import kernel
-from vascfem.highorder.columns import chord_ratio, propagate_columns
+from vascfem.highorder.columns import chord_ratio
 from vascfem.highorder.jacobian import jacobian_bounds, local_bounds, straight_tet_det
-from vascfem.highorder.numbering import corner_sum, edge_table, number_edges
+from vascfem.highorder.numbering import corner_mean, corner_sum, edge_table, number_edges
+from vascfem.highorder.wall_nodes import finish, wall_curving, wall_edges
 
 from vascfem.elements import EDGES, FACES, LINEAR, N_CORNERS, QUADRATIC
 from vascfem.errors import BadInputError, VerificationError
 from vascfem.geometry.features import Patches
-from vascfem.geometry.locator import Locator
-from vascfem.geometry.projection import Projector
 from vascfem.geometry.topology import index_dtype, row_ids
-from vascfem.model import WALL_ID, CellBlock, Surface, VolumeMesh
+from vascfem.model import CellBlock, Surface, VolumeMesh
 from vascfem.options import Param, ParamGroup
 
 PARAMS = ParamGroup("quadratic", "Element order", (
@@ -82,7 +81,9 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
 
     `curving`: the `vascfem.highorder.curving.WallCurving` of this mesh's layer (`prepare_wall_curving`
     with the same `features`, `curve_layer` and `max_depth`), computed while the core was meshed: its
-    projections, sources, chord ratios and wedge bounds are used, not computed again (the same bits);
+    projections, sources, chord ratios and wedge bounds are used, not computed again (the same bits;
+    one prepared for another mesh or other options is not used: a warning says so and the curving is
+    computed here);
     `projection_seconds` is then the time the volume stage spent projecting, `curving_placed_seconds`
     the time spent here putting its values onto this mesh's numbering.
     """
@@ -95,10 +96,11 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
     report = {"vertices": nv, "edge_nodes": len(topo.edges), "face_nodes": len(topo.faces), "points": len(topo.points)}
     t_project = time.perf_counter()
     known = {}
-    if project and curving is not None:
-        if (curving.curve_layer, curving.max_depth) != (curve_layer, max_depth):
-            raise BadInputError("upgrade_to_quadratic: the wall curving was prepared with curve_layer="
-                                f"{curving.curve_layer}, max_depth={curving.max_depth}")
+    unfit = curving.unfit(volume, curve_layer, max_depth) if project and curving is not None else None
+    if unfit:  # a cache of this stage's own work: computed here instead, and said
+        warnings.warn(f"upgrade_to_quadratic: the wall curving handed over {unfit}; computed here instead",
+                      stacklevel=2)
+    if project and curving is not None and not unfit:
         report.update(wall_edges=curving.n_wall + curving.n_rim, rim_edges=curving.n_rim)
         source, weight, sources, known = curving.place(topo, nv, volume)
         displacement = curving.displacement
@@ -143,34 +145,22 @@ def upgrade_to_quadratic(volume: VolumeMesh, reference: Surface, project: bool =
 def _curve_here(topo: QuadraticTopology, nv: int, volume: VolumeMesh, reference: Surface, project: bool,
                 curve_layer: bool, features: Patches | None, report: dict) -> tuple:
     """Return (wall source per edge, chord ratio per edge, displacement per source, `cell_sources` per
-    cell block) of steps 2 and 3 (straight with `project` False), counting the wall and rim edges in
-    `report`."""
-    wall, rim, rim_cap = wall_edges(topo, nv)
-    report.update(wall_edges=len(wall) + len(rim), rim_edges=len(rim))
-    source = np.full(len(topo.edges), -1, dtype=index_dtype(len(wall) + len(rim)))
-    targets = np.concatenate([wall, rim])
-    if not project:
-        weight = chord_ratio(volume.points, topo.edges, source, targets)
-        return source, weight, np.zeros((len(targets), 3)), [cell_sources(b, source, nv) for b in topo.cells]
-    source[targets] = np.arange(len(targets))
-    start = topo.points[nv + targets]
-    # the locator's kernels release the GIL: the projections run beside the layer's numbering and
-    # the cells' sources (neither reads a projected point)
-    lines = features is not None and features.extra
-    with ThreadPoolExecutor(2) as pool:
-        projected = pool.submit(project_to_reference, start, reference, len(wall), rim_cap)
-        if lines:
-            on_lines = pool.submit(onto_feature_lines, topo, nv, wall, start[: len(wall)], reference, features)
-        if curve_layer:
-            source = propagate_columns(topo, source)
-        weight = chord_ratio(volume.points, topo.edges, source, targets)
-        sources = [cell_sources(b, source, nv) for b in topo.cells]
-        displacement = projected.result() - start
-        if lines:
-            on_line, line_targets = on_lines.result()
-            displacement[on_line] = line_targets - start[on_line]
-            report["feature_line_edges"] = int(len(on_line))
-    return source, weight, displacement, sources
+    cell block) of steps 2 and 3 (`wall_curving`; straight with `project` False), counting the wall and
+    rim edges in `report`."""
+    if project:
+        c = finish(wall_curving(topo, nv, volume.points, reference, features, curve_layer))
+        source, weight, displacement = c.source, c.weight, c.displacement
+        if c.feature_line_edges is not None:
+            report["feature_line_edges"] = c.feature_line_edges
+        n_wall, n_rim = c.n_wall, c.n_rim
+    else:
+        wall, rim, _ = wall_edges(topo, nv)
+        n_wall, n_rim = len(wall), len(rim)
+        source = np.full(len(topo.edges), -1, dtype=index_dtype(n_wall + n_rim))
+        weight = chord_ratio(volume.points, topo.edges, source, np.concatenate([wall, rim]))
+        displacement = np.zeros((n_wall + n_rim, 3))
+    report.update(wall_edges=n_wall + n_rim, rim_edges=n_rim)
+    return source, weight, displacement, [cell_sources(b, source, nv) for b in topo.cells]
 
 
 def certify_and_repair(topo: QuadraticTopology, source: np.ndarray, sources: list[CellSources], weight: np.ndarray,
@@ -301,78 +291,11 @@ def quadratic_topology(volume: VolumeMesh) -> QuadraticTopology:
                              face_corners, face_edge_nodes)
 
 
-def corner_mean(x: np.ndarray, corners: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Return the mean of x over each row of corners (as x[corners].mean(axis=1)), in `out` if given."""
-    total = corner_sum(x, corners, out)
-    total /= corners.shape[1]
-    return total
-
-
 def face_edge_positions(cell_type: str) -> np.ndarray:
     """Return (n_faces, 4): for each quad face of the cell, the positions in EDGES of its 4 edges."""
     edges = [tuple(sorted(e)) for e in EDGES[cell_type].tolist()]
     return np.array([[edges.index(tuple(sorted((f[k], f[(k + 1) % 4])))) for k in range(4)]
                      for f in FACES[cell_type].tolist()])
-
-
-def wall_edges(topo: QuadraticTopology, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return (wall edges not on a rim, rim edges, cap id of each rim edge) as edge indices.
-
-    A rim edge is an edge of a wall facet that also belongs to a cap facet (id != wall)."""
-    on_wall, cap_of = [], []
-    for b in topo.facets:
-        n, ne = N_CORNERS[LINEAR[b.type]], len(EDGES[LINEAR[b.type]])
-        e = b.data[:, n:n + ne] - nv
-        is_wall = b.tags == WALL_ID
-        on_wall.append(e[is_wall].ravel())
-        cap_of.append(np.stack([e[~is_wall].ravel(), np.repeat(b.tags[~is_wall], e.shape[1])], axis=1))
-    on_wall = np.unique(np.concatenate(on_wall)) if on_wall else np.zeros(0, dtype=np.int64)
-    cap_of = np.concatenate(cap_of) if cap_of else np.zeros((0, 2), dtype=np.int64)
-    is_rim = np.isin(on_wall, cap_of[:, 0])
-    rim = on_wall[is_rim]
-    cap_id = np.zeros(len(topo.edges), dtype=np.int64)
-    cap_id[cap_of[:, 0]] = cap_of[:, 1]
-    return on_wall[~is_rim], rim, cap_id[rim]
-
-
-def project_to_reference(x: np.ndarray, reference: Surface, n_wall: int, rim_cap: np.ndarray) -> np.ndarray:
-    """Return the targets of the edge nodes x: the first n_wall onto the wall of T0 (id 1), the
-    rest onto the rim polyline of T0 between the wall and their cap."""
-    out = x.copy()
-    projector = Projector(reference)
-    if n_wall:
-        out[:n_wall] = projector.onto_entities(x[:n_wall], WALL_ID).points
-    if len(rim_cap):
-        out[n_wall:] = projector.onto_rims(x[n_wall:], WALL_ID, rim_cap).points
-    return out
-
-
-def onto_feature_lines(topo: QuadraticTopology, nv: int, wall: np.ndarray, x: np.ndarray, reference: Surface,
-                       features: Patches) -> tuple[np.ndarray, np.ndarray]:
-    """Return (positions in `wall`, targets) of the wall edges along a feature line: their nodes x go to
-    the closest point of T0's polyline between their two patches.
-
-    A wall facet's patch is that of the T0 wall triangle closest to its centroid; a wall edge is on a
-    feature line when its two facets are in two patches that T0's feature lines separate.
-    """
-    locator = Locator(reference)
-    facet_edges, facet_patch = [], []
-    for b in topo.facets:
-        is_wall = b.tags == WALL_ID
-        n, ne = N_CORNERS[LINEAR[b.type]], len(EDGES[LINEAR[b.type]])
-        corners = b.data[is_wall, :n]
-        closest = locator.closest(corner_mean(topo.points, corners), ids=np.full(len(corners), WALL_ID))
-        facet_edges.append((b.data[is_wall, n:n + ne] - nv).ravel())
-        facet_patch.append(np.repeat(features.ids[closest.triangle], ne))
-    edge, patch = np.concatenate(facet_edges), np.concatenate(facet_patch)
-    lo = np.full(len(topo.edges), np.iinfo(np.int32).max, dtype=np.int32)
-    hi = np.full(len(topo.edges), np.iinfo(np.int32).min, dtype=np.int32)
-    np.minimum.at(lo, edge, patch)
-    np.maximum.at(hi, edge, patch)
-    lo, hi = lo[wall], hi[wall]
-    patched = Projector(Surface(reference.points, reference.triangles, features.ids), locator)
-    on = np.flatnonzero((lo != hi) & patched.has_rims(lo, hi))
-    return on, patched.onto_rims(x[on], lo[on], hi[on]).points
 
 
 def curved_points(topo: QuadraticTopology, source: np.ndarray, weight: np.ndarray, displacement: np.ndarray,
