@@ -102,11 +102,7 @@ def _dihedral_angles(points, tets, faces, other, least, volumes):
         normal = np.empty((4, 3))
         for t in range(first * block, min(len(tets), (first + 1) * block)):
             if with_volumes:
-                i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
-                a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
-                b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
-                c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
-                volumes[t] = ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
+                volumes[t] = _tet_volume(points, tets, t)
             for f in range(4):
                 a, b, c = tets[t, faces[f, 0]], tets[t, faces[f, 1]], tets[t, faces[f, 2]]
                 u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
@@ -164,11 +160,17 @@ def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
 @kernel(nogil=True)
 def _tet_volumes(points, tets, out):
     for t in range(len(tets)):
-        i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
-        a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
-        b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
-        c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
-        out[t] = ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
+        out[t] = _tet_volume(points, tets, t)
+
+
+@kernel(inline="always")
+def _tet_volume(points, tets, t):
+    """Signed volume of tet t: ((a × b) · c) / 6, a, b, c its edges from its first corner."""
+    i, j, k, m = tets[t, 0], tets[t, 1], tets[t, 2], tets[t, 3]
+    a0, a1, a2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+    b0, b1, b2 = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
+    c0, c1, c2 = points[m, 0] - points[i, 0], points[m, 1] - points[i, 1], points[m, 2] - points[i, 2]
+    return ((a1 * b2 - a2 * b1) * c0 + (a2 * b0 - a0 * b2) * c1 + (a0 * b1 - a1 * b0) * c2) / 6.0
 
 
 def wedge_volumes(points: np.ndarray, wedges: np.ndarray) -> np.ndarray:
