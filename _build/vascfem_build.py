@@ -45,6 +45,11 @@ def get_requires_for_build_wheel(config_settings=None):
     return build_meta.get_requires_for_build_wheel(config_settings) + _dependencies()
 
 
+CFUNC_MODULES = ("vascfem.volume.hxt_size",)
+"""Modules whose numba cfuncs (not recorded kernels: C callbacks, compiled when the module is imported) the wheel's
+cache also holds: importing them in the staged package compiles and caches them."""
+
+
 def remove_cache_files(build_lib: Path) -> None:
     """Delete the numba cache files an earlier build left in `build_lib` (pip builds in the source
     tree's build/ folder; setuptools would copy them into this wheel)."""
@@ -64,10 +69,13 @@ def compile_kernels(build_lib: Path, record: str | None = None) -> str:
     try:
         done = subprocess.run([sys.executable, "-P", "-m", "vascfem.base.jit", "--all", *([record] if record else [])],
                               cwd=build_lib, env=env, capture_output=True, text=True, timeout=1800)
+        if done.returncode == 0:
+            imported = subprocess.run([sys.executable, "-P", "-c", "".join(f"import {m}\n" for m in CFUNC_MODULES)],
+                                      cwd=build_lib, env=env, capture_output=True, text=True, timeout=600)
     except (OSError, subprocess.TimeoutExpired) as error:
         return f"vascfem: kernels not precompiled ({error}); the first run compiles them"
-    if done.returncode != 0:
-        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+    if done.returncode != 0 or imported.returncode != 0:
+        last = ((done if done.returncode else imported).stderr.strip().splitlines() or ["no message"])[-1]
         return f"vascfem: kernels not precompiled ({last}); the first run compiles them"
     files = len(list(build_lib.rglob("__pycache__/*.nb[ic]")))
     if not files:  # another vascfem was imported (an editable install without build isolation)

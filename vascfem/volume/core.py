@@ -41,9 +41,10 @@ PARAMS = ParamGroup("volume", "Core", (
           "on the shared models) or tetgen (TetGen 1.6, MeshPy: slivers of 6-8° at the wall); both keep the inner "
           "surface exactly; if HXT's child crashes (a signal or an error in it, not a hang or the timeout), TetGen "
           "meshes the core and a warning names the fallback", choices=("hxt", "tetgen")),
-    Param("core_threads", int, None, "HXT's threads (0: every core); by default 1 (the same mesh every run) up to "
-          "200 000 inner-surface triangles and every core above (R_el 0.1 on cerebral_arteries: 30% faster, "
-          "a few hundred of 13 M tets differ run to run); TetGen has one", low=0, none="automatic"),
+    Param("core_threads", int, None, "HXT's threads (0: every core); by default 1 up to 200 000 inner-surface "
+          "triangles and every core above (R_el 0.1 on cerebral_arteries: 30% faster); the same mesh every run for "
+          "a given thread count (Gmsh's Mesh.Reproducible on several threads); TetGen has one", low=0,
+          none="automatic"),
     Param("volume_factor", float, 0.8, "core size per surface point = factor × its mean surface edge length "
           "(core edges come out ≈ 1.27 × the size: at 0.8 they match the wall)", low=0, low_open=True, metavar="F"),
 ))

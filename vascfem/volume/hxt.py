@@ -8,9 +8,11 @@ Gmsh neither remeshes nor reparametrises it: HXT recovers the triangles as they 
 points only inside (checked after, like TetGen's output).
 
 Sizes: the same per-point size as TetGen's (volume_factor × the point's mean surface edge), times
-HXT_SIZE_SCALE, reaches HXT as a background field: a regular grid of about HXT_GRID_CELLS cells
+HXT_SIZE_SCALE, reaches HXT as a size field: a regular grid of about HXT_GRID_CELLS cells
 over the surface's bounding box whose nodes carry the size of their nearest surface point (or,
-with an external size field, its size at the node: `size_grid`), interpolated trilinearly (a Gmsh "PostView" field, `Mesh.MeshSizeExtendFromBoundary = 0`). HXT's
+with an external size field, its size at the node: `size_grid`), interpolated trilinearly as Gmsh's
+"PostView" field over it would (`vascfem.volume.hxt_size`: a compiled size callback, the same bits
+1.2-1.5 CPU s sooner on cerebral_arteries; `Mesh.MeshSizeExtendFromBoundary = 0`). HXT's
 own sizes cannot be used: they come from the surface edges alone and ignore `Mesh.MeshSizeFactor`
 (measured: 34 500 tets on the carotid's inner surface at factors 1, 0.5 and 0.3), and a field
 over a Delaunay tetrahedralisation of the surface points took 2× as long to evaluate as the grid.
@@ -37,11 +39,13 @@ took 0.7 and 3.3 s at load 13."""
 
 HXT_PARALLEL_ABOVE = 200_000
 """Inner-surface triangles above which HXT gets every core by default (`hxt_threads`). HXT's parallel
-Delaunay is fast but not reproducible bit for bit: two 2-thread runs on cerebral_arteries' R_el 0.1
-input gave different meshes (13 384 922 tets each time, 346 fewer than 1 thread; the same least
-dihedral angle 13.5°), where 1 thread gives the same mesh every run. Idle, 2 threads meshed it in
-49.6 s against 70.8 s (13.4 M tets, benchmarks/README.md, issue 33); the default-size meshes
-(cerebral_arteries: 62 000 triangles, 0.43 M tets) stay on 1 thread, reproducible."""
+Delaunay alone is not reproducible bit for bit (two 2-thread runs on cerebral_arteries' R_el 0.1 input:
+two meshes of 13 384 922 tets), so a run on several threads sets Gmsh's `Mesh.Reproducible = 1`
+(`run_hxt`): the same mesh every run for a given thread count (13 384 788 tets twice, the same bits),
+for about 15 % more CPU s (72-74 against 61-66 at load 6-9). Idle, 2 threads meshed that input in 49.6 s
+against 70.8 s on one (before the compiled size callback, `vascfem.volume.hxt_size`, which takes a third
+off both). The default-size meshes (cerebral_arteries: 62 000 triangles, 0.43 M tets) stay on 1 thread,
+where the option changes nothing (the five shared models' meshes the same) and is not set."""
 
 
 def hxt_threads(n_triangles: int, threads: int | None = None) -> int:
@@ -65,9 +69,11 @@ least dihedral angle on the five shared models is 14.4–15.2°."""
 
 
 def start_child() -> Child:
-    """Return HXT's child started now (`vascfem.volume.child.Child`: numpy and Gmsh imported while the
-    caller prepares the input, e.g. grows the layer: 0.4 s of the 5.5 s volume stage at the defaults)."""
-    return Child("vascfem.volume.hxt_child", "HXT", preload=("numpy", "vascfem.base.gmsh_session"))
+    """Return HXT's child started now (`vascfem.volume.child.Child`: numpy, Gmsh and the compiled size
+    callback, ~1 CPU s, loaded while the caller prepares the input: the pipeline starts it before the
+    centerlines)."""
+    return Child("vascfem.volume.hxt_child", "HXT",
+                 preload=("numpy", "vascfem.base.gmsh_session", "vascfem.volume.hxt_size"))
 
 
 def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeout: float,
@@ -81,7 +87,8 @@ def run_hxt(points: np.ndarray, triangles: np.ndarray, sizes: np.ndarray, timeou
     is started (`run_child`); `meanwhile()` runs here while HXT meshes. A crash, a hang past `timeout` s or a Gmsh
     error in the child becomes a MeshingError.
     """
-    options = {**HXT_OPTIONS, "General.NumThreads": hxt_threads(len(triangles), threads)}
+    n_threads = hxt_threads(len(triangles), threads)
+    options = {**HXT_OPTIONS, "General.NumThreads": n_threads, **({"Mesh.Reproducible": 1} if n_threads != 1 else {})}
     points = np.asarray(points, dtype=np.float64)
     axes, values = size_grid(points, np.asarray(sizes, dtype=np.float64), HXT_GRID_CELLS, size_at)
     out = run_child("vascfem.volume.hxt_child", "HXT",

@@ -3,10 +3,11 @@
 Reads FOLDER/in.npz (points, triangles, the size grid's axes and node values, Gmsh options),
 gives the triangles to Gmsh as one discrete surface (node tags 1..n in point order) and the
 volume inside it (a `geo` surface loop + volume: Gmsh does not mesh a bare discrete volume),
-sizes it by a background field (the grid, `list_data`; built by `vascfem.volume.hxt.size_grid`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
+sizes it by the grid (built by `vascfem.volume.hxt.size_grid`, evaluated by the compiled callback of
+`vascfem.volume.hxt_size`), meshes it with HXT (`Mesh.Algorithm3D = 10`) and
 hands back (`vascfem.volume.child.hand_back`) nodes (the input points first, then the points HXT
 inserted) and tets (0-based, int32 below 2^31 nodes) while Gmsh still holds its mesh, and the process
-ends: Gmsh's teardown is left to the kernel. Imports numpy, scipy and gmsh only; a crash here cannot
+ends: Gmsh's teardown is left to the kernel. Imports numpy, numba and gmsh only; a crash here cannot
 reach the caller.
 
 Memory: the tets are fetched once, by type, as Gmsh's own buffer (no copy), and renumbered in it,
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from vascfem.base.gmsh_session import gmsh_model, gmsh_options
+from vascfem.volume import hxt_size
 from vascfem.volume.child import hand_back
 
 
@@ -37,13 +39,11 @@ def main(folder: str) -> None:
         gmsh.model.mesh.addElementsByType(1, 2, [], (triangles.astype(np.int64) + 1).ravel())
         volume = gmsh.model.geo.addVolume([gmsh.model.geo.addSurfaceLoop([1])])
         gmsh.model.geo.synchronize()
-        view = gmsh.view.add("size")
-        gmsh.view.addListData(view, "SH", *list_data(axes, values))
-        field = gmsh.model.mesh.field.add("PostView")
-        gmsh.model.mesh.field.setNumber(field, "ViewTag", view)
-        gmsh.model.mesh.field.setAsBackgroundMesh(field)
+        grid = hxt_size.packed(axes, values)  # read by the callback while Gmsh meshes
+        hxt_size.use(gmsh, grid)
         with gmsh_options(**options):
             gmsh.model.mesh.generate(3)
+        gmsh.model.mesh.removeSizeCallback()
         tags, coords, _ = gmsh.model.mesh.getNodes(returnParametricCoord=False)
         _, tet_nodes = gmsh.model.mesh.getElementsByType(4, volume)
         if not len(tet_nodes):
@@ -81,20 +81,6 @@ def renumbered(n: int, tags: np.ndarray, coords: np.ndarray, tet_nodes: np.ndarr
 
 NARROW_PASS = 1 << 20
 """Tags per pass of the in-place renumbering (a pass copies at most this many of its input)."""
-
-HEX_CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
-"""Corner offsets of a grid cell in Gmsh's hexahedron order."""
-
-
-def list_data(axes: list[np.ndarray], values: np.ndarray) -> tuple[int, np.ndarray]:
-    """Return (count, Gmsh list data "SH") of the regular grid with these axes and node values
-    (shape (len(axes[0]), len(axes[1]), len(axes[2]))): one hexahedron per grid cell, trilinear inside."""
-    dims = values.shape
-    ijk = np.stack(np.meshgrid(*[np.arange(d - 1) for d in dims], indexing="ij"), axis=-1).reshape(-1, 1, 3)
-    corner = ijk + HEX_CORNERS  # (cells, 8, 3) grid indices
-    xyz = [axes[k][corner[..., k]] for k in range(3)]
-    data = np.concatenate([*xyz, values[corner[..., 0], corner[..., 1], corner[..., 2]]], axis=1)
-    return len(corner), data.ravel()
 
 
 if __name__ == "__main__":
