@@ -112,3 +112,49 @@ def test_mesh_failing_verification_exits_4_and_writes_nothing(data_dir, tmp_path
     assert "jacobian" in err and "tetra 7" in err and "--allow-invalid" in err
     assert not out.exists() and report.is_file()
     assert main(args + ["--allow-invalid"]) == 0 and out.is_file()
+
+
+def _record_core_children(monkeypatch):
+    """Wrap core.start_child: return the list of (stage running when called, child) it fills."""
+    from vascfem.volume import core
+
+    started, start = [], core.start_child
+    stage = {"now": "load"}
+
+    def recorded(*args, **kwargs):
+        child = start(*args, **kwargs)
+        started.append((stage["now"], child))
+        return child
+
+    monkeypatch.setattr(core, "start_child", recorded)
+    return started, (lambda name: stage.update(now=name))
+
+
+def test_core_mesher_child_starts_before_the_centerlines_and_serves_the_volume_stage(data_dir, monkeypatch):
+    """HXT's child is started once, before the centerlines stage (its imports run beside the centerlines,
+    sizing and remesh), the volume stage uses it rather than starting its own, and it has ended after the run."""
+    from vascfem.pipeline import run_pipeline
+
+    started, progress = _record_core_children(monkeypatch)
+    model = run_pipeline(data_dir / "ica_tube.stl", until="volume", progress=progress, core_mesher="hxt")
+    assert [name for name, _ in started] == ["cap"]  # started after the cap stage's notice, before the centerlines'
+    assert model.core_child is None and started[0][1].process.poll() is not None
+    assert model.volume.cells and model.log[-1].name == "volume"
+
+
+def test_core_mesher_child_is_closed_when_the_run_stops_before_the_volume_stage(data_dir, monkeypatch):
+    """A run that fails after the child was started (here the remesher raising) leaves no child running."""
+    from vascfem.errors import MeshingError
+    from vascfem.pipeline import run_pipeline
+    from vascfem.remesh import driver
+
+    started, progress = _record_core_children(monkeypatch)
+
+    def fail(*args, **kwargs):
+        raise MeshingError("remesher stopped by the test")
+
+    monkeypatch.setattr(driver, "remesh", fail)
+    with pytest.raises(MeshingError, match="stopped by the test"):
+        run_pipeline(data_dir / "ica_tube.stl", progress=progress, core_mesher="hxt")
+    assert len(started) == 1 and started[0][1].process.poll() is not None
+    assert not started[0][1].folder.exists()

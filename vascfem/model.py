@@ -190,6 +190,9 @@ class MeshModel:
     ahead: Any = None
     """`vascfem.centerlines.ahead.Ahead`: the child computing the centerlines beside the check and the ends
     stage, until the centerlines stage takes them (None otherwise)."""
+    core_child: Any = None
+    """`vascfem.volume.child.Child`: the core mesher's child, started before the centerlines stage so that its
+    imports run beside them (`vascfem.pipeline.run_pipeline`), until the volume stage takes it (None otherwise)."""
     curving: Any = None
     """`vascfem.highorder.curving.WallCurving` of `volume`'s layer: the volume stage computes it while the
     core is meshed, the quadratic stage uses it (and drops it)."""

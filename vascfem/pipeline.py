@@ -337,8 +337,10 @@ def add_volume(model: MeshModel, options: MeshOptions) -> None:
         model.curving = yield from curving.wall_curving_steps(layer, model.capped, model.features)
 
     with model.stage("volume", **params) as counts:
+        child, model.core_child = model.core_child, None
         model.volume, report = build.build_volume(model.surface, **params, core_size=_core_size(model, options),
-                                                  layer_work=wall_curving if options.order == 2 else None)
+                                                  layer_work=wall_curving if options.order == 2 else None,
+                                                  child=child)
         model.volume.facet_names = model.facet_names
         counts.update(report)
     if report.get("core_fallback"):  # HXT crashed and TetGen meshed the core
@@ -432,12 +434,19 @@ def run_pipeline(path, options: MeshOptions | None = None, until: str = STAGE_NA
         notify("load")
         model = load_surface(path, options, ahead=STAGE_NAMES.index(until) >= STAGE_NAMES.index("centerlines")
                              and _ahead_helps(options))
-        for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
+        try:
+            for stage in STAGES[1: STAGE_NAMES.index(until) + 1]:
+                guards.check_deadline()
+                if stage.name == "centerlines" and STAGE_NAMES.index(until) >= STAGE_NAMES.index("volume"):
+                    model.core_child = core.start_child(options.core_mesher)
+                if stage.runs(options):
+                    notify(stage.name)
+                    stage.run(model, options)
             guards.check_deadline()
-            if stage.runs(options):
-                notify(stage.name)
-                stage.run(model, options)
-        guards.check_deadline()
+        finally:
+            if model.core_child is not None:  # the run stopped before the volume stage took it
+                model.core_child.close()
+                model.core_child = None
     return model
 
 

@@ -30,6 +30,7 @@ from vascfem.options import Param, ParamGroup
 from vascfem.volume.blocks import merge_by_type
 from vascfem.volume import boundary_layer as layer_stage
 from vascfem.volume import core
+from vascfem.volume.child import Child
 from vascfem.volume.boundary_layer import check_closed, check_no_self_intersections, grow_boundary_layer
 from vascfem.volume.measures import (bezier_lower_bound, boundary_faces, face_keys,
                                      tet_volumes_and_min_dihedral_angles, wedge_edge_jacobians,
@@ -63,7 +64,8 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
                  core_threads: int | None = core.PARAMS["core_threads"].default,
                  tetrahedralize_bl: bool = PARAMS["tetrahedralize_bl"].default,
                  timeout: float = CORE_TIMEOUT, core_size: core.CoreSize | None = None,
-                 layer_work: Callable[[VolumeMesh], Iterator] | None = None) -> tuple[VolumeMesh, dict]:
+                 layer_work: Callable[[VolumeMesh], Iterator] | None = None,
+                 child: Child | None = None) -> tuple[VolumeMesh, dict]:
     """Return (linear VolumeMesh, report) of the closed outward surface (wall 1, flat caps 2, ...).
 
     Cells: `tetra` (core, tag 1) and `wedge` (layer, tag 2; split into tetra tagged 2 when
@@ -78,14 +80,16 @@ def build_volume(surface: Surface, boundary_layer: int = layer_stage.PARAMS["bou
     on a thread of their own while the core mesher runs and the steps left after it here
     (`BackgroundSteps`; the quadratic upgrade's wall curving, `vascfem.highorder.curving`); the report's
     `layer_work_seconds` (from its start to its end) and `layer_work_after_core_seconds` (the part after
-    the core) count in `volume_seconds`.
+    the core) count in `volume_seconds`. `child`: the core mesher's child started earlier by the caller
+    (`vascfem.volume.core.start_child(core_mesher)`; closed here), else one is started here.
     """
     layer_stage.PARAMS.check(boundary_layer=boundary_layer, bl_thickness=bl_thickness, bl_ratio=bl_ratio,
                              layer_coverage_min=layer_coverage_min)
     core.PARAMS.check(volume_factor=volume_factor, core_mesher=core_mesher, core_threads=core_threads)
     PARAMS.check(tetrahedralize_bl=tetrahedralize_bl)
     t0 = time.perf_counter()
-    child = core.start_child(core_mesher)  # its imports run beside the layer's growth
+    if child is None:
+        child = core.start_child(core_mesher)  # its imports run beside the layer's growth
     try:
         return _build(surface, boundary_layer, bl_thickness, bl_ratio, layer_coverage_min, volume_factor, core_mesher,
                       core_threads, tetrahedralize_bl, timeout, core_size, child, t0, layer_work)
