@@ -186,3 +186,47 @@ def test_no_child_for_a_run_that_stops_before_the_centerlines_or_reads_them(data
     assert run_pipeline(path, until="cap").ahead is None
     constant = run_pipeline(path, until="centerlines", sizing="constant", edge_length=1.0)
     assert constant.ahead is None and constant.centerlines is None
+
+
+def test_a_child_ends_with_its_parent_and_writes_nothing(tmp_path):
+    """The --timeout watchdog ends the process with os._exit(3), which runs no atexit handler to reap the child:
+    the child still ends with it (PR_SET_PDEATHSIG), and it writes nothing to the parent's stdout and stderr, so a
+    caller reading them to their end does not wait for it. Here the child's centerlines never finish."""
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import os, sys, time\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "from test_centerlines_ahead import open_tube\n"
+        "from vascfem.centerlines import ahead, compute\n"
+        "compute.compute_centerlines = lambda *args: time.sleep(600)\n"
+        "child = ahead.start(open_tube(), None)\n"
+        "print(child.pid, flush=True)\n"
+        "child.caps(child.surface)  # the openings and caps are answered: the child is in its centerlines\n"
+        "os._exit(3)\n")
+    env = {**os.environ, "VASCFEM_AHEAD": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert done.returncode == 3 and done.stderr == "" and done.stdout.strip().isdigit(), (done.stdout, done.stderr)
+    pid = int(done.stdout)
+
+    def ended() -> bool:  # gone, or a zombie until its new parent collects it
+        try:
+            return "\nState:\tZ" in Path(f"/proc/{pid}/status").read_text()
+        except FileNotFoundError:
+            return True
+
+    try:
+        for _ in range(200):  # SIGKILL at the parent's end: at once, not after the 600 s
+            if ended():
+                break
+            time.sleep(0.05)
+        assert ended()
+    finally:
+        try:
+            os.kill(pid, 9)
+        except ProcessLookupError:
+            pass

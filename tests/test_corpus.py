@@ -152,7 +152,7 @@ def test_every_end_of_the_vessel_becomes_an_opening(name, meshed):
 def test_an_end_rounded_inside_the_image_is_cut_at_its_domes_base(name, case_file, data_dir, manifest):
     """An open surface with a blind end of the label: the rounded end is found and cut as on a closed surface,
     within 0.5 R of where the label's half ball begins (the dome's base; measured: 0.07-0.38 R in, the staircase
-    and the shoulder rule), and warned about; the aneurysm's sac is left closed."""
+    and the shoulder rule), and warned about; the aneurysm's sac stays wall, unreported (the surface is open)."""
     path, facts, _, _ = case_file(name)
     model = run_pipeline(path, until="openings")
     assert len(model.openings) == facts["ends"]
@@ -165,4 +165,4 @@ def test_an_end_rounded_inside_the_image_is_cut_at_its_domes_base(name, case_fil
         assert -0.1 < depth < 0.5 and abs(new.radius / o.radius - 1) < 0.06, (depth, new.radius / o.radius)
     assert [c.kind for c in model.ends if c.kind != "left closed"] == ["tip cut"] * len(rounded)
     assert sum("tip cut at (" in w for w in model.warnings) == len(rounded)
-    assert sum("opens no tube" in c.reason for c in model.ends) == (entry == "cerebral_aneurysm")  # the sac kept
+    assert not any(c.kind == "left closed" for c in model.ends) and not any("left closed" in w for w in model.warnings)

@@ -471,23 +471,19 @@ def test_a_rounded_end_of_an_open_surface_is_cut_at_its_domes_base(tmp_path):
     assert {round(abs(o.center[2]), 6) for o in model.openings if o is not new} == {8.0}  # the open ends as they were
 
 
-def test_an_aneurysm_sac_on_an_open_surface_is_kept_and_reported(manifest, data_dir):
-    """The open aneurysm model's sac is a rounded tip away from every opening: its cut opens no tube, so it stays
-    wall (reported "left closed"); the openings are the model's own."""
+def test_an_aneurysm_sac_on_an_open_surface_is_wall_and_not_reported(manifest, data_dir):
+    """The open aneurysm model's sac (and the bend beside it) are rounded tips away from every opening that open no
+    tube: they stay wall, and since the surface is open at its five ends no end is reported left closed (it was: a
+    false "left closed" warning on a surface whose ends the stage left as they were); the openings are its own."""
     path = data_dir / "cerebral_aneurysm.stl"
     model = run_pipeline(path, until="openings", scale=manifest["cerebral_aneurysm"]["scale_to_mm"])
     surface = repair_surface(surface_io.read_surface(path, scale=1000))[0]
     clean = find_openings(surface)
-    assert opened_ends(model.ends, clean) == [] and len(model.openings) == len(clean) == 5
+    assert model.ends == [] and len(model.openings) == len(clean) == 5
     for o in clean:
         assert min(np.linalg.norm(q.center - o.center) for q in model.openings) < 1e-9
-    closed = domed(surface)  # the sac's tip as the closed model's test finds it
-    sac = [t for t in closed.points[closed_ends.rounded_tips(closed)]
-           if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
-    kept = [c for c in model.ends if "opens no tube" in c.reason]
-    # both on the sac's dome (its cut: radius 5.3 mm); 6.6 mm apart, the geodesic tips from other far ends
-    assert len(sac) == len(kept) == 1 and np.linalg.norm(kept[0].center - sac[0]) < 8
-    assert any("left closed at (" in w for w in model.warnings)
+    assert not any("left closed" in w for w in model.warnings)
+    np.testing.assert_array_equal(model.reference.triangles, surface.triangles)
 
 
 @pytest.mark.parametrize("length", [0.3, 1.0])
@@ -504,19 +500,26 @@ def test_rounded_tips_are_the_maxima_over_their_balls(carotid, length):
     assert len(tips) == 3
 
 
-def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir):
+def test_an_aneurysm_sac_on_a_closed_surface_is_not_a_tip(manifest, data_dir, tmp_path):
+    """The aneurysm with its five ends closed by domes: the domes are cut open, and the sac, a closed rounded end
+    whose cut opens no tube, is left closed and reported in a warning (the surface's ends were not known; on the
+    open model it is not: test_an_aneurysm_sac_on_an_open_surface_is_wall_and_not_reported)."""
     surface, _ = repair_surface(surface_io.read_surface(data_dir / "cerebral_aneurysm.stl", scale=1000))
     closed = domed(surface)
     tips = closed.points[closed_ends.rounded_tips(closed)]
     clean = find_openings(surface)
     sac = [t for t in tips if min(np.linalg.norm(t - o.center) / o.radius for o in clean) > 3]
     assert len(sac) == 1  # the geodesic tips are the 5 domes and the sac
-    opened, cuts = ends.open_ends(closed, centerlines=compute_centerlines)
+    path = tmp_path / "closed.stl"
+    surface_io.write_surface(path, closed)
+    model = run_pipeline(path, until="openings")
+    cuts = model.ends
     left = [c for c in cuts if c.kind == "left closed"]
-    assert len(opened_ends(cuts, clean)) == 5 and len(find_openings(opened)) == 5
-    assert len(left) == 1 and np.linalg.norm(left[0].center - sac[0]) < 1e-9  # the sac (radius 5.7) is reported...
+    assert len(opened_ends(cuts, clean)) == 5 and len(find_openings(model.reference)) == 5
+    assert len(left) == 1 and np.linalg.norm(left[0].center - sac[0]) < 1e-3  # the sac (radius 5.7) is reported...
     assert min(np.linalg.norm(c.center - sac[0]) for c in cuts if c.kind != "left closed") > 10  # ...and left closed
     assert "opens no tube" in left[0].reason or "no clean planar cut" in left[0].reason
+    assert [w for w in model.warnings if "left closed at (" in w] == [f"{path}: {left[0].describe()}"]
 
 
 def test_info_lists_the_sac_left_closed_apart_from_the_ends_it_opened(data_dir, tmp_path, capsys):

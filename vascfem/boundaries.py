@@ -21,6 +21,7 @@ import numpy as np
 from vascfem.base.atomic import atomic_output
 from vascfem.errors import BadInputError
 from vascfem.geometry.parallel import run_ranges
+from vascfem.geometry.topology import lengths3
 from vascfem.highorder.facets import face_quadrature, gauss_rules
 from vascfem.model import WALL_ID, MeshModel, Opening, VolumeMesh, facet_names
 
@@ -55,7 +56,7 @@ def facet_integrals(mesh: VolumeMesh, gauss_points: int = AREA_GAUSS_POINTS) -> 
         def integrate(first: int, stop: int, block=block, rule=rule, per_face=per_face) -> None:
             for s in range(first * FACET_CHUNK, min(stop * FACET_CHUNK, len(block.data)), FACET_CHUNK):
                 pos, normal, weights = face_quadrature(mesh.points[block.data[s:s + FACET_CHUNK]], block.type, rule)
-                da = np.linalg.norm(normal, axis=2) * weights
+                da = lengths3(normal) * weights
                 per_face[s:s + FACET_CHUNK] = np.concatenate([da.sum(1)[:, None], np.einsum("mk,mkj->mj", da, pos),
                                                               np.einsum("k,mkj->mj", weights, normal)], axis=1)
 

@@ -169,6 +169,11 @@ def start(surface: Surface, inlet: int | None) -> Ahead | None:
     it, or None when no child may be forked (`enabled`) or no core is idle (`idle_core`)."""
     if not (enabled() and idle_core()):
         return None
+    import vascfem.centerlines.compute  # noqa: F401  imported here: the child imports nothing (see `_child`)
+    import vascfem.surface.capping  # noqa: F401
+    import vascfem.surface.openings  # noqa: F401
+
+    parent, prctl = os.getpid(), _libc_prctl()
     read, write = os.pipe()
     with warnings.catch_warnings():  # Python >= 3.12 warns of forking with threads: ours are idle pool threads
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -176,11 +181,44 @@ def start(surface: Surface, inlet: int | None) -> Ahead | None:
     if pid == 0:  # the child: answer, then leave without the parent's atexit handlers or buffered output
         try:
             os.close(read)
+            _child(parent, prctl)
             _answer(surface, inlet, write)
         finally:
             os._exit(0)
     os.close(write)
     return Ahead(pid, read, surface)
+
+
+def _child(parent: int, prctl) -> None:
+    """In the child, first: write nothing where the parent writes (stdin, stdout and stderr on /dev/null: the
+    parent reports what the steps warn, once, and a caller reading the parent's pipes to their end must not wait
+    for the child), end with the parent (Linux's PR_SET_PDEATHSIG: SIGKILL when the parent ends, whichever way:
+    os._exit from the --timeout watchdog too, which runs no atexit handler to reap it), and leave at once if the
+    parent has ended already. What the child runs was imported before the fork: an import in the child could
+    wait forever on a module lock that a thread of the parent, absent from the child, held at the fork."""
+    quiet = os.open(os.devnull, os.O_RDWR)
+    for fd in (0, 1, 2):
+        os.dup2(quiet, fd)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C: the parent says it, the child just ends
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    if prctl is not None:  # else (no prctl in the C library) the parent's atexit handler reaps the child
+        prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:
+        os._exit(0)
+
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2)'s option: the signal the calling process gets when its parent ends."""
+
+
+def _libc_prctl():
+    """Return the C library's prctl, None where there is none."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (ImportError, OSError, AttributeError):
+        return None
 
 
 def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
@@ -191,11 +229,6 @@ def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
     from vascfem.surface.capping import cap_openings
     from vascfem.surface.openings import assign_caps, find_openings
 
-    signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C: the parent says it, the child just ends
-    signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    quiet = os.open(os.devnull, os.O_WRONLY)  # the parent reports what the steps warn or print, once
-    os.dup2(quiet, 1)
-    os.dup2(quiet, 2)
     warnings.simplefilter("ignore")
     STATE["child"] = None  # the warm-up child's reports are the parent's to read: compile here, unclaimed
     compiled, start = len(ENTRIES), time.perf_counter()

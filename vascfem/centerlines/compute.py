@@ -49,7 +49,7 @@ from vascfem.model import WALL_ID, Opening, Surface
 from vascfem.geometry.delaunay import delaunay
 from vascfem.geometry.frame import local_origin
 from vascfem.geometry.parallel import in_background
-from vascfem.geometry.topology import signed_volume, triangle_edges, triangle_normals
+from vascfem.geometry.topology import lengths3, signed_volume, triangle_edges, triangle_normals
 from vascfem.surface.capping import wall_points
 
 ILL_CONDITIONED = 1e-6
@@ -120,9 +120,10 @@ def compute_centerlines(capped: Surface, openings: list[Opening], step: float = 
             f"centerlines need one inlet and at least one outlet; the surface has {len(openings)} opening(s) "
             f"and {len(inlets)} inlet(s). A vessel with a single open end has no inlet -> outlet path: "
             "give the surface with all its ends open")
-    wall = in_background(cKDTree, _wall_samples(capped))  # the k-d tree builds without the GIL, beside TetGen
+    wall = in_background(_wall_tree, _wall_samples(capped))  # the k-d tree builds without the GIL, beside TetGen
     centres, radii, graph = voronoi_graph(capped)
-    seeds = [_seed(centres, radii, o) for o in [inlets[0]] + outlets]
+    columns = np.ascontiguousarray(centres.T)
+    seeds = [_seed(columns, radii, o) for o in [inlets[0]] + outlets]
     cost, pred = dijkstra(graph, directed=False, indices=seeds[0], return_predecessors=True)
     polylines = []
     for outlet, seed in zip(outlets, seeds[1:]):
@@ -159,13 +160,12 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
     points = capped.points - origin
     normals = point_normals(capped)
     simplices, neighbours = delaunay(points)
-    corners = points[simplices]
-    centre, radius = circumspheres(corners)
-    with np.errstate(invalid="ignore"):
-        inner = np.einsum("tkj,tkj->tk", centre[:, None, :] - corners, normals[simplices]) < 0
+    corner = _columns(points, simplices)
+    centre, radius = _circumspheres(corner, lambda ill: points[simplices[ill]])
+    inner = _inner_side(centre, corner, _columns(normals, simplices))
+    del corner
     size = np.linalg.norm(np.ptp(points, axis=0))
     keep = inner.all(axis=1) & np.isfinite(radius) & (radius < size)
-    del corners
     index = np.full(len(simplices) + 1, -1)  # tet -> Voronoi vertex; the extra last entry maps neighbour -1 to -1
     index[np.flatnonzero(keep)] = np.arange(keep.sum())
     a = np.repeat(np.arange(keep.sum()), 4)
@@ -176,9 +176,32 @@ def voronoi_graph(capped: Surface) -> tuple[np.ndarray, np.ndarray, sp.csr_matri
         raise MeshingError("no Delaunay sphere of the surface points lies inside the surface: the capped surface "
                            "must be closed and consistently oriented; check it with `vascfem info`")
     c, r = centre[keep] + origin, radius[keep]
-    weight = np.linalg.norm(c[a] - c[b], axis=1) / (0.5 * (r[a] + r[b])) + 1e-12
+    weight = lengths3(c[a] - c[b]) / (0.5 * (r[a] + r[b])) + 1e-12
     n = len(c)
     return c, r, sp.csr_matrix((weight, (a, b)), shape=(n, n))
+
+
+def _columns(values: np.ndarray, simplices: np.ndarray) -> np.ndarray:
+    """Return the (4, 3, t) view in which [k, j] is the contiguous row of coordinate j of corner k of every
+    tetrahedron, gathered once (values (n, 3) per point)."""
+    return values.T[:, simplices.T].transpose(1, 0, 2)
+
+
+def _inner_side(centre: np.ndarray, corner: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Return (t, 4): whether each tetrahedron's circumcentre c lies on the inner side of the tangent plane of each
+    of its corners x_v, (c − x_v)·n_v < 0 (False for a NaN centre); corner and normal as `_columns` gives them."""
+    c = centre.T
+    inner = np.empty((len(centre), 4), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for k in range(4):
+            inner[:, k] = _dot3(*(c[j] - corner[k, j] for j in range(3)), *normal[k]) < 0
+    return inner
+
+
+def _dot3(x0, x1, x2, y0, y1, y2):
+    """Return x·y from its components, summed as numpy's einsum sums three products ((p0 + p2) + p1): the bits of
+    the (t, 3) einsum this replaced, from contiguous columns (twice as fast)."""
+    return (x0 * y0 + x2 * y2) + x1 * y1
 
 
 def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,18 +211,28 @@ def circumspheres(tet_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     point; for a tetrahedron flatter than ILL_CONDITIONED (|u·(v×w)| < ILL_CONDITIONED · longest edge³), in exact
     arithmetic (`_exact_offsets`).
     """
-    a = tet_points[:, 0]
-    u, v, w = (tet_points[:, k] - a for k in (1, 2, 3))
-    vw, wu, uv = np.cross(v, w), np.cross(w, u), np.cross(u, v)
-    det = 2.0 * np.einsum("ij,ij->i", u, vw)
-    uu, vv, ww = (u * u).sum(1), (v * v).sum(1), (w * w).sum(1)
-    num = uu[:, None] * vw + vv[:, None] * wu + ww[:, None] * uv
+    return _circumspheres(tet_points.transpose(1, 2, 0), lambda ill: tet_points[ill])
+
+
+def _circumspheres(corner: np.ndarray, rows) -> tuple[np.ndarray, np.ndarray]:
+    """`circumspheres` of the tetrahedra whose corners are `corner` (4, 3, t), `rows(ill)` their (k, 4, 3) corners:
+    on contiguous coordinate rows, each operation as numpy's np.cross, einsum and row sums did it on (t, 3) rows (the
+    same bits, in 0.6 of the time)."""
+    u, v, w = (corner[k] - corner[0] for k in (1, 2, 3))
+    vw, wu, uv = _cross(v, w), _cross(w, u), _cross(u, v)
+    det = 2.0 * _dot3(*u, *vw)
+    uu, vv, ww = (_squared(x) for x in (u, v, w))
     with np.errstate(divide="ignore", invalid="ignore"):
-        offset = num / det[:, None]
-    longest = np.max([uu, vv, ww, ((v - u) ** 2).sum(1), ((w - u) ** 2).sum(1), ((w - v) ** 2).sum(1)], axis=0)
+        offset = np.stack([(uu * vw[j] + vv * wu[j] + ww * uv[j]) / det for j in range(3)], axis=1)
+    longest = np.maximum.reduce([uu, vv, ww, _squared(v - u), _squared(w - u), _squared(w - v)])
     ill = np.flatnonzero(0.5 * np.abs(det) < ILL_CONDITIONED * longest ** 1.5)
-    offset[ill] = _exact_offsets(tet_points[ill])
-    return a + offset, np.linalg.norm(offset, axis=1)
+    offset[ill] = _exact_offsets(rows(ill))
+    return corner[0].T + offset, lengths3(offset)
+
+
+def _squared(x: np.ndarray) -> np.ndarray:
+    """Return |x|² of the columns x (3, t), summed in order as a row sum of three squares is."""
+    return (x[0] * x[0] + x[1] * x[1]) + x[2] * x[2]
 
 
 def _exact_offsets(tet_points: np.ndarray) -> np.ndarray:
@@ -215,7 +248,7 @@ def _exact_offsets(tet_points: np.ndarray) -> np.ndarray:
     low = exponent.min(axis=(1, 2))
     x = (mantissa * 2.0 ** 53).astype(np.int64).astype(object) << (exponent - low[:, None, None]).astype(object)
     u, v, w = (x[:, k] - x[:, 0] for k in (1, 2, 3))
-    vw, wu, uv = _cross(v, w), _cross(w, u), _cross(u, v)
+    vw, wu, uv = (_cross(p.T, q.T).T for p, q in ((v, w), (w, u), (u, v)))
     det = 2 * (u * vw).sum(axis=1)
     num = (u * u).sum(axis=1)[:, None] * vw + (v * v).sum(axis=1)[:, None] * wu + (w * w).sum(axis=1)[:, None] * uv
     flat = det == 0
@@ -227,14 +260,15 @@ def _exact_offsets(tet_points: np.ndarray) -> np.ndarray:
 
 
 def _cross(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Return the row-wise cross product of (t, 3) object arrays (np.cross wants numbers)."""
-    return np.stack([p[:, 1] * q[:, 2] - p[:, 2] * q[:, 1], p[:, 2] * q[:, 0] - p[:, 0] * q[:, 2],
-                     p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]], axis=1)
+    """Return the cross product of columns p, q (3, t) as np.cross computes it, p₁q₂ − p₂q₁, ... (also of object
+    arrays of Python integers, which np.cross refuses)."""
+    return np.stack([p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]])
 
 
-def _seed(centres: np.ndarray, radii: np.ndarray, opening: Opening) -> int:
-    """Return the Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre."""
-    gap = np.linalg.norm(centres - opening.center, axis=1) - radii
+def _seed(columns: np.ndarray, radii: np.ndarray, opening: Opening) -> int:
+    """Return the Voronoi vertex of the largest sphere passing within SEED_GAP·R of the cap centre (`columns`: the
+    vertices' coordinates (3, v))."""
+    gap = np.sqrt(_squared(columns - opening.center[:, None])) - radii
     near = np.flatnonzero(gap <= SEED_GAP * opening.radius)
     if len(near) == 0:
         return int(np.argmin(gap))
@@ -293,6 +327,17 @@ def _wall_samples(capped: Surface) -> np.ndarray:
         raise BadInputError("the capped surface has no wall triangles (id 1); cannot measure vessel radii")
     p = capped.points
     return np.vstack([p[wall_points(capped)], p[triangle_edges(wall)].mean(axis=1), p[wall].mean(axis=1)])
+
+
+WALL_TREE = {"leafsize": 64, "balanced_tree": False, "compact_nodes": False}
+"""How the wall samples' k-d tree is built: sliding-midpoint splits, loose boxes and large leaves. The query points lie
+on the axes, where a whole ring of samples is almost equidistant and the search visits every leaf near it: fewer,
+larger leaves make the query 2.4 times faster and the build 2.3 times (cerebral_arteries: 240k samples, 3.8k
+points, 0.33 -> 0.14 CPU s). The distances are the same (the nearest sample's, computed alike)."""
+
+
+def _wall_tree(samples: np.ndarray) -> cKDTree:
+    return cKDTree(samples, **WALL_TREE)
 
 
 def points_inside(surface: Surface, points: np.ndarray) -> np.ndarray:

@@ -19,9 +19,12 @@ def delaunay(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     from meshpy.tet import MeshInfo, Options, tetrahedralize
 
-    distinct, first = np.unique(points, axis=0, return_index=True)
+    distinct, first = _distinct_rows(points)
     info = MeshInfo()
-    info.set_points(distinct)
+    info.points.resize(len(distinct))
+    put = info.points.__setitem__  # MeshPy's set_points, from Python floats: half its time (numpy rows convert slowly)
+    for i, point in enumerate(distinct.tolist()):
+        put(i, point)
     try:
         out = tetrahedralize(info, Options("Qzn"))
     except RuntimeError as err:
@@ -31,6 +34,15 @@ def delaunay(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise MeshingError(f"TetGen kept {len(out.points)} of {len(distinct)} distinct surface points (points "
                            "closer than its tolerance); check the surface with `vascfem info`")
     return first[meshpy_array(out.elements, np.int64, 4)], meshpy_array(out.neighbors, np.int64, 4)
+
+
+def _distinct_rows(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return np.unique(points, axis=0, return_index=True) (the distinct rows sorted by x, then y, then z, and the
+    first index of each) by a stable lexsort: the same arrays in half the time."""
+    order = np.lexsort((points[:, 2], points[:, 1], points[:, 0]))
+    rows = points[order]
+    new = np.r_[True, (rows[1:] != rows[:-1]).any(axis=1)]
+    return rows[new], order[new]
 
 
 def meshpy_array(rows, dtype, width: int) -> np.ndarray:

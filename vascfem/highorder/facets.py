@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vascfem.geometry.topology import cross3
+
 _A, _B = 0.445948490915965, 0.091576213509771
 TRI_POINTS = np.array([(1 - 2 * _A, _A, _A), (_A, 1 - 2 * _A, _A), (_A, _A, 1 - 2 * _A),
                        (1 - 2 * _B, _B, _B), (_B, 1 - 2 * _B, _B), (_B, _B, 1 - 2 * _B)])
@@ -102,4 +104,4 @@ def face_quadrature(x: np.ndarray, face_type: str, rule=None):
     k = len(weights)
     pos = basis @ x
     d = (np.ascontiguousarray(grad.transpose(0, 2, 1)).reshape(2 * k, -1) @ x).reshape(len(x), k, 2, 3)
-    return pos, np.cross(d[:, :, 0], d[:, :, 1]), np.asarray(weights)
+    return pos, cross3(d[:, :, 0], d[:, :, 1]), np.asarray(weights)

@@ -78,12 +78,13 @@ geodesic tip lies on the cap's rim); the other tips are rounded ends of their ow
 @dataclass
 class Facets:
     """What the cap search measures of a surface once: per triangle its vector area tn (twice its area along its
-    normal), area, unit normal and centroid; KD-trees of the centroids and of the points; the point adjacency
-    (`graph`) and the triangle adjacency (triangles sharing an edge)."""
+    normal), area, unit normal, corners (m, 3, 3) and centroid; KD-trees of the centroids and of the points; the
+    point adjacency (`graph`) and the triangle adjacency (triangles sharing an edge)."""
 
     tn: np.ndarray
     area: np.ndarray
     unit: np.ndarray
+    corners: np.ndarray
     centroids: np.ndarray
     tree: cKDTree
     points: cKDTree
@@ -94,9 +95,12 @@ class Facets:
     def of(cls, s: Surface) -> "Facets":
         tn = triangle_normals(s.points, s.triangles)
         area = 0.5 * np.linalg.norm(tn, axis=1)
-        centroids = s.points[s.triangles].mean(axis=1)
-        return cls(tn, area, tn / np.maximum(2.0 * area, 1e-300)[:, None], centroids, cKDTree(centroids),
-                   cKDTree(s.points), point_adjacency(s.triangles, s.n_points), triangle_adjacency(s.triangles))
+        corners = s.points[s.triangles]
+        centroids = corners.mean(axis=1)
+        edges, inverse, _ = edge_table(s.triangles)  # the ends stage's, remembered
+        return cls(tn, area, tn / np.maximum(2.0 * area, 1e-300)[:, None], corners, centroids, cKDTree(centroids),
+                   cKDTree(s.points), point_adjacency(s.triangles, s.n_points, edges),
+                   triangle_adjacency(s.triangles, inverse))
 
 
 def flat_caps(s: Surface) -> list[np.ndarray]:
@@ -251,14 +255,19 @@ def _grown_cap(s: Surface, seed: np.ndarray, f: Facets) -> np.ndarray:
         center = (f.area[cap, None] * f.centroids[cap]).sum(axis=0) / a
         r = np.sqrt(a / np.pi)
         local = np.asarray(f.tree.query_ball_point(center, 3.0 * r), dtype=np.int64)
-        d = np.abs(_heights(s.points[s.triangles[local]] - center, normal)).max(axis=1)
+        d = np.abs(_heights(f.corners[local] - center, normal)).max(axis=1)
         near = local[d <= CAP_FLAT * r]
         facing = np.zeros(s.n_triangles, dtype=bool)
         facing[near[f.unit[near] @ normal >= CAP_FACING]] = True
-        grown = np.flatnonzero(flood(f.adjacency, cap, facing)) if facing[cap].any() else cap
+        if facing[cap].any():
+            grown = flood(f.adjacency, cap, facing)
+        else:
+            grown = np.zeros(s.n_triangles, dtype=bool)
+            grown[cap] = True
         corners = np.zeros(s.n_points, dtype=bool)
-        corners[s.triangles[grown]] = True
-        cap = np.union1d(grown, near[corners[s.triangles[near]].all(axis=1)])
+        corners[s.triangles[np.flatnonzero(grown)]] = True
+        grown[near[corners[s.triangles[near]].all(axis=1)]] = True
+        cap = np.flatnonzero(grown)
         if len(cap) == before:
             break
     return cap

@@ -22,8 +22,9 @@ one new loop, a round section centred on the axis, the wall behind it running al
    dome, which the contours do not see); where no dome is found, the tip is cut as in 2. A geodesic tip off
    the end's apex (on the rim of a short, flat-topped end) is moved to where the provisional axis meets the end
    (`tips.apex`) before cutting. A tip that no clean cut within `max_clip` radii opens, or whose cut does not
-   open onto a tube (an aneurysm sac: `tips.opens_a_tube`), is left closed as wall and reported (an EndCut
-   "left closed", named in a warning and by `vascfem info`).
+   open onto a tube (an aneurysm sac: `tips.opens_a_tube`), is left closed as wall; on a closed surface, or one
+   open at a single end, it is reported (an EndCut "left closed", named in a warning and by `vascfem info`): on a
+   surface open at two ends or more the ends are known, and such a tip is a sac or a bulge of its wall.
 2. An open end that cannot be capped as it is (its rim strays more than STRAY × R from its plane,
    or flattening it onto that plane turns a wall triangle over) is cut by a plane normal to the
    vessel's axis (the provisional centerline, computed on the surface closed by fans), at the first
@@ -116,7 +117,8 @@ class EndCut:
 
     kind: str
     """"cap removed" (a flat cap), "tip cut" (a rounded closed end), "clipped" (an open end), "left closed" (a
-    rounded end that opens no vessel, left as wall: no opening, area 0)."""
+    rounded end that opens no vessel, left as wall: no opening, area 0; reported on a closed surface or one open at a
+    single end only, `_open_capped`)."""
     center: np.ndarray
     normal: np.ndarray
     """Outward unit normal of the new opening."""
@@ -250,7 +252,10 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
     An open surface can have closed ends too: a capper run on some ends, a segmentation open where the label
     meets the image border and rounded where a vessel ends inside the image. A flat cap always marks an end; a
     rounded tip is told from an aneurysm sac or a bulge as on a closed surface (`_cut_tips`: the sac is left as
-    wall and reported); a surface open at two ends or more without such tips costs no centerline computation.
+    wall); a surface open at two ends or more without such tips costs no centerline computation. On a closed
+    surface, or one open at a single end, a tip left closed is reported (an EndCut "left closed": it might be a
+    vessel end the cut missed); on a surface open at two ends or more (counting its flat caps) it is not: its ends
+    are known, and its sac or bulge is wall like the rest (the open aneurysm's sac, and the bend beside it).
     The flat fans that closed the holes centred at `filled` are wall."""
     cut_open = len(loops(s.triangles))  # ends cut open by hand
     caps, near, raw_tips = find_caps_and_tips(s)
@@ -271,10 +276,13 @@ def _open_capped(s: Surface, max_clip: float, centerlines: CenterlinesOf | None,
         raw_tips = rounded_tips(s, find_openings(s))
     tips = _off_the_rims(s, raw_tips, caps)
     own = len(tips_away(s, tips, _ends_of(s, caps)))  # tips of ends of their own: rounded ends, sacs, bulges
-    if cut_open and cut_open + len(near_cuts) + len(caps) >= 2 and not own:
+    is_open = cut_open and cut_open + len(near_cuts) + len(caps) >= 2
+    if is_open and not own:
         cap_rims = [boundary_loops(s.triangles[c])[0][::-1] for c in caps]  # in the wall's winding
         return _holed(s, caps, np.zeros(0, dtype=np.int64)), near_cuts + [_cap_removed(s.points, rim) for rim in cap_rims]
     opened, cuts = _cut_tips(s, max_clip, centerlines, tips, caps)
+    if is_open:  # its vessel ends are known: a tip that opens no vessel is its wall, no end left closed
+        cuts = [c for c in cuts if c.kind != "left closed"]
     return opened, near_cuts + cuts
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from vascfem.geometry.topology import boundary_loops, edge_valence, triangle_components, triangle_edges
+from vascfem.geometry.topology import edge_valence, half_edge_loops, triangle_components, triangle_edges
 
 
 _LAST: dict[str, tuple] = {}
@@ -77,13 +77,13 @@ def boundary_half_edges(t: np.ndarray) -> np.ndarray:
 def loops(t: np.ndarray) -> list[np.ndarray]:
     """Return `topology.boundary_loops(t)` (new arrays), remembered inside `remembering()`."""
     t = np.asarray(t)
-    return [loop.copy() for loop in _remembered("loops", t, (), lambda: boundary_loops(t))]
+    return [loop.copy() for loop in _remembered("loops", t, (), lambda: half_edge_loops(boundary_half_edges(t)))]
 
 
 def components(t: np.ndarray) -> tuple[int, np.ndarray]:
     """Return `triangle_components(t)` (count, label per triangle), remembered inside `remembering()`."""
     t = np.asarray(t)
-    return _remembered("components", t, (), lambda: triangle_components(t))
+    return _remembered("components", t, (), lambda: triangle_components(t, edge_table(t)[1]))
 
 
 def edge_pairs(t: np.ndarray):
