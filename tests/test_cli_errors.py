@@ -1,5 +1,6 @@
 """Bad input: exit code 2, one clear line on stderr, no output file."""
 
+import json
 import re
 import subprocess
 import sys
@@ -98,3 +99,28 @@ def test_entry_point_exit_code(tmp_path):
     done = subprocess.run(command + ["info", str(path)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stdout == "" and done.stderr.strip().splitlines() == [f"vascfem info: error: {path}: the file is empty"]
+
+
+def _command_line(tmp_path, before_main: str) -> subprocess.CompletedProcess:
+    """Run `vascfem info TUBE --json` as the command line (main() reads sys.argv) after the Python `before_main`."""
+    path = tmp_path / "tube.stl"
+    write_surface(path, tube())
+    code = f"import atexit, sys, threading\n{before_main}\nfrom vascfem.app.cli import main\nmain()\n"
+    return subprocess.run([sys.executable, "-c", code, "info", str(path), "--json"], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_command_line_exit_runs_atexit_and_flushes(tmp_path):
+    """The command line ends by os._exit (cli.exit_now): the atexit handlers have run and the output is whole."""
+    done = _command_line(tmp_path, "atexit.register(lambda: print('atexit ran', file=sys.stderr))")
+    assert done.returncode == 0
+    assert json.loads(done.stdout)["openings"]
+    assert done.stderr.splitlines()[-1:] == ["atexit ran"]
+
+
+def test_command_line_exit_joins_a_running_thread(tmp_path):
+    """A thread that is not a daemon and still runs at the end is joined, as by the interpreter's own exit (this one
+    waits for the main thread to finish, which only the interpreter's exit marks: os._exit would kill it first)."""
+    done = _command_line(tmp_path, "threading.Thread(target=lambda: (threading.main_thread().join(), "
+                                   "print('joined', file=sys.stderr))).start()")
+    assert done.returncode == 0 and done.stderr.splitlines()[-1:] == ["joined"]

@@ -170,6 +170,7 @@ def test_the_wheels_numba_cache_loads_after_an_install_that_does_not_keep_mtimes
         module, _, func = name.rpartition(".")
         folder = staged / Path(*module.split(".")).parent / "__pycache__"
         assert list(folder.glob(f"{module.rpartition('.')[2]}.{func}-*.nbi")), (name, line)
+    assert list((staged / "vascfem" / "volume" / "__pycache__").glob("hxt_size.*.nbi")), line  # the cfunc too
     shutil.copytree(staged, site, copy_function=shutil.copyfile)  # new mtimes, as pip's
     for source in site.rglob("*.py"):
         os.utime(source, (1e9, 1e9))
@@ -274,3 +275,24 @@ print("ok")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                           env={**os.environ, "VASCFEM_WARMUP": "0"})
     assert done.stdout.strip() == "ok", done.stderr[-1500:]
+
+
+def test_a_kernel_claimed_here_is_not_waited_for_when_it_compiles_again_for_other_types(tmp_path, monkeypatch):
+    """The main process claimed a kernel and compiled it; another signature of it must not wait for a report
+    the child never sends (it skips what is claimed): the wait would last until the child's end."""
+    class Silent:  # a child that has not reported anything yet
+        returncode = None
+
+        class stdout:
+            @staticmethod
+            def readline():
+                raise AssertionError("waited for the child")
+
+    monkeypatch.setattr(warmup, "STATE", {**warmup.STATE, "child": Silent(), "claims": tmp_path, "mine": set(),
+                                          "done": {}, "waits": {}})
+    warmup.before_compile("vascfem.x.kernel")  # claimed here
+    warmup.before_compile("vascfem.x.kernel")  # again, other argument types: no wait
+    assert (tmp_path / "vascfem.x.kernel").is_dir() and warmup.STATE["waits"] == {}
+    (tmp_path / "vascfem.x.other").mkdir()  # the child's claim: this one is waited for
+    with pytest.raises(AssertionError, match="waited for the child"):
+        warmup.before_compile("vascfem.x.other")

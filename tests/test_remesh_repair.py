@@ -104,12 +104,12 @@ def test_an_easy_surface_shrinks_nothing():
 def test_the_lumen_bounds_the_target_at_five_edges_around_a_tube():
     """Across a tube of radius 1 the ray reads D ≈ 2 (a chord of the faceted wall): λ = D / 1.6 ≈ 1.25."""
     s = capped_cylinder()
-    lam = local_feature_size(s, np.full(s.n_points, 1.0))
+    lam = local_feature_size(s, np.full(s.n_points, 1.2))
     wall = np.unique(s.triangles[s.ids == 1])
     inside = wall[np.isfinite(lam[wall])]
     assert len(inside) > 0.5 * len(wall)  # the rims read nothing
     np.testing.assert_allclose(lam[inside], 2.0 / DIAMETER_EDGES, rtol=0.03)
-    assert np.isinf(local_feature_size(s, np.full(s.n_points, 0.25))[wall]).all()  # 2 is beyond 4·0.25
+    assert np.isinf(local_feature_size(s, np.full(s.n_points, 0.25))[wall]).all()  # 2 is beyond 1.25·1.6·0.25
 
 
 def test_the_gap_between_two_spheres_bounds_the_target():
@@ -128,6 +128,23 @@ def test_the_gap_between_two_spheres_bounds_the_target():
     edges, _ = unique_edges(s.triangles)  # the blend grows by at most the gradation along every edge
     length = np.linalg.norm(s.points[edges[:, 0]] - s.points[edges[:, 1]], axis=1)
     assert (np.abs(np.diff(shrunk[edges], axis=1)[:, 0]) <= 0.3 * length + 1e-12).all()
+
+
+def test_the_reach_cuts_only_what_shrinks_nothing(monkeypatch):
+    """The rays stop at REACH·β·L: the shrunk field is the same bits as with rays 8× as long, on the two
+    spheres 0.3 apart and on a tube, at targets around the gap and the diameter (some shrunk, some not)."""
+    from vascfem.sizing import feature_size
+
+    a, b = sphere(2000, seed=3), sphere(2000, seed=4)
+    spheres = Surface(np.r_[a.points, b.points + (2.3, 0, 0)], np.r_[a.triangles, b.triangles + a.n_points])
+    cases = [(s, np.random.default_rng(5).uniform(low, high, s.n_points))
+             for s in (spheres, capped_cylinder()) for low, high in ((0.2, 0.5), (0.9, 1.6))]
+    short = [graded_minimum(s, L, local_feature_size(s, L)) for s, L in cases]
+    monkeypatch.setattr(feature_size, "REACH", 8 * feature_size.REACH)
+    long = [graded_minimum(s, L, local_feature_size(s, L)) for s, L in cases]
+    assert any((g < L).any() for g, (_, L) in zip(short, cases))
+    for g, h in zip(short, long):
+        assert g.tobytes() == h.tobytes()
 
 
 def test_a_surface_through_itself_is_refused_after_the_rounds_allowed():

@@ -179,7 +179,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """Run the command line `argv` (a list of words) and return its exit code; with argv None, run sys.argv's and
+    end the process with its exit code (`exit_now`): the console script and `python -m vascfem.app.cli`."""
+    if argv is None:
+        exit_now(_main(sys.argv[1:]))
+    return _main(argv)
+
+
+def exit_now(code: int) -> None:
+    """End the process with exit code `code` as the interpreter's exit does, less its teardown: every thread but
+    this one joined (thread pools told to stop first), the atexit handlers run (the warm-up child stopped, the
+    centerlines child reaped, temporary folders removed), stdout and stderr flushed, then os._exit. The teardown
+    freed every object and module one by one, numba's compiled kernels included: 0.3-0.6 s after a mesh of
+    cerebral_arteries was written. The files are closed by then (every writer closes its own)."""
+    import atexit
+    import threading
+
+    shutdown = getattr(threading, "_shutdown", None)  # what Py_Finalize runs first (CPython 3.11-3.13 alike)
+    if shutdown is None:
+        sys.exit(code)
+    shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`vascfem ... | head`): the interpreter's own exit code then
+            code = code or 120
+    os._exit(code)
+
+
+def _main(argv: list[str]) -> int:
     warmup.start(next((a for a in argv if not a.startswith("-")), ""))  # before build_parser's imports
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -58,11 +58,11 @@ ENTRIES: list[tuple[str, tuple, float, bool]] = []
 (not from another kernel's typing) in this process, in order; a cache hit counts with its load time.
 vascfem.base.jit appends to it; its record and the trace read it."""
 
-STATE: dict = {"child": None, "claims": None, "done": {}, "waits": {}, "start": None, "end": None,
+STATE: dict = {"child": None, "claims": None, "mine": set(), "done": {}, "waits": {}, "start": None, "end": None,
                "child_cpu": None, "reason": "not asked"}
-"""This process's warm-up: the child (Popen), the claims folder, kernel -> (time, child CPU s) reported
-done, kernel -> seconds waited, the child's start and end times (time.time()), its last reported CPU
-s, and why a child was or was not started."""
+"""This process's warm-up: the child (Popen), the claims folder, the kernels this process claimed, kernel ->
+(time, child CPU s) reported done, kernel -> seconds waited, the child's start and end times (time.time()),
+its last reported CPU s, and why a child was or was not started."""
 
 
 def usable_cores() -> int:
@@ -158,8 +158,14 @@ def claim(name: str, claims: Path | None = None) -> bool:
 
 
 def before_compile(name: str) -> None:
-    """Claim kernel `name` for this process, or wait until the child has compiled it (it is then in the cache)."""
-    if STATE["child"] is None or claim(name):
+    """Claim kernel `name` for this process, or wait until the child has compiled it (it is then in the cache).
+    A kernel this process claimed before (compiled here for other argument types) is its own: no wait (the
+    child skips a claimed kernel and never reports it, so the wait lasted until the child's end: 130 s of a
+    first demo at load 10, its check stage waiting on the second signature of `_crossing_pairs`)."""
+    if STATE["child"] is None or name in STATE["mine"]:
+        return
+    if claim(name):
+        STATE["mine"].add(name)
         return
     start = time.perf_counter()
     while name not in STATE["done"] and _read_report():

@@ -48,8 +48,11 @@ R_el 0.3: 0.6% of the wall shrunk to 0.15·L without this test; at R_el 1, 7.2% 
 sliver of T0 next to p (the cerebral aneurysm: D read 0.07·L off a valence-3 vertex whose third
 triangle is flipped)."""
 
-REACH = 4.0
-"""The rays look this many target edges far: a farther wall bounds nothing."""
+REACH = 1.25
+"""The rays look REACH·β·L(p) far (β_D inward, β_g outward): a wall farther than β·L gives λ ≥ L, which
+shrinks nothing (`graded_minimum` takes only λ < L), so the rays stop a margin of 25% past it. The
+first hit within that reach is the one a longer ray finds, so λ < L is the same and the field the same
+bits as with the 4·L rays of before, in 0.7 of their CPU s (cerebral_arteries)."""
 
 SHRINK_GRADATION = 0.3
 """Growth of the target per unit length from a shrunk place back to the field (1 / 0.3: from half the
@@ -58,7 +61,7 @@ field back to it over about 1.7 of its edges)."""
 
 def local_feature_size(surface: Surface, length: np.ndarray) -> np.ndarray:
     """Return λ(p) = min(D(p) / β_D, g(p) / β_g) at each wall point of `surface` off the rims (inf on the
-    rims and the caps, and where no wall lies within `REACH`·L(p) either way); `length`: the target edge
+    rims and the caps, and where neither D / β_D nor g / β_g is within `REACH`·L(p)); `length`: the target edge
     per point. D, g: the first hits of p ∓ t·n, t > 0, on wall triangles not incident to p, where the
     wall hit faces p (`FACING_COS`; else inf). A rim point (its normal is one-sided and tilted: its
     rays graze its own end) reads nothing: the rims take their neighbours' values through the blend."""
@@ -69,7 +72,8 @@ def local_feature_size(surface: Surface, length: np.ndarray) -> np.ndarray:
     points, tri, index = surface.points[wall], tri.reshape(-1, 3), np.arange(len(wall))
     normal = vertex_normals(points, tri)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    origin, direction, reach = np.r_[points, points], np.r_[-normal, normal], np.tile(REACH * length[wall], 2)
+    origin, direction = np.r_[points, points], np.r_[-normal, normal]
+    reach = REACH * np.r_[DIAMETER_EDGES * length[wall], GAP_EDGES * length[wall]]
     hit = first_hits(points, tri, origin, direction, np.r_[index, index], reach)
     found = np.flatnonzero(np.isfinite(hit))
     if len(found):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import nnls
 
 from vascfem.geometry.topology import triangle_normals
 
@@ -69,6 +68,8 @@ def visible_directions(x, wall_tri, pos, d, rim, rim_normal) -> tuple[np.ndarray
 def _nearest_hull_point(p: np.ndarray) -> np.ndarray:
     """Return the point of the convex hull of the rows of p nearest the origin: min |p^T λ| over
     λ ≥ 0, Σλ = 1 (non-negative least squares with the sum as a heavily weighted row)."""
+    from scipy.optimize import nnls  # here: the defaults rarely get here, and scipy.optimize costs 0.1 s of imports
+
     weight = 1e3
     a = np.vstack([p.T, np.full(len(p), weight)])
     lam, _ = nnls(a, np.array([0.0, 0.0, 0.0, weight]))
