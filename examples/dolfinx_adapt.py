@@ -32,7 +32,7 @@ answer on that mesh: at Re 200 Δp 604.7 Pa against plain Galerkin's 588.6 (+2.7
 (neither takes the step from Re 200 to 300). γ in the Jacobian only (the plain answer kept) and plain Newton
 at Re 300 started from the grad-div solution both fail. The three adapt cycles at Re 300 on that setup
 (`--cycles 3`, the same cell budget) all converge: Δp 737.6, 728.2, 742.5, 763.5 Pa, mean WSS 3.435, 3.467,
-3.516, 3.510 Pa (MUMPS; the iterative solver has not been tried with γ, which enters its AMG block).
+3.516, 3.510 Pa (MUMPS; on the iterative solver see below).
 `--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (measured without γ: Re 100 on
 the R_el 0.85 carotid in 17 steps; at Re 300 the steps do not settle).
 
@@ -40,10 +40,17 @@ Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes)
 fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
 (GAMG, the rigid-body modes as near-null space) on the velocity block, Jacobi on the pressure mass
 matrix scaled by 1/μ, in MINRES (Stokes) or GMRES (the Newton steps of Navier–Stokes); `auto` (default)
-is direct below --direct-below velocity+pressure dofs. Memory: the iterative solver keeps the
-matrices and the AMG hierarchy only. Navier–Stokes with grad-div (the default) on the iterative solver is not
-verified: on the extended R_el 0.85 carotid at Re 300 it had not converged after 25 CPU min (direct: about 4),
-its pressure block still scaled by 1/μ where grad-div asks about 1/(μ + γ); use --solver direct there.
+is direct below --direct-below velocity+pressure dofs and for Navier–Stokes (see below). Memory: the iterative solver keeps the matrices and the
+AMG hierarchy only. Navier–Stokes with grad-div on the iterative solver converges to MUMPS's answer at low Re
+(Re 10 on the R_el 0.85 carotid: Δp and mean WSS within 3e-12, 142 CPU s against 30, 278 MB against 457 MB
+peak) but not in useful time at Re 300 (the extended R_el 0.85 carotid: no converged density step in 25 CPU
+min; MUMPS 92 CPU s for the whole run, 553 MB; R_el 0.6, 103 690 dofs: 280 CPU s, 1.32 GB). Both halves of a
+block preconditioner are weak at γ = ρUD, measured on the Newton Jacobian at Re 300: with exact velocity solves
+and the augmented-Lagrangian Schur approximation −M_p/(μ + γ) in a block upper-triangular preconditioner, FGMRES
+still needs about 60 iterations for 1e-6 (the convection part of the Schur complement is as large as γ M_p⁻¹);
+GAMG needs 16–50 Krylov iterations per 1e-2 on the velocity block (nonsymmetric, and γ div-div makes it a nearly
+incompressible elasticity operator), 3.5–4.5 CPU s a solve against 4.7 s for one MUMPS factorisation of the
+whole system. Use --solver direct for Navier–Stokes.
 
 Each cycle prints (and with --json one JSON line per cycle) the cells (DOLFINx's tet10, and the
 hybrid cells vascfem counted), the dofs, the pressure drop (mean inlet pressure − area-weighted mean
@@ -111,7 +118,7 @@ def parse_args(argv=None):
     p.add_argument("--viscosity", type=float, default=3.5e-3, help="μ in Pa·s (default 3.5e-3)")
     p.add_argument("--density", type=float, default=1060.0, help="ρ in kg/m³ (default 1060)")
     p.add_argument("--solver", choices=("auto", "direct", "iterative"), default="auto")
-    p.add_argument("--direct-below", type=int, default=400_000, help="`auto`: MUMPS below this many dofs")
+    p.add_argument("--direct-below", type=int, default=400_000, help="`auto`: MUMPS below this many dofs (and always for Navier–Stokes)")
     p.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance of the Krylov solver")
     p.add_argument("--vascfem", default="vascfem", help="the vascfem command (split like a shell line)")
     p.add_argument("--workdir", default="adapt_run", help="meshes, velocities and wall data go here")
@@ -418,7 +425,7 @@ def solve_on(mesh_path: Path, args, flow: float, model: str) -> tuple[dict, "Flo
     probe = spaces(domain)
     dofs = probe[0].dofmap.index_map.size_global * 3 + probe[1].dofmap.index_map.size_global
     if kind == "auto":
-        kind = "direct" if dofs < args.direct_below else "iterative"
+        kind = "direct" if dofs < args.direct_below or model == "navier-stokes" else "iterative"
     prob = Flow(domain, facet_tags, meta, flow, args.viscosity, args.density, kind, args.rtol)
     seconds = {"stokes": prob.stokes()}
     if model == "navier-stokes":
