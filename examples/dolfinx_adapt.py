@@ -50,7 +50,12 @@ and the augmented-Lagrangian Schur approximation −M_p/(μ + γ) in a block upp
 still needs about 60 iterations for 1e-6 (the convection part of the Schur complement is as large as γ M_p⁻¹);
 GAMG needs 16–50 Krylov iterations per 1e-2 on the velocity block (nonsymmetric, and γ div-div makes it a nearly
 incompressible elasticity operator), 3.5–4.5 CPU s a solve against 4.7 s for one MUMPS factorisation of the
-whole system. Use --solver direct for Navier–Stokes.
+whole system. Use --solver direct for Navier–Stokes; where memory is short, out of core: `--mumps-ooc` writes
+MUMPS's factors to disk (MUMPS_OOC_TMPDIR, default /tmp) and keeps only the active fronts in memory (the same
+answer; the extended R_el 0.6 carotid at Re 300, 104 918 dofs: 622 MB peak against 1.36 GB in core, 170 against
+178 s). `auto` turns it on for Navier–Stokes from --direct-below dofs. `--mumps-blr EPS` (block low-rank
+factors, an approximate LU preconditioning GMRES) saved 8 % there (1.25 GB at EPS 1e-5, 2–3 GMRES iterations a
+Newton step) and nothing beside out of core.
 
 Each cycle prints (and with --json one JSON line per cycle) the cells (DOLFINx's tet10, and the
 hybrid cells vascfem counted), the dofs, the pressure drop (mean inlet pressure − area-weighted mean
@@ -118,8 +123,13 @@ def parse_args(argv=None):
     p.add_argument("--viscosity", type=float, default=3.5e-3, help="μ in Pa·s (default 3.5e-3)")
     p.add_argument("--density", type=float, default=1060.0, help="ρ in kg/m³ (default 1060)")
     p.add_argument("--solver", choices=("auto", "direct", "iterative"), default="auto")
-    p.add_argument("--direct-below", type=int, default=400_000, help="`auto`: MUMPS below this many dofs (and always for Navier–Stokes)")
+    p.add_argument("--direct-below", type=int, default=400_000, help="`auto`: MUMPS below this many dofs; above, "
+                   "the iterative solver for Stokes and MUMPS out of core for Navier–Stokes")
     p.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance of the Krylov solver")
+    p.add_argument("--mumps-blr", type=float, default=0.0, metavar="EPS", help="direct: MUMPS block low-rank "
+                   "factors with dropping tolerance EPS, preconditioning GMRES (0: off, the full LU)")
+    p.add_argument("--mumps-ooc", action="store_true", help="direct: MUMPS out of core (factors on disk, in "
+                   "MUMPS_OOC_TMPDIR or /tmp)")
     p.add_argument("--vascfem", default="vascfem", help="the vascfem command (split like a shell line)")
     p.add_argument("--workdir", default="adapt_run", help="meshes, velocities and wall data go here")
     p.add_argument("--wall-data", action="store_true", help="write W/cycle{k}_wall.npz (wall τ at P1 vertices)")
@@ -168,11 +178,18 @@ def rigid_body_modes(V) -> PETSc.NullSpace:
     return PETSc.NullSpace().create(vectors=vecs, comm=V.mesh.comm)
 
 
-def solver_options(kind: str, krylov: str, rtol: float) -> dict:
-    """Return the KSP options (no prefix) of the direct or the block-preconditioned iterative solver."""
+def solver_options(kind: str, krylov: str, rtol: float, blr: float = 0.0, ooc: bool = False) -> dict:
+    """Return the KSP options (no prefix) of the direct or the block-preconditioned iterative solver.
+
+    `blr` > 0: MUMPS's block low-rank factorisation (ICNTL 35 = 2: the factors kept compressed) with dropping
+    tolerance `blr` (CNTL 7); the factorisation is then approximate and preconditions GMRES to `rtol`.
+    `ooc`: MUMPS out of core (ICNTL 22 = 1), the factors written to MUMPS_OOC_TMPDIR (default /tmp)."""
     if kind == "direct":
-        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                "mat_mumps_icntl_14": 200, "ksp_error_if_not_converged": True}
+        return {"ksp_type": "gmres" if blr else "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                "mat_mumps_icntl_14": 200, "ksp_error_if_not_converged": True,
+                **({"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": blr, "ksp_rtol": rtol, "ksp_atol": 1e-30,
+                    "ksp_max_it": 200, "ksp_gmres_restart": 200} if blr else {}),
+                **({"mat_mumps_icntl_22": 1} if ooc else {})}
     return {"ksp_type": krylov, "ksp_rtol": rtol, "ksp_atol": 1e-30, "ksp_max_it": 2000,
             **({"ksp_gmres_restart": 200} if krylov == "gmres" else {}), "ksp_error_if_not_converged": True,
             "pc_type": "fieldsplit", "pc_fieldsplit_type": "additive",
@@ -180,6 +197,12 @@ def solver_options(kind: str, krylov: str, rtol: float) -> dict:
             "fieldsplit_u_0_pc_gamg_threshold": 0.02, "fieldsplit_u_0_mg_levels_ksp_type": "chebyshev",
             "fieldsplit_u_0_mg_levels_pc_type": "jacobi", "fieldsplit_u_0_mg_levels_ksp_max_it": 3,
             "fieldsplit_p_1_ksp_type": "preonly", "fieldsplit_p_1_pc_type": "jacobi"}
+
+
+def solver_name(kind: str, blr: float, ooc: bool) -> str:
+    """The linear solver as the JSON line names it: "iterative", "direct", "direct (MUMPS BLR 0.0001, out of core)"."""
+    extras = [f"MUMPS BLR {blr:g}"] * bool(blr) + ["out of core"] * ooc
+    return f"{kind} ({', '.join(extras)})" if kind == "direct" and extras else kind
 
 
 def push_options(prefix: str, options: dict, keep: bool):
@@ -195,7 +218,7 @@ def push_options(prefix: str, options: dict, keep: bool):
 class Flow:
     """The Stokes / Navier–Stokes problem of the module doc on one mesh."""
 
-    def __init__(self, domain, facet_tags, meta, flow, mu, rho, solver, rtol):
+    def __init__(self, domain, facet_tags, meta, flow, mu, rho, solver, rtol, blr=0.0, ooc=False):
         self.domain, self.facet_tags, self.meta = domain, facet_tags, meta
         self.mu, self.rho = mu, rho
         self.V, self.Q = spaces(domain)
@@ -203,7 +226,7 @@ class Flow:
         self.dofs = (self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
                      + self.Q.dofmap.index_map.size_global)
         self.kind = solver if solver != "auto" else "direct"
-        self.rtol = rtol
+        self.rtol, self.blr, self.ooc = rtol, blr, ooc
         fdim = domain.topology.dim - 1
         role = {b["id"]: b["role"] for b in meta["boundaries"]}
         inlet = next(b for b in meta["boundaries"] if b["role"] == "inlet")
@@ -236,7 +259,7 @@ class Flow:
         u, v, p, q, mu, a00, mass = self._forms()
         a = [[a00, -p * ufl.div(v) * ufl.dx], [-q * ufl.div(u) * ufl.dx, None]]
         L = [ufl.inner(fem.Constant(self.domain, np.zeros(3)), v) * ufl.dx, fem.Constant(self.domain, 0.0) * q * ufl.dx]
-        options = solver_options(self.kind, "minres", self.rtol)
+        options = solver_options(self.kind, "minres", self.rtol, self.blr, self.ooc)
         t0 = time.perf_counter()
         kw = dict(P=[[a00, None], [None, mass]], kind="nest") if self.kind == "iterative" else dict(kind="mpi")
         options = push_options("stokes_", options, keep=self.kind == "iterative")
@@ -289,7 +312,7 @@ class Flow:
              -q * ufl.div(u) * ufl.dx]
         J = petsc.derivative_block(F, [u, p], [du, dp])
         J[1][1] = None
-        ksp_options = solver_options(self.kind, "gmres", self.rtol * 1e2)
+        ksp_options = solver_options(self.kind, "gmres", self.rtol * 1e2, self.blr, self.ooc)
         options = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": 1e-9, "snes_atol": 1e-10,
                    "snes_max_it": 12, **({"snes_monitor": None} if MONITOR else {}),
                    **{k: v for k, v in ksp_options.items() if not k.startswith("fieldsplit_")}}
@@ -424,9 +447,11 @@ def solve_on(mesh_path: Path, args, flow: float, model: str) -> tuple[dict, "Flo
     kind = args.solver
     probe = spaces(domain)
     dofs = probe[0].dofmap.index_map.size_global * 3 + probe[1].dofmap.index_map.size_global
+    ooc = args.mumps_ooc
     if kind == "auto":
         kind = "direct" if dofs < args.direct_below or model == "navier-stokes" else "iterative"
-    prob = Flow(domain, facet_tags, meta, flow, args.viscosity, args.density, kind, args.rtol)
+        ooc = ooc or (kind == "direct" and dofs >= args.direct_below)
+    prob = Flow(domain, facet_tags, meta, flow, args.viscosity, args.density, kind, args.rtol, args.mumps_blr, ooc)
     seconds = {"stokes": prob.stokes()}
     if model == "navier-stokes":
         seconds["navier_stokes"] = prob.navier_stokes(continuation=args.continuation, pseudo_dt=args.pseudo_dt,
@@ -435,7 +460,8 @@ def solve_on(mesh_path: Path, args, flow: float, model: str) -> tuple[dict, "Flo
     wall_ids = [b["id"] for b in meta["boundaries"] if b["role"] == "wall"]
     mean, l2, area = prob.wss(wall_ids)
     result.update(dofs=prob.dofs, velocity_dofs=result["dofs"], wss_mean=mean, wss_l2=l2, wall_area=area,
-                  solver=kind, iterations=prob.iterations, seconds=seconds)
+                  solver=solver_name(kind, args.mumps_blr, ooc), iterations=prob.iterations,
+                  seconds=seconds)
     return result, prob
 
 

@@ -28,14 +28,15 @@ def _vascfem() -> str:
     return str(here) if here.is_file() else (shutil.which("vascfem") or f"{sys.executable} -m vascfem")
 
 
-def _run(*args, cwd, timeout=600) -> list[dict]:
+def _run(*args, cwd, timeout=600, env=None) -> list[dict]:
     python = dolfinx_python()
     if python is None:
         pytest.skip(SKIP_REASON)
     if dolfinx_version() < (0, 10):
         pytest.skip("examples/dolfinx_adapt.py needs DOLFINx >= 0.10 (blocked LinearProblem, NonlinearProblem on SNES)")
     out = subprocess.run([python, str(EXAMPLE), *map(str, args), "--vascfem", _vascfem(), "--json"],
-                         capture_output=True, text=True, timeout=timeout, cwd=cwd)
+                         capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                         env={**os.environ, **(env or {})})
     assert out.returncode == 0, out.stderr[-3000:]
     return [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
 
@@ -88,16 +89,61 @@ def test_iterative_block_solver_matches_mumps(one_cycle, data_dir):
     assert it["wss_mean"] == pytest.approx(lines[0]["wss_mean"], rel=1e-6)
 
 
+@pytest.fixture(scope="module")
+def re50(data_dir, tmp_path_factory):
+    """Navier–Stokes at Re 50 on the R_el 0.85 carotid by MUMPS (cycle 0 only): the work folder and its line."""
+    work = tmp_path_factory.mktemp("re50")
+    return work, _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
+                      "--model", "navier-stokes", "--reynolds", 50, "--solver", "direct", "--workdir", work,
+                      cwd=work)[0]
+
+
 @pytest.mark.slow
-def test_navier_stokes_newton_converges_on_a_coarse_mesh(data_dir, tmp_path):
+def test_navier_stokes_newton_converges_on_a_coarse_mesh(re50):
     """Navier–Stokes at Re 50 on the R_el 0.85 carotid (cycle 0 only): the continuation reaches ρ in converged
     Newton solves, and inertia raises Δp above Stokes' (42.3 Pa at this flow: 254.0 Pa at Re 300, linear in Q)."""
-    line = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
-                "--model", "navier-stokes", "--reynolds", 50, "--solver", "direct", "--workdir", tmp_path, cwd=tmp_path)[0]
+    line = re50[1]
     newton = [it for it in line["iterations"] if it[0] == "newton"]
     assert newton[-1][1] == 1.0 and newton[-1][-1] > 0 and line["reynolds"] == pytest.approx(50)
     assert abs(line["mass_balance"]) < 1e-8
     assert 254.0 * 50 / 300 < line["pressure_drop"] < 1.5 * 254.0 * 50 / 300
+
+
+@pytest.mark.slow
+def test_low_memory_mumps_gives_the_full_lu_answer(re50, data_dir, tmp_path):
+    """`--mumps-blr 1e-4` (block low-rank factors preconditioning GMRES) out of core (which `--solver auto` takes
+    for Navier–Stokes from --direct-below dofs) on the same mesh and flow as MUMPS's full LU in core: the same
+    pressure drop and mean WSS (the Newton tolerance), the factors written where MUMPS_OOC_TMPDIR points while
+    they live, and the solver named in the JSON line."""
+    work, direct = re50
+    ooc = tmp_path / "ooc"
+    ooc.mkdir()
+    watch = subprocess.Popen([sys.executable, "-c", WATCH_OOC, str(ooc)], stdout=subprocess.PIPE, text=True)
+    try:
+        low = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--first-mesh", work / "cycle0.xdmf",
+                   "--cycles", 0, "--model", "navier-stokes", "--reynolds", 50, "--solver", "auto",
+                   "--direct-below", 1000, "--mumps-blr", 1e-4, "--workdir", tmp_path / "low", cwd=tmp_path,
+                   env={"MUMPS_OOC_TMPDIR": str(ooc)})[0]
+    finally:
+        watch.terminate()
+    seen = int(watch.communicate()[0] or 0)
+    assert low["solver"] == "direct (MUMPS BLR 0.0001, out of core)"
+    assert seen > 0, "no MUMPS out-of-core file appeared in MUMPS_OOC_TMPDIR"
+    newton = [step for step in low["iterations"] if step[0] == "newton"]
+    assert newton[-1][1] == 1.0 and newton[-1][-1] > 0
+    assert low["pressure_drop"] == pytest.approx(direct["pressure_drop"], rel=1e-6)
+    assert low["wss_mean"] == pytest.approx(direct["wss_mean"], rel=1e-6)
+
+
+WATCH_OOC = """
+import os, sys, time, signal
+seen = set()
+signal.signal(signal.SIGTERM, lambda *a: (print(len(seen)), sys.exit(0)))
+while True:
+    seen.update(os.listdir(sys.argv[1]))
+    time.sleep(0.05)
+"""
+"""Counts the files that ever appear in a folder until SIGTERM (MUMPS deletes its out-of-core files at the end)."""
 
 
 @pytest.mark.slow
