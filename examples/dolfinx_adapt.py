@@ -52,8 +52,8 @@ GAMG needs 16–50 Krylov iterations per 1e-2 on the velocity block (nonsymmetri
 incompressible elasticity operator), 3.5–4.5 CPU s a solve against 4.7 s for one MUMPS factorisation of the
 whole system. Use --solver direct for Navier–Stokes; where memory is short, out of core: `--mumps-ooc` writes
 MUMPS's factors to disk (MUMPS_OOC_TMPDIR, default /tmp) and keeps only the active fronts in memory (the same
-answer; the extended R_el 0.6 carotid at Re 300, 104 918 dofs: 622 MB peak against 1.36 GB in core, 170 against
-178 s). `auto` turns it on for Navier–Stokes from --direct-below dofs. `--mumps-blr EPS` (block low-rank
+answer; the extended carotid at Re 300, R_el 0.6, 104 918 dofs: 622 MB peak against 1.36 GB in core, 170 against
+178 s; R_el 0.45, 229 219 dofs: 1.24 GB against 3.31 GB, 590 against 464 CPU s). `auto` turns it on for Navier–Stokes from --direct-below dofs. `--mumps-blr EPS` (block low-rank
 factors, an approximate LU preconditioning GMRES) saved 8 % there (1.25 GB at EPS 1e-5, 2–3 GMRES iterations a
 Newton step) and nothing beside out of core.
 
