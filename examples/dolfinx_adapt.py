@@ -36,26 +36,23 @@ at Re 300 started from the grad-div solution both fail. The three adapt cycles a
 `--continuation pseudo-transient` takes pseudo-time steps at the full ρ instead (measured without γ: Re 100 on
 the R_el 0.85 carotid in 17 steps; at Re 300 the steps do not settle).
 
-Linear solver (--solver): `direct` = MUMPS LU of the block matrix (small meshes); `iterative` = PETSc
-fieldsplit on the nested blocks, block-diagonal preconditioner: one V-cycle of smoothed-aggregation AMG
-(GAMG, the rigid-body modes as near-null space) on the velocity block, Jacobi on the pressure mass
-matrix scaled by 1/μ, in MINRES (Stokes) or GMRES (the Newton steps of Navier–Stokes); `auto` (default)
-is direct below --direct-below velocity+pressure dofs and for Navier–Stokes (see below). Memory: the iterative solver keeps the matrices and the
-AMG hierarchy only. Navier–Stokes with grad-div on the iterative solver converges to MUMPS's answer at low Re
-(Re 10 on the R_el 0.85 carotid: Δp and mean WSS within 3e-12, 142 CPU s against 30, 278 MB against 457 MB
-peak) but not in useful time at Re 300 (the extended R_el 0.85 carotid: no converged density step in 25 CPU
-min; MUMPS 92 CPU s for the whole run, 553 MB; R_el 0.6, 103 690 dofs: 280 CPU s, 1.32 GB). Both halves of a
-block preconditioner are weak at γ = ρUD, measured on the Newton Jacobian at Re 300: with exact velocity solves
-and the augmented-Lagrangian Schur approximation −M_p/(μ + γ) in a block upper-triangular preconditioner, FGMRES
-still needs about 60 iterations for 1e-6 (the convection part of the Schur complement is as large as γ M_p⁻¹);
-GAMG needs 16–50 Krylov iterations per 1e-2 on the velocity block (nonsymmetric, and γ div-div makes it a nearly
-incompressible elasticity operator), 3.5–4.5 CPU s a solve against 4.7 s for one MUMPS factorisation of the
-whole system. Use --solver direct for Navier–Stokes; where memory is short, out of core: `--mumps-ooc` writes
-MUMPS's factors to disk (MUMPS_OOC_TMPDIR, default /tmp) and keeps only the active fronts in memory (the same
-answer; the extended carotid at Re 300, R_el 0.6, 104 918 dofs: 622 MB peak against 1.36 GB in core, 170 against
-178 s; R_el 0.45, 229 219 dofs: 1.24 GB against 3.31 GB, 590 against 464 CPU s). `auto` turns it on for Navier–Stokes from --direct-below dofs. `--mumps-blr EPS` (block low-rank
-factors, an approximate LU preconditioning GMRES) saved 8 % there (1.25 GB at EPS 1e-5, 2–3 GMRES iterations a
-Newton step) and nothing beside out of core.
+Linear solver (--solver): `direct` = MUMPS LU of the block matrix; `iterative` = PETSc on the nested blocks:
+for Stokes MINRES with a block-diagonal preconditioner, one V-cycle of smoothed-aggregation AMG (GAMG, the
+rigid-body modes as near-null space) on the velocity block and Jacobi on the pressure mass matrix scaled by
+1/μ; for the Newton steps of Navier–Stokes FGMRES with the block upper triangle of examples/ns_blocks.py:
+three GAMG-preconditioned GMRES iterations on the velocity block and the grad-div Schur approximation
+−(μ + γ) M_p⁻¹. `auto` (default) is direct below --direct-below velocity+pressure dofs and for Navier–Stokes.
+The iterative solver keeps the matrices and the AMG hierarchy only and gives MUMPS's answer, but takes longer:
+Navier–Stokes at Re 300 on the extended R_el 0.85 carotid (45 759 dofs) follows MUMPS's Newton path to Δp and
+mean WSS within 4e-16 and 2e-15, in 1 408 CPU s and 286 MB against MUMPS's 131 CPU s and 561 MB (55–120 FGMRES
+iterations a Newton step: GAMG is weak on the velocity block, which γ = 300 μ makes a nearly incompressible
+elasticity operator); Re 50 on the R_el 0.85 carotid: 162 against 29 CPU s, 224 against 447 MB. Where memory
+is short, MUMPS out of core is faster: `--mumps-ooc` writes MUMPS's factors to disk (MUMPS_OOC_TMPDIR, default
+/tmp) and keeps only the active fronts in memory (the same answer; the extended carotid at Re 300, R_el 0.6,
+104 918 dofs: 622 MB peak against 1.36 GB in core, 170 against 178 s; R_el 0.45, 229 219 dofs: 1.24 GB against
+3.31 GB, 590 against 464 CPU s). `auto` turns it on for Navier–Stokes from --direct-below dofs. `--mumps-blr
+EPS` (block low-rank factors, an approximate LU preconditioning GMRES) saved 8 % at R_el 0.6 (1.25 GB at EPS
+1e-5, 2–3 GMRES iterations a Newton step) and nothing beside out of core.
 
 Each cycle prints (and with --json one JSON line per cycle) the cells (DOLFINx's tet10, and the
 hybrid cells vascfem counted), the dofs, the pressure drop (mean inlet pressure − area-weighted mean
@@ -86,6 +83,7 @@ from dolfinx.fem import petsc
 from petsc4py import PETSc
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ns_blocks  # noqa: E402
 from dolfinx_stokes import boundary_results, inflow_profile, read_mesh  # noqa: E402
 
 MONITOR = bool(os.environ.get("DOLFINX_ADAPT_MONITOR"))
@@ -312,21 +310,16 @@ class Flow:
              -q * ufl.div(u) * ufl.dx]
         J = petsc.derivative_block(F, [u, p], [du, dp])
         J[1][1] = None
-        ksp_options = solver_options(self.kind, "gmres", self.rtol * 1e2, self.blr, self.ooc)
         options = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_rtol": 1e-9, "snes_atol": 1e-10,
                    "snes_max_it": 12, **({"snes_monitor": None} if MONITOR else {}),
-                   **{k: v for k, v in ksp_options.items() if not k.startswith("fieldsplit_")}}
-        if self.kind == "direct":
-            kw = dict(kind="mpi")
-        else:
-            kw = dict(kind="nest", P=[[J[0][0], None], [None, (1.0 / mu) * dp * q * ufl.dx]])
-            push_options("ns_", ksp_options, keep=True)
+                   **(solver_options("direct", "gmres", self.rtol * 1e2, self.blr, self.ooc) if self.kind == "direct"
+                      else {"ksp_error_if_not_converged": True})}
         t0 = time.perf_counter()
         problem = petsc.NonlinearProblem(F, [u, p], J=J, bcs=self.bcs, petsc_options_prefix="ns_",
-                                         petsc_options=options, **kw)
+                                         petsc_options=options, kind="mpi" if self.kind == "direct" else "nest")
         if self.kind == "iterative":
-            problem.P_mat.getNestSubMatrix(0, 0).setNearNullSpace(rigid_body_modes(self.V))
-            problem.solver.getKSP().setFromOptions()
+            self.blocks = ns_blocks.configure(problem.solver.getKSP(), self.Q, mu, rho, gamma, u, self.facet_tags,
+                                              outlets, near_null=rigid_body_modes(self.V), rtol=self.rtol * 1e2)
         if continuation == "pseudo-transient":
             return self._pseudo_transient(problem, rho, inv_dt, u_old, pseudo_dt, max_steps, t0)
         done, step = 0.0, first_step

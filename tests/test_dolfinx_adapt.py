@@ -5,8 +5,9 @@ preconditioned iterative solver (GAMG on the velocity, the pressure mass matrix,
 on the first mesh; Navier–Stokes at Re 50 on the R_el 0.85 mesh, by continuation in the density and by
 pseudo-transient continuation; flow extensions given to mesh and adapt (Stokes, one cycle, R_el 0.85);
 Navier–Stokes at Re 300 with the default grad-div term on the extended R_el 0.85 carotid (34 Newton
-iterations, 115 CPU s by itself); Navier–Stokes at Re 10 with grad-div on the iterative solver against MUMPS
-(about 170 CPU s). About 330 s on 2 idle cores."""
+iterations, 115 CPU s by itself); Navier–Stokes at Re 50 with grad-div on the iterative solver
+(examples/ns_blocks.py) and on MUMPS out of core with block low-rank factors, both against MUMPS's full LU
+(about 160 and 40 CPU s). About 530 s on 2 idle cores."""
 
 import json
 import os
@@ -198,20 +199,17 @@ def test_navier_stokes_reaches_re_300_with_grad_div_on_the_extended_carotid(data
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("VASCFEM_NS_ITERATIVE_TEST") != "1",
-                    reason="about 180 CPU s (CI's 30 min budget); VASCFEM_NS_ITERATIVE_TEST=1 runs it")
-def test_iterative_navier_stokes_with_grad_div_matches_mumps(data_dir, tmp_path):
-    """Navier–Stokes with the default grad-div term on the iterative solver (GAMG on the velocity, the pressure
-    mass matrix, GMRES) at Re 10 on the R_el 0.85 carotid: the density continuation converges to MUMPS's
-    pressure drop and mean WSS on the same mesh (measured within 3e-12; at Re 300 the iterative solver does not
-    converge in useful time, the example's docstring)."""
-    direct = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--rel", 0.85, "--cycles", 0,
-                  "--model", "navier-stokes", "--reynolds", 10, "--solver", "direct", "--workdir", tmp_path,
-                  cwd=tmp_path)[0]
-    it = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--first-mesh", tmp_path / "cycle0.xdmf",
-              "--cycles", 0, "--model", "navier-stokes", "--reynolds", 10, "--solver", "iterative",
+def test_iterative_navier_stokes_with_grad_div_matches_mumps(re50, data_dir, tmp_path):
+    """Navier–Stokes with the default grad-div term on the iterative solver (examples/ns_blocks.py: FGMRES, the
+    block upper triangle with GAMG on the velocity and −(μ + γ) M_p⁻¹ for the Schur complement) at Re 50 on the
+    R_el 0.85 carotid: the same Newton path as MUMPS's and its pressure drop and mean WSS (measured within 1e-14;
+    about 160 CPU s; at Re 300 on the extended carotid 1 400 CPU s, benchmarks/README.md)."""
+    work, direct = re50
+    it = _run(data_dir / "carotid_bifurcation.stl", "--scale", 1000, "--first-mesh", work / "cycle0.xdmf",
+              "--cycles", 0, "--model", "navier-stokes", "--reynolds", 50, "--solver", "iterative",
               "--workdir", tmp_path / "it", cwd=tmp_path, timeout=1200)[0]
-    newton = [step for step in it["iterations"] if step[0] == "newton"]
-    assert it["solver"] == "iterative" and newton[-1][1] == 1.0 and newton[-1][-1] > 0
+    newton = [step[:3] for step in it["iterations"] if step[0] == "newton"]
+    assert it["solver"] == "iterative" and newton[-1][1] == 1.0
+    assert newton == [step[:3] for step in direct["iterations"] if step[0] == "newton"]
     assert it["pressure_drop"] == pytest.approx(direct["pressure_drop"], rel=1e-6)
     assert it["wss_mean"] == pytest.approx(direct["wss_mean"], rel=1e-6)
