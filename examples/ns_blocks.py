@@ -63,22 +63,23 @@ class PCD:
 
     def __init__(self, Q, mu, rho, gamma, w, facet_tags, outlet_ids, prefix="ns_pcd_"):
         p, q = ufl.TrialFunction(Q), ufl.TestFunction(Q)
-        fdim = Q.mesh.topology.dim - 1
-        facets = np.concatenate([facet_tags.find(i) for i in outlet_ids])
-        dofs = fem.locate_dofs_topological(Q, fdim, facets)
-        bc = fem.dirichletbc(PETSc.ScalarType(0.0), dofs, Q)
-        self.outlet_dofs = dofs[dofs < Q.dofmap.index_map.size_local].astype(np.int32)
         self.shift = _value(mu) + _value(gamma)
         self.kp_scale = PETSc.Options().getReal(prefix + "kp_scale", 0.0)
         self.Mp = petsc.assemble_matrix(fem.form(p * q * ufl.dx))
         self.Mp.assemble()
+        self.ksp_m = _ksp(self.Mp, prefix + "Mp_", {"ksp_type": "cg", "pc_type": "jacobi", "ksp_rtol": 1e-6})
+        self.t, self.s = self.Mp.createVecs()
+        if not self.kp_scale:  # the default: no A_p, K_p to build
+            return
+        facets = np.concatenate([facet_tags.find(i) for i in outlet_ids])
+        dofs = fem.locate_dofs_topological(Q, Q.mesh.topology.dim - 1, facets)
+        bc = fem.dirichletbc(PETSc.ScalarType(0.0), dofs, Q)
+        self.outlet_dofs = dofs[dofs < Q.dofmap.index_map.size_local].astype(np.int32)
         self.Ap = petsc.assemble_matrix(fem.form(ufl.inner(ufl.grad(p), ufl.grad(q)) * ufl.dx), bcs=[bc])
         self.Ap.assemble()
         self.kp = fem.form(rho * ufl.dot(w, ufl.grad(p)) * q * ufl.dx)
         self.Kp = petsc.create_matrix(self.kp)
-        self.ksp_m = _ksp(self.Mp, prefix + "Mp_", {"ksp_type": "cg", "pc_type": "jacobi", "ksp_rtol": 1e-6})
         self.ksp_a = _ksp(self.Ap, prefix + "Ap_", {"ksp_type": "preonly", "pc_type": "gamg"})
-        self.t, self.s = self.Mp.createVecs()
         self.z = self.t.duplicate()
 
     def update(self):
