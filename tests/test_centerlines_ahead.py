@@ -67,6 +67,27 @@ def test_the_stage_gives_the_centerlines_it_computes_itself(data_dir, monkeypatc
     assert plain.warnings == fast.warnings
 
 
+def test_the_child_computes_the_centerlines_before_the_parent_reads_anything(data_dir):
+    """The child's first answer (the capped surface) does not fit the pipe: written before the centerlines were
+    computed, it stopped the child until the parent's openings stage read it. The child must have computed them
+    when it first waits on the pipe (its wait channel pipe_write): its own seconds end before that moment."""
+    import time
+
+    from vascfem.surface.io import read_surface
+
+    surface = read_surface(data_dir / "ica_tube.stl")
+    start = time.perf_counter()
+    child = ahead.start(surface, None)
+    wchan = Path(f"/proc/{child.pid}/wchan")
+    while "pipe_write" not in wchan.read_text():
+        assert time.perf_counter() - start < 120, "the child never waited to write its answer"
+        time.sleep(0.01)
+    blocked = time.perf_counter() - start
+    capped, openings = capped_at_openings(surface)
+    assert child.take(capped, openings) is not None
+    assert 0 < child.seconds < blocked
+
+
 def test_the_answer_is_taken_only_for_the_surface_it_was_computed_from():
     surface = open_tube()
     capped, openings = capped_at_openings(surface)
@@ -202,13 +223,15 @@ def test_a_child_ends_with_its_parent_and_writes_nothing(tmp_path):
         "sys.path.insert(0, sys.argv[1])\n"
         "from test_centerlines_ahead import open_tube\n"
         "from vascfem.centerlines import ahead, compute\n"
-        "compute.compute_centerlines = lambda *args: time.sleep(600)\n"
+        "flag = sys.argv[2]\n"
+        "compute.compute_centerlines = lambda *args: (open(flag, 'w').close(), time.sleep(600))\n"
         "child = ahead.start(open_tube(), None)\n"
         "print(child.pid, flush=True)\n"
-        "child.caps(child.surface)  # the openings and caps are answered: the child is in its centerlines\n"
+        "while not os.path.exists(flag):  # the child is in its centerlines\n"
+        "    time.sleep(0.01)\n"
         "os._exit(3)\n")
     env = {**os.environ, "VASCFEM_AHEAD": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    done = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)], capture_output=True, text=True,
+    done = subprocess.run([sys.executable, str(script), str(Path(__file__).parent), str(tmp_path / "started")], capture_output=True, text=True,
                           env=env, timeout=120)
     assert done.returncode == 3 and done.stderr == "" and done.stdout.strip().isdigit(), (done.stdout, done.stderr)
     pid = int(done.stdout)

@@ -224,7 +224,12 @@ def _libc_prctl():
 def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
     """In the child: write two answers to fd, each an 8-byte length and a pickle: (openings, capped surface,
     the cap stage's warnings), then (digest, centerlines, kernel entries, seconds); None for a step that fails
-    (and nothing after it)."""
+    (and nothing after it).
+
+    Both are written once both are computed: the first (the capped surface, 1-3 MB) does not fit a pipe's
+    buffer (64 kB), and written first it stopped the child until the parent read it, at its openings stage:
+    the centerlines then started only there (0.7 s later on cerebral_arteries), not beside the check and the
+    ends stage. The parent needs the two at stages that follow each other (openings, cap, centerlines)."""
     from vascfem.centerlines.compute import compute_centerlines
     from vascfem.surface.capping import cap_openings
     from vascfem.surface.openings import assign_caps, find_openings
@@ -236,15 +241,16 @@ def _answer(surface: Surface, inlet: int | None, fd: int) -> None:
         said: list[str] = []
         openings = assign_caps(find_openings(surface), inlet=inlet)
         capped = cap_openings(surface, openings, warn=said.append)
-        _write(fd, (openings, capped, said))
     except BaseException:  # the parent computes them itself and reports what goes wrong
         _write(fd, None)
         return
     try:
-        _write(fd, (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:],
-                    time.perf_counter() - start))
+        centerlines = (digest(capped, openings), compute_centerlines(capped, openings), ENTRIES[compiled:],
+                       time.perf_counter() - start)
     except BaseException:
-        _write(fd, None)
+        centerlines = None
+    _write(fd, (openings, capped, said))
+    _write(fd, centerlines)
 
 
 def _write(fd: int, answer) -> None:
