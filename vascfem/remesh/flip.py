@@ -1,6 +1,7 @@
-"""The flip pass of the remesher (numba, over the array half-edge mesh of `vascfem.remesh.halfedge`):
+"""The flip passes of the remesher (numba, over the array half-edge mesh of `vascfem.remesh.halfedge`):
 edges are flipped towards valence 6 (at a rim, three triangles on each side of it), or, with
-use_angles, towards smaller largest angles.
+use_angles, towards smaller largest angles; and last, `delaunay_pass` flips the few edges left whose
+opposite angles sum to more than π.
 
 An edge is flipped only inside one entity, never to an edge that exists, never turning a normal
 too far or sharpening the dihedral angle by too much (`_flippable`); a valence flip never makes an
@@ -17,6 +18,13 @@ from vascfem.remesh.halfedge import FREE, MAX_RING, cosine, dst, normal, nxt, on
 
 OBTUSE_COS = -0.5
 """cos 120°: a pair of triangles with a larger angle is flipped whenever that makes it smaller."""
+
+DELAUNAY_SLACK = 1e-6
+"""Radians by which a pair's opposite angles must exceed π for `delaunay_pass` to flip its edge (four
+points on a circle, π to rounding, are left as they are)."""
+
+DELAUNAY_SWEEPS = 8
+"""Most sweeps of `delaunay_pass` (a sweep's flips can make a neighbouring pair non-Delaunay)."""
 
 PARALLEL_HALF_EDGES = 3 * 2**17
 """Fewest half-edges (about 130 000 triangles) for which `flip_pass` first judges every edge on all cores:
@@ -283,4 +291,45 @@ def _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, 
             if not _touch(v, VH, O, T, ring, touched):
                 touched[:] = True  # a ring too big to walk: every edge counts as touched
         flips += 1
+    return flips
+
+
+def delaunay_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change) -> int:
+    """Flip every edge inside an entity whose opposite angles γ (at c in (a, b, c)) and δ (at d in (b, a, d))
+    sum to more than π + `DELAUNAY_SLACK`, when `_flippable` allows it, in sweeps until one flips nothing
+    (at most `DELAUNAY_SWEEPS`); return the number of flips.
+
+    Why. A core mesher tetrahedralises the surface's points first and then recovers the triangles that the
+    Delaunay tetrahedralisation lacks; a pair with γ + δ > π is (on a smooth wall) not in it. The remesher
+    leaves a handful (2 edges of 93 000 on cerebral_arteries at the defaults), and for those HXT ran its
+    whole boundary recovery: 0.5 of its 1.5 s there. On a planar pair the flipped edge's angles sum to
+    2π − (γ + δ) < π, so nothing flips back."""
+    return _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, np.pi + DELAUNAY_SLACK,
+                          DELAUNAY_SWEEPS)
+
+
+@kernel()
+def _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, limit, sweeps):
+    ring = np.empty(MAX_RING, np.int64)
+    flips = 0
+    for _ in range(sweeps):
+        flipped = 0
+        for h in range(3 * n[1]):
+            t, g = h // 3, O[h]
+            if not TA[t] or h > g or TID[t] != TID[g // 3]:
+                continue
+            a, b, c, d = T[t, h % 3], T[t, (h % 3 + 1) % 3], T[t, (h % 3 + 2) % 3], T[g // 3, (g % 3 + 2) % 3]
+            gamma = np.arccos(min(1.0, max(-1.0, cosine(P[a, 0] - P[c, 0], P[a, 1] - P[c, 1], P[a, 2] - P[c, 2],
+                                                        P[b, 0] - P[c, 0], P[b, 1] - P[c, 1], P[b, 2] - P[c, 2]))))
+            delta = np.arccos(min(1.0, max(-1.0, cosine(P[a, 0] - P[d, 0], P[a, 1] - P[d, 1], P[a, 2] - P[d, 2],
+                                                        P[b, 0] - P[d, 0], P[b, 1] - P[d, 1], P[b, 2] - P[d, 2]))))
+            if gamma + delta <= limit:
+                continue
+            if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
+                continue
+            _flip(h, VAL, VH, T, O)
+            flipped += 1
+        flips += flipped
+        if flipped == 0:
+            break
     return flips

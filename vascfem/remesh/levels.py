@@ -10,7 +10,8 @@ three rings, `_local_density`): any uniform edge/target inside the 0.8–1.4 ban
 ρ̄ a region keeps whatever its start gave it (0.90–1.14 × L inside a refinement sphere on the carotid,
 0.98 outside it); with ρ̄ the band moves until the region's mean edge/target is 1 (0.99–1.00 inside).
 Iterations stop when each kind of operation touches at most `settled_share` of the vertices
-(the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips.
+(the mesh has settled) or after `max_iterations`; then a few relaxation passes with angle flips, and at
+the end the edges whose opposite angles sum to more than π are flipped (`delaunay_pass`).
 Two levels (`coarse_factor` c = 2): the iterations first run from T0 to the target c·L, that mesh
 gets one Loop subdivision (every new vertex has valence 6) and is projected onto T0, and the
 iterations run again to L. Started from T0 directly, the collapses leave 5–7 dislocations that
@@ -29,7 +30,7 @@ from vascfem.geometry.parallel import run_ranges
 from vascfem.geometry.topology import frobenius_aspect_ratio, unique_edges
 from vascfem.model import Surface
 from vascfem.remesh.collapse import collapse_pass
-from vascfem.remesh.flip import flip_pass
+from vascfem.remesh.flip import delaunay_pass, flip_pass
 from vascfem.remesh.halfedge import FIXED
 from vascfem.remesh.mesh import MeshProjector, WorkingMesh
 from vascfem.remesh.relax import relaxed_points, turned_triangles
@@ -97,6 +98,7 @@ def run_levels(reference: Surface, edge_length: np.ndarray, corners: np.ndarray,
     if not coarse_used:
         mesh = WorkingMesh.from_surface(reference, edge_length, corners)
     history = _iterate(mesh, projector, p, cos_turn)
+    history[-1]["delaunay_flip"] = _delaunay_flips(mesh, projector, p, cos_turn)
     return mesh, history, coarse_history, coarse_used, projector
 
 
@@ -182,12 +184,34 @@ def _flip_until_settled(mesh: WorkingMesh, cos_turn: float, max_dihedral_change:
     return total
 
 
-def _relax(mesh: WorkingMesh, projector: MeshProjector, step: float, cos_turn: float) -> None:
-    """Relax all vertices tangentially, project them, and undo moves that turn a triangle too far."""
+def _delaunay_flips(mesh: WorkingMesh, projector: MeshProjector, p: dict, cos_turn: float) -> int:
+    """Flip the edges whose opposite angles sum to more than π (`delaunay_pass`), relax the corners of the
+    flipped pairs (only those: the rest of the mesh stays as it is) and flip again; return the flips.
+    The relaxation evens out the pairs the flips made (cerebral_aneurysm: max f 1.375 after the flip, 1.03 and
+    1.42 before it)."""
+    before = mesh.T[: mesh.nt].copy()
+    flips = delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"])
+    if flips:
+        moved = np.zeros(mesh.nv, dtype=bool)
+        moved[mesh.T[: mesh.nt][(mesh.T[: mesh.nt] != before).any(axis=1)]] = True
+        _relax(mesh, projector, p["relax_step"], cos_turn, only=moved)
+        flips += delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"])
+    return flips
+
+
+def _relax(mesh: WorkingMesh, projector: MeshProjector, step: float, cos_turn: float,
+           only: np.ndarray | None = None) -> None:
+    """Relax all vertices (or those `only` marks) tangentially, project them, and undo moves that turn a
+    triangle too far."""
     old = mesh.P[: mesh.nv].copy()
     old_L = mesh.L[: mesh.nv].copy()
-    mesh.P[: mesh.nv] = relaxed_points(*mesh.relax_args(), step)
-    projector.project(mesh, mesh.VF[: mesh.nv] != FIXED)
+    relaxed = relaxed_points(*mesh.relax_args(), step)
+    moving = mesh.VF[: mesh.nv] != FIXED
+    if only is not None:
+        relaxed[~only] = old[~only]
+        moving &= only
+    mesh.P[: mesh.nv] = relaxed
+    projector.project(mesh, moving)
     while True:  # each round restores at least one more vertex, so this ends
         bad = turned_triangles(old, mesh.P, mesh.T, mesh.TA, mesh.nv_nt, cos_turn)
         back = np.unique(mesh.T[: mesh.nt][bad])

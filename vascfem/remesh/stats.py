@@ -72,6 +72,8 @@ class RemeshStats(SurfaceQuality):
     shrunk_places: list[dict] | None = None
     """The largest connected places where the target was shrunk: centre (the point shrunk most), area
     share of T0, smallest factor."""
+    delaunay_flips: int = 0
+    """Edges flipped at the end because their opposite angles summed to more than π (`flip.delaunay_pass`)."""
 
 
 def quality(surface: Surface, target: np.ndarray, kinds: np.ndarray | None = None,
