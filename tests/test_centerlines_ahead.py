@@ -202,6 +202,29 @@ def test_without_an_idle_core_no_child_is_forked_unless_asked(monkeypatch, tmp_p
     assert ahead.start(open_tube(), None) is None
 
 
+def test_a_core_busy_at_one_read_only_still_counts_as_idle(monkeypatch):
+    """A thread runnable for a moment (a kernel thread, a process starting) must not cost the run its child:
+    idle when one of the reads finds a core free, busy only when every read finds none."""
+    reads = []
+
+    class LoadAvg:
+        def __init__(self, name):
+            assert name == "/proc/loadavg"
+
+        def read_text(self):
+            reads.append(1)
+            return script[min(len(reads), len(script)) - 1]
+
+    monkeypatch.setattr(ahead, "usable_cores", lambda: 2)
+    monkeypatch.setattr(ahead, "Path", LoadAvg)
+    monkeypatch.delenv("VASCFEM_AHEAD")
+    script = ["0.5 0.5 0.5 2/130 1\n", "0.5 0.5 0.5 1/130 1\n"]
+    assert ahead.idle_core() and len(reads) == 2
+    reads.clear()
+    script = ["3.0 3.0 3.0 3/130 1\n"]
+    assert not ahead.idle_core() and len(reads) == ahead.IDLE_SAMPLES
+
+
 def test_no_child_for_a_run_that_stops_before_the_centerlines_or_reads_them(data_dir, tmp_path):
     path = data_dir / "ica_tube.stl"
     assert run_pipeline(path, until="cap").ahead is None

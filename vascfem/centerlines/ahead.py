@@ -74,17 +74,30 @@ def enabled() -> bool:
             and threading.current_thread() is threading.main_thread() and usable_cores() >= 2)
 
 
+IDLE_SAMPLES, IDLE_SAMPLE_GAP = 5, 0.002
+"""Reads of the runnable count (`idle_core`) and the seconds between them."""
+
+
 def idle_core() -> bool:
-    """Return whether fewer threads are runnable now than this process may use cores (/proc/loadavg's fourth
-    field, this thread included: not the load average, which still counts the run that just ended), or
-    VASCFEM_AHEAD=1 asks for the child whatever the load."""
+    """Return whether fewer threads are runnable than this process may use cores (/proc/loadavg's fourth
+    field, this thread included: not the load average, which still counts the run that just ended) at one of
+    `IDLE_SAMPLES` reads `IDLE_SAMPLE_GAP` s apart, or VASCFEM_AHEAD=1 asks for the child whatever the load.
+    One read was not enough: an idle machine showed a second runnable thread (a kernel thread, a process
+    starting) at 1 read in 20, and that run computed its centerlines after the ends stage (1.2 s on
+    cerebral_arteries' defaults). A machine that others keep busy shows it at every read (≈ 8 ms)."""
     if os.environ.get("VASCFEM_AHEAD") == "1":
         return True
-    try:
-        runnable = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
-    except (OSError, ValueError, IndexError):
-        return True
-    return runnable < usable_cores()
+    cores = usable_cores()
+    for k in range(IDLE_SAMPLES):
+        try:
+            runnable = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+        except (OSError, ValueError, IndexError):
+            return True
+        if runnable < cores:
+            return True
+        if k + 1 < IDLE_SAMPLES:
+            time.sleep(IDLE_SAMPLE_GAP)
+    return False
 
 
 class Ahead:

@@ -5,7 +5,10 @@ HXT (Marot, Pellerin, Remacle 2019: parallel Delaunay, `Mesh.Algorithm3D = 10`) 
 Python process (`vascfem.volume.hxt_child`, the same isolation as TetGen's). The surface goes in
 as one discrete surface bounding one discrete volume, its nodes tagged 1..n in point order, so
 Gmsh neither remeshes nor reparametrises it: HXT recovers the triangles as they are and inserts
-points only inside (checked after, like TetGen's output).
+points only inside (checked after, like TetGen's output). A triangle missing from the Delaunay
+tetrahedralisation of the surface points makes HXT run its whole boundary recovery (TetGen's, on a copy of
+the mesh: 0.5 of 1.5 s on cerebral_arteries for 4 missing triangles); the remesher's last pass leaves none
+(`vascfem.remesh.flip.delaunay_pass`), so HXT skips it ("boundary not altered" in its log).
 
 Sizes: the same per-point size as TetGen's (volume_factor × the point's mean surface edge), times
 HXT_SIZE_SCALE, reaches HXT as a size field: a regular grid of about HXT_GRID_CELLS cells
