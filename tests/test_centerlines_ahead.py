@@ -114,6 +114,25 @@ def test_the_openings_and_caps_are_the_childs_only_for_the_surface_it_started_fr
     assert same_centerlines(child.take(capped_, openings_), compute_centerlines(capped, openings))
 
 
+def test_a_child_started_from_another_t0_is_stopped_unread(monkeypatch):
+    """When the ends stage changed T0, the child's answers are of no use: its openings stage stops it rather than
+    wait for centerlines (here they would never come) it cannot take."""
+    import time
+
+    from vascfem.centerlines import compute
+
+    monkeypatch.setattr(compute, "compute_centerlines", lambda *args: time.sleep(600))
+    monkeypatch.setattr(ahead, "WAIT_SECONDS", 5.0)  # were it read, the wait would end here
+    surface = open_tube()
+    child = ahead.start(surface, None)
+    moved = Surface(surface.points.copy(), surface.triangles, surface.ids)
+    moved.points[0, 0] += 1e-12
+    assert child.caps(moved) is None
+    with pytest.raises(ChildProcessError):  # stopped and collected already, not left sleeping
+        os.waitpid(child.pid, os.WNOHANG)
+    assert child.take(*capped_at_openings(moved)) is None
+
+
 def test_a_child_that_fails_gives_no_answer():
     closed = capped_cylinder()  # no opening: find_openings gives none, compute_centerlines refuses
     child = ahead.start(Surface(closed.points, closed.triangles, np.ones(closed.n_triangles, dtype=np.int32)), None)

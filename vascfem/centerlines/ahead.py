@@ -124,8 +124,13 @@ class Ahead:
 
     def caps(self, reference: Surface) -> tuple[list[Opening], Surface, list[str]] | None:
         """Return (openings, capped surface, the cap stage's warnings) as the child computed them, if it started
-        from `reference` (`same_surface`: the ends stage left T0 as it was), else None."""
+        from `reference` (`same_surface`: the ends stage left T0 as it was), else None, and then the child is
+        stopped unread (its centerlines are of another T0, and it answers only once they are computed)."""
         if self._caps is _UNREAD:
+            if not same_surface(self.surface, reference):
+                self._caps = None
+                self._reap()
+                return None
             self._caps = self._answer()
         return self._caps if self._caps is not None and same_surface(self.surface, reference) else None
 
