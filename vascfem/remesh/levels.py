@@ -187,8 +187,8 @@ def _flip_until_settled(mesh: WorkingMesh, cos_turn: float, max_dihedral_change:
 def _delaunay_flips(mesh: WorkingMesh, projector: MeshProjector, p: dict, cos_turn: float) -> int:
     """Flip the edges whose opposite angles sum to more than π (`delaunay_pass`), relax the corners of the
     flipped pairs (only those: the rest of the mesh stays as it is) and flip again; return the flips.
-    The relaxation evens out the pairs the flips made (cerebral_aneurysm: max f 1.375 after the flip, 1.03 and
-    1.42 before it)."""
+    The relaxation evens out the pairs the flips made (cerebral_aneurysm: its pair at f 1.42 and 1.11 became
+    1.03 and 1.38 by the flip; relaxed, the surface's largest f is 1.35)."""
     before = mesh.T[: mesh.nt].copy()
     flips = delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"])
     if flips:
