@@ -131,7 +131,8 @@ def remesh(reference: Surface, edge_length: np.ndarray, patches: Patches | None 
         target_shrunk_min_factor=float(factor.min()),
         feature_size_area_share=float(point_area[feature_shrunk].sum() / point_area.sum()),
         degenerate_repaired=repair.degenerate_repaired, crossings_repaired=repair.crossings_repaired,
-        repair_rounds=repair.rounds, delaunay_flips=history[-1].get("delaunay_flip", 0), shrunk_places=shrunk_places(reference, factor, point_area))
+        repair_rounds=repair.rounds, delaunay_flips=history[-1].get("delaunay_flip", 0),
+        shrunk_places=shrunk_places(reference, factor, point_area))
     if repair.degenerate.size or repair.crossing.size:
         raise MeshingError(unrepaired(surface, repair, repair.rounds < p["repair_rounds"], factor))
     return surface, stats

@@ -294,10 +294,11 @@ def _flip_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, 
     return flips
 
 
-def delaunay_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change) -> int:
+def delaunay_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, moved) -> int:
     """Flip every edge inside an entity whose opposite angles γ (at c in (a, b, c)) and δ (at d in (b, a, d))
     sum to more than π + `DELAUNAY_SLACK`, when `_flippable` allows it, in sweeps until one flips nothing
-    (at most `DELAUNAY_SWEEPS`); return the number of flips.
+    (at most `DELAUNAY_SWEEPS`); mark the four corners of each flipped pair in `moved` (a mask over the
+    vertices); return the number of flips.
 
     Why. A core mesher tetrahedralises the surface's points first and then recovers the triangles that the
     Delaunay tetrahedralisation lacks; a pair with γ + δ > π is (on a smooth wall) not in it. The remesher
@@ -305,11 +306,19 @@ def delaunay_pass(P, VF, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_chang
     whole boundary recovery: 0.5 of its 1.5 s there. On a planar pair the flipped edge's angles sum to
     2π − (γ + δ) < π, so nothing flips back."""
     return _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, np.pi + DELAUNAY_SLACK,
-                          DELAUNAY_SWEEPS)
+                          DELAUNAY_SWEEPS, moved)
 
 
 @kernel()
-def _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, limit, sweeps):
+def _angle_at(P, x, a, b):
+    """Return the angle at x of the triangle (x, a, b), in radians."""
+    cs = cosine(P[a, 0] - P[x, 0], P[a, 1] - P[x, 1], P[a, 2] - P[x, 2], P[b, 0] - P[x, 0], P[b, 1] - P[x, 1],
+                P[b, 2] - P[x, 2])
+    return np.arccos(min(1.0, max(-1.0, cs)))
+
+
+@kernel()
+def _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, limit, sweeps, moved):
     ring = np.empty(MAX_RING, np.int64)
     flips = 0
     for _ in range(sweeps):
@@ -319,15 +328,13 @@ def _delaunay_pass(P, VAL, VH, T, TID, TA, O, n, cos_turn, max_dihedral_change, 
             if not TA[t] or h > g or TID[t] != TID[g // 3]:
                 continue
             a, b, c, d = T[t, h % 3], T[t, (h % 3 + 1) % 3], T[t, (h % 3 + 2) % 3], T[g // 3, (g % 3 + 2) % 3]
-            gamma = np.arccos(min(1.0, max(-1.0, cosine(P[a, 0] - P[c, 0], P[a, 1] - P[c, 1], P[a, 2] - P[c, 2],
-                                                        P[b, 0] - P[c, 0], P[b, 1] - P[c, 1], P[b, 2] - P[c, 2]))))
-            delta = np.arccos(min(1.0, max(-1.0, cosine(P[a, 0] - P[d, 0], P[a, 1] - P[d, 1], P[a, 2] - P[d, 2],
-                                                        P[b, 0] - P[d, 0], P[b, 1] - P[d, 1], P[b, 2] - P[d, 2]))))
-            if gamma + delta <= limit:
+            if _angle_at(P, c, a, b) + _angle_at(P, d, a, b) <= limit:
                 continue
             if not _flippable(h, P, VAL, VH, T, TID, TA, O, cos_turn, max_dihedral_change, ring):
                 continue
             _flip(h, VAL, VH, T, O)
+            for v in (a, b, c, d):
+                moved[v] = True
             flipped += 1
         flips += flipped
         if flipped == 0:

@@ -189,13 +189,11 @@ def _delaunay_flips(mesh: WorkingMesh, projector: MeshProjector, p: dict, cos_tu
     flipped pairs (only those: the rest of the mesh stays as it is) and flip again; return the flips.
     The relaxation evens out the pairs the flips made (cerebral_aneurysm: its pair at f 1.42 and 1.11 became
     1.03 and 1.38 by the flip; relaxed, the surface's largest f is 1.35)."""
-    before = mesh.T[: mesh.nt].copy()
-    flips = delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"])
+    moved = np.zeros(mesh.nv, dtype=np.bool_)
+    flips = delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], moved)
     if flips:
-        moved = np.zeros(mesh.nv, dtype=bool)
-        moved[mesh.T[: mesh.nt][(mesh.T[: mesh.nt] != before).any(axis=1)]] = True
         _relax(mesh, projector, p["relax_step"], cos_turn, only=moved)
-        flips += delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"])
+        flips += delaunay_pass(*mesh.flip_args(), cos_turn, p["max_dihedral_change"], moved)
     return flips
 
 
